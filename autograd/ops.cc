@@ -1,0 +1,543 @@
+#include "autograd/ops.h"
+
+#include <cmath>
+
+#include "core/activation.h"
+#include "core/bilinear.h"
+#include "core/depth_to_space.h"
+#include "core/gemm.h"
+#include "core/normalize.h"
+#include "core/pool.h"
+#include "core/softmax.h"
+
+namespace evn::ag {
+
+// ---------------------------------------------------------------- convolution, activations
+template <class T>
+VarT<T> conv2d(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const Conv2dParams& p) {
+  const TensorT<T>* bias = b.defined() ? &b.value() : nullptr;
+  TensorT<T> y = TensorT<T>::empty(conv2d_output_shape(x.shape(), w.shape(), p));
+  conv2d_shape("conv2d", x.value(), w.value(), p);
+  conv2d_forward(x.value(), w.value(), bias, p, y);
+  std::vector<VarT<T>> in{x, w};
+  if (b.defined()) in.push_back(b);
+  const bool has_b = b.defined();
+  TensorT<T> xv = x.value(), wv = w.value();
+  return record<T>("conv2d", std::move(y), in, [xv, wv, p, has_b](Node<T>& n) {
+    Node<T>& nx = *n.parents[0];
+    Node<T>& nw = *n.parents[1];
+    if (nx.requires_grad)
+      accumulate_with(nx, xv.shape(), [&](TensorT<T>& g) { conv2d_backward_input(n.grad, wv, p, g); });
+    Node<T>* nb = has_b ? n.parents[2].get() : nullptr;
+    const bool need_b = nb && nb->requires_grad;
+    if (nw.requires_grad || need_b) {
+      TensorT<T> dw = TensorT<T>::empty(wv.shape());
+      TensorT<T> db = TensorT<T>::empty({wv.dim(0)});
+      conv2d_backward_weight(xv, n.grad, p, dw, need_b ? &db : nullptr);
+      accumulate(nw, dw);
+      if (need_b) accumulate(*nb, db);
+    }
+  });
+}
+
+template <class T>
+VarT<T> relu(const VarT<T>& x) {
+  TensorT<T> y = TensorT<T>::empty(x.shape());
+  relu_forward(x.value(), y);
+  TensorT<T> yv = y;  // the output carries the mask: all the backward keeps
+  return record<T>("relu", std::move(y), {x}, [yv](Node<T>& n) {
+    accumulate_with(*n.parents[0], yv.shape(), [&](TensorT<T>& g) { relu_backward(yv, n.grad, g); });
+  });
+}
+
+template <class T>
+VarT<T> batchnorm2d(const VarT<T>& x, const VarT<T>& gamma, const VarT<T>& beta,
+                    TensorT<T>* running_mean, TensorT<T>* running_var, bool training,
+                    const BatchNormParams& p) {
+  TensorT<T> y = TensorT<T>::empty(x.shape());
+  if (!training) {
+    if (!running_mean || !running_var) fail("batchnorm2d", "eval mode needs running stats");
+    batchnorm2d_eval_forward(x.value(), gamma.value(), beta.value(), *running_mean, *running_var, p, y);
+    // Eval mode is an affine map per channel: y = gamma * is * (x - running_mean) + beta.
+    const int64_t C = x.shape()[1];
+    TensorT<T> is = TensorT<T>::empty({C}), xv = x.value(), gv = gamma.value();
+    for (int64_t c = 0; c < C; ++c)
+      is[c] = static_cast<T>(1.0 / std::sqrt(static_cast<double>((*running_var)[c]) + p.eps));
+    TensorT<T> rm = running_mean->clone();
+    return record<T>("batchnorm2d_eval", std::move(y), {x, gamma, beta}, [is, xv, gv, rm](Node<T>& n) {
+      const int64_t N = xv.dim(0), C = xv.dim(1), HW = xv.dim(2) * xv.dim(3);
+      TensorT<T> dx = TensorT<T>::empty(xv.shape()), dg({C}), db({C});
+      for (int64_t i = 0; i < N * C; ++i) {
+        const int64_t c = i % C;
+        const T sc = gv[c] * is[c];
+        for (int64_t k = 0; k < HW; ++k) {
+          const T gi = n.grad[i * HW + k];
+          dx[i * HW + k] = gi * sc;
+          db[c] += gi;
+          dg[c] += gi * (xv[i * HW + k] - rm[c]) * is[c];
+        }
+      }
+      accumulate(*n.parents[0], dx);
+      accumulate(*n.parents[1], dg);
+      accumulate(*n.parents[2], db);
+    });
+  }
+  const int64_t C = x.shape()[1];
+  TensorT<T> mean = TensorT<T>::empty({C}), invstd = TensorT<T>::empty({C});
+  batchnorm2d_train_forward(x.value(), gamma.value(), beta.value(), p, y, mean, invstd, running_mean,
+                            running_var);
+  TensorT<T> xv = x.value(), gv = gamma.value();
+  return record<T>("batchnorm2d", std::move(y), {x, gamma, beta}, [xv, gv, mean, invstd](Node<T>& n) {
+    TensorT<T> dx = TensorT<T>::empty(xv.shape()), dg = TensorT<T>::empty(gv.shape()),
+               db = TensorT<T>::empty(gv.shape());
+    batchnorm2d_train_backward(xv, n.grad, gv, mean, invstd, dx, dg, db);
+    accumulate(*n.parents[0], dx);
+    accumulate(*n.parents[1], dg);
+    accumulate(*n.parents[2], db);
+  });
+}
+
+template <class T>
+VarT<T> maxpool2x2(const VarT<T>& x) {
+  check_ndim("maxpool2x2", "input", x.value(), 4);
+  const Shape& s = x.shape();
+  TensorT<T> y = TensorT<T>::empty({s[0], s[1], s[2] / 2, s[3] / 2});
+  TensorT<int32_t> am = TensorT<int32_t>::empty(y.shape());
+  maxpool2x2_forward(x.value(), y, am);
+  Shape xs = s;
+  return record<T>("maxpool2x2", std::move(y), {x}, [am, xs](Node<T>& n) {
+    accumulate_with(*n.parents[0], xs, [&](TensorT<T>& g) { maxpool2x2_backward(n.grad, am, g); });
+  });
+}
+
+template <class T>
+VarT<T> softmax_channels(const VarT<T>& x) {
+  TensorT<T> y = TensorT<T>::empty(x.shape());
+  softmax_channels_forward(x.value(), y);
+  TensorT<T> yv = y;
+  return record<T>("softmax_channels", std::move(y), {x}, [yv](Node<T>& n) {
+    accumulate_with(*n.parents[0], yv.shape(), [&](TensorT<T>& g) { softmax_channels_backward(yv, n.grad, g); });
+  });
+}
+
+template <class T>
+VarT<T> log_softmax_channels(const VarT<T>& x) {
+  TensorT<T> y = TensorT<T>::empty(x.shape());
+  log_softmax_channels_forward(x.value(), y);
+  TensorT<T> yv = y;
+  return record<T>("log_softmax_channels", std::move(y), {x}, [yv](Node<T>& n) {
+    accumulate_with(*n.parents[0], yv.shape(),
+                    [&](TensorT<T>& g) { log_softmax_channels_backward(yv, n.grad, g); });
+  });
+}
+
+template <class T>
+VarT<T> depth_to_space(const VarT<T>& x, int64_t r) {
+  check_ndim("depth_to_space", "input", x.value(), 4);
+  const Shape& s = x.shape();
+  if (r < 1 || s[1] % (r * r)) fail("depth_to_space", "channels ", s[1], " not divisible by ", r * r);
+  TensorT<T> y = TensorT<T>::empty({s[0], s[1] / (r * r), s[2] * r, s[3] * r});
+  evn::depth_to_space(x.value(), r, y);
+  Shape xs = s;
+  return record<T>("depth_to_space", std::move(y), {x}, [xs, r](Node<T>& n) {
+    accumulate_with(*n.parents[0], xs, [&](TensorT<T>& g) { space_to_depth(n.grad, r, g); });
+  });
+}
+
+template <class T>
+VarT<T> l2_normalize_channels(const VarT<T>& x, double eps) {
+  check_ndim("l2_normalize_channels", "input", x.value(), 4);
+  const Shape& s = x.shape();
+  TensorT<T> y = TensorT<T>::empty(s), norm = TensorT<T>::empty({s[0], 1, s[2], s[3]});
+  l2_normalize_channels_forward(x.value(), eps, y, norm);
+  TensorT<T> yv = y;
+  return record<T>("l2_normalize_channels", std::move(y), {x}, [yv, norm, eps](Node<T>& n) {
+    accumulate_with(*n.parents[0], yv.shape(),
+                    [&](TensorT<T>& g) { l2_normalize_channels_backward(yv, norm, n.grad, eps, g); });
+  });
+}
+
+template <class T>
+VarT<T> bilinear_sample(const VarT<T>& map, const TensorT<T>& points) {
+  check_ndim("bilinear_sample", "map", map.value(), 3);
+  check_ndim("bilinear_sample", "points", points, 2);
+  TensorT<T> out = TensorT<T>::empty({points.dim(0), map.shape()[0]});
+  evn::bilinear_sample(map.value(), points, out);
+  Shape ms = map.shape();
+  return record<T>("bilinear_sample", std::move(out), {map}, [ms, points](Node<T>& n) {
+    TensorT<T> g(ms);
+    bilinear_sample_adjoint(n.grad, points, g);
+    accumulate(*n.parents[0], g);
+  });
+}
+
+template <class T>
+VarT<T> gather_pixels(const VarT<T>& x, const std::vector<std::pair<int64_t, int64_t>>& idx) {
+  check_ndim("gather_pixels", "input", x.value(), 3);
+  const int64_t C = x.shape()[0], H = x.shape()[1], W = x.shape()[2], P = static_cast<int64_t>(idx.size());
+  for (int64_t p = 0; p < P; ++p) {
+    const auto [u, v] = idx[static_cast<size_t>(p)];
+    if (u < 0 || u >= W || v < 0 || v >= H)
+      fail("gather_pixels", "point ", p, " = (", u, ", ", v, ") outside the ", W, "x", H, " map");
+  }
+  TensorT<T> out = TensorT<T>::empty({P, C});
+  for (int64_t p = 0; p < P; ++p)
+    for (int64_t c = 0; c < C; ++c)
+      out[p * C + c] = x.value()[(c * H + idx[p].second) * W + idx[p].first];
+  Shape xs = x.shape();
+  return record<T>("gather_pixels", std::move(out), {x}, [xs, idx](Node<T>& n) {
+    const int64_t C = xs[0], H = xs[1], W = xs[2];
+    TensorT<T> g(xs);
+    for (size_t p = 0; p < idx.size(); ++p)
+      for (int64_t c = 0; c < C; ++c)
+        g[(c * H + idx[p].second) * W + idx[p].first] += n.grad[static_cast<int64_t>(p) * C + c];
+    accumulate(*n.parents[0], g);
+  });
+}
+
+template <class T>
+VarT<T> pad2d(const VarT<T>& x, const Padding& p, PadMode mode) {
+  check_ndim("pad2d", "input", x.value(), 4);
+  const Shape& s = x.shape();
+  TensorT<T> y = TensorT<T>::empty({s[0], s[1], s[2] + p.top + p.bottom, s[3] + p.left + p.right});
+  pad2d_forward(x.value(), p, mode, y);
+  Shape xs = s;
+  return record<T>("pad2d", std::move(y), {x}, [xs, p, mode](Node<T>& n) {
+    accumulate_with(*n.parents[0], xs, [&](TensorT<T>& g) { pad2d_backward(n.grad, p, mode, g); });
+  });
+}
+
+// ---------------------------------------------------------------- broadcasting arithmetic
+namespace {
+
+struct Broadcast {
+  Shape out;
+  std::vector<int64_t> sa, sb;  // strides of a and b over out's index (0 on broadcast dims)
+  bool same = false;
+};
+
+Broadcast broadcast(const char* op, const Shape& a, const Shape& b) {
+  if (a.size() != b.size())
+    fail(op, "cannot broadcast ", shape_str(a), " with ", shape_str(b), " (ranks differ)");
+  Broadcast r;
+  r.same = a == b;
+  const size_t nd = a.size();
+  r.out.resize(nd);
+  r.sa.assign(nd, 0);
+  r.sb.assign(nd, 0);
+  int64_t ka = 1, kb = 1;
+  for (size_t i = nd; i-- > 0;) {
+    if (a[i] != b[i] && a[i] != 1 && b[i] != 1)
+      fail(op, "cannot broadcast ", shape_str(a), " with ", shape_str(b), " at dim ", i);
+    r.out[i] = std::max(a[i], b[i]);
+    r.sa[i] = a[i] == 1 ? 0 : ka;
+    r.sb[i] = b[i] == 1 ? 0 : kb;
+    ka *= a[i];
+    kb *= b[i];
+  }
+  return r;
+}
+
+// Calls f(i_out, i_a, i_b) over all output elements in order.
+template <class F>
+void for_each_bcast(const Broadcast& bc, F&& f) {
+  const int64_t total = shape_numel(bc.out);
+  if (bc.same) {
+    for (int64_t i = 0; i < total; ++i) f(i, i, i);
+    return;
+  }
+  const size_t nd = bc.out.size();
+  std::vector<int64_t> idx(nd, 0);
+  int64_t ia = 0, ib = 0;
+  for (int64_t i = 0; i < total; ++i) {
+    f(i, ia, ib);
+    for (size_t d = nd; d-- > 0;) {
+      ++idx[d];
+      ia += bc.sa[d];
+      ib += bc.sb[d];
+      if (idx[d] < bc.out[d]) break;
+      ia -= bc.sa[d] * idx[d];
+      ib -= bc.sb[d] * idx[d];
+      idx[d] = 0;
+    }
+  }
+}
+
+enum class Bin { kAdd, kSub, kMul, kDiv };
+
+template <class T>
+VarT<T> binary(const char* op, Bin kind, const VarT<T>& a, const VarT<T>& b) {
+  const Broadcast bc = broadcast(op, a.shape(), b.shape());
+  TensorT<T> y = TensorT<T>::empty(bc.out);
+  const TensorT<T>& av = a.value();
+  const TensorT<T>& bv = b.value();
+  for_each_bcast(bc, [&](int64_t i, int64_t ia, int64_t ib) {
+    switch (kind) {
+      case Bin::kAdd: y[i] = av[ia] + bv[ib]; break;
+      case Bin::kSub: y[i] = av[ia] - bv[ib]; break;
+      case Bin::kMul: y[i] = av[ia] * bv[ib]; break;
+      case Bin::kDiv: y[i] = av[ia] / bv[ib]; break;
+    }
+  });
+  TensorT<T> ak = av, bk = bv;
+  return record<T>(op, std::move(y), {a, b}, [bc, kind, ak, bk](Node<T>& n) {
+    Node<T>& na = *n.parents[0];
+    Node<T>& nb = *n.parents[1];
+    TensorT<T> ga, gb;
+    if (na.requires_grad) ga = TensorT<T>(ak.shape());
+    if (nb.requires_grad) gb = TensorT<T>(bk.shape());
+    for_each_bcast(bc, [&](int64_t i, int64_t ia, int64_t ib) {
+      const T g = n.grad[i];
+      T da = 0, db = 0;
+      switch (kind) {
+        case Bin::kAdd: da = g; db = g; break;
+        case Bin::kSub: da = g; db = -g; break;
+        case Bin::kMul: da = g * bk[ib]; db = g * ak[ia]; break;
+        case Bin::kDiv: da = g / bk[ib]; db = -g * ak[ia] / (bk[ib] * bk[ib]); break;
+      }
+      if (ga.defined()) ga[ia] += da;
+      if (gb.defined()) gb[ib] += db;
+    });
+    if (ga.defined()) accumulate(na, ga);
+    if (gb.defined()) accumulate(nb, gb);
+  });
+}
+
+// Elementwise unary op with derivative from (x, y).
+template <class T, class F, class D>
+VarT<T> unary(const char* op, const VarT<T>& a, F&& f, D&& df) {
+  TensorT<T> y = TensorT<T>::empty(a.shape());
+  const TensorT<T>& x = a.value();
+  for (int64_t i = 0; i < x.numel(); ++i) y[i] = f(x[i]);
+  TensorT<T> xk = x, yk = y;
+  return record<T>(op, std::move(y), {a}, [xk, yk, df](Node<T>& n) {
+    accumulate_with(*n.parents[0], xk.shape(), [&](TensorT<T>& g) {
+      for (int64_t i = 0; i < xk.numel(); ++i) g[i] = n.grad[i] * df(xk[i], yk[i]);
+    });
+  });
+}
+
+}  // namespace
+
+template <class T> VarT<T> add(const VarT<T>& a, const VarT<T>& b) { return binary("add", Bin::kAdd, a, b); }
+template <class T> VarT<T> sub(const VarT<T>& a, const VarT<T>& b) { return binary("sub", Bin::kSub, a, b); }
+template <class T> VarT<T> mul(const VarT<T>& a, const VarT<T>& b) { return binary("mul", Bin::kMul, a, b); }
+template <class T> VarT<T> div(const VarT<T>& a, const VarT<T>& b) { return binary("div", Bin::kDiv, a, b); }
+
+template <class T> VarT<T> scale(const VarT<T>& a, T s) {
+  return unary("scale", a, [s](T x) { return s * x; }, [s](T, T) { return s; });
+}
+template <class T> VarT<T> add_scalar(const VarT<T>& a, T s) {
+  return unary("add_scalar", a, [s](T x) { return x + s; }, [](T, T) { return T(1); });
+}
+template <class T> VarT<T> square(const VarT<T>& a) {
+  return unary("square", a, [](T x) { return x * x; }, [](T x, T) { return 2 * x; });
+}
+template <class T> VarT<T> exp(const VarT<T>& a) {
+  return unary("exp", a, [](T x) { return std::exp(x); }, [](T, T y) { return y; });
+}
+template <class T> VarT<T> log(const VarT<T>& a) {
+  for (int64_t i = 0; i < a.value().numel(); ++i)
+    if (!(a.value()[i] > 0)) fail("log", "input element ", i, " is ", a.value()[i], ", expected > 0");
+  return unary("log", a, [](T x) { return std::log(x); }, [](T x, T) { return T(1) / x; });
+}
+
+// ---------------------------------------------------------------- reductions
+template <class T> VarT<T> sum(const VarT<T>& a) {
+  double s = 0;
+  for (int64_t i = 0; i < a.value().numel(); ++i) s += a.value()[i];
+  Shape xs = a.shape();
+  return record<T>("sum", TensorT<T>::full({1}, static_cast<T>(s)), {a}, [xs](Node<T>& n) {
+    accumulate_with(*n.parents[0], xs, [&](TensorT<T>& g) { g.fill(n.grad[0]); });
+  });
+}
+
+template <class T> VarT<T> mean(const VarT<T>& a) {
+  const int64_t n = a.value().numel();
+  if (n == 0) fail("mean", "mean of an empty tensor ", shape_str(a.shape()));
+  return scale(sum(a), static_cast<T>(1.0 / static_cast<double>(n)));
+}
+
+template <class T> VarT<T> sum_dim(const VarT<T>& a, int64_t dim) {
+  const Shape xs = a.shape();
+  const int64_t nd = static_cast<int64_t>(xs.size());
+  if (dim < 0) dim += nd;
+  if (dim < 0 || dim >= nd) fail("sum_dim", "dim ", dim, " out of range for ", shape_str(xs));
+  int64_t outer = 1, inner = 1;
+  for (int64_t i = 0; i < dim; ++i) outer *= xs[static_cast<size_t>(i)];
+  for (int64_t i = dim + 1; i < nd; ++i) inner *= xs[static_cast<size_t>(i)];
+  const int64_t D = xs[static_cast<size_t>(dim)];
+  Shape ys = xs;
+  ys[static_cast<size_t>(dim)] = 1;
+  TensorT<T> y(ys);
+  const TensorT<T>& x = a.value();
+  for (int64_t o = 0; o < outer; ++o)
+    for (int64_t d = 0; d < D; ++d)
+      for (int64_t i = 0; i < inner; ++i) y[o * inner + i] += x[(o * D + d) * inner + i];
+  return record<T>("sum_dim", std::move(y), {a}, [xs, outer, inner, D](Node<T>& n) {
+    accumulate_with(*n.parents[0], xs, [&](TensorT<T>& g) {
+      for (int64_t o = 0; o < outer; ++o)
+        for (int64_t d = 0; d < D; ++d)
+          for (int64_t i = 0; i < inner; ++i) g[(o * D + d) * inner + i] = n.grad[o * inner + i];
+    });
+  });
+}
+
+template <class T> VarT<T> masked_sum(const VarT<T>& a, const TensorT<T>& mask) {
+  return sum(mul(a, constant(mask)));
+}
+
+template <class T> VarT<T> masked_mean(const VarT<T>& a, const TensorT<T>& mask) {
+  // Count the mask as broadcast over a's shape.
+  const Broadcast bc = broadcast("masked_mean", a.shape(), mask.shape());
+  if (bc.out != a.shape())
+    fail("masked_mean", "mask ", shape_str(mask.shape()), " does not broadcast to ", shape_str(a.shape()));
+  double cnt = 0;
+  for_each_bcast(bc, [&](int64_t, int64_t, int64_t ib) { cnt += mask[ib]; });
+  return scale(masked_sum(a, mask), static_cast<T>(1.0 / std::max(cnt, 1.0)));
+}
+
+// ---------------------------------------------------------------- structure
+template <class T> VarT<T> concat_channels(const std::vector<VarT<T>>& xs) {
+  if (xs.empty()) fail("concat_channels", "no inputs");
+  const Shape s0 = xs[0].shape();
+  if (s0.size() < 2) fail("concat_channels", "inputs need at least 2 dims, got ", shape_str(s0));
+  int64_t C = 0;
+  for (const auto& x : xs) {
+    Shape s = x.shape();
+    if (s.size() != s0.size()) fail("concat_channels", "rank mismatch ", shape_str(s0), " vs ", shape_str(s));
+    for (size_t d = 0; d < s.size(); ++d)
+      if (d != 1 && s[d] != s0[d])
+        fail("concat_channels", "shape ", shape_str(s), " does not match ", shape_str(s0), " outside dim 1");
+    C += s[1];
+  }
+  int64_t inner = 1;
+  for (size_t d = 2; d < s0.size(); ++d) inner *= s0[d];
+  Shape ys = s0;
+  ys[1] = C;
+  TensorT<T> y = TensorT<T>::empty(ys);
+  std::vector<int64_t> offs;
+  int64_t off = 0;
+  for (const auto& x : xs) {
+    offs.push_back(off);
+    const int64_t c = x.shape()[1];
+    for (int64_t n = 0; n < s0[0]; ++n)
+      std::copy(x.value().data() + n * c * inner, x.value().data() + (n + 1) * c * inner,
+                y.data() + (n * C + off) * inner);
+    off += c;
+  }
+  return record<T>("concat_channels", std::move(y), xs, [offs, inner, C](Node<T>& n) {
+    for (size_t k = 0; k < n.parents.size(); ++k) {
+      Node<T>& p = *n.parents[k];
+      const Shape& ps = p.value.shape();
+      const int64_t c = ps[1];
+      accumulate_with(p, ps, [&](TensorT<T>& g) {
+        for (int64_t b = 0; b < ps[0]; ++b)
+          std::copy(n.grad.data() + (b * C + offs[k]) * inner, n.grad.data() + (b * C + offs[k] + c) * inner,
+                    g.data() + b * c * inner);
+      });
+    }
+  });
+}
+
+template <class T> VarT<T> slice(const VarT<T>& a, int64_t dim, int64_t start, int64_t end) {
+  const Shape xs = a.shape();
+  const int64_t nd = static_cast<int64_t>(xs.size());
+  if (dim < 0) dim += nd;
+  if (dim < 0 || dim >= nd || start < 0 || end < start || end > xs[static_cast<size_t>(dim)])
+    fail("slice", "slice(dim ", dim, ", ", start, ":", end, ") out of range for ", shape_str(xs));
+  int64_t outer = 1, inner = 1;
+  for (int64_t i = 0; i < dim; ++i) outer *= xs[static_cast<size_t>(i)];
+  for (int64_t i = dim + 1; i < nd; ++i) inner *= xs[static_cast<size_t>(i)];
+  const int64_t D = xs[static_cast<size_t>(dim)], L = end - start;
+  Shape ys = xs;
+  ys[static_cast<size_t>(dim)] = L;
+  TensorT<T> y = TensorT<T>::empty(ys);
+  for (int64_t o = 0; o < outer; ++o)
+    std::copy(a.value().data() + (o * D + start) * inner, a.value().data() + (o * D + end) * inner,
+              y.data() + o * L * inner);
+  return record<T>("slice", std::move(y), {a}, [xs, outer, inner, D, L, start](Node<T>& n) {
+    TensorT<T> g(xs);
+    for (int64_t o = 0; o < outer; ++o)
+      std::copy(n.grad.data() + o * L * inner, n.grad.data() + (o + 1) * L * inner,
+                g.data() + (o * D + start) * inner);
+    accumulate(*n.parents[0], g);
+  });
+}
+
+template <class T> VarT<T> reshape(const VarT<T>& a, const Shape& s) {
+  TensorT<T> y = a.value().clone().reshape(s);
+  Shape xs = a.shape();
+  return record<T>("reshape", std::move(y), {a}, [xs](Node<T>& n) {
+    accumulate(*n.parents[0], n.grad.reshape(xs));
+  });
+}
+
+template <class T> VarT<T> matmul(const VarT<T>& a, const VarT<T>& b, bool trans_b) {
+  check_ndim("matmul", "a", a.value(), 2);
+  check_ndim("matmul", "b", b.value(), 2);
+  const int64_t M = a.shape()[0], K = a.shape()[1];
+  const int64_t Kb = trans_b ? b.shape()[1] : b.shape()[0], N = trans_b ? b.shape()[0] : b.shape()[1];
+  if (K != Kb)
+    fail("matmul", "a ", shape_str(a.shape()), " times b", trans_b ? "^T " : " ", shape_str(b.shape()),
+         ": inner sizes ", K, " and ", Kb, " differ");
+  TensorT<T> y = TensorT<T>::empty({M, N});
+  const Trans tb = trans_b ? Trans::kYes : Trans::kNo;
+  gemm(Trans::kNo, tb, M, N, K, T(1), a.value().data(), K, b.value().data(), trans_b ? K : N, T(0),
+       y.data(), N);
+  TensorT<T> av = a.value(), bv = b.value();
+  return record<T>("matmul", std::move(y), {a, b}, [av, bv, M, N, K, trans_b](Node<T>& n) {
+    // da = dy b^T (b [K,N]) or dy b (b [N,K]); db = a^T dy, or dy^T a.
+    if (n.parents[0]->requires_grad) {
+      TensorT<T> da = TensorT<T>::empty({M, K});
+      gemm(Trans::kNo, trans_b ? Trans::kNo : Trans::kYes, M, K, N, T(1), n.grad.data(), N, bv.data(),
+           trans_b ? K : N, T(0), da.data(), K);
+      accumulate(*n.parents[0], da);
+    }
+    if (n.parents[1]->requires_grad) {
+      TensorT<T> db = TensorT<T>::empty(bv.shape());
+      if (trans_b)
+        gemm(Trans::kYes, Trans::kNo, N, K, M, T(1), n.grad.data(), N, av.data(), K, T(0), db.data(), K);
+      else
+        gemm(Trans::kYes, Trans::kNo, K, N, M, T(1), av.data(), K, n.grad.data(), N, T(0), db.data(), N);
+      accumulate(*n.parents[1], db);
+    }
+  });
+}
+
+#define EVN_INST(T)                                                                                   \
+  template VarT<T> conv2d<T>(const VarT<T>&, const VarT<T>&, const VarT<T>&, const Conv2dParams&);    \
+  template VarT<T> relu<T>(const VarT<T>&);                                                           \
+  template VarT<T> batchnorm2d<T>(const VarT<T>&, const VarT<T>&, const VarT<T>&, TensorT<T>*,        \
+                                  TensorT<T>*, bool, const BatchNormParams&);                         \
+  template VarT<T> maxpool2x2<T>(const VarT<T>&);                                                     \
+  template VarT<T> softmax_channels<T>(const VarT<T>&);                                               \
+  template VarT<T> log_softmax_channels<T>(const VarT<T>&);                                           \
+  template VarT<T> depth_to_space<T>(const VarT<T>&, int64_t);                                        \
+  template VarT<T> l2_normalize_channels<T>(const VarT<T>&, double);                                  \
+  template VarT<T> bilinear_sample<T>(const VarT<T>&, const TensorT<T>&);                             \
+  template VarT<T> gather_pixels<T>(const VarT<T>&, const std::vector<std::pair<int64_t, int64_t>>&); \
+  template VarT<T> pad2d<T>(const VarT<T>&, const Padding&, PadMode);                                 \
+  template VarT<T> add<T>(const VarT<T>&, const VarT<T>&);                                            \
+  template VarT<T> sub<T>(const VarT<T>&, const VarT<T>&);                                            \
+  template VarT<T> mul<T>(const VarT<T>&, const VarT<T>&);                                            \
+  template VarT<T> div<T>(const VarT<T>&, const VarT<T>&);                                            \
+  template VarT<T> scale<T>(const VarT<T>&, T);                                                       \
+  template VarT<T> add_scalar<T>(const VarT<T>&, T);                                                  \
+  template VarT<T> square<T>(const VarT<T>&);                                                         \
+  template VarT<T> exp<T>(const VarT<T>&);                                                            \
+  template VarT<T> log<T>(const VarT<T>&);                                                            \
+  template VarT<T> sum<T>(const VarT<T>&);                                                            \
+  template VarT<T> mean<T>(const VarT<T>&);                                                           \
+  template VarT<T> sum_dim<T>(const VarT<T>&, int64_t);                                               \
+  template VarT<T> masked_sum<T>(const VarT<T>&, const TensorT<T>&);                                  \
+  template VarT<T> masked_mean<T>(const VarT<T>&, const TensorT<T>&);                                 \
+  template VarT<T> concat_channels<T>(const std::vector<VarT<T>>&);                                   \
+  template VarT<T> slice<T>(const VarT<T>&, int64_t, int64_t, int64_t);                               \
+  template VarT<T> reshape<T>(const VarT<T>&, const Shape&);                                          \
+  template VarT<T> matmul<T>(const VarT<T>&, const VarT<T>&, bool);
+EVN_INST(float)
+EVN_INST(double)
+#undef EVN_INST
+
+}  // namespace evn::ag

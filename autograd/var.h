@@ -1,0 +1,91 @@
+#pragma once
+// Minimal reverse-mode autograd. A Var holds a value and, after backward(), a gradient. Ops record
+// a backward closure that keeps only what it needs; backward() runs them in reverse topological
+// order, accumulates into leaves and frees the graph. An op recorded without a backward throws
+// (naming the op) when a gradient reaches it.
+#include <functional>
+#include <memory>
+#include <vector>
+
+#include "core/tensor.h"
+
+namespace evn::ag {
+
+template <class T>
+struct Node {
+  TensorT<T> value;
+  TensorT<T> grad;            // undefined until a gradient arrives
+  bool requires_grad = false;
+  bool is_leaf = true;
+  bool freed = false;         // set once backward has consumed this node's closure
+  const char* op = "leaf";
+  std::vector<std::shared_ptr<Node>> parents;
+  std::function<void(Node&)> backward;  // reads this->grad, accumulates into parents
+};
+
+template <class T>
+class VarT {
+ public:
+  VarT() = default;
+  explicit VarT(TensorT<T> value, bool requires_grad = false);
+  explicit VarT(std::shared_ptr<Node<T>> n) : node_(std::move(n)) {}
+
+  bool defined() const { return node_ != nullptr; }
+  const TensorT<T>& value() const { return node_->value; }
+  TensorT<T>& value() { return node_->value; }
+  const Shape& shape() const { return node_->value.shape(); }
+  const TensorT<T>& grad() const { return node_->grad; }
+  TensorT<T>& grad() { return node_->grad; }
+  bool requires_grad() const { return node_ && node_->requires_grad; }
+  const char* op() const { return node_->op; }
+  void zero_grad() { node_->grad = TensorT<T>(); }
+  // Backpropagates from this scalar (numel 1); frees the graph behind it.
+  void backward();
+  Node<T>* node() const { return node_.get(); }
+  const std::shared_ptr<Node<T>>& node_ptr() const { return node_; }
+
+ private:
+  std::shared_ptr<Node<T>> node_;
+};
+
+using Var = VarT<float>;
+using VarD = VarT<double>;
+
+bool grad_enabled();
+// Disables recording for its scope (inference, EMA updates, evaluation).
+class NoGradGuard {
+ public:
+  NoGradGuard();
+  ~NoGradGuard();
+  NoGradGuard(const NoGradGuard&) = delete;
+  NoGradGuard& operator=(const NoGradGuard&) = delete;
+
+ private:
+  bool prev_;
+};
+
+// Records an op. When recording is off or no input requires grad, the result is a constant.
+// backward may be empty: then reaching this node in backward() throws "[autograd] op '<op>'...".
+template <class T>
+VarT<T> record(const char* op, TensorT<T> value, const std::vector<VarT<T>>& inputs,
+               std::function<void(Node<T>&)> backward);
+
+// parent.grad += g (allocating on first use). Skips parents that do not require grad.
+template <class T>
+void accumulate(Node<T>& parent, const TensorT<T>& g);
+// As accumulate, but lets `compute(out)` overwrite a buffer of `shape` (no copy on first use).
+template <class T, class F>
+void accumulate_with(Node<T>& parent, const Shape& shape, F&& compute) {
+  if (!parent.requires_grad) return;
+  if (!parent.grad.defined()) {
+    TensorT<T> g = TensorT<T>::empty(shape);
+    compute(g);
+    parent.grad = std::move(g);
+  } else {
+    TensorT<T> g = TensorT<T>::empty(shape);
+    compute(g);
+    accumulate(parent, g);
+  }
+}
+
+}  // namespace evn::ag

@@ -1,0 +1,35 @@
+#pragma once
+// BatchNorm2d over NCHW with PyTorch semantics: train mode normalises with the biased batch
+// variance and updates running stats with the unbiased one: r = (1 - momentum) r + momentum b.
+#include "core/tensor.h"
+
+namespace evn {
+
+struct BatchNormParams {
+  double momentum = 0.1;
+  double eps = 1e-5;
+  void check() const;
+};
+
+// Train mode. Writes y and the per-channel mean and inverse std (for the backward); updates the
+// running stats when they are given (non-null).
+template <class T>
+void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, const TensorT<T>& beta,
+                               const BatchNormParams& p, TensorT<T>& y, TensorT<T>& mean,
+                               TensorT<T>& invstd, TensorT<T>* running_mean,
+                               TensorT<T>* running_var);
+
+// Backward of the train-mode forward, from its output y (xhat = (y - beta) / gamma is not used:
+// we take x, mean and invstd so gamma = 0 stays exact).
+template <class T>
+void batchnorm2d_train_backward(const TensorT<T>& x, const TensorT<T>& dy, const TensorT<T>& gamma,
+                                const TensorT<T>& mean, const TensorT<T>& invstd, TensorT<T>& dx,
+                                TensorT<T>& dgamma, TensorT<T>& dbeta);
+
+// Eval mode: y = gamma (x - running_mean) / sqrt(running_var + eps) + beta.
+template <class T>
+void batchnorm2d_eval_forward(const TensorT<T>& x, const TensorT<T>& gamma, const TensorT<T>& beta,
+                              const TensorT<T>& running_mean, const TensorT<T>& running_var,
+                              const BatchNormParams& p, TensorT<T>& y);
+
+}  // namespace evn

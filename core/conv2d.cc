@@ -1,0 +1,209 @@
+#include "core/conv2d.h"
+
+#include <algorithm>
+#include <vector>
+
+#include "core/gemm.h"
+#include "core/parallel.h"
+
+namespace evn {
+
+void Conv2dParams::check() const {
+  if (stride_h < 1 || stride_w < 1 || pad_h < 0 || pad_w < 0)
+    fail("conv2d", "invalid params stride=", stride_h, "x", stride_w, " pad=", pad_h, "x", pad_w);
+}
+
+Shape conv2d_output_shape(const Shape& x, const Shape& w, const Conv2dParams& p) {
+  ConvShape s{x[1], x[2], x[3], w[2], w[3], p.stride_h, p.stride_w, p.pad_h, p.pad_w};
+  return {x[0], w[0], s.OH(), s.OW()};
+}
+
+template <class T>
+ConvShape conv2d_shape(const char* op, const TensorT<T>& x, const TensorT<T>& w,
+                       const Conv2dParams& p) {
+  p.check();
+  check_ndim(op, "input", x, 4);
+  check_ndim(op, "weight", w, 4);
+  if (x.dim(1) != w.dim(1))
+    fail(op, "input ", shape_str(x.shape()), " has ", x.dim(1), " channels, weight ",
+         shape_str(w.shape()), " expects ", w.dim(1));
+  ConvShape s{x.dim(1), x.dim(2), x.dim(3), w.dim(2), w.dim(3),
+              p.stride_h, p.stride_w, p.pad_h, p.pad_w};
+  s.check(op);
+  return s;
+}
+
+double conv2d_flops(const Shape& x, const Shape& w, const Conv2dParams& p) {
+  Shape y = conv2d_output_shape(x, w, p);
+  return 2.0 * static_cast<double>(y[0]) * y[1] * y[2] * y[3] * w[1] * w[2] * w[3];
+}
+
+namespace {
+
+// Columns per im2col tile: the tile (K x cols) stays in L2 while the GEMM consumes it.
+int64_t tile_cols(int64_t K, int64_t P) {
+  int64_t cols = (192 * 1024 / static_cast<int64_t>(sizeof(float))) / std::max<int64_t>(K, 1);
+  cols = std::clamp<int64_t>(cols / 64 * 64, 128, 2048);
+  return std::min(cols, P);
+}
+
+template <class T>
+std::vector<T>& scratch(size_t n) {
+  thread_local std::vector<T> buf;
+  if (buf.size() < n) buf.resize(n);
+  return buf;
+}
+
+bool is_pointwise(const ConvShape& s) {
+  return s.KH == 1 && s.KW == 1 && s.SH == 1 && s.SW == 1 && s.PH == 0 && s.PW == 0;
+}
+
+}  // namespace
+
+template <class T>
+void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* b,
+                    const Conv2dParams& p, TensorT<T>& y) {
+  const ConvShape s = conv2d_shape("conv2d_forward", x, w, p);
+  const int64_t N = x.dim(0), M = w.dim(0), K = s.K(), P = s.P();
+  check_shape("conv2d_forward", "output", y, {N, M, s.OH(), s.OW()});
+  if (b) check_shape("conv2d_forward", "bias", *b, {M});
+  const int64_t tile = tile_cols(K, P);
+  const int64_t ntiles = (P + tile - 1) / tile;
+  const bool pw = is_pointwise(s);
+  // One work item = one (image, column tile); each writes a disjoint block of y.
+  parallel_for(0, N * ntiles, 1, [&](int64_t i0, int64_t i1) {
+    for (int64_t it = i0; it < i1; ++it) {
+      const int64_t n = it / ntiles, p0 = (it % ntiles) * tile, p1 = std::min(P, p0 + tile);
+      const T* xn = x.data() + n * s.C * s.H * s.W;
+      T* yn = y.data() + n * M * P + p0;
+      const T* colp;
+      int64_t ldcol;
+      if (pw) {
+        colp = xn + p0;
+        ldcol = P;
+      } else {
+        auto& col = scratch<T>(static_cast<size_t>(K * (p1 - p0)));
+        im2col(xn, s, p0, p1, col.data(), p1 - p0);
+        colp = col.data();
+        ldcol = p1 - p0;
+      }
+      if (b) {
+        for (int64_t m = 0; m < M; ++m) std::fill(yn + m * P, yn + m * P + (p1 - p0), (*b)[m]);
+      }
+      gemm_serial(Trans::kNo, Trans::kNo, M, p1 - p0, K, T(1), w.data(), K, colp, ldcol,
+                  b ? T(1) : T(0), yn, P);
+    }
+  });
+}
+
+template <class T>
+void conv2d_backward_input(const TensorT<T>& dy, const TensorT<T>& w, const Conv2dParams& p,
+                           TensorT<T>& dx) {
+  check_ndim("conv2d_backward_input", "grad_output", dy, 4);
+  check_ndim("conv2d_backward_input", "grad_input", dx, 4);
+  const ConvShape s = conv2d_shape("conv2d_backward_input", dx, w, p);
+  const int64_t N = dx.dim(0), M = w.dim(0), K = s.K(), P = s.P();
+  check_shape("conv2d_backward_input", "grad_output", dy, {N, M, s.OH(), s.OW()});
+  const int64_t HW = s.H * s.W;
+  if (s.SH == 1 && s.SW == 1 && s.PH <= s.KH - 1 && s.PW <= s.KW - 1 &&
+      !is_pointwise(s) && s.OH() + 2 * (s.KH - 1 - s.PH) - s.KH + 1 == s.H &&
+      s.OW() + 2 * (s.KW - 1 - s.PW) - s.KW + 1 == s.W) {
+    // Stride 1: dx = conv(dy, w flipped in space with in/out swapped, pad K-1-p): the fast path.
+    TensorT<T> wt = TensorT<T>::empty({s.C, M, s.KH, s.KW});
+    for (int64_t m = 0; m < M; ++m)
+      for (int64_t c = 0; c < s.C; ++c)
+        for (int64_t kh = 0; kh < s.KH; ++kh)
+          for (int64_t kw = 0; kw < s.KW; ++kw)
+            wt[((c * M + m) * s.KH + (s.KH - 1 - kh)) * s.KW + (s.KW - 1 - kw)] =
+                w[((m * s.C + c) * s.KH + kh) * s.KW + kw];
+    Conv2dParams q{1, 1, s.KH - 1 - s.PH, s.KW - 1 - s.PW};
+    conv2d_forward<T>(dy, wt, nullptr, q, dx);
+    return;
+  }
+  // General: dcol = w^T dy per image (tiles over columns), then col2im (parallel over channels).
+  dx.fill(T(0));
+  const bool pw = is_pointwise(s);
+  for (int64_t n = 0; n < N; ++n) {
+    const T* dyn = dy.data() + n * M * P;
+    T* dxn = dx.data() + n * s.C * HW;
+    if (pw) {
+      gemm(Trans::kYes, Trans::kNo, K, P, M, T(1), w.data(), K, dyn, P, T(0), dxn, P);
+      continue;
+    }
+    TensorT<T> dcol = TensorT<T>::empty({K, P});
+    gemm(Trans::kYes, Trans::kNo, K, P, M, T(1), w.data(), K, dyn, P, T(0), dcol.data(), P);
+    col2im(dcol.data(), s, P, dxn);
+  }
+}
+
+template <class T>
+void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Conv2dParams& p,
+                            TensorT<T>& dw, TensorT<T>* db) {
+  const ConvShape s = conv2d_shape("conv2d_backward_weight", x, dw, p);
+  const int64_t N = x.dim(0), M = dw.dim(0), K = s.K(), P = s.P();
+  check_shape("conv2d_backward_weight", "grad_output", dy, {N, M, s.OH(), s.OW()});
+  if (db) check_shape("conv2d_backward_weight", "grad_bias", *db, {M});
+  const int64_t tile = tile_cols(K, P);
+  const int64_t ntiles = (P + tile - 1) / tile;
+  const int64_t items = N * ntiles;
+  // A fixed number of groups, each summing its items in order into its own partial dw, then the
+  // partials are added in group order: the same bits at any thread count.
+  const int64_t groups = std::min<int64_t>(items, 8);
+  std::vector<TensorT<T>> partial(static_cast<size_t>(groups));
+  const bool pw = is_pointwise(s);
+  parallel_for(0, groups, 1, [&](int64_t g0, int64_t g1) {
+    for (int64_t g = g0; g < g1; ++g) {
+      TensorT<T> acc({M, K});
+      const int64_t a = items * g / groups, e = items * (g + 1) / groups;
+      for (int64_t it = a; it < e; ++it) {
+        const int64_t n = it / ntiles, p0 = (it % ntiles) * tile, p1 = std::min(P, p0 + tile);
+        const T* xn = x.data() + n * s.C * s.H * s.W;
+        const T* colp;
+        int64_t ldcol;
+        if (pw) {
+          colp = xn + p0;
+          ldcol = P;
+        } else {
+          auto& col = scratch<T>(static_cast<size_t>(K * (p1 - p0)));
+          im2col(xn, s, p0, p1, col.data(), p1 - p0);
+          colp = col.data();
+          ldcol = p1 - p0;
+        }
+        // acc[M,K] += dy[M, p0:p1] * col[K, p0:p1]^T
+        gemm_serial(Trans::kNo, Trans::kYes, M, K, p1 - p0, T(1), dy.data() + n * M * P + p0, P,
+                    colp, ldcol, T(1), acc.data(), K);
+      }
+      partial[static_cast<size_t>(g)] = std::move(acc);
+    }
+  });
+  dw.fill(T(0));
+  for (const auto& pt : partial)
+    for (int64_t i = 0; i < M * K; ++i) dw[i] += pt[i];
+  if (db) {
+    parallel_for(0, M, 8, [&](int64_t m0, int64_t m1) {
+      for (int64_t m = m0; m < m1; ++m) {
+        T sum = 0;
+        for (int64_t n = 0; n < N; ++n) {
+          const T* d = dy.data() + (n * M + m) * P;
+          for (int64_t q = 0; q < P; ++q) sum += d[q];
+        }
+        (*db)[m] = sum;
+      }
+    });
+  }
+}
+
+#define EVN_INST(T)                                                                            \
+  template ConvShape conv2d_shape<T>(const char*, const TensorT<T>&, const TensorT<T>&,        \
+                                     const Conv2dParams&);                                     \
+  template void conv2d_forward<T>(const TensorT<T>&, const TensorT<T>&, const TensorT<T>*,     \
+                                  const Conv2dParams&, TensorT<T>&);                           \
+  template void conv2d_backward_input<T>(const TensorT<T>&, const TensorT<T>&,                 \
+                                         const Conv2dParams&, TensorT<T>&);                    \
+  template void conv2d_backward_weight<T>(const TensorT<T>&, const TensorT<T>&,                \
+                                          const Conv2dParams&, TensorT<T>&, TensorT<T>*);
+EVN_INST(float)
+EVN_INST(double)
+#undef EVN_INST
+
+}  // namespace evn

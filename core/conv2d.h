@@ -1,0 +1,40 @@
+#pragma once
+// 2-D convolution (cross-correlation, as PyTorch), NCHW:
+//   y[n,m,oh,ow] = b[m] + sum_{c,kh,kw} w[m,c,kh,kw] * x[n,c,oh*SH-PH+kh, ow*SW-PW+kw]
+// x [N,C,H,W], w [M,C,KH,KW], b [M] (optional), y [N,M,OH,OW]. All outputs are overwritten.
+#include "core/im2col.h"
+#include "core/tensor.h"
+
+namespace evn {
+
+struct Conv2dParams {
+  int64_t stride_h = 1, stride_w = 1;
+  int64_t pad_h = 0, pad_w = 0;
+  void check() const;
+  static Conv2dParams same3x3() { return {1, 1, 1, 1}; }
+};
+
+// Shape checks and the geometry; throws "[op] ..." with the actual shapes.
+template <class T>
+ConvShape conv2d_shape(const char* op, const TensorT<T>& x, const TensorT<T>& w,
+                       const Conv2dParams& p);
+Shape conv2d_output_shape(const Shape& x, const Shape& w, const Conv2dParams& p);
+
+template <class T>
+void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* b,
+                    const Conv2dParams& p, TensorT<T>& y);
+
+// dx = d(loss)/dx given dy = d(loss)/dy.
+template <class T>
+void conv2d_backward_input(const TensorT<T>& dy, const TensorT<T>& w, const Conv2dParams& p,
+                           TensorT<T>& dx);
+
+// dw (and db if given) = d(loss)/dw, summed over the batch in a fixed order.
+template <class T>
+void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Conv2dParams& p,
+                            TensorT<T>& dw, TensorT<T>* db);
+
+// FLOPs (2 x MACs) of one forward pass, for throughput counters.
+double conv2d_flops(const Shape& x, const Shape& w, const Conv2dParams& p);
+
+}  // namespace evn

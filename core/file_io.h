@@ -1,0 +1,12 @@
+#pragma once
+// Whole-file I/O. Writes are atomic: temp file in the same folder, fsync, rename, fsync folder,
+// so a crash mid-save leaves the old file intact.
+#include <string>
+#include <vector>
+
+namespace evn {
+
+void write_file_atomic(const std::string& path, const void* data, size_t size);
+std::vector<char> read_file(const std::string& path);  // throws "[read_file] path: reason"
+
+}  // namespace evn

@@ -1,0 +1,65 @@
+#include "core/gemm.h"
+
+#include <Eigen/Core>
+#include <algorithm>
+
+#include "core/parallel.h"
+
+namespace evn {
+
+template <class T>
+void gemm_serial(Trans ta, Trans tb, int64_t M, int64_t N, int64_t K, T alpha, const T* A,
+                 int64_t lda, const T* B, int64_t ldb, T beta, T* C, int64_t ldc) {
+  using RM = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  using CM = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::ColMajor>;
+  using S = Eigen::OuterStride<>;
+  if (M == 0 || N == 0) return;
+  Eigen::Map<RM, 0, S> c(C, M, N, S(ldc));
+  if (beta == T(0)) c.setZero();
+  else if (beta != T(1)) c *= beta;
+  if (K == 0) return;
+  // A^T stored [K,M] row-major is the same memory as A [M,K] column-major.
+  auto run = [&](const auto& a) {
+    if (tb == Trans::kNo) {
+      Eigen::Map<const RM, 0, S> b(B, K, N, S(ldb));
+      c.noalias() += alpha * a * b;
+    } else {
+      Eigen::Map<const CM, 0, S> b(B, K, N, S(ldb));
+      c.noalias() += alpha * a * b;
+    }
+  };
+  if (ta == Trans::kNo) run(Eigen::Map<const RM, 0, S>(A, M, K, S(lda)));
+  else run(Eigen::Map<const CM, 0, S>(A, M, K, S(lda)));
+}
+
+template <class T>
+void gemm(Trans ta, Trans tb, int64_t M, int64_t N, int64_t K, T alpha, const T* A, int64_t lda,
+          const T* B, int64_t ldb, T beta, T* C, int64_t ldc) {
+  // Tile the larger output dimension; tiles of >= 256 columns keep Eigen's kernel efficient.
+  constexpr int64_t kTile = 512;
+  if (N >= M && N > kTile) {
+    parallel_for(0, N, kTile, [&](int64_t n0, int64_t n1) {
+      const T* b = tb == Trans::kNo ? B + n0 : B + n0 * ldb;
+      gemm_serial(ta, tb, M, n1 - n0, K, alpha, A, lda, b, ldb, beta, C + n0, ldc);
+    });
+  } else if (M > 64) {
+    int64_t tile = std::max<int64_t>(32, std::min<int64_t>(kTile, (M + 7) / 8));
+    parallel_for(0, M, tile, [&](int64_t m0, int64_t m1) {
+      const T* a = ta == Trans::kNo ? A + m0 * lda : A + m0;
+      gemm_serial(ta, tb, m1 - m0, N, K, alpha, a, lda, B, ldb, beta, C + m0 * ldc, ldc);
+    });
+  } else {
+    gemm_serial(ta, tb, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc);
+  }
+}
+
+template void gemm_serial<float>(Trans, Trans, int64_t, int64_t, int64_t, float, const float*,
+                                 int64_t, const float*, int64_t, float, float*, int64_t);
+template void gemm_serial<double>(Trans, Trans, int64_t, int64_t, int64_t, double, const double*,
+                                  int64_t, const double*, int64_t, double, double*, int64_t);
+template void gemm<float>(Trans, Trans, int64_t, int64_t, int64_t, float, const float*, int64_t,
+                          const float*, int64_t, float, float*, int64_t);
+template void gemm<double>(Trans, Trans, int64_t, int64_t, int64_t, double, const double*, int64_t,
+                           const double*, int64_t, double, double*, int64_t);
+
+}  // namespace evn

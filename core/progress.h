@@ -1,0 +1,24 @@
+#pragma once
+// A one-line progress bar on stderr with rate and ETA; quiet when stderr is not a terminal unless
+// forced (then it prints a line every ~10%).
+#include <chrono>
+#include <cstdint>
+#include <string>
+
+namespace evn {
+
+class Progress {
+ public:
+  Progress(std::string label, int64_t total, std::string unit = "it");
+  void update(int64_t done, const std::string& note = "");
+  void finish(const std::string& note = "");
+
+ private:
+  std::string label_, unit_;
+  int64_t total_;
+  bool tty_;
+  int last_decile_ = -1;
+  std::chrono::steady_clock::time_point t0_;
+};
+
+}  // namespace evn

@@ -1,0 +1,145 @@
+#include "core/tensor.h"
+
+#include <cstdlib>
+#include <cstring>
+#include <sstream>
+
+namespace evn {
+
+std::string shape_str(const Shape& s) {
+  std::ostringstream os;
+  os << "[";
+  for (size_t i = 0; i < s.size(); ++i) os << (i ? "," : "") << s[i];
+  os << "]";
+  return os.str();
+}
+
+int64_t shape_numel(const Shape& s) {
+  int64_t n = 1;
+  for (int64_t d : s) {
+    if (d < 0) fail("tensor", "negative dimension in shape ", shape_str(s));
+    n *= d;
+  }
+  return n;
+}
+
+namespace {
+template <class T>
+std::shared_ptr<T[]> alloc_aligned(int64_t n) {
+  size_t bytes = static_cast<size_t>(n) * sizeof(T);
+  bytes = (bytes + 63) / 64 * 64;
+  if (bytes == 0) bytes = 64;
+  void* p = std::aligned_alloc(64, bytes);
+  if (!p) fail("tensor", "out of memory allocating ", bytes, " bytes");
+  return std::shared_ptr<T[]>(static_cast<T*>(p), [](T* q) { std::free(q); });
+}
+}  // namespace
+
+template <class T>
+TensorT<T>::TensorT(Shape shape) : shape_(std::move(shape)), numel_(shape_numel(shape_)) {
+  storage_ = alloc_aligned<T>(numel_);
+  data_ = storage_.get();
+  std::memset(static_cast<void*>(data_), 0, static_cast<size_t>(numel_) * sizeof(T));
+}
+
+template <class T>
+TensorT<T> TensorT<T>::empty(Shape shape) {
+  TensorT t;
+  t.shape_ = std::move(shape);
+  t.numel_ = shape_numel(t.shape_);
+  t.storage_ = alloc_aligned<T>(t.numel_);
+  t.data_ = t.storage_.get();
+  return t;
+}
+
+template <class T>
+TensorT<T> TensorT<T>::full(Shape shape, T v) {
+  TensorT t = empty(std::move(shape));
+  t.fill(v);
+  return t;
+}
+
+template <class T>
+TensorT<T> TensorT<T>::from(Shape shape, const std::vector<T>& values) {
+  TensorT t = empty(std::move(shape));
+  if (static_cast<int64_t>(values.size()) != t.numel_)
+    fail("tensor", "from(): shape ", shape_str(t.shape_), " holds ", t.numel_, " values, got ",
+         values.size());
+  std::copy(values.begin(), values.end(), t.data_);
+  return t;
+}
+
+template <class T>
+int64_t TensorT<T>::dim(int64_t i) const {
+  int64_t nd = ndim();
+  if (i < 0) i += nd;
+  if (i < 0 || i >= nd) fail("tensor", "dim ", i, " out of range for shape ", shape_str(shape_));
+  return shape_[static_cast<size_t>(i)];
+}
+
+template <class T>
+T& TensorT<T>::at(std::initializer_list<int64_t> idx) {
+  if (static_cast<int64_t>(idx.size()) != ndim())
+    fail("tensor", "at(): ", idx.size(), " indices for shape ", shape_str(shape_));
+  int64_t off = 0, k = 0;
+  for (int64_t i : idx) {
+    if (i < 0 || i >= shape_[static_cast<size_t>(k)])
+      fail("tensor", "at(): index ", i, " out of range in dim ", k, " of ", shape_str(shape_));
+    off = off * shape_[static_cast<size_t>(k)] + i;
+    ++k;
+  }
+  return data_[off];
+}
+
+template <class T>
+T TensorT<T>::at(std::initializer_list<int64_t> idx) const {
+  return const_cast<TensorT*>(this)->at(idx);
+}
+
+template <class T>
+TensorT<T> TensorT<T>::slice_batch(int64_t n0, int64_t n1) const {
+  if (ndim() < 1 || n0 < 0 || n1 < n0 || n1 > shape_[0])
+    fail("tensor", "slice_batch(", n0, ", ", n1, ") out of range for shape ", shape_str(shape_));
+  TensorT t = *this;
+  int64_t inner = shape_[0] ? numel_ / shape_[0] : 0;
+  t.shape_[0] = n1 - n0;
+  t.numel_ = inner * (n1 - n0);
+  t.data_ = data_ + n0 * inner;
+  return t;
+}
+
+template <class T>
+TensorT<T> TensorT<T>::reshape(Shape shape) const {
+  if (shape_numel(shape) != numel_)
+    fail("tensor", "reshape ", shape_str(shape_), " -> ", shape_str(shape), " changes numel");
+  TensorT t = *this;
+  t.shape_ = std::move(shape);
+  return t;
+}
+
+template <class T>
+TensorT<T> TensorT<T>::clone() const {
+  TensorT t = empty(shape_);
+  if (numel_) std::memcpy(static_cast<void*>(t.data_), data_, static_cast<size_t>(numel_) * sizeof(T));
+  return t;
+}
+
+template <class T>
+void TensorT<T>::fill(T v) {
+  for (int64_t i = 0; i < numel_; ++i) data_[i] = v;
+}
+
+template <class T>
+void TensorT<T>::copy_from(const TensorT& o) {
+  if (o.numel_ != numel_)
+    fail("tensor", "copy_from ", shape_str(o.shape_), " into ", shape_str(shape_));
+  if (numel_) std::memcpy(static_cast<void*>(data_), o.data_, static_cast<size_t>(numel_) * sizeof(T));
+}
+
+template class TensorT<float>;
+template class TensorT<double>;
+template class TensorT<int64_t>;
+template class TensorT<int32_t>;
+template class TensorT<uint8_t>;
+
+}  // namespace evn

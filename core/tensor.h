@@ -1,0 +1,78 @@
+#pragma once
+// Dense tensor: row-major (NCHW for images), 64-byte aligned storage shared by views.
+#include <cstdint>
+#include <initializer_list>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "core/error.h"
+
+namespace evn {
+
+using Shape = std::vector<int64_t>;
+
+std::string shape_str(const Shape& s);        // "[2,17,8,8]"
+int64_t shape_numel(const Shape& s);
+
+template <class T>
+class TensorT {
+ public:
+  TensorT() = default;
+  explicit TensorT(Shape shape);                       // zero-filled
+  static TensorT empty(Shape shape);                   // uninitialised
+  static TensorT zeros(Shape shape) { return TensorT(std::move(shape)); }
+  static TensorT full(Shape shape, T v);
+  static TensorT from(Shape shape, const std::vector<T>& values);
+
+  const Shape& shape() const { return shape_; }
+  int64_t ndim() const { return static_cast<int64_t>(shape_.size()); }
+  int64_t dim(int64_t i) const;                        // negative i counts from the end
+  int64_t numel() const { return numel_; }
+  bool defined() const { return storage_ != nullptr; }
+
+  T* data() { return data_; }
+  const T* data() const { return data_; }
+  T& operator[](int64_t i) { return data_[i]; }
+  const T& operator[](int64_t i) const { return data_[i]; }
+  T& at(std::initializer_list<int64_t> idx);           // bounds-checked, for tests and tools
+  T at(std::initializer_list<int64_t> idx) const;
+
+  // Views share storage: batch slice [n0, n1) along dim 0, and reshape of the same numel.
+  TensorT slice_batch(int64_t n0, int64_t n1) const;
+  TensorT reshape(Shape shape) const;
+  TensorT clone() const;
+  void fill(T v);
+  void copy_from(const TensorT& other);                // same numel, any shape
+  bool same_shape(const TensorT& o) const { return shape_ == o.shape_; }
+
+  template <class U>
+  TensorT<U> cast() const {
+    TensorT<U> r = TensorT<U>::empty(shape_);
+    for (int64_t i = 0; i < numel_; ++i) r[i] = static_cast<U>(data_[i]);
+    return r;
+  }
+
+ private:
+  Shape shape_;
+  int64_t numel_ = 0;
+  std::shared_ptr<T[]> storage_;
+  T* data_ = nullptr;
+};
+
+using Tensor = TensorT<float>;
+using TensorD = TensorT<double>;
+
+// Throws "[op] name has shape [..], expected [..]" when shapes differ.
+template <class T>
+void check_shape(const char* op, const char* name, const TensorT<T>& t, const Shape& expected) {
+  if (t.shape() != expected)
+    fail(op, name, " has shape ", shape_str(t.shape()), ", expected ", shape_str(expected));
+}
+template <class T>
+void check_ndim(const char* op, const char* name, const TensorT<T>& t, int64_t nd) {
+  if (t.ndim() != nd)
+    fail(op, name, " must be ", nd, "-d, got shape ", shape_str(t.shape()));
+}
+
+}  // namespace evn

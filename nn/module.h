@@ -1,0 +1,67 @@
+#pragma once
+// Module tree with PyTorch state_dict names ("backbone.l1.0.0.weight"): parameters (trainable or
+// frozen), float buffers (BN running stats) and int64 buffers (num_batches_tracked).
+#include <deque>
+#include <map>
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "autograd/var.h"
+#include "core/safetensors.h"
+
+namespace evn::nn {
+
+using ag::Var;
+
+struct Parameter {
+  Var var;               // value + grad; requires_grad follows `trainable`
+  bool trainable = true;
+};
+
+class Module {
+ public:
+  virtual ~Module() = default;
+  virtual Var forward(const Var& x) = 0;
+
+  virtual void train(bool on = true);
+  void eval() { train(false); }
+  bool training() const { return training_; }
+
+  std::vector<std::pair<std::string, Parameter*>> named_parameters(const std::string& prefix = "");
+  std::vector<std::pair<std::string, Tensor*>> named_buffers(const std::string& prefix = "");
+  std::vector<std::pair<std::string, TensorT<int64_t>*>> named_int_buffers(const std::string& prefix = "");
+  std::vector<Var> trainable_parameters();
+  int64_t parameter_count(bool trainable_only = true);
+  void zero_grad();
+
+  // state_dict as safetensors: parameters and buffers under their names (plus `prefix`).
+  void state_dict(SafeTensors& st, const std::string& prefix = "");
+  // Loads every entry this module has; missing or mis-shaped entries throw naming the key.
+  void load_state_dict(const SafeTensors& st, const std::string& prefix = "");
+  void save(const std::string& path, const std::map<std::string, std::string>& metadata = {});
+  void load(const std::string& path);
+  // Copies all values (parameters and buffers) from a module of the same structure.
+  void copy_from(Module& other);
+
+ protected:
+  Var& register_parameter(const std::string& name, Tensor init, bool trainable = true);
+  Tensor& register_buffer(const std::string& name, Tensor init);
+  TensorT<int64_t>& register_int_buffer(const std::string& name, TensorT<int64_t> init);
+  template <class M>
+  std::shared_ptr<M> register_module(const std::string& name, std::shared_ptr<M> m) {
+    children_.emplace_back(name, m);
+    return m;
+  }
+
+ private:
+  bool training_ = true;
+  // deques: registered members are referenced by pointer, so growth must not move them.
+  std::deque<std::pair<std::string, Parameter>> params_;
+  std::deque<std::pair<std::string, Tensor>> buffers_;
+  std::deque<std::pair<std::string, TensorT<int64_t>>> int_buffers_;
+  std::vector<std::pair<std::string, std::shared_ptr<Module>>> children_;
+};
+
+}  // namespace evn::nn

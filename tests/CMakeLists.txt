@@ -1,0 +1,6 @@
+find_package(GTest REQUIRED)
+include(GoogleTest)
+add_subdirectory(core)
+add_subdirectory(autograd)
+add_subdirectory(nn)
+add_subdirectory(train)

@@ -1,0 +1,5 @@
+find_package(CLI11 REQUIRED)
+find_package(OpenCV REQUIRED COMPONENTS core)
+add_executable(evnexus main.cc)
+target_link_libraries(evnexus PRIVATE evn_train CLI11::CLI11 opencv_core)
+set_target_properties(evnexus PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR})

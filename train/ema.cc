@@ -1,0 +1,32 @@
+#include "train/ema.h"
+
+namespace evn::train {
+
+void EmaOptions::check() const {
+  if (!(momentum >= 0 && momentum <= 1) || start_step < 0)
+    fail("Ema", "invalid momentum=", momentum, " start_step=", start_step);
+}
+
+Ema::Ema(nn::Module& teacher, nn::Module& student, EmaOptions o) : teacher_(teacher), student_(student), o_(o) {
+  o.check();
+  if (teacher.named_parameters().size() != student.named_parameters().size())
+    fail("Ema", "teacher and student differ in structure");
+}
+
+void Ema::update(long step) {
+  if (step < o_.start_step) return;
+  auto tp = teacher_.named_parameters(), sp = student_.named_parameters();
+  const float m = static_cast<float>(o_.momentum);
+  for (size_t k = 0; k < tp.size(); ++k) {
+    Tensor& t = tp[k].second->var.value();
+    const Tensor& s = sp[k].second->var.value();
+    if (t.shape() != s.shape()) fail("Ema", "parameter '", tp[k].first, "' shapes differ");
+    for (int64_t i = 0; i < t.numel(); ++i) t[i] = m * t[i] + (1.f - m) * s[i];
+  }
+  auto tb = teacher_.named_buffers(), sb = student_.named_buffers();
+  for (size_t k = 0; k < tb.size(); ++k) tb[k].second->copy_from(*sb[k].second);
+  auto ti = teacher_.named_int_buffers(), si = student_.named_int_buffers();
+  for (size_t k = 0; k < ti.size(); ++k) ti[k].second->copy_from(*si[k].second);
+}
+
+}  // namespace evn::train
