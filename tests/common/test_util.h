@@ -1,0 +1,41 @@
+#pragma once
+// Shared helpers for the test suites: random tensors and the tolerance check of STYLE.md habit 1.
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "core/rng.h"
+#include "core/tensor.h"
+
+namespace evn::test {
+
+template <class T>
+TensorT<T> random_tensor(const Shape& s, Rng& rng, double lo = -1, double hi = 1) {
+  TensorT<T> t = TensorT<T>::empty(s);
+  for (int64_t i = 0; i < t.numel(); ++i) t[i] = static_cast<T>(rng.uniform(lo, hi));
+  return t;
+}
+
+// |got - want| <= max(abs, rel * |want|) everywhere; the failure names the index, values, shape.
+template <class A, class B>
+::testing::AssertionResult all_close(const TensorT<A>& got, const TensorT<B>& want, double abs_tol,
+                                     double rel_tol) {
+  if (got.shape() != want.shape())
+    return ::testing::AssertionFailure() << "shape " << shape_str(got.shape()) << " vs " << shape_str(want.shape());
+  for (int64_t i = 0; i < got.numel(); ++i) {
+    const double g = static_cast<double>(got[i]), w = static_cast<double>(want[i]);
+    if (!(std::abs(g - w) <= std::max(abs_tol, rel_tol * std::abs(w))))
+      return ::testing::AssertionFailure() << "index " << i << " of " << shape_str(got.shape()) << ": got " << g
+                                           << ", want " << w << " (diff " << std::abs(g - w) << ")";
+  }
+  return ::testing::AssertionSuccess();
+}
+
+template <class T>
+double dot(const TensorT<T>& a, const TensorT<T>& b) {
+  double s = 0;
+  for (int64_t i = 0; i < a.numel(); ++i) s += static_cast<double>(a[i]) * b[i];
+  return s;
+}
+
+}  // namespace evn::test

@@ -1,0 +1,304 @@
+// Fast kernels against the naive references over swept shapes, adjoint identities, determinism.
+#include <gtest/gtest.h>
+
+#include "core/activation.h"
+#include "core/batchnorm.h"
+#include "core/bilinear.h"
+#include "core/conv2d.h"
+#include "core/depth_to_space.h"
+#include "core/gemm.h"
+#include "core/im2col.h"
+#include "core/normalize.h"
+#include "core/pad.h"
+#include "core/parallel.h"
+#include "core/pool.h"
+#include "core/reference/reference.h"
+#include "core/softmax.h"
+#include "tests/common/test_util.h"
+
+namespace evn {
+namespace {
+using test::all_close;
+using test::random_tensor;
+
+struct ConvCase {
+  int64_t N, C, H, W, M, K, S, P;
+};
+std::vector<ConvCase> conv_cases() {
+  std::vector<ConvCase> v;
+  // Hot paths (3x3/s1/p1 and 1x1), channel counts around SIMD widths (17), odd sizes, stride 2,
+  // batch 1 and many, spatial sizes around the im2col tile.
+  for (int64_t C : {1, 3, 17})
+    for (int64_t M : {1, 16, 65})
+      for (int64_t HW : {1, 5, 12}) v.push_back({2, C, HW, HW + 3, M, 3, 1, 1});
+  for (int64_t C : {4, 17}) v.push_back({1, C, 9, 7, 8, 1, 1, 0});
+  v.push_back({3, 5, 11, 13, 7, 3, 2, 1});
+  v.push_back({1, 6, 10, 9, 5, 5, 2, 2});
+  v.push_back({1, 4, 8, 8, 3, 2, 1, 0});
+  v.push_back({1, 3, 7, 7, 4, 3, 1, 0});
+  v.push_back({2, 8, 40, 37, 16, 3, 1, 1});   // several im2col tiles per image
+  v.push_back({5, 2, 6, 6, 3, 1, 2, 0});      // 1x1 stride 2
+  return v;
+}
+
+TEST(Gemm, MatchesReferenceAllTransposes) {
+  Rng rng(1);
+  for (auto [M, N, K] : std::vector<std::tuple<int64_t, int64_t, int64_t>>{
+           {1, 1, 1}, {7, 5, 3}, {64, 700, 153}, {65, 33, 256}, {130, 20, 17}, {3, 1100, 9}}) {
+    for (int ta = 0; ta < 2; ++ta)
+      for (int tb = 0; tb < 2; ++tb) {
+        Tensor A = random_tensor<float>({M, K}, rng), B = random_tensor<float>({K, N}, rng);
+        Tensor At({K, M}), Bt({N, K});
+        for (int64_t i = 0; i < M; ++i)
+          for (int64_t k = 0; k < K; ++k) At[k * M + i] = A[i * K + k];
+        for (int64_t k = 0; k < K; ++k)
+          for (int64_t j = 0; j < N; ++j) Bt[j * K + k] = B[k * N + j];
+        Tensor want({M, N}), got = random_tensor<float>({M, N}, rng);
+        Tensor c0 = got.clone();
+        ref::gemm(M, N, K, A.data(), B.data(), want.data());
+        for (int64_t i = 0; i < M * N; ++i) want[i] = 2.f * want[i] + 0.5f * c0[i];
+        gemm(ta ? Trans::kYes : Trans::kNo, tb ? Trans::kYes : Trans::kNo, M, N, K, 2.f,
+             ta ? At.data() : A.data(), ta ? M : K, tb ? Bt.data() : B.data(), tb ? K : N, 0.5f, got.data(), N);
+        EXPECT_TRUE(all_close(got, want, 1e-4, 1e-4)) << M << "x" << N << "x" << K << " ta=" << ta << " tb=" << tb;
+      }
+  }
+}
+
+TEST(Im2col, MatchesReferenceAndTilesAgree) {
+  Rng rng(2);
+  for (const auto& c : conv_cases()) {
+    ConvShape s{c.C, c.H, c.W, c.K, c.K, c.S, c.S, c.P, c.P};
+    if (c.H + 2 * c.P < c.K || c.W + 2 * c.P < c.K) continue;
+    Tensor x = random_tensor<float>({c.C, c.H, c.W}, rng);
+    Tensor want = ref::im2col(x, c.K, c.K, c.S, c.S, c.P, c.P);
+    Tensor got({s.K(), s.P()});
+    // Build it in ragged column tiles to exercise the tile boundaries.
+    for (int64_t p0 = 0; p0 < s.P(); p0 += 7) {
+      const int64_t p1 = std::min(s.P(), p0 + 7);
+      Tensor tile({s.K(), p1 - p0});
+      im2col(x.data(), s, p0, p1, tile.data(), p1 - p0);
+      for (int64_t r = 0; r < s.K(); ++r)
+        for (int64_t p = p0; p < p1; ++p) got[r * s.P() + p] = tile[r * (p1 - p0) + p - p0];
+    }
+    EXPECT_TRUE(all_close(got, want, 0, 0)) << "C=" << c.C << " H=" << c.H << " W=" << c.W << " K=" << c.K;
+  }
+}
+
+TEST(Im2col, Col2imIsTheAdjoint) {
+  Rng rng(3);
+  for (const auto& c : conv_cases()) {
+    ConvShape s{c.C, c.H, c.W, c.K, c.K, c.S, c.S, c.P, c.P};
+    if (c.H + 2 * c.P < c.K || c.W + 2 * c.P < c.K) continue;
+    TensorD x = random_tensor<double>({c.C, c.H, c.W}, rng), y = random_tensor<double>({s.K(), s.P()}, rng);
+    TensorD ax({s.K(), s.P()}), aty({c.C, c.H, c.W});
+    im2col(x.data(), s, 0, s.P(), ax.data(), s.P());
+    col2im(y.data(), s, s.P(), aty.data());
+    EXPECT_NEAR(test::dot(ax, y), test::dot(x, aty), 1e-10 * (1 + std::abs(test::dot(ax, y))));
+  }
+}
+
+TEST(Conv2d, ForwardAndBackwardMatchReference) {
+  Rng rng(4);
+  for (const auto& c : conv_cases()) {
+    if (c.H + 2 * c.P < c.K || c.W + 2 * c.P < c.K) continue;
+    Tensor x = random_tensor<float>({c.N, c.C, c.H, c.W}, rng), w = random_tensor<float>({c.M, c.C, c.K, c.K}, rng);
+    Tensor b = random_tensor<float>({c.M}, rng);
+    Conv2dParams p{c.S, c.S, c.P, c.P};
+    Tensor want = ref::conv2d(x, w, &b, c.S, c.S, c.P, c.P);
+    Tensor y(want.shape());
+    conv2d_forward(x, w, &b, p, y);
+    const std::string tag = "N=" + std::to_string(c.N) + " C=" + std::to_string(c.C) + " H=" + std::to_string(c.H) +
+                            " W=" + std::to_string(c.W) + " M=" + std::to_string(c.M) + " K=" + std::to_string(c.K) +
+                            " S=" + std::to_string(c.S);
+    EXPECT_TRUE(all_close(y, want, 1e-4, 1e-4)) << tag;
+    Tensor dy = random_tensor<float>(want.shape(), rng);
+    Tensor rdx, rdw, rdb;
+    ref::conv2d_backward(x, w, dy, c.S, c.S, c.P, c.P, rdx, rdw, rdb);
+    Tensor dx(x.shape()), dw(w.shape()), db({c.M});
+    conv2d_backward_input(dy, w, p, dx);
+    conv2d_backward_weight(x, dy, p, dw, &db);
+    EXPECT_TRUE(all_close(dx, rdx, 1e-4, 1e-4)) << "dx " << tag;
+    EXPECT_TRUE(all_close(dw, rdw, 1e-3, 1e-4)) << "dw " << tag;
+    EXPECT_TRUE(all_close(db, rdb, 1e-3, 1e-4)) << "db " << tag;
+  }
+}
+
+TEST(Conv2d, GradientsPassAdjointIdentity) {
+  // <conv(x; w), dy> = <x, dX(dy)> = <w, dW(dy)>: exact to rounding in double.
+  Rng rng(5);
+  for (const auto& c : conv_cases()) {
+    if (c.H + 2 * c.P < c.K || c.W + 2 * c.P < c.K) continue;
+    TensorD x = random_tensor<double>({c.N, c.C, c.H, c.W}, rng), w = random_tensor<double>({c.M, c.C, c.K, c.K}, rng);
+    Conv2dParams p{c.S, c.S, c.P, c.P};
+    TensorD y(conv2d_output_shape(x.shape(), w.shape(), p));
+    conv2d_forward<double>(x, w, nullptr, p, y);
+    TensorD dy = random_tensor<double>(y.shape(), rng), dx(x.shape()), dw(w.shape());
+    conv2d_backward_input(dy, w, p, dx);
+    conv2d_backward_weight<double>(x, dy, p, dw, nullptr);
+    const double lhs = test::dot(y, dy);
+    EXPECT_NEAR(lhs, test::dot(x, dx), 1e-9 * (1 + std::abs(lhs)));
+    EXPECT_NEAR(lhs, test::dot(w, dw), 1e-9 * (1 + std::abs(lhs)));
+  }
+}
+
+TEST(Conv2d, ShapeErrorsNameTheOpAndShapes) {
+  Tensor x({1, 16, 8, 8}), w({64, 17, 3, 3}), y({1, 64, 8, 8});
+  try {
+    conv2d_forward<float>(x, w, nullptr, Conv2dParams::same3x3(), y);
+    FAIL() << "no throw";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("[conv2d_forward] input [1,16,8,8] has 16 channels, weight [64,17,3,3] expects 17"),
+              std::string::npos) << e.what();
+  }
+}
+
+TEST(Conv2d, BitIdenticalAcrossThreadCounts) {
+  Rng rng(6);
+  Tensor x = random_tensor<float>({2, 17, 40, 44}, rng), w = random_tensor<float>({64, 17, 3, 3}, rng);
+  Tensor dy = random_tensor<float>({2, 64, 40, 44}, rng);
+  auto run = [&](int t) {
+    set_num_threads(t);
+    Tensor y({2, 64, 40, 44}), dw(w.shape()), dx(x.shape());
+    conv2d_forward<float>(x, w, nullptr, Conv2dParams::same3x3(), y);
+    conv2d_backward_weight<float>(x, dy, Conv2dParams::same3x3(), dw, nullptr);
+    conv2d_backward_input(dy, w, Conv2dParams::same3x3(), dx);
+    return std::vector<Tensor>{y, dw, dx};
+  };
+  auto a = run(1), b = run(2), c = run(2);
+  set_num_threads(0);
+  for (size_t k = 0; k < a.size(); ++k) {
+    EXPECT_TRUE(all_close(a[k], b[k], 0, 0)) << "output " << k;
+    EXPECT_TRUE(all_close(b[k], c[k], 0, 0)) << "output " << k;
+  }
+}
+
+TEST(Activation, ReluAndBias) {
+  Rng rng(7);
+  Tensor x = random_tensor<float>({2, 3, 5, 7}, rng), y(x.shape());
+  relu_forward(x, y);
+  EXPECT_TRUE(all_close(y, ref::relu(x), 0, 0));
+  Tensor dy = random_tensor<float>(x.shape(), rng), dx(x.shape());
+  relu_backward(y, dy, dx);
+  for (int64_t i = 0; i < x.numel(); ++i) EXPECT_EQ(dx[i], x[i] > 0 ? dy[i] : 0.f);
+  Tensor b = random_tensor<float>({3}, rng), yb(x.shape()), db({3});
+  bias_add_forward(x, b, yb);
+  EXPECT_FLOAT_EQ(yb.at({1, 2, 4, 6}), x.at({1, 2, 4, 6}) + b[2]);
+  bias_add_backward(dy, db);
+  double s = 0;
+  for (int64_t n = 0; n < 2; ++n)
+    for (int64_t i = 0; i < 35; ++i) s += dy[(n * 3 + 1) * 35 + i];
+  EXPECT_NEAR(db[1], s, 1e-5);
+}
+
+TEST(BatchNorm, TrainAndEvalMatchReference) {
+  Rng rng(8);
+  for (auto s : std::vector<Shape>{{1, 3, 4, 5}, {4, 17, 3, 3}, {2, 1, 1, 2}}) {
+    Tensor x = random_tensor<float>(s, rng, -2, 3), g = random_tensor<float>({s[1]}, rng), b = random_tensor<float>({s[1]}, rng);
+    Tensor rm = random_tensor<float>({s[1]}, rng), rv = random_tensor<float>({s[1]}, rng, 0.5, 2);
+    Tensor rm2 = rm.clone(), rv2 = rv.clone();
+    BatchNormParams p;
+    Tensor want = ref::batchnorm2d_train(x, g, b, p.momentum, p.eps, rm2, rv2);
+    Tensor y(s), mean({s[1]}), is({s[1]});
+    batchnorm2d_train_forward(x, g, b, p, y, mean, is, &rm, &rv);
+    EXPECT_TRUE(all_close(y, want, 1e-5, 1e-5));
+    EXPECT_TRUE(all_close(rm, rm2, 1e-6, 1e-6));
+    EXPECT_TRUE(all_close(rv, rv2, 1e-6, 1e-6));
+    Tensor ye(s);
+    batchnorm2d_eval_forward(x, g, b, rm, rv, p, ye);
+    EXPECT_TRUE(all_close(ye, ref::batchnorm2d_eval(x, g, b, rm, rv, p.eps), 1e-5, 1e-5));
+  }
+}
+
+TEST(Pool, MaxPoolMatchesReferenceAndRoutesGradient) {
+  Rng rng(9);
+  Tensor x = random_tensor<float>({2, 3, 7, 9}, rng);  // odd sizes: floor
+  Tensor y({2, 3, 3, 4});
+  TensorT<int32_t> am({2, 3, 3, 4});
+  maxpool2x2_forward(x, y, am);
+  EXPECT_TRUE(all_close(y, ref::maxpool2x2(x), 0, 0));
+  Tensor dy = random_tensor<float>(y.shape(), rng), dx(x.shape());
+  maxpool2x2_backward(dy, am, dx);
+  double sdx = 0, sdy = 0;
+  for (int64_t i = 0; i < dx.numel(); ++i) sdx += dx[i];
+  for (int64_t i = 0; i < dy.numel(); ++i) sdy += dy[i];
+  EXPECT_NEAR(sdx, sdy, 1e-4);
+  EXPECT_EQ(dx.at({0, 0, 6, 8}), 0.f);  // the dropped last row/column gets nothing
+  // Ties keep the first element of the window.
+  Tensor t({1, 1, 2, 2});
+  Tensor ty({1, 1, 1, 1});
+  TensorT<int32_t> ta({1, 1, 1, 1});
+  maxpool2x2_forward(t, ty, ta);
+  EXPECT_EQ(ta[0], 0);
+}
+
+TEST(Softmax, MatchesReference) {
+  Rng rng(10);
+  Tensor x = random_tensor<float>({2, 65, 3, 100}, rng, -5, 5), y(x.shape()), ly(x.shape());
+  softmax_channels_forward(x, y);
+  log_softmax_channels_forward(x, ly);
+  EXPECT_TRUE(all_close(y, ref::softmax_channels(x, false), 1e-6, 1e-5));
+  EXPECT_TRUE(all_close(ly, ref::softmax_channels(x, true), 1e-5, 1e-5));
+}
+
+TEST(DepthToSpace, MatchesReferenceAndInverts) {
+  Rng rng(11);
+  Tensor x = random_tensor<float>({2, 128, 3, 5}, rng), y({2, 2, 24, 40}), back(x.shape());
+  depth_to_space(x, 8, y);
+  EXPECT_TRUE(all_close(y, ref::depth_to_space(x, 8), 0, 0));
+  space_to_depth(y, 8, back);
+  EXPECT_TRUE(all_close(back, x, 0, 0));
+  // SuperPoint's cell layout: channel 8*dy + dx lands at pixel (8i + dy, 8j + dx).
+  EXPECT_EQ(y.at({1, 1, 8 * 2 + 3, 8 * 4 + 5}), x.at({1, 64 + 8 * 3 + 5, 2, 4}));
+}
+
+TEST(Normalize, L2MatchesReference) {
+  Rng rng(12);
+  Tensor x = random_tensor<float>({2, 256, 3, 4}, rng), y(x.shape()), n({2, 1, 3, 4});
+  for (int64_t c = 0; c < 256; ++c) x[(0 * 256 + c) * 12 + 5] = 0;  // a zero vector stays zero
+  l2_normalize_channels_forward(x, 1e-12, y, n);
+  EXPECT_TRUE(all_close(y, ref::l2_normalize_channels(x, 1e-12), 1e-6, 1e-5));
+  EXPECT_EQ(y[5], 0.f);
+}
+
+TEST(Bilinear, MatchesReferenceAndAdjoint) {
+  Rng rng(13);
+  TensorD map = random_tensor<double>({17, 6, 9}, rng);
+  TensorD pts({40, 2});
+  for (int64_t i = 0; i < 40; ++i) {
+    pts[2 * i] = rng.uniform(-1.5, 9.5);  // includes points off the map
+    pts[2 * i + 1] = rng.uniform(-1.5, 6.5);
+  }
+  pts[0] = 3; pts[1] = 2;  // exact cell centre
+  TensorD out({40, 17});
+  bilinear_sample(map, pts, out);
+  EXPECT_TRUE(all_close(out, ref::bilinear_sample(map, pts), 1e-12, 1e-12));
+  EXPECT_DOUBLE_EQ(out[5], map[(5 * 6 + 2) * 9 + 3]);
+  TensorD dout = random_tensor<double>({40, 17}, rng), dmap(map.shape());
+  bilinear_sample_adjoint(dout, pts, dmap);
+  EXPECT_NEAR(test::dot(out, dout), test::dot(map, dmap), 1e-10);
+  TensorD bad({1, 2});
+  bad[0] = std::nan("");
+  TensorD o1({1, 17});
+  EXPECT_THROW(bilinear_sample(map, bad, o1), Error);
+}
+
+TEST(Pad, ReplicateAndZeroMatchReferenceAndAdjoint) {
+  Rng rng(14);
+  const Padding p = pad_to_multiple(260, 346, 8);
+  EXPECT_EQ(p.top, 2);
+  EXPECT_EQ(p.bottom, 2);
+  EXPECT_EQ(p.left, 3);
+  EXPECT_EQ(p.right, 3);
+  const Padding q{1, 2, 3, 0};
+  for (PadMode m : {PadMode::kReplicate, PadMode::kZero}) {
+    TensorD x = random_tensor<double>({2, 3, 4, 5}, rng), y({2, 3, 7, 8});
+    pad2d_forward(x, q, m, y);
+    EXPECT_TRUE(all_close(y, ref::pad2d(x, q, m), 0, 0));
+    TensorD dy = random_tensor<double>(y.shape(), rng), dx(x.shape());
+    pad2d_backward(dy, q, m, dx);
+    EXPECT_NEAR(test::dot(y, dy), test::dot(x, dx), 1e-10);
+  }
+}
+
+}  // namespace
+}  // namespace evn
