@@ -1,0 +1,203 @@
+// Gradchecks in double (central differences) for every differentiable op, plus tape semantics.
+#include <gtest/gtest.h>
+
+#include <functional>
+
+#include "autograd/ops.h"
+#include "tests/common/test_util.h"
+
+namespace evn::ag {
+namespace {
+using test::random_tensor;
+
+// Loss = sum(f(inputs) * R) for a fixed random R, so every output element is checked.
+::testing::AssertionResult gradcheck(const std::function<VarD(std::vector<VarD>&)>& f, std::vector<TensorD> xs,
+                                     double tol = 1e-6, int max_checks = 60) {
+  Rng rng(99);
+  std::vector<VarD> in;
+  for (auto& x : xs) in.emplace_back(x, true);
+  TensorD R;
+  {
+    std::vector<VarD> probe;
+    for (auto& x : xs) probe.emplace_back(x.clone(), false);
+    R = random_tensor<double>(f(probe).shape(), rng);
+  }
+  auto loss_of = [&](std::vector<VarD>& v) { return sum(mul(f(v), constant(R))); };
+  VarD L = loss_of(in);
+  L.backward();
+  for (size_t k = 0; k < xs.size(); ++k) {
+    const TensorD& g = in[k].grad();
+    if (!g.defined()) return ::testing::AssertionFailure() << "input " << k << " got no gradient";
+    const int64_t n = xs[k].numel(), stride = std::max<int64_t>(1, n / max_checks);
+    for (int64_t i = 0; i < n; i += stride) {
+      const double h = 1e-6, x0 = xs[k][i];
+      auto eval = [&](double v) {
+        std::vector<VarD> c;
+        for (auto& x : xs) c.emplace_back(x.clone(), false);
+        c[k].value()[i] = v;
+        return loss_of(c).value()[0];
+      };
+      const double num = (eval(x0 + h) - eval(x0 - h)) / (2 * h);
+      if (std::abs(num - g[i]) > tol * std::max(1.0, std::abs(num)))
+        return ::testing::AssertionFailure() << "input " << k << " element " << i << ": analytic " << g[i]
+                                             << " numeric " << num;
+    }
+  }
+  return ::testing::AssertionSuccess();
+}
+
+Rng g_rng(2024);
+TensorD R(const Shape& s, double lo = -1, double hi = 1) { return random_tensor<double>(s, g_rng, lo, hi); }
+// Values kept away from 0 so ReLU / max-pool kinks are not straddled by the finite difference.
+TensorD away_from_zero(const Shape& s) {
+  TensorD t = R(s);
+  for (int64_t i = 0; i < t.numel(); ++i) t[i] = (t[i] >= 0 ? 0.1 : -0.1) + t[i];
+  return t;
+}
+
+TEST(Gradcheck, Conv2d) {
+  for (auto [K, S, P] : std::vector<std::tuple<int64_t, int64_t, int64_t>>{{3, 1, 1}, {1, 1, 0}, {3, 2, 1}, {2, 1, 0}}) {
+    EXPECT_TRUE(gradcheck([&](auto& v) { return conv2d(v[0], v[1], v[2], Conv2dParams{S, S, P, P}); },
+                          {R({2, 3, 5, 6}), R({4, 3, K, K}), R({4})}))
+        << "K=" << K << " S=" << S;
+  }
+}
+TEST(Gradcheck, Relu) { EXPECT_TRUE(gradcheck([](auto& v) { return relu(v[0]); }, {away_from_zero({2, 3, 4})})); }
+TEST(Gradcheck, BatchNormTrainAndEval) {
+  TensorD rm = R({3}), rv = R({3}, 0.5, 2);
+  EXPECT_TRUE(gradcheck([&](auto& v) {
+    TensorD m = rm.clone(), s = rv.clone();
+    return batchnorm2d(v[0], v[1], v[2], &m, &s, true, BatchNormParams{});
+  }, {R({2, 3, 3, 4}), R({3}), R({3})}, 1e-5));
+  EXPECT_TRUE(gradcheck([&](auto& v) {
+    TensorD m = rm.clone(), s = rv.clone();
+    return batchnorm2d(v[0], v[1], v[2], &m, &s, false, BatchNormParams{});
+  }, {R({2, 3, 3, 4}), R({3}), R({3})}));
+}
+TEST(Gradcheck, MaxPool) {
+  // Distinct values: no ties inside a window.
+  TensorD x({1, 2, 4, 6});
+  for (int64_t i = 0; i < x.numel(); ++i) x[i] = std::sin(1.7 * i) * 3;
+  EXPECT_TRUE(gradcheck([](auto& v) { return maxpool2x2(v[0]); }, {x}));
+}
+TEST(Gradcheck, SoftmaxAndLogSoftmax) {
+  EXPECT_TRUE(gradcheck([](auto& v) { return softmax_channels(v[0]); }, {R({2, 5, 2, 3})}));
+  EXPECT_TRUE(gradcheck([](auto& v) { return log_softmax_channels(v[0]); }, {R({2, 65, 1, 2})}));
+}
+TEST(Gradcheck, DepthToSpace) {
+  EXPECT_TRUE(gradcheck([](auto& v) { return depth_to_space(v[0], 2); }, {R({2, 8, 2, 3})}));
+}
+TEST(Gradcheck, L2Normalize) {
+  EXPECT_TRUE(gradcheck([](auto& v) { return l2_normalize_channels(v[0]); }, {R({2, 7, 2, 3})}));
+}
+TEST(Gradcheck, BilinearAndGather) {
+  TensorD pts({5, 2});
+  const double p[] = {0.3, 0.2, 2.7, 1.1, -0.5, 0.5, 3.2, 2.9, 1.0, 1.0};
+  for (int i = 0; i < 10; ++i) pts[i] = p[i];
+  EXPECT_TRUE(gradcheck([&](auto& v) { return bilinear_sample(v[0], pts); }, {R({3, 3, 4})}));
+  EXPECT_TRUE(gradcheck([&](auto& v) { return gather_pixels(v[0], {{0, 0}, {3, 2}, {3, 2}, {1, 1}}); }, {R({3, 3, 4})}));
+}
+TEST(Gradcheck, Pad) {
+  for (PadMode m : {PadMode::kReplicate, PadMode::kZero})
+    EXPECT_TRUE(gradcheck([&](auto& v) { return pad2d(v[0], Padding{1, 2, 0, 3}, m); }, {R({1, 2, 3, 3})}));
+}
+TEST(Gradcheck, BroadcastArithmetic) {
+  const std::vector<std::pair<Shape, Shape>> shapes = {
+      {{2, 3, 4, 5}, {2, 3, 4, 5}}, {{2, 3, 4, 5}, {1, 3, 1, 1}}, {{2, 3, 4, 5}, {2, 1, 4, 5}},
+      {{1, 3, 1, 5}, {2, 1, 4, 1}}, {{2, 3, 4, 5}, {2, 3, 1, 1}}};
+  for (const auto& [a, b] : shapes) {
+    EXPECT_TRUE(gradcheck([](auto& v) { return add(v[0], v[1]); }, {R(a), R(b)}));
+    EXPECT_TRUE(gradcheck([](auto& v) { return sub(v[0], v[1]); }, {R(a), R(b)}));
+    EXPECT_TRUE(gradcheck([](auto& v) { return mul(v[0], v[1]); }, {R(a), R(b)}));
+    EXPECT_TRUE(gradcheck([](auto& v) { return div(v[0], v[1]); }, {R(a), R(b, 0.5, 2)}));
+  }
+  EXPECT_THROW(add(VarD(TensorD({2, 3})), VarD(TensorD({3, 2}))), Error);
+}
+TEST(Gradcheck, UnaryAndReductions) {
+  EXPECT_TRUE(gradcheck([](auto& v) { return scale(v[0], 2.5); }, {R({3, 4})}));
+  EXPECT_TRUE(gradcheck([](auto& v) { return add_scalar(v[0], 2.5); }, {R({3, 4})}));
+  EXPECT_TRUE(gradcheck([](auto& v) { return square(v[0]); }, {R({3, 4})}));
+  EXPECT_TRUE(gradcheck([](auto& v) { return exp(v[0]); }, {R({3, 4})}));
+  EXPECT_TRUE(gradcheck([](auto& v) { return log(v[0]); }, {R({3, 4}, 0.5, 3)}));
+  EXPECT_TRUE(gradcheck([](auto& v) { return sum(v[0]); }, {R({3, 4})}));
+  EXPECT_TRUE(gradcheck([](auto& v) { return mean(v[0]); }, {R({3, 4})}));
+  for (int64_t d = 0; d < 4; ++d)
+    EXPECT_TRUE(gradcheck([d](auto& v) { return sum_dim(v[0], d); }, {R({2, 3, 4, 2})}));
+  TensorD mask({2, 1, 3, 3});
+  for (int64_t i = 0; i < mask.numel(); ++i) mask[i] = i % 3 == 0;
+  EXPECT_TRUE(gradcheck([&](auto& v) { return masked_sum(v[0], mask); }, {R({2, 4, 3, 3})}));
+  EXPECT_TRUE(gradcheck([&](auto& v) { return masked_mean(v[0], mask); }, {R({2, 4, 3, 3})}));
+  // masked_mean divides by the mask count broadcast over the channels: 4 channels x 6 cells.
+  VarD x(TensorD::full({2, 4, 3, 3}, 3.0));
+  EXPECT_DOUBLE_EQ(masked_mean(x, mask).value()[0], 3.0);
+  EXPECT_THROW(log(VarD(TensorD({2}))), Error);
+}
+TEST(Gradcheck, Structure) {
+  EXPECT_TRUE(gradcheck([](auto& v) { return concat_channels<double>({v[0], v[1], v[2]}); },
+                        {R({2, 1, 2, 3}), R({2, 4, 2, 3}), R({2, 2, 2, 3})}));
+  for (int64_t d = 0; d < 3; ++d)
+    EXPECT_TRUE(gradcheck([d](auto& v) { return slice(v[0], d, 1, 3); }, {R({3, 4, 5})}));
+  EXPECT_TRUE(gradcheck([](auto& v) { return reshape(v[0], {6, 2}); }, {R({3, 4})}));
+  EXPECT_TRUE(gradcheck([](auto& v) { return matmul(v[0], v[1]); }, {R({3, 5}), R({5, 4})}));
+  EXPECT_TRUE(gradcheck([](auto& v) { return matmul(v[0], v[1], true); }, {R({3, 5}), R({4, 5})}));
+}
+TEST(Gradcheck, ComposedLossThroughTheLayerStack) {
+  // conv -> relu -> BN -> pool -> conv(1x1) -> log-softmax, the event-branch pattern in miniature.
+  TensorD rm({4}), rv = TensorD::full({4}, 1.0);
+  EXPECT_TRUE(gradcheck([&](auto& v) {
+    TensorD m = rm.clone(), s = rv.clone();
+    VarD h = batchnorm2d(relu(conv2d(v[0], v[1], v[2], Conv2dParams::same3x3())), v[3], v[4], &m, &s, true, {});
+    return log_softmax_channels(conv2d(maxpool2x2(h), v[5], VarD(), Conv2dParams{}));
+  }, {R({2, 3, 4, 4}), R({4, 3, 3, 3}), R({4}), R({4}), R({4}), R({5, 4, 1, 1})}, 1e-5));
+}
+
+TEST(Tape, GradientsAccumulateAcrossBackwardCalls) {
+  VarD x(TensorD::full({3}, 2.0), true);
+  sum(square(x)).backward();
+  sum(scale(x, 3.0)).backward();
+  for (int i = 0; i < 3; ++i) EXPECT_DOUBLE_EQ(x.grad()[i], 4.0 + 3.0);
+  x.zero_grad();
+  EXPECT_FALSE(x.grad().defined());
+}
+TEST(Tape, SharedSubexpressionGetsBothPaths) {
+  VarD x(TensorD::full({1}, 3.0), true);
+  VarD y = square(x);
+  mul(y, y).backward();  // d(x^4)/dx = 4 x^3
+  EXPECT_DOUBLE_EQ(x.grad()[0], 108.0);
+}
+TEST(Tape, NoGradGuardRecordsNothing) {
+  VarD x(TensorD::full({2}, 1.0), true);
+  {
+    NoGradGuard g;
+    VarD y = square(x);
+    EXPECT_FALSE(y.requires_grad());
+    EXPECT_TRUE(y.node()->parents.empty());
+  }
+  EXPECT_TRUE(square(x).requires_grad());
+}
+TEST(Tape, GraphIsFreedAfterBackward) {
+  VarD x(TensorD::full({2}, 1.0), true);
+  VarD y = exp(x);
+  VarD L = sum(y);
+  L.backward();
+  EXPECT_TRUE(y.node()->parents.empty());
+  EXPECT_FALSE(static_cast<bool>(y.node()->backward));
+  EXPECT_THROW(L.backward(), Error);  // a second pass over a freed graph is an error, not zeros
+}
+TEST(Tape, OpWithoutBackwardThrowsNamingIt) {
+  VarD x(TensorD::full({2}, 1.0), true);
+  VarD y = record<double>("my_forward_only_op", x.value().clone(), {x}, nullptr);
+  try {
+    sum(y).backward();
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("op 'my_forward_only_op' has no backward"), std::string::npos) << e.what();
+  }
+}
+TEST(Tape, BackwardNeedsAScalar) {
+  VarD x(TensorD::full({2}, 1.0), true);
+  EXPECT_THROW(square(x).backward(), Error);
+}
+
+}  // namespace
+}  // namespace evn::ag
