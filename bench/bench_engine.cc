@@ -1,0 +1,121 @@
+// Engine benchmarks on the real shapes of our models (PERF.md), reporting GFLOP/s and % of the
+// measured fp32 FMA peak. Run: build/bench/bench_engine --benchmark_repetitions=3
+#include <benchmark/benchmark.h>
+
+#include "autograd/ops.h"
+#include "core/conv2d.h"
+#include "core/cpu_peak.h"
+#include "core/gemm.h"
+#include "core/parallel.h"
+#include "nn/event_branch.h"
+#include "train/synthetic_step.h"
+
+namespace {
+using namespace evn;
+
+double g_peak = 0;
+double peak() {
+  if (g_peak == 0) g_peak = measure_fma_peak(num_threads(), 0.2, 3).gflops;
+  return g_peak;
+}
+
+void report(benchmark::State& st, double flops_per_iter) {
+  st.counters["GFLOPs"] = benchmark::Counter(flops_per_iter * 1e-9 * st.iterations(), benchmark::Counter::kIsRate);
+  st.counters["peak_GFLOPs"] = peak();
+}
+
+Tensor rnd(const Shape& s, uint64_t seed) {
+  Rng r(seed);
+  Tensor t = Tensor::empty(s);
+  for (int64_t i = 0; i < t.numel(); ++i) t[i] = static_cast<float>(r.uniform(-1, 1));
+  return t;
+}
+
+void BM_FmaPeak(benchmark::State& st) {
+  PeakResult r;
+  for (auto _ : st) r = measure_fma_peak(static_cast<int>(st.range(0)), 0.2, 1);
+  st.counters["GFLOPs"] = r.gflops;
+}
+BENCHMARK(BM_FmaPeak)->ArgNames({"threads"})->Arg(1)->Arg(2)->Iterations(3)->Unit(benchmark::kMillisecond);
+
+// C[M,N] = A[M,K] B[K,N] at the conv shapes of the event branch and SuperPoint (M = out channels,
+// K = in*9, N = pixels).
+void BM_Gemm(benchmark::State& st) {
+  const int64_t M = st.range(0), K = st.range(1), N = st.range(2);
+  Tensor A = rnd({M, K}, 1), B = rnd({K, N}, 2), C({M, N});
+  for (auto _ : st) {
+    gemm(Trans::kNo, Trans::kNo, M, N, K, 1.f, A.data(), K, B.data(), N, 0.f, C.data(), N);
+    benchmark::DoNotOptimize(C.data());
+  }
+  report(st, 2.0 * M * N * K);
+}
+BENCHMARK(BM_Gemm)->ArgNames({"M", "K", "N"})
+    ->Args({1024, 1024, 1024})->Args({64, 153, 65536})->Args({64, 576, 65536})->Args({64, 9, 65536})
+    ->Args({128, 576, 16384})->Args({128, 1152, 4096})->Args({256, 1152, 1024})->Args({65, 256, 1024})
+    ->Args({256, 256, 1024})->Unit(benchmark::kMillisecond)->UseRealTime();
+
+struct ConvLayer {
+  int64_t cin, cout, k;
+};
+// The event branch's convolutions by resolution level (0 = full, 3 = 1/8).
+const ConvLayer kLayers[] = {{17, 64, 3}, {64, 64, 3}, {64, 128, 3}, {128, 128, 3}, {128, 256, 3}, {256, 65, 1}, {256, 256, 1}};
+const int kLevel[] = {0, 0, 2, 2, 3, 3, 3};
+
+// mode 0 forward, 1 backward-input, 2 backward-weight
+void BM_Conv(benchmark::State& st) {
+  const ConvLayer L = kLayers[st.range(0)];
+  const int64_t div = int64_t{1} << kLevel[st.range(0)];
+  const int64_t H = st.range(1) / div, W = st.range(2) / div, mode = st.range(3);
+  Conv2dParams p{1, 1, L.k / 2, L.k / 2};
+  Tensor x = rnd({1, L.cin, H, W}, 1), w = rnd({L.cout, L.cin, L.k, L.k}, 2), b = rnd({L.cout}, 3);
+  Tensor y({1, L.cout, H, W}), dx(x.shape()), dw(w.shape()), db({L.cout});
+  for (auto _ : st) {
+    if (mode == 0) conv2d_forward(x, w, &b, p, y);
+    else if (mode == 1) conv2d_backward_input(y, w, p, dx);
+    else conv2d_backward_weight(x, y, p, dw, &db);
+  }
+  report(st, conv2d_flops(x.shape(), w.shape(), p));
+}
+BENCHMARK(BM_Conv)->ArgNames({"layer", "H", "W", "mode"})
+    ->ArgsProduct({{0, 1, 2, 3, 4, 5, 6}, {256}, {256}, {0, 1, 2}})
+    ->ArgsProduct({{0, 1, 2, 3, 4, 5, 6}, {264}, {352}, {0, 1, 2}})  // 260x346 padded to 8
+    ->Unit(benchmark::kMillisecond)->UseRealTime();
+
+void BM_EventBranchForward(benchmark::State& st) {
+  const int64_t B = st.range(0), H = st.range(1), W = st.range(2);
+  Rng rng(0);
+  nn::EventBranch m(nn::EventBranchOptions{}, rng);
+  m.eval();
+  Tensor x = rnd({B, 17, H, W}, 1);
+  ag::NoGradGuard ng;
+  for (auto _ : st) benchmark::DoNotOptimize(m.forward_all(ag::Var(x)).logits.value().data());
+  report(st, m.forward_flops(B, H, W));
+}
+BENCHMARK(BM_EventBranchForward)->ArgNames({"batch", "H", "W"})
+    ->Args({1, 256, 256})->Args({1, 264, 352})->Args({8, 256, 256})
+    ->Unit(benchmark::kMillisecond)->UseRealTime();
+
+void BM_EventBranchTrainStep(benchmark::State& st) {
+  train::SyntheticStepOptions o;
+  o.batch = st.range(0);
+  o.height = st.range(1);
+  o.width = st.range(2);
+  train::SyntheticStep s(o);
+  s.step();
+  for (auto _ : st) benchmark::DoNotOptimize(s.step());
+  report(st, s.train_gflop() * 1e9);
+}
+BENCHMARK(BM_EventBranchTrainStep)->ArgNames({"batch", "H", "W"})
+    ->Args({1, 256, 256})->Args({8, 256, 256})->Args({32, 256, 256})->Args({8, 264, 352})
+    ->Iterations(2)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  set_num_threads(0);
+  benchmark::Initialize(&argc, argv);
+  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+  benchmark::RunSpecifiedBenchmarks();
+  benchmark::Shutdown();
+  return 0;
+}
