@@ -34,8 +34,8 @@ VarT<T> conv2d(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const Conv2
       TensorT<T> dw = TensorT<T>::empty(wv.shape());
       TensorT<T> db = TensorT<T>::empty({wv.dim(0)});
       conv2d_backward_weight(xv, n.grad, p, dw, need_b ? &db : nullptr);
-      accumulate(nw, dw);
-      if (need_b) accumulate(*nb, db);
+      accumulate(nw, std::move(dw));
+      if (need_b) accumulate(*nb, std::move(db));
     }
   });
 }
@@ -77,9 +77,9 @@ VarT<T> batchnorm2d(const VarT<T>& x, const VarT<T>& gamma, const VarT<T>& beta,
           dg[c] += gi * (xv[i * HW + k] - rm[c]) * is[c];
         }
       }
-      accumulate(*n.parents[0], dx);
-      accumulate(*n.parents[1], dg);
-      accumulate(*n.parents[2], db);
+      accumulate(*n.parents[0], std::move(dx));
+      accumulate(*n.parents[1], std::move(dg));
+      accumulate(*n.parents[2], std::move(db));
     });
   }
   const int64_t C = x.shape()[1];
@@ -91,9 +91,9 @@ VarT<T> batchnorm2d(const VarT<T>& x, const VarT<T>& gamma, const VarT<T>& beta,
     TensorT<T> dx = TensorT<T>::empty(xv.shape()), dg = TensorT<T>::empty(gv.shape()),
                db = TensorT<T>::empty(gv.shape());
     batchnorm2d_train_backward(xv, n.grad, gv, mean, invstd, dx, dg, db);
-    accumulate(*n.parents[0], dx);
-    accumulate(*n.parents[1], dg);
-    accumulate(*n.parents[2], db);
+    accumulate(*n.parents[0], std::move(dx));
+    accumulate(*n.parents[1], std::move(dg));
+    accumulate(*n.parents[2], std::move(db));
   });
 }
 
@@ -167,7 +167,7 @@ VarT<T> bilinear_sample(const VarT<T>& map, const TensorT<T>& points) {
   return record<T>("bilinear_sample", std::move(out), {map}, [ms, points](Node<T>& n) {
     TensorT<T> g(ms);
     bilinear_sample_adjoint(n.grad, points, g);
-    accumulate(*n.parents[0], g);
+    accumulate(*n.parents[0], std::move(g));
   });
 }
 
@@ -191,7 +191,7 @@ VarT<T> gather_pixels(const VarT<T>& x, const std::vector<std::pair<int64_t, int
     for (size_t p = 0; p < idx.size(); ++p)
       for (int64_t c = 0; c < C; ++c)
         g[(c * H + idx[p].second) * W + idx[p].first] += n.grad[static_cast<int64_t>(p) * C + c];
-    accumulate(*n.parents[0], g);
+    accumulate(*n.parents[0], std::move(g));
   });
 }
 
@@ -298,8 +298,8 @@ VarT<T> binary(const char* op, Bin kind, const VarT<T>& a, const VarT<T>& b) {
       if (ga.defined()) ga[ia] += da;
       if (gb.defined()) gb[ib] += db;
     });
-    if (ga.defined()) accumulate(na, ga);
-    if (gb.defined()) accumulate(nb, gb);
+    if (ga.defined()) accumulate(na, std::move(ga));
+    if (gb.defined()) accumulate(nb, std::move(gb));
   });
 }
 
@@ -461,7 +461,7 @@ template <class T> VarT<T> slice(const VarT<T>& a, int64_t dim, int64_t start, i
     for (int64_t o = 0; o < outer; ++o)
       std::copy(n.grad.data() + o * L * inner, n.grad.data() + (o + 1) * L * inner,
                 g.data() + (o * D + start) * inner);
-    accumulate(*n.parents[0], g);
+    accumulate(*n.parents[0], std::move(g));
   });
 }
 
@@ -492,7 +492,7 @@ template <class T> VarT<T> matmul(const VarT<T>& a, const VarT<T>& b, bool trans
       TensorT<T> da = TensorT<T>::empty({M, K});
       gemm(Trans::kNo, trans_b ? Trans::kNo : Trans::kYes, M, K, N, T(1), n.grad.data(), N, bv.data(),
            trans_b ? K : N, T(0), da.data(), K);
-      accumulate(*n.parents[0], da);
+      accumulate(*n.parents[0], std::move(da));
     }
     if (n.parents[1]->requires_grad) {
       TensorT<T> db = TensorT<T>::empty(bv.shape());
@@ -500,7 +500,7 @@ template <class T> VarT<T> matmul(const VarT<T>& a, const VarT<T>& b, bool trans
         gemm(Trans::kYes, Trans::kNo, N, K, M, T(1), n.grad.data(), N, av.data(), K, T(0), db.data(), K);
       else
         gemm(Trans::kYes, Trans::kNo, K, N, M, T(1), av.data(), K, n.grad.data(), N, T(0), db.data(), N);
-      accumulate(*n.parents[1], db);
+      accumulate(*n.parents[1], std::move(db));
     }
   });
 }

@@ -73,6 +73,12 @@ VarT<T> record(const char* op, TensorT<T> value, const std::vector<VarT<T>>& inp
 // parent.grad += g (allocating on first use). Skips parents that do not require grad.
 template <class T>
 void accumulate(Node<T>& parent, const TensorT<T>& g);
+// Takes ownership of a freshly computed g (no copy on first use); g must not be shared.
+template <class T>
+void accumulate(Node<T>& parent, TensorT<T>&& g) {
+  if (parent.requires_grad && !parent.grad.defined()) parent.grad = std::move(g);
+  else accumulate(parent, static_cast<const TensorT<T>&>(g));
+}
 // As accumulate, but lets `compute(out)` overwrite a buffer of `shape` (no copy on first use).
 template <class T, class F>
 void accumulate_with(Node<T>& parent, const Shape& shape, F&& compute) {
@@ -84,7 +90,7 @@ void accumulate_with(Node<T>& parent, const Shape& shape, F&& compute) {
   } else {
     TensorT<T> g = TensorT<T>::empty(shape);
     compute(g);
-    accumulate(parent, g);
+    accumulate(parent, static_cast<const TensorT<T>&>(g));
   }
 }
 

@@ -1,6 +1,8 @@
 #include "core/tensor.h"
 
 #include <cstdlib>
+#include <map>
+#include <mutex>
 #include <cstring>
 #include <sstream>
 
@@ -24,14 +26,58 @@ int64_t shape_numel(const Shape& s) {
 }
 
 namespace {
+
+// Large blocks are cached by exact size and reused: a training step allocates the same
+// activation shapes every time, and fresh mmap'd pages cost a page fault per 4 KiB (PERF.md notes
+// PyTorch spending 421 s of system time in allocation churn). Small blocks go to malloc.
+class BlockCache {
+ public:
+  static constexpr size_t kMinBytes = size_t{256} << 10;
+  static constexpr size_t kMaxCached = size_t{4} << 30;
+  void* get(size_t bytes) {
+    if (bytes >= kMinBytes) {
+      std::lock_guard<std::mutex> lock(mu_);
+      auto it = free_.find(bytes);
+      if (it != free_.end()) {
+        void* p = it->second;
+        free_.erase(it);
+        cached_ -= bytes;
+        return p;
+      }
+    }
+    return std::aligned_alloc(64, bytes);
+  }
+  void put(void* p, size_t bytes) {
+    if (bytes >= kMinBytes) {
+      std::lock_guard<std::mutex> lock(mu_);
+      if (cached_ + bytes <= kMaxCached) {
+        free_.emplace(bytes, p);
+        cached_ += bytes;
+        return;
+      }
+    }
+    std::free(p);
+  }
+
+ private:
+  std::mutex mu_;
+  std::multimap<size_t, void*> free_;
+  size_t cached_ = 0;
+};
+
+BlockCache& block_cache() {
+  static BlockCache* c = new BlockCache;  // never destroyed: tensors may outlive static teardown
+  return *c;
+}
+
 template <class T>
 std::shared_ptr<T[]> alloc_aligned(int64_t n) {
   size_t bytes = static_cast<size_t>(n) * sizeof(T);
-  bytes = (bytes + 63) / 64 * 64;
+  bytes = bytes >= BlockCache::kMinBytes ? (bytes + 4095) / 4096 * 4096 : (bytes + 63) / 64 * 64;
   if (bytes == 0) bytes = 64;
-  void* p = std::aligned_alloc(64, bytes);
+  void* p = block_cache().get(bytes);
   if (!p) fail("tensor", "out of memory allocating ", bytes, " bytes");
-  return std::shared_ptr<T[]>(static_cast<T*>(p), [](T* q) { std::free(q); });
+  return std::shared_ptr<T[]>(static_cast<T*>(p), [bytes](T* q) { block_cache().put(q, bytes); });
 }
 }  // namespace
 
