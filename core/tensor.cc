@@ -33,7 +33,7 @@ namespace {
 class BlockCache {
  public:
   static constexpr size_t kMinBytes = size_t{256} << 10;
-  static constexpr size_t kMaxCached = size_t{4} << 30;
+  static constexpr size_t kMaxCached = size_t{8} << 30;  // of the 24 GiB machine
   void* get(size_t bytes) {
     if (bytes >= kMinBytes) {
       std::lock_guard<std::mutex> lock(mu_);
@@ -50,7 +50,13 @@ class BlockCache {
   void put(void* p, size_t bytes) {
     if (bytes >= kMinBytes) {
       std::lock_guard<std::mutex> lock(mu_);
-      if (cached_ + bytes <= kMaxCached) {
+      if (bytes <= kMaxCached) {
+        // Evict the smallest cached blocks first: shapes of the current workload replace old ones.
+        while (cached_ + bytes > kMaxCached && !free_.empty()) {
+          std::free(free_.begin()->second);
+          cached_ -= free_.begin()->first;
+          free_.erase(free_.begin());
+        }
         free_.emplace(bytes, p);
         cached_ += bytes;
         return;
