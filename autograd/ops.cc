@@ -16,8 +16,8 @@ namespace evn::ag {
 template <class T>
 VarT<T> conv2d(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const Conv2dParams& p) {
   const TensorT<T>* bias = b.defined() ? &b.value() : nullptr;
+  conv2d_shape("conv2d", x.value(), w.value(), p);  // checks ranks before the shape is derived
   TensorT<T> y = TensorT<T>::empty(conv2d_output_shape(x.shape(), w.shape(), p));
-  conv2d_shape("conv2d", x.value(), w.value(), p);
   conv2d_forward(x.value(), w.value(), bias, p, y);
   std::vector<VarT<T>> in{x, w};
   if (b.defined()) in.push_back(b);
