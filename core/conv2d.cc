@@ -58,6 +58,16 @@ bool is_pointwise(const ConvShape& s) {
   return s.KH == 1 && s.KW == 1 && s.SH == 1 && s.SW == 1 && s.PH == 0 && s.PW == 0;
 }
 
+// Columns [p0, p1) of image xn's im2col matrix as (pointer, row stride): the input itself for
+// 1x1/s1/p0, else built into this thread's scratch buffer.
+template <class T>
+std::pair<const T*, int64_t> columns(const T* xn, const ConvShape& s, int64_t p0, int64_t p1) {
+  if (is_pointwise(s)) return {xn + p0, s.P()};
+  auto& col = scratch<T>(static_cast<size_t>(s.K() * (p1 - p0)));
+  im2col(xn, s, p0, p1, col.data(), p1 - p0);
+  return {col.data(), p1 - p0};
+}
+
 }  // namespace
 
 template <class T>
@@ -69,24 +79,13 @@ void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* 
   if (b) check_shape("conv2d_forward", "bias", *b, {M});
   const int64_t tile = tile_cols(K, P);
   const int64_t ntiles = (P + tile - 1) / tile;
-  const bool pw = is_pointwise(s);
   // One work item = one (image, column tile); each writes a disjoint block of y.
   parallel_for(0, N * ntiles, 1, [&](int64_t i0, int64_t i1) {
     for (int64_t it = i0; it < i1; ++it) {
       const int64_t n = it / ntiles, p0 = (it % ntiles) * tile, p1 = std::min(P, p0 + tile);
       const T* xn = x.data() + n * s.C * s.H * s.W;
       T* yn = y.data() + n * M * P + p0;
-      const T* colp;
-      int64_t ldcol;
-      if (pw) {
-        colp = xn + p0;
-        ldcol = P;
-      } else {
-        auto& col = scratch<T>(static_cast<size_t>(K * (p1 - p0)));
-        im2col(xn, s, p0, p1, col.data(), p1 - p0);
-        colp = col.data();
-        ldcol = p1 - p0;
-      }
+      const auto [colp, ldcol] = columns(xn, s, p0, p1);
       if (b) {
         for (int64_t m = 0; m < M; ++m) std::fill(yn + m * P, yn + m * P + (p1 - p0), (*b)[m]);
       }
@@ -105,9 +104,7 @@ void conv2d_backward_input(const TensorT<T>& dy, const TensorT<T>& w, const Conv
   const int64_t N = dx.dim(0), M = w.dim(0), K = s.K(), P = s.P();
   check_shape("conv2d_backward_input", "grad_output", dy, {N, M, s.OH(), s.OW()});
   const int64_t HW = s.H * s.W;
-  if (s.SH == 1 && s.SW == 1 && s.PH <= s.KH - 1 && s.PW <= s.KW - 1 &&
-      !is_pointwise(s) && s.OH() + 2 * (s.KH - 1 - s.PH) - s.KH + 1 == s.H &&
-      s.OW() + 2 * (s.KW - 1 - s.PW) - s.KW + 1 == s.W) {
+  if (s.SH == 1 && s.SW == 1 && s.PH <= s.KH - 1 && s.PW <= s.KW - 1 && !is_pointwise(s)) {
     // Stride 1: dx = conv(dy, w flipped in space with in/out swapped, pad K-1-p): the fast path.
     TensorT<T> wt = TensorT<T>::empty({s.C, M, s.KH, s.KW});
     for (int64_t m = 0; m < M; ++m)
@@ -150,25 +147,13 @@ void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Con
   // partials are added in group order: the same bits at any thread count.
   const int64_t groups = std::min<int64_t>(items, 8);
   std::vector<TensorT<T>> partial(static_cast<size_t>(groups));
-  const bool pw = is_pointwise(s);
   parallel_for(0, groups, 1, [&](int64_t g0, int64_t g1) {
     for (int64_t g = g0; g < g1; ++g) {
       TensorT<T> acc({M, K});
       const int64_t a = items * g / groups, e = items * (g + 1) / groups;
       for (int64_t it = a; it < e; ++it) {
         const int64_t n = it / ntiles, p0 = (it % ntiles) * tile, p1 = std::min(P, p0 + tile);
-        const T* xn = x.data() + n * s.C * s.H * s.W;
-        const T* colp;
-        int64_t ldcol;
-        if (pw) {
-          colp = xn + p0;
-          ldcol = P;
-        } else {
-          auto& col = scratch<T>(static_cast<size_t>(K * (p1 - p0)));
-          im2col(xn, s, p0, p1, col.data(), p1 - p0);
-          colp = col.data();
-          ldcol = p1 - p0;
-        }
+        const auto [colp, ldcol] = columns(x.data() + n * s.C * s.H * s.W, s, p0, p1);
         // acc[M,K] += dy[M, p0:p1] * col[K, p0:p1]^T
         gemm_serial(Trans::kNo, Trans::kYes, M, K, p1 - p0, T(1), dy.data() + n * M * P + p0, P,
                     colp, ldcol, T(1), acc.data(), K);

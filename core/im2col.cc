@@ -16,6 +16,15 @@ void ConvShape::check(const char* op) const {
     fail(op, "kernel ", KH, "x", KW, " larger than padded input ", H + 2 * PH, "x", W + 2 * PW);
 }
 
+namespace {
+// Output columns ow in [lo, hi) read inside the input row: 0 <= ow*SW - PW + kw < W.
+std::pair<int64_t, int64_t> valid_columns(const ConvShape& s, int64_t kw) {
+  const int64_t lo = s.PW - kw > 0 ? (s.PW - kw + s.SW - 1) / s.SW : 0;
+  const int64_t hi = (s.W - 1 + s.PW - kw) >= 0 ? (s.W - 1 + s.PW - kw) / s.SW + 1 : 0;
+  return {lo, hi};
+}
+}  // namespace
+
 template <class T>
 void im2col(const T* x, const ConvShape& s, int64_t p0, int64_t p1, T* col, int64_t ldcol) {
   const int64_t OW = s.OW();
@@ -35,9 +44,7 @@ void im2col(const T* x, const ConvShape& s, int64_t p0, int64_t p1, T* col, int6
             std::fill(d, d + n, T(0));
           } else {
             const T* xr = xc + ih * s.W;
-            // valid ow: 0 <= ow*SW - PW + kw < W
-            int64_t lo = s.PW - kw > 0 ? (s.PW - kw + s.SW - 1) / s.SW : 0;
-            int64_t hi = (s.W - 1 + s.PW - kw) >= 0 ? (s.W - 1 + s.PW - kw) / s.SW + 1 : 0;
+            auto [lo, hi] = valid_columns(s, kw);
             lo = std::clamp(lo, ow0, ow1);
             hi = std::clamp(hi, lo, ow1);
             std::fill(d, d + (lo - ow0), T(0));
@@ -64,8 +71,7 @@ void col2im(const T* col, const ConvShape& s, int64_t ldcol, T* x) {
       for (int64_t kh = 0; kh < s.KH; ++kh) {
         for (int64_t kw = 0; kw < s.KW; ++kw) {
           const T* src = col + ((c * s.KH + kh) * s.KW + kw) * ldcol;
-          int64_t lo = s.PW - kw > 0 ? (s.PW - kw + s.SW - 1) / s.SW : 0;
-          int64_t hi = (s.W - 1 + s.PW - kw) >= 0 ? (s.W - 1 + s.PW - kw) / s.SW + 1 : 0;
+          auto [lo, hi] = valid_columns(s, kw);
           lo = std::min(lo, OW);
           hi = std::clamp(hi, lo, OW);
           for (int64_t oh = 0; oh < OH; ++oh) {
