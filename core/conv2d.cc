@@ -1,9 +1,11 @@
 #include "core/conv2d.h"
 
 #include <algorithm>
+#include <type_traits>
 #include <vector>
 
 #include "core/gemm.h"
+#include "core/gemm_packed.h"
 #include "core/parallel.h"
 
 namespace evn {
@@ -41,13 +43,14 @@ double conv2d_flops(const Shape& x, const Shape& w, const Conv2dParams& p) {
 namespace {
 
 // Columns per im2col tile: the tile (K x cols) stays in L2 while the GEMM consumes it.
-int64_t tile_cols(int64_t K, int64_t P) {
-  int64_t cols = (192 * 1024 / static_cast<int64_t>(sizeof(float))) / std::max<int64_t>(K, 1);
-  cols = std::clamp<int64_t>(cols / 64 * 64, 128, 2048);
+int64_t tile_cols(int64_t K, int64_t P, int64_t budget_bytes = 192 * 1024) {
+  int64_t cols = (budget_bytes / static_cast<int64_t>(sizeof(float))) / std::max<int64_t>(K, 1);
+  cols = std::clamp<int64_t>(cols / kPackNR * kPackNR, 2 * kPackNR, 48 * kPackNR);
   return std::min(cols, P);
 }
 
-template <class T>
+// Per-thread buffers that grow once and are reused: no allocation per tile. Slot tells them apart.
+template <class T, int kSlot = 0>
 std::vector<T>& scratch(size_t n) {
   thread_local std::vector<T> buf;
   if (buf.size() < n) buf.resize(n);
@@ -68,6 +71,8 @@ std::pair<const T*, int64_t> columns(const T* xn, const ConvShape& s, int64_t p0
   return {col.data(), p1 - p0};
 }
 
+constexpr int64_t kWeightGradTileBytes = 768 * 1024;
+
 }  // namespace
 
 template <class T>
@@ -79,6 +84,24 @@ void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* 
   if (b) check_shape("conv2d_forward", "bias", *b, {M});
   const int64_t tile = tile_cols(K, P);
   const int64_t ntiles = (P + tile - 1) / tile;
+  if constexpr (std::is_same_v<T, float>) {
+    if (packed_gemm_available()) {
+      // Weights packed once for all tiles; each tile's columns packed into 48-wide panels.
+      std::vector<float> wp(packed_a_floats(M, K));
+      pack_a(Trans::kNo, M, K, w.data(), K, wp.data());
+      parallel_for(0, N * ntiles, 1, [&](int64_t i0, int64_t i1) {
+        for (int64_t it = i0; it < i1; ++it) {
+          const int64_t n = it / ntiles, p0 = (it % ntiles) * tile, p1 = std::min(P, p0 + tile);
+          const auto [colp, ldcol] = columns(x.data() + n * s.C * s.H * s.W, s, p0, p1);
+          auto& bp = scratch<float, 1>(packed_b_floats(K, p1 - p0));
+          pack_b(Trans::kNo, K, p1 - p0, colp, ldcol, bp.data());
+          gemm_packed(M, p1 - p0, K, wp.data(), bp.data(), y.data() + n * M * P + p0, P,
+                      b ? b->data() : nullptr, false);
+        }
+      });
+      return;
+    }
+  }
   // One work item = one (image, column tile); each writes a disjoint block of y.
   parallel_for(0, N * ntiles, 1, [&](int64_t i0, int64_t i1) {
     for (int64_t it = i0; it < i1; ++it) {
@@ -140,7 +163,12 @@ void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Con
   const int64_t N = x.dim(0), M = dw.dim(0), K = s.K(), P = s.P();
   check_shape("conv2d_backward_weight", "grad_output", dy, {N, M, s.OH(), s.OW()});
   if (db) check_shape("conv2d_backward_weight", "grad_bias", *db, {M});
-  const int64_t tile = tile_cols(K, P);
+  // Longer tiles here: the tile is the reduction length of each micro-kernel call.
+  int64_t tile = tile_cols(K, P, kWeightGradTileBytes);
+  // ...but at least 8 work items where the maps are small (the 1/8-resolution heads).
+  const int64_t per_image = (8 + N - 1) / N;
+  if ((P + tile - 1) / tile < per_image)
+    tile = std::min(tile, std::max<int64_t>(2 * kPackNR, ((P + per_image - 1) / per_image + kPackNR - 1) / kPackNR * kPackNR));
   const int64_t ntiles = (P + tile - 1) / tile;
   const int64_t items = N * ntiles;
   // A fixed number of groups, each summing its items in order into its own partial dw, then the
@@ -154,8 +182,20 @@ void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Con
       for (int64_t it = a; it < e; ++it) {
         const int64_t n = it / ntiles, p0 = (it % ntiles) * tile, p1 = std::min(P, p0 + tile);
         const auto [colp, ldcol] = columns(x.data() + n * s.C * s.H * s.W, s, p0, p1);
+        const T* dyp = dy.data() + n * M * P + p0;
+        if constexpr (std::is_same_v<T, float>) {
+          if (packed_gemm_available()) {
+            // Reduction over the tile's pixels: A = dy tile [M, cols], B = col^T [cols, K].
+            auto& ap = scratch<float, 2>(packed_a_floats(M, p1 - p0));
+            auto& bp = scratch<float, 1>(packed_b_floats(p1 - p0, K));
+            pack_a(Trans::kNo, M, p1 - p0, dyp, P, ap.data());
+            pack_b(Trans::kYes, p1 - p0, K, colp, ldcol, bp.data());
+            gemm_packed(M, K, p1 - p0, ap.data(), bp.data(), acc.data(), K, nullptr, true);
+            continue;
+          }
+        }
         // acc[M,K] += dy[M, p0:p1] * col[K, p0:p1]^T
-        gemm_serial(Trans::kNo, Trans::kYes, M, K, p1 - p0, T(1), dy.data() + n * M * P + p0, P,
+        gemm_serial(Trans::kNo, Trans::kYes, M, K, p1 - p0, T(1), dyp, P,
                     colp, ldcol, T(1), acc.data(), K);
       }
       partial[static_cast<size_t>(g)] = std::move(acc);

@@ -7,6 +7,7 @@
 #include "core/conv2d.h"
 #include "core/depth_to_space.h"
 #include "core/gemm.h"
+#include "core/gemm_packed.h"
 #include "core/im2col.h"
 #include "core/normalize.h"
 #include "core/pad.h"
@@ -300,5 +301,38 @@ TEST(Pad, ReplicateAndZeroMatchReferenceAndAdjoint) {
   }
 }
 
+}  // namespace
+}  // namespace evn
+
+namespace evn {
+namespace {
+TEST(GemmPacked, MatchesReferenceWithTailsTransposesBiasAndAccumulate) {
+  if (!packed_gemm_available()) GTEST_SKIP() << "portable build: no AVX-512 micro-kernel compiled in";
+  Rng rng(21);
+  // M around the 8-row panel, N around the 48-column panel, K from 1 to a few hundred.
+  for (int64_t M : {1, 7, 8, 9, 65})
+    for (int64_t N : {1, 47, 48, 49, 100})
+      for (int64_t K : {1, 17, 153})
+        for (int t = 0; t < 4; ++t) {
+          const bool ta = t & 1, tb = t & 2, acc = (M + N + K) % 2;
+          Tensor A = test::random_tensor<float>({M, K}, rng), B = test::random_tensor<float>({K, N}, rng);
+          Tensor bias = test::random_tensor<float>({M}, rng), C = test::random_tensor<float>({M, N}, rng);
+          Tensor want({M, N});
+          ref::gemm(M, N, K, A.data(), B.data(), want.data());
+          for (int64_t i = 0; i < M; ++i)
+            for (int64_t j = 0; j < N; ++j) want[i * N + j] += bias[i] + (acc ? C[i * N + j] : 0.f);
+          // Stored transposed where asked, with a padded leading dimension.
+          Tensor As({ta ? K : M, (ta ? M : K) + 3}), Bs({tb ? N : K, (tb ? K : N) + 5});
+          for (int64_t i = 0; i < M; ++i)
+            for (int64_t k = 0; k < K; ++k) (ta ? As[k * (M + 3) + i] : As[i * (K + 3) + k]) = A[i * K + k];
+          for (int64_t k = 0; k < K; ++k)
+            for (int64_t j = 0; j < N; ++j) (tb ? Bs[j * (K + 5) + k] : Bs[k * (N + 5) + j]) = B[k * N + j];
+          std::vector<float> ap(packed_a_floats(M, K)), bp(packed_b_floats(K, N));
+          pack_a(ta ? Trans::kYes : Trans::kNo, M, K, As.data(), As.dim(1), ap.data());
+          pack_b(tb ? Trans::kYes : Trans::kNo, K, N, Bs.data(), Bs.dim(1), bp.data());
+          gemm_packed(M, N, K, ap.data(), bp.data(), C.data(), N, bias.data(), acc);
+          EXPECT_TRUE(test::all_close(C, want, 1e-4, 1e-4)) << M << "x" << N << "x" << K << " t=" << t;
+        }
+}
 }  // namespace
 }  // namespace evn
