@@ -2,7 +2,10 @@
 
 #include <Eigen/Core>
 #include <algorithm>
+#include <type_traits>
+#include <vector>
 
+#include "core/gemm_packed.h"
 #include "core/parallel.h"
 
 namespace evn {
@@ -32,9 +35,45 @@ void gemm_serial(Trans ta, Trans tb, int64_t M, int64_t N, int64_t K, T alpha, c
   else run(Eigen::Map<const CM, 0, S>(A, M, K, S(lda)));
 }
 
+namespace {
+// Our micro-kernel for alpha = 1, beta in {0, 1}: the smaller operand is packed once, the larger
+// one per tile inside each task (tiles have fixed bounds: same bits at any thread count).
+bool gemm_packed_parallel(Trans ta, Trans tb, int64_t M, int64_t N, int64_t K, const float* A,
+                          int64_t lda, const float* B, int64_t ldb, float beta, float* C, int64_t ldc) {
+  if (!packed_gemm_available() || (beta != 0.f && beta != 1.f) || K < 8 || M < kPackMR || N < kPackNR)
+    return false;
+  const bool acc = beta == 1.f;
+  if (N >= M) {
+    std::vector<float> ap(packed_a_floats(M, K));
+    pack_a(ta, M, K, A, lda, ap.data());
+    constexpr int64_t kTile = 10 * kPackNR;
+    parallel_for(0, N, kTile, [&](int64_t n0, int64_t n1) {
+      thread_local std::vector<float> bp;
+      bp.resize(std::max(bp.size(), packed_b_floats(K, n1 - n0)));
+      pack_b(tb, K, n1 - n0, tb == Trans::kNo ? B + n0 : B + n0 * ldb, ldb, bp.data());
+      gemm_packed(M, n1 - n0, K, ap.data(), bp.data(), C + n0, ldc, nullptr, acc);
+    });
+  } else {
+    std::vector<float> bp(packed_b_floats(K, N));
+    pack_b(tb, K, N, B, ldb, bp.data());
+    constexpr int64_t kTile = 16 * kPackMR;
+    parallel_for(0, M, kTile, [&](int64_t m0, int64_t m1) {
+      thread_local std::vector<float> ap;
+      ap.resize(std::max(ap.size(), packed_a_floats(m1 - m0, K)));
+      pack_a(ta, m1 - m0, K, ta == Trans::kNo ? A + m0 * lda : A + m0, lda, ap.data());
+      gemm_packed(m1 - m0, N, K, ap.data(), bp.data(), C + m0 * ldc, ldc, nullptr, acc);
+    });
+  }
+  return true;
+}
+}  // namespace
+
 template <class T>
 void gemm(Trans ta, Trans tb, int64_t M, int64_t N, int64_t K, T alpha, const T* A, int64_t lda,
           const T* B, int64_t ldb, T beta, T* C, int64_t ldc) {
+  if constexpr (std::is_same_v<T, float>) {
+    if (alpha == 1.f && gemm_packed_parallel(ta, tb, M, N, K, A, lda, B, ldb, beta, C, ldc)) return;
+  }
   // Tile the larger output dimension; tiles of >= 256 columns keep Eigen's kernel efficient.
   constexpr int64_t kTile = 512;
   if (N >= M && N > kTile) {

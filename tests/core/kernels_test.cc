@@ -44,8 +44,10 @@ std::vector<ConvCase> conv_cases() {
 
 TEST(Gemm, MatchesReferenceAllTransposes) {
   Rng rng(1);
+  // (alpha, beta) = (1, 0) and (1, 1) take the packed micro-kernel, (2, 0.5) the Eigen path.
+  for (auto [alpha, beta] : std::vector<std::pair<float, float>>{{2.f, 0.5f}, {1.f, 0.f}, {1.f, 1.f}})
   for (auto [M, N, K] : std::vector<std::tuple<int64_t, int64_t, int64_t>>{
-           {1, 1, 1}, {7, 5, 3}, {64, 700, 153}, {65, 33, 256}, {130, 20, 17}, {3, 1100, 9}}) {
+           {1, 1, 1}, {7, 5, 3}, {64, 700, 153}, {65, 33, 256}, {130, 20, 17}, {3, 1100, 9}, {300, 50, 40}}) {
     for (int ta = 0; ta < 2; ++ta)
       for (int tb = 0; tb < 2; ++tb) {
         Tensor A = random_tensor<float>({M, K}, rng), B = random_tensor<float>({K, N}, rng);
@@ -57,10 +59,11 @@ TEST(Gemm, MatchesReferenceAllTransposes) {
         Tensor want({M, N}), got = random_tensor<float>({M, N}, rng);
         Tensor c0 = got.clone();
         ref::gemm(M, N, K, A.data(), B.data(), want.data());
-        for (int64_t i = 0; i < M * N; ++i) want[i] = 2.f * want[i] + 0.5f * c0[i];
-        gemm(ta ? Trans::kYes : Trans::kNo, tb ? Trans::kYes : Trans::kNo, M, N, K, 2.f,
-             ta ? At.data() : A.data(), ta ? M : K, tb ? Bt.data() : B.data(), tb ? K : N, 0.5f, got.data(), N);
-        EXPECT_TRUE(all_close(got, want, 1e-4, 1e-4)) << M << "x" << N << "x" << K << " ta=" << ta << " tb=" << tb;
+        for (int64_t i = 0; i < M * N; ++i) want[i] = alpha * want[i] + beta * c0[i];
+        gemm(ta ? Trans::kYes : Trans::kNo, tb ? Trans::kYes : Trans::kNo, M, N, K, alpha,
+             ta ? At.data() : A.data(), ta ? M : K, tb ? Bt.data() : B.data(), tb ? K : N, beta, got.data(), N);
+        EXPECT_TRUE(all_close(got, want, 1e-4, 1e-4))
+            << M << "x" << N << "x" << K << " ta=" << ta << " tb=" << tb << " alpha=" << alpha << " beta=" << beta;
       }
   }
 }
