@@ -1,0 +1,187 @@
+#include "geometry/fundamental.h"
+
+#include <Eigen/Dense>
+#include <cmath>
+#include <complex>
+
+namespace evn::geometry {
+
+double sampson_distance(const Eigen::Matrix3d& F, const Eigen::Vector2d& x0, const Eigen::Vector2d& x1) {
+  const Eigen::Vector3d a = x0.homogeneous(), b = x1.homogeneous();
+  const Eigen::Vector3d Fa = F * a, Ftb = F.transpose() * b;
+  const double e = b.dot(Fa);
+  const double d = Fa.x() * Fa.x() + Fa.y() * Fa.y() + Ftb.x() * Ftb.x() + Ftb.y() * Ftb.y();
+  return d > 0 ? std::abs(e) / std::sqrt(d) : std::numeric_limits<double>::infinity();
+}
+
+double symmetric_epipolar_distance(const Eigen::Matrix3d& F, const Eigen::Vector2d& x0, const Eigen::Vector2d& x1) {
+  const Eigen::Vector3d a = x0.homogeneous(), b = x1.homogeneous();
+  const Eigen::Vector3d l1 = F * a, l0 = F.transpose() * b;
+  const double e = b.dot(l1);
+  const double d1 = l1.head<2>().squaredNorm(), d0 = l0.head<2>().squaredNorm();
+  if (!(d1 > 0) || !(d0 > 0)) return std::numeric_limits<double>::infinity();
+  return std::sqrt(0.5 * (e * e / d1 + e * e / d0));
+}
+
+double epipolar_confidence(const Eigen::Matrix3d& F, const Eigen::Vector2d& x0, const Eigen::Vector2d& x1) {
+  return std::exp(-sampson_distance(F, x0, x1));
+}
+
+namespace {
+
+Eigen::Matrix3d normaliser(const Points2& p, const int* idx, int n) {
+  Eigen::Vector2d c = Eigen::Vector2d::Zero();
+  for (int i = 0; i < n; ++i) c += p[static_cast<size_t>(idx ? idx[i] : i)];
+  c /= n;
+  double d = 0;
+  for (int i = 0; i < n; ++i) d += (p[static_cast<size_t>(idx ? idx[i] : i)] - c).norm();
+  d /= n;
+  const double s = d > 1e-12 ? std::sqrt(2.0) / d : 1.0;
+  Eigen::Matrix3d T;
+  T << s, 0, -s * c.x(), 0, s, -s * c.y(), 0, 0, 1;
+  return T;
+}
+
+// Rows of the epipolar constraint x1^T F x0 = 0 on normalised points.
+Eigen::MatrixXd constraint_matrix(const Points2& x0, const Points2& x1, const int* idx, int n,
+                                  const Eigen::Matrix3d& T0, const Eigen::Matrix3d& T1) {
+  Eigen::MatrixXd A(n, 9);
+  for (int i = 0; i < n; ++i) {
+    const size_t k = static_cast<size_t>(idx ? idx[i] : i);
+    const Eigen::Vector3d a = T0 * x0[k].homogeneous(), b = T1 * x1[k].homogeneous();
+    A.row(i) << b.x() * a.x(), b.x() * a.y(), b.x(), b.y() * a.x(), b.y() * a.y(), b.y(), a.x(), a.y(), 1;
+  }
+  return A;
+}
+
+Eigen::Matrix3d to_mat(const Eigen::VectorXd& f) {
+  Eigen::Matrix3d F;
+  F << f(0), f(1), f(2), f(3), f(4), f(5), f(6), f(7), f(8);
+  return F;
+}
+
+Eigen::Matrix3d finish(const Eigen::Matrix3d& Fn, const Eigen::Matrix3d& T0, const Eigen::Matrix3d& T1) {
+  Eigen::Matrix3d F = T1.transpose() * Fn * T0;
+  return F / F.norm();
+}
+
+int solve_7(const Points2& x0, const Points2& x1, const int* idx, std::vector<Eigen::Matrix3d>* out) {
+  const Eigen::Matrix3d T0 = normaliser(x0, idx, 7), T1 = normaliser(x1, idx, 7);
+  const Eigen::MatrixXd A = constraint_matrix(x0, x1, idx, 7, T0, T1);
+  Eigen::JacobiSVD<Eigen::MatrixXd> svd(A, Eigen::ComputeFullV);
+  if (svd.singularValues()(6) < 1e-10 * svd.singularValues()(0)) return 0;  // degenerate sample
+  const Eigen::Matrix3d F1 = to_mat(svd.matrixV().col(7)), F2 = to_mat(svd.matrixV().col(8));
+  // det(a F1 + (1 - a) F2) = c3 a^3 + c2 a^2 + c1 a + c0, from 4 samples of the cubic.
+  auto det_at = [&](double a) { return (a * F1 + (1 - a) * F2).determinant(); };
+  const double d0 = det_at(0), d1 = det_at(1), dm = det_at(-1), d2 = det_at(2);
+  const double c0 = d0;
+  const double c2 = (d1 + dm) / 2 - d0;
+  const double c3 = (d2 - 2 * d1 + d0 - 2 * c2) / 6;  // from the third finite difference
+  const double c1 = d1 - c0 - c2 - c3;
+  std::vector<double> roots;
+  if (std::abs(c3) < 1e-14 * (std::abs(c0) + std::abs(c1) + std::abs(c2))) {
+    if (std::abs(c2) > 1e-300) {
+      const double disc = c1 * c1 - 4 * c2 * c0;
+      if (disc >= 0) {
+        roots.push_back((-c1 + std::sqrt(disc)) / (2 * c2));
+        roots.push_back((-c1 - std::sqrt(disc)) / (2 * c2));
+      }
+    } else if (std::abs(c1) > 1e-300) {
+      roots.push_back(-c0 / c1);
+    }
+  } else {
+    // Real roots of the monic cubic via the companion matrix.
+    Eigen::Matrix3d C = Eigen::Matrix3d::Zero();
+    C(0, 0) = -c2 / c3;
+    C(0, 1) = -c1 / c3;
+    C(0, 2) = -c0 / c3;
+    C(1, 0) = 1;
+    C(2, 1) = 1;
+    const Eigen::Vector3cd ev = C.eigenvalues();
+    for (int i = 0; i < 3; ++i)
+      if (std::abs(ev(i).imag()) < 1e-9 * std::max(1.0, std::abs(ev(i).real()))) roots.push_back(ev(i).real());
+  }
+  int n = 0;
+  for (double a : roots) {
+    const Eigen::Matrix3d Fn = a * F1 + (1 - a) * F2;
+    if (!Fn.allFinite()) continue;
+    out->push_back(finish(Fn, T0, T1));
+    ++n;
+  }
+  return n;
+}
+
+bool solve_n(const Points2& x0, const Points2& x1, const int* idx, int n, Eigen::Matrix3d* F) {
+  if (n < 8) return false;
+  const Eigen::Matrix3d T0 = normaliser(x0, idx, n), T1 = normaliser(x1, idx, n);
+  const Eigen::MatrixXd A = constraint_matrix(x0, x1, idx, n, T0, T1);
+  // Normal equations A^T A (9x9) keep the cost O(n) for large n.
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 9, 9>> es(A.transpose() * A);
+  const Eigen::VectorXd ev = es.eigenvalues();
+  if (!(ev(1) > 1e-12 * std::max(ev(8), 1e-300))) return false;  // two-dimensional null space: degenerate
+  Eigen::Matrix3d Fn = to_mat(es.eigenvectors().col(0));
+  Eigen::JacobiSVD<Eigen::Matrix3d> svd(Fn, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  Eigen::Vector3d s = svd.singularValues();
+  s(2) = 0;  // rank 2
+  Fn = svd.matrixU() * s.asDiagonal() * svd.matrixV().transpose();
+  *F = finish(Fn, T0, T1);
+  return F->allFinite();
+}
+
+struct FundamentalEstimator {
+  using Model = Eigen::Matrix3d;
+  const Points2& x0;
+  const Points2& x1;
+  bool seven;
+  int sample_size() const { return seven ? 7 : 8; }
+  int num_data() const { return static_cast<int>(x0.size()); }
+  int generate(const std::vector<int>& s, std::vector<Model>* models) const {
+    if (seven) return solve_7(x0, x1, s.data(), models);
+    Model F;
+    if (!solve_n(x0, x1, s.data(), 8, &F)) return 0;
+    models->push_back(F);
+    return 1;
+  }
+  double residual(const Model& F, int i) const {
+    return sampson_distance(F, x0[static_cast<size_t>(i)], x1[static_cast<size_t>(i)]);
+  }
+  bool refine(const std::vector<int>& inl, Model* F) const {
+    return solve_n(x0, x1, inl.data(), static_cast<int>(inl.size()), F);
+  }
+};
+
+void check_points(const char* op, const Points2& x0, const Points2& x1) {
+  if (x0.size() != x1.size()) fail(op, "x0 has ", x0.size(), " points, x1 has ", x1.size());
+  for (size_t i = 0; i < x0.size(); ++i)
+    if (!x0[i].allFinite() || !x1[i].allFinite())
+      fail(op, "correspondence ", i, " has a non-finite coordinate (", x0[i].x(), ", ", x0[i].y(), ") -> (",
+           x1[i].x(), ", ", x1[i].y(), ")");
+}
+
+}  // namespace
+
+int fundamental_7point(const Points2& x0, const Points2& x1, std::vector<Eigen::Matrix3d>* F) {
+  check_points("fundamental_7point", x0, x1);
+  if (x0.size() != 7) fail("fundamental_7point", "needs exactly 7 correspondences, got ", x0.size());
+  return solve_7(x0, x1, nullptr, F);
+}
+
+int fundamental_8point(const Points2& x0, const Points2& x1, Eigen::Matrix3d* F) {
+  check_points("fundamental_8point", x0, x1);
+  if (x0.size() < 8) fail("fundamental_8point", "needs at least 8 correspondences, got ", x0.size());
+  return solve_n(x0, x1, nullptr, static_cast<int>(x0.size()), F) ? 1 : 0;
+}
+
+FundamentalResult estimate_fundamental(const Points2& x0, const Points2& x1, const FundamentalOptions& o) {
+  o.check();
+  check_points("estimate_fundamental", x0, x1);
+  FundamentalResult r;
+  if (x0.size() < 8) return r;
+  FundamentalEstimator est{x0, x1, o.use_7point};
+  Rng rng(o.seed);
+  r.stats = ransac(est, o.ransac, rng, &r.F);
+  r.success = r.stats.success;
+  return r;
+}
+
+}  // namespace evn::geometry

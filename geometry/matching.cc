@@ -1,0 +1,77 @@
+#include "geometry/matching.h"
+
+#include <cmath>
+#include <limits>
+
+#include "core/gemm.h"
+#include "core/parallel.h"
+
+namespace evn::geometry {
+
+void MatchOptions::check() const {
+  if (!(ratio >= 0 && ratio <= 1) || !(min_similarity >= -2 && min_similarity <= 1))
+    fail("match_mnn", "invalid options ratio=", ratio, " (0..1) min_similarity=", min_similarity, " (-2..1)");
+}
+
+Matches match_mnn(const Tensor& desc0, const Tensor& desc1, const MatchOptions& o) {
+  o.check();
+  check_ndim("match_mnn", "desc0", desc0, 2);
+  check_ndim("match_mnn", "desc1", desc1, 2);
+  if (desc0.dim(1) != desc1.dim(1))
+    fail("match_mnn", "descriptor sizes differ: desc0 ", shape_str(desc0.shape()), ", desc1 ", shape_str(desc1.shape()));
+  const int64_t N = desc0.dim(0), M = desc1.dim(0), D = desc0.dim(1);
+  Matches out;
+  if (N == 0 || M == 0) return out;
+  Tensor sim = Tensor::empty({N, M});
+  gemm(Trans::kNo, Trans::kYes, N, M, D, 1.f, desc0.data(), D, desc1.data(), D, 0.f, sim.data(), M);
+  // Row best (and second best for the ratio test), then column best: both partition their output.
+  std::vector<int32_t> best0(static_cast<size_t>(N)), best1(static_cast<size_t>(M));
+  std::vector<float> s0(static_cast<size_t>(N)), second0(static_cast<size_t>(N));
+  parallel_for(0, N, 64, [&](int64_t a, int64_t b) {
+    for (int64_t i = a; i < b; ++i) {
+      const float* r = sim.data() + i * M;
+      float b1 = -std::numeric_limits<float>::infinity(), b2 = b1;
+      int32_t j1 = 0;
+      for (int64_t j = 0; j < M; ++j) {
+        if (r[j] > b1) {
+          b2 = b1;
+          b1 = r[j];
+          j1 = static_cast<int32_t>(j);
+        } else if (r[j] > b2) {
+          b2 = r[j];
+        }
+      }
+      best0[static_cast<size_t>(i)] = j1;
+      s0[static_cast<size_t>(i)] = b1;
+      second0[static_cast<size_t>(i)] = b2;
+    }
+  });
+  parallel_for(0, M, 256, [&](int64_t a, int64_t b) {
+    std::vector<float> bv(static_cast<size_t>(b - a), -std::numeric_limits<float>::infinity());
+    for (int64_t i = 0; i < N; ++i) {
+      const float* r = sim.data() + i * M;
+      for (int64_t j = a; j < b; ++j)
+        if (r[j] > bv[static_cast<size_t>(j - a)]) {
+          bv[static_cast<size_t>(j - a)] = r[j];
+          best1[static_cast<size_t>(j)] = static_cast<int32_t>(i);
+        }
+    }
+  });
+  for (int64_t i = 0; i < N; ++i) {
+    const int32_t j = best0[static_cast<size_t>(i)];
+    if (best1[static_cast<size_t>(j)] != i) continue;
+    const float s = s0[static_cast<size_t>(i)];
+    if (s < o.min_similarity) continue;
+    if (o.ratio > 0 && M > 1) {
+      const double d1 = std::sqrt(std::max(0.0, 2.0 - 2.0 * s));
+      const double d2 = std::sqrt(std::max(0.0, 2.0 - 2.0 * second0[static_cast<size_t>(i)]));
+      if (!(d1 < o.ratio * d2)) continue;
+    }
+    out.idx0.push_back(static_cast<int32_t>(i));
+    out.idx1.push_back(j);
+    out.similarity.push_back(s);
+  }
+  return out;
+}
+
+}  // namespace evn::geometry
