@@ -1,3 +1,5 @@
 find_package(benchmark REQUIRED)
 add_executable(bench_engine bench_engine.cc)
 target_link_libraries(bench_engine PRIVATE evn_train benchmark::benchmark)
+add_executable(bench_geometry bench_geometry.cc)
+target_link_libraries(bench_geometry PRIVATE evn_geometry benchmark::benchmark)

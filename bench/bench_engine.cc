@@ -52,7 +52,7 @@ void BM_Gemm(benchmark::State& st) {
 BENCHMARK(BM_Gemm)->ArgNames({"M", "K", "N"})
     ->Args({1024, 1024, 1024})->Args({64, 153, 65536})->Args({64, 576, 65536})->Args({64, 9, 65536})
     ->Args({128, 576, 16384})->Args({128, 1152, 4096})->Args({256, 1152, 1024})->Args({65, 256, 1024})
-    ->Args({256, 256, 1024})->Unit(benchmark::kMillisecond)->UseRealTime();
+    ->Args({256, 256, 1024})->Args({1024, 256, 1024})->Args({4096, 256, 4096})->Unit(benchmark::kMillisecond)->UseRealTime();
 
 struct ConvLayer {
   int64_t cin, cout, k;

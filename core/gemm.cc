@@ -46,12 +46,20 @@ bool gemm_packed_parallel(Trans ta, Trans tb, int64_t M, int64_t N, int64_t K, c
   if (N >= M) {
     std::vector<float> ap(packed_a_floats(M, K));
     pack_a(ta, M, K, A, lda, ap.data());
-    constexpr int64_t kTile = 10 * kPackNR;
-    parallel_for(0, N, kTile, [&](int64_t n0, int64_t n1) {
+    // 2-D grid of (row block, column tile): a row block of packed A stays in L2 while a tile's
+    // panels stream past it, and small N still splits into enough tasks.
+    const int64_t mb = M > 256 ? 128 : M;
+    const int64_t nt = N >= 4096 ? 10 * kPackNR : 4 * kPackNR;
+    const int64_t mblocks = (M + mb - 1) / mb, ntiles = (N + nt - 1) / nt;
+    parallel_for(0, mblocks * ntiles, 1, [&](int64_t i0, int64_t i1) {
       thread_local std::vector<float> bp;
-      bp.resize(std::max(bp.size(), packed_b_floats(K, n1 - n0)));
-      pack_b(tb, K, n1 - n0, tb == Trans::kNo ? B + n0 : B + n0 * ldb, ldb, bp.data());
-      gemm_packed(M, n1 - n0, K, ap.data(), bp.data(), C + n0, ldc, nullptr, acc);
+      for (int64_t it = i0; it < i1; ++it) {
+        const int64_t m0 = (it % mblocks) * mb, m1 = std::min(M, m0 + mb);
+        const int64_t n0 = (it / mblocks) * nt, n1 = std::min(N, n0 + nt);
+        bp.resize(std::max(bp.size(), packed_b_floats(K, n1 - n0)));
+        pack_b(tb, K, n1 - n0, tb == Trans::kNo ? B + n0 : B + n0 * ldb, ldb, bp.data());
+        gemm_packed(m1 - m0, n1 - n0, K, ap.data() + m0 * K, bp.data(), C + m0 * ldc + n0, ldc, nullptr, acc);
+      }
     });
   } else {
     std::vector<float> bp(packed_b_floats(K, N));

@@ -2,7 +2,7 @@
 
 #include <Eigen/Dense>
 #include <cmath>
-#include <complex>
+#include <algorithm>
 
 namespace evn::geometry {
 
@@ -65,12 +65,52 @@ Eigen::Matrix3d finish(const Eigen::Matrix3d& Fn, const Eigen::Matrix3d& T0, con
   return F / F.norm();
 }
 
+// Real roots of c3 a^3 + c2 a^2 + c1 a + c0 (closed form; falls back to lower degree).
+std::vector<double> real_cubic_roots(double c3, double c2, double c1, double c0) {
+  std::vector<double> r;
+  const double scale = std::abs(c0) + std::abs(c1) + std::abs(c2) + std::abs(c3);
+  if (!(scale > 0)) return r;
+  if (std::abs(c3) < 1e-14 * scale) {
+    if (std::abs(c2) > 1e-14 * scale) {
+      const double disc = c1 * c1 - 4 * c2 * c0;
+      if (disc >= 0) {
+        r.push_back((-c1 + std::sqrt(disc)) / (2 * c2));
+        r.push_back((-c1 - std::sqrt(disc)) / (2 * c2));
+      }
+    } else if (std::abs(c1) > 1e-14 * scale) {
+      r.push_back(-c0 / c1);
+    }
+    return r;
+  }
+  // Depressed cubic y^3 + p y + q = 0 with a = y - b/3.
+  const double b = c2 / c3, c = c1 / c3, d = c0 / c3;
+  const double p = c - b * b / 3, q = 2 * b * b * b / 27 - b * c / 3 + d;
+  const double disc = q * q / 4 + p * p * p / 27;
+  if (disc > 0) {
+    const double sq = std::sqrt(disc);
+    r.push_back(std::cbrt(-q / 2 + sq) + std::cbrt(-q / 2 - sq) - b / 3);
+  } else {
+    const double m = 2 * std::sqrt(std::max(-p / 3, 0.0));
+    const double th = m > 0 ? std::acos(std::clamp(3 * q / (p * m), -1.0, 1.0)) / 3 : 0;
+    for (int k = 0; k < 3; ++k) r.push_back(m * std::cos(th - 2 * M_PI * k / 3) - b / 3);
+  }
+  // One Newton polish step each: the closed form loses digits for clustered roots.
+  for (double& a : r) {
+    const double f = ((c3 * a + c2) * a + c1) * a + c0, df = (3 * c3 * a + 2 * c2) * a + c1;
+    if (std::abs(df) > 0) a -= f / df;
+  }
+  return r;
+}
+
 int solve_7(const Points2& x0, const Points2& x1, const int* idx, std::vector<Eigen::Matrix3d>* out) {
   const Eigen::Matrix3d T0 = normaliser(x0, idx, 7), T1 = normaliser(x1, idx, 7);
   const Eigen::MatrixXd A = constraint_matrix(x0, x1, idx, 7, T0, T1);
-  Eigen::JacobiSVD<Eigen::MatrixXd> svd(A, Eigen::ComputeFullV);
-  if (svd.singularValues()(6) < 1e-10 * svd.singularValues()(0)) return 0;  // degenerate sample
-  const Eigen::Matrix3d F1 = to_mat(svd.matrixV().col(7)), F2 = to_mat(svd.matrixV().col(8));
+  // Null space of A (7x9): the last two columns of Q in A^T = Q R (rank-revealing QR).
+  Eigen::ColPivHouseholderQR<Eigen::Matrix<double, 9, 7>> qr(A.transpose());
+  const auto& R = qr.matrixR();
+  if (!(std::abs(R(6, 6)) > 1e-10 * std::abs(R(0, 0)))) return 0;  // degenerate sample
+  const Eigen::Matrix<double, 9, 9> Q = qr.householderQ();
+  const Eigen::Matrix3d F1 = to_mat(Q.col(7)), F2 = to_mat(Q.col(8));
   // det(a F1 + (1 - a) F2) = c3 a^3 + c2 a^2 + c1 a + c0, from 4 samples of the cubic.
   auto det_at = [&](double a) { return (a * F1 + (1 - a) * F2).determinant(); };
   const double d0 = det_at(0), d1 = det_at(1), dm = det_at(-1), d2 = det_at(2);
@@ -78,31 +118,8 @@ int solve_7(const Points2& x0, const Points2& x1, const int* idx, std::vector<Ei
   const double c2 = (d1 + dm) / 2 - d0;
   const double c3 = (d2 - 2 * d1 + d0 - 2 * c2) / 6;  // from the third finite difference
   const double c1 = d1 - c0 - c2 - c3;
-  std::vector<double> roots;
-  if (std::abs(c3) < 1e-14 * (std::abs(c0) + std::abs(c1) + std::abs(c2))) {
-    if (std::abs(c2) > 1e-300) {
-      const double disc = c1 * c1 - 4 * c2 * c0;
-      if (disc >= 0) {
-        roots.push_back((-c1 + std::sqrt(disc)) / (2 * c2));
-        roots.push_back((-c1 - std::sqrt(disc)) / (2 * c2));
-      }
-    } else if (std::abs(c1) > 1e-300) {
-      roots.push_back(-c0 / c1);
-    }
-  } else {
-    // Real roots of the monic cubic via the companion matrix.
-    Eigen::Matrix3d C = Eigen::Matrix3d::Zero();
-    C(0, 0) = -c2 / c3;
-    C(0, 1) = -c1 / c3;
-    C(0, 2) = -c0 / c3;
-    C(1, 0) = 1;
-    C(2, 1) = 1;
-    const Eigen::Vector3cd ev = C.eigenvalues();
-    for (int i = 0; i < 3; ++i)
-      if (std::abs(ev(i).imag()) < 1e-9 * std::max(1.0, std::abs(ev(i).real()))) roots.push_back(ev(i).real());
-  }
   int n = 0;
-  for (double a : roots) {
+  for (double a : real_cubic_roots(c3, c2, c1, c0)) {
     const Eigen::Matrix3d Fn = a * F1 + (1 - a) * F2;
     if (!Fn.allFinite()) continue;
     out->push_back(finish(Fn, T0, T1));
@@ -133,6 +150,11 @@ struct FundamentalEstimator {
   const Points2& x0;
   const Points2& x1;
   bool seven;
+  std::vector<double> pts;  // x0, y0, x1, y1 per correspondence, for the batch residuals
+  FundamentalEstimator(const Points2& a, const Points2& b, bool s) : x0(a), x1(b), seven(s) {
+    pts.reserve(4 * a.size());
+    for (size_t i = 0; i < a.size(); ++i) pts.insert(pts.end(), {a[i].x(), a[i].y(), b[i].x(), b[i].y()});
+  }
   int sample_size() const { return seven ? 7 : 8; }
   int num_data() const { return static_cast<int>(x0.size()); }
   int generate(const std::vector<int>& s, std::vector<Model>* models) const {
@@ -144,6 +166,19 @@ struct FundamentalEstimator {
   }
   double residual(const Model& F, int i) const {
     return sampson_distance(F, x0[static_cast<size_t>(i)], x1[static_cast<size_t>(i)]);
+  }
+  // Sampson distances of points [b, e) with F unpacked into scalars: a loop the compiler vectorises.
+  void residuals(const Model& F, int b, int e, double* out) const {
+    const double f00 = F(0, 0), f01 = F(0, 1), f02 = F(0, 2), f10 = F(1, 0), f11 = F(1, 1), f12 = F(1, 2),
+                 f20 = F(2, 0), f21 = F(2, 1), f22 = F(2, 2);
+    const double* p = pts.data();
+    for (int i = b; i < e; ++i) {
+      const double x = p[4 * i], y = p[4 * i + 1], u = p[4 * i + 2], v = p[4 * i + 3];
+      const double a0 = f00 * x + f01 * y + f02, a1 = f10 * x + f11 * y + f12, a2 = f20 * x + f21 * y + f22;
+      const double b0 = f00 * u + f10 * v + f20, b1 = f01 * u + f11 * v + f21;
+      const double err = u * a0 + v * a1 + a2, d = a0 * a0 + a1 * a1 + b0 * b0 + b1 * b1;
+      out[i - b] = d > 0 ? std::abs(err) / std::sqrt(d) : std::numeric_limits<double>::infinity();
+    }
   }
   bool refine(const std::vector<int>& inl, Model* F) const {
     return solve_n(x0, x1, inl.data(), static_cast<int>(inl.size()), F);
@@ -177,7 +212,7 @@ FundamentalResult estimate_fundamental(const Points2& x0, const Points2& x1, con
   check_points("estimate_fundamental", x0, x1);
   FundamentalResult r;
   if (x0.size() < 8) return r;
-  FundamentalEstimator est{x0, x1, o.use_7point};
+  FundamentalEstimator est(x0, x1, o.use_7point);
   Rng rng(o.seed);
   r.stats = ransac(est, o.ransac, rng, &r.F);
   r.success = r.stats.success;

@@ -1,5 +1,6 @@
 #include "geometry/matching.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 
@@ -27,35 +28,38 @@ Matches match_mnn(const Tensor& desc0, const Tensor& desc1, const MatchOptions& 
   // Row best (and second best for the ratio test), then column best: both partition their output.
   std::vector<int32_t> best0(static_cast<size_t>(N)), best1(static_cast<size_t>(M));
   std::vector<float> s0(static_cast<size_t>(N)), second0(static_cast<size_t>(N));
+  // Branch-free loops so they vectorise; ties resolve to the lowest index in both directions.
+  const bool need_second = o.ratio > 0;
   parallel_for(0, N, 64, [&](int64_t a, int64_t b) {
     for (int64_t i = a; i < b; ++i) {
       const float* r = sim.data() + i * M;
-      float b1 = -std::numeric_limits<float>::infinity(), b2 = b1;
-      int32_t j1 = 0;
-      for (int64_t j = 0; j < M; ++j) {
-        if (r[j] > b1) {
-          b2 = b1;
-          b1 = r[j];
-          j1 = static_cast<int32_t>(j);
-        } else if (r[j] > b2) {
-          b2 = r[j];
-        }
+      float b1 = r[0];
+      for (int64_t j = 1; j < M; ++j) b1 = std::max(b1, r[j]);
+      int64_t j1 = 0;
+      while (r[j1] != b1) ++j1;
+      float b2 = -std::numeric_limits<float>::infinity();
+      if (need_second) {
+        for (int64_t j = 0; j < M; ++j) b2 = std::max(b2, j == j1 ? -std::numeric_limits<float>::infinity() : r[j]);
       }
-      best0[static_cast<size_t>(i)] = j1;
+      best0[static_cast<size_t>(i)] = static_cast<int32_t>(j1);
       s0[static_cast<size_t>(i)] = b1;
       second0[static_cast<size_t>(i)] = b2;
     }
   });
   parallel_for(0, M, 256, [&](int64_t a, int64_t b) {
-    std::vector<float> bv(static_cast<size_t>(b - a), -std::numeric_limits<float>::infinity());
-    for (int64_t i = 0; i < N; ++i) {
-      const float* r = sim.data() + i * M;
-      for (int64_t j = a; j < b; ++j)
-        if (r[j] > bv[static_cast<size_t>(j - a)]) {
-          bv[static_cast<size_t>(j - a)] = r[j];
-          best1[static_cast<size_t>(j)] = static_cast<int32_t>(i);
-        }
+    const int64_t L = b - a;
+    std::vector<float> bv(sim.data() + a, sim.data() + b);
+    std::vector<int32_t> bi(static_cast<size_t>(L), 0);
+    for (int64_t i = 1; i < N; ++i) {
+      const float* r = sim.data() + i * M + a;
+      const int32_t ii = static_cast<int32_t>(i);
+      for (int64_t j = 0; j < L; ++j) {
+        const bool g = r[j] > bv[static_cast<size_t>(j)];
+        bv[static_cast<size_t>(j)] = g ? r[j] : bv[static_cast<size_t>(j)];
+        bi[static_cast<size_t>(j)] = g ? ii : bi[static_cast<size_t>(j)];
+      }
     }
+    std::copy(bi.begin(), bi.end(), best1.begin() + a);
   });
   for (int64_t i = 0; i < N; ++i) {
     const int32_t j = best0[static_cast<size_t>(i)];

@@ -5,6 +5,8 @@
 //   int generate(const std::vector<int>& sample, std::vector<Model>* models) const;  // #solutions
 //   double residual(const Model& m, int i) const;       // same unit as threshold (e.g. pixels)
 //   bool refine(const std::vector<int>& inliers, Model* m) const;  // least squares on inliers
+// and optionally, for speed, a batch form the scorer uses when present:
+//   void residuals(const Model& m, int begin, int end, double* out) const;
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -54,14 +56,26 @@ RansacStats ransac(const Estimator& est, const RansacOptions& o, Rng& rng, typen
   const int n = est.num_data(), s = est.sample_size();
   if (n < s) return st;  // too few points: a reported failure, not an error
   const double t2 = o.threshold * o.threshold;
-  auto score = [&](const typename Estimator::Model& m, int* inl) {
+  // MSAC cost in chunks; stops early (returning +inf) once it cannot beat `bound`: same result.
+  constexpr int kChunk = 128;
+  double rbuf[kChunk];
+  auto score = [&](const typename Estimator::Model& m, int* inl, double bound) {
     double cost = 0;
     int c = 0;
-    for (int i = 0; i < n; ++i) {
-      const double r = est.residual(m, i);
-      const double r2 = std::isfinite(r) ? r * r : t2;
-      if (r2 <= t2) ++c;
-      cost += std::min(r2, t2);
+    for (int i0 = 0; i0 < n; i0 += kChunk) {
+      const int i1 = std::min(n, i0 + kChunk);
+      if constexpr (requires { est.residuals(m, i0, i1, rbuf); }) {
+        est.residuals(m, i0, i1, rbuf);
+      } else {
+        for (int i = i0; i < i1; ++i) rbuf[i - i0] = est.residual(m, i);
+      }
+      for (int i = 0; i < i1 - i0; ++i) {
+        const double r = rbuf[i];
+        const double r2 = std::isfinite(r) ? r * r : t2;
+        c += r2 <= t2;
+        cost += std::min(r2, t2);
+      }
+      if (cost >= bound) return std::numeric_limits<double>::infinity();
     }
     *inl = c;
     return cost;
@@ -83,8 +97,8 @@ RansacStats ransac(const Estimator& est, const RansacOptions& o, Rng& rng, typen
     models.clear();
     const int nm = est.generate(sample, &models);
     for (int k = 0; k < nm; ++k) {
-      int inl;
-      const double cost = score(models[static_cast<size_t>(k)], &inl);
+      int inl = 0;
+      const double cost = score(models[static_cast<size_t>(k)], &inl, best_cost);
       if (cost < best_cost) {
         best_cost = cost;
         best_inliers = inl;
@@ -102,8 +116,8 @@ RansacStats ransac(const Estimator& est, const RansacOptions& o, Rng& rng, typen
       if (est.residual(*best, i) <= o.threshold) inl.push_back(i);
     typename Estimator::Model m = *best;
     if (!est.refine(inl, &m)) break;
-    int c;
-    const double cost = score(m, &c);
+    int c = 0;
+    const double cost = score(m, &c, best_cost);
     if (!(cost < best_cost)) break;
     best_cost = cost;
     *best = m;

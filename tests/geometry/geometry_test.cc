@@ -11,12 +11,10 @@
 #include "geometry/matching.h"
 #include "geometry/metrics.h"
 #include "geometry/pose.h"
-#include "tests/geometry/scene.h"
+#include "geometry/synthetic_scene.h"
 
 namespace evn::geometry {
 namespace {
-using test::make_scene;
-using test::pinhole;
 
 std::vector<Camera> all_models() {
   Camera p = pinhole(640, 480, 400);

@@ -7,12 +7,10 @@
 #include "core/error.h"
 #include "geometry/metrics.h"
 #include "geometry/pose.h"
-#include "tests/geometry/scene.h"
+#include "geometry/synthetic_scene.h"
 
 namespace evn::geometry {
 namespace {
-using test::make_scene;
-using test::pinhole;
 
 TEST(RelativePose, ExactCorrespondencesAllCameraModels) {
   Rng rng(11);

@@ -1,12 +1,12 @@
 #pragma once
-// Synthetic two-view scenes with known geometry for the geometry tests and benchmarks.
+// Synthetic two-view scenes with known geometry (tests, benchmarks, sanity checks of estimators).
 #include <Eigen/Geometry>
 
 #include "core/rng.h"
 #include "geometry/camera.h"
 #include "geometry/fundamental.h"
 
-namespace evn::geometry::test {
+namespace evn::geometry {
 
 struct TwoViewScene {
   Camera cam0, cam1;
@@ -55,4 +55,4 @@ inline TwoViewScene make_scene(Rng& rng, size_t n, double noise_px, double outli
   return s;
 }
 
-}  // namespace evn::geometry::test
+}  // namespace evn::geometry
