@@ -28,15 +28,19 @@ Tensor unit_rows(int64_t n, int64_t d, uint64_t seed) {
   return t;
 }
 
+// precision 0 = float32, 1 = bf16 inputs with float accumulation
 void BM_MatchMnn(benchmark::State& st) {
   const int64_t n = st.range(0);
   Tensor a = unit_rows(n, 256, 1), b = unit_rows(n, 256, 2);
+  MatchOptions o;
+  o.bf16 = st.range(1) == 1;
   size_t m = 0;
-  for (auto _ : st) m = match_mnn(a, b).size();
+  for (auto _ : st) m = match_mnn(a, b, o).size();
+  st.SetLabel(o.bf16 ? "bf16" : "fp32");
   st.counters["matches"] = static_cast<double>(m);
   st.counters["GFLOPs"] = benchmark::Counter(2.0 * n * n * 256 * 1e-9 * st.iterations(), benchmark::Counter::kIsRate);
 }
-BENCHMARK(BM_MatchMnn)->ArgNames({"keypoints"})->Arg(1024)->Arg(4096)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_MatchMnn)->ArgNames({"keypoints", "bf16"})->ArgsProduct({{1024, 4096}, {0, 1}})->Unit(benchmark::kMillisecond)->UseRealTime();
 
 std::vector<TwoViewScene> scenes(int n_matches) {
   Rng rng(7);

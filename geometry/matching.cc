@@ -5,6 +5,7 @@
 #include <limits>
 
 #include "core/gemm.h"
+#include "core/gemm_bf16.h"
 #include "core/parallel.h"
 
 namespace evn::geometry {
@@ -24,7 +25,8 @@ Matches match_mnn(const Tensor& desc0, const Tensor& desc1, const MatchOptions& 
   Matches out;
   if (N == 0 || M == 0) return out;
   Tensor sim = Tensor::empty({N, M});
-  gemm(Trans::kNo, Trans::kYes, N, M, D, 1.f, desc0.data(), D, desc1.data(), D, 0.f, sim.data(), M);
+  if (o.bf16) gemm_bf16_nt(N, M, D, desc0.data(), D, desc1.data(), D, sim.data(), M);
+  else gemm(Trans::kNo, Trans::kYes, N, M, D, 1.f, desc0.data(), D, desc1.data(), D, 0.f, sim.data(), M);
   // Row best (and second best for the ratio test), then column best: both partition their output.
   std::vector<int32_t> best0(static_cast<size_t>(N)), best1(static_cast<size_t>(M));
   std::vector<float> s0(static_cast<size_t>(N)), second0(static_cast<size_t>(N));

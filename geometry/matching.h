@@ -11,6 +11,9 @@ namespace evn::geometry {
 struct MatchOptions {
   double ratio = 0.0;           // Lowe ratio on distances d1/d2 < ratio (0: off); d = sqrt(2 - 2 s)
   double min_similarity = -2.0; // keep matches with similarity >= this (-2: off)
+  // Similarities from bfloat16-rounded descriptors with float accumulation (AVX512_BF16, about 2x
+  // faster; |error| ~1e-3 on unit vectors, so near-ties may resolve differently than in float).
+  bool bf16 = false;
   void check() const;
 };
 

@@ -7,6 +7,7 @@
 #include "core/conv2d.h"
 #include "core/depth_to_space.h"
 #include "core/gemm.h"
+#include "core/gemm_bf16.h"
 #include "core/gemm_packed.h"
 #include "core/im2col.h"
 #include "core/normalize.h"
@@ -336,6 +337,31 @@ TEST(GemmPacked, MatchesReferenceWithTailsTransposesBiasAndAccumulate) {
           gemm_packed(M, N, K, ap.data(), bp.data(), C.data(), N, bias.data(), acc);
           EXPECT_TRUE(test::all_close(C, want, 1e-4, 1e-4)) << M << "x" << N << "x" << K << " t=" << t;
         }
+}
+}  // namespace
+}  // namespace evn
+
+namespace evn {
+namespace {
+TEST(GemmBf16, MatchesReferenceWithinBf16Rounding) {
+  Rng rng(22);
+  for (int64_t M : {1, 9, 64}) for (int64_t N : {1, 47, 100}) for (int64_t K : {1, 31, 33, 256}) {
+    Tensor A = test::random_tensor<float>({M, K}, rng), B = test::random_tensor<float>({N, K}, rng);
+    Tensor C({M, N}), want({M, N});
+    gemm_bf16_nt(M, N, K, A.data(), K, B.data(), K, C.data(), N);
+    for (int64_t i = 0; i < M; ++i)
+      for (int64_t j = 0; j < N; ++j) {
+        double s = 0, sa = 0;
+        for (int64_t k = 0; k < K; ++k) {
+          s += double(A[i * K + k]) * B[j * K + k];
+          sa += std::abs(double(A[i * K + k]) * B[j * K + k]);
+        }
+        want[i * N + j] = static_cast<float>(s);
+        // Each product carries at most ~2 * 2^-8 relative input rounding.
+        EXPECT_NEAR(C[i * N + j], s, 8e-3 * sa + 1e-6) << M << "x" << N << "x" << K;
+      }
+    if (!bf16_gemm_available()) EXPECT_TRUE(test::all_close(C, want, 1e-4, 1e-4));  // fp32 fallback
+  }
 }
 }  // namespace
 }  // namespace evn

@@ -184,6 +184,13 @@ TEST(Matching, MutualNearestNeighboursAgainstBruteForce) {
   MatchOptions strict;
   strict.min_similarity = 0.9;
   for (float s : match_mnn(d0, d1, strict).similarity) EXPECT_GE(s, 0.9f);
+  MatchOptions half;
+  half.bf16 = true;
+  const Matches mb = match_mnn(d0, d1, half);
+  int agree = 0;
+  for (size_t k = 0; k < mb.size(); ++k) agree += mb.idx0[k] == mb.idx1[k] + 50;
+  EXPECT_GE(agree, 195);  // the planted matches survive bf16 rounding
+  EXPECT_NEAR(static_cast<double>(mb.size()), static_cast<double>(m.size()), 0.03 * m.size());
   MatchOptions ratio;
   ratio.ratio = 0.8;
   EXPECT_LE(match_mnn(d0, d1, ratio).size(), m.size());

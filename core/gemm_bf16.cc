@@ -1,0 +1,122 @@
+#include "core/gemm_bf16.h"
+
+#include <algorithm>
+#include <cstring>
+#include <vector>
+
+#include "core/gemm.h"
+#include "core/parallel.h"
+
+#if defined(__AVX512BF16__)
+#include <immintrin.h>
+#endif
+
+namespace evn {
+
+#if defined(__AVX512BF16__)
+
+bool bf16_gemm_available() { return true; }
+
+namespace {
+constexpr int64_t kMR = 8, kNR = 48;
+
+// Rounds a row of K floats (K padded to even with a zero) to bf16 pairs: one uint32 per pair.
+void row_to_pairs(const float* src, int64_t K, uint32_t* pairs) {
+  const int64_t K2 = (K + 1) / 2;
+  int64_t q = 0;
+  for (; 2 * q + 32 <= K; q += 16) {
+    const __m512 lo = _mm512_loadu_ps(src + 2 * q), hi = _mm512_loadu_ps(src + 2 * q + 16);
+    // cvtne2ps(hi, lo) puts lo's 16 values in the low half: consecutive bf16 = consecutive pairs.
+    _mm512_storeu_si512(pairs + q, (__m512i)_mm512_cvtne2ps_pbh(hi, lo));
+  }
+  for (; q < K2; ++q) {
+    const float a = src[2 * q], b = 2 * q + 1 < K ? src[2 * q + 1] : 0.f;
+    __m512 v = _mm512_setzero_ps();
+    v = _mm512_mask_mov_ps(v, 1, _mm512_set1_ps(a));
+    v = _mm512_mask_mov_ps(v, 2, _mm512_set1_ps(b));
+    alignas(64) uint16_t t[32];
+    _mm512_store_si512(t, (__m512i)_mm512_cvtne2ps_pbh(_mm512_setzero_ps(), v));
+    pairs[q] = static_cast<uint32_t>(t[0]) | (static_cast<uint32_t>(t[1]) << 16);
+  }
+}
+
+// Packs rows [r0, r0 + rows) of X [.,K] into a panel of `width` rows: P[q][r] (uint32 pairs).
+void pack_panel(const float* X, int64_t ld, int64_t r0, int64_t rows, int64_t width, int64_t K, uint32_t* P,
+                std::vector<uint32_t>& tmp) {
+  const int64_t K2 = (K + 1) / 2;
+  tmp.resize(static_cast<size_t>(K2));
+  for (int64_t r = 0; r < width; ++r) {
+    if (r < rows) row_to_pairs(X + (r0 + r) * ld, K, tmp.data());
+    for (int64_t q = 0; q < K2; ++q) P[q * width + r] = r < rows ? tmp[static_cast<size_t>(q)] : 0u;
+  }
+}
+
+inline void kernel(int64_t K2, const uint32_t* a, const uint32_t* b, float* c, int64_t ldc, int64_t rows,
+                   int64_t cols) {
+  __m512 acc[8][3];
+#pragma GCC unroll 8
+  for (int r = 0; r < 8; ++r)
+#pragma GCC unroll 3
+    for (int v = 0; v < 3; ++v) acc[r][v] = _mm512_setzero_ps();
+  for (int64_t q = 0; q < K2; ++q) {
+    const __m512bh b0 = (__m512bh)_mm512_loadu_si512(b), b1 = (__m512bh)_mm512_loadu_si512(b + 16),
+                   b2 = (__m512bh)_mm512_loadu_si512(b + 32);
+#pragma GCC unroll 8
+    for (int r = 0; r < 8; ++r) {
+      const __m512bh ar = (__m512bh)_mm512_set1_epi32(static_cast<int>(a[r]));
+      acc[r][0] = _mm512_dpbf16_ps(acc[r][0], ar, b0);
+      acc[r][1] = _mm512_dpbf16_ps(acc[r][1], ar, b1);
+      acc[r][2] = _mm512_dpbf16_ps(acc[r][2], ar, b2);
+    }
+    a += kMR;
+    b += kNR;
+  }
+  for (int r = 0; r < 8 && r < rows; ++r)
+    for (int v = 0; v < 3; ++v) {
+      const int64_t n = std::clamp<int64_t>(cols - 16 * v, 0, 16);
+      _mm512_mask_storeu_ps(c + r * ldc + 16 * v, static_cast<__mmask16>((1u << n) - 1u), acc[r][v]);
+    }
+}
+}  // namespace
+
+void gemm_bf16_nt(int64_t M, int64_t N, int64_t K, const float* A, int64_t lda, const float* B, int64_t ldb,
+                  float* C, int64_t ldc) {
+  if (M <= 0 || N <= 0) return;
+  const int64_t K2 = (K + 1) / 2;
+  const int64_t mp = (M + kMR - 1) / kMR, np = (N + kNR - 1) / kNR;
+  std::vector<uint32_t> ap(static_cast<size_t>(mp * kMR * K2)), bp(static_cast<size_t>(np * kNR * K2));
+  parallel_for(0, mp, 16, [&](int64_t a, int64_t e) {
+    std::vector<uint32_t> tmp;
+    for (int64_t p = a; p < e; ++p)
+      pack_panel(A, lda, p * kMR, std::min(kMR, M - p * kMR), kMR, K, ap.data() + p * kMR * K2, tmp);
+  });
+  parallel_for(0, np, 4, [&](int64_t a, int64_t e) {
+    std::vector<uint32_t> tmp;
+    for (int64_t p = a; p < e; ++p)
+      pack_panel(B, ldb, p * kNR, std::min(kNR, N - p * kNR), kNR, K, bp.data() + p * kNR * K2, tmp);
+  });
+  // Tasks own (16 row panels) x (4 column panels) blocks of C.
+  const int64_t mb = 16, nb = 4, mblocks = (mp + mb - 1) / mb, nblocks = (np + nb - 1) / nb;
+  parallel_for(0, mblocks * nblocks, 1, [&](int64_t i0, int64_t i1) {
+    for (int64_t it = i0; it < i1; ++it) {
+      const int64_t pm0 = (it % mblocks) * mb, pn0 = (it / mblocks) * nb;
+      for (int64_t pn = pn0; pn < std::min(np, pn0 + nb); ++pn)
+        for (int64_t pm = pm0; pm < std::min(mp, pm0 + mb); ++pm)
+          kernel(K2, ap.data() + pm * kMR * K2, bp.data() + pn * kNR * K2, C + pm * kMR * ldc + pn * kNR, ldc,
+                 std::min(kMR, M - pm * kMR), std::min(kNR, N - pn * kNR));
+    }
+  });
+}
+
+#else
+
+bool bf16_gemm_available() { return false; }
+
+void gemm_bf16_nt(int64_t M, int64_t N, int64_t K, const float* A, int64_t lda, const float* B, int64_t ldb,
+                  float* C, int64_t ldc) {
+  gemm(Trans::kNo, Trans::kYes, M, N, K, 1.f, A, lda, B, ldb, 0.f, C, ldc);
+}
+
+#endif
+
+}  // namespace evn
