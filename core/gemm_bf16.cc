@@ -79,31 +79,64 @@ inline void kernel(int64_t K2, const uint32_t* a, const uint32_t* b, float* c, i
 }
 }  // namespace
 
+namespace {
+struct Packed {
+  int64_t K2, mp, np;
+  std::vector<uint32_t> a, b;
+};
+Packed pack_both(int64_t M, int64_t N, int64_t K, const float* A, int64_t lda, const float* B, int64_t ldb) {
+  Packed p{(K + 1) / 2, (M + kMR - 1) / kMR, (N + kNR - 1) / kNR, {}, {}};
+  p.a.resize(static_cast<size_t>(p.mp * kMR * p.K2));
+  p.b.resize(static_cast<size_t>(p.np * kNR * p.K2));
+  parallel_for(0, p.mp, 16, [&](int64_t a, int64_t e) {
+    std::vector<uint32_t> tmp;
+    for (int64_t q = a; q < e; ++q)
+      pack_panel(A, lda, q * kMR, std::min(kMR, M - q * kMR), kMR, K, p.a.data() + q * kMR * p.K2, tmp);
+  });
+  parallel_for(0, p.np, 4, [&](int64_t a, int64_t e) {
+    std::vector<uint32_t> tmp;
+    for (int64_t q = a; q < e; ++q)
+      pack_panel(B, ldb, q * kNR, std::min(kNR, N - q * kNR), kNR, K, p.b.data() + q * kNR * p.K2, tmp);
+  });
+  return p;
+}
+// One block: rows [m0, m0 + rows), cols [n0, n0 + cols) into c (ldc).
+void block(const Packed& p, int64_t M, int64_t N, int64_t m0, int64_t n0, int64_t rows, int64_t cols, float* c,
+           int64_t ldc) {
+  for (int64_t pn = n0 / kNR; pn * kNR < n0 + cols; ++pn)
+    for (int64_t pm = m0 / kMR; pm * kMR < m0 + rows; ++pm)
+      kernel(p.K2, p.a.data() + pm * kMR * p.K2, p.b.data() + pn * kNR * p.K2, c + (pm * kMR - m0) * ldc + (pn * kNR - n0),
+             ldc, std::min(kMR, M - pm * kMR), std::min(kNR, N - pn * kNR));
+}
+static_assert(kBf16BlockRows % kMR == 0 && kBf16BlockCols % kNR == 0);
+}  // namespace
+
 void gemm_bf16_nt(int64_t M, int64_t N, int64_t K, const float* A, int64_t lda, const float* B, int64_t ldb,
                   float* C, int64_t ldc) {
   if (M <= 0 || N <= 0) return;
-  const int64_t K2 = (K + 1) / 2;
-  const int64_t mp = (M + kMR - 1) / kMR, np = (N + kNR - 1) / kNR;
-  std::vector<uint32_t> ap(static_cast<size_t>(mp * kMR * K2)), bp(static_cast<size_t>(np * kNR * K2));
-  parallel_for(0, mp, 16, [&](int64_t a, int64_t e) {
-    std::vector<uint32_t> tmp;
-    for (int64_t p = a; p < e; ++p)
-      pack_panel(A, lda, p * kMR, std::min(kMR, M - p * kMR), kMR, K, ap.data() + p * kMR * K2, tmp);
-  });
-  parallel_for(0, np, 4, [&](int64_t a, int64_t e) {
-    std::vector<uint32_t> tmp;
-    for (int64_t p = a; p < e; ++p)
-      pack_panel(B, ldb, p * kNR, std::min(kNR, N - p * kNR), kNR, K, bp.data() + p * kNR * K2, tmp);
-  });
-  // Tasks own (16 row panels) x (4 column panels) blocks of C.
-  const int64_t mb = 16, nb = 4, mblocks = (mp + mb - 1) / mb, nblocks = (np + nb - 1) / nb;
+  const Packed p = pack_both(M, N, K, A, lda, B, ldb);
+  const int64_t mblocks = (M + kBf16BlockRows - 1) / kBf16BlockRows, nblocks = (N + kBf16BlockCols - 1) / kBf16BlockCols;
   parallel_for(0, mblocks * nblocks, 1, [&](int64_t i0, int64_t i1) {
     for (int64_t it = i0; it < i1; ++it) {
-      const int64_t pm0 = (it % mblocks) * mb, pn0 = (it / mblocks) * nb;
-      for (int64_t pn = pn0; pn < std::min(np, pn0 + nb); ++pn)
-        for (int64_t pm = pm0; pm < std::min(mp, pm0 + mb); ++pm)
-          kernel(K2, ap.data() + pm * kMR * K2, bp.data() + pn * kNR * K2, C + pm * kMR * ldc + pn * kNR, ldc,
-                 std::min(kMR, M - pm * kMR), std::min(kNR, N - pn * kNR));
+      const int64_t m0 = (it % mblocks) * kBf16BlockRows, n0 = (it / mblocks) * kBf16BlockCols;
+      block(p, M, N, m0, n0, std::min(kBf16BlockRows, M - m0), std::min(kBf16BlockCols, N - n0), C + m0 * ldc + n0, ldc);
+    }
+  });
+}
+
+void gemm_bf16_nt_blocks(int64_t M, int64_t N, int64_t K, const float* A, int64_t lda, const float* B, int64_t ldb,
+                         Bf16BlockVisitor visit, void* ctx) {
+  if (M <= 0 || N <= 0) return;
+  const Packed p = pack_both(M, N, K, A, lda, B, ldb);
+  const int64_t mblocks = (M + kBf16BlockRows - 1) / kBf16BlockRows, nblocks = (N + kBf16BlockCols - 1) / kBf16BlockCols;
+  parallel_for(0, mblocks * nblocks, 1, [&](int64_t i0, int64_t i1) {
+    thread_local std::vector<float> tile;
+    tile.resize(static_cast<size_t>(kBf16BlockRows * kBf16BlockCols));
+    for (int64_t it = i0; it < i1; ++it) {
+      const int64_t bm = it % mblocks, bn = it / mblocks, m0 = bm * kBf16BlockRows, n0 = bn * kBf16BlockCols;
+      const int64_t rows = std::min(kBf16BlockRows, M - m0), cols = std::min(kBf16BlockCols, N - n0);
+      block(p, M, N, m0, n0, rows, cols, tile.data(), kBf16BlockCols);
+      visit(ctx, bm, bn, m0, n0, rows, cols, tile.data(), kBf16BlockCols);
     }
   });
 }
@@ -115,6 +148,18 @@ bool bf16_gemm_available() { return false; }
 void gemm_bf16_nt(int64_t M, int64_t N, int64_t K, const float* A, int64_t lda, const float* B, int64_t ldb,
                   float* C, int64_t ldc) {
   gemm(Trans::kNo, Trans::kYes, M, N, K, 1.f, A, lda, B, ldb, 0.f, C, ldc);
+}
+
+void gemm_bf16_nt_blocks(int64_t M, int64_t N, int64_t K, const float* A, int64_t lda, const float* B, int64_t ldb,
+                         Bf16BlockVisitor visit, void* ctx) {
+  // Portable build: the full float product, then the same block grid over it.
+  if (M <= 0 || N <= 0) return;
+  std::vector<float> C(static_cast<size_t>(M * N));
+  gemm(Trans::kNo, Trans::kYes, M, N, K, 1.f, A, lda, B, ldb, 0.f, C.data(), N);
+  for (int64_t m0 = 0, bm = 0; m0 < M; m0 += kBf16BlockRows, ++bm)
+    for (int64_t n0 = 0, bn = 0; n0 < N; n0 += kBf16BlockCols, ++bn)
+      visit(ctx, bm, bn, m0, n0, std::min(kBf16BlockRows, M - m0), std::min(kBf16BlockCols, N - n0),
+            C.data() + m0 * N + n0, N);
 }
 
 #endif
