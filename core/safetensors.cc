@@ -88,7 +88,9 @@ void SafeTensors::put(const std::string& name, const Tensor& x, DType as) {
   if (as == DType::kI64) fail("safetensors", "put(", name, "): use put_i64 for I64");
   Entry e{as, x.shape(), {}};
   e.bytes.resize(static_cast<size_t>(x.numel()) * dtype_size(as));
-  if (as == DType::kF32) {
+  if (e.bytes.empty()) {
+    // nothing to copy (memcpy with a null pointer is undefined even for 0 bytes)
+  } else if (as == DType::kF32) {
     std::memcpy(e.bytes.data(), x.data(), e.bytes.size());
   } else {
     auto* out = reinterpret_cast<uint16_t*>(e.bytes.data());
@@ -101,7 +103,7 @@ void SafeTensors::put(const std::string& name, const Tensor& x, DType as) {
 void SafeTensors::put_i64(const std::string& name, const TensorT<int64_t>& x) {
   Entry e{DType::kI64, x.shape(), {}};
   e.bytes.resize(static_cast<size_t>(x.numel()) * 8);
-  std::memcpy(e.bytes.data(), x.data(), e.bytes.size());
+  if (!e.bytes.empty()) std::memcpy(e.bytes.data(), x.data(), e.bytes.size());
   entries_[name] = std::move(e);
 }
 
@@ -116,7 +118,9 @@ Tensor SafeTensors::get(const std::string& name) const {
   Tensor t = Tensor::empty(e.shape);
   const int64_t n = t.numel();
   switch (e.dtype) {
-    case DType::kF32: std::memcpy(t.data(), e.bytes.data(), static_cast<size_t>(n) * 4); break;
+    case DType::kF32:
+      if (n) std::memcpy(t.data(), e.bytes.data(), static_cast<size_t>(n) * 4);
+      break;
     case DType::kF16:
     case DType::kBF16: {
       const auto* in = reinterpret_cast<const uint16_t*>(e.bytes.data());
@@ -134,7 +138,7 @@ TensorT<int64_t> SafeTensors::get_i64(const std::string& name) const {
   if (e.dtype != DType::kI64)
     fail("safetensors", "tensor '", name, "' is ", dtype_name(e.dtype), ", expected I64");
   TensorT<int64_t> t = TensorT<int64_t>::empty(e.shape);
-  std::memcpy(t.data(), e.bytes.data(), e.bytes.size());
+  if (!e.bytes.empty()) std::memcpy(t.data(), e.bytes.data(), e.bytes.size());
   return t;
 }
 
