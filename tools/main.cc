@@ -11,6 +11,7 @@
 #include "core/cpu_peak.h"
 #include "core/parallel.h"
 #include "core/progress.h"
+#include "tools/events_cli.h"
 #include "train/synthetic_step.h"
 
 namespace {
@@ -143,13 +144,16 @@ int main(int argc, char** argv) {
   step->add_option("--seed", sa.seed, "random seed");
   step->add_flag("--json", sa.json, "print one JSON object");
 
-  CLI11_PARSE(app, argc, argv);
+  int rc = 0;
+  evn::tools::add_events_commands(app, rc);
+
   try {
+    CLI11_PARSE(app, argc, argv);  // subcommand callbacks (events ...) run inside parse
     if (*sc) return run_selfcheck(sc_steps, sc_batch, sc_size, sc_threads, sc_seed);
     if (*step) return run_step_bench(sa);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "evnexus: %s\n", e.what());
     return 2;
   }
-  return 0;
+  return rc;
 }

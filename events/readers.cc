@@ -1,0 +1,491 @@
+#include "events/readers.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <fstream>
+#include <sstream>
+
+#include "core/error.h"
+#include "core/file_io.h"
+#include "core/npy.h"
+
+namespace evn::events {
+namespace {
+
+// Reads '%'-prefixed ASCII header lines; returns the byte offset of the binary data.
+size_t read_percent_header(std::ifstream& f, const std::string& path, EventFileInfo& info) {
+  size_t pos = 0;
+  std::string line;
+  for (;;) {
+    const int c = f.peek();
+    if (c != '%') break;
+    if (!std::getline(f, line)) break;
+    pos += line.size() + 1;
+    if (line.size() > 4096) fail("events", path, ": header line at offset ", pos - line.size() - 1, " is too long");
+    std::string body = line.substr(1);
+    while (!body.empty() && (body.back() == '\r' || body.back() == ' ')) body.pop_back();
+    while (!body.empty() && body.front() == ' ') body.erase(body.begin());
+    const size_t sp = body.find(' ');
+    const std::string key = sp == std::string::npos ? body : body.substr(0, sp);
+    info.header[key] = sp == std::string::npos ? "" : body.substr(sp + 1);
+    if (key == "end") break;
+  }
+  f.clear();
+  f.seekg(static_cast<std::streamoff>(pos));
+  return pos;
+}
+
+void geometry_from_header(EventFileInfo& info) {
+  auto it = info.header.find("geometry");
+  if (it != info.header.end()) {
+    int w = 0, h = 0;
+    if (std::sscanf(it->second.c_str(), "%dx%d", &w, &h) == 2 && w > 0 && h > 0 && w <= 65535 && h <= 65535) {
+      info.width = w;
+      info.height = h;
+      info.geometry_source = "header";
+      return;
+    }
+    fail("events", info.path, ": header '% geometry ", it->second, "' is not WxH");
+  }
+  // Older recordings name the sensor only through the plugin.
+  it = info.header.find("plugin_name");
+  if (it != info.header.end()) {
+    const std::string& pl = it->second;
+    if (pl.find("gen41") != std::string::npos || pl.find("imx636") != std::string::npos) {
+      info.width = 1280;
+      info.height = 720;
+    } else if (pl.find("gen31") != std::string::npos || pl.find("gen3") != std::string::npos) {
+      info.width = 640;
+      info.height = 480;
+    } else if (pl.find("imx8") != std::string::npos) {
+      info.width = 320;
+      info.height = 320;
+    }
+    if (info.width) info.geometry_source = "plugin";
+  }
+}
+
+// Base for binary formats read in blocks.
+class BlockReader : public EventReader {
+ protected:
+  std::ifstream f_;
+  std::vector<uint8_t> buf_;
+  size_t pos_ = 0, len_ = 0;
+  uint64_t file_offset_ = 0;  // offset of buf_[0] in the file
+  int64_t last_t_ = INT64_MIN;
+
+  void open(const std::string& path) {
+    f_.open(path, std::ios::binary);
+    if (!f_) fail("events", path, ": cannot open");
+    info_.path = path;
+  }
+  // Ensures at least n bytes are buffered; returns false at the end of the file.
+  bool fill(size_t n) {
+    if (len_ - pos_ >= n) return true;
+    std::memmove(buf_.data(), buf_.data() + pos_, len_ - pos_);
+    file_offset_ += pos_;
+    len_ -= pos_;
+    pos_ = 0;
+    if (buf_.size() < (1u << 20)) buf_.resize(1u << 20);
+    f_.read(reinterpret_cast<char*>(buf_.data() + len_), static_cast<std::streamsize>(buf_.size() - len_));
+    len_ += static_cast<size_t>(f_.gcount());
+    return len_ - pos_ >= n;
+  }
+  void emit(EventStream& out, int64_t x, int64_t y, int64_t t, int8_t p) {
+    if (x < 0 || y < 0 || (info_.width && (x >= info_.width || y >= info_.height)) || x > 65535 || y > 65535) {
+      ++stats_.out_of_bounds;
+      return;
+    }
+    if (t < last_t_) {
+      ++stats_.time_clamped;
+      t = last_t_;
+    }
+    last_t_ = t;
+    out.push(static_cast<uint16_t>(x), static_cast<uint16_t>(y), t, p);
+  }
+};
+
+// EVT 2.0: LE u32 words; t = time_high << 6 | ts_low, time_high wraps at 28 bits.
+class Evt2Reader : public BlockReader {
+ public:
+  explicit Evt2Reader(const std::string& path) {
+    open(path);
+    info_.format = "evt2";
+    file_offset_ = read_percent_header(f_, path, info_);
+    geometry_from_header(info_);
+  }
+  bool read(EventStream& out, size_t max_events) override {
+    const size_t start = out.size();
+    while (out.size() - start < max_events) {
+      if (!fill(4)) {
+        if (len_ - pos_) fail("events", info_.path, ": truncated word at offset ", file_offset_ + pos_, " (", len_ - pos_, " trailing bytes)");
+        return false;
+      }
+      uint32_t w;
+      std::memcpy(&w, buf_.data() + pos_, 4);
+      pos_ += 4;
+      ++stats_.words;
+      switch (w >> 28) {
+        case 0x0:
+        case 0x1: {
+          if (!have_th_) {
+            ++stats_.before_time_base;
+            break;
+          }
+          const int64_t t = (th_ << 6) | ((w >> 22) & 0x3F);
+          emit(out, (w >> 11) & 0x7FF, w & 0x7FF, t, (w >> 28) ? 1 : -1);
+          break;
+        }
+        case 0x8: {
+          const int64_t th = w & 0x0FFFFFFF;
+          if (have_th_ && th + wrap_ < th_ && th_ - (th + wrap_) > (int64_t{1} << 27)) wrap_ += int64_t{1} << 28;
+          th_ = th + wrap_;
+          have_th_ = true;
+          ++stats_.time_high;
+          break;
+        }
+        case 0xA:
+        case 0xE:
+        case 0xF: ++stats_.skipped_other; break;
+        default: ++stats_.unknown; break;
+      }
+    }
+    return true;
+  }
+
+ private:
+  int64_t th_ = 0, wrap_ = 0;
+  bool have_th_ = false;
+};
+
+// EVT 3.0: LE u16 words, stateful. t = wraps << 24 | TIME_HIGH << 12 | TIME_LOW (the Prophesee
+// convention: TIME_HIGH wraps are counted, TIME_LOW wraps are not).
+class Evt3Reader : public BlockReader {
+ public:
+  explicit Evt3Reader(const std::string& path) {
+    open(path);
+    info_.format = "evt3";
+    file_offset_ = read_percent_header(f_, path, info_);
+    geometry_from_header(info_);
+  }
+  bool read(EventStream& out, size_t max_events) override {
+    const size_t start = out.size();
+    while (out.size() - start < max_events) {
+      if (!fill(2)) {
+        if (len_ - pos_) fail("events", info_.path, ": truncated word at offset ", file_offset_ + pos_);
+        return false;
+      }
+      uint16_t w;
+      std::memcpy(&w, buf_.data() + pos_, 2);
+      pos_ += 2;
+      ++stats_.words;
+      const int64_t t = wrap_ + (th_ << 12) + tl_;
+      switch (w >> 12) {
+        case 0x0: y_ = w & 0x7FF; break;
+        case 0x2:
+          if (!have_th_) { ++stats_.before_time_base; break; }
+          emit(out, w & 0x7FF, y_, t, (w >> 11) & 1 ? 1 : -1);
+          break;
+        case 0x3:
+          base_x_ = w & 0x7FF;
+          pol_ = (w >> 11) & 1 ? 1 : -1;
+          break;
+        case 0x4:
+        case 0x5: {
+          const int bits = (w >> 12) == 0x4 ? 12 : 8;
+          if (have_th_) {
+            for (int k = 0; k < bits; ++k)
+              if ((w >> k) & 1) emit(out, base_x_ + k, y_, t, pol_);
+          } else {
+            ++stats_.before_time_base;
+          }
+          base_x_ += bits;
+          break;
+        }
+        case 0x6: tl_ = w & 0xFFF; break;
+        case 0x8: {
+          const int64_t th = w & 0xFFF;
+          if (have_th_ && th < th_ && th_ - th > 0x800) wrap_ += int64_t{1} << 24;  // 24-bit wrap
+          th_ = th;
+          have_th_ = true;
+          ++stats_.time_high;
+          break;
+        }
+        case 0x7:
+        case 0xA:
+        case 0xE:
+        case 0xF: ++stats_.skipped_other; break;
+        default: ++stats_.unknown; break;
+      }
+    }
+    return true;
+  }
+
+ private:
+  int64_t th_ = 0, tl_ = 0, wrap_ = 0, y_ = 0, base_x_ = 0;
+  int8_t pol_ = 1;
+  bool have_th_ = false;
+};
+
+// DAT: '%' header, u8 event type (0 = CD), u8 event size (8), then u32 t, u32 x|y<<14|p<<28.
+class DatReader : public BlockReader {
+ public:
+  explicit DatReader(const std::string& path) {
+    open(path);
+    info_.format = "dat";
+    file_offset_ = read_percent_header(f_, path, info_);
+    geometry_from_header(info_);
+    if (info_.header.count("Width") && info_.header.count("Height")) {
+      info_.width = std::stoi(info_.header["Width"]);
+      info_.height = std::stoi(info_.header["Height"]);
+      info_.geometry_source = "header";
+    }
+    if (!fill(2)) fail("events", path, ": truncated after the header at offset ", file_offset_);
+    const int type = buf_[pos_], size = buf_[pos_ + 1];
+    if (type != 0 || size != 8)
+      fail("events", path, ": event type ", type, " size ", size, " at offset ", file_offset_ + pos_,
+           ", expected CD events (type 0) of 8 bytes");
+    pos_ += 2;
+  }
+  bool read(EventStream& out, size_t max_events) override {
+    const size_t start = out.size();
+    while (out.size() - start < max_events) {
+      if (!fill(8)) {
+        if (len_ - pos_) fail("events", path_trunc(), ": truncated record at offset ", file_offset_ + pos_);
+        return false;
+      }
+      uint32_t tw, d;
+      std::memcpy(&tw, buf_.data() + pos_, 4);
+      std::memcpy(&d, buf_.data() + pos_ + 4, 4);
+      pos_ += 8;
+      ++stats_.words;
+      int64_t t = static_cast<int64_t>(tw) + wrap_;
+      if (prev_ >= 0 && t < prev_ && prev_ - t > (int64_t{1} << 31)) {  // 32-bit overflow
+        wrap_ += int64_t{1} << 32;
+        t += int64_t{1} << 32;
+      }
+      prev_ = t;
+      const int p = static_cast<int>(d >> 28);
+      if (p > 1) {
+        ++stats_.unknown;
+        continue;
+      }
+      emit(out, d & 0x3FFF, (d >> 14) & 0x3FFF, t, p ? 1 : -1);
+    }
+    return true;
+  }
+
+ private:
+  const std::string& path_trunc() const { return info_.path; }
+  int64_t wrap_ = 0, prev_ = -1;
+};
+
+// Whole-file formats (npy, text) decode once and hand out chunks.
+class MemoryReader : public EventReader {
+ public:
+  bool read(EventStream& out, size_t max_events) override {
+    const size_t n = std::min(max_events, ev_.size() - next_);
+    out.append(ev_.slice_index(next_, next_ + n));
+    next_ += n;
+    return next_ < ev_.size() || n > 0;
+  }
+
+ protected:
+  EventStream ev_;
+  size_t next_ = 0;
+};
+
+int8_t polarity(int64_t v, const std::string& path, int64_t i) {
+  if (v == 1) return 1;
+  if (v == 0 || v == -1) return -1;
+  fail("events", path, ": event ", i, " has polarity ", v, ", expected 0/1 or -1/+1");
+}
+
+class NpyReader : public MemoryReader {
+ public:
+  explicit NpyReader(const std::string& path) {
+    info_.path = path;
+    info_.format = "npy";
+    const NpyArray a = npy_load(path);
+    const int64_t n = a.shape.empty() ? 0 : a.shape[0];
+    auto want = [&](std::initializer_list<const char*> names) -> const NpyField* {
+      for (const char* nm : names)
+        if (const NpyField* f = a.field(nm)) return f;
+      fail("events", path, ": structured array lacks a field named ", *names.begin(), " (fields: ", field_list(a), ")");
+    };
+    ev_.reserve(static_cast<size_t>(n));
+    if (!a.fields.empty()) {
+      const NpyField *ft = want({"t", "ts", "timestamp"}), *fx = want({"x"}), *fy = want({"y"}),
+                     *fp = want({"p", "pol", "polarity"});
+      const bool seconds = ft->type[1] == 'f';
+      for (int64_t i = 0; i < n; ++i)
+        push_checked(seconds ? static_cast<int64_t>(std::llround(a.get_double(i, ft) * 1e6)) : a.get_int(i, ft),
+                     a.get_double(i, fx), a.get_double(i, fy), polarity(a.get_int(i, fp), path, i), i);
+    } else {
+      if (a.shape.size() != 2 || a.shape[1] != 4)
+        fail("events", path, ": plain array has shape ", shape_text(a.shape), ", expected [N,4] = (t, x, y, p)");
+      const bool seconds = a.descr[1] == 'f';
+      for (int64_t i = 0; i < n; ++i)
+        push_checked(seconds ? static_cast<int64_t>(std::llround(a.get_double(4 * i) * 1e6)) : a.get_int(4 * i),
+                     a.get_double(4 * i + 1), a.get_double(4 * i + 2), polarity(a.get_int(4 * i + 3), path, i), i);
+    }
+  }
+
+ private:
+  static std::string field_list(const NpyArray& a) {
+    std::string s;
+    for (const auto& f : a.fields) s += (s.empty() ? "" : ", ") + f.name;
+    return s;
+  }
+  static std::string shape_text(const std::vector<int64_t>& s) {
+    std::string r = "[";
+    for (size_t i = 0; i < s.size(); ++i) r += (i ? "," : "") + std::to_string(s[i]);
+    return r + "]";
+  }
+  void push_checked(int64_t t, double x, double y, int8_t p, int64_t i) {
+    if (!(x >= 0 && x <= 65535 && y >= 0 && y <= 65535) || x != std::floor(x) || y != std::floor(y))
+      fail("events", info_.path, ": event ", i, " has coordinates (", x, ", ", y, "), expected integer pixels");
+    if (!ev_.empty() && t < ev_.t.back())
+      fail("events", info_.path, ": time goes backwards at event ", i, ": ", t, " us after ", ev_.t.back(), " us");
+    ev_.push(static_cast<uint16_t>(x), static_cast<uint16_t>(y), t, p);
+  }
+};
+
+class TextReader : public MemoryReader {
+ public:
+  explicit TextReader(const std::string& path) {
+    info_.path = path;
+    info_.format = "text";
+    std::ifstream f(path);
+    if (!f) fail("events", path, ": cannot open");
+    std::string line;
+    int64_t ln = 0;
+    while (std::getline(f, line)) {
+      ++ln;
+      if (line.empty() || line[0] == '#') continue;
+      std::istringstream is(line);
+      double t, x, y;
+      int p;
+      if (!(is >> t >> x >> y >> p))
+        fail("events", path, ": line ", ln, " '", line, "' is not 't x y p' (t seconds, p 0/1)");
+      if (x < 0 || y < 0 || x > 65535 || y > 65535 || x != std::floor(x) || y != std::floor(y))
+        fail("events", path, ": line ", ln, " has coordinates (", x, ", ", y, ")");
+      const int64_t tu = static_cast<int64_t>(std::llround(t * 1e6));
+      if (!ev_.empty() && tu < ev_.t.back())
+        fail("events", path, ": time goes backwards at line ", ln, ": ", t, " s");
+      ev_.push(static_cast<uint16_t>(x), static_cast<uint16_t>(y), tu, polarity(p, path, ln));
+    }
+  }
+};
+
+bool ends_with(const std::string& s, const std::string& e) {
+  return s.size() >= e.size() && std::equal(e.rbegin(), e.rend(), s.rbegin(),
+                                            [](char a, char b) { return std::tolower(a) == std::tolower(b); });
+}
+
+}  // namespace
+
+std::unique_ptr<EventReader> open_event_file(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) fail("events", path, ": cannot open");
+  char head[16] = {0};
+  f.read(head, sizeof(head));
+  if (std::memcmp(head, "\x93NUMPY", 6) == 0) return std::make_unique<NpyReader>(path);
+  if (std::memcmp(head, "#!AER-DAT", 9) == 0)
+    fail("events", path, ": AEDAT files are recognised but not supported yet (issue 3 remainder)");
+  if (std::memcmp(head, "\x89HDF", 4) == 0)
+    fail("events", path, ": HDF5 event files are recognised but not supported yet (issue 3 remainder)");
+  if (ends_with(path, ".dat")) return std::make_unique<DatReader>(path);
+  if (ends_with(path, ".raw")) {
+    EventFileInfo probe;
+    f.clear();
+    f.seekg(0);
+    read_percent_header(f, path, probe);
+    auto it = probe.header.find("evt");
+    const std::string v = it == probe.header.end() ? "" : it->second;
+    if (v == "2.0") return std::make_unique<Evt2Reader>(path);
+    if (v == "3.0") return std::make_unique<Evt3Reader>(path);
+    auto fmt = probe.header.find("format");
+    if (fmt != probe.header.end() && fmt->second.rfind("EVT3", 0) == 0) return std::make_unique<Evt3Reader>(path);
+    if (fmt != probe.header.end() && fmt->second.rfind("EVT2", 0) == 0) return std::make_unique<Evt2Reader>(path);
+    fail("events", path, ": RAW header names no supported encoding ('% evt 2.0' / '% evt 3.0'), got '", v, "'");
+  }
+  if (ends_with(path, ".txt")) return std::make_unique<TextReader>(path);
+  fail("events", path, ": unknown event file format (expected .raw EVT2/EVT3, .dat, .npy or .txt)");
+}
+
+EventStream read_event_file(const std::string& path, int64_t t0, int64_t t1, EventFileInfo* info, DecodeStats* stats) {
+  auto r = open_event_file(path);
+  EventStream all;
+  EventStream chunk;
+  while (true) {
+    chunk = EventStream();
+    const bool more = r->read(chunk, 1 << 20);
+    const size_t a = chunk.lower_index(t0), b = t1 == INT64_MAX ? chunk.size() : chunk.lower_index(t1);
+    if (a < b) all.append(chunk.slice_index(a, b));
+    if (!more || (!chunk.empty() && chunk.t.back() >= t1)) break;
+  }
+  EventFileInfo inf = r->info();
+  if (!inf.width) {
+    int mx = 0, my = 0;
+    for (size_t i = 0; i < all.size(); ++i) {
+      mx = std::max<int>(mx, all.x[i]);
+      my = std::max<int>(my, all.y[i]);
+    }
+    if (!all.empty()) {
+      inf.width = mx + 1;
+      inf.height = my + 1;
+      inf.geometry_source = "data";
+    }
+  }
+  all.width = inf.width;
+  all.height = inf.height;
+  if (info) *info = inf;
+  if (stats) *stats = r->stats();
+  return all;
+}
+
+void write_npy_events(const std::string& path, const EventStream& ev) {
+  ev.check(path);
+  NpyArray a;
+  a.shape = {static_cast<int64_t>(ev.size())};
+  a.fields = {{"t", "<i8", 0, 8}, {"x", "<u2", 8, 2}, {"y", "<u2", 10, 2}, {"p", "|i1", 12, 1}};
+  a.item_size = 13;
+  a.data.resize(ev.size() * 13);
+  for (size_t i = 0; i < ev.size(); ++i) {
+    uint8_t* d = a.data.data() + 13 * i;
+    std::memcpy(d, &ev.t[i], 8);
+    std::memcpy(d + 8, &ev.x[i], 2);
+    std::memcpy(d + 10, &ev.y[i], 2);
+    std::memcpy(d + 12, &ev.p[i], 1);
+  }
+  npy_save(path, a);
+}
+
+void write_evt2(const std::string& path, const EventStream& ev) {
+  ev.check(path);
+  if (!ev.width || ev.width > 2048 || ev.height > 2048)
+    fail("write_evt2", path, ": EVT 2.0 needs a known geometry up to 2048x2048, got ", ev.width, "x", ev.height);
+  if (!ev.empty() && ev.t.front() < 0) fail("write_evt2", path, ": negative timestamp ", ev.t.front());
+  std::string out = "% evt 2.0\n% format EVT2\n% geometry " + std::to_string(ev.width) + "x" +
+                    std::to_string(ev.height) + "\n% integrator_name EvNexus\n% end\n";
+  std::vector<uint32_t> words;
+  words.reserve(ev.size() + ev.size() / 16 + 1);
+  int64_t th = -1;
+  for (size_t i = 0; i < ev.size(); ++i) {
+    const int64_t h = ev.t[i] >> 6;
+    if (h != th) {
+      words.push_back((0x8u << 28) | static_cast<uint32_t>(h & 0x0FFFFFFF));
+      th = h;
+    }
+    words.push_back((static_cast<uint32_t>(ev.p[i] > 0) << 28) | (static_cast<uint32_t>(ev.t[i] & 0x3F) << 22) |
+                    (static_cast<uint32_t>(ev.x[i]) << 11) | ev.y[i]);
+  }
+  const size_t hb = out.size();
+  out.resize(hb + 4 * words.size());
+  if (!words.empty()) std::memcpy(&out[hb], words.data(), 4 * words.size());
+  write_file_atomic(path, out.data(), out.size());
+}
+
+}  // namespace evn::events

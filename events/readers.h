@@ -1,0 +1,60 @@
+#pragma once
+// Event-file readers. Formats (../shared/spec/FORMATS.md): Prophesee RAW EVT 2.0 and EVT 3.0,
+// Prophesee DAT (CD), NumPy .npy (structured t/x/y/p or plain [N,4] = t, x, y, p; float t in
+// seconds, integer t in microseconds), Event Camera
+// Dataset text (t seconds, x, y, p 0/1). Readers stream: read() decodes the next chunk, so a
+// multi-GB recording never has to fit in memory. Polarity is mapped to +1 / -1.
+// Recoverable defects are skipped and counted (DecodeStats); structural ones throw, naming the
+// file, the byte offset or field, and the value.
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <string>
+
+#include "events/event_stream.h"
+
+namespace evn::events {
+
+struct DecodeStats {
+  uint64_t words = 0;              // raw words / records read
+  uint64_t time_high = 0;          // EVT TIME_HIGH words
+  uint64_t skipped_other = 0;      // EXT_TRIGGER, OTHERS, CONTINUED, IMU ...: valid, not CD events
+  uint64_t unknown = 0;            // undefined word types, skipped
+  uint64_t out_of_bounds = 0;      // events outside the geometry, dropped
+  uint64_t time_clamped = 0;       // events older than their predecessor, t raised to keep order
+  uint64_t before_time_base = 0;   // CD events before the first TIME_HIGH, dropped
+};
+
+struct EventFileInfo {
+  std::string path, format;        // "evt2", "evt3", "dat", "npy", "text"
+  int width = 0, height = 0;       // 0 when neither the header nor the format says
+  std::string geometry_source;     // "header", "plugin", "data" (max coordinate + 1) or ""
+  std::map<std::string, std::string> header;  // "% key value" lines
+};
+
+class EventReader {
+ public:
+  virtual ~EventReader() = default;
+  // Appends up to max_events events to out; returns false when the file is exhausted.
+  virtual bool read(EventStream& out, size_t max_events) = 0;
+  const EventFileInfo& info() const { return info_; }
+  const DecodeStats& stats() const { return stats_; }
+
+ protected:
+  EventFileInfo info_;
+  DecodeStats stats_;
+};
+
+// Detects the format from the extension and the first bytes; throws on unknown formats.
+std::unique_ptr<EventReader> open_event_file(const std::string& path);
+
+// Reads the events with t0 <= t < t1 (all by default). When the file does not give the geometry,
+// it is taken from the data (max coordinate + 1) and info->geometry_source says "data".
+EventStream read_event_file(const std::string& path, int64_t t0 = INT64_MIN, int64_t t1 = INT64_MAX,
+                            EventFileInfo* info = nullptr, DecodeStats* stats = nullptr);
+
+// Writers: .npy structured (t<i8, x<u2, y<u2, p|i1) and EVT 2.0 (with a "% geometry" line). Atomic.
+void write_npy_events(const std::string& path, const EventStream& ev);
+void write_evt2(const std::string& path, const EventStream& ev);
+
+}  // namespace evn::events
