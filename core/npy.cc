@@ -42,9 +42,7 @@ T load_le(const uint8_t* p) {
   return v;
 }
 
-double read_scalar(const uint8_t* p, const std::string& t) {
-  const char k = t[1];
-  const size_t n = npy_type_size(t);
+double read_scalar(const uint8_t* p, char k, size_t n, const std::string& t) {
   if (k == 'V') fail("npy", "cannot read a value from padding field type '", t, "'");
   if (k == 'f') return n == 4 ? load_le<float>(p) : load_le<double>(p);
   if (k == 'u' || k == 'b') {
@@ -63,9 +61,7 @@ double read_scalar(const uint8_t* p, const std::string& t) {
   }
 }
 
-int64_t read_int(const uint8_t* p, const std::string& t) {
-  const char k = t[1];
-  const size_t n = npy_type_size(t);
+int64_t read_int(const uint8_t* p, char k, size_t n, const std::string& t) {
   if (k == 'V') fail("npy", "cannot read a value from padding field type '", t, "'");
   if (k == 'f') return static_cast<int64_t>(n == 4 ? load_le<float>(p) : load_le<double>(p));
   if (k == 'u' || k == 'b') {
@@ -129,12 +125,12 @@ struct HeaderParser {
 
 double NpyArray::get_double(int64_t i, const NpyField* f) const {
   const uint8_t* p = data.data() + static_cast<size_t>(i) * item_size + (f ? f->offset : 0);
-  return read_scalar(p, f ? f->type : descr);
+  return f ? read_scalar(p, f->type[1], f->size, f->type) : read_scalar(p, descr[1], item_size, descr);
 }
 
 int64_t NpyArray::get_int(int64_t i, const NpyField* f) const {
   const uint8_t* p = data.data() + static_cast<size_t>(i) * item_size + (f ? f->offset : 0);
-  return read_int(p, f ? f->type : descr);
+  return f ? read_int(p, f->type[1], f->size, f->type) : read_int(p, descr[1], item_size, descr);
 }
 
 NpyArray npy_parse(const uint8_t* d, size_t size, const std::string& src) {

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <sstream>
 
@@ -122,34 +123,39 @@ class Evt2Reader : public BlockReader {
         if (len_ - pos_) fail("events", info_.path, ": truncated word at offset ", file_offset_ + pos_, " (", len_ - pos_, " trailing bytes)");
         return false;
       }
-      uint32_t w;
-      std::memcpy(&w, buf_.data() + pos_, 4);
-      pos_ += 4;
-      ++stats_.words;
-      switch (w >> 28) {
-        case 0x0:
-        case 0x1: {
-          if (!have_th_) {
-            ++stats_.before_time_base;
+      // Decode every whole word in the buffer (bounded by max_events) without refilling.
+      const size_t words = std::min((len_ - pos_) / 4, max_events - (out.size() - start));
+      const uint8_t* base = buf_.data() + pos_;
+      for (size_t k = 0; k < words; ++k) {
+        uint32_t w;
+        std::memcpy(&w, base + 4 * k, 4);
+        switch (w >> 28) {
+          case 0x0:
+          case 0x1: {
+            if (!have_th_) {
+              ++stats_.before_time_base;
+              break;
+            }
+            const int64_t t = (th_ << 6) | ((w >> 22) & 0x3F);
+            emit(out, (w >> 11) & 0x7FF, w & 0x7FF, t, (w >> 28) ? 1 : -1);
             break;
           }
-          const int64_t t = (th_ << 6) | ((w >> 22) & 0x3F);
-          emit(out, (w >> 11) & 0x7FF, w & 0x7FF, t, (w >> 28) ? 1 : -1);
-          break;
+          case 0x8: {
+            const int64_t th = w & 0x0FFFFFFF;
+            if (have_th_ && th + wrap_ < th_ && th_ - (th + wrap_) > (int64_t{1} << 27)) wrap_ += int64_t{1} << 28;
+            th_ = th + wrap_;
+            have_th_ = true;
+            ++stats_.time_high;
+            break;
+          }
+          case 0xA:
+          case 0xE:
+          case 0xF: ++stats_.skipped_other; break;
+          default: ++stats_.unknown; break;
         }
-        case 0x8: {
-          const int64_t th = w & 0x0FFFFFFF;
-          if (have_th_ && th + wrap_ < th_ && th_ - (th + wrap_) > (int64_t{1} << 27)) wrap_ += int64_t{1} << 28;
-          th_ = th + wrap_;
-          have_th_ = true;
-          ++stats_.time_high;
-          break;
-        }
-        case 0xA:
-        case 0xE:
-        case 0xF: ++stats_.skipped_other; break;
-        default: ++stats_.unknown; break;
       }
+      pos_ += 4 * words;
+      stats_.words += words;
     }
     return true;
   }
@@ -176,48 +182,79 @@ class Evt3Reader : public BlockReader {
         if (len_ - pos_) fail("events", info_.path, ": truncated word at offset ", file_offset_ + pos_);
         return false;
       }
-      uint16_t w;
-      std::memcpy(&w, buf_.data() + pos_, 2);
-      pos_ += 2;
-      ++stats_.words;
-      const int64_t t = wrap_ + (th_ << 12) + tl_;
-      switch (w >> 12) {
-        case 0x0: y_ = w & 0x7FF; break;
-        case 0x2:
-          if (!have_th_) { ++stats_.before_time_base; break; }
-          emit(out, w & 0x7FF, y_, t, (w >> 11) & 1 ? 1 : -1);
-          break;
-        case 0x3:
-          base_x_ = w & 0x7FF;
-          pol_ = (w >> 11) & 1 ? 1 : -1;
-          break;
-        case 0x4:
-        case 0x5: {
-          const int bits = (w >> 12) == 0x4 ? 12 : 8;
-          if (have_th_) {
-            for (int k = 0; k < bits; ++k)
-              if ((w >> k) & 1) emit(out, base_x_ + k, y_, t, pol_);
-          } else {
-            ++stats_.before_time_base;
+      // One buffer of words per pass; a vector word emits up to 12 events, so stop 12 short.
+      const size_t room = max_events - (out.size() - start);
+      const size_t words = std::min((len_ - pos_) / 2, room >= 12 ? room / 12 + 1 : size_t{1});
+      const uint8_t* base = buf_.data() + pos_;
+      // Decoder state in locals (registers) for the loop; written back after it.
+      int64_t th = th_, tl = tl_, wrap = wrap_, yy = y_, bx = base_x_, last = last_t_;
+      int8_t pol = pol_;
+      bool have = have_th_;
+      const int64_t W = info_.width ? info_.width : 65536, H = info_.height ? info_.height : 65536;
+      auto put = [&](int64_t x, int64_t t, int8_t p) {
+        if (x >= W || yy >= H) {
+          ++stats_.out_of_bounds;
+          return;
+        }
+        if (t < last) {
+          ++stats_.time_clamped;
+          t = last;
+        }
+        last = t;
+        out.push(static_cast<uint16_t>(x), static_cast<uint16_t>(yy), t, p);
+      };
+      for (size_t k = 0; k < words; ++k) {
+        uint16_t w;
+        std::memcpy(&w, base + 2 * k, 2);
+        switch (w >> 12) {
+          case 0x0: yy = w & 0x7FF; break;
+          case 0x2:
+            if (!have) { ++stats_.before_time_base; break; }
+            put(w & 0x7FF, wrap + (th << 12) + tl, (w >> 11) & 1 ? 1 : -1);
+            break;
+          case 0x3:
+            bx = w & 0x7FF;
+            pol = (w >> 11) & 1 ? 1 : -1;
+            break;
+          case 0x4:
+          case 0x5: {
+            const int bits = (w >> 12) == 0x4 ? 12 : 8;
+            const uint32_t mask = w & ((1u << bits) - 1);
+            if (have) {
+              const int64_t t = wrap + (th << 12) + tl;
+              for (uint32_t m = mask; m; m &= m - 1) put(bx + __builtin_ctz(m), t, pol);
+            } else if (mask) {
+              ++stats_.before_time_base;
+            }
+            bx += bits;
+            break;
           }
-          base_x_ += bits;
-          break;
+          case 0x6: tl = w & 0xFFF; break;
+          case 0x8: {
+            const int64_t h = w & 0xFFF;
+            if (have && h < th && th - h > 0x800) wrap += int64_t{1} << 24;  // 24-bit wrap
+            th = h;
+            have = true;
+            ++stats_.time_high;
+            break;
+          }
+          case 0x7:
+          case 0xA:
+          case 0xE:
+          case 0xF: ++stats_.skipped_other; break;
+          default: ++stats_.unknown; break;
         }
-        case 0x6: tl_ = w & 0xFFF; break;
-        case 0x8: {
-          const int64_t th = w & 0xFFF;
-          if (have_th_ && th < th_ && th_ - th > 0x800) wrap_ += int64_t{1} << 24;  // 24-bit wrap
-          th_ = th;
-          have_th_ = true;
-          ++stats_.time_high;
-          break;
-        }
-        case 0x7:
-        case 0xA:
-        case 0xE:
-        case 0xF: ++stats_.skipped_other; break;
-        default: ++stats_.unknown; break;
       }
+      th_ = th;
+      tl_ = tl;
+      wrap_ = wrap;
+      y_ = yy;
+      base_x_ = bx;
+      last_t_ = last;
+      pol_ = pol;
+      have_th_ = have;
+      pos_ += 2 * words;
+      stats_.words += words;
     }
     return true;
   }
@@ -418,13 +455,25 @@ std::unique_ptr<EventReader> open_event_file(const std::string& path) {
 EventStream read_event_file(const std::string& path, int64_t t0, int64_t t1, EventFileInfo* info, DecodeStats* stats) {
   auto r = open_event_file(path);
   EventStream all;
-  EventStream chunk;
-  while (true) {
-    chunk = EventStream();
-    const bool more = r->read(chunk, 1 << 20);
-    const size_t a = chunk.lower_index(t0), b = t1 == INT64_MAX ? chunk.size() : chunk.lower_index(t1);
-    if (a < b) all.append(chunk.slice_index(a, b));
-    if (!more || (!chunk.empty() && chunk.t.back() >= t1)) break;
+  if (t0 == INT64_MIN && t1 == INT64_MAX) {
+    // Whole file: decode straight into the result; reserve ~ one event per 3 bytes (EVT2: 4-byte words).
+    std::error_code ec;
+    const auto bytes = std::filesystem::file_size(path, ec);
+    if (!ec) all.reserve(static_cast<size_t>(bytes / 3));
+    while (r->read(all, 1 << 22)) {
+    }
+  } else {
+    EventStream chunk;
+    while (true) {
+      chunk.x.clear();
+      chunk.y.clear();
+      chunk.t.clear();
+      chunk.p.clear();
+      const bool more = r->read(chunk, 1 << 20);
+      const size_t a = chunk.lower_index(t0), b = t1 == INT64_MAX ? chunk.size() : chunk.lower_index(t1);
+      if (a < b) all.append(chunk.slice_index(a, b));
+      if (!more || (!chunk.empty() && chunk.t.back() >= t1)) break;
+    }
   }
   EventFileInfo inf = r->info();
   if (!inf.width) {

@@ -1,6 +1,7 @@
 #include "events/voxel_grid.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 
 #include "core/parallel.h"
@@ -42,9 +43,12 @@ TimeMap time_map(const std::vector<int64_t>& t, const VoxelGridOptions& o) {
   return m;
 }
 
-constexpr int kBandRows = 16;
-
 // Coordinates as float or uint16: the integer path skips the spatial weights.
+// Work is split by time bin: events are time-sorted, so the events splatting into bin b (those
+// with trunc(t_norm) in {b - 1, b}) are one contiguous index range, found by binary search. Each
+// bin plane is written by one task in event order (deterministic, no bucketing), and the
+// statistics and normalisation visit only the touched pixels: O(N + touched * bins) beyond the
+// zero fill of the output.
 template <class C>
 Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std::vector<int8_t>& ps, int W, int H,
              const VoxelGridOptions& o, VoxelGridStats* stats) {
@@ -52,83 +56,101 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
   constexpr bool kFloat = std::is_floating_point_v<V>;
   o.check();
   if (W <= 0 || H <= 0) fail("voxel_grid", "unknown sensor geometry ", W, "x", H);
-  const size_t n = ts.size();
+  const int64_t n = static_cast<int64_t>(ts.size());
   const int B = o.bins, C_out = B + (o.mask_channel ? 1 : 0);
   const int64_t HW = static_cast<int64_t>(H) * W;
-  for (size_t i = 0; i < n; ++i) {
-    const double x = xs[i], y = ys[i];
-    if (!(x >= 0 && y >= 0 && x < W && y < H))  // also catches NaN
-      fail("voxel_grid", "event ", i, " at (", x, ", ", y, ") outside the ", W, "x", H, " sensor");
-  }
-  const TimeMap tm = time_map(ts, o);
-  // Bucket event indices by row band (stable: increasing index), bilinear events into both bands.
-  const int nb = (H + kBandRows - 1) / kBandRows;
-  std::vector<int64_t> start(static_cast<size_t>(nb) + 1, 0);
-  auto band_of = [&](int row) { return row / kBandRows; };
-  for (size_t i = 0; i < n; ++i) {
-    const int y0 = static_cast<int>(ys[i]);
-    ++start[static_cast<size_t>(band_of(y0)) + 1];
-    if (kFloat && y0 + 1 < H && band_of(y0 + 1) != band_of(y0)) ++start[static_cast<size_t>(band_of(y0 + 1)) + 1];
-  }
-  for (int b = 0; b < nb; ++b) start[static_cast<size_t>(b) + 1] += start[static_cast<size_t>(b)];
-  std::vector<uint32_t> order(static_cast<size_t>(start.back()));
-  {
-    std::vector<int64_t> fillp(start.begin(), start.end() - 1);
-    for (size_t i = 0; i < n; ++i) {
-      const int y0 = static_cast<int>(ys[i]);
-      order[static_cast<size_t>(fillp[static_cast<size_t>(band_of(y0))]++)] = static_cast<uint32_t>(i);
-      if (kFloat && y0 + 1 < H && band_of(y0 + 1) != band_of(y0))
-        order[static_cast<size_t>(fillp[static_cast<size_t>(band_of(y0 + 1))]++)] = static_cast<uint32_t>(i);
+  parallel_for(0, n, 1 << 18, [&](int64_t a, int64_t e) {
+    for (int64_t i = a; i < e; ++i) {
+      const double x = xs[static_cast<size_t>(i)], y = ys[static_cast<size_t>(i)];
+      if (!(x >= 0 && y >= 0 && x < W && y < H))  // also catches NaN
+        fail("voxel_grid", "event ", i, " at (", x, ", ", y, ") outside the ", W, "x", H, " sensor");
     }
+  });
+  for (int64_t i = 1; i < n; ++i)
+    if (ts[static_cast<size_t>(i)] < ts[static_cast<size_t>(i) - 1])
+      fail("voxel_grid", "time goes backwards at event ", i, ": ", ts[static_cast<size_t>(i)], " after ",
+           ts[static_cast<size_t>(i) - 1]);
+  const TimeMap tm = time_map(ts, o);
+  auto bin_of = [&](int64_t i) {
+    const double tn = (static_cast<double>(ts[static_cast<size_t>(i)]) - tm.origin) * tm.scale;
+    return static_cast<int>(tn);  // truncation, as EI-Nexus
+  };
+  // first[b] = first event with bin >= b (bins are non-decreasing in the event index).
+  std::vector<int64_t> first(static_cast<size_t>(B) + 2);
+  for (int b = 0; b <= B + 1; ++b) {
+    int64_t lo = 0, hi = n;
+    while (lo < hi) {
+      const int64_t mid = (lo + hi) / 2;
+      if (bin_of(mid) < b) lo = mid + 1;
+      else hi = mid;
+    }
+    first[static_cast<size_t>(b)] = lo;
   }
   Tensor out({C_out, H, W});
   float* g = out.data();
-  std::vector<uint8_t> hit(static_cast<size_t>(HW), 0);
-  std::vector<double> bsum(static_cast<size_t>(nb)), bsq(static_cast<size_t>(nb));
-  std::vector<int64_t> bcnt(static_cast<size_t>(nb));
-  parallel_for(0, nb, 1, [&](int64_t b0, int64_t b1) {
+  std::vector<uint8_t> hit(static_cast<size_t>(HW), 0), touched;
+  if constexpr (kFloat) touched.assign(static_cast<size_t>(HW), 0);
+  parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
     for (int64_t b = b0; b < b1; ++b) {
-      const int r0 = static_cast<int>(b) * kBandRows, r1 = std::min(H, r0 + kBandRows);
-      for (int64_t k = start[static_cast<size_t>(b)]; k < start[static_cast<size_t>(b) + 1]; ++k) {
-        const size_t i = order[static_cast<size_t>(k)];
-        const double tn = (static_cast<double>(ts[i]) - tm.origin) * tm.scale;
-        const int tb = static_cast<int>(tn);  // truncation, as EI-Nexus
-        const float ft = static_cast<float>(tn - tb), pv = static_cast<float>(ps[i]);
+      float* plane = g + b * HW;
+      // Events of bin b - 1 give weight ft, events of bin b give 1 - ft (the linear time kernel).
+      const int64_t i0 = b > 0 ? first[static_cast<size_t>(b) - 1] : 0, i1 = first[static_cast<size_t>(b) + 1];
+      for (int64_t i = i0; i < i1; ++i) {
+        const size_t k = static_cast<size_t>(i);
+        const double tn = (static_cast<double>(ts[k]) - tm.origin) * tm.scale;
+        const int tb = static_cast<int>(tn);
+        const float ft = static_cast<float>(tn - tb);
+        const float wt = (tb == b ? 1 - ft : ft) * static_cast<float>(ps[k]);
         if constexpr (kFloat) {
-          const int x0 = static_cast<int>(xs[i]), y0 = static_cast<int>(ys[i]);
-          const float fx = static_cast<float>(xs[i] - x0), fy = static_cast<float>(ys[i] - y0);
+          const int x0 = static_cast<int>(xs[k]), y0 = static_cast<int>(ys[k]);
+          const float fx = static_cast<float>(xs[k] - x0), fy = static_cast<float>(ys[k] - y0);
           for (int dy = 0; dy < 2; ++dy) {
             const int yy = y0 + dy;
-            if (yy < r0 || yy >= r1) continue;
+            if (yy >= H) continue;
             for (int dx = 0; dx < 2; ++dx) {
               const int xx = x0 + dx;
               if (xx >= W) continue;
               const float ws = (dx ? fx : 1 - fx) * (dy ? fy : 1 - fy);
               if (ws == 0) continue;
               const int64_t pix = static_cast<int64_t>(yy) * W + xx;
-              if (tb >= 0 && tb < B) g[tb * HW + pix] += pv * ws * (1 - ft);
-              if (tb + 1 >= 0 && tb + 1 < B) g[(tb + 1) * HW + pix] += pv * ws * ft;
+              plane[pix] += wt * ws;
+              std::atomic_ref<uint8_t>(touched[static_cast<size_t>(pix)]).store(1, std::memory_order_relaxed);
             }
           }
-          if (y0 >= r0 && y0 < r1) hit[static_cast<size_t>(static_cast<int64_t>(y0) * W + x0)] = 1;
+          if (tb == b) std::atomic_ref<uint8_t>(hit[static_cast<size_t>(static_cast<int64_t>(y0) * W + x0)]).store(1, std::memory_order_relaxed);
         } else {
-          const int64_t pix = static_cast<int64_t>(ys[i]) * W + xs[i];
-          if (tb >= 0 && tb < B) g[tb * HW + pix] += pv * (1 - ft);
-          if (tb + 1 < B) g[(tb + 1) * HW + pix] += pv * ft;
-          hit[static_cast<size_t>(pix)] = 1;
+          const int64_t pix = static_cast<int64_t>(ys[k]) * W + xs[k];
+          plane[pix] += wt;
+          if (tb == b) std::atomic_ref<uint8_t>(hit[static_cast<size_t>(pix)]).store(1, std::memory_order_relaxed);
         }
       }
-      // Statistics of the non-zero voxels of this band, in a fixed order.
+      // Events whose bin is >= B (only t = t_last with kFirstLastEvent lands exactly on B - 1).
+    }
+  });
+  // Events past the last bin's range still mark the mask (kWindow allows none; guard anyway).
+  for (int64_t i = first[static_cast<size_t>(B)]; i < n; ++i) {
+    const size_t k = static_cast<size_t>(i);
+    hit[static_cast<size_t>(static_cast<int64_t>(ys[k]) * W + static_cast<int64_t>(xs[k]))] = 1;
+  }
+  // Touched pixels in increasing order (fixed-order reductions over them).
+  const std::vector<uint8_t>& tmask = kFloat ? touched : hit;
+  std::vector<int64_t> active;
+  for (int64_t k = 0; k < HW; ++k)
+    if (tmask[static_cast<size_t>(k)]) active.push_back(k);
+  std::vector<double> bsum(static_cast<size_t>(B)), bsq(static_cast<size_t>(B));
+  std::vector<int64_t> bcnt(static_cast<size_t>(B));
+  parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
+    for (int64_t b = b0; b < b1; ++b) {
+      const float* plane = g + b * HW;
       double s = 0, q = 0;
       int64_t c = 0;
-      for (int bin = 0; bin < B; ++bin) {
-        const float* row = g + bin * HW + static_cast<int64_t>(r0) * W;
-        for (int64_t k = 0; k < static_cast<int64_t>(r1 - r0) * W; ++k)
-          if (row[k] != 0) {
-            s += row[k];
-            q += static_cast<double>(row[k]) * row[k];
-            ++c;
-          }
+      for (int64_t pix : active) {
+        const float v = plane[pix];
+        if (v != 0) {
+          s += v;
+          q += static_cast<double>(v) * v;
+          ++c;
+        }
       }
       bsum[static_cast<size_t>(b)] = s;
       bsq[static_cast<size_t>(b)] = q;
@@ -137,7 +159,7 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
   });
   double s = 0, q = 0;
   int64_t c = 0;
-  for (int b = 0; b < nb; ++b) {
+  for (int b = 0; b < B; ++b) {
     s += bsum[static_cast<size_t>(b)];
     q += bsq[static_cast<size_t>(b)];
     c += bcnt[static_cast<size_t>(b)];
@@ -147,33 +169,40 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
   const double sd = std::sqrt(var);
   if (o.normalise && c > 0) {
     const float m = static_cast<float>(mean), inv = sd > 0 ? static_cast<float>(1.0 / sd) : 1.f;
-    parallel_for(0, static_cast<int64_t>(B) * HW, 1 << 16, [&](int64_t a, int64_t e) {
-      for (int64_t k = a; k < e; ++k)
-        if (g[k] != 0) g[k] = (g[k] - m) * inv;
+    parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
+      for (int64_t b = b0; b < b1; ++b) {
+        float* plane = g + b * HW;
+        for (int64_t pix : active)
+          if (plane[pix] != 0) plane[pix] = (plane[pix] - m) * inv;
+      }
     });
   }
-  int64_t active = 0;
-  for (uint8_t h : hit) active += h;
+  int64_t nhit = 0;
+  std::vector<int64_t> hit_list;
+  if (kFloat) {
+    for (int64_t k = 0; k < HW; ++k)
+      if (hit[static_cast<size_t>(k)]) hit_list.push_back(k);
+  }
+  const std::vector<int64_t>& hits = kFloat ? hit_list : active;
+  nhit = static_cast<int64_t>(hits.size());
   if (o.mask_channel) {
     float* mk = g + static_cast<int64_t>(B) * HW;
-    for (int64_t k = 0; k < HW; ++k) mk[k] = hit[static_cast<size_t>(k)] ? 1.f : 0.f;
+    for (int64_t k : hits) mk[k] = 1.f;
   }
   if (stats) {
     VoxelGridStats& st = *stats;
     st = VoxelGridStats();
-    st.events = static_cast<int64_t>(n);
-    st.active_pixels = active;
+    st.events = n;
+    st.active_pixels = nhit;
     st.mean = mean;
     st.stddev = sd;
     st.tiles_x = (W + o.tile - 1) / o.tile;
     st.tiles_y = (H + o.tile - 1) / o.tile;
     std::vector<uint8_t> tl(static_cast<size_t>(st.tiles_x) * st.tiles_y, 0);
-    for (int yy = 0; yy < H; ++yy)
-      for (int xx = 0; xx < W; ++xx)
-        if (hit[static_cast<size_t>(yy) * W + xx]) tl[static_cast<size_t>(yy / o.tile) * st.tiles_x + xx / o.tile] = 1;
+    for (int64_t k : hits) tl[static_cast<size_t>((k / W) / o.tile * st.tiles_x + (k % W) / o.tile)] = 1;
     for (size_t k = 0; k < tl.size(); ++k)
       if (tl[k]) st.active_tiles.push_back(static_cast<int32_t>(k));
-    st.active_pixel_fraction = static_cast<double>(active) / static_cast<double>(HW);
+    st.active_pixel_fraction = static_cast<double>(nhit) / static_cast<double>(HW);
     st.active_tile_fraction = static_cast<double>(st.active_tiles.size()) / static_cast<double>(tl.size());
   }
   return out;
