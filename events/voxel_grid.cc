@@ -94,7 +94,26 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
     for (int64_t b = b0; b < b1; ++b) {
       float* plane = g + b * HW;
       // Events of bin b - 1 give weight ft, events of bin b give 1 - ft (the linear time kernel).
-      const int64_t i0 = b > 0 ? first[static_cast<size_t>(b) - 1] : 0, i1 = first[static_cast<size_t>(b) + 1];
+      const int64_t i0 = b > 0 ? first[static_cast<size_t>(b) - 1] : 0, im = first[static_cast<size_t>(b)],
+                    i1 = first[static_cast<size_t>(b) + 1];
+      if constexpr (!kFloat) {
+        // Two tight loops: events of bin b - 1 (weight ft), then of bin b (weight 1 - ft, and the mask).
+        for (int64_t i = i0; i < im; ++i) {
+          const size_t k = static_cast<size_t>(i);
+          const double tn = (static_cast<double>(ts[k]) - tm.origin) * tm.scale;
+          const float ft = static_cast<float>(tn - static_cast<int>(tn));
+          plane[static_cast<int64_t>(ys[k]) * W + xs[k]] += ft * static_cast<float>(ps[k]);
+        }
+        for (int64_t i = im; i < i1; ++i) {
+          const size_t k = static_cast<size_t>(i);
+          const double tn = (static_cast<double>(ts[k]) - tm.origin) * tm.scale;
+          const float ft = static_cast<float>(tn - static_cast<int>(tn));
+          const int64_t pix = static_cast<int64_t>(ys[k]) * W + xs[k];
+          plane[pix] += (1 - ft) * static_cast<float>(ps[k]);
+          std::atomic_ref<uint8_t>(hit[static_cast<size_t>(pix)]).store(1, std::memory_order_relaxed);
+        }
+        continue;
+      }
       for (int64_t i = i0; i < i1; ++i) {
         const size_t k = static_cast<size_t>(i);
         const double tn = (static_cast<double>(ts[k]) - tm.origin) * tm.scale;
@@ -139,17 +158,37 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
     if (tmask[static_cast<size_t>(k)]) active.push_back(k);
   std::vector<double> bsum(static_cast<size_t>(B)), bsq(static_cast<size_t>(B));
   std::vector<int64_t> bcnt(static_cast<size_t>(B));
+  // Dense planes (many touched pixels) are faster to sweep contiguously than to gather.
+  const bool dense = static_cast<int64_t>(active.size()) * 8 > HW;
   parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
     for (int64_t b = b0; b < b1; ++b) {
       const float* plane = g + b * HW;
       double s = 0, q = 0;
       int64_t c = 0;
-      for (int64_t pix : active) {
-        const float v = plane[pix];
-        if (v != 0) {
-          s += v;
-          q += static_cast<double>(v) * v;
-          ++c;
+      if (dense) {
+        // Blocks of float partial sums (vectorisable), added into doubles in a fixed order.
+        for (int64_t k0 = 0; k0 < HW; k0 += 4096) {
+          const int64_t k1 = std::min(HW, k0 + 4096);
+          float fs = 0, fq = 0;
+          int64_t fc = 0;
+          for (int64_t k = k0; k < k1; ++k) {
+            const float v = plane[k];
+            fs += v;
+            fq += v * v;
+            fc += v != 0;
+          }
+          s += fs;
+          q += fq;
+          c += fc;
+        }
+      } else {
+        for (int64_t pix : active) {
+          const float v = plane[pix];
+          if (v != 0) {
+            s += v;
+            q += static_cast<double>(v) * v;
+            ++c;
+          }
         }
       }
       bsum[static_cast<size_t>(b)] = s;
@@ -172,8 +211,12 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
     parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
       for (int64_t b = b0; b < b1; ++b) {
         float* plane = g + b * HW;
-        for (int64_t pix : active)
-          if (plane[pix] != 0) plane[pix] = (plane[pix] - m) * inv;
+        if (dense) {
+          for (int64_t k = 0; k < HW; ++k) plane[k] = plane[k] != 0 ? (plane[k] - m) * inv : 0.f;
+        } else {
+          for (int64_t pix : active)
+            if (plane[pix] != 0) plane[pix] = (plane[pix] - m) * inv;
+        }
       }
     });
   }

@@ -11,6 +11,8 @@
 #include "core/cpu_peak.h"
 #include "core/parallel.h"
 #include "core/progress.h"
+#include "core/rng.h"
+#include "events/voxel_grid.h"
 #include "tools/events_cli.h"
 #include "train/synthetic_step.h"
 
@@ -77,6 +79,44 @@ int run_step_bench(const StepArgs& a) {
     std::printf("  median %.4f s/step   %.1f GFLOP/step   %.1f GFLOP/s   %.1f%% of %.0f GFLOP/s peak\n", med,
                 gf, gf / med, 100.0 * gf / med / peak.gflops, peak.gflops);
   }
+  return 0;
+}
+
+int run_voxel_bench(int64_t n, int w, int h, int repeats, int threads, bool json) {
+  apply_threads(threads);
+  // Uniform random events, time-sorted: the same distribution bench/compare_numpy_voxel.py uses.
+  evn::Rng rng(7);
+  evn::events::EventStream e;
+  e.width = w;
+  e.height = h;
+  e.reserve(static_cast<size_t>(n));
+  int64_t t = 0;
+  for (int64_t i = 0; i < n; ++i) {
+    t += static_cast<int64_t>(rng.below(3));
+    e.push(static_cast<uint16_t>(rng.below(static_cast<uint64_t>(w))), static_cast<uint16_t>(rng.below(static_cast<uint64_t>(h))), t,
+           rng.below(2) ? 1 : -1);
+  }
+  evn::events::VoxelGridOptions o;
+  evn::events::voxel_grid(e, o);  // warm-up
+  std::vector<double> secs;
+  for (int r = 0; r < repeats; ++r) {
+    auto t0 = std::chrono::steady_clock::now();
+    evn::Tensor g = evn::events::voxel_grid(e, o);
+    secs.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  }
+  const double med = median(secs);
+  nlohmann::ordered_json j;
+  j["benchmark"] = "voxel_grid";
+  j["events"] = n;
+  j["width"] = w;
+  j["height"] = h;
+  j["bins"] = o.bins;
+  j["threads"] = evn::num_threads();
+  j["seconds"] = med;
+  j["mev_per_s"] = static_cast<double>(n) / med * 1e-6;
+  if (json) std::printf("%s\n", j.dump().c_str());
+  else std::printf("voxel grid %lld events %dx%d: %.4f s median, %.1f Mev/s\n", static_cast<long long>(n), w, h, med,
+                   static_cast<double>(n) / med * 1e-6);
   return 0;
 }
 
@@ -148,9 +188,21 @@ int main(int argc, char** argv) {
   evn::tools::add_events_commands(app, rc);
 
   try {
-    CLI11_PARSE(app, argc, argv);  // subcommand callbacks (events ...) run inside parse
+    auto* vb = bench->add_subcommand("voxel", "Time the 16-bin voxel grid (+ mask) on uniform random events");
+  int64_t vb_events = 1000000;
+  int vb_w = 346, vb_h = 260, vb_rep = 5, vb_threads = 0;
+  bool vb_json = false;
+  vb->add_option("--events", vb_events, "number of events")->check(CLI::Range(int64_t{1}, int64_t{1} << 31));
+  vb->add_option("--width", vb_w, "sensor width")->check(CLI::Range(1, 65535));
+  vb->add_option("--height", vb_h, "sensor height")->check(CLI::Range(1, 65535));
+  vb->add_option("--repeats", vb_rep, "timed repeats (median)")->check(CLI::Range(1, 1000));
+  vb->add_option("--threads", vb_threads, "threads (default: all cores)");
+  vb->add_flag("--json", vb_json, "print one JSON object");
+
+  CLI11_PARSE(app, argc, argv);  // subcommand callbacks (events ...) run inside parse
     if (*sc) return run_selfcheck(sc_steps, sc_batch, sc_size, sc_threads, sc_seed);
     if (*step) return run_step_bench(sa);
+    if (*vb) return run_voxel_bench(vb_events, vb_w, vb_h, vb_rep, vb_threads, vb_json);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "evnexus: %s\n", e.what());
     return 2;
