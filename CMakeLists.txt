@@ -1,5 +1,5 @@
 cmake_minimum_required(VERSION 3.22)
-project(EvNexus VERSION 0.1.0 LANGUAGES CXX)
+project(EvNexus VERSION 0.1.0 LANGUAGES C CXX)  # C: FindHDF5 probes with a C compiler
 
 option(EVN_NATIVE "Build with -march=native (off: portable x86-64-v2 build)" ON)
 option(EVN_BUILD_TESTS "Build the gtest suites" ON)

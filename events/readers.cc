@@ -10,6 +10,7 @@
 #include "core/error.h"
 #include "core/file_io.h"
 #include "core/npy.h"
+#include "events/hdf5_events.h"
 
 namespace evn::events {
 namespace {
@@ -431,8 +432,7 @@ std::unique_ptr<EventReader> open_event_file(const std::string& path) {
   if (std::memcmp(head, "\x93NUMPY", 6) == 0) return std::make_unique<NpyReader>(path);
   if (std::memcmp(head, "#!AER-DAT", 9) == 0)
     fail("events", path, ": AEDAT files are recognised but not supported yet (issue 3 remainder)");
-  if (std::memcmp(head, "\x89HDF", 4) == 0)
-    fail("events", path, ": HDF5 event files are recognised but not supported yet (issue 3 remainder)");
+  if (std::memcmp(head, "\x89HDF", 4) == 0) return open_hdf5_events(path);
   if (ends_with(path, ".dat")) return std::make_unique<DatReader>(path);
   if (ends_with(path, ".raw")) {
     EventFileInfo probe;
@@ -449,13 +449,15 @@ std::unique_ptr<EventReader> open_event_file(const std::string& path) {
     fail("events", path, ": RAW header names no supported encoding ('% evt 2.0' / '% evt 3.0'), got '", v, "'");
   }
   if (ends_with(path, ".txt")) return std::make_unique<TextReader>(path);
-  fail("events", path, ": unknown event file format (expected .raw EVT2/EVT3, .dat, .npy or .txt)");
+  fail("events", path, ": unknown event file format (expected .raw EVT2/EVT3, .dat, .npy, .txt or HDF5 .h5/.hdf5)");
 }
 
 EventStream read_event_file(const std::string& path, int64_t t0, int64_t t1, EventFileInfo* info, DecodeStats* stats) {
   auto r = open_event_file(path);
   EventStream all;
-  if (t0 == INT64_MIN && t1 == INT64_MAX) {
+  if (r->info().format.find("-h5") != std::string::npos && (t0 != INT64_MIN || t1 != INT64_MAX)) {
+    all = read_hdf5_window(path, t0, t1);  // seeks with ms_to_idx instead of decoding from the start
+  } else if (t0 == INT64_MIN && t1 == INT64_MAX) {
     // Whole file: decode straight into the result; reserve ~ one event per 3 bytes (EVT2: 4-byte words).
     std::error_code ec;
     const auto bytes = std::filesystem::file_size(path, ec);

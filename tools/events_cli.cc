@@ -9,6 +9,7 @@
 
 #include "core/error.h"
 #include "core/npy.h"
+#include "events/hdf5_events.h"
 #include "events/pseudo_image.h"
 #include "events/readers.h"
 #include "events/voxel_grid.h"
@@ -78,7 +79,14 @@ int convert(const Args& a) {
   const events::EventStream e = events::read_event_file(a.file);
   if (ends_with(a.out, ".npy")) events::write_npy_events(a.out, e);
   else if (ends_with(a.out, ".raw")) events::write_evt2(a.out, e);
-  else fail("events convert", "output ", a.out, ": supported outputs are .npy (structured) and .raw (EVT 2.0)");
+  else if (ends_with(a.out, ".h5") || ends_with(a.out, ".hdf5")) {
+    events::Hdf5WriteOptions o;
+    o.blosc = events::hdf5_blosc_available();  // like DSEC / TUM-VIE when the plugin is there
+    o.gzip_level = o.blosc ? 0 : 4;
+    events::write_hdf5_events(a.out, e, o);
+  } else {
+    fail("events convert", "output ", a.out, ": supported outputs are .npy (structured), .raw (EVT 2.0), .h5 (TUM-VIE layout)");
+  }
   std::printf("wrote %zu events to %s\n", e.size(), a.out.c_str());
   return 0;
 }
@@ -143,13 +151,13 @@ void add_events_commands(CLI::App& app, int& rc) {
   auto run = [&rc, args](int (*f)(const Args&)) { return [&rc, args, f] { rc = f(*args); }; };
 
   auto* inf = ev->add_subcommand("info", "Format, geometry, event counts per polarity, time span, rate");
-  inf->add_option("file", args->file, "event file (.raw EVT2/EVT3, .dat, .npy, .txt)")->required()->check(CLI::ExistingFile);
+  inf->add_option("file", args->file, "event file (.raw EVT2/EVT3, .dat, .npy, .txt, DSEC/TUM-VIE/MVSEC .h5)")->required()->check(CLI::ExistingFile);
   inf->add_flag("--json", args->json, "print JSON");
   inf->callback(run(info));
 
-  auto* cv = ev->add_subcommand("convert", "Convert between formats we write (.npy structured, .raw EVT 2.0)");
+  auto* cv = ev->add_subcommand("convert", "Convert to a format we write: .npy (structured), .raw (EVT 2.0), .h5 (TUM-VIE layout + ms_to_idx)");
   cv->add_option("in", args->file, "input event file")->required()->check(CLI::ExistingFile);
-  cv->add_option("out", args->out, "output .npy or .raw")->required();
+  cv->add_option("out", args->out, "output .npy, .raw or .h5")->required();
   cv->callback(run(convert));
 
   auto* vx = ev->add_subcommand(

@@ -1,0 +1,326 @@
+#include "events/hdf5_events.h"
+
+#include <hdf5.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <vector>
+
+#include "core/error.h"
+#include "events/readers.h"
+
+namespace evn::events {
+namespace {
+
+constexpr H5Z_filter_t kBloscFilter = 32001;
+
+// RAII for HDF5 ids.
+struct Id {
+  hid_t id = -1;
+  herr_t (*close)(hid_t) = nullptr;
+  Id() = default;
+  Id(hid_t i, herr_t (*c)(hid_t)) : id(i), close(c) {}
+  Id(const Id&) = delete;
+  Id& operator=(const Id&) = delete;
+  Id(Id&& o) noexcept : id(o.id), close(o.close) { o.id = -1; }
+  Id& operator=(Id&& o) noexcept {
+    std::swap(id, o.id);
+    std::swap(close, o.close);
+    return *this;
+  }
+  ~Id() {
+    if (id >= 0 && close) close(id);
+  }
+  operator hid_t() const { return id; }
+};
+
+void quiet() { H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr); }
+
+bool exists(hid_t file, const std::string& path) {
+  // Check each level: H5Lexists fails on missing intermediate groups.
+  size_t pos = 0;
+  while ((pos = path.find('/', pos + 1)) != std::string::npos)
+    if (H5Lexists(file, path.substr(0, pos).c_str(), H5P_DEFAULT) <= 0) return false;
+  return H5Lexists(file, path.c_str(), H5P_DEFAULT) > 0;
+}
+
+// A 1-D (or [N,4]) dataset read in hyperslabs as int64 / double.
+struct Column {
+  Id ds, space;
+  int64_t n = 0, cols = 1;
+  std::string path, file;
+  Column(hid_t f, const std::string& file_name, const std::string& p) : path(p), file(file_name) {
+    ds = Id(H5Dopen2(f, p.c_str(), H5P_DEFAULT), H5Dclose);
+    if (ds < 0) fail("hdf5", file, ": cannot open dataset '", p, "'");
+    space = Id(H5Dget_space(ds), H5Sclose);
+    const int nd = H5Sget_simple_extent_ndims(space);
+    hsize_t dims[2] = {0, 0};
+    if (nd < 1 || nd > 2) fail("hdf5", file, ": dataset '", p, "' has ", nd, " dimensions, expected 1 or 2");
+    H5Sget_simple_extent_dims(space, dims, nullptr);
+    n = static_cast<int64_t>(dims[0]);
+    cols = nd == 2 ? static_cast<int64_t>(dims[1]) : 1;
+    // A filter we cannot decode gives a clear message instead of HDF5's generic read error.
+    Id dcpl(H5Dget_create_plist(ds), H5Pclose);
+    const int nf = H5Pget_nfilters(dcpl);
+    for (int i = 0; i < nf; ++i) {
+      unsigned flags = 0;
+      size_t nelm = 0;
+      char name[64] = {0};
+      unsigned cfg = 0;
+      const H5Z_filter_t fid = H5Pget_filter2(dcpl, static_cast<unsigned>(i), &flags, &nelm, nullptr, sizeof(name), name, &cfg);
+      if (H5Zfilter_avail(fid) <= 0)
+        fail("hdf5", file, ": dataset '", p, "' uses compression filter ", fid, " (", name, ") which is not available",
+             fid == kBloscFilter ? "; install Debian's hdf5-filter-plugin-blosc-serial" : "");
+    }
+  }
+  template <class T>
+  void read(int64_t start, int64_t count, T* out, hid_t mem_type) const {
+    if (count <= 0) return;
+    hsize_t off[2] = {static_cast<hsize_t>(start), 0}, cnt[2] = {static_cast<hsize_t>(count), static_cast<hsize_t>(cols)};
+    Id fs(H5Scopy(space), H5Sclose);
+    H5Sselect_hyperslab(fs, H5S_SELECT_SET, off, nullptr, cnt, nullptr);
+    Id ms(H5Screate_simple(cols > 1 ? 2 : 1, cnt, nullptr), H5Sclose);
+    if (H5Dread(ds, mem_type, ms, fs, H5P_DEFAULT, out) < 0)
+      fail("hdf5", file, ": reading '", path, "' elements [", start, ", ", start + count, ") failed");
+  }
+  int64_t at_int(int64_t i) const {
+    int64_t v = 0;
+    read(i, 1, &v, H5T_NATIVE_INT64);
+    return v;
+  }
+};
+
+class Hdf5Reader : public EventReader {
+ public:
+  explicit Hdf5Reader(const std::string& path) {
+    quiet();
+    info_.path = path;
+    file_ = Id(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
+    if (file_ < 0) fail("hdf5", path, ": cannot open as HDF5");
+    if (exists(file_, "/events/x")) {
+      for (const char* k : {"/events/y", "/events/t", "/events/p"})
+        if (!exists(file_, k)) fail("hdf5", path, ": has /events/x but no dataset '", k, "'");
+      x_ = std::make_unique<Column>(file_, path, "/events/x");
+      y_ = std::make_unique<Column>(file_, path, "/events/y");
+      t_ = std::make_unique<Column>(file_, path, "/events/t");
+      p_ = std::make_unique<Column>(file_, path, "/events/p");
+      for (const Column* c : {y_.get(), t_.get(), p_.get()})
+        if (c->n != x_->n)
+          fail("hdf5", path, ": dataset '", c->path, "' has ", c->n, " entries, /events/x has ", x_->n);
+      n_ = x_->n;
+      if (exists(file_, "/t_offset")) {
+        Column to(file_, path, "/t_offset");
+        t_offset_ = to.at_int(0);
+      }
+      if (exists(file_, "/ms_to_idx")) ms_ = std::make_unique<Column>(file_, path, "/ms_to_idx");
+      info_.format = t_offset_ != 0 || exists(file_, "/t_offset") ? "dsec-h5" : "tumvie-h5";
+      read_geometry_attributes();
+    } else if (exists(file_, "/davis/left/events")) {
+      mvsec_ = std::make_unique<Column>(file_, path, "/davis/left/events");
+      if (mvsec_->cols != 4)
+        fail("hdf5", path, ": /davis/left/events has ", mvsec_->cols, " columns, expected 4 (x, y, t, p)");
+      n_ = mvsec_->n;
+      info_.format = "mvsec-h5";
+      info_.width = 346;  // DAVIS 346
+      info_.height = 260;
+      info_.geometry_source = "format";
+    } else {
+      fail("hdf5", path, ": no event datasets found (expected /events/{x,y,t,p} or /davis/left/events)");
+    }
+  }
+
+  bool read(EventStream& out, size_t max_events) override {
+    const int64_t cnt = std::min<int64_t>(static_cast<int64_t>(max_events), n_ - next_);
+    if (cnt <= 0) return false;
+    append(out, next_, cnt);
+    next_ += cnt;
+    return next_ < n_;
+  }
+
+  // First index with t >= t_us (absolute us).
+  int64_t seek(int64_t t_us) const {
+    if (n_ == 0) return 0;
+    int64_t lo = 0, hi = n_;
+    if (ms_ && ms_->n > 0) {
+      const int64_t rel = t_us - t_offset_;
+      const int64_t ms = rel <= 0 ? 0 : rel / 1000;
+      if (ms >= ms_->n) lo = ms_->at_int(ms_->n - 1);
+      else {
+        lo = ms_->at_int(ms);
+        hi = ms + 1 < ms_->n ? std::min(n_, ms_->at_int(ms + 1) + 1) : n_;
+      }
+      lo = std::clamp<int64_t>(lo, 0, n_);
+    }
+    while (lo < hi) {  // binary search within the millisecond (or the whole file)
+      const int64_t mid = lo + (hi - lo) / 2;
+      if (time_at(mid) < t_us) lo = mid + 1;
+      else hi = mid;
+    }
+    return lo;
+  }
+  void set_position(int64_t i) { next_ = std::clamp<int64_t>(i, 0, n_); }
+  int64_t size() const { return n_; }
+
+ private:
+  int64_t time_at(int64_t i) const {
+    if (mvsec_) {
+      double row[4];
+      mvsec_->read(i, 1, row, H5T_NATIVE_DOUBLE);
+      return static_cast<int64_t>(std::llround(row[2] * 1e6));
+    }
+    return t_->at_int(i) + t_offset_;
+  }
+  void read_geometry_attributes() {
+    int w = 0, h = 0;
+    for (auto [name, dst] : {std::pair<const char*, int*>{"width", &w}, {"height", &h}}) {
+      if (H5Aexists(file_, name) > 0) {
+        Id a(H5Aopen(file_, name, H5P_DEFAULT), H5Aclose);
+        int64_t v = 0;
+        H5Aread(a, H5T_NATIVE_INT64, &v);
+        *dst = static_cast<int>(v);
+      }
+    }
+    if (w > 0 && h > 0) {
+      info_.width = w;
+      info_.height = h;
+      info_.geometry_source = "header";
+    }
+  }
+  void append(EventStream& out, int64_t start, int64_t cnt) {
+    const size_t s0 = out.size();
+    out.x.resize(s0 + static_cast<size_t>(cnt));
+    out.y.resize(s0 + static_cast<size_t>(cnt));
+    out.t.resize(s0 + static_cast<size_t>(cnt));
+    out.p.resize(s0 + static_cast<size_t>(cnt));
+    if (mvsec_) {
+      std::vector<double> rows(static_cast<size_t>(cnt) * 4);
+      mvsec_->read(start, cnt, rows.data(), H5T_NATIVE_DOUBLE);
+      for (int64_t k = 0; k < cnt; ++k) {
+        const double* r = rows.data() + 4 * k;
+        if (!(r[0] >= 0 && r[1] >= 0 && r[0] < 65536 && r[1] < 65536) || !std::isfinite(r[2]))
+          fail("hdf5", info_.path, ": /davis/left/events row ", start + k, " = (", r[0], ", ", r[1], ", ", r[2], ", ", r[3],
+               ") is not a valid event");
+        out.x[s0 + static_cast<size_t>(k)] = static_cast<uint16_t>(r[0]);
+        out.y[s0 + static_cast<size_t>(k)] = static_cast<uint16_t>(r[1]);
+        out.t[s0 + static_cast<size_t>(k)] = static_cast<int64_t>(std::llround(r[2] * 1e6));
+        out.p[s0 + static_cast<size_t>(k)] = r[3] > 0 ? 1 : -1;
+      }
+    } else {
+      std::vector<uint8_t> pv(static_cast<size_t>(cnt));
+      x_->read(start, cnt, out.x.data() + s0, H5T_NATIVE_UINT16);
+      y_->read(start, cnt, out.y.data() + s0, H5T_NATIVE_UINT16);
+      t_->read(start, cnt, out.t.data() + s0, H5T_NATIVE_INT64);
+      p_->read(start, cnt, pv.data(), H5T_NATIVE_UINT8);
+      for (int64_t k = 0; k < cnt; ++k) {
+        const size_t j = s0 + static_cast<size_t>(k);
+        out.t[j] += t_offset_;
+        if (pv[static_cast<size_t>(k)] > 1)
+          fail("hdf5", info_.path, ": /events/p[", start + k, "] = ", int(pv[static_cast<size_t>(k)]), ", expected 0 or 1");
+        out.p[j] = pv[static_cast<size_t>(k)] ? 1 : -1;
+      }
+    }
+    for (size_t j = s0; j < out.size(); ++j) {
+      if (j > 0 && out.t[j] < out.t[j - 1])
+        fail("hdf5", info_.path, ": time goes backwards at event ", start + static_cast<int64_t>(j - s0), ": ", out.t[j],
+             " us after ", out.t[j - 1], " us");
+      if (info_.width && (out.x[j] >= info_.width || out.y[j] >= info_.height)) {
+        ++stats_.out_of_bounds;
+      }
+    }
+    stats_.words += static_cast<uint64_t>(cnt);
+  }
+
+  Id file_;
+  std::unique_ptr<Column> x_, y_, t_, p_, ms_, mvsec_;
+  int64_t n_ = 0, next_ = 0, t_offset_ = 0;
+};
+
+}  // namespace
+
+bool hdf5_blosc_available() {
+  quiet();
+  return H5Zfilter_avail(kBloscFilter) > 0;
+}
+
+std::unique_ptr<EventReader> open_hdf5_events(const std::string& path) { return std::make_unique<Hdf5Reader>(path); }
+
+EventStream read_hdf5_window(const std::string& path, int64_t t0, int64_t t1) {
+  Hdf5Reader r(path);
+  const int64_t a = r.seek(t0), b = t1 == INT64_MAX ? r.size() : r.seek(t1);
+  r.set_position(a);
+  EventStream out;
+  out.reserve(static_cast<size_t>(std::max<int64_t>(0, b - a)));
+  if (b > a) r.read(out, static_cast<size_t>(b - a));
+  out.width = r.info().width;
+  out.height = r.info().height;
+  return out;
+}
+
+void write_hdf5_events(const std::string& path, const EventStream& ev, const Hdf5WriteOptions& o) {
+  ev.check(path);
+  if (o.chunk < 1 || o.gzip_level < 0 || o.gzip_level > 9)
+    fail("write_hdf5_events", "invalid options chunk=", o.chunk, " gzip_level=", o.gzip_level);
+  if (o.blosc && H5Zfilter_avail(kBloscFilter) <= 0)
+    fail("write_hdf5_events", path, ": Blosc filter 32001 not available; install hdf5-filter-plugin-blosc-serial");
+  quiet();
+  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
+  {
+    Id f(H5Fcreate(tmp.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), H5Fclose);
+    if (f < 0) fail("write_hdf5_events", path, ": cannot create ", tmp);
+    Id g(H5Gcreate2(f, "/events", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Gclose);
+    const hsize_t n = ev.size();
+    auto write = [&](const char* name, hid_t file_type, hid_t mem_type, const void* data, hsize_t count) {
+      Id sp(H5Screate_simple(1, &count, nullptr), H5Sclose);
+      Id dcpl(H5Pcreate(H5P_DATASET_CREATE), H5Pclose);
+      if (count > 0) {
+        const hsize_t ch = std::min<hsize_t>(static_cast<hsize_t>(o.chunk), count);
+        H5Pset_chunk(dcpl, 1, &ch);
+        if (o.blosc) {
+          // cd_values: reserved x4 (filled by the filter), level 5, shuffle 1, compressor 5 = ZSTD.
+          const unsigned cd[7] = {0, 0, 0, 0, 5, 1, 5};
+          H5Pset_filter(dcpl, kBloscFilter, H5Z_FLAG_OPTIONAL, 7, cd);
+        } else if (o.gzip_level > 0) {
+          H5Pset_deflate(dcpl, static_cast<unsigned>(o.gzip_level));
+        }
+      }
+      Id ds(H5Dcreate2(f, name, file_type, sp, H5P_DEFAULT, dcpl, H5P_DEFAULT), H5Dclose);
+      if (ds < 0 || (count > 0 && H5Dwrite(ds, mem_type, H5S_ALL, H5S_ALL, H5P_DEFAULT, data) < 0))
+        fail("write_hdf5_events", path, ": writing dataset ", name, " failed");
+    };
+    std::vector<uint8_t> p(ev.size());
+    for (size_t i = 0; i < ev.size(); ++i) p[i] = ev.p[i] > 0;
+    write("/events/x", H5T_STD_U16LE, H5T_NATIVE_UINT16, ev.x.data(), n);
+    write("/events/y", H5T_STD_U16LE, H5T_NATIVE_UINT16, ev.y.data(), n);
+    write("/events/t", H5T_STD_I64LE, H5T_NATIVE_INT64, ev.t.data(), n);
+    write("/events/p", H5T_STD_U8LE, H5T_NATIVE_UINT8, p.data(), n);
+    // ms_to_idx[k] = first event with t >= k ms, for k up to the last event's millisecond.
+    std::vector<uint64_t> ms;
+    if (!ev.empty()) {
+      const int64_t last_ms = std::max<int64_t>(0, ev.t.back() / 1000);
+      ms.resize(static_cast<size_t>(last_ms) + 2);
+      size_t i = 0;
+      for (size_t k = 0; k < ms.size(); ++k) {
+        while (i < ev.size() && ev.t[i] < static_cast<int64_t>(k) * 1000) ++i;
+        ms[k] = i;
+      }
+    }
+    write("/ms_to_idx", H5T_STD_U64LE, H5T_NATIVE_UINT64, ms.data(), ms.size());
+    for (auto [name, v] : {std::pair<const char*, int64_t>{"width", ev.width}, {"height", ev.height}}) {
+      Id sp(H5Screate(H5S_SCALAR), H5Sclose);
+      Id a(H5Acreate2(f, name, H5T_STD_I64LE, sp, H5P_DEFAULT, H5P_DEFAULT), H5Aclose);
+      H5Awrite(a, H5T_NATIVE_INT64, &v);
+    }
+    H5Fflush(f, H5F_SCOPE_GLOBAL);
+  }
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) {
+    std::filesystem::remove(tmp);
+    fail("write_hdf5_events", path, ": rename failed: ", ec.message());
+  }
+}
+
+}  // namespace evn::events

@@ -1,0 +1,31 @@
+#pragma once
+// HDF5 event files. Layouts (FORMATS.md):
+//   DSEC      /events/{x u16, y u16, t u32 (us, relative), p u8}, /ms_to_idx u64, /t_offset i64
+//   TUM-VIE   /events/{x, y u16, t i64 us, p u8}, /ms_to_idx           (also our writer's layout)
+//   MVSEC     /davis/left/events f64 [N,4] = (x, y, t seconds, p -1/+1)
+// ms_to_idx[k] = first event with t >= k ms (relative time, before t_offset), used to seek.
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include "events/event_stream.h"
+
+namespace evn::events {
+
+class EventReader;
+std::unique_ptr<EventReader> open_hdf5_events(const std::string& path);
+// Seeks with ms_to_idx (or a binary search on t) to the first event with t >= t0, then reads
+// while t < t1: only the window's chunks are read.
+EventStream read_hdf5_window(const std::string& path, int64_t t0, int64_t t1);
+
+bool hdf5_blosc_available();  // the Blosc filter plugin (32001) can be loaded
+
+struct Hdf5WriteOptions {
+  int gzip_level = 0;  // 0: uncompressed; 1-9: deflate (built into every HDF5)
+  bool blosc = false;  // Blosc/ZSTD (filter 32001) like DSEC / TUM-VIE; needs the plugin
+  int64_t chunk = 1 << 16;
+};
+// Writes the TUM-VIE layout plus /ms_to_idx and /width, /height attributes (atomic).
+void write_hdf5_events(const std::string& path, const EventStream& ev, const Hdf5WriteOptions& o = {});
+
+}  // namespace evn::events

@@ -1,0 +1,198 @@
+// HDF5 event files written through the HDF5 API in the exact DSEC, TUM-VIE and MVSEC layouts
+// (compressed and not), read back, windowed with ms_to_idx, and broken on purpose.
+#include <gtest/gtest.h>
+#include <H5PLpublic.h>
+#include <hdf5.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <filesystem>
+
+#include "core/error.h"
+#include "core/rng.h"
+#include "events/hdf5_events.h"
+#include "events/readers.h"
+
+namespace evn::events {
+namespace {
+
+std::string tmp(const std::string& n) {
+  return (std::filesystem::temp_directory_path() / ("evn_h5_" + std::to_string(::getpid()) + "_" + n)).string();
+}
+
+EventStream synthetic(size_t n, int w, int h, uint64_t seed) {
+  Rng rng(seed);
+  EventStream e;
+  e.width = w;
+  e.height = h;
+  int64_t t = 0;
+  for (size_t i = 0; i < n; ++i) {
+    t += static_cast<int64_t>(rng.below(40));
+    e.push(static_cast<uint16_t>(rng.below(static_cast<uint64_t>(w))), static_cast<uint16_t>(rng.below(static_cast<uint64_t>(h))), t,
+           rng.below(2) ? 1 : -1);
+  }
+  return e;
+}
+
+template <class T>
+void dataset(hid_t f, const char* name, hid_t type, const std::vector<T>& v, bool blosc, std::vector<hsize_t> dims = {}) {
+  if (dims.empty()) dims = {v.size()};
+  hid_t sp = H5Screate_simple(static_cast<int>(dims.size()), dims.data(), nullptr);
+  hid_t dcpl = H5Pcreate(H5P_DATASET_CREATE);
+  if (blosc && !v.empty()) {
+    std::vector<hsize_t> ch = dims;
+    ch[0] = std::min<hsize_t>(dims[0], 1000);
+    H5Pset_chunk(dcpl, static_cast<int>(ch.size()), ch.data());
+    const unsigned cd[7] = {0, 0, 0, 0, 5, 1, 5};
+    H5Pset_filter(dcpl, 32001, H5Z_FLAG_OPTIONAL, 7, cd);
+  }
+  hid_t ds = H5Dcreate2(f, name, type, sp, H5P_DEFAULT, dcpl, H5P_DEFAULT);
+  ASSERT_GE(ds, 0) << name;
+  if (!v.empty()) ASSERT_GE(H5Dwrite(ds, type, H5S_ALL, H5S_ALL, H5P_DEFAULT, v.data()), 0);
+  H5Dclose(ds);
+  H5Pclose(dcpl);
+  H5Sclose(sp);
+}
+
+// DSEC: u32 relative t, t_offset, ms_to_idx, Blosc/ZSTD.
+void write_dsec(const std::string& path, const EventStream& e, int64_t t_offset, bool blosc) {
+  hid_t f = H5Fcreate(path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT);
+  H5Gclose(H5Gcreate2(f, "/events", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT));
+  std::vector<uint32_t> t;
+  std::vector<uint8_t> p;
+  for (size_t i = 0; i < e.size(); ++i) {
+    t.push_back(static_cast<uint32_t>(e.t[i]));
+    p.push_back(e.p[i] > 0);
+  }
+  dataset(f, "/events/x", H5T_NATIVE_UINT16, e.x, blosc);
+  dataset(f, "/events/y", H5T_NATIVE_UINT16, e.y, blosc);
+  dataset(f, "/events/t", H5T_NATIVE_UINT32, t, blosc);
+  dataset(f, "/events/p", H5T_NATIVE_UINT8, p, blosc);
+  std::vector<uint64_t> ms;
+  size_t i = 0;
+  for (int64_t k = 0; k <= e.t.back() / 1000 + 1; ++k) {
+    while (i < e.size() && e.t[i] < k * 1000) ++i;
+    ms.push_back(i);
+  }
+  dataset(f, "/ms_to_idx", H5T_NATIVE_UINT64, ms, false);
+  dataset(f, "/t_offset", H5T_NATIVE_INT64, std::vector<int64_t>{t_offset}, false);
+  H5Fclose(f);
+}
+
+TEST(Hdf5, DsecLayoutBloscCompressedWithOffsetAndWindows) {
+  if (H5Zfilter_avail(32001) <= 0) GTEST_SKIP() << "Blosc HDF5 plugin not installed (hdf5-filter-plugin-blosc-serial)";
+  const EventStream e = synthetic(20000, 640, 480, 1);
+  const std::string p = tmp("dsec.h5");
+  write_dsec(p, e, 5000000, true);
+  EventFileInfo info;
+  const EventStream r = read_event_file(p, INT64_MIN, INT64_MAX, &info);
+  EXPECT_EQ(info.format, "dsec-h5");
+  ASSERT_EQ(r.size(), e.size());
+  for (size_t i = 0; i < e.size(); ++i) {
+    ASSERT_EQ(r.t[i], e.t[i] + 5000000) << i;
+    ASSERT_EQ(r.x[i], e.x[i]);
+    ASSERT_EQ(r.p[i], e.p[i]);
+  }
+  // Windows seek with ms_to_idx; compare with slicing the whole read.
+  for (auto [a, b] : std::vector<std::pair<int64_t, int64_t>>{{5000000, 5001000}, {5123456, 5234567}, {0, 1}, {5399000, 9999999}}) {
+    const EventStream w = read_event_file(p, a, b);
+    const EventStream want = r.slice_time(a, b);
+    EXPECT_EQ(w.t, want.t) << a << " " << b;
+    EXPECT_EQ(w.y, want.y);
+  }
+  // Missing compression plugin: a clear error naming the filter and the package.
+  H5Zunregister(32001);
+  H5PLset_loading_state(0);
+  try {
+    read_event_file(p);
+    FAIL() << "no error without the plugin";
+  } catch (const Error& err) {
+    EXPECT_NE(std::string(err.what()).find("hdf5-filter-plugin-blosc-serial"), std::string::npos) << err.what();
+  }
+  H5PLset_loading_state(H5PL_ALL_PLUGIN);
+  std::filesystem::remove(p);
+}
+
+TEST(Hdf5, OurWriterTumVieLayoutRoundTripsCompressedAndNot) {
+  const EventStream e = synthetic(30000, 1280, 720, 2);
+  for (int mode = 0; mode < 3; ++mode) {
+    if (mode == 2 && H5Zfilter_avail(32001) <= 0) continue;
+    Hdf5WriteOptions o;
+    o.gzip_level = mode == 1 ? 4 : 0;
+    o.blosc = mode == 2;
+    o.chunk = 4096;
+    const std::string p = tmp("tumvie" + std::to_string(mode) + ".h5");
+    write_hdf5_events(p, e, o);
+    EventFileInfo info;
+    const EventStream r = read_event_file(p, INT64_MIN, INT64_MAX, &info);
+    EXPECT_EQ(info.format, "tumvie-h5");
+    EXPECT_EQ(info.geometry_source, "header");
+    EXPECT_EQ(r.width, 1280);
+    EXPECT_EQ(r.t, e.t) << mode;
+    EXPECT_EQ(r.x, e.x);
+    EXPECT_EQ(r.y, e.y);
+    EXPECT_EQ(r.p, e.p);
+    const EventStream w = read_event_file(p, 200000, 300000);
+    EXPECT_EQ(w.t, e.slice_time(200000, 300000).t);
+    // Streaming chunks equal the whole read.
+    auto rd = open_event_file(p);
+    EventStream chunks;
+    while (rd->read(chunks, 777)) {
+    }
+    EXPECT_EQ(chunks.t, e.t);
+    std::filesystem::remove(p);
+  }
+}
+
+TEST(Hdf5, MvsecLayout) {
+  const std::string p = tmp("mvsec.hdf5");
+  hid_t f = H5Fcreate(p.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT);
+  for (const char* g : {"/davis", "/davis/left"}) H5Gclose(H5Gcreate2(f, g, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT));
+  std::vector<double> rows = {10, 20, 1504645177.42, 1, 345, 259, 1504645177.43, -1, 0, 0, 1504645177.5, 1};
+  dataset(f, "/davis/left/events", H5T_NATIVE_DOUBLE, rows, false, {3, 4});
+  H5Fclose(f);
+  EventFileInfo info;
+  const EventStream r = read_event_file(p, INT64_MIN, INT64_MAX, &info);
+  EXPECT_EQ(info.format, "mvsec-h5");
+  ASSERT_EQ(r.size(), 3u);
+  EXPECT_EQ(r.width, 346);
+  EXPECT_EQ(r.t[0], 1504645177420000);
+  EXPECT_EQ(r.x[1], 345);
+  EXPECT_EQ(r.p[1], -1);
+  const EventStream w = read_event_file(p, 1504645177425000, 1504645177600000);  // binary search on t
+  ASSERT_EQ(w.size(), 2u);
+  EXPECT_EQ(w.x[0], 345);
+  std::filesystem::remove(p);
+}
+
+TEST(Hdf5, MissingDatasetsAndBadValuesGiveClearErrors) {
+  const std::string p = tmp("bad.h5");
+  hid_t f = H5Fcreate(p.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT);
+  H5Gclose(H5Gcreate2(f, "/events", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT));
+  dataset(f, "/events/x", H5T_NATIVE_UINT16, std::vector<uint16_t>{1, 2}, false);
+  dataset(f, "/events/y", H5T_NATIVE_UINT16, std::vector<uint16_t>{1, 2}, false);
+  dataset(f, "/events/t", H5T_NATIVE_INT64, std::vector<int64_t>{5, 4}, false);
+  H5Fclose(f);
+  try {
+    read_event_file(p);
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("'/events/p'"), std::string::npos) << e.what();
+  }
+  f = H5Fopen(p.c_str(), H5F_ACC_RDWR, H5P_DEFAULT);
+  dataset(f, "/events/p", H5T_NATIVE_UINT8, std::vector<uint8_t>{1, 0}, false);
+  H5Fclose(f);
+  try {
+    read_event_file(p);
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("time goes backwards"), std::string::npos) << e.what();
+  }
+  f = H5Fcreate(p.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT);
+  H5Fclose(f);
+  EXPECT_THROW(read_event_file(p), Error);  // no event datasets
+  std::filesystem::remove(p);
+}
+
+}  // namespace
+}  // namespace evn::events
