@@ -10,6 +10,7 @@
 #include "core/error.h"
 #include "core/file_io.h"
 #include "core/npy.h"
+#include "events/aedat4.h"
 #include "events/hdf5_events.h"
 
 namespace evn::events {
@@ -430,8 +431,9 @@ std::unique_ptr<EventReader> open_event_file(const std::string& path) {
   char head[16] = {0};
   f.read(head, sizeof(head));
   if (std::memcmp(head, "\x93NUMPY", 6) == 0) return std::make_unique<NpyReader>(path);
+  if (std::memcmp(head, "#!AER-DAT4", 10) == 0) return open_aedat4(path);
   if (std::memcmp(head, "#!AER-DAT", 9) == 0)
-    fail("events", path, ": AEDAT files are recognised but not supported yet (issue 3 remainder)");
+    fail("events", path, ": AEDAT versions other than 4.0 are not supported yet (AEDAT 2.0 is an open item)");
   if (std::memcmp(head, "\x89HDF", 4) == 0) return open_hdf5_events(path);
   if (ends_with(path, ".dat")) return std::make_unique<DatReader>(path);
   if (ends_with(path, ".raw")) {

@@ -1,0 +1,179 @@
+// AEDAT 4.0: the real DVXplorer recording, and hand-built files (FlatBuffers written byte by byte,
+// LZ4 / ZSTD / uncompressed packets) including broken ones.
+#include <gtest/gtest.h>
+#include <lz4frame.h>
+#include <unistd.h>
+#include <zstd.h>
+
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+
+#include "core/error.h"
+#include "events/readers.h"
+
+namespace evn::events {
+namespace {
+
+std::string shared(const std::string& name) {
+  const char* d = std::getenv("EVN_SHARED_DIR");
+  const std::string p = std::string(d ? d : "../shared") + "/data/events/" + name;
+  return std::filesystem::exists(p) ? p : "";
+}
+std::string tmp(const std::string& n) {
+  return (std::filesystem::temp_directory_path() / ("evn_a4_" + std::to_string(::getpid()) + "_" + n)).string();
+}
+
+TEST(Aedat4, RealRecordingDecodes) {
+  const std::string p = shared("aedat4_sample.aedat4");
+  if (p.empty()) GTEST_SKIP() << "../shared/data/events/aedat4_sample.aedat4 not present (set EVN_SHARED_DIR)";
+  EventFileInfo info;
+  DecodeStats st;
+  const EventStream e = read_event_file(p, INT64_MIN, INT64_MAX, &info, &st);
+  e.check(p);
+  EXPECT_EQ(info.format, "aedat4");
+  EXPECT_EQ(e.width, 320);
+  EXPECT_EQ(e.height, 240);
+  EXPECT_EQ(info.header.at("compression"), "1");  // LZ4
+  EXPECT_EQ(info.header.at("tsOffset"), "1605507430438338");
+  // Counted with this reader (the README asks us to count and state it): 111,954 events.
+  EXPECT_EQ(e.size(), 111954u);
+  EXPECT_EQ(e.count_positive(), 55023u);
+  EXPECT_EQ(e.t.front(), 1605537493718345);  // absolute microseconds as stored
+  EXPECT_EQ(e.t.back(), 1605537494308262);
+  EXPECT_EQ(st.skipped_other, 59u);  // IMU and trigger packets
+  EXPECT_EQ(st.time_clamped, 0u);
+}
+
+void put16(std::string& b, uint16_t v) { b.append(reinterpret_cast<const char*>(&v), 2); }
+void put32(std::string& b, uint32_t v) { b.append(reinterpret_cast<const char*>(&v), 4); }
+void put64(std::string& b, uint64_t v) { b.append(reinterpret_cast<const char*>(&v), 8); }
+
+std::string io_header(int32_t compression, const std::string& xml) {
+  std::string b;
+  put32(b, 16);                                // root table at 16
+  put16(b, 10); put16(b, 20); put16(b, 4); put16(b, 8); put16(b, 16);  // vtable at 4
+  b.append(2, '\0');                           // pad to 16
+  put32(b, 12);                                // table: soffset to the vtable (16 - 4)
+  put32(b, static_cast<uint32_t>(compression));
+  put64(b, static_cast<uint64_t>(-1));         // dataTablePosition
+  put32(b, 4);                                 // infoNode: string at 32 + 4
+  put32(b, static_cast<uint32_t>(xml.size()));
+  b += xml;
+  b.push_back('\0');
+  return b;
+}
+
+struct Ev {
+  int64_t t;
+  int16_t x, y;
+  bool p;
+};
+
+std::string event_packet(const std::vector<Ev>& evs) {
+  std::string body;
+  put32(body, 16);
+  body += "EVTS";
+  put16(body, 6); put16(body, 8); put16(body, 4);
+  body.append(2, '\0');
+  put32(body, 8);   // table at 16: soffset to the vtable at 8
+  put32(body, 4);   // elements vector at 20 + 4
+  put32(body, static_cast<uint32_t>(evs.size()));
+  for (const Ev& e : evs) {
+    put64(body, static_cast<uint64_t>(e.t));
+    put16(body, static_cast<uint16_t>(e.x));
+    put16(body, static_cast<uint16_t>(e.y));
+    body.push_back(e.p ? 1 : 0);
+    body.append(3, '\0');
+  }
+  std::string out;
+  put32(out, static_cast<uint32_t>(body.size()));
+  return out + body;
+}
+
+std::string compress(const std::string& raw, int compression) {
+  if (compression == 0) return raw;
+  std::string out;
+  if (compression == 1) {
+    out.resize(LZ4F_compressFrameBound(raw.size(), nullptr));
+    out.resize(LZ4F_compressFrame(out.data(), out.size(), raw.data(), raw.size(), nullptr));
+  } else {
+    out.resize(ZSTD_compressBound(raw.size()));
+    out.resize(ZSTD_compress(out.data(), out.size(), raw.data(), raw.size(), 3));
+  }
+  return out;
+}
+
+std::string make_file(int compression, const std::vector<std::vector<Ev>>& packets) {
+  const std::string xml =
+      "<dv version=\"2.0\"><node name=\"outInfo\" path=\"/\"><node name=\"3\" path=\"/3/\">"
+      "<attr key=\"typeIdentifier\" type=\"string\">EVTS</attr><node name=\"info\" path=\"/3/info/\">"
+      "<attr key=\"sizeX\" type=\"int\">64</attr><attr key=\"sizeY\" type=\"int\">48</attr></node></node></node></dv>";
+  const std::string h = io_header(compression, xml);
+  std::string f = "#!AER-DAT4.0\r\n";
+  put32(f, static_cast<uint32_t>(h.size()));
+  f += h;
+  for (size_t k = 0; k < packets.size(); ++k) {
+    const std::string payload = compress(event_packet(packets[k]), compression);
+    put32(f, k == 1 ? 7u : 3u);  // the second packet belongs to another stream and is skipped
+    put32(f, static_cast<uint32_t>(payload.size()));
+    f += payload;
+  }
+  return f;
+}
+
+TEST(Aedat4, HandBuiltFilesAllCompressions) {
+  const std::vector<std::vector<Ev>> packets = {{{100, 1, 2, true}, {105, 63, 47, false}}, {{1, 1, 1, true}}, {{110, 5, 6, false}, {120, 70, 1, true}}};
+  for (int c : {0, 1, 3}) {
+    const std::string p = tmp("c" + std::to_string(c) + ".aedat4");
+    std::ofstream(p, std::ios::binary) << make_file(c, packets);
+    DecodeStats st;
+    const EventStream e = read_event_file(p, INT64_MIN, INT64_MAX, nullptr, &st);
+    ASSERT_EQ(e.size(), 3u) << "compression " << c;
+    EXPECT_EQ(e.t, (std::vector<int64_t>{100, 105, 110}));
+    EXPECT_EQ(e.x[1], 63);
+    EXPECT_EQ(e.p[2], -1);
+    EXPECT_EQ(st.skipped_other, 1u);
+    EXPECT_EQ(st.out_of_bounds, 1u);  // x = 70 on a 64-wide sensor
+    std::filesystem::remove(p);
+  }
+}
+
+TEST(Aedat4, BrokenFilesGiveClearErrors) {
+  const std::string good = make_file(1, {{{100, 1, 2, true}}});
+  const std::string p = tmp("bad.aedat4");
+  auto expect = [&](const std::string& bytes, const char* needle) {
+    std::ofstream(p, std::ios::binary | std::ios::trunc) << bytes;
+    try {
+      read_event_file(p);
+      ADD_FAILURE() << "no error, expected " << needle;
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find(needle), std::string::npos) << e.what();
+    }
+  };
+  expect(good.substr(0, good.size() - 3), "truncated packet");
+  std::string bad_size = good;
+  const int32_t huge = 1 << 28;
+  std::memcpy(&bad_size[14], &huge, 4);
+  expect(bad_size, "header size 268435456 at offset 14 is invalid");
+  std::string short_hdr = good;
+  const int32_t big = 1 << 20;
+  std::memcpy(&short_hdr[14], &big, 4);
+  expect(short_hdr, "truncated header");
+  std::string lz = good;
+  lz[lz.size() - 5] ^= 0x5A;  // corrupt the compressed payload
+  try {
+    std::ofstream(p, std::ios::binary | std::ios::trunc) << lz;
+    read_event_file(p);  // either a clean LZ4 error or (rarely) a different valid decode: never a crash
+  } catch (const Error&) {
+  }
+  std::string no_ev = good;
+  const size_t at = no_ev.find(">EVTS<");
+  no_ev.replace(at, 6, ">IMUS<");
+  expect(no_ev, "no events stream");
+  std::filesystem::remove(p);
+}
+
+}  // namespace
+}  // namespace evn::events
