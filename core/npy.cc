@@ -20,13 +20,19 @@ const NpyField* NpyArray::field(const std::string& name) const {
 }
 
 size_t npy_type_size(const std::string& t) {
-  if (t.size() >= 3 && t[0] == '|' && t[1] == 'V') return static_cast<size_t>(std::stoul(t.substr(2)));  // padding
+  if (t.size() >= 3 && t.size() <= 8 && t[0] == '|' && t[1] == 'V' &&
+      t.find_first_not_of("0123456789", 2) == std::string::npos)
+    return static_cast<size_t>(std::stoul(t.substr(2)));  // padding bytes (at most 6 digits: no overflow)
   if (t.size() < 3 || (t[0] != '<' && t[0] != '|' && t[0] != '=' && t[0] != '>'))
     fail("npy", "unsupported type '", t, "'");
   if (t[0] == '>' && t.substr(1) != "u1" && t.substr(1) != "i1" && t.substr(1) != "b1")
     fail("npy", "big-endian type '", t, "' is not supported");
   const char k = t[1];
-  const size_t n = static_cast<size_t>(std::stoul(t.substr(2)));
+  size_t n = 0;
+  for (size_t i = 2; i < t.size(); ++i) {
+    if (t[i] < '0' || t[i] > '9' || n > 1000) fail("npy", "unsupported type '", t, "'");
+    n = n * 10 + static_cast<size_t>(t[i] - '0');
+  }
   if ((k == 'f' && (n == 4 || n == 8)) || ((k == 'i' || k == 'u') && (n == 1 || n == 2 || n == 4 || n == 8)) ||
       (k == 'b' && n == 1))
     return n;
@@ -111,6 +117,7 @@ struct HeaderParser {
     size_t b = i;
     while (i < s.size() && isdigit(static_cast<unsigned char>(s[i]))) ++i;
     if (b == i) bad("expected an integer");
+    if (i - b > 15) bad("integer too large");
     return std::stoll(s.substr(b, i - b));
   }
   bool boolean() {

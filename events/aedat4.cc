@@ -91,6 +91,8 @@ class Aedat4Reader : public EventReader {
     info_.header["tsOffset"] = xml_attr_after(xml_, ev, "tsOffset");
     info_.header["events_stream"] = std::to_string(stream_id_);
     pos_ = 18 + static_cast<uint64_t>(hs);
+    f_.seekg(0, std::ios::end);
+    file_size_ = static_cast<uint64_t>(f_.tellg());
   }
 
   bool read(EventStream& out, size_t max_events) override {
@@ -109,7 +111,9 @@ class Aedat4Reader : public EventReader {
       if (f_.gcount() == 0) return false;
       if (f_.gcount() != 8) fail("aedat4", info_.path, ": truncated packet header at offset ", pos_);
       const int32_t sid = head[0], size = head[1];
-      if (size < 0 || size > (1 << 30)) fail("aedat4", info_.path, ": packet at offset ", pos_, " has size ", size);
+      if (size < 0 || static_cast<uint64_t>(size) > file_size_ - std::min(file_size_, pos_ + 8))
+        fail("aedat4", info_.path, ": truncated packet at offset ", pos_, ": size ", size, " exceeds the ",
+             file_size_ - std::min(file_size_, pos_ + 8), " bytes left");
       std::vector<uint8_t> payload(static_cast<size_t>(size));
       f_.read(reinterpret_cast<char*>(payload.data()), size);
       if (f_.gcount() != size)
@@ -151,7 +155,7 @@ class Aedat4Reader : public EventReader {
           fail("aedat4", info_.path, ": truncated LZ4 frame in packet at offset ", at);
         }
         if (op == out.size()) {
-          if (out.size() > (size_t{1} << 30)) {
+          if (out.size() > std::min<size_t>(size_t{1} << 30, in.size() * 256 + (1 << 16))) {
             LZ4F_freeDecompressionContext(c);
             fail("aedat4", info_.path, ": packet at offset ", at, " decompresses beyond 1 GiB");
           }
@@ -172,7 +176,7 @@ class Aedat4Reader : public EventReader {
           fail("aedat4", info_.path, ": ZSTD error in packet at offset ", at, ": ", ZSTD_getErrorName(r));
         }
         out.insert(out.end(), chunk.data(), chunk.data() + ob.pos);
-        if (out.size() > (size_t{1} << 30)) {
+        if (out.size() > std::min<size_t>(size_t{1} << 30, in.size() * 1024 + (1 << 16))) {
           ZSTD_freeDStream(z);
           fail("aedat4", info_.path, ": packet at offset ", at, " decompresses beyond 1 GiB");
         }
@@ -231,7 +235,7 @@ class Aedat4Reader : public EventReader {
   std::string xml_;
   int32_t compression_ = 0, stream_id_ = 0;
   int64_t data_table_ = -1;
-  uint64_t pos_ = 0;
+  uint64_t pos_ = 0, file_size_ = 0;
   int64_t last_t_ = INT64_MIN;
   EventStream pending_;
   size_t pending_next_ = 0;

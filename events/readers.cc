@@ -276,8 +276,11 @@ class DatReader : public BlockReader {
     file_offset_ = read_percent_header(f_, path, info_);
     geometry_from_header(info_);
     if (info_.header.count("Width") && info_.header.count("Height")) {
-      info_.width = std::stoi(info_.header["Width"]);
-      info_.height = std::stoi(info_.header["Height"]);
+      const int w = std::atoi(info_.header["Width"].c_str()), h = std::atoi(info_.header["Height"].c_str());
+      if (w <= 0 || h <= 0 || w > 65535 || h > 65535)
+        fail("events", path, ": header Width/Height '", info_.header["Width"], "' x '", info_.header["Height"], "' invalid");
+      info_.width = w;
+      info_.height = h;
       info_.geometry_source = "header";
     }
     if (!fill(2)) fail("events", path, ": truncated after the header at offset ", file_offset_);

@@ -6,3 +6,12 @@ add_subdirectory(nn)
 add_subdirectory(train)
 add_subdirectory(geometry)
 add_subdirectory(events)
+
+# The parsers under libFuzzer + ASan/UBSan (clang); skipped with a message when clang is absent.
+find_program(EVN_CLANGXX clang++)
+if(EVN_CLANGXX)
+  add_test(NAME fuzz.parsers COMMAND bash ${PROJECT_SOURCE_DIR}/tests/fuzz/run_fuzz.sh)
+  set_tests_properties(fuzz.parsers PROPERTIES TIMEOUT 900)
+else()
+  message(STATUS "clang++ not found: the fuzz test is skipped (install clang-14 libclang-rt-14-dev)")
+endif()

@@ -1,0 +1,48 @@
+// libFuzzer targets, one per binary parser (selected at compile time by EVN_FUZZ_FORMAT). The
+// input becomes the body of a file with a valid header, so the fuzzer explores the decoders.
+// Parsers may throw evn::Error on bad input; anything else (crash, sanitizer report) is a finding.
+#include <unistd.h>
+
+#include <cstdint>
+#include <cstdio>
+#include <string>
+
+#include "core/error.h"
+#include "core/npy.h"
+#include "core/safetensors.h"
+#include "events/readers.h"
+
+namespace {
+const std::string& path() {
+  static const std::string p = "/dev/shm/evn_fuzz_" + std::to_string(::getpid()) + "." EVN_FUZZ_EXT;
+  return p;
+}
+}  // namespace
+
+extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
+  const std::string fmt = EVN_FUZZ_FORMAT;
+  try {
+    if (fmt == "safetensors") {
+      evn::SafeTensors::parse(data, size, "fuzz");
+      return 0;
+    }
+    if (fmt == "npy") {
+      evn::npy_parse(data, size, "fuzz");
+      return 0;
+    }
+    std::string header;
+    if (fmt == "evt2") header = "% evt 2.0\n% geometry 640x480\n% end\n";
+    else if (fmt == "evt3") header = "% evt 3.0\n% geometry 1280x720\n% end\n";
+    else if (fmt == "dat") header = "% Version 2\n% Width 304\n% Height 240\n";
+    else if (fmt == "aedat4") header = "#!AER-DAT4.0\r\n";
+    FILE* f = std::fopen(path().c_str(), "wb");
+    if (!f) return 0;
+    std::fwrite(header.data(), 1, header.size(), f);
+    std::fwrite(data, 1, size, f);
+    std::fclose(f);
+    evn::events::EventStream e = evn::events::read_event_file(path());
+    e.check("fuzz");  // whatever a reader returns must satisfy the stream invariants
+  } catch (const evn::Error&) {
+  }
+  return 0;
+}
