@@ -5,6 +5,8 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
+#include <zlib.h>
 #include <sstream>
 
 #include "core/error.h"
@@ -346,10 +348,10 @@ int8_t polarity(int64_t v, const std::string& path, int64_t i) {
 
 class NpyReader : public MemoryReader {
  public:
-  explicit NpyReader(const std::string& path) {
+  explicit NpyReader(const std::string& path) : NpyReader(path, npy_load(path)) {}
+  NpyReader(const std::string& path, const NpyArray& a) {
     info_.path = path;
     info_.format = "npy";
-    const NpyArray a = npy_load(path);
     const int64_t n = a.shape.empty() ? 0 : a.shape[0];
     auto want = [&](std::initializer_list<const char*> names) -> const NpyField* {
       for (const char* nm : names)
@@ -421,6 +423,160 @@ class TextReader : public MemoryReader {
   }
 };
 
+// AEDAT 2.0 (jAER): '#' header lines, then big-endian records (u32 address, u32 t us). DAVIS DVS
+// events have bits 31 and 10 clear: y = bits 22-30, x = bits 12-21, polarity = bit 11 (1 = ON);
+// y counts from the bottom, so it is flipped. Other records (APS, IMU, special) are skipped.
+class Aedat2Reader : public MemoryReader {
+ public:
+  explicit Aedat2Reader(const std::string& path) {
+    info_.path = path;
+    info_.format = "aedat2";
+    std::ifstream f(path, std::ios::binary);
+    if (!f) fail("events", path, ": cannot open");
+    std::string line, hdr;
+    size_t pos = 0;
+    while (f.peek() == '#' && std::getline(f, line)) {
+      pos += line.size() + 1;
+      hdr += line + "\n";
+    }
+    if (hdr.rfind("#!AER-DAT2", 0) != 0) fail("events", path, ": bad magic, expected '#!AER-DAT2.0'");
+    f.clear();
+    f.seekg(static_cast<std::streamoff>(pos));
+    std::vector<uint8_t> body((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    if (body.size() % 8) fail("events", path, ": truncated record at offset ", pos + body.size() / 8 * 8);
+    if (hdr.find("DAVIS346") != std::string::npos) { info_.width = 346; info_.height = 260; }
+    else if (hdr.find("DAVIS240") != std::string::npos || hdr.find("DAVIS-240") != std::string::npos) { info_.width = 240; info_.height = 180; }
+    else if (hdr.find("DVS128") != std::string::npos) { info_.width = 128; info_.height = 128; }
+    if (info_.width) info_.geometry_source = "header";
+    struct Raw { uint32_t x, y, t; int8_t p; };
+    std::vector<Raw> raw;
+    int64_t wrap = 0, prev = -1;
+    uint32_t maxy = 0, maxx = 0;
+    for (size_t k = 0; k < body.size(); k += 8) {
+      const uint32_t a = (uint32_t(body[k]) << 24) | (uint32_t(body[k + 1]) << 16) | (uint32_t(body[k + 2]) << 8) | body[k + 3];
+      const uint32_t t = (uint32_t(body[k + 4]) << 24) | (uint32_t(body[k + 5]) << 16) | (uint32_t(body[k + 6]) << 8) | body[k + 7];
+      ++stats_.words;
+      if ((a >> 31) & 1 || (a >> 10) & 1) { ++stats_.skipped_other; continue; }
+      int64_t tt = static_cast<int64_t>(t) + wrap;
+      if (prev >= 0 && tt < prev && prev - tt > (int64_t{1} << 31)) { wrap += int64_t{1} << 32; tt += int64_t{1} << 32; }
+      prev = tt;
+      Raw r{(a >> 12) & 0x3FF, (a >> 22) & 0x1FF, 0, static_cast<int8_t>((a >> 11) & 1 ? 1 : -1)};
+      maxx = std::max(maxx, r.x);
+      maxy = std::max(maxy, r.y);
+      raw.push_back(r);
+      times_.push_back(tt);
+    }
+    if (!info_.width && !raw.empty()) {
+      info_.width = static_cast<int>(maxx) + 1;
+      info_.height = static_cast<int>(maxy) + 1;
+      info_.geometry_source = "data";
+    }
+    int64_t last = INT64_MIN;
+    for (size_t i = 0; i < raw.size(); ++i) {
+      if (raw[i].x >= static_cast<uint32_t>(info_.width) || raw[i].y >= static_cast<uint32_t>(info_.height)) { ++stats_.out_of_bounds; continue; }
+      int64_t t = times_[i];
+      if (t < last) { ++stats_.time_clamped; t = last; }
+      last = t;
+      ev_.push(static_cast<uint16_t>(raw[i].x), static_cast<uint16_t>(info_.height - 1 - raw[i].y), t, raw[i].p);
+    }
+    times_.clear();
+  }
+
+ private:
+  std::vector<int64_t> times_;
+};
+
+// .npz: a zip of .npy members, stored or deflated. Either one events array (structured or
+// [N,4], as for .npy) or separate t, x, y, p members (np.savez(f, t=..., x=..., y=..., p=...)).
+std::map<std::string, std::vector<uint8_t>> read_zip(const std::string& path) {
+  const auto f = read_file(path);
+  const uint8_t* d = reinterpret_cast<const uint8_t*>(f.data());
+  const size_t n = f.size();
+  auto u16 = [&](size_t o) -> uint32_t {
+    if (o + 2 > n) fail("npz", path, ": truncated zip at offset ", o);
+    return d[o] | (d[o + 1] << 8);
+  };
+  auto u32 = [&](size_t o) -> uint32_t {
+    if (o + 4 > n) fail("npz", path, ": truncated zip at offset ", o);
+    return d[o] | (d[o + 1] << 8) | (d[o + 2] << 16) | (uint32_t(d[o + 3]) << 24);
+  };
+  // End of central directory (scan back over a comment of up to 64 KiB).
+  size_t eocd = std::string::npos;
+  for (size_t o = n >= 22 ? n - 22 : 0; o + 22 <= n && o + 65557 >= n; --o) {
+    if (u32(o) == 0x06054b50) { eocd = o; break; }
+    if (o == 0) break;
+  }
+  if (eocd == std::string::npos) fail("npz", path, ": not a zip file (no end of central directory)");
+  const uint32_t entries = u16(eocd + 10), cd = u32(eocd + 16);
+  std::map<std::string, std::vector<uint8_t>> out;
+  size_t o = cd;
+  for (uint32_t e = 0; e < entries; ++e) {
+    if (u32(o) != 0x02014b50) fail("npz", path, ": bad central directory entry at offset ", o);
+    const uint32_t method = u16(o + 10), csize = u32(o + 20), usize = u32(o + 24);
+    const uint32_t nlen = u16(o + 28), xlen = u16(o + 30), clen = u16(o + 32), local = u32(o + 42);
+    if (o + 46 + nlen > n) fail("npz", path, ": truncated name at offset ", o);
+    const std::string name(reinterpret_cast<const char*>(d + o + 46), nlen);
+    if (csize == 0xFFFFFFFFu || usize == 0xFFFFFFFFu) fail("npz", path, ": member '", name, "' uses ZIP64 (not supported)");
+    if (u32(local) != 0x04034b50) fail("npz", path, ": bad local header for '", name, "' at offset ", local);
+    const size_t data = local + 30 + u16(local + 26) + u16(local + 28);
+    if (data + csize > n) fail("npz", path, ": member '", name, "' extends past the end of the file");
+    std::vector<uint8_t> bytes;
+    if (method == 0) {
+      bytes.assign(d + data, d + data + csize);
+    } else if (method == 8) {
+      bytes.resize(usize);
+      z_stream z{};
+      inflateInit2(&z, -MAX_WBITS);  // raw deflate
+      z.next_in = const_cast<Bytef*>(d + data);
+      z.avail_in = csize;
+      z.next_out = bytes.data();
+      z.avail_out = usize;
+      const int r = inflate(&z, Z_FINISH);
+      inflateEnd(&z);
+      if (r != Z_STREAM_END || z.total_out != usize)
+        fail("npz", path, ": member '", name, "' failed to inflate (zlib ", r, ")");
+    } else {
+      fail("npz", path, ": member '", name, "' uses compression method ", method, " (stored or deflate only)");
+    }
+    out[name] = std::move(bytes);
+    o += 46 + nlen + xlen + clen;
+  }
+  return out;
+}
+
+class NpzReader : public MemoryReader {
+ public:
+  explicit NpzReader(const std::string& path) {
+    info_.path = path;
+    info_.format = "npz";
+    auto members = read_zip(path);
+    auto arr = [&](const std::string& k) { return npy_parse(members[k].data(), members[k].size(), path + ":" + k); };
+    if (members.count("t.npy") && members.count("x.npy") && members.count("y.npy") && members.count("p.npy")) {
+      const NpyArray t = arr("t.npy"), x = arr("x.npy"), y = arr("y.npy"), p = arr("p.npy");
+      const int64_t n = t.count();
+      if (x.count() != n || y.count() != n || p.count() != n)
+        fail("npz", path, ": members t, x, y, p have ", n, ", ", x.count(), ", ", y.count(), ", ", p.count(), " entries");
+      const bool seconds = t.descr[1] == 'f';
+      for (int64_t i = 0; i < n; ++i) {
+        const int64_t tt = seconds ? static_cast<int64_t>(std::llround(t.get_double(i) * 1e6)) : t.get_int(i);
+        const int64_t xx = x.get_int(i), yy = y.get_int(i);
+        if (xx < 0 || yy < 0 || xx > 65535 || yy > 65535) fail("npz", path, ": event ", i, " at (", xx, ", ", yy, ")");
+        if (!ev_.empty() && tt < ev_.t.back()) fail("npz", path, ": time goes backwards at event ", i);
+        ev_.push(static_cast<uint16_t>(xx), static_cast<uint16_t>(yy), tt, polarity(p.get_int(i), path, i));
+      }
+      return;
+    }
+    for (auto& [name, bytes] : members) {
+      if (name.size() < 4 || name.compare(name.size() - 4, 4, ".npy") != 0) continue;
+      NpyReader r(path + ":" + name, npy_parse(bytes.data(), bytes.size(), path + ":" + name));
+      while (r.read(ev_, 1 << 22)) {
+      }
+      return;
+    }
+    fail("npz", path, ": no .npy member with events (expected one events array or t, x, y, p members)");
+  }
+};
+
 bool ends_with(const std::string& s, const std::string& e) {
   return s.size() >= e.size() && std::equal(e.rbegin(), e.rend(), s.rbegin(),
                                             [](char a, char b) { return std::tolower(a) == std::tolower(b); });
@@ -435,9 +591,11 @@ std::unique_ptr<EventReader> open_event_file(const std::string& path) {
   f.read(head, sizeof(head));
   if (std::memcmp(head, "\x93NUMPY", 6) == 0) return std::make_unique<NpyReader>(path);
   if (std::memcmp(head, "#!AER-DAT4", 10) == 0) return open_aedat4(path);
+  if (std::memcmp(head, "#!AER-DAT2", 10) == 0) return std::make_unique<Aedat2Reader>(path);
   if (std::memcmp(head, "#!AER-DAT", 9) == 0)
-    fail("events", path, ": AEDAT versions other than 4.0 are not supported yet (AEDAT 2.0 is an open item)");
+    fail("events", path, ": unsupported AEDAT version '", std::string(head, 12), "' (2.0 and 4.0 are supported)");
   if (std::memcmp(head, "\x89HDF", 4) == 0) return open_hdf5_events(path);
+  if (std::memcmp(head, "PK\x03\x04", 4) == 0 || ends_with(path, ".npz")) return std::make_unique<NpzReader>(path);
   if (ends_with(path, ".dat")) return std::make_unique<DatReader>(path);
   if (ends_with(path, ".raw")) {
     EventFileInfo probe;

@@ -2,7 +2,8 @@
 // Event-file readers. Formats (../shared/spec/FORMATS.md): Prophesee RAW EVT 2.0 and EVT 3.0,
 // Prophesee DAT (CD), NumPy .npy (structured t/x/y/p or plain [N,4] = t, x, y, p; float t in
 // seconds, integer t in microseconds), Event Camera
-// Dataset text (t seconds, x, y, p 0/1). Readers stream: read() decodes the next chunk, so a
+// Dataset text (t seconds, x, y, p 0/1), AEDAT 2.0 (jAER DAVIS) and 4.0, .npz, and HDF5 (DSEC,
+// TUM-VIE, MVSEC; events/hdf5_events.h). Readers stream: read() decodes the next chunk, so a
 // multi-GB recording never has to fit in memory. Polarity is mapped to +1 / -1.
 // Recoverable defects are skipped and counted (DecodeStats); structural ones throw, naming the
 // file, the byte offset or field, and the value.

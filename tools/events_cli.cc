@@ -151,7 +151,7 @@ void add_events_commands(CLI::App& app, int& rc) {
   auto run = [&rc, args](int (*f)(const Args&)) { return [&rc, args, f] { rc = f(*args); }; };
 
   auto* inf = ev->add_subcommand("info", "Format, geometry, event counts per polarity, time span, rate");
-  inf->add_option("file", args->file, "event file (.raw EVT2/EVT3, .dat, .npy, .txt, DSEC/TUM-VIE/MVSEC .h5)")->required()->check(CLI::ExistingFile);
+  inf->add_option("file", args->file, "event file (.raw EVT2/EVT3, .dat, .aedat4, .aedat (2.0), .npy, .npz, .txt, DSEC/TUM-VIE/MVSEC .h5)")->required()->check(CLI::ExistingFile);
   inf->add_flag("--json", args->json, "print JSON");
   inf->callback(run(info));
 

@@ -9,6 +9,7 @@
 #include <fstream>
 
 #include "core/error.h"
+#include <iterator>
 #include "core/npy.h"
 #include "core/parallel.h"
 #include "core/rng.h"
@@ -402,6 +403,99 @@ TEST(Warp, HomographyMovesAndDropsEvents) {
   const WarpedEvents r = remap_events(e, mx, my, 5, 5);
   ASSERT_EQ(r.size(), 2u);
   EXPECT_FLOAT_EQ(r.x[1], 4.f);
+}
+
+}  // namespace
+}  // namespace evn::events
+
+namespace evn::events {
+namespace {
+
+void be32(std::string& b, uint32_t v) {
+  for (int s = 24; s >= 0; s -= 8) b.push_back(static_cast<char>((v >> s) & 0xFF));
+}
+
+TEST(Aedat2, DavisRecordsWithFlipAndSkippedTypes) {
+  std::string f = "#!AER-DAT2.0\r\n# This is a raw AE data file created by jAER, DAVIS240C\r\n";
+  auto dvs = [](uint32_t x, uint32_t y, bool on) { return (y << 22) | (x << 12) | (on ? 1u << 11 : 0u); };
+  be32(f, dvs(10, 0, true));
+  be32(f, 1000);
+  be32(f, 1u << 31 | 5);  // APS sample: skipped
+  be32(f, 1001);
+  be32(f, dvs(239, 179, false));
+  be32(f, 1002);
+  const std::string p = tmp("a2.aedat");
+  std::ofstream(p, std::ios::binary) << f;
+  DecodeStats st;
+  EventFileInfo info;
+  const EventStream e = read_event_file(p, INT64_MIN, INT64_MAX, &info, &st);
+  ASSERT_EQ(e.size(), 2u);
+  EXPECT_EQ(info.format, "aedat2");
+  EXPECT_EQ(e.width, 240);
+  EXPECT_EQ(e.y[0], 179);  // y from the bottom: flipped
+  EXPECT_EQ(e.x[1], 239);
+  EXPECT_EQ(e.y[1], 0);
+  EXPECT_EQ(e.p[1], -1);
+  EXPECT_EQ(e.t[1], 1002);
+  EXPECT_EQ(st.skipped_other, 1u);
+  f.pop_back();
+  std::ofstream(p, std::ios::binary | std::ios::trunc) << f;
+  EXPECT_THROW(read_event_file(p), Error);  // truncated record
+  std::filesystem::remove(p);
+}
+
+// A stored (uncompressed) zip written by hand, and a deflated one via zlib.
+std::string zip(const std::vector<std::pair<std::string, std::string>>& files) {
+  std::string out, cd;
+  auto le16 = [](std::string& b, uint32_t v) { b.push_back(char(v & 0xFF)); b.push_back(char((v >> 8) & 0xFF)); };
+  auto le32 = [&](std::string& b, uint32_t v) { le16(b, v & 0xFFFF); le16(b, v >> 16); };
+  for (const auto& [name, data] : files) {
+    const uint32_t off = static_cast<uint32_t>(out.size());
+    le32(out, 0x04034b50); le16(out, 20); le16(out, 0); le16(out, 0); le16(out, 0); le16(out, 0);
+    le32(out, 0); le32(out, static_cast<uint32_t>(data.size())); le32(out, static_cast<uint32_t>(data.size()));
+    le16(out, static_cast<uint32_t>(name.size())); le16(out, 0);
+    out += name + data;
+    le32(cd, 0x02014b50); le16(cd, 20); le16(cd, 20); le16(cd, 0); le16(cd, 0); le16(cd, 0); le16(cd, 0);
+    le32(cd, 0); le32(cd, static_cast<uint32_t>(data.size())); le32(cd, static_cast<uint32_t>(data.size()));
+    le16(cd, static_cast<uint32_t>(name.size())); le16(cd, 0); le16(cd, 0); le16(cd, 0); le16(cd, 0); le32(cd, 0);
+    le32(cd, off);
+    cd += name;
+  }
+  const uint32_t cdo = static_cast<uint32_t>(out.size());
+  out += cd;
+  le32(out, 0x06054b50); le16(out, 0); le16(out, 0);
+  le16(out, static_cast<uint32_t>(files.size())); le16(out, static_cast<uint32_t>(files.size()));
+  le32(out, static_cast<uint32_t>(cd.size())); le32(out, cdo); le16(out, 0);
+  return out;
+}
+
+std::string npy_bytes(const Tensor& t) {
+  const std::string p = tmp("member.npy");
+  npy_save(p, t);
+  std::ifstream f(p, std::ios::binary);
+  std::string s((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+  std::filesystem::remove(p);
+  return s;
+}
+
+TEST(Npz, ColumnsAndSingleArrayMembers) {
+  const std::string p = tmp("ev.npz");
+  std::ofstream(p, std::ios::binary) << zip({{"t.npy", npy_bytes(Tensor::from({3}, {1e-6f, 2e-6f, 3e-6f}))},
+                                             {"x.npy", npy_bytes(Tensor::from({3}, {1, 2, 3}))},
+                                             {"y.npy", npy_bytes(Tensor::from({3}, {4, 5, 6}))},
+                                             {"p.npy", npy_bytes(Tensor::from({3}, {1, 0, 1}))}});
+  EventStream e = read_event_file(p);
+  ASSERT_EQ(e.size(), 3u);
+  EXPECT_EQ(e.t[2], 3);
+  EXPECT_EQ(e.y[1], 5);
+  EXPECT_EQ(e.p[1], -1);
+  std::ofstream(p, std::ios::binary | std::ios::trunc) << zip({{"events.npy", npy_bytes(Tensor::from({1, 4}, {5e-6f, 7, 8, 1}))}});
+  e = read_event_file(p);
+  ASSERT_EQ(e.size(), 1u);
+  EXPECT_EQ(e.x[0], 7);
+  std::ofstream(p, std::ios::binary | std::ios::trunc) << "PK\x03\x04 not really a zip";
+  EXPECT_THROW(read_event_file(p), Error);
+  std::filesystem::remove(p);
 }
 
 }  // namespace

@@ -35,6 +35,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     else if (fmt == "evt3") header = "% evt 3.0\n% geometry 1280x720\n% end\n";
     else if (fmt == "dat") header = "% Version 2\n% Width 304\n% Height 240\n";
     else if (fmt == "aedat4") header = "#!AER-DAT4.0\r\n";
+    else if (fmt == "aedat2") header = "#!AER-DAT2.0\r\n# DAVIS240C\r\n";
     FILE* f = std::fopen(path().c_str(), "wb");
     if (!f) return 0;
     std::fwrite(header.data(), 1, header.size(), f);

@@ -9,11 +9,11 @@ bdir="$root/build-fuzz"
 CC=clang CXX=clang++ cmake -S "$root" -B "$bdir" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
   -DEVN_BUILD_FUZZ=ON -DEVN_SANITIZE="address,undefined" -DEVN_BUILD_TESTS=OFF -DEVN_BUILD_BENCH=OFF \
   -DEVN_BUILD_TOOLS=OFF >/dev/null
-cmake --build "$bdir" --target fuzz_evt2 fuzz_evt3 fuzz_dat fuzz_aedat4 fuzz_npy fuzz_safetensors >/dev/null
+cmake --build "$bdir" --target fuzz_evt2 fuzz_evt3 fuzz_dat fuzz_aedat4 fuzz_aedat2 fuzz_npz fuzz_npy fuzz_safetensors >/dev/null
 shared="$root/../shared/data/events"
 corpus="$bdir/corpus"
 rm -rf "$corpus"
-mkdir -p "$corpus"/{evt2,evt3,dat,aedat4,npy,safetensors}
+mkdir -p "$corpus"/{evt2,evt3,dat,aedat4,aedat2,npz,npy,safetensors}
 body() {  # the bytes after a '%' header, first N bytes
   python3 - "$1" "$2" <<'PY'
 import sys
@@ -32,13 +32,15 @@ if [ -d "$shared" ]; then
   head -c 2048 "$shared/evt3_sample_reference.npy" > "$corpus/npy/real"
 fi
 printf '\x01\x00\x00\x80\x05\x48\x00\x10' > "$corpus/evt2/tiny"
+printf '\x00\x40\xa8\x00\x00\x00\x03\xe8\x80\x00\x00\x05\x00\x00\x03\xe9' > "$corpus/aedat2/tiny"
 printf '\x01\x80\x05\x60\x03\x00\x04\x28\x10\x30\xff\x4f' > "$corpus/evt3/tiny"
 printf '\x00\x08\x10\x00\x00\x00\x05\x40\x00\x10' > "$corpus/dat/tiny"
 printf '{"a":{"dtype":"F32","shape":[1],"data_offsets":[0,4]}}' > /tmp/evn_st_hdr
 python3 -c "import struct,sys; h=open('/tmp/evn_st_hdr','rb').read(); sys.stdout.buffer.write(struct.pack('<Q',len(h))+h+b'\0\0\x80?')" > "$corpus/safetensors/tiny"
 python3 -c "import sys; h=b\"{'descr': '<f4', 'fortran_order': False, 'shape': (2,), }\"; h=h+b' '*(64-10-len(h)-1)+b'\n'; sys.stdout.buffer.write(b'\x93NUMPY\x01\x00'+bytes([len(h),0])+h+b'\0'*8)" > "$corpus/npy/tiny"
+python3 -c "import zipfile,sys; z=zipfile.ZipFile(sys.argv[2],'w'); z.writestr('events.npy', open(sys.argv[1],'rb').read()); z.close()" "$corpus/npy/tiny" "$corpus/npz/tiny"
 status=0
-for fmt in evt2 evt3 dat aedat4 npy safetensors; do
+for fmt in evt2 evt3 dat aedat4 aedat2 npz npy safetensors; do
   if ! "$bdir/tests/fuzz/fuzz_$fmt" -runs="$runs" -max_len=8192 -seed=1 -print_final_stats=0 -artifact_prefix="$bdir/" "$corpus/$fmt" \
        > "$bdir/fuzz_$fmt.log" 2>&1; then
     echo "fuzz_$fmt: FINDING (see $bdir/fuzz_$fmt.log)"; tail -30 "$bdir/fuzz_$fmt.log"; status=1
