@@ -16,20 +16,7 @@ namespace {
 using namespace evn;
 using namespace evn::events;
 
-EventStream synthetic(size_t n, int w, int h, uint64_t seed) {
-  Rng rng(seed);
-  EventStream e;
-  e.width = w;
-  e.height = h;
-  e.reserve(n);
-  int64_t t = 0;
-  for (size_t i = 0; i < n; ++i) {
-    t += static_cast<int64_t>(rng.below(3));
-    e.push(static_cast<uint16_t>(rng.below(static_cast<uint64_t>(w))), static_cast<uint16_t>(rng.below(static_cast<uint64_t>(h))),
-           t, rng.below(2) ? 1 : -1);
-  }
-  return e;
-}
+EventStream synthetic(size_t n, int w, int h, uint64_t seed) { return uniform_random_events(n, w, h, seed); }
 
 std::string shared_file(const std::string& name) {
   const char* d = std::getenv("EVN_SHARED_DIR");

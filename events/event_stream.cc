@@ -3,6 +3,7 @@
 #include <algorithm>
 
 #include "core/error.h"
+#include "core/rng.h"
 
 namespace evn::events {
 
@@ -53,6 +54,23 @@ EventStream EventStream::slice_index(size_t i0, size_t i1) const {
 
 EventStream EventStream::slice_time(int64_t t0, int64_t t1) const {
   return slice_index(lower_index(t0), t1 <= t0 ? lower_index(t0) : lower_index(t1));
+}
+
+EventStream uniform_random_events(size_t n, int width, int height, uint64_t seed, int64_t max_dt_us) {
+  if (width <= 0 || height <= 0 || width > 65536 || height > 65536 || max_dt_us < 1)
+    fail("uniform_random_events", "invalid geometry ", width, "x", height, " or max_dt ", max_dt_us);
+  Rng rng(seed);
+  EventStream e;
+  e.width = width;
+  e.height = height;
+  e.reserve(n);
+  int64_t t = 0;
+  for (size_t i = 0; i < n; ++i) {
+    t += static_cast<int64_t>(rng.below(static_cast<uint64_t>(max_dt_us)));
+    e.push(static_cast<uint16_t>(rng.below(static_cast<uint64_t>(width))),
+           static_cast<uint16_t>(rng.below(static_cast<uint64_t>(height))), t, rng.below(2) ? 1 : -1);
+  }
+  return e;
 }
 
 size_t EventStream::count_positive() const {

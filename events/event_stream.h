@@ -32,6 +32,10 @@ struct EventStream {
   size_t count_positive() const;
 };
 
+// Uniform random events (pixels uniform on the sensor, polarity fair, time steps uniform in
+// [0, max_dt_us) so t is non-decreasing), seeded: for tests and benchmarks.
+EventStream uniform_random_events(size_t n, int width, int height, uint64_t seed, int64_t max_dt_us = 3);
+
 // Events with sub-pixel float coordinates (after a homography or rectification), same conventions.
 struct WarpedEvents {
   int width = 0, height = 0;

@@ -11,7 +11,6 @@
 #include "core/cpu_peak.h"
 #include "core/parallel.h"
 #include "core/progress.h"
-#include "core/rng.h"
 #include "events/voxel_grid.h"
 #include "tools/events_cli.h"
 #include "train/synthetic_step.h"
@@ -85,17 +84,7 @@ int run_step_bench(const StepArgs& a) {
 int run_voxel_bench(int64_t n, int w, int h, int repeats, int threads, bool json) {
   apply_threads(threads);
   // Uniform random events, time-sorted: the same distribution bench/compare_numpy_voxel.py uses.
-  evn::Rng rng(7);
-  evn::events::EventStream e;
-  e.width = w;
-  e.height = h;
-  e.reserve(static_cast<size_t>(n));
-  int64_t t = 0;
-  for (int64_t i = 0; i < n; ++i) {
-    t += static_cast<int64_t>(rng.below(3));
-    e.push(static_cast<uint16_t>(rng.below(static_cast<uint64_t>(w))), static_cast<uint16_t>(rng.below(static_cast<uint64_t>(h))), t,
-           rng.below(2) ? 1 : -1);
-  }
+  const evn::events::EventStream e = evn::events::uniform_random_events(static_cast<size_t>(n), w, h, 7);
   evn::events::VoxelGridOptions o;
   evn::events::voxel_grid(e, o);  // warm-up
   std::vector<double> secs;

@@ -3,11 +3,22 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <string>
 
 #include "core/rng.h"
 #include "core/tensor.h"
 
 namespace evn::test {
+
+// Path of a file in ../shared/data/<sub>/ (EVN_SHARED_DIR overrides ../shared), or "" when absent:
+// tests that need it skip with a message.
+inline std::string shared_data(const std::string& sub, const std::string& name) {
+  const char* d = std::getenv("EVN_SHARED_DIR");
+  const std::string p = std::string(d ? d : "../shared") + "/data/" + sub + "/" + name;
+  return std::filesystem::exists(p) ? p : "";
+}
 
 template <class T>
 TensorT<T> random_tensor(const Shape& s, Rng& rng, double lo = -1, double hi = 1) {

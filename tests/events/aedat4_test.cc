@@ -12,15 +12,12 @@
 
 #include "core/error.h"
 #include "events/readers.h"
+#include "tests/common/test_util.h"
 
 namespace evn::events {
 namespace {
 
-std::string shared(const std::string& name) {
-  const char* d = std::getenv("EVN_SHARED_DIR");
-  const std::string p = std::string(d ? d : "../shared") + "/data/events/" + name;
-  return std::filesystem::exists(p) ? p : "";
-}
+std::string shared(const std::string& name) { return test::shared_data("events", name); }
 std::string tmp(const std::string& n) {
   return (std::filesystem::temp_directory_path() / ("evn_a4_" + std::to_string(::getpid()) + "_" + n)).string();
 }

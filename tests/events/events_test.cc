@@ -15,17 +15,14 @@
 #include "core/rng.h"
 #include "events/pseudo_image.h"
 #include "events/readers.h"
+#include "tests/common/test_util.h"
 #include "events/voxel_grid.h"
 #include "events/warp.h"
 
 namespace evn::events {
 namespace {
 
-std::string shared(const std::string& name) {
-  const char* d = std::getenv("EVN_SHARED_DIR");
-  const std::string p = std::string(d ? d : "../shared") + "/data/events/" + name;
-  return std::filesystem::exists(p) ? p : "";
-}
+std::string shared(const std::string& name) { return test::shared_data("events", name); }
 #define NEED_SHARED(var, name)                                                              \
   const std::string var = shared(name);                                                     \
   if (var.empty()) GTEST_SKIP() << "../shared/data/events/" << name << " not present (set EVN_SHARED_DIR)"
@@ -140,19 +137,7 @@ TEST(Readers, StreamingChunksAndTimeWindowsEqualTheWholeRead) {
   EXPECT_GT(win.size(), 1000u);
 }
 
-EventStream synthetic(size_t n, int w, int h, uint64_t seed) {
-  Rng rng(seed);
-  EventStream e;
-  e.width = w;
-  e.height = h;
-  int64_t t = 1000;
-  for (size_t i = 0; i < n; ++i) {
-    t += static_cast<int64_t>(rng.below(50));
-    e.push(static_cast<uint16_t>(rng.below(static_cast<uint64_t>(w))), static_cast<uint16_t>(rng.below(static_cast<uint64_t>(h))), t,
-           rng.below(2) ? 1 : -1);
-  }
-  return e;
-}
+EventStream synthetic(size_t n, int w, int h, uint64_t seed) { return uniform_random_events(n, w, h, seed, 50); }
 
 TEST(Writers, NpyAndEvt2RoundTrip) {
   const EventStream e = synthetic(5000, 346, 260, 1);

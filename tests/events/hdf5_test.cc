@@ -20,19 +20,7 @@ std::string tmp(const std::string& n) {
   return (std::filesystem::temp_directory_path() / ("evn_h5_" + std::to_string(::getpid()) + "_" + n)).string();
 }
 
-EventStream synthetic(size_t n, int w, int h, uint64_t seed) {
-  Rng rng(seed);
-  EventStream e;
-  e.width = w;
-  e.height = h;
-  int64_t t = 0;
-  for (size_t i = 0; i < n; ++i) {
-    t += static_cast<int64_t>(rng.below(40));
-    e.push(static_cast<uint16_t>(rng.below(static_cast<uint64_t>(w))), static_cast<uint16_t>(rng.below(static_cast<uint64_t>(h))), t,
-           rng.below(2) ? 1 : -1);
-  }
-  return e;
-}
+EventStream synthetic(size_t n, int w, int h, uint64_t seed) { return uniform_random_events(n, w, h, seed, 40); }
 
 template <class T>
 void dataset(hid_t f, const char* name, hid_t type, const std::vector<T>& v, bool blosc, std::vector<hsize_t> dims = {}) {
