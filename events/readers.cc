@@ -195,51 +195,90 @@ class Evt3Reader : public BlockReader {
       int8_t pol = pol_;
       bool have = have_th_;
       const int64_t W = info_.width ? info_.width : 65536, H = info_.height ? info_.height : 65536;
-      auto put = [&](int64_t x, int64_t t, int8_t p) {
-        if (x >= W || yy >= H) {
-          ++stats_.out_of_bounds;
-          return;
-        }
-        if (t < last) {
-          ++stats_.time_clamped;
-          t = last;
-        }
-        last = t;
-        out.push(static_cast<uint16_t>(x), static_cast<uint16_t>(yy), t, p);
+      // Events go to scratch arrays first. ADDR_Y / ADDR_X (over 80% of the words) are handled
+      // without data-dependent branches: every such word writes a candidate event and the count
+      // advances only for valid ADDR_X words.
+      if (scratch_cap_ < words * 12 + 1) {
+        scratch_cap_ = words * 12 + 1;
+        sx_.reset(new uint16_t[scratch_cap_]);
+        sy_.reset(new uint16_t[scratch_cap_]);
+        st_.reset(new int64_t[scratch_cap_]);
+        sp_.reset(new int8_t[scratch_cap_]);
+      }
+      uint16_t* ox = sx_.get();
+      uint16_t* oy = sy_.get();
+      int64_t* ot = st_.get();
+      int8_t* op = sp_.get();
+      size_t cnt = 0;
+      int64_t t = have ? wrap + (th << 12) + tl : 0;
+      bool clamped = false;
+      auto retime = [&] {
+        const int64_t nt = wrap + (th << 12) + tl;
+        clamped = nt < last;
+        t = clamped ? last : nt;
       };
+      uint64_t oob = 0, nclamped = 0, before = 0;
       for (size_t k = 0; k < words; ++k) {
         uint16_t w;
         std::memcpy(&w, base + 2 * k, 2);
-        switch (w >> 12) {
-          case 0x0: yy = w & 0x7FF; break;
-          case 0x2:
-            if (!have) { ++stats_.before_time_base; break; }
-            put(w & 0x7FF, wrap + (th << 12) + tl, (w >> 11) & 1 ? 1 : -1);
-            break;
+        const unsigned type = w >> 12;
+        if (type <= 2 && type != 1) {
+          const bool is_x = type == 2;
+          const int64_t v = w & 0x7FF;
+          yy = is_x ? yy : v;
+          const bool ok = is_x && have && v < W && yy < H;
+          ox[cnt] = static_cast<uint16_t>(v);
+          oy[cnt] = static_cast<uint16_t>(yy);
+          ot[cnt] = t;
+          op[cnt] = (w >> 11) & 1 ? 1 : -1;
+          cnt += ok;
+          oob += is_x && have && !ok;
+          nclamped += ok && clamped;
+          before += is_x && !have;
+          last = ok ? t : last;
+          continue;
+        }
+        switch (type) {
           case 0x3:
             bx = w & 0x7FF;
             pol = (w >> 11) & 1 ? 1 : -1;
             break;
           case 0x4:
           case 0x5: {
-            const int bits = (w >> 12) == 0x4 ? 12 : 8;
+            const int bits = type == 0x4 ? 12 : 8;
             const uint32_t mask = w & ((1u << bits) - 1);
             if (have) {
-              const int64_t t = wrap + (th << 12) + tl;
-              for (uint32_t m = mask; m; m &= m - 1) put(bx + __builtin_ctz(m), t, pol);
+              for (uint32_t m = mask; m; m &= m - 1) {
+                const int64_t x = bx + __builtin_ctz(m);
+                if (x >= W || yy >= H) {
+                  ++oob;
+                  continue;
+                }
+                ox[cnt] = static_cast<uint16_t>(x);
+                oy[cnt] = static_cast<uint16_t>(yy);
+                ot[cnt] = t;
+                op[cnt] = pol;
+                nclamped += clamped;
+                last = t;
+                ++cnt;
+              }
             } else if (mask) {
-              ++stats_.before_time_base;
+              ++before;
             }
             bx += bits;
             break;
           }
-          case 0x6: tl = w & 0xFFF; break;
+          case 0x6:
+            tl = w & 0xFFF;
+            if (have) retime();
+            break;
           case 0x8: {
             const int64_t h = w & 0xFFF;
             if (have && h < th && th - h > 0x800) wrap += int64_t{1} << 24;  // 24-bit wrap
             th = h;
             have = true;
             ++stats_.time_high;
+            retime();
             break;
           }
           case 0x7:
@@ -249,6 +288,13 @@ class Evt3Reader : public BlockReader {
           default: ++stats_.unknown; break;
         }
       }
+      stats_.out_of_bounds += oob;
+      stats_.time_clamped += nclamped;
+      stats_.before_time_base += before;
+      out.x.insert(out.x.end(), ox, ox + cnt);
+      out.y.insert(out.y.end(), oy, oy + cnt);
+      out.t.insert(out.t.end(), ot, ot + cnt);
+      out.p.insert(out.p.end(), op, op + cnt);
       th_ = th;
       tl_ = tl;
       wrap_ = wrap;
@@ -267,6 +313,10 @@ class Evt3Reader : public BlockReader {
   int64_t th_ = 0, tl_ = 0, wrap_ = 0, y_ = 0, base_x_ = 0;
   int8_t pol_ = 1;
   bool have_th_ = false;
+  size_t scratch_cap_ = 0;
+  std::unique_ptr<uint16_t[]> sx_, sy_;
+  std::unique_ptr<int64_t[]> st_;
+  std::unique_ptr<int8_t[]> sp_;
 };
 
 // DAT: '%' header, u8 event type (0 = CD), u8 event size (8), then u32 t, u32 x|y<<14|p<<28.
