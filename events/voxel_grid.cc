@@ -97,20 +97,27 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
       const int64_t i0 = b > 0 ? first[static_cast<size_t>(b) - 1] : 0, im = first[static_cast<size_t>(b)],
                     i1 = first[static_cast<size_t>(b) + 1];
       if constexpr (!kFloat) {
-        // Two tight loops: events of bin b - 1 (weight ft), then of bin b (weight 1 - ft, and the mask).
+        // Two tight loops: events of bin b - 1 (weight ft), then of bin b (weight 1 - ft, and the
+        // mask). Raw pointers and local constants: the plane stores cannot alias them.
+        const uint16_t* __restrict X = xs.data();
+        const uint16_t* __restrict Y = ys.data();
+        const int64_t* __restrict T = ts.data();
+        const int8_t* __restrict P = ps.data();
+        float* __restrict pl = plane;
+        uint8_t* hm = hit.data();
+        const double org = tm.origin, sc = tm.scale;
+        const int64_t w = W;
         for (int64_t i = i0; i < im; ++i) {
-          const size_t k = static_cast<size_t>(i);
-          const double tn = (static_cast<double>(ts[k]) - tm.origin) * tm.scale;
+          const double tn = (static_cast<double>(T[i]) - org) * sc;
           const float ft = static_cast<float>(tn - static_cast<int>(tn));
-          plane[static_cast<int64_t>(ys[k]) * W + xs[k]] += ft * static_cast<float>(ps[k]);
+          pl[static_cast<int64_t>(Y[i]) * w + X[i]] += ft * static_cast<float>(P[i]);
         }
         for (int64_t i = im; i < i1; ++i) {
-          const size_t k = static_cast<size_t>(i);
-          const double tn = (static_cast<double>(ts[k]) - tm.origin) * tm.scale;
+          const double tn = (static_cast<double>(T[i]) - org) * sc;
           const float ft = static_cast<float>(tn - static_cast<int>(tn));
-          const int64_t pix = static_cast<int64_t>(ys[k]) * W + xs[k];
-          plane[pix] += (1 - ft) * static_cast<float>(ps[k]);
-          std::atomic_ref<uint8_t>(hit[static_cast<size_t>(pix)]).store(1, std::memory_order_relaxed);
+          const int64_t pix = static_cast<int64_t>(Y[i]) * w + X[i];
+          pl[pix] += (1 - ft) * static_cast<float>(P[i]);
+          std::atomic_ref<uint8_t>(hm[pix]).store(1, std::memory_order_relaxed);
         }
         continue;
       }
@@ -162,13 +169,14 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
   const bool dense = static_cast<int64_t>(active.size()) * 8 > HW;
   parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
     for (int64_t b = b0; b < b1; ++b) {
-      const float* plane = g + b * HW;
+      const float* __restrict plane = g + b * HW;
       double s = 0, q = 0;
       int64_t c = 0;
+      const int64_t len = HW;
       if (dense) {
         // Blocks of float partial sums (vectorisable), added into doubles in a fixed order.
-        for (int64_t k0 = 0; k0 < HW; k0 += 4096) {
-          const int64_t k1 = std::min(HW, k0 + 4096);
+        for (int64_t k0 = 0; k0 < len; k0 += 4096) {
+          const int64_t k1 = std::min(len, k0 + 4096);
           float fs = 0, fq = 0;
           int64_t fc = 0;
           for (int64_t k = k0; k < k1; ++k) {
@@ -210,9 +218,11 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
     const float m = static_cast<float>(mean), inv = sd > 0 ? static_cast<float>(1.0 / sd) : 1.f;
     parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
       for (int64_t b = b0; b < b1; ++b) {
-        float* plane = g + b * HW;
+        float* __restrict plane = g + b * HW;
+        const float mm = m, ii = inv;  // locals: the captures would otherwise block vectorisation
+        const int64_t len = HW;
         if (dense) {
-          for (int64_t k = 0; k < HW; ++k) plane[k] = plane[k] != 0 ? (plane[k] - m) * inv : 0.f;
+          for (int64_t k = 0; k < len; ++k) plane[k] = plane[k] != 0 ? (plane[k] - mm) * ii : 0.f;
         } else {
           for (int64_t pix : active)
             if (plane[pix] != 0) plane[pix] = (plane[pix] - m) * inv;
