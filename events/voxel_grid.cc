@@ -26,6 +26,11 @@ WarpedEvents to_float(const EventStream& ev) {
 
 namespace {
 
+struct Scratch {
+  std::vector<uint8_t> hit, touched;
+  std::vector<int64_t> active, hit_list;
+};
+
 struct TimeMap {
   double origin = 0, scale = 0;  // t_norm = (t - origin) * scale
 };
@@ -59,17 +64,41 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
   const int64_t n = static_cast<int64_t>(ts.size());
   const int B = o.bins, C_out = B + (o.mask_channel ? 1 : 0);
   const int64_t HW = static_cast<int64_t>(H) * W;
-  parallel_for(0, n, 1 << 18, [&](int64_t a, int64_t e) {
-    for (int64_t i = a; i < e; ++i) {
-      const double x = xs[static_cast<size_t>(i)], y = ys[static_cast<size_t>(i)];
-      if (!(x >= 0 && y >= 0 && x < W && y < H))  // also catches NaN
+  // One parallel pass checks bounds and time order and reports the first bad event (lowest index).
+  // Integer coordinates fold these checks into the splat (saving a pass over the events) and call
+  // this only to name the culprit.
+  auto validate = [&] {
+    std::atomic<int64_t> bad{n};
+    parallel_for(0, n, 1 << 18, [&](int64_t a, int64_t e) {
+      bool ok = true;
+      for (int64_t i = a; i < e; ++i) {
+        const double x = xs[static_cast<size_t>(i)], y = ys[static_cast<size_t>(i)];
+        ok &= x >= 0 && y >= 0 && x < W && y < H;  // also false for NaN
+        ok &= i == 0 || ts[static_cast<size_t>(i)] >= ts[static_cast<size_t>(i) - 1];
+      }
+      if (ok) return;
+      for (int64_t i = a; i < e; ++i) {
+        const double x = xs[static_cast<size_t>(i)], y = ys[static_cast<size_t>(i)];
+        if (!(x >= 0 && y >= 0 && x < W && y < H) || (i > 0 && ts[static_cast<size_t>(i)] < ts[static_cast<size_t>(i) - 1])) {
+          int64_t cur = bad.load();
+          while (i < cur && !bad.compare_exchange_weak(cur, i)) {}
+          return;
+        }
+      }
+    });
+    if (const int64_t i = bad.load(); i < n) {
+      const size_t k = static_cast<size_t>(i);
+      const double x = xs[k], y = ys[k];
+      if (!(x >= 0 && y >= 0 && x < W && y < H))
         fail("voxel_grid", "event ", i, " at (", x, ", ", y, ") outside the ", W, "x", H, " sensor");
+      fail("voxel_grid", "time goes backwards at event ", i, ": ", ts[k], " after ", ts[k - 1]);
     }
-  });
-  for (int64_t i = 1; i < n; ++i)
-    if (ts[static_cast<size_t>(i)] < ts[static_cast<size_t>(i) - 1])
-      fail("voxel_grid", "time goes backwards at event ", i, ": ", ts[static_cast<size_t>(i)], " after ",
-           ts[static_cast<size_t>(i) - 1]);
+  };
+  if constexpr (kFloat) validate();
+  // The events must lie in the window (sorted order, checked below, makes the ends enough).
+  if (o.time == TimeNormalisation::kWindow && n > 0 && (ts.front() < o.t0 || ts.back() >= o.t1))
+    fail("voxel_grid", "events span [", ts.front(), ", ", ts.back(), "] us, outside the window [", o.t0, ", ", o.t1,
+         ")");
   const TimeMap tm = time_map(ts, o);
   auto bin_of = [&](int64_t i) {
     const double tn = (static_cast<double>(ts[static_cast<size_t>(i)]) - tm.origin) * tm.scale;
@@ -88,46 +117,154 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
   }
   Tensor out({C_out, H, W});
   float* g = out.data();
-  std::vector<uint8_t> hit(static_cast<size_t>(HW), 0), touched;
+  // Scratch kept per calling thread: fresh multi-MB vectors would cost a page fault per 4 KiB on
+  // every call (a third of the time at 1280x720).
+  thread_local Scratch scratch;
+  std::vector<uint8_t>& hit = scratch.hit;
+  std::vector<uint8_t>& touched = scratch.touched;
+  hit.assign(static_cast<size_t>(HW), 0);
   if constexpr (kFloat) touched.assign(static_cast<size_t>(HW), 0);
-  parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
-    for (int64_t b = b0; b < b1; ++b) {
-      float* plane = g + b * HW;
-      // Events of bin b - 1 give weight ft, events of bin b give 1 - ft (the linear time kernel).
-      const int64_t i0 = b > 0 ? first[static_cast<size_t>(b) - 1] : 0, im = first[static_cast<size_t>(b)],
-                    i1 = first[static_cast<size_t>(b) + 1];
-      if constexpr (!kFloat) {
-        // Two tight loops: events of bin b - 1 (weight ft), then of bin b (weight 1 - ft, and the
-        // mask). Raw pointers and local constants: the plane stores cannot alias them.
-        const uint16_t* __restrict X = xs.data();
-        const uint16_t* __restrict Y = ys.data();
-        const int64_t* __restrict T = ts.data();
-        const int8_t* __restrict P = ps.data();
-        float* __restrict pl = plane;
+  // Many events per pixel: the planes end up dense, and their statistics are taken by sweeping each
+  // plane right after its splat, while it is still in cache. Few events: gather over the touched
+  // pixels afterwards. Which path runs depends only on (n, H, W), so results stay deterministic.
+  const bool dense = n * 4 > HW;
+  std::vector<double> bsum(static_cast<size_t>(B)), bsq(static_cast<size_t>(B));
+  std::vector<int64_t> bcnt(static_cast<size_t>(B));
+  auto plane_stats = [&](int64_t b) {
+    const float* __restrict plane = g + b * HW;
+    double s = 0, q = 0;
+    int64_t c = 0;
+    const int64_t len = HW;
+    // Blocks of float partial sums (vectorisable), added into doubles in a fixed order.
+    for (int64_t k0 = 0; k0 < len; k0 += 4096) {
+      const int64_t k1 = std::min(len, k0 + 4096);
+      float fs = 0, fq = 0;
+      int64_t fc = 0;
+      for (int64_t k = k0; k < k1; ++k) {
+        const float v = plane[k];
+        fs += v;
+        fq += v * v;
+        fc += v != 0;
+      }
+      s += fs;
+      q += fq;
+      c += fc;
+    }
+    bsum[static_cast<size_t>(b)] = s;
+    bsq[static_cast<size_t>(b)] = q;
+    bcnt[static_cast<size_t>(b)] = c;
+  };
+  if constexpr (!kFloat) {
+    // Tasks own runs of `chunk` bin planes and read each event once: an event of bin tb adds
+    // (1 - ft) to plane tb and ft to plane tb + 1 when the task owns them. Every plane still receives
+    // its contributions in event order (bin b - 1's events, then bin b's), so the sums do not depend
+    // on the chunking or the thread count.
+    // Chunks of planes small enough to stay in cache (~2 MiB), and at least two tasks per thread.
+    const int64_t chunk = std::clamp<int64_t>((int64_t{2} << 20) / (HW * 4), 1, std::max<int64_t>(1, B / (2 * num_threads())));
+    const int64_t tasks = (B + chunk - 1) / chunk;
+    const uint16_t* __restrict X = xs.data();
+    const uint16_t* __restrict Y = ys.data();
+    const int64_t* __restrict T = ts.data();
+    const int8_t* __restrict P = ps.data();
+    std::atomic<bool> failed{false};
+    parallel_for(0, tasks, 1, [&, X, Y, T, P](int64_t k0, int64_t k1) {
+      for (int64_t k = k0; k < k1; ++k) {
+        const int64_t b0 = k * chunk, b1 = std::min<int64_t>(B, b0 + chunk);
+        float* __restrict pl = g;
         uint8_t* hm = hit.data();
         const double org = tm.origin, sc = tm.scale;
-        const int64_t w = W;
-        for (int64_t i = i0; i < im; ++i) {
+        const int64_t w = W, hw = HW;
+        auto tfrac = [&](int64_t i, int64_t* tb) {
           const double tn = (static_cast<double>(T[i]) - org) * sc;
-          const float ft = static_cast<float>(tn - static_cast<int>(tn));
-          pl[static_cast<int64_t>(Y[i]) * w + X[i]] += ft * static_cast<float>(P[i]);
+          *tb = static_cast<int>(tn);
+          return static_cast<float>(tn - static_cast<double>(*tb));
+        };
+        const int64_t h = H;
+        // Nothing is written for an event that fails a check (bounds, time order, its bin); the
+        // whole input is then validated again to name it.
+        auto valid = [&](int64_t i, int64_t tb, int64_t lo, int64_t hi) {
+          return X[i] < w && Y[i] < h && (i == 0 || T[i] >= T[i - 1]) && tb >= lo && tb <= hi;
+        };
+        // Events of bin b0 - 1: only their share of plane b0.
+        for (int64_t i = b0 > 0 ? first[static_cast<size_t>(b0) - 1] : 0; i < first[static_cast<size_t>(b0)]; ++i) {
+          int64_t tb;
+          const float ft = tfrac(i, &tb);
+          if (!valid(i, tb, b0 - 1, b0 - 1)) {
+            failed.store(true, std::memory_order_relaxed);
+            break;
+          }
+          pl[b0 * hw + static_cast<int64_t>(Y[i]) * w + X[i]] += ft * static_cast<float>(P[i]);
         }
-        for (int64_t i = im; i < i1; ++i) {
-          const double tn = (static_cast<double>(T[i]) - org) * sc;
-          const float ft = static_cast<float>(tn - static_cast<int>(tn));
+        // Events of bins b0 .. b1 - 2: both planes are ours. Blocks of events: the time and index
+        // arithmetic first (a loop the compiler vectorises), then the scattered adds.
+        constexpr int64_t kBlock = 256;
+        alignas(64) int64_t idx[kBlock];
+        alignas(64) float w0[kBlock], w1[kBlock];
+        for (int64_t i0 = first[static_cast<size_t>(b0)], ie = first[static_cast<size_t>(b1) - 1]; i0 < ie; i0 += kBlock) {
+          const int64_t m = std::min(kBlock, ie - i0);
+          for (int64_t j = 0; j < m; ++j) {
+            const int64_t i = i0 + j;
+            const double tn = (static_cast<double>(T[i]) - org) * sc;
+            const int64_t tb = static_cast<int64_t>(tn);
+            const float ft = static_cast<float>(tn - static_cast<double>(tb));
+            const float pv = static_cast<float>(P[i]);
+            idx[j] = tb * hw + static_cast<int64_t>(Y[i]) * w + X[i];
+            w0[j] = (1 - ft) * pv;
+            w1[j] = ft * pv;
+          }
+          // Checks in their own loop (also vectorised): coordinates, time order, plane in range.
+          int ok = 1;
+          const int64_t lo = b0 * hw, hi = (b1 - 1) * hw;
+          for (int64_t j = 0; j < m; ++j) {
+            const int64_t i = i0 + j;
+            ok &= (X[i] < w) & (Y[i] < h) & (idx[j] >= lo) & (idx[j] < hi);
+          }
+          for (int64_t i = std::max<int64_t>(i0, 1); i < i0 + m; ++i) ok &= T[i] >= T[i - 1];
+          if (!ok) {
+            failed.store(true, std::memory_order_relaxed);
+            break;
+          }
+          for (int64_t j = 0; j < m; ++j) {
+            pl[idx[j]] += w0[j];
+            pl[idx[j] + hw] += w1[j];
+          }
+          for (int64_t j = 0; j < m; ++j) {
+            const int64_t i = i0 + j;
+            std::atomic_ref<uint8_t>(hm[static_cast<int64_t>(Y[i]) * w + X[i]]).store(1, std::memory_order_relaxed);
+          }
+        }
+        // Events of bin b1 - 1: plane b1 belongs to the next task (or does not exist).
+        for (int64_t i = first[static_cast<size_t>(b1) - 1]; i < first[static_cast<size_t>(b1)]; ++i) {
+          int64_t tb;
+          const float ft = tfrac(i, &tb);
+          if (!valid(i, tb, b1 - 1, b1 - 1)) {
+            failed.store(true, std::memory_order_relaxed);
+            break;
+          }
           const int64_t pix = static_cast<int64_t>(Y[i]) * w + X[i];
-          pl[pix] += (1 - ft) * static_cast<float>(P[i]);
+          pl[(b1 - 1) * hw + pix] += (1 - ft) * static_cast<float>(P[i]);
           std::atomic_ref<uint8_t>(hm[pix]).store(1, std::memory_order_relaxed);
         }
-        continue;
+        if (dense)
+          for (int64_t b = b0; b < b1; ++b) plane_stats(b);
       }
-      for (int64_t i = i0; i < i1; ++i) {
-        const size_t k = static_cast<size_t>(i);
-        const double tn = (static_cast<double>(ts[k]) - tm.origin) * tm.scale;
-        const int tb = static_cast<int>(tn);
-        const float ft = static_cast<float>(tn - tb);
-        const float wt = (tb == b ? 1 - ft : ft) * static_cast<float>(ps[k]);
-        if constexpr (kFloat) {
+    });
+    if (failed.load()) {
+      validate();
+      fail("voxel_grid", "internal error: the splat rejected an event that validation accepts");
+    }
+  } else {
+    // Float coordinates: one task per bin plane, bilinear in x and y.
+    parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
+      for (int64_t b = b0; b < b1; ++b) {
+        float* plane = g + b * HW;
+        const int64_t i0 = b > 0 ? first[static_cast<size_t>(b) - 1] : 0, i1 = first[static_cast<size_t>(b) + 1];
+        for (int64_t i = i0; i < i1; ++i) {
+          const size_t k = static_cast<size_t>(i);
+          const double tn = (static_cast<double>(ts[k]) - tm.origin) * tm.scale;
+          const int tb = static_cast<int>(tn);
+          const float ft = static_cast<float>(tn - tb);
+          const float wt = (tb == b ? 1 - ft : ft) * static_cast<float>(ps[k]);
           const int x0 = static_cast<int>(xs[k]), y0 = static_cast<int>(ys[k]);
           const float fx = static_cast<float>(xs[k] - x0), fy = static_cast<float>(ys[k] - y0);
           for (int dy = 0; dy < 2; ++dy) {
@@ -144,52 +281,30 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
             }
           }
           if (tb == b) std::atomic_ref<uint8_t>(hit[static_cast<size_t>(static_cast<int64_t>(y0) * W + x0)]).store(1, std::memory_order_relaxed);
-        } else {
-          const int64_t pix = static_cast<int64_t>(ys[k]) * W + xs[k];
-          plane[pix] += wt;
-          if (tb == b) std::atomic_ref<uint8_t>(hit[static_cast<size_t>(pix)]).store(1, std::memory_order_relaxed);
         }
+        if (dense) plane_stats(b);
       }
-      // Events whose bin is >= B (only t = t_last with kFirstLastEvent lands exactly on B - 1).
-    }
-  });
+    });
+  }
   // Events past the last bin's range still mark the mask (kWindow allows none; guard anyway).
   for (int64_t i = first[static_cast<size_t>(B)]; i < n; ++i) {
     const size_t k = static_cast<size_t>(i);
+    if constexpr (!kFloat)
+      if (xs[k] >= W || ys[k] >= H || (i > 0 && ts[k] < ts[k - 1])) validate();
     hit[static_cast<size_t>(static_cast<int64_t>(ys[k]) * W + static_cast<int64_t>(xs[k]))] = 1;
   }
   // Touched pixels in increasing order (fixed-order reductions over them).
   const std::vector<uint8_t>& tmask = kFloat ? touched : hit;
-  std::vector<int64_t> active;
+  std::vector<int64_t>& active = scratch.active;
+  active.clear();
   for (int64_t k = 0; k < HW; ++k)
     if (tmask[static_cast<size_t>(k)]) active.push_back(k);
-  std::vector<double> bsum(static_cast<size_t>(B)), bsq(static_cast<size_t>(B));
-  std::vector<int64_t> bcnt(static_cast<size_t>(B));
-  // Dense planes (many touched pixels) are faster to sweep contiguously than to gather.
-  const bool dense = static_cast<int64_t>(active.size()) * 8 > HW;
-  parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
-    for (int64_t b = b0; b < b1; ++b) {
-      const float* __restrict plane = g + b * HW;
-      double s = 0, q = 0;
-      int64_t c = 0;
-      const int64_t len = HW;
-      if (dense) {
-        // Blocks of float partial sums (vectorisable), added into doubles in a fixed order.
-        for (int64_t k0 = 0; k0 < len; k0 += 4096) {
-          const int64_t k1 = std::min(len, k0 + 4096);
-          float fs = 0, fq = 0;
-          int64_t fc = 0;
-          for (int64_t k = k0; k < k1; ++k) {
-            const float v = plane[k];
-            fs += v;
-            fq += v * v;
-            fc += v != 0;
-          }
-          s += fs;
-          q += fq;
-          c += fc;
-        }
-      } else {
+  if (!dense) {
+    parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
+      for (int64_t b = b0; b < b1; ++b) {
+        const float* __restrict plane = g + b * HW;
+        double s = 0, q = 0;
+        int64_t c = 0;
         for (int64_t pix : active) {
           const float v = plane[pix];
           if (v != 0) {
@@ -198,12 +313,12 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
             ++c;
           }
         }
+        bsum[static_cast<size_t>(b)] = s;
+        bsq[static_cast<size_t>(b)] = q;
+        bcnt[static_cast<size_t>(b)] = c;
       }
-      bsum[static_cast<size_t>(b)] = s;
-      bsq[static_cast<size_t>(b)] = q;
-      bcnt[static_cast<size_t>(b)] = c;
-    }
-  });
+    });
+  }
   double s = 0, q = 0;
   int64_t c = 0;
   for (int b = 0; b < B; ++b) {
@@ -231,7 +346,8 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
     });
   }
   int64_t nhit = 0;
-  std::vector<int64_t> hit_list;
+  std::vector<int64_t>& hit_list = scratch.hit_list;
+  hit_list.clear();
   if (kFloat) {
     for (int64_t k = 0; k < HW; ++k)
       if (hit[static_cast<size_t>(k)]) hit_list.push_back(k);

@@ -319,6 +319,41 @@ TEST(VoxelGrid, SplatMassTimeNormalisationAndGuards) {
   EXPECT_THROW(voxel_grid(out, d), Error);
 }
 
+// The integer path checks bounds and time order inside the splat; every position must still be
+// caught (first event, inside a block, at bin edges, in the last bin) and named in the message.
+TEST(VoxelGrid, RejectsBadEventsAnywhere) {
+  const EventStream base = synthetic(5000, 64, 48, 9);
+  for (size_t at : {size_t{0}, size_t{1}, size_t{255}, size_t{256}, size_t{2500}, size_t{4998}, size_t{4999}}) {
+    for (int kind = 0; kind < 3; ++kind) {
+      EventStream e = base;
+      if (kind == 0) e.x[at] = 64;
+      if (kind == 1) e.y[at] = 48;
+      if (kind == 2) {
+        if (at == 0) continue;
+        e.t[at] = e.t[at - 1] - 1;
+      }
+      try {
+        voxel_grid(e, VoxelGridOptions());
+        ADD_FAILURE() << "accepted a bad event (kind " << kind << ") at " << at;
+      } catch (const Error& err) {
+        const std::string m = err.what();
+        EXPECT_NE(m.find("event " + std::to_string(at)), std::string::npos) << m;
+        EXPECT_NE(m.find(kind == 2 ? "backwards" : "outside"), std::string::npos) << m;
+      }
+    }
+  }
+  VoxelGridOptions w;
+  w.time = TimeNormalisation::kWindow;
+  w.t0 = base.t.front() + 1;
+  w.t1 = base.t.back() + 1;
+  EXPECT_THROW(voxel_grid(base, w), Error);  // the first event precedes the window
+  w.t0 = base.t.front();
+  w.t1 = base.t.back();
+  EXPECT_THROW(voxel_grid(base, w), Error);  // the last event is not before t1
+  w.t1 = base.t.back() + 1;
+  EXPECT_NO_THROW(voxel_grid(base, w));
+}
+
 TEST(VoxelGrid, ActiveTilesAndDeterminismAcrossThreads) {
   EventStream e = synthetic(3000, 64, 48, 4);
   // Keep events in the left half only: the right tiles are inactive.
