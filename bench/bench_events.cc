@@ -70,6 +70,27 @@ void BM_DecodeNpySynthetic10M(benchmark::State& st) {
   }();
   decode(st, p);
 }
+// 10 M events over ~100 s (346x260), written once per format for the synthetic and window benchmarks.
+std::string long_recording(bool evt3) {
+  static const EventStream e = uniform_random_events(10'000'000, 346, 260, 3, 20);
+  const std::string f = (std::filesystem::temp_directory_path() / (evt3 ? "evn_bench_long3.raw" : "evn_bench_long2.raw")).string();
+  if (!std::filesystem::exists(f)) evt3 ? write_evt3(f, e) : write_evt2(f, e);
+  return f;
+}
+void BM_DecodeEvt3Synthetic10M(benchmark::State& st) { decode(st, long_recording(true)); }
+// A 50 ms window near the end of the 100 s recording: seeking (EVT2 binary search, EVT3 TIME_HIGH
+// index built on open) against decoding from the start.
+void BM_RawWindowRead(benchmark::State& st) {
+  const bool evt3 = st.range(0) == 3;
+  const std::string p = long_recording(evt3);
+  const int64_t t0 = 90'000'000, t1 = t0 + 50'000;
+  size_t n = 0;
+  for (auto _ : st) n = read_event_file(p, t0, t1).size();
+  st.counters["events"] = static_cast<double>(n);
+}
+BENCHMARK(BM_DecodeEvt3Synthetic10M)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_RawWindowRead)->ArgName("evt")->Arg(2)->Arg(3)->Unit(benchmark::kMillisecond)->UseRealTime();
+
 // The real EVT3 payload repeated 20 times (TIME_HIGH restarts read as 24-bit wraps): 4.4 M events.
 void BM_DecodeEvt3Real20x(benchmark::State& st) {
   static const std::string p = [] {

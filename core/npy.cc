@@ -1,3 +1,4 @@
+#include <fstream>
 #include "core/npy.h"
 
 #include <cstring>
@@ -140,7 +141,22 @@ int64_t NpyArray::get_int(int64_t i, const NpyField* f) const {
   return f ? read_int(p, f->type[1], f->size, f->type) : read_int(p, descr[1], item_size, descr);
 }
 
+namespace {
+// The header of a .npy image of `size` bytes (only the header needs to be present in d): the
+// array without its data; *data_offset and *data_bytes say where the data lies.
+NpyArray parse_header(const uint8_t* d, size_t size, const std::string& src, size_t* data_offset, uint64_t* data_bytes);
+}  // namespace
+
 NpyArray npy_parse(const uint8_t* d, size_t size, const std::string& src) {
+  size_t off;
+  uint64_t bytes;
+  NpyArray a = parse_header(d, size, src, &off, &bytes);
+  a.data.assign(d + off, d + off + bytes);
+  return a;
+}
+
+namespace {
+NpyArray parse_header(const uint8_t* d, size_t size, const std::string& src, size_t* data_offset, uint64_t* data_bytes) {
   if (size < 10 || std::memcmp(d, "\x93NUMPY", 6) != 0) fail("npy", src, ": not a .npy file (bad magic)");
   const int major = d[6];
   size_t hl, off;
@@ -208,13 +224,40 @@ NpyArray npy_parse(const uint8_t* d, size_t size, const std::string& src) {
   const uint64_t bytes = static_cast<uint64_t>(a.count()) * a.item_size;
   if (off + hl + bytes > size)
     fail("npy", src, ": data section has ", size - off - hl, " bytes, shape needs ", bytes);
-  a.data.assign(d + off + hl, d + off + hl + bytes);
+  *data_offset = off + hl;
+  *data_bytes = bytes;
   return a;
 }
+}  // namespace
 
+// Reads the header, then the data straight into the array (one copy of a multi-GB file, not two).
 NpyArray npy_load(const std::string& path) {
-  const auto b = read_file(path);
-  return npy_parse(reinterpret_cast<const uint8_t*>(b.data()), b.size(), path);
+  std::ifstream f(path, std::ios::binary);
+  if (!f) fail("npy", path, ": cannot open");
+  f.seekg(0, std::ios::end);
+  const uint64_t size = static_cast<uint64_t>(f.tellg());
+  f.seekg(0);
+  std::vector<uint8_t> head(static_cast<size_t>(std::min<uint64_t>(size, 12)));
+  f.read(reinterpret_cast<char*>(head.data()), static_cast<std::streamsize>(head.size()));
+  // Header length: u16 at 8 (version 1) or u32 at 8 (versions 2, 3); parse_header checks the rest.
+  uint64_t need = head.size();
+  if (head.size() >= 10 && std::memcmp(head.data(), "\x93NUMPY", 6) == 0) {
+    uint32_t hl = 0;
+    if (head[6] == 1) hl = static_cast<uint32_t>(head[8] | (head[9] << 8)), need = 10 + uint64_t{hl};
+    else if (head.size() >= 12) std::memcpy(&hl, &head[8], 4), need = 12 + uint64_t{hl};
+  }
+  need = std::min(need, size);
+  head.resize(static_cast<size_t>(need));
+  f.seekg(0);
+  f.read(reinterpret_cast<char*>(head.data()), static_cast<std::streamsize>(need));
+  size_t off;
+  uint64_t bytes;
+  NpyArray a = parse_header(head.data(), static_cast<size_t>(size), path, &off, &bytes);
+  a.data.resize(static_cast<size_t>(bytes));
+  f.seekg(static_cast<std::streamoff>(off));
+  f.read(reinterpret_cast<char*>(a.data.data()), static_cast<std::streamsize>(bytes));
+  if (static_cast<uint64_t>(f.gcount()) != bytes) fail("npy", path, ": read ", f.gcount(), " of ", bytes, " data bytes");
+  return a;
 }
 
 namespace {

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <set>
 #include <fstream>
 #include <iterator>
 #include <zlib.h>
@@ -80,10 +81,36 @@ class BlockReader : public EventReader {
   uint64_t file_offset_ = 0;  // offset of buf_[0] in the file
   int64_t last_t_ = INT64_MIN;
 
+  uint64_t data_start_ = 0, file_size_ = 0;  // set by the subclass after the header
+
   void open(const std::string& path) {
     f_.open(path, std::ios::binary);
     if (!f_) fail("events", path, ": cannot open");
     info_.path = path;
+    std::error_code ec;
+    file_size_ = std::filesystem::file_size(path, ec);
+  }
+  // Restarts buffered reading at byte `off` of the file.
+  void reposition(uint64_t off) {
+    f_.clear();
+    f_.seekg(static_cast<std::streamoff>(off));
+    pos_ = len_ = 0;
+    file_offset_ = off;
+    last_t_ = INT64_MIN;
+    stats_ = DecodeStats();
+  }
+  // Reads up to n words of `size` bytes at word index k of the data (after the header), unbuffered.
+  template <class Word>
+  std::vector<Word> peek_words(uint64_t k, size_t n) {
+    std::vector<Word> w(n);
+    std::ifstream g(info_.path, std::ios::binary);
+    g.seekg(static_cast<std::streamoff>(data_start_ + k * sizeof(Word)));
+    g.read(reinterpret_cast<char*>(w.data()), static_cast<std::streamsize>(n * sizeof(Word)));
+    w.resize(static_cast<size_t>(g.gcount()) / sizeof(Word));
+    return w;
+  }
+  uint64_t data_words(size_t word_size) const {
+    return file_size_ > data_start_ ? (file_size_ - data_start_) / word_size : 0;
   }
   // Ensures at least n bytes are buffered; returns false at the end of the file.
   bool fill(size_t n) {
@@ -117,8 +144,57 @@ class Evt2Reader : public BlockReader {
   explicit Evt2Reader(const std::string& path) {
     open(path);
     info_.format = "evt2";
-    file_offset_ = read_percent_header(f_, path, info_);
+    file_offset_ = data_start_ = read_percent_header(f_, path, info_);
     geometry_from_header(info_);
+  }
+  // Binary search over the file for a TIME_HIGH word (every word names its type in its top nibble,
+  // so any aligned word is a valid place to look). Needs monotone TIME_HIGH values, i.e. a recording
+  // shorter than the 28-bit wrap (4.77 h); otherwise returns false and the caller decodes from the
+  // start.
+  bool seek(int64_t t) override {
+    constexpr size_t kProbe = 1 << 14;
+    const uint64_t nw = data_words(4);
+    // First TIME_HIGH at or after word k, below word `end`: {index, value}, or index = end.
+    auto probe = [&](uint64_t k, uint64_t end) -> std::pair<uint64_t, int64_t> {
+      for (uint64_t at = k; at < end; at += kProbe) {
+        const auto w = peek_words<uint32_t>(at, static_cast<size_t>(std::min<uint64_t>(kProbe, end - at)));
+        for (size_t j = 0; j < w.size(); ++j)
+          if (w[j] >> 28 == 0x8) return {at + j, w[j] & 0x0FFFFFFF};
+        if (w.empty()) break;
+      }
+      return {end, 0};
+    };
+    const auto [first_k, first_th] = probe(0, nw);
+    if (first_k == nw) return false;
+    int64_t last_th = first_th;
+    for (uint64_t at = nw; at > first_k;) {  // the last TIME_HIGH, scanning back from the end
+      const uint64_t from = at > kProbe ? std::max(first_k, at - kProbe) : first_k;
+      const auto w = peek_words<uint32_t>(from, static_cast<size_t>(at - from));
+      bool found = false;
+      for (size_t j = w.size(); j-- > 0;)
+        if (w[j] >> 28 == 0x8) {
+          last_th = w[j] & 0x0FFFFFFF;
+          found = true;
+          break;
+        }
+      if (found) break;
+      at = from;
+    }
+    if (last_th < first_th) return false;  // wrapped
+    const int64_t target = t >> 6;          // events with t' >= t have TIME_HIGH >= target
+    uint64_t lo = first_k, hi = nw;          // lo: a TIME_HIGH word with a value < target (or the first)
+    if (first_th < target) {
+      while (hi - lo > kProbe) {
+        const auto [k, th] = probe(lo + (hi - lo) / 2, hi);
+        if (k < hi && th < target) lo = k;
+        else hi = lo + (hi - lo) / 2;
+      }
+    }
+    // Decoding restarts on the TIME_HIGH word itself, which sets the time base.
+    reposition(data_start_ + 4 * lo);
+    th_ = wrap_ = 0;
+    have_th_ = false;
+    return true;
   }
   bool read(EventStream& out, size_t max_events) override {
     const size_t start = out.size();
@@ -176,8 +252,31 @@ class Evt3Reader : public BlockReader {
   explicit Evt3Reader(const std::string& path) {
     open(path);
     info_.format = "evt3";
-    file_offset_ = read_percent_header(f_, path, info_);
+    file_offset_ = data_start_ = read_percent_header(f_, path, info_);
     geometry_from_header(info_);
+  }
+  // EVT3's TIME_HIGH wraps every 16.8 s, so a binary search cannot tell periods apart. The first
+  // seek scans the TIME_HIGH words once (a tight loop, far cheaper than decoding), counting wraps
+  // exactly as the decoder does, and keeps one entry per 65 ms. Decoding restarts on a TIME_HIGH
+  // word at least two periods (8.2 ms) before t: the row (ADDR_Y) and TIME_LOW state is rebuilt by
+  // the words that follow, and any event decoded before that is earlier than t and filtered out.
+  bool seek(int64_t t) override {
+    if (!indexed_) build_index();
+    uint64_t k = 0;
+    int64_t wrap = 0;
+    bool at_th = false;
+    for (const IndexEntry& e : index_) {
+      if (e.time > t - 2 * 4096) break;
+      k = e.word;
+      wrap = e.wrap;
+      at_th = true;
+    }
+    reposition(data_start_ + 2 * k);
+    wrap_ = at_th ? wrap : 0;
+    th_ = tl_ = y_ = base_x_ = 0;
+    pol_ = 1;
+    have_th_ = false;
+    return true;
   }
   bool read(EventStream& out, size_t max_events) override {
     const size_t start = out.size();
@@ -313,6 +412,35 @@ class Evt3Reader : public BlockReader {
   int64_t th_ = 0, tl_ = 0, wrap_ = 0, y_ = 0, base_x_ = 0;
   int8_t pol_ = 1;
   bool have_th_ = false;
+  struct IndexEntry {
+    uint64_t word;       // word index of a TIME_HIGH word in the data
+    int64_t wrap, time;  // the decoder's wrap offset there, and wrap + TIME_HIGH << 12
+  };
+  std::vector<IndexEntry> index_;
+  bool indexed_ = false;
+  void build_index() {
+    constexpr size_t kBlock = 1 << 19;
+    const uint64_t nw = data_words(2);
+    int64_t th = 0, wrap = 0, last_bucket = INT64_MIN;
+    bool have = false;
+    for (uint64_t at = 0; at < nw; at += kBlock) {
+      const auto w = peek_words<uint16_t>(at, static_cast<size_t>(std::min<uint64_t>(kBlock, nw - at)));
+      for (size_t j = 0; j < w.size(); ++j) {
+        if (w[j] >> 12 != 0x8) continue;
+        const int64_t h = w[j] & 0xFFF;
+        if (have && h < th && th - h > 0x800) wrap += int64_t{1} << 24;
+        th = h;
+        have = true;
+        const int64_t time = wrap + (th << 12);
+        if (time >> 16 != last_bucket) {
+          index_.push_back({at + j, wrap, time});
+          last_bucket = time >> 16;
+        }
+      }
+      if (w.empty()) break;
+    }
+    indexed_ = true;
+  }
   size_t scratch_cap_ = 0;
   std::unique_ptr<uint16_t[]> sx_, sy_;
   std::unique_ptr<int64_t[]> st_;
@@ -380,6 +508,15 @@ class MemoryReader : public EventReader {
  public:
   bool read(EventStream& out, size_t max_events) override {
     const size_t n = std::min(max_events, ev_.size() - next_);
+    if (out.empty() && next_ == 0 && n == ev_.size() && n > 0) {  // the whole file at once: hand it over
+      out.x = std::move(ev_.x);
+      out.y = std::move(ev_.y);
+      out.t = std::move(ev_.t);
+      out.p = std::move(ev_.p);
+      ev_ = EventStream();  // exhausted: the next read() returns false
+      next_ = 0;
+      return true;
+    }
     out.append(ev_.slice_index(next_, next_ + n));
     next_ += n;
     return next_ < ev_.size() || n > 0;
@@ -413,6 +550,7 @@ class NpyReader : public MemoryReader {
       const NpyField *ft = want({"t", "ts", "timestamp"}), *fx = want({"x"}), *fy = want({"y"}),
                      *fp = want({"p", "pol", "polarity"});
       const bool seconds = ft->type[1] == 'f';
+      if (!seconds && integer_columns(a, n, ft, fx, fy, fp)) return;
       for (int64_t i = 0; i < n; ++i)
         push_checked(seconds ? static_cast<int64_t>(std::llround(a.get_double(i, ft) * 1e6)) : a.get_int(i, ft),
                      a.get_double(i, fx), a.get_double(i, fy), polarity(a.get_int(i, fp), path, i), i);
@@ -436,6 +574,59 @@ class NpyReader : public MemoryReader {
     std::string r = "[";
     for (size_t i = 0; i < s.size(); ++i) r += (i ? "," : "") + std::to_string(s[i]);
     return r + "]";
+  }
+  // Little-endian integer fields (our writer's layout and most others): column loops instead of a
+  // per-element type dispatch, ~20x faster. Returns false for other types (the general path).
+  template <class T>
+  static bool column(const NpyArray& a, int64_t n, const NpyField* f, T* out, int64_t lo, int64_t hi) {
+    bool ok = true;
+    const auto load = [&](auto tag) {
+      using S = decltype(tag);
+      const uint8_t* src = a.data.data() + f->offset;
+      for (int64_t i = 0; i < n; ++i) {
+        S v;
+        std::memcpy(&v, src + static_cast<size_t>(i) * a.item_size, sizeof(S));
+        if constexpr (std::is_signed_v<S>) ok &= (static_cast<int64_t>(v) >= lo) & (static_cast<int64_t>(v) <= hi);
+        else ok &= static_cast<uint64_t>(v) <= static_cast<uint64_t>(hi);
+        out[i] = static_cast<T>(v);
+      }
+    };
+    const std::string& ty = f->type;
+    if (ty == "<i8") load(int64_t{});
+    else if (ty == "<u8") load(uint64_t{});
+    else if (ty == "<i4") load(int32_t{});
+    else if (ty == "<u4") load(uint32_t{});
+    else if (ty == "<i2") load(int16_t{});
+    else if (ty == "<u2") load(uint16_t{});
+    else if (ty == "|i1") load(int8_t{});
+    else load(uint8_t{});  // "|u1", "|b1"
+    return ok;
+  }
+  // Little-endian integer fields (our writer's layout and most others) go column by column into
+  // the stream's own arrays, range-checked on the way. Returns false for other types or any bad
+  // value: the general per-element path then runs (and names the bad event).
+  bool integer_columns(const NpyArray& a, int64_t n, const NpyField* ft, const NpyField* fx, const NpyField* fy,
+                       const NpyField* fp) {
+    static const std::set<std::string> kInts = {"<i8", "<u8", "<i4", "<u4", "<i2", "<u2", "|i1", "|u1", "|b1"};
+    for (const NpyField* f : {ft, fx, fy, fp})
+      if (!kInts.count(f->type)) return false;
+    const size_t m = static_cast<size_t>(n);
+    ev_.t.resize(m);
+    ev_.x.resize(m);
+    ev_.y.resize(m);
+    ev_.p.resize(m);
+    bool ok = column(a, n, ft, ev_.t.data(), INT64_MIN, INT64_MAX);
+    ok &= column(a, n, fx, ev_.x.data(), 0, 65535);
+    ok &= column(a, n, fy, ev_.y.data(), 0, 65535);
+    ok &= column(a, n, fp, ev_.p.data(), -1, 1);
+    int8_t* P = ev_.p.data();
+    const int64_t* T = ev_.t.data();
+    for (size_t k = 0; k < m; ++k) {
+      ok &= k == 0 || T[k] >= T[k - 1];
+      P[k] = P[k] == 1 ? 1 : -1;
+    }
+    if (!ok) ev_ = EventStream();
+    return ok;
   }
   void push_checked(int64_t t, double x, double y, int8_t p, int64_t i) {
     if (!(x >= 0 && x <= 65535 && y >= 0 && y <= 65535) || x != std::floor(x) || y != std::floor(y))
@@ -674,17 +865,20 @@ EventStream read_event_file(const std::string& path, int64_t t0, int64_t t1, Eve
     // Whole file: decode straight into the result; reserve ~ one event per 3 bytes (EVT2: 4-byte words).
     std::error_code ec;
     const auto bytes = std::filesystem::file_size(path, ec);
-    if (!ec) all.reserve(static_cast<size_t>(bytes / 3));
-    while (r->read(all, 1 << 22)) {
+    const std::string& fmt = r->info().format;
+    if (!ec && (fmt == "evt2" || fmt == "evt3" || fmt == "dat")) all.reserve(static_cast<size_t>(bytes / 3));
+    while (r->read(all, size_t{1} << 40)) {  // one call: in-memory formats hand their arrays over
     }
   } else {
+    if (t0 != INT64_MIN) r->seek(t0);  // RAW: skip to near t0 instead of decoding from the start
     EventStream chunk;
-    while (true) {
+    // Chunks grow from 4 Ki to 1 Mi events: a short window stops decoding soon after t1.
+    for (size_t want = 1 << 12;; want = std::min<size_t>(want * 2, 1 << 20)) {
       chunk.x.clear();
       chunk.y.clear();
       chunk.t.clear();
       chunk.p.clear();
-      const bool more = r->read(chunk, 1 << 20);
+      const bool more = r->read(chunk, want);
       const size_t a = chunk.lower_index(t0), b = t1 == INT64_MAX ? chunk.size() : chunk.lower_index(t1);
       if (a < b) all.append(chunk.slice_index(a, b));
       if (!more || (!chunk.empty() && chunk.t.back() >= t1)) break;
@@ -749,6 +943,52 @@ void write_evt2(const std::string& path, const EventStream& ev) {
   const size_t hb = out.size();
   out.resize(hb + 4 * words.size());
   if (!words.empty()) std::memcpy(&out[hb], words.data(), 4 * words.size());
+  write_file_atomic(path, out.data(), out.size());
+}
+
+void write_evt3(const std::string& path, const EventStream& ev) {
+  ev.check(path);
+  if (!ev.width || ev.width > 2048 || ev.height > 2048)
+    fail("write_evt3", path, ": EVT 3.0 needs a known geometry up to 2048x2048, got ", ev.width, "x", ev.height);
+  if (!ev.empty() && (ev.t.front() < 0 || ev.t.front() > (int64_t{1} << 40)))
+    fail("write_evt3", path, ": first timestamp ", ev.t.front(),
+         " us is outside [0, 2^40]: EVT 3.0 counts time from 0; subtract an offset first");
+  std::string out = "% evt 3.0\n% format EVT3;height=" + std::to_string(ev.height) + ";width=" + std::to_string(ev.width) +
+                    "\n% geometry " + std::to_string(ev.width) + "x" + std::to_string(ev.height) +
+                    "\n% integrator_name EvNexus\n% end\n";
+  std::vector<uint16_t> words;
+  words.reserve(ev.size() * 2 + 16);
+  // TIME_HIGH steps of at most 0x7FF periods, so the reader's wrap counting (a drop of more than
+  // 0x800) sees every 24-bit wrap, even across long gaps.
+  int64_t th = -1, tl = -1, y = -1;
+  for (size_t i = 0; i < ev.size(); ++i) {
+    const int64_t h = ev.t[i] >> 12;
+    if (h != th) {
+      int64_t cur = th;
+      if (cur < 0) {  // the reader's time base starts at the first TIME_HIGH: climb from 0
+        cur = 0;
+        words.push_back(0x8000);
+      }
+      while (cur != h) {
+        cur = std::min(h, cur + 0x7FF);
+        words.push_back(static_cast<uint16_t>(0x8000 | (cur & 0xFFF)));
+      }
+      th = h;
+      tl = -1;
+    }
+    if ((ev.t[i] & 0xFFF) != tl) {
+      tl = ev.t[i] & 0xFFF;
+      words.push_back(static_cast<uint16_t>(0x6000 | tl));
+    }
+    if (ev.y[i] != y) {
+      y = ev.y[i];
+      words.push_back(static_cast<uint16_t>(y));
+    }
+    words.push_back(static_cast<uint16_t>(0x2000 | (ev.p[i] > 0 ? 0x800 : 0) | ev.x[i]));
+  }
+  const size_t hb = out.size();
+  out.resize(hb + 2 * words.size());
+  if (!words.empty()) std::memcpy(&out[hb], words.data(), 2 * words.size());
   write_file_atomic(path, out.data(), out.size());
 }
 

@@ -38,6 +38,10 @@ class EventReader {
   virtual ~EventReader() = default;
   // Appends up to max_events events to out; returns false when the file is exhausted.
   virtual bool read(EventStream& out, size_t max_events) = 0;
+  // Moves the reader so that the next read() returns every event with time >= t, and possibly some
+  // earlier ones (the caller filters). Returns false where the format cannot seek; the reader is
+  // then unchanged. DecodeStats after a seek count from the new position.
+  virtual bool seek(int64_t /*t*/) { return false; }
   const EventFileInfo& info() const { return info_; }
   const DecodeStats& stats() const { return stats_; }
 
@@ -54,8 +58,10 @@ std::unique_ptr<EventReader> open_event_file(const std::string& path);
 EventStream read_event_file(const std::string& path, int64_t t0 = INT64_MIN, int64_t t1 = INT64_MAX,
                             EventFileInfo* info = nullptr, DecodeStats* stats = nullptr);
 
-// Writers: .npy structured (t<i8, x<u2, y<u2, p|i1) and EVT 2.0 (with a "% geometry" line). Atomic.
+// Writers: .npy structured (t<i8, x<u2, y<u2, p|i1), EVT 2.0 and EVT 3.0 (with a "% geometry" line;
+// EVT 3.0 uses ADDR_Y / TIME_HIGH / TIME_LOW / ADDR_X words, no vectors). Atomic.
 void write_npy_events(const std::string& path, const EventStream& ev);
 void write_evt2(const std::string& path, const EventStream& ev);
+void write_evt3(const std::string& path, const EventStream& ev);
 
 }  // namespace evn::events

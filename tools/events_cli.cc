@@ -18,7 +18,7 @@ namespace evn::tools {
 namespace {
 
 struct Args {
-  std::string file, out, kind = "latest";
+  std::string file, out, kind = "latest", raw_format = "evt2";
   int64_t t0 = INT64_MIN, t1 = INT64_MAX;
   int bins = 16;
   bool json = false, window_time = false;
@@ -78,6 +78,7 @@ int info(const Args& a) {
 int convert(const Args& a) {
   const events::EventStream e = events::read_event_file(a.file);
   if (ends_with(a.out, ".npy")) events::write_npy_events(a.out, e);
+  else if (ends_with(a.out, ".raw") && a.raw_format == "evt3") events::write_evt3(a.out, e);
   else if (ends_with(a.out, ".raw")) events::write_evt2(a.out, e);
   else if (ends_with(a.out, ".h5") || ends_with(a.out, ".hdf5")) {
     events::Hdf5WriteOptions o;
@@ -85,7 +86,7 @@ int convert(const Args& a) {
     o.gzip_level = o.blosc ? 0 : 4;
     events::write_hdf5_events(a.out, e, o);
   } else {
-    fail("events convert", "output ", a.out, ": supported outputs are .npy (structured), .raw (EVT 2.0), .h5 (TUM-VIE layout)");
+    fail("events convert", "output ", a.out, ": supported outputs are .npy (structured), .raw (EVT 2.0 or 3.0), .h5 (TUM-VIE layout)");
   }
   std::printf("wrote %zu events to %s\n", e.size(), a.out.c_str());
   return 0;
@@ -155,9 +156,11 @@ void add_events_commands(CLI::App& app, int& rc) {
   inf->add_flag("--json", args->json, "print JSON");
   inf->callback(run(info));
 
-  auto* cv = ev->add_subcommand("convert", "Convert to a format we write: .npy (structured), .raw (EVT 2.0), .h5 (TUM-VIE layout + ms_to_idx)");
+  auto* cv = ev->add_subcommand("convert", "Convert to a format we write: .npy (structured), .raw (EVT 2.0, or 3.0 with --raw-format evt3), .h5 (TUM-VIE layout + ms_to_idx)");
   cv->add_option("in", args->file, "input event file")->required()->check(CLI::ExistingFile);
   cv->add_option("out", args->out, "output .npy, .raw or .h5")->required();
+  cv->add_option("--raw-format", args->raw_format, "encoding of a .raw output")->check(CLI::IsMember({"evt2", "evt3"}))
+      ->capture_default_str();
   cv->callback(run(convert));
 
   auto* vx = ev->add_subcommand(

@@ -139,12 +139,14 @@ TEST(Readers, StreamingChunksAndTimeWindowsEqualTheWholeRead) {
 
 EventStream synthetic(size_t n, int w, int h, uint64_t seed) { return uniform_random_events(n, w, h, seed, 50); }
 
-TEST(Writers, NpyAndEvt2RoundTrip) {
+TEST(Writers, NpyEvt2AndEvt3RoundTrip) {
   const EventStream e = synthetic(5000, 346, 260, 1);
   const std::string a = tmp("rt.npy"), b = tmp("rt.raw");
+  const std::string c = tmp("rt3.raw");
   write_npy_events(a, e);
   write_evt2(b, e);
-  for (const std::string& p : {a, b}) {
+  write_evt3(c, e);
+  for (const std::string& p : {a, b, c}) {
     EventFileInfo info;
     const EventStream r = read_event_file(p, INT64_MIN, INT64_MAX, &info);
     EXPECT_EQ(r.t, e.t) << p;
@@ -154,6 +156,52 @@ TEST(Writers, NpyAndEvt2RoundTrip) {
     std::filesystem::remove(p);
   }
   EXPECT_THROW(write_evt2("/nonexistent-dir/x.raw", e), Error);
+}
+
+// RAW time windows seek (EVT2: binary search on TIME_HIGH; EVT3: a TIME_HIGH index that counts the
+// 16.8 s wraps) and must return exactly what decoding from the start and filtering returns:
+// 60 s of events from t = 5 s, with a 20 s silent gap, so EVT3 wraps several times.
+TEST(Readers, RawTimeWindowsSeekExactly) {
+  EventStream e = uniform_random_events(120000, 320, 240, 11, 400);
+  for (size_t i = 0; i < e.size(); ++i) e.t[i] += 5'000'000 + (i >= 60000 ? 20'000'000 : 0);
+  const std::string p2 = tmp("seek2.raw"), p3 = tmp("seek3.raw");
+  write_evt2(p2, e);
+  write_evt3(p3, e);
+  const int64_t tmid = e.t[60000];
+  const std::vector<std::pair<int64_t, int64_t>> windows = {
+      {0, 1'000'000},                   // before the first event
+      {e.t.front(), e.t.front() + 1},   // the first timestamp only
+      {6'000'000, 6'020'000},           // 20 ms early on
+      {e.t[59999] - 100, tmid + 100},   // across the gap
+      {tmid, tmid + 50'000},            // starts exactly at an event
+      {e.t[110000], e.t.back()},        // late, excluding the last timestamp
+      {e.t.back(), e.t.back() + 10},    // the last timestamp only
+      {e.t.back() + 1, INT64_MAX},      // after the end
+  };
+  for (const std::string& p : {p2, p3}) {
+    for (const auto& [a, b] : windows) {
+      DecodeStats st;
+      const EventStream r = read_event_file(p, a, b, nullptr, &st);
+      const EventStream want = e.slice_index(e.lower_index(a), b == INT64_MAX ? e.size() : e.lower_index(b));
+      ASSERT_EQ(r.size(), want.size()) << p << " [" << a << ", " << b << ")";
+      EXPECT_EQ(r.t, want.t) << p;
+      EXPECT_EQ(r.x, want.x) << p;
+      EXPECT_EQ(r.y, want.y) << p;
+      EXPECT_EQ(r.p, want.p) << p;
+      // Of the ~230 k (EVT2) / ~350 k (EVT3) words, a seeking reader decodes a few thousand here.
+      if (a == 6'000'000) {
+        EXPECT_LT(st.words, 40000u) << p << ": the early window decoded too much";
+      }
+      if (a == e.t[110000]) {
+        EXPECT_LT(st.words, 60000u) << p << ": the late window decoded from the start";
+      }
+    }
+    std::filesystem::remove(p);
+  }
+  EventStream far = e;
+  far.t[0] = int64_t{1} << 41;
+  for (size_t i = 1; i < far.size(); ++i) far.t[i] = far.t[0] + i;
+  EXPECT_THROW(write_evt3(tmp("far.raw"), far), Error);
 }
 
 TEST(Readers, TextAndPlainNpyLayouts) {

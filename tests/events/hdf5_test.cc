@@ -36,7 +36,9 @@ void dataset(hid_t f, const char* name, hid_t type, const std::vector<T>& v, boo
   }
   hid_t ds = H5Dcreate2(f, name, type, sp, H5P_DEFAULT, dcpl, H5P_DEFAULT);
   ASSERT_GE(ds, 0) << name;
-  if (!v.empty()) ASSERT_GE(H5Dwrite(ds, type, H5S_ALL, H5S_ALL, H5P_DEFAULT, v.data()), 0);
+  if (!v.empty()) {
+    ASSERT_GE(H5Dwrite(ds, type, H5S_ALL, H5S_ALL, H5P_DEFAULT, v.data()), 0);
+  }
   H5Dclose(ds);
   H5Pclose(dcpl);
   H5Sclose(sp);
