@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <cstring>
 
 #include "core/parallel.h"
 
@@ -115,8 +116,11 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
     }
     first[static_cast<size_t>(b)] = lo;
   }
-  Tensor out({C_out, H, W});
+  // Uninitialised: each task zeroes its own planes just before splatting into them (in parallel,
+  // and the planes are then in cache).
+  Tensor out = Tensor::empty({C_out, H, W});
   float* g = out.data();
+  if (o.mask_channel) std::memset(g + static_cast<int64_t>(B) * HW, 0, static_cast<size_t>(HW) * sizeof(float));
   // Scratch kept per calling thread: fresh multi-MB vectors would cost a page fault per 4 KiB on
   // every call (a third of the time at 1280x720).
   thread_local Scratch scratch;
@@ -170,6 +174,7 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
     parallel_for(0, tasks, 1, [&, X, Y, T, P](int64_t k0, int64_t k1) {
       for (int64_t k = k0; k < k1; ++k) {
         const int64_t b0 = k * chunk, b1 = std::min<int64_t>(B, b0 + chunk);
+        std::memset(g + b0 * HW, 0, static_cast<size_t>((b1 - b0) * HW) * sizeof(float));
         float* __restrict pl = g;
         uint8_t* hm = hit.data();
         const double org = tm.origin, sc = tm.scale;
@@ -258,6 +263,7 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
     parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
       for (int64_t b = b0; b < b1; ++b) {
         float* plane = g + b * HW;
+        std::memset(plane, 0, static_cast<size_t>(HW) * sizeof(float));
         const int64_t i0 = b > 0 ? first[static_cast<size_t>(b) - 1] : 0, i1 = first[static_cast<size_t>(b) + 1];
         for (int64_t i = i0; i < i1; ++i) {
           const size_t k = static_cast<size_t>(i);
