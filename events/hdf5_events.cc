@@ -270,11 +270,14 @@ void write_hdf5_events(const std::string& path, const EventStream& ev, const Hdf
   {
     Id f(H5Fcreate(tmp.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), H5Fclose);
     if (f < 0) fail("write_hdf5_events", path, ": cannot create ", tmp);
-    Id g(H5Gcreate2(f, "/events", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Gclose);
+    Id gcpl(H5Pcreate(H5P_GROUP_CREATE), H5Pclose);
+    H5Pset_obj_track_times(gcpl, 0);  // no timestamps in the file: same data, same bytes
+    Id g(H5Gcreate2(f, "/events", H5P_DEFAULT, gcpl, H5P_DEFAULT), H5Gclose);
     const hsize_t n = ev.size();
     auto write = [&](const char* name, hid_t file_type, hid_t mem_type, const void* data, hsize_t count) {
       Id sp(H5Screate_simple(1, &count, nullptr), H5Sclose);
       Id dcpl(H5Pcreate(H5P_DATASET_CREATE), H5Pclose);
+      H5Pset_obj_track_times(dcpl, 0);
       if (count > 0) {
         const hsize_t ch = std::min<hsize_t>(static_cast<hsize_t>(o.chunk), count);
         H5Pset_chunk(dcpl, 1, &ch);
@@ -321,6 +324,97 @@ void write_hdf5_events(const std::string& path, const EventStream& ev, const Hdf
     std::filesystem::remove(tmp);
     fail("write_hdf5_events", path, ": rename failed: ", ec.message());
   }
+}
+
+namespace {
+
+// One n-D dataset, chunked by leading-dimension slabs and deflated when gzip > 0.
+void write_dataset(hid_t f, const std::string& path, const char* name, hid_t file_type, hid_t mem_type, const void* data,
+                   std::vector<hsize_t> dims, int gzip) {
+  Id sp(H5Screate_simple(static_cast<int>(dims.size()), dims.data(), nullptr), H5Sclose);
+  Id dcpl(H5Pcreate(H5P_DATASET_CREATE), H5Pclose);
+  H5Pset_obj_track_times(dcpl, 0);  // no timestamps in the file: same data, same bytes
+  // Parent groups, created explicitly so they carry no timestamps either.
+  const std::string full = name;
+  for (size_t k = full.find('/', 1); k != std::string::npos; k = full.find('/', k + 1)) {
+    const std::string g = full.substr(0, k);
+    if (H5Lexists(f, g.c_str(), H5P_DEFAULT) > 0) continue;
+    Id gcpl(H5Pcreate(H5P_GROUP_CREATE), H5Pclose);
+    H5Pset_obj_track_times(gcpl, 0);
+    Id gr(H5Gcreate2(f, g.c_str(), H5P_DEFAULT, gcpl, H5P_DEFAULT), H5Gclose);
+    if (gr < 0) fail("write_mvsec_hdf5", path, ": cannot create group ", g);
+  }
+  hsize_t total = 1;
+  for (hsize_t d : dims) total *= d;
+  if (total > 0 && gzip > 0) {
+    std::vector<hsize_t> ch = dims;
+    ch[0] = 1;
+    if (dims.size() == 1) ch[0] = std::min<hsize_t>(dims[0], 1 << 16);
+    if (dims.size() == 2) ch[0] = std::min<hsize_t>(dims[0], 1 << 14);
+    H5Pset_chunk(dcpl, static_cast<int>(ch.size()), ch.data());
+    H5Pset_deflate(dcpl, static_cast<unsigned>(gzip));
+  }
+  Id ds(H5Dcreate2(f, name, file_type, sp, H5P_DEFAULT, dcpl, H5P_DEFAULT), H5Dclose);
+  if (ds < 0 || (total > 0 && H5Dwrite(ds, mem_type, H5S_ALL, H5S_ALL, H5P_DEFAULT, data) < 0))
+    fail("write_mvsec_hdf5", path, ": writing dataset ", name, " failed");
+}
+
+template <class Fn>
+void write_atomic_h5(const std::string& path, Fn&& body) {
+  quiet();
+  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
+  {
+    Id f(H5Fcreate(tmp.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), H5Fclose);
+    if (f < 0) fail("write_mvsec_hdf5", path, ": cannot create ", tmp);
+    body(static_cast<hid_t>(f));
+    H5Fflush(f, H5F_SCOPE_GLOBAL);
+  }
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) {
+    std::filesystem::remove(tmp);
+    fail("write_mvsec_hdf5", path, ": rename failed: ", ec.message());
+  }
+}
+
+}  // namespace
+
+void write_mvsec_hdf5(const std::string& data_path, const std::string& gt_path, const EventStream& ev,
+                      const MvsecFrames& fr, int gzip) {
+  ev.check(data_path);
+  const size_t hw = static_cast<size_t>(fr.width) * fr.height;
+  const size_t m = fr.image_ts.size();
+  if (fr.width <= 0 || fr.height <= 0 || fr.images.size() != m * hw || (!fr.depth.empty() && fr.depth.size() != m * hw) ||
+      fr.poses.size() != fr.pose_ts.size() || gzip < 0 || gzip > 9)
+    fail("write_mvsec_hdf5", data_path, ": inconsistent frames: ", fr.images.size(), " image bytes for ", m, " frames of ",
+         fr.width, "x", fr.height, ", ", fr.depth.size(), " depth values, ", fr.poses.size(), " poses for ",
+         fr.pose_ts.size(), " pose times");
+  write_atomic_h5(data_path, [&](hid_t f) {
+    std::vector<double> e(ev.size() * 4);
+    for (size_t i = 0; i < ev.size(); ++i) {
+      e[4 * i] = ev.x[i];
+      e[4 * i + 1] = ev.y[i];
+      e[4 * i + 2] = static_cast<double>(ev.t[i]) * 1e-6;
+      e[4 * i + 3] = ev.p[i];
+    }
+    write_dataset(f, data_path, "/davis/left/events", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, e.data(), {ev.size(), 4}, gzip);
+    write_dataset(f, data_path, "/davis/left/image_raw", H5T_STD_U8LE, H5T_NATIVE_UINT8, fr.images.data(),
+                  {m, static_cast<hsize_t>(fr.height), static_cast<hsize_t>(fr.width)}, gzip);
+    write_dataset(f, data_path, "/davis/left/image_raw_ts", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, fr.image_ts.data(), {m}, 0);
+  });
+  write_atomic_h5(gt_path, [&](hid_t f) {
+    std::vector<double> P(fr.poses.size() * 16);
+    for (size_t k = 0; k < fr.poses.size(); ++k) std::copy(fr.poses[k].begin(), fr.poses[k].end(), P.begin() + 16 * k);
+    write_dataset(f, gt_path, "/davis/left/pose", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, P.data(), {fr.poses.size(), 4, 4}, 0);
+    write_dataset(f, gt_path, "/davis/left/pose_ts", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, fr.pose_ts.data(),
+                  {fr.pose_ts.size()}, 0);
+    if (!fr.depth.empty()) {
+      write_dataset(f, gt_path, "/davis/left/depth_image_raw", H5T_IEEE_F32LE, H5T_NATIVE_FLOAT, fr.depth.data(),
+                    {m, static_cast<hsize_t>(fr.height), static_cast<hsize_t>(fr.width)}, gzip);
+      write_dataset(f, gt_path, "/davis/left/depth_image_raw_ts", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, fr.image_ts.data(),
+                    {m}, 0);
+    }
+  });
 }
 
 }  // namespace evn::events

@@ -4,7 +4,9 @@
 //   TUM-VIE   /events/{x, y u16, t i64 us, p u8}, /ms_to_idx           (also our writer's layout)
 //   MVSEC     /davis/left/events f64 [N,4] = (x, y, t seconds, p -1/+1)
 // ms_to_idx[k] = first event with t >= k ms (relative time, before t_offset), used to seek.
+#include <array>
 #include <cstdint>
+#include <vector>
 #include <memory>
 #include <string>
 
@@ -27,5 +29,20 @@ struct Hdf5WriteOptions {
 };
 // Writes the TUM-VIE layout plus /ms_to_idx and /width, /height attributes (atomic).
 void write_hdf5_events(const std::string& path, const EventStream& ev, const Hdf5WriteOptions& o = {});
+
+// MVSEC-layout files (FORMATS.md): <seq>_data.hdf5 with davis/left/events f64 [N,4] (x, y, t s,
+// p -1/+1), davis/left/image_raw u8 [M,H,W] and image_raw_ts f64 [M] (s); <seq>_gt.hdf5 with
+// davis/left/pose f64 [K,4,4] (T_world_cam) and pose_ts [K], and depth_image_raw f32 [M,H,W]
+// (metres, NaN where unknown, as MVSEC) with depth_image_raw_ts when depth is given. Atomic.
+struct MvsecFrames {
+  int width = 0, height = 0;
+  std::vector<uint8_t> images;            // M * H * W
+  std::vector<double> image_ts;           // seconds
+  std::vector<float> depth;               // M * H * W, or empty
+  std::vector<double> pose_ts;            // seconds
+  std::vector<std::array<double, 16>> poses;  // row-major 4x4
+};
+void write_mvsec_hdf5(const std::string& data_path, const std::string& gt_path, const EventStream& ev,
+                      const MvsecFrames& f, int gzip_level = 1);
 
 }  // namespace evn::events

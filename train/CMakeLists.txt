@@ -1,1 +1,3 @@
-evn_add_library(train SRCS optim.cc schedule.cc ema.cc checkpoint.cc synthetic_step.cc DEPS evn_nn)
+find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
+evn_add_library(train SRCS optim.cc schedule.cc ema.cc checkpoint.cc synthetic_step.cc simulate.cc
+  DEPS evn_nn evn_events evn_geometry opencv_core opencv_imgcodecs)

@@ -1,0 +1,544 @@
+#include "train/simulate.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <sstream>
+
+#include "core/error.h"
+#include "core/file_io.h"
+#include "core/progress.h"
+#include "core/rng.h"
+#include "events/hdf5_events.h"
+#include "events/pseudo_image.h"
+#include "events/readers.h"
+
+namespace evn::train {
+
+namespace fs = std::filesystem;
+using geometry::Camera;
+using geometry::CameraModel;
+using geometry::Pose;
+
+const PhotoList& texture_photos() {
+  // Validation holds out two classic homography pairs (graf, leuven) and two scenes, so no view of
+  // a validation photograph is seen in training.
+  static const PhotoList l = {
+      {"aloeL.jpg", "aloeR.jpg", "box_in_scene.png", "baboon.jpg", "fruits.jpg", "board.jpg", "starry_night.jpg",
+       "rubberwhale1.png", "basketball1.png", "aero1.jpg", "blox.jpg", "butterfly.jpg", "orange.jpg", "messi5.jpg",
+       "smarties.png", "stuff.jpg", "HappyFish.jpg", "apple.jpg", "chicky_512.png", "cards.png"},
+      {"graf1.png", "graf3.png", "leuvenA.jpg", "leuvenB.jpg", "building.jpg", "home.jpg"}};
+  return l;
+}
+
+std::string photo_directory() {
+  const char* d = std::getenv("EVN_PHOTO_DIR");
+  return d && *d ? d : "/usr/share/doc/opencv-doc/examples/data";
+}
+
+std::vector<geometry::Texture> load_photos(const std::vector<std::string>& names, const std::string& dir) {
+  if (!fs::is_directory(dir))
+    fail("simulate", "photo directory ", dir,
+         " not found: install Debian's opencv-doc (scripts/setup.sh does) or set EVN_PHOTO_DIR");
+  std::vector<geometry::Texture> t;
+  for (const std::string& n : names) t.push_back(geometry::Texture::load(dir + "/" + n));
+  return t;
+}
+
+RigKind rig_from_name(const std::string& n) {
+  if (n == "davis") return RigKind::kDavis;
+  if (n == "tumvie") return RigKind::kTumVie;
+  fail("simulate", "unknown rig '", n, "' (expected davis or tumvie)");
+}
+
+const char* rig_name(RigKind r) { return r == RigKind::kDavis ? "davis" : "tumvie"; }
+
+namespace {
+
+Pose make_pose(double rx, double ry, double rz, Eigen::Vector3d t) {  // small rotations, radians
+  Pose p;
+  p.q = Eigen::Quaterniond(Eigen::AngleAxisd(rz, Eigen::Vector3d::UnitZ()) * Eigen::AngleAxisd(ry, Eigen::Vector3d::UnitY()) *
+                           Eigen::AngleAxisd(rx, Eigen::Vector3d::UnitX()));
+  p.p = t;
+  return p;
+}
+
+}  // namespace
+
+Rig Rig::davis() {
+  Rig r;
+  r.kind = RigKind::kDavis;
+  Camera c;  // DAVIS346 with a 4 mm lens (MVSEC-like intrinsics)
+  c.model = CameraModel::kRadTan;
+  c.width = 346;
+  c.height = 260;
+  c.fx = 226.4;
+  c.fy = 226.2;
+  c.cx = 173.6;
+  c.cy = 133.7;
+  c.dist = {-0.048, 0.011, 0.0002, -0.0004};
+  r.frame = {c, Pose()};
+  r.event = {r.frame};
+  r.calibration_names = {"A"};
+  r.frame_rate_hz = 25;
+  return r;
+}
+
+Rig Rig::tumvie(double frame_scale, double event_scale) {
+  if (!(frame_scale > 0 && frame_scale <= 1 && event_scale > 0 && event_scale <= 1))
+    fail("simulate", "TUM-VIE scales ", frame_scale, ", ", event_scale, " outside (0, 1]");
+  Rig r;
+  r.kind = RigKind::kTumVie;
+  Camera f;  // 1024x1024 frame camera, Kannala-Brandt (TUM-VIE-like values)
+  f.model = CameraModel::kKB4;
+  f.width = f.height = 1024;
+  f.fx = 747.3;
+  f.fy = 747.1;
+  f.cx = 490.8;
+  f.cy = 511.4;
+  f.dist = {0.019, 0.0020, 0.0011, -0.0005};
+  Camera e;  // 1280x720 event camera
+  e.model = CameraModel::kKB4;
+  e.width = 1280;
+  e.height = 720;
+  e.fx = 1046.0;
+  e.fy = 1045.6;
+  e.cx = 641.2;
+  e.cy = 358.5;
+  e.dist = {-0.047, 0.021, -0.027, 0.011};
+  const auto scaled = [](const Camera& c, double s) {
+    Camera o = c.scaled(s, s);
+    o.width = static_cast<int>(std::lround(c.width * s));
+    o.height = static_cast<int>(std::lround(c.height * s));
+    return o;
+  };
+  // Body = IMU. The frame camera sits 2 cm off it; the event camera ~7 cm beside the frame camera,
+  // remounted between the two calibration sessions (A, B).
+  r.frame = {scaled(f, frame_scale), make_pose(0.004, -0.006, 0.002, {0.02, -0.005, 0.01})};
+  r.event = {{scaled(e, event_scale), make_pose(0.010, 0.021, -0.006, {0.091, -0.004, 0.012})},
+             {scaled(e, event_scale), make_pose(-0.008, 0.035, 0.009, {0.088, 0.006, 0.004})}};
+  r.calibration_names = {"A", "B"};
+  r.frame_rate_hz = 20;
+  return r;
+}
+
+void SimulateOptions::check() const {
+  if (sequences < 1 || !(seconds > 0) || seconds > 3600 || exposure_ms < 0 || blur_subframes < 1 || read_noise < 0 ||
+      frame_supersample < 1 || event_supersample < 1 || tasks_per_group < 0 || task_offset_frames < 0 ||
+      event_window_us < 0 || frame_rate_hz < 0)
+    fail("simulate", "invalid options: sequences ", sequences, ", seconds ", seconds, ", exposure ", exposure_ms,
+         " ms, blur subframes ", blur_subframes, ", tasks ", tasks_per_group, ", window ", event_window_us, " us");
+  room.check();
+  esim.check();
+}
+
+Pose relative_pose(const geometry::Trajectory& body, const RigCamera& event, int64_t t0, const RigCamera& frame,
+                   int64_t t1) {
+  const Pose w_ev = body.at(static_cast<double>(t0) * 1e-6) * event.T_body_cam;
+  const Pose w_fr = body.at(static_cast<double>(t1) * 1e-6) * frame.T_body_cam;
+  return w_fr.inverse() * w_ev;  // X_frame(t1) = T X_event(t0)
+}
+
+void encode_frame(const float* lin, size_t n, double sigma, uint64_t seed, uint8_t* out) {
+  Rng rng(seed);
+  for (size_t i = 0; i < n; ++i) {
+    double v = 255.0 * std::pow(std::clamp(static_cast<double>(lin[i]), 0.0, 1.0), 1 / 2.2);
+    if (sigma > 0) v += sigma * rng.normal();
+    out[i] = static_cast<uint8_t>(std::clamp(std::lround(v), 0L, 255L));
+  }
+}
+
+namespace {
+
+nlohmann::ordered_json camera_json(const Camera& c) {
+  nlohmann::ordered_json j;
+  j["model"] = geometry::camera_model_name(c.model);
+  j["width"] = c.width;
+  j["height"] = c.height;
+  j["fx"] = c.fx;
+  j["fy"] = c.fy;
+  j["cx"] = c.cx;
+  j["cy"] = c.cy;
+  j["dist"] = c.dist;
+  return j;
+}
+
+nlohmann::ordered_json pose_json(const Pose& p) {  // Basalt's {px, py, pz, qx, qy, qz, qw}
+  return {{"px", p.p.x()}, {"py", p.p.y()}, {"pz", p.p.z()}, {"qx", p.q.x()}, {"qy", p.q.y()}, {"qz", p.q.z()}, {"qw", p.q.w()}};
+}
+
+// Basalt-style calibration (TUM-VIE's camera-calibration{A,B}.json): cameras [frame, event].
+std::string basalt_calibration(const Rig& rig, size_t calib) {
+  nlohmann::ordered_json v;
+  const RigCamera* cams[2] = {&rig.frame, &rig.event[calib]};
+  for (const RigCamera* c : cams) {
+    v["T_imu_cam"].push_back(pose_json(c->T_body_cam));
+    nlohmann::ordered_json in;
+    in["camera_type"] = "kb4";
+    in["intrinsics"] = {{"fx", c->camera.fx}, {"fy", c->camera.fy}, {"cx", c->camera.cx}, {"cy", c->camera.cy},
+                        {"k1", c->camera.dist[0]}, {"k2", c->camera.dist[1]}, {"k3", c->camera.dist[2]},
+                        {"k4", c->camera.dist[3]}};
+    v["intrinsics"].push_back(in);
+    v["resolution"].push_back({c->camera.width, c->camera.height});
+  }
+  v["evnexus_cameras"] = {"frame_left", "event_left"};  // which entry is which (our addition)
+  nlohmann::ordered_json j;
+  j["value0"] = v;
+  return j.dump(4) + "\n";
+}
+
+// MVSEC's Kalibr-style camchain yaml for the DAVIS rig.
+std::string camchain_yaml(const Camera& c) {
+  std::ostringstream s;
+  s.precision(10);
+  s << "cam0:\n  camera_model: pinhole\n  intrinsics: [" << c.fx << ", " << c.fy << ", " << c.cx << ", " << c.cy
+    << "]\n  distortion_model: radtan\n  distortion_coeffs: [" << c.dist[0] << ", " << c.dist[1] << ", " << c.dist[2]
+    << ", " << c.dist[3] << "]\n  resolution: [" << c.width << ", " << c.height << "]\n";
+  return s.str();
+}
+
+void write_text(const std::string& path, const std::string& s) { write_file_atomic(path, s.data(), s.size()); }
+
+void write_png(const std::string& path, const uint8_t* img, int w, int h) {
+  cv::Mat m(h, w, CV_8UC1, const_cast<uint8_t*>(img));
+  std::vector<uint8_t> buf;
+  if (!cv::imencode(".png", m, buf)) fail("simulate", path, ": PNG encoding failed");
+  write_file_atomic(path, buf.data(), buf.size());
+}
+
+std::array<double, 16> matrix_of(const Pose& p) {
+  std::array<double, 16> m{};
+  const Eigen::Matrix3d R = p.R();
+  for (int r = 0; r < 3; ++r) {
+    for (int c = 0; c < 3; ++c) m[static_cast<size_t>(4 * r + c)] = R(r, c);
+    m[static_cast<size_t>(4 * r + 3)] = p.p[r];
+  }
+  m[15] = 1;
+  return m;
+}
+
+uint64_t sub_seed(uint64_t seed, uint64_t a, uint64_t b) {
+  Rng r(seed * 0x9E3779B97F4A7C15ULL + a * 0xBF58476D1CE4E5B9ULL + b);
+  return r.next_u64();
+}
+
+}  // namespace
+
+SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out) {
+  o.check();
+  const auto wall0 = std::chrono::steady_clock::now();
+  const Rig rig = o.rig == RigKind::kDavis ? Rig::davis() : Rig::tumvie(o.frame_scale, o.event_scale);
+  const double fps = o.frame_rate_hz > 0 ? o.frame_rate_hz : rig.frame_rate_hz;
+  const int64_t window = o.event_window_us > 0 ? o.event_window_us : (o.rig == RigKind::kDavis ? 100'000 : 20'000);
+  const std::vector<std::string> names = o.textures.empty() ? texture_photos().training : o.textures;
+  const std::string pdir = o.photo_dir.empty() ? photo_directory() : o.photo_dir;
+  const std::vector<geometry::Texture> textures = load_photos(names, pdir);
+  fs::create_directories(out);
+  const int64_t end_us = static_cast<int64_t>(std::llround(o.seconds * 1e6));
+  // Frame k at k / fps (mid-exposure), for every k whose exposure fits in [0, seconds].
+  std::vector<int64_t> frame_t;
+  const int64_t half_exp = static_cast<int64_t>(std::llround(o.exposure_ms * 500));
+  for (int k = 0;; ++k) {
+    const int64_t t = static_cast<int64_t>(std::llround(k * 1e6 / fps));
+    if (t + half_exp > end_us) break;
+    if (t - half_exp >= 0) frame_t.push_back(t);
+  }
+  if (frame_t.empty()) fail("simulate", o.seconds, " s holds no frame at ", fps, " Hz");
+  const size_t ncal = rig.event.size();
+  const geometry::Renderer frame_renderer(rig.frame.camera, {o.frame_supersample});
+  std::vector<geometry::Renderer> event_renderers;
+  for (const RigCamera& e : rig.event) event_renderers.emplace_back(e.camera, geometry::RenderOptions{o.event_supersample});
+  SimulateReport rep;
+  nlohmann::ordered_json tasks = nlohmann::ordered_json::array(), seqs = nlohmann::ordered_json::array();
+  std::string csv = "id,sequence,calibration,event_file,t0_us,event_window_us,frame_file,frame_index,t1_us,"
+                    "R00,R01,R02,R10,R11,R12,R20,R21,R22,tx,ty,tz\n";
+  Progress bar("simulate", static_cast<int64_t>(o.sequences) * static_cast<int64_t>(ncal) * end_us / 1000, "sim-ms");
+  int64_t bar_done = 0;
+  for (int s = 0; s < o.sequences; ++s) {
+    Rng rng(sub_seed(o.seed, 1, static_cast<uint64_t>(s)));
+    const geometry::Scene scene = geometry::Scene::room(textures, o.room, rng);
+    geometry::TrajectoryOptions to;
+    to.profile = o.profile;
+    to.seconds = o.seconds;
+    const geometry::Trajectory traj = geometry::Trajectory::random(to, rng);
+    char sname[32];
+    std::snprintf(sname, sizeof sname, "seq%02d", s);
+    // Frames (shared by the calibrations: the frame camera does not move on the rig).
+    const auto tf0 = std::chrono::steady_clock::now();
+    const int FW = rig.frame.camera.width, FH = rig.frame.camera.height;
+    const size_t fpx = static_cast<size_t>(FW) * FH;
+    std::vector<uint8_t> frames(frame_t.size() * fpx);
+    std::vector<float> depth(o.depth && o.rig == RigKind::kDavis ? frame_t.size() * fpx : 0);
+    {
+      std::vector<float> acc(fpx), one(fpx);
+      for (size_t k = 0; k < frame_t.size(); ++k) {
+        std::fill(acc.begin(), acc.end(), 0.f);
+        const int nsub = o.exposure_ms > 0 ? o.blur_subframes : 1;
+        for (int j = 0; j < nsub; ++j) {
+          const double tt = static_cast<double>(frame_t[k]) * 1e-6 +
+                            (nsub > 1 ? (o.exposure_ms * 1e-3) * ((j + 0.5) / nsub - 0.5) : 0.0);
+          const Pose T = traj.at(tt) * rig.frame.T_body_cam;
+          const bool want_depth = !depth.empty() && j == nsub / 2;
+          frame_renderer.render(scene, T, one.data(), want_depth ? depth.data() + k * fpx : nullptr);
+          for (size_t i = 0; i < fpx; ++i) acc[i] += one[i] / static_cast<float>(nsub);
+        }
+        encode_frame(acc.data(), fpx, o.read_noise, sub_seed(o.seed, 2, (static_cast<uint64_t>(s) << 32) + k),
+                     frames.data() + k * fpx);
+      }
+    }
+    for (float& d : depth)
+      if (d <= 0) d = std::nanf("");
+    const double frame_secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - tf0).count();
+    for (size_t c = 0; c < ncal; ++c) {
+      const RigCamera& ec = rig.event[c];
+      const std::string cal = rig.calibration_names[c];
+      const std::string dname = o.rig == RigKind::kDavis ? std::string(sname) : std::string(sname) + "-calib" + cal;
+      const std::string dir = out + "/" + dname;
+      fs::create_directories(dir);
+      // Events.
+      const auto te0 = std::chrono::steady_clock::now();
+      events::EsimOptions eo = o.esim;
+      eo.seed = sub_seed(o.seed, 3, (static_cast<uint64_t>(s) << 8) + c);
+      events::EventSimulator sim(ec.camera.width, ec.camera.height, eo);
+      events::EventStream ev;
+      const geometry::Renderer& er = event_renderers[c];
+      // Geometric step bound: no image point moves more than half a pixel per step (rotation plus
+      // translation seen at the nearest depth the scene allows, ~1 m).
+      const double focal = std::max(ec.camera.fx, ec.camera.fy);
+      auto step_limit = [&](int64_t t) {
+        Eigen::Vector3d v, w;
+        traj.velocity(static_cast<double>(t) * 1e-6, &v, &w);
+        const double px_per_s = focal * (w.norm() + v.norm() / 1.0);
+        return static_cast<int64_t>(px_per_s > 0 ? 0.5 / px_per_s * 1e6 : 1e9);
+      };
+      sim.run([&](int64_t t, float* img) { er.render(scene, traj.at(static_cast<double>(t) * 1e-6) * ec.T_body_cam, img); },
+              0, end_us, &ev,
+              [&](double f) {
+                if (o.progress) bar.update(bar_done + static_cast<int64_t>(f * static_cast<double>(end_us) / 1000), dname);
+              },
+              step_limit);
+      bar_done += end_us / 1000;
+      SequenceReport sr;
+      sr.name = dname;
+      sr.calibration = cal;
+      sr.events = static_cast<int64_t>(ev.size());
+      sr.frames = static_cast<int>(frame_t.size());
+      sr.event_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - te0).count();
+      sr.frame_seconds = c == 0 ? frame_secs : 0;
+      sr.esim = sim.stats();
+      rep.sequences.push_back(sr);
+      std::string event_file, frame_pattern;
+      if (o.rig == RigKind::kDavis) {
+        events::MvsecFrames mf;
+        mf.width = FW;
+        mf.height = FH;
+        mf.images = frames;
+        mf.depth = depth;
+        for (int64_t t : frame_t) mf.image_ts.push_back(static_cast<double>(t) * 1e-6);
+        for (int64_t t = 0; t <= end_us; t += 10'000) {  // 100 Hz ground truth
+          mf.pose_ts.push_back(static_cast<double>(t) * 1e-6);
+          mf.poses.push_back(matrix_of(traj.at(static_cast<double>(t) * 1e-6) * ec.T_body_cam));
+        }
+        event_file = dname + "/" + dname + "_data.hdf5";
+        events::write_mvsec_hdf5(out + "/" + event_file, dir + "/" + dname + "_gt.hdf5", ev, mf);
+        write_text(dir + "/camchain-" + dname + ".yaml", camchain_yaml(ec.camera));
+        frame_pattern = event_file + "#davis/left/image_raw";
+      } else {
+        events::Hdf5WriteOptions ho;
+        ho.blosc = events::hdf5_blosc_available();
+        ho.gzip_level = ho.blosc ? 0 : 4;
+        event_file = dname + "/" + dname + "-events_left.h5";
+        events::write_hdf5_events(out + "/" + event_file, ev, ho);
+        fs::create_directories(dir + "/left_images");
+        std::string ts;
+        for (size_t k = 0; k < frame_t.size(); ++k) {
+          char fn[32];
+          std::snprintf(fn, sizeof fn, "%05zu.png", k);
+          write_png(dir + "/left_images/" + fn, frames.data() + k * fpx, FW, FH);
+          ts += std::to_string(frame_t[k]) + "\n";
+        }
+        write_text(dir + "/image_timestamps_left.txt", ts);
+        std::string mocap = "# timestamp[us] tx ty tz qx qy qz qw\n";
+        char line[256];
+        for (int64_t t = 0; t <= end_us; t += 8333) {  // 120 Hz body (IMU) poses
+          const Pose p = traj.at(static_cast<double>(t) * 1e-6);
+          std::snprintf(line, sizeof line, "%lld %.9f %.9f %.9f %.9f %.9f %.9f %.9f\n", static_cast<long long>(t), p.p.x(),
+                        p.p.y(), p.p.z(), p.q.x(), p.q.y(), p.q.z(), p.q.w());
+          mocap += line;
+        }
+        write_text(dir + "/mocap_data.txt", mocap);
+        write_text(dir + "/calibration.txt", "camera-calibration" + cal + ".json\n");
+        frame_pattern = dname + "/left_images/%05d.png";
+      }
+      // Previews to look at: the middle frame, and the event window ending at the same instant
+      // (latest polarity, as the baseline's pseudo-image).
+      {
+        fs::create_directories(out + "/previews");
+        const size_t k = frame_t.size() / 2;
+        write_png(out + "/previews/" + dname + "_frame.png", frames.data() + k * fpx, FW, FH);
+        const events::EventStream win = ev.slice_time(frame_t[k] - window, frame_t[k]);
+        const std::vector<uint8_t> bgr = events::latest_polarity_bgr(win);
+        cv::Mat m(ev.height, ev.width, CV_8UC3, const_cast<uint8_t*>(bgr.data()));
+        std::vector<uint8_t> buf;
+        cv::imencode(".png", m, buf);
+        write_file_atomic(out + "/previews/" + dname + "_events.png", buf.data(), buf.size());
+      }
+      nlohmann::ordered_json sj;
+      sj["name"] = dname;
+      sj["calibration"] = cal;
+      sj["events"] = sr.events;
+      sj["frames"] = sr.frames;
+      sj["event_file"] = event_file;
+      sj["scene_planes"] = scene.planes.size();
+      const geometry::MotionStats ms = traj.stats();
+      sj["mean_speed_m_s"] = ms.mean_speed;
+      sj["mean_angular_rad_s"] = ms.mean_angular;
+      seqs.push_back(sj);
+      // Tasks: event window ending at frame i's time, frame j = i + offset.
+      Rng tr(sub_seed(o.seed, 4, (static_cast<uint64_t>(s) << 8) + c));
+      std::vector<size_t> eligible;
+      for (size_t k = 0; k < frame_t.size(); ++k)
+        if (frame_t[k] >= window && k + static_cast<size_t>(o.task_offset_frames) < frame_t.size()) eligible.push_back(k);
+      const size_t ntask = std::min(eligible.size(), static_cast<size_t>(o.tasks_per_group));
+      for (size_t q = 0; q < ntask; ++q) {
+        // Evenly spread over the sequence.
+        const size_t i = eligible[ntask > 1 ? q * (eligible.size() - 1) / (ntask - 1) : eligible.size() / 2];
+        const size_t j = i + tr.below(static_cast<uint64_t>(o.task_offset_frames) + 1);
+        const Pose T = relative_pose(traj, ec, frame_t[i], rig.frame, frame_t[j]);
+        const Eigen::Matrix3d R = T.R();
+        char ff[64];
+        std::string frame_file = frame_pattern;
+        if (o.rig == RigKind::kTumVie) {
+          std::snprintf(ff, sizeof ff, "%05zu.png", j);
+          frame_file = dname + "/left_images/" + ff;
+        }
+        nlohmann::ordered_json tj;
+        tj["id"] = tasks.size();
+        tj["sequence"] = dname;
+        tj["calibration"] = cal;
+        tj["event_file"] = event_file;
+        tj["t0_us"] = frame_t[i];
+        tj["event_window_us"] = window;
+        tj["frame_file"] = frame_file;
+        tj["frame_index"] = j;
+        tj["t1_us"] = frame_t[j];
+        tj["event_camera"] = camera_json(ec.camera);
+        tj["frame_camera"] = camera_json(rig.frame.camera);
+        tj["R_frame_event"] = {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)};
+        tj["t_frame_event"] = {T.p.x(), T.p.y(), T.p.z()};
+        tasks.push_back(tj);
+        char row[512];
+        std::snprintf(row, sizeof row, "%zu,%s,%s,%s,%lld,%lld,%s,%zu,%lld,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g\n",
+                      tasks.size() - 1, dname.c_str(), cal.c_str(), event_file.c_str(), static_cast<long long>(frame_t[i]),
+                      static_cast<long long>(window), frame_file.c_str(), j, static_cast<long long>(frame_t[j]), R(0, 0),
+                      R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2), T.p.x(), T.p.y(), T.p.z());
+        csv += row;
+      }
+    }
+  }
+  if (o.progress) bar.finish();
+  if (o.rig == RigKind::kTumVie)
+    for (size_t c = 0; c < ncal; ++c)
+      write_text(out + "/camera-calibration" + rig.calibration_names[c] + ".json", basalt_calibration(rig, c));
+  nlohmann::ordered_json ds;
+  ds["format"] = "evnexus-simulated-dataset";
+  ds["version"] = 1;
+  ds["rig"] = rig_name(o.rig);
+  ds["seed"] = o.seed;
+  ds["seconds"] = o.seconds;
+  ds["profile"] = geometry::motion_profile_name(o.profile);
+  ds["frame_rate_hz"] = fps;
+  ds["event_window_us"] = window;
+  ds["textures"] = names;
+  ds["photo_validation_holdout"] = texture_photos().validation;
+  ds["conventions"] = "t in microseconds; poses T_a_b map b-frame points to a (X_a = R X_b + t), metres; "
+                      "tasks: X_frame(t1) = R_frame_event X_event(t0) + t_frame_event; events in [t0 - window, t0)";
+  ds["frame_camera"] = camera_json(rig.frame.camera);
+  for (size_t c = 0; c < ncal; ++c) ds["event_camera"][rig.calibration_names[c]] = camera_json(rig.event[c].camera);
+  ds["sequences"] = seqs;
+  write_text(out + "/dataset.json", ds.dump(2) + "\n");
+  nlohmann::ordered_json tl;
+  tl["format"] = "evnexus-relative-pose-tasks";
+  tl["version"] = 1;
+  tl["rig"] = rig_name(o.rig);
+  tl["conventions"] = ds["conventions"];
+  tl["tasks"] = tasks;
+  write_text(out + "/tasks.json", tl.dump(1) + "\n");
+  write_text(out + "/tasks.csv", csv);
+  rep.tasks = static_cast<int>(tasks.size());
+  rep.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall0).count();
+  return rep;
+}
+
+std::vector<RigCamera> read_basalt_calibration(const std::string& path) {
+  std::ifstream f(path);
+  if (!f) fail("calibration", path, ": cannot open");
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(f);
+  } catch (const std::exception& e) {
+    fail("calibration", path, ": not valid JSON: ", e.what());
+  }
+  auto need = [&](const nlohmann::json& o, const char* key, const std::string& where) -> const nlohmann::json& {
+    if (!o.is_object() || !o.contains(key)) fail("calibration", path, ": ", where, " lacks '", key, "'");
+    return o.at(key);
+  };
+  auto num = [&](const nlohmann::json& o, const char* key, const std::string& where) {
+    const nlohmann::json& v = need(o, key, where);
+    if (!v.is_number()) fail("calibration", path, ": ", where, ".", key, " is not a number: ", v.dump());
+    return v.get<double>();
+  };
+  const nlohmann::json& v = need(j, "value0", "the top level");
+  const nlohmann::json &T = need(v, "T_imu_cam", "value0"), &I = need(v, "intrinsics", "value0"),
+                       &R = need(v, "resolution", "value0");
+  if (!T.is_array() || !I.is_array() || !R.is_array() || T.size() != I.size() || I.size() != R.size() || I.empty())
+    fail("calibration", path, ": T_imu_cam, intrinsics and resolution must be arrays of one size (got ", T.size(), ", ",
+         I.size(), ", ", R.size(), ")");
+  std::vector<RigCamera> cams;
+  for (size_t k = 0; k < I.size(); ++k) {
+    const std::string w = "camera " + std::to_string(k);
+    RigCamera rc;
+    double v7[7];  // in key order, so the first missing key is the one reported
+    const char* keys[7] = {"px", "py", "pz", "qx", "qy", "qz", "qw"};
+    for (int i = 0; i < 7; ++i) v7[i] = num(T[k], keys[i], w);
+    rc.T_body_cam.p = Eigen::Vector3d(v7[0], v7[1], v7[2]);
+    rc.T_body_cam.q = Eigen::Quaterniond(v7[6], v7[3], v7[4], v7[5]);
+    if (std::abs(rc.T_body_cam.q.norm() - 1) > 1e-3)
+      fail("calibration", path, ": ", w, " quaternion has norm ", rc.T_body_cam.q.norm(), ", expected 1");
+    rc.T_body_cam.q.normalize();
+    const nlohmann::json& type = need(I[k], "camera_type", w);
+    const nlohmann::json& in = need(I[k], "intrinsics", w);
+    const std::string ty = type.is_string() ? type.get<std::string>() : "";
+    Camera& c = rc.camera;
+    c.fx = num(in, "fx", w + ".intrinsics");
+    c.fy = num(in, "fy", w + ".intrinsics");
+    c.cx = num(in, "cx", w + ".intrinsics");
+    c.cy = num(in, "cy", w + ".intrinsics");
+    if (ty == "kb4") {
+      c.model = CameraModel::kKB4;
+      for (int i = 0; i < 4; ++i) c.dist[static_cast<size_t>(i)] = num(in, ("k" + std::to_string(i + 1)).c_str(), w);
+    } else if (ty == "pinhole") {
+      c.model = CameraModel::kPinhole;
+    } else if (ty == "pinhole-radtan8" || ty == "radtan8" || ty == "radtan") {
+      c.model = CameraModel::kRadTan;
+      const char* rk[4] = {"k1", "k2", "p1", "p2"};
+      for (int i = 0; i < 4; ++i) c.dist[static_cast<size_t>(i)] = num(in, rk[i], w);
+    } else {
+      fail("calibration", path, ": ", w, " has camera_type '", type.dump(), "', supported: kb4, pinhole, pinhole-radtan8");
+    }
+    if (!R[k].is_array() || R[k].size() != 2 || !R[k][0].is_number_integer() || !R[k][1].is_number_integer())
+      fail("calibration", path, ": ", w, " resolution is ", R[k].dump(), ", expected [width, height]");
+    c.width = R[k][0].get<int>();
+    c.height = R[k][1].get<int>();
+    c.check();
+    cams.push_back(rc);
+  }
+  return cams;
+}
+
+}  // namespace evn::train
