@@ -32,6 +32,7 @@ Texture::Texture(std::string name, int width, int height, std::vector<float> lin
     h_.push_back(nh);
     lv_.push_back(std::move(n));
   }
+  for (size_t l = 0; l < lv_.size(); ++l) scale_.push_back(std::ldexp(1.f, -static_cast<int>(l)));
 }
 
 Texture Texture::load(const std::string& path, int max_side) {
@@ -53,21 +54,21 @@ Texture Texture::load(const std::string& path, int max_side) {
   return Texture(slash == std::string::npos ? path : path.substr(slash + 1), g.cols, g.rows, std::move(v));
 }
 
-float Texture::texel(int l, int x, int y) const {
-  const int w = w_[static_cast<size_t>(l)], h = h_[static_cast<size_t>(l)];
-  x = std::clamp(x, 0, w - 1);
-  y = std::clamp(y, 0, h - 1);
-  return lv_[static_cast<size_t>(l)][static_cast<size_t>(y) * w + x];
-}
-
-float Texture::bilinear(int l, double s, double t) const {
-  const double sc = std::ldexp(1.0, -l);
-  const double x = s * sc - 0.5, y = t * sc - 0.5;
-  const double fx0 = std::floor(x), fy0 = std::floor(y);
-  const int x0 = static_cast<int>(fx0), y0 = static_cast<int>(fy0);
-  const float ax = static_cast<float>(x - fx0), ay = static_cast<float>(y - fy0);
-  const float a = texel(l, x0, y0), b = texel(l, x0 + 1, y0), c = texel(l, x0, y0 + 1), d = texel(l, x0 + 1, y0 + 1);
-  return (1 - ay) * ((1 - ax) * a + ax * b) + ay * ((1 - ax) * c + ax * d);
+// Bilinear at one level with clamped edges; float math (texture coordinates stay below 2^20).
+float Texture::bilinear(int l, float s, float t) const {
+  const size_t L = static_cast<size_t>(l);
+  const int w = w_[L], h = h_[L];
+  const float* d = lv_[L].data();
+  const float sc = scale_[L];
+  const float x = s * sc - 0.5f, y = t * sc - 0.5f;
+  const float fx0 = std::floor(x), fy0 = std::floor(y);
+  const float ax = x - fx0, ay = y - fy0;
+  const int xi = static_cast<int>(fx0), yi = static_cast<int>(fy0);
+  const int x0 = std::clamp(xi, 0, w - 1), x1 = std::clamp(xi + 1, 0, w - 1);
+  const int y0 = std::clamp(yi, 0, h - 1), y1 = std::clamp(yi + 1, 0, h - 1);
+  const float* r0 = d + static_cast<size_t>(y0) * w;
+  const float* r1 = d + static_cast<size_t>(y1) * w;
+  return (1 - ay) * ((1 - ax) * r0[x0] + ax * r0[x1]) + ay * ((1 - ax) * r1[x0] + ax * r1[x1]);
 }
 
 float Texture::sample(double s, double t, double lod) const {
@@ -75,9 +76,9 @@ float Texture::sample(double s, double t, double lod) const {
   lod = std::clamp(lod, 0.0, static_cast<double>(levels() - 1));
   const int l0 = static_cast<int>(lod);
   const float f = static_cast<float>(lod - l0);
-  const float v0 = bilinear(l0, s, t);
+  const float v0 = bilinear(l0, static_cast<float>(s), static_cast<float>(t));
   if (f <= 0 || l0 + 1 >= levels()) return v0;
-  return (1 - f) * v0 + f * bilinear(l0 + 1, s, t);
+  return (1 - f) * v0 + f * bilinear(l0 + 1, static_cast<float>(s), static_cast<float>(t));
 }
 
 void RoomOptions::check() const {
@@ -186,9 +187,16 @@ int Scene::intersect(const std::vector<Prepared>& pp, const Eigen::Vector3d& p, 
 
 namespace {
 double mirror(double x) {  // mirrored repeat of [0, 1]
-  double m = std::fmod(x, 2.0);
-  if (m < 0) m += 2;
+  const double m = x - 2.0 * std::floor(0.5 * x);
   return m <= 1 ? m : 2 - m;
+}
+
+// log2 for mip selection: exponent plus a quadratic fit of log2 on the mantissa [1, 2) (error
+// < 0.01 level), far cheaper than libm; exact at powers of two.
+double fast_log2(double v) {
+  int e;
+  const double m = 2 * std::frexp(v, &e);  // [1, 2)
+  return (e - 1) + (m - 1) * (1.3466 - 0.3466 * (m - 1));
 }
 }  // namespace
 
@@ -206,7 +214,8 @@ float Scene::shade(const std::vector<Prepared>& pp, const Eigen::Vector3d& p, co
   const double dn = d.norm();
   const double cosang = std::max(0.05, std::abs(d.dot(r.nu)) / dn);
   const double foot = l * dn * pixel_angle / std::sqrt(cosang);
-  const double lod = std::log2(std::max(1.0, foot / r.texel));
+  const double ratio = foot / r.texel;
+  const double lod = ratio > 1 ? fast_log2(ratio) : 0.0;
   const double albedo = t.sample(s, tt, lod);
   return static_cast<float>(std::clamp(q.gain * (ambient + (1 - ambient) * albedo), 0.0, 1.0));
 }

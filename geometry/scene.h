@@ -31,11 +31,11 @@ class Texture {
   int levels() const { return static_cast<int>(w_.size()); }
 
  private:
-  float texel(int level, int x, int y) const;
-  float bilinear(int level, double s, double t) const;
+  float bilinear(int level, float s, float t) const;
   std::string name_;
   std::vector<int> w_, h_;
   std::vector<std::vector<float>> lv_;
+  std::vector<float> scale_;  // 2^-level
 };
 
 // A textured rectangle: X(a, b) = origin + a * u + b * v for a, b in [0, 1], u orthogonal to v.
