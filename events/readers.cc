@@ -13,6 +13,7 @@
 #include "core/error.h"
 #include "core/file_io.h"
 #include "core/npy.h"
+#include "core/zip.h"
 #include "events/aedat4.h"
 #include "events/hdf5_events.h"
 
@@ -729,68 +730,12 @@ class Aedat2Reader : public MemoryReader {
 
 // .npz: a zip of .npy members, stored or deflated. Either one events array (structured or
 // [N,4], as for .npy) or separate t, x, y, p members (np.savez(f, t=..., x=..., y=..., p=...)).
-std::map<std::string, std::vector<uint8_t>> read_zip(const std::string& path) {
-  const auto f = read_file(path);
-  const uint8_t* d = reinterpret_cast<const uint8_t*>(f.data());
-  const size_t n = f.size();
-  auto u16 = [&](size_t o) -> uint32_t {
-    if (o + 2 > n) fail("npz", path, ": truncated zip at offset ", o);
-    return d[o] | (d[o + 1] << 8);
-  };
-  auto u32 = [&](size_t o) -> uint32_t {
-    if (o + 4 > n) fail("npz", path, ": truncated zip at offset ", o);
-    return d[o] | (d[o + 1] << 8) | (d[o + 2] << 16) | (uint32_t(d[o + 3]) << 24);
-  };
-  // End of central directory (scan back over a comment of up to 64 KiB).
-  size_t eocd = std::string::npos;
-  for (size_t o = n >= 22 ? n - 22 : 0; o + 22 <= n && o + 65557 >= n; --o) {
-    if (u32(o) == 0x06054b50) { eocd = o; break; }
-    if (o == 0) break;
-  }
-  if (eocd == std::string::npos) fail("npz", path, ": not a zip file (no end of central directory)");
-  const uint32_t entries = u16(eocd + 10), cd = u32(eocd + 16);
-  std::map<std::string, std::vector<uint8_t>> out;
-  size_t o = cd;
-  for (uint32_t e = 0; e < entries; ++e) {
-    if (u32(o) != 0x02014b50) fail("npz", path, ": bad central directory entry at offset ", o);
-    const uint32_t method = u16(o + 10), csize = u32(o + 20), usize = u32(o + 24);
-    const uint32_t nlen = u16(o + 28), xlen = u16(o + 30), clen = u16(o + 32), local = u32(o + 42);
-    if (o + 46 + nlen > n) fail("npz", path, ": truncated name at offset ", o);
-    const std::string name(reinterpret_cast<const char*>(d + o + 46), nlen);
-    if (csize == 0xFFFFFFFFu || usize == 0xFFFFFFFFu) fail("npz", path, ": member '", name, "' uses ZIP64 (not supported)");
-    if (u32(local) != 0x04034b50) fail("npz", path, ": bad local header for '", name, "' at offset ", local);
-    const size_t data = local + 30 + u16(local + 26) + u16(local + 28);
-    if (data + csize > n) fail("npz", path, ": member '", name, "' extends past the end of the file");
-    std::vector<uint8_t> bytes;
-    if (method == 0) {
-      bytes.assign(d + data, d + data + csize);
-    } else if (method == 8) {
-      bytes.resize(usize);
-      z_stream z{};
-      inflateInit2(&z, -MAX_WBITS);  // raw deflate
-      z.next_in = const_cast<Bytef*>(d + data);
-      z.avail_in = csize;
-      z.next_out = bytes.data();
-      z.avail_out = usize;
-      const int r = inflate(&z, Z_FINISH);
-      inflateEnd(&z);
-      if (r != Z_STREAM_END || z.total_out != usize)
-        fail("npz", path, ": member '", name, "' failed to inflate (zlib ", r, ")");
-    } else {
-      fail("npz", path, ": member '", name, "' uses compression method ", method, " (stored or deflate only)");
-    }
-    out[name] = std::move(bytes);
-    o += 46 + nlen + xlen + clen;
-  }
-  return out;
-}
-
 class NpzReader : public MemoryReader {
  public:
   explicit NpzReader(const std::string& path) {
     info_.path = path;
     info_.format = "npz";
-    auto members = read_zip(path);
+    auto members = read_zip(path, "npz");
     auto arr = [&](const std::string& k) { return npy_parse(members[k].data(), members[k].size(), path + ":" + k); };
     if (members.count("t.npy") && members.count("x.npy") && members.count("y.npy") && members.count("p.npy")) {
       const NpyArray t = arr("t.npy"), x = arr("x.npy"), y = arr("y.npy"), p = arr("p.npy");

@@ -1,5 +1,7 @@
 #include "nn/module.h"
 
+#include <set>
+
 namespace evn::nn {
 
 void Module::train(bool on) {
@@ -99,6 +101,35 @@ void Module::load_state_dict(const SafeTensors& st, const std::string& prefix) {
     check(n, b->shape(), t.shape());
     b->copy_from(t);
   }
+}
+
+void Module::load_pth(const PthFile& f, const std::string& prefix, bool strict) {
+  std::set<std::string> used;
+  auto get = [&](const std::string& n, const Shape& want) -> const PthTensor& {
+    const PthTensor* t = f.find(n);
+    if (!t) fail("load_pth", f.path, ": missing '", n, "'");
+    if (Shape(t->shape.begin(), t->shape.end()) != want)
+      fail("load_pth", f.path, ": '", n, "' has shape ", shape_str(Shape(t->shape.begin(), t->shape.end())),
+           ", the module expects ", shape_str(want));
+    used.insert(n);
+    return *t;
+  };
+  auto copy_float = [&](const std::string& n, Tensor& dst) {
+    const PthTensor& t = get(n, dst.shape());
+    if (t.values.empty() && t.numel() > 0) fail("load_pth", f.path, ": '", n, "' is ", t.dtype, ", a float tensor is expected");
+    std::copy(t.values.begin(), t.values.end(), dst.data());
+  };
+  for (auto& [n, p] : named_parameters(prefix)) copy_float(n, p->var.value());
+  for (auto& [n, b] : named_buffers(prefix)) copy_float(n, *b);
+  for (auto& [n, b] : named_int_buffers(prefix)) {
+    const PthTensor& t = get(n, b->shape());
+    if (t.ints.empty() && t.numel() > 0) fail("load_pth", f.path, ": '", n, "' is ", t.dtype, ", an integer tensor is expected");
+    std::copy(t.ints.begin(), t.ints.end(), b->data());
+  }
+  if (strict)
+    for (const PthTensor& t : f.tensors)
+      if (!used.count(t.name) && t.name.rfind(prefix, 0) == 0)
+        fail("load_pth", f.path, ": unexpected key '", t.name, "' (not in this module)");
 }
 
 void Module::save(const std::string& path, const std::map<std::string, std::string>& metadata) {

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "autograd/var.h"
+#include "core/pth.h"
 #include "core/safetensors.h"
 
 namespace evn::nn {
@@ -40,6 +41,9 @@ class Module {
   void state_dict(SafeTensors& st, const std::string& prefix = "");
   // Loads every entry this module has; missing or mis-shaped entries throw naming the key.
   void load_state_dict(const SafeTensors& st, const std::string& prefix = "");
+  // A PyTorch state_dict read by core/pth.h: every parameter and buffer must be there with its
+  // shape (errors name the key); with strict, keys the module lacks are an error too.
+  void load_pth(const PthFile& f, const std::string& prefix = "", bool strict = true);
   void save(const std::string& path, const std::map<std::string, std::string>& metadata = {});
   void load(const std::string& path);
   // Copies all values (parameters and buffers) from a module of the same structure.
