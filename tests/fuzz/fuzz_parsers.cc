@@ -9,6 +9,7 @@
 
 #include "core/error.h"
 #include "core/npy.h"
+#include "core/pth.h"
 #include "core/safetensors.h"
 #include "events/readers.h"
 
@@ -28,6 +29,10 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     }
     if (fmt == "npy") {
       evn::npy_parse(data, size, "fuzz");
+      return 0;
+    }
+    if (fmt == "pth") {
+      evn::parse_pth(data, size, "fuzz");
       return 0;
     }
     std::string header;

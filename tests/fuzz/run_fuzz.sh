@@ -9,11 +9,11 @@ bdir="$root/build-fuzz"
 CC=clang CXX=clang++ cmake -S "$root" -B "$bdir" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
   -DEVN_BUILD_FUZZ=ON -DEVN_SANITIZE="address,undefined" -DEVN_BUILD_TESTS=OFF -DEVN_BUILD_BENCH=OFF \
   -DEVN_BUILD_TOOLS=OFF >/dev/null
-cmake --build "$bdir" --target fuzz_evt2 fuzz_evt3 fuzz_dat fuzz_aedat4 fuzz_aedat2 fuzz_npz fuzz_npy fuzz_safetensors >/dev/null
+cmake --build "$bdir" --target fuzz_evt2 fuzz_evt3 fuzz_dat fuzz_aedat4 fuzz_aedat2 fuzz_npz fuzz_npy fuzz_safetensors fuzz_pth >/dev/null
 shared="$root/../shared/data/events"
 corpus="$bdir/corpus"
 rm -rf "$corpus"
-mkdir -p "$corpus"/{evt2,evt3,dat,aedat4,aedat2,npz,npy,safetensors}
+mkdir -p "$corpus"/{evt2,evt3,dat,aedat4,aedat2,npz,npy,safetensors,pth}
 body() {  # the bytes after a '%' header, first N bytes
   python3 - "$1" "$2" <<'PY'
 import sys
@@ -39,8 +39,15 @@ printf '{"a":{"dtype":"F32","shape":[1],"data_offsets":[0,4]}}' > /tmp/evn_st_hd
 python3 -c "import struct,sys; h=open('/tmp/evn_st_hdr','rb').read(); sys.stdout.buffer.write(struct.pack('<Q',len(h))+h+b'\0\0\x80?')" > "$corpus/safetensors/tiny"
 python3 -c "import sys; h=b\"{'descr': '<f4', 'fortran_order': False, 'shape': (2,), }\"; h=h+b' '*(64-10-len(h)-1)+b'\n'; sys.stdout.buffer.write(b'\x93NUMPY\x01\x00'+bytes([len(h),0])+h+b'\0'*8)" > "$corpus/npy/tiny"
 python3 -c "import zipfile,sys; z=zipfile.ZipFile(sys.argv[2],'w'); z.writestr('events.npy', open(sys.argv[1],'rb').read()); z.close()" "$corpus/npy/tiny" "$corpus/npz/tiny"
+# .pth seeds (zip and legacy) from python3-torch when it is there; a plain pickle otherwise.
+/usr/bin/python3 - "$corpus/pth" <<'PY' 2>/dev/null || printf '\x80\x02}q\x00.' > "$corpus/pth/tiny"
+import sys, torch
+d = {"w": torch.arange(6.0).reshape(2, 3).t(), "h": torch.ones(2).half(), "n": torch.arange(2)}
+torch.save(d, sys.argv[1] + "/zip.pth")
+torch.save(d, sys.argv[1] + "/legacy.pth", _use_new_zipfile_serialization=False)
+PY
 status=0
-for fmt in evt2 evt3 dat aedat4 aedat2 npz npy safetensors; do
+for fmt in evt2 evt3 dat aedat4 aedat2 npz npy safetensors pth; do
   if ! "$bdir/tests/fuzz/fuzz_$fmt" -runs="$runs" -max_len=8192 -seed=1 -print_final_stats=0 -artifact_prefix="$bdir/" "$corpus/$fmt" \
        > "$bdir/fuzz_$fmt.log" 2>&1; then
     echo "fuzz_$fmt: FINDING (see $bdir/fuzz_$fmt.log)"; tail -30 "$bdir/fuzz_$fmt.log"; status=1
