@@ -1,0 +1,236 @@
+#include "nn/keypoints.h"
+
+#include <algorithm>
+#include <limits>
+#include <numeric>
+
+#include "autograd/ops.h"
+#include "core/bilinear.h"
+#include "core/depth_to_space.h"
+#include "core/normalize.h"
+#include "core/pad.h"
+#include "core/parallel.h"
+#include "core/softmax.h"
+
+namespace evn::nn {
+
+void KeypointOptions::check() const {
+  if (nms_radius < 0 || nms_radius > 64 || border < 0)
+    fail("keypoints", "invalid options nms_radius=", nms_radius, " border=", border);
+}
+
+Tensor score_map(const Tensor& logits) {
+  check_ndim("score_map", "logits", logits, 3);
+  if (logits.shape()[0] != 65) fail("score_map", "logits have ", logits.shape()[0], " channels, expected 65");
+  const int64_t h = logits.shape()[1], w = logits.shape()[2];
+  Tensor x = logits.reshape({1, 65, h, w}), p({1, 65, h, w});
+  softmax_channels_forward(x, p);
+  const Tensor cells = p.reshape({65, h, w}).slice_batch(0, 64).reshape({1, 64, h, w});  // dustbin dropped
+  Tensor y({1, 1, 8 * h, 8 * w});
+  depth_to_space(cells, 8, y);
+  return y.reshape({8 * h, 8 * w});
+}
+
+namespace {
+
+// Separable max-pool of [H, W] with window 2r + 1, stride 1, padding r (padding never wins).
+Tensor max_pool(const Tensor& x, int r) {
+  const int64_t H = x.shape()[0], W = x.shape()[1];
+  Tensor tmp({H, W}), out({H, W});
+  parallel_for(0, H, 16, [&](int64_t y0, int64_t y1) {
+    for (int64_t y = y0; y < y1; ++y)
+      for (int64_t c = 0; c < W; ++c) {
+        float m = -std::numeric_limits<float>::infinity();
+        for (int64_t k = std::max<int64_t>(0, c - r); k <= std::min<int64_t>(W - 1, c + r); ++k) m = std::max(m, x[y * W + k]);
+        tmp[y * W + c] = m;
+      }
+  });
+  parallel_for(0, H, 16, [&](int64_t y0, int64_t y1) {
+    for (int64_t y = y0; y < y1; ++y)
+      for (int64_t c = 0; c < W; ++c) {
+        float m = -std::numeric_limits<float>::infinity();
+        for (int64_t k = std::max<int64_t>(0, y - r); k <= std::min<int64_t>(H - 1, y + r); ++k) m = std::max(m, tmp[k * W + c]);
+        out[y * W + c] = m;
+      }
+  });
+  return out;
+}
+
+}  // namespace
+
+Tensor simple_nms(const Tensor& s, int r) {
+  check_ndim("simple_nms", "scores", s, 2);
+  const int64_t n = s.numel();
+  Tensor mp = max_pool(s, r);
+  std::vector<uint8_t> maxm(static_cast<size_t>(n));
+  for (int64_t i = 0; i < n; ++i) maxm[static_cast<size_t>(i)] = s[i] == mp[i];
+  Tensor mf(s.shape()), supp_scores(s.shape());
+  for (int round = 0; round < 2; ++round) {
+    for (int64_t i = 0; i < n; ++i) mf[i] = maxm[static_cast<size_t>(i)];
+    const Tensor supp = max_pool(mf, r);
+    for (int64_t i = 0; i < n; ++i) supp_scores[i] = supp[i] > 0 ? 0.f : s[i];
+    const Tensor mp2 = max_pool(supp_scores, r);
+    for (int64_t i = 0; i < n; ++i)
+      maxm[static_cast<size_t>(i)] |= (supp_scores[i] == mp2[i]) && !(supp[i] > 0);
+  }
+  Tensor out(s.shape());
+  for (int64_t i = 0; i < n; ++i) out[i] = maxm[static_cast<size_t>(i)] ? s[i] : 0.f;
+  return out;
+}
+
+Tensor simple_nms_reference(const Tensor& s, int r) {
+  const int64_t H = s.shape()[0], W = s.shape()[1];
+  auto pool = [&](const std::vector<float>& v, int64_t y, int64_t x) {
+    float m = -std::numeric_limits<float>::infinity();
+    for (int64_t j = std::max<int64_t>(0, y - r); j <= std::min<int64_t>(H - 1, y + r); ++j)
+      for (int64_t i = std::max<int64_t>(0, x - r); i <= std::min<int64_t>(W - 1, x + r); ++i) m = std::max(m, v[j * W + i]);
+    return m;
+  };
+  std::vector<float> sc(s.data(), s.data() + s.numel()), mf(sc.size()), ss(sc.size()), sup(sc.size());
+  std::vector<bool> maxm(sc.size());
+  for (int64_t y = 0; y < H; ++y)
+    for (int64_t x = 0; x < W; ++x) maxm[y * W + x] = sc[y * W + x] == pool(sc, y, x);
+  for (int round = 0; round < 2; ++round) {
+    for (size_t i = 0; i < sc.size(); ++i) mf[i] = maxm[i];
+    for (int64_t y = 0; y < H; ++y)
+      for (int64_t x = 0; x < W; ++x) sup[y * W + x] = pool(mf, y, x) > 0;
+    for (size_t i = 0; i < sc.size(); ++i) ss[i] = sup[i] ? 0.f : sc[i];
+    for (int64_t y = 0; y < H; ++y)
+      for (int64_t x = 0; x < W; ++x) {
+        const size_t i = static_cast<size_t>(y * W + x);
+        maxm[i] = maxm[i] || (ss[i] == pool(ss, y, x) && !sup[i]);
+      }
+  }
+  Tensor out(s.shape());
+  for (size_t i = 0; i < sc.size(); ++i) out[static_cast<int64_t>(i)] = maxm[i] ? sc[i] : 0.f;
+  return out;
+}
+
+Tensor dilate3x3(const Tensor& m) {
+  check_ndim("dilate3x3", "mask", m, 2);
+  const int64_t H = m.shape()[0], W = m.shape()[1];
+  Tensor out({H, W});
+  for (int64_t y = 0; y < H; ++y)
+    for (int64_t x = 0; x < W; ++x) {
+      bool any = false;
+      for (int64_t j = std::max<int64_t>(0, y - 1); j <= std::min<int64_t>(H - 1, y + 1) && !any; ++j)
+        for (int64_t i = std::max<int64_t>(0, x - 1); i <= std::min<int64_t>(W - 1, x + 1); ++i) any |= m[j * W + i] > 0;
+      out[y * W + x] = any ? 1.f : 0.f;
+    }
+  return out;
+}
+
+Keypoints detect(const Tensor& s, const KeypointOptions& o) {
+  o.check();
+  check_ndim("detect", "scores", s, 2);
+  const int64_t H = s.shape()[0], W = s.shape()[1];
+  const Tensor nms = simple_nms(s, o.nms_radius);
+  std::vector<int64_t> idx;
+  for (int64_t y = o.border; y < H - o.border; ++y)
+    for (int64_t x = o.border; x < W - o.border; ++x)
+      if (nms[y * W + x] > o.threshold && nms[y * W + x] > 0) idx.push_back(y * W + x);
+  // Decreasing score; equal scores by raster order (stable on the raster-ordered list).
+  std::stable_sort(idx.begin(), idx.end(), [&](int64_t a, int64_t b) { return nms[a] > nms[b]; });
+  if (o.top_k > 0 && static_cast<int64_t>(idx.size()) > o.top_k) idx.resize(static_cast<size_t>(o.top_k));
+  Keypoints k;
+  const int64_t n = static_cast<int64_t>(idx.size());
+  k.keypoints = Tensor({n, 2});
+  k.scores = Tensor({n});
+  for (int64_t i = 0; i < n; ++i) {
+    k.keypoints[2 * i] = static_cast<float>(idx[static_cast<size_t>(i)] % W);
+    k.keypoints[2 * i + 1] = static_cast<float>(idx[static_cast<size_t>(i)] / W);
+    k.scores[i] = nms[idx[static_cast<size_t>(i)]];
+  }
+  return k;
+}
+
+Tensor sample_descriptors(const Tensor& desc, const Tensor& kp, double pad_left, double pad_top) {
+  check_ndim("sample_descriptors", "descriptors", desc, 3);
+  check_ndim("sample_descriptors", "keypoints", kp, 2);
+  const int64_t D = desc.shape()[0], h = desc.shape()[1], w = desc.shape()[2], n = kp.shape()[0];
+  Tensor pts({n, 2});
+  for (int64_t i = 0; i < n; ++i) {  // LightGlue: u = (x - s/2 + 0.5) (w - 1) / (w s - s/2 - 0.5), s = 8
+    pts[2 * i] = static_cast<float>((kp[2 * i] + pad_left - 3.5) * (w - 1) / (8.0 * w - 4.5));
+    pts[2 * i + 1] = static_cast<float>((kp[2 * i + 1] + pad_top - 3.5) * (h - 1) / (8.0 * h - 4.5));
+  }
+  Tensor out({n, D});
+  if (n == 0) return out;
+  bilinear_sample(desc, pts, out);
+  Tensor o4 = out.reshape({n, D, 1, 1}), y({n, D, 1, 1}), norm({n, 1, 1, 1});
+  l2_normalize_channels_forward(o4, 1e-12, y, norm);
+  return y.reshape({n, D});
+}
+
+namespace {
+
+// Unpads a [C, Hp, Wp] full-resolution map to [C, H, W].
+Tensor crop(const Tensor& x, const Padding& p, int64_t H, int64_t W) {
+  const int64_t C = x.shape()[0], Wp = x.shape()[2];
+  Tensor out({C, H, W});
+  for (int64_t c = 0; c < C; ++c)
+    for (int64_t y = 0; y < H; ++y)
+      std::copy_n(x.data() + (c * x.shape()[1] + y + p.top) * Wp + p.left, W, out.data() + (c * H + y) * W);
+  return out;
+}
+
+Features finish(const Tensor& logits, const Tensor& raw_desc, const Padding& p, int64_t H, int64_t W, const Tensor* mask,
+                const KeypointOptions& o) {
+  Features f;
+  f.width = static_cast<int>(W);
+  f.height = static_cast<int>(H);
+  f.logits = logits;
+  Tensor full = score_map(logits);
+  f.score_map = crop(full.reshape({1, full.shape()[0], full.shape()[1]}), p, H, W).reshape({H, W});
+  if (mask)
+    for (int64_t i = 0; i < H * W; ++i) f.score_map[i] *= (*mask)[i] > 0 ? 1.f : 0.f;
+  f.kp = detect(f.score_map, o);
+  f.kp.descriptors = sample_descriptors(raw_desc, f.kp.keypoints, static_cast<double>(p.left), static_cast<double>(p.top));
+  const int64_t D = raw_desc.shape()[0], h = raw_desc.shape()[1], w = raw_desc.shape()[2];
+  Tensor d4 = raw_desc.reshape({1, D, h, w}), y({1, D, h, w}), norm({1, 1, h, w});
+  l2_normalize_channels_forward(d4, 1e-12, y, norm);
+  f.descriptor_map = y.reshape({D, h, w});
+  return f;
+}
+
+}  // namespace
+
+Features extract_superpoint(SuperPoint& net, const Tensor& gray, const KeypointOptions& o) {
+  check_ndim("extract_superpoint", "image", gray, 2);
+  const int64_t H = gray.shape()[0], W = gray.shape()[1];
+  const Padding p = pad_to_multiple(H, W, 8);
+  Tensor x({1, 1, H + p.top + p.bottom, W + p.left + p.right});
+  pad2d_forward(gray.reshape({1, 1, H, W}), p, PadMode::kReplicate, x);
+  ag::NoGradGuard ng;
+  net.eval();
+  const SuperPointOutput out = net.forward_all(ag::constant(x));
+  const Tensor& lg = out.logits.value();
+  const Tensor& ds = out.descriptors.value();
+  return finish(lg.reshape({lg.shape()[1], lg.shape()[2], lg.shape()[3]}),
+                ds.reshape({ds.shape()[1], ds.shape()[2], ds.shape()[3]}), p, H, W, nullptr, o);
+}
+
+Features extract_events(EventBranch& net, const Tensor& in, const KeypointOptions& o) {
+  check_ndim("extract_events", "input", in, 3);
+  const int64_t C = in.shape()[0], H = in.shape()[1], W = in.shape()[2];
+  if (C != net.options().in_channels)
+    fail("extract_events", "input has ", C, " channels, the event branch expects ", net.options().in_channels);
+  const Padding p = pad_to_multiple(H, W, 8);
+  const int64_t Hp = H + p.top + p.bottom, Wp = W + p.left + p.right;
+  // Voxel bins replicate-padded, the mask channel zero-padded (METHOD A2).
+  Tensor x({1, C, Hp, Wp});
+  Tensor bins({1, C - 1, Hp, Wp}), mk({1, 1, Hp, Wp});
+  pad2d_forward(in.slice_batch(0, C - 1).reshape({1, C - 1, H, W}), p, PadMode::kReplicate, bins);
+  pad2d_forward(in.slice_batch(C - 1, C).reshape({1, 1, H, W}), p, PadMode::kZero, mk);
+  std::copy_n(bins.data(), bins.numel(), x.data());
+  std::copy_n(mk.data(), mk.numel(), x.data() + bins.numel());
+  ag::NoGradGuard ng;
+  net.eval();
+  const EventBranchOutput out = net.forward_all(ag::constant(x));
+  const Tensor mask = dilate3x3(in.slice_batch(C - 1, C).reshape({H, W}));
+  const Tensor& lg = out.logits.value();
+  const Tensor& ds = out.descriptors.value();
+  return finish(lg.reshape({lg.shape()[1], lg.shape()[2], lg.shape()[3]}),
+                ds.reshape({ds.shape()[1], ds.shape()[2], ds.shape()[3]}), p, H, W, &mask, o);
+}
+
+}  // namespace evn::nn
