@@ -6,6 +6,9 @@ add_subdirectory(nn)
 add_subdirectory(train)
 add_subdirectory(geometry)
 add_subdirectory(events)
+if(EVN_BUILD_TOOLS)
+  add_subdirectory(tools)
+endif()
 
 # The parsers under libFuzzer + ASan/UBSan (clang); skipped with a message when clang is absent.
 find_program(EVN_CLANGXX clang++)

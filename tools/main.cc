@@ -13,6 +13,7 @@
 #include "core/progress.h"
 #include "events/voxel_grid.h"
 #include "tools/events_cli.h"
+#include "tools/model_cli.h"
 #include "tools/simulate_cli.h"
 #include "train/synthetic_step.h"
 
@@ -177,6 +178,7 @@ int main(int argc, char** argv) {
   int rc = 0;
   evn::tools::add_events_commands(app, rc);
   evn::tools::add_simulate_command(app, rc);
+  evn::tools::add_model_commands(app, rc);
 
   try {
     auto* vb = bench->add_subcommand("voxel", "Time the 16-bin voxel grid (+ mask) on uniform random events");

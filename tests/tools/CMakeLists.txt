@@ -1,0 +1,2 @@
+add_test(NAME cli.simulate_extract_match COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/cli_test.sh ${PROJECT_BINARY_DIR} ${PROJECT_SOURCE_DIR})
+set_tests_properties(cli.simulate_extract_match PROPERTIES TIMEOUT 300)

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# End-to-end command-line checks (ctest cli.*): simulate a tiny dataset and read it back; extract
+# SuperPoint features with a .pth written by python3-torch, match them, plot. Usage: cli_test.sh BUILD_DIR SRC_DIR
+set -euo pipefail
+bin="$1/evnexus"
+src="$2"
+work="$(mktemp -d)"
+trap 'rm -rf "$work"' EXIT
+photos="${EVN_PHOTO_DIR:-/usr/share/doc/opencv-doc/examples/data}"
+if [ ! -d "$photos" ]; then echo "SKIP: $photos missing (install opencv-doc)"; exit 0; fi
+"$bin" simulate --rig davis --seconds 0.13 --tasks 1 --task-offset 1 --window-us 30000 --textures baboon.jpg,board.jpg \
+  --quiet --out "$work/sim" > "$work/sim.txt"
+grep -q "1 tasks" "$work/sim.txt"
+"$bin" events info "$work/sim/seq00/seq00_data.hdf5" --json > "$work/info.json"
+grep -q '"format": *"mvsec-h5"' "$work/info.json" || { cat "$work/info.json"; exit 1; }
+test -s "$work/sim/previews/seq00_events.png"
+if ! /usr/bin/python3 "$src/tests/nn/make_superpoint_pth.py" "$work" 1 > /dev/null 2>&1; then
+  echo "SKIP extract/match: python3-torch missing"; exit 0
+fi
+"$bin" extract --model superpoint --weights "$work/sp_legacy.pth" --image "$photos/graf1.png" --top-k 300 --dense \
+  --h5 "$work/features.h5" --out "$work/a.safetensors"
+"$bin" extract --model superpoint --weights "$work/sp_zip.pth" --image "$photos/graf3.png" --top-k 300 --out "$work/b.safetensors"
+"$bin" match "$work/a.safetensors" "$work/b.safetensors" --out "$work/m.safetensors" --plot "$work/m.png" > "$work/m.txt"
+grep -q "matches (300 x 300 keypoints)" "$work/m.txt"
+test -s "$work/m.png" && test -s "$work/features.h5"
+# Bad input: a clear error and a non-zero exit, never a crash.
+if "$bin" extract --model event --weights "$work/sp_zip.pth" --events "$work/sim/seq00/seq00_data.hdf5" --t0 0 --t1 10 \
+     --out "$work/x.safetensors" 2> "$work/err.txt"; then echo "accepted SuperPoint weights for the event branch"; exit 1; fi
+grep -q "extract" "$work/err.txt"
+echo "cli: simulate, events info, extract, match: ok"

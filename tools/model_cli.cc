@@ -1,0 +1,262 @@
+#include "tools/model_cli.h"
+
+#include <hdf5.h>
+
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "core/error.h"
+#include "core/file_io.h"
+#include "core/parallel.h"
+#include "core/pth.h"
+#include "core/safetensors.h"
+#include "events/pseudo_image.h"
+#include "events/readers.h"
+#include "events/voxel_grid.h"
+#include "geometry/matching.h"
+#include "nn/keypoints.h"
+
+namespace evn::tools {
+
+namespace {
+
+struct ExtractArgs {
+  std::string model = "superpoint", weights, image, events, out, h5;
+  int64_t t0 = 0, t1 = 0;
+  int top_k = 1024, threads = 0;
+  bool dense = false;
+};
+
+std::unique_ptr<nn::SuperPoint> load_superpoint(const std::string& w) {
+  Rng rng(0);
+  auto net = std::make_unique<nn::SuperPoint>(rng);
+  if (w.size() > 4 && (w.compare(w.size() - 4, 4, ".pth") == 0 || w.compare(w.size() - 3, 3, ".pt") == 0)) {
+    const PthFile f = load_pth(w);
+    if (f.original_superpoint)
+      std::fprintf(stderr, "[extract] %s is the original MagicLeap superpoint_v1.pth (git blob %s)\n", w.c_str(),
+                   f.git_blob_id.c_str());
+    net->load_pth(f);
+  } else {
+    net->load(w);
+  }
+  return net;
+}
+
+std::unique_ptr<nn::EventBranch> load_event_branch(const std::string& w) {
+  {
+    std::ifstream f(w, std::ios::binary);
+    char head[4] = {0, 0, 0, 0};
+    f.read(head, 4);
+    if (std::memcmp(head, "PK\x03\x04", 4) == 0 || static_cast<uint8_t>(head[0]) == 0x80)
+      fail("extract", w, ": a PyTorch checkpoint; event-branch weights are EvNexus .safetensors (from training)");
+  }
+  const SafeTensors st = SafeTensors::load(w);
+  nn::EventBranchOptions o;
+  if (!st.has("backbone.l1.0.0.weight")) fail("extract", w, ": not event-branch weights (no backbone.l1.0.0.weight)");
+  o.in_channels = st.get("backbone.l1.0.0.weight").shape()[1];
+  o.latent_adapter = st.has("latent_adapter.0.weight");
+  Rng rng(0);
+  auto net = std::make_unique<nn::EventBranch>(o, rng);
+  net->load_state_dict(st);
+  return net;
+}
+
+Tensor load_gray(const std::string& path) {
+  cv::Mat g = cv::imread(path, cv::IMREAD_GRAYSCALE);
+  if (g.empty()) fail("extract", path, ": cannot read the image");
+  Tensor t({g.rows, g.cols});
+  for (int y = 0; y < g.rows; ++y)
+    for (int x = 0; x < g.cols; ++x) t[static_cast<int64_t>(y) * g.cols + x] = g.at<uint8_t>(y, x) / 255.f;
+  return t;
+}
+
+// hloc features.h5: /<name>/{keypoints [N,2] f32, descriptors [D,N] f32, scores [N] f32, image_size [2] i64 (w, h)}.
+void write_hloc_h5(const std::string& path, const std::string& name, const nn::Features& f) {
+  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+  const hid_t file = std::filesystem::exists(path) ? H5Fopen(path.c_str(), H5F_ACC_RDWR, H5P_DEFAULT)
+                                                   : H5Fcreate(path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT);
+  if (file < 0) fail("extract", path, ": cannot open or create the HDF5 file");
+  if (H5Lexists(file, name.c_str(), H5P_DEFAULT) > 0) H5Ldelete(file, name.c_str(), H5P_DEFAULT);
+  const hid_t g = H5Gcreate2(file, name.c_str(), H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT);
+  auto put = [&](const char* ds, hid_t type, hid_t mem, const void* data, std::vector<hsize_t> dims) {
+    const hid_t sp = H5Screate_simple(static_cast<int>(dims.size()), dims.data(), nullptr);
+    const hid_t d = H5Dcreate2(g, ds, type, sp, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT);
+    const bool ok = d >= 0 && H5Dwrite(d, mem, H5S_ALL, H5S_ALL, H5P_DEFAULT, data) >= 0;
+    if (d >= 0) H5Dclose(d);
+    H5Sclose(sp);
+    if (!ok) fail("extract", path, ": writing ", name, "/", ds, " failed");
+  };
+  const hsize_t n = static_cast<hsize_t>(f.kp.keypoints.shape()[0]), D = static_cast<hsize_t>(f.kp.descriptors.shape()[1]);
+  std::vector<float> dt(static_cast<size_t>(n * D));  // hloc stores descriptors transposed, [D, N]
+  for (hsize_t i = 0; i < n; ++i)
+    for (hsize_t c = 0; c < D; ++c) dt[c * n + i] = f.kp.descriptors[static_cast<int64_t>(i * D + c)];
+  const int64_t size[2] = {f.width, f.height};
+  put("keypoints", H5T_IEEE_F32LE, H5T_NATIVE_FLOAT, f.kp.keypoints.data(), {n, 2});
+  put("descriptors", H5T_IEEE_F32LE, H5T_NATIVE_FLOAT, dt.data(), {D, n});
+  put("scores", H5T_IEEE_F32LE, H5T_NATIVE_FLOAT, f.kp.scores.data(), {n});
+  put("image_size", H5T_STD_I64LE, H5T_NATIVE_INT64, size, {2});
+  H5Gclose(g);
+  H5Fclose(file);
+}
+
+int run_extract(const ExtractArgs& a) {
+  set_num_threads(a.threads);
+  if (a.image.empty() == a.events.empty()) fail("extract", "give exactly one of --image or --events");
+  nn::KeypointOptions ko;
+  ko.top_k = a.top_k;
+  nn::Features f;
+  SafeTensors st;
+  auto& md = st.metadata();
+  md["format"] = "evnexus-features";
+  md["version"] = "1";
+  md["model"] = a.model;
+  md["weights"] = a.weights;
+  md["conventions"] = "keypoints (x, y) pixels, integer at pixel centres; descriptors L2-normalised; LightGlue sampling";
+  if (a.model == "superpoint") {
+    if (a.image.empty()) fail("extract", "--model superpoint needs --image (for events use --model event)");
+    auto net = load_superpoint(a.weights);
+    f = nn::extract_superpoint(*net, load_gray(a.image), ko);
+    md["image"] = std::filesystem::absolute(a.image).string();
+  } else if (a.model == "event") {
+    if (a.events.empty()) fail("extract", "--model event needs --events FILE --t0 US --t1 US");
+    if (a.t1 <= a.t0) fail("extract", "window [", a.t0, ", ", a.t1, ") us is empty");
+    auto net = load_event_branch(a.weights);
+    const events::EventStream ev = events::read_event_file(a.events, a.t0, a.t1);
+    events::VoxelGridOptions vo;
+    vo.bins = static_cast<int>(net->options().in_channels) - 1;
+    const Tensor in = events::voxel_grid(ev, vo);
+    f = nn::extract_events(*net, in, ko);
+    md["events"] = std::filesystem::absolute(a.events).string();
+    md["t0_us"] = std::to_string(a.t0);
+    md["t1_us"] = std::to_string(a.t1);
+  } else {
+    fail("extract", "unknown --model '", a.model, "' (superpoint or event)");
+  }
+  md["width"] = std::to_string(f.width);
+  md["height"] = std::to_string(f.height);
+  st.put("keypoints", f.kp.keypoints);
+  st.put("scores", f.kp.scores);
+  st.put("descriptors", f.kp.descriptors);
+  if (a.dense) {
+    st.put("logits", f.logits);
+    st.put("score_map", f.score_map);
+    st.put("descriptor_map", f.descriptor_map);
+  }
+  st.save(a.out);
+  if (!a.h5.empty())
+    write_hloc_h5(a.h5, std::filesystem::path(a.image.empty() ? a.events : a.image).filename().string(), f);
+  std::printf("%lld keypoints (%dx%d) -> %s\n", static_cast<long long>(f.kp.keypoints.shape()[0]), f.width, f.height,
+              a.out.c_str());
+  return 0;
+}
+
+// The picture a feature file was computed from: the image, or the events' latest-polarity render.
+cv::Mat source_picture(const SafeTensors& st, const std::string& path) {
+  const auto& md = st.metadata();
+  if (md.count("image")) {
+    cv::Mat g = cv::imread(md.at("image"), cv::IMREAD_COLOR);
+    if (!g.empty()) return g;
+  }
+  if (md.count("events")) {
+    const events::EventStream ev =
+        events::read_event_file(md.at("events"), std::stoll(md.at("t0_us")), std::stoll(md.at("t1_us")));
+    const std::vector<uint8_t> bgr = events::latest_polarity_bgr(ev);
+    return cv::Mat(ev.height, ev.width, CV_8UC3, const_cast<uint8_t*>(bgr.data())).clone();
+  }
+  const int w = md.count("width") ? std::stoi(md.at("width")) : 640, h = md.count("height") ? std::stoi(md.at("height")) : 480;
+  std::fprintf(stderr, "[match] %s: source picture unavailable, plotting on black\n", path.c_str());
+  return cv::Mat(h, w, CV_8UC3, cv::Scalar(0, 0, 0));
+}
+
+struct MatchArgs {
+  std::string a, b, out, plot;
+  double ratio = 0, min_sim = -2;
+};
+
+int run_match(const MatchArgs& m) {
+  const SafeTensors A = SafeTensors::load(m.a), B = SafeTensors::load(m.b);
+  for (const auto* s : {&A, &B})
+    if (!s->has("descriptors") || !s->has("keypoints"))
+      fail("match", (s == &A ? m.a : m.b), ": not a feature file (needs keypoints and descriptors; see evnexus extract)");
+  geometry::MatchOptions o;
+  o.ratio = m.ratio;
+  o.min_similarity = m.min_sim;
+  const Tensor ka = A.get("keypoints"), kb = B.get("keypoints");
+  const geometry::Matches mt = geometry::match_mnn(A.get("descriptors"), B.get("descriptors"), o);
+  const int64_t n = static_cast<int64_t>(mt.size());
+  TensorT<int64_t> idx({n, 2});
+  Tensor sim({n});
+  for (int64_t k = 0; k < n; ++k) {
+    idx[2 * k] = mt.idx0[static_cast<size_t>(k)];
+    idx[2 * k + 1] = mt.idx1[static_cast<size_t>(k)];
+    sim[k] = mt.similarity[static_cast<size_t>(k)];
+  }
+  SafeTensors out;
+  out.put_i64("matches", idx);
+  out.put("similarity", sim);
+  out.metadata() = {{"format", "evnexus-matches"}, {"features0", m.a}, {"features1", m.b}, {"matcher", "mutual nearest neighbour"}};
+  out.save(m.out);
+  std::printf("%lld matches (%lld x %lld keypoints) -> %s\n", static_cast<long long>(n),
+              static_cast<long long>(ka.shape()[0]), static_cast<long long>(kb.shape()[0]), m.out.c_str());
+  if (!m.plot.empty()) {
+    cv::Mat p0 = source_picture(A, m.a), p1 = source_picture(B, m.b);
+    const int H = std::max(p0.rows, p1.rows);
+    cv::Mat canvas(H, p0.cols + p1.cols, CV_8UC3, cv::Scalar(0, 0, 0));
+    p0.copyTo(canvas(cv::Rect(0, 0, p0.cols, p0.rows)));
+    p1.copyTo(canvas(cv::Rect(p0.cols, 0, p1.cols, p1.rows)));
+    for (int64_t k = 0; k < n; ++k) {
+      const int64_t i = mt.idx0[static_cast<size_t>(k)], j = mt.idx1[static_cast<size_t>(k)];
+      const cv::Point a(static_cast<int>(ka[2 * i]), static_cast<int>(ka[2 * i + 1]));
+      const cv::Point b(static_cast<int>(kb[2 * j]) + p0.cols, static_cast<int>(kb[2 * j + 1]));
+      const double s = std::clamp((mt.similarity[static_cast<size_t>(k)] - 0.5) / 0.5, 0.0, 1.0);  // red low, green high
+      const cv::Scalar c(0, 255 * s, 255 * (1 - s));
+      cv::line(canvas, a, b, c, 1, cv::LINE_AA);
+      cv::circle(canvas, a, 2, c, -1, cv::LINE_AA);
+      cv::circle(canvas, b, 2, c, -1, cv::LINE_AA);
+    }
+    std::vector<uint8_t> buf;
+    cv::imencode(".png", canvas, buf);
+    write_file_atomic(m.plot, buf.data(), buf.size());
+    std::printf("plot -> %s\n", m.plot.c_str());
+  }
+  return 0;
+}
+
+}  // namespace
+
+void add_model_commands(CLI::App& app, int& rc) {
+  auto ea = std::make_shared<ExtractArgs>();
+  auto* e = app.add_subcommand("extract", "Keypoints, scores and descriptors (and dense maps) of an image (SuperPoint) "
+                                          "or an event window (event branch) into a safetensors file");
+  e->add_option("--model", ea->model, "superpoint or event")->check(CLI::IsMember({"superpoint", "event"}))->capture_default_str();
+  e->add_option("--weights", ea->weights, "SuperPoint: .pth (e.g. superpoint_v1.pth) or our .safetensors; event: .safetensors")
+      ->required()->check(CLI::ExistingFile);
+  e->add_option("--image", ea->image, "input image (SuperPoint; read as grayscale / 255)")->check(CLI::ExistingFile);
+  e->add_option("--events", ea->events, "event file (event branch)")->check(CLI::ExistingFile);
+  e->add_option("--t0", ea->t0, "event window start, us (inclusive)");
+  e->add_option("--t1", ea->t1, "event window end, us (exclusive); time normalised over the first and last event");
+  e->add_option("--top-k", ea->top_k, "keypoints kept (highest scores)")->capture_default_str();
+  e->add_flag("--dense", ea->dense, "also write logits [65,H/8,W/8], score_map [H,W], descriptor_map [256,H/8,W/8]");
+  e->add_option("--h5", ea->h5, "also add the features to an hloc-style features.h5");
+  e->add_option("--threads", ea->threads, "threads (default: all cores)");
+  e->add_option("--out", ea->out, "output .safetensors")->required();
+  e->callback([ea, &rc] { rc = run_extract(*ea); });
+
+  auto ma = std::make_shared<MatchArgs>();
+  auto* m = app.add_subcommand("match", "Mutual-nearest-neighbour matches of two feature files, with a PNG plot");
+  m->add_option("a", ma->a, "features of the first image/event window")->required()->check(CLI::ExistingFile);
+  m->add_option("b", ma->b, "features of the second")->required()->check(CLI::ExistingFile);
+  m->add_option("--ratio", ma->ratio, "Lowe ratio test (0: off)")->capture_default_str();
+  m->add_option("--min-similarity", ma->min_sim, "drop matches below this cosine similarity (-2: off)")->capture_default_str();
+  m->add_option("--plot", ma->plot, "PNG of the matches over the two pictures (events as latest-polarity images)");
+  m->add_option("--out", ma->out, "output .safetensors: matches [M,2] int64 (index in a, index in b), similarity [M]")
+      ->required();
+  m->callback([ma, &rc] { rc = run_match(*ma); });
+}
+
+}  // namespace evn::tools
