@@ -1,5 +1,5 @@
 find_package(CLI11 REQUIRED)
 find_package(OpenCV REQUIRED COMPONENTS core imgcodecs imgproc)
-add_executable(evnexus main.cc events_cli.cc simulate_cli.cc model_cli.cc)
+add_executable(evnexus main.cc events_cli.cc simulate_cli.cc model_cli.cc eval_cli.cc)
 target_link_libraries(evnexus PRIVATE evn_train evn_events evn_geometry CLI11::CLI11 opencv_core opencv_imgcodecs opencv_imgproc)
 set_target_properties(evnexus PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR})

@@ -12,6 +12,7 @@
 #include "core/parallel.h"
 #include "core/progress.h"
 #include "events/voxel_grid.h"
+#include "tools/eval_cli.h"
 #include "tools/events_cli.h"
 #include "tools/model_cli.h"
 #include "tools/simulate_cli.h"
@@ -179,6 +180,7 @@ int main(int argc, char** argv) {
   evn::tools::add_events_commands(app, rc);
   evn::tools::add_simulate_command(app, rc);
   evn::tools::add_model_commands(app, rc);
+  evn::tools::add_eval_command(app, rc);
 
   try {
     auto* vb = bench->add_subcommand("voxel", "Time the 16-bin voxel grid (+ mask) on uniform random events");

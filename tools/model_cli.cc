@@ -32,7 +32,9 @@ struct ExtractArgs {
   bool dense = false;
 };
 
-std::unique_ptr<nn::SuperPoint> load_superpoint(const std::string& w) {
+}  // namespace
+
+std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& w) {
   Rng rng(0);
   auto net = std::make_unique<nn::SuperPoint>(rng);
   if (w.size() > 4 && (w.compare(w.size() - 4, 4, ".pth") == 0 || w.compare(w.size() - 3, 3, ".pt") == 0)) {
@@ -47,7 +49,7 @@ std::unique_ptr<nn::SuperPoint> load_superpoint(const std::string& w) {
   return net;
 }
 
-std::unique_ptr<nn::EventBranch> load_event_branch(const std::string& w) {
+std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& w) {
   {
     std::ifstream f(w, std::ios::binary);
     char head[4] = {0, 0, 0, 0};
@@ -65,6 +67,8 @@ std::unique_ptr<nn::EventBranch> load_event_branch(const std::string& w) {
   net->load_state_dict(st);
   return net;
 }
+
+namespace {
 
 Tensor load_gray(const std::string& path) {
   cv::Mat g = cv::imread(path, cv::IMREAD_GRAYSCALE);
@@ -119,13 +123,13 @@ int run_extract(const ExtractArgs& a) {
   md["conventions"] = "keypoints (x, y) pixels, integer at pixel centres; descriptors L2-normalised; LightGlue sampling";
   if (a.model == "superpoint") {
     if (a.image.empty()) fail("extract", "--model superpoint needs --image (for events use --model event)");
-    auto net = load_superpoint(a.weights);
+    auto net = load_superpoint_weights(a.weights);
     f = nn::extract_superpoint(*net, load_gray(a.image), ko);
     md["image"] = std::filesystem::absolute(a.image).string();
   } else if (a.model == "event") {
     if (a.events.empty()) fail("extract", "--model event needs --events FILE --t0 US --t1 US");
     if (a.t1 <= a.t0) fail("extract", "window [", a.t0, ", ", a.t1, ") us is empty");
-    auto net = load_event_branch(a.weights);
+    auto net = load_event_branch_weights(a.weights);
     const events::EventStream ev = events::read_event_file(a.events, a.t0, a.t1);
     events::VoxelGridOptions vo;
     vo.bins = static_cast<int>(net->options().in_channels) - 1;
@@ -230,6 +234,36 @@ int run_match(const MatchArgs& m) {
 }  // namespace
 
 void add_model_commands(CLI::App& app, int& rc) {
+  struct InitArgs {
+    std::string model = "event", out;
+    uint64_t seed = 0;
+    bool adapter = false;
+  };
+  auto ia = std::make_shared<InitArgs>();
+  auto* in = app.add_subcommand("init-weights", "Write freshly initialised weights (PyTorch's default init, seeded) as "
+                                                "safetensors: a starting point for training, or to try the pipeline");
+  in->add_option("--model", ia->model, "event or superpoint")->check(CLI::IsMember({"event", "superpoint"}))->capture_default_str();
+  in->add_option("--seed", ia->seed, "random seed")->capture_default_str();
+  in->add_flag("--latent-adapter", ia->adapter, "event: include the latent adapter (1,477,891 parameters)");
+  in->add_option("--out", ia->out, "output .safetensors")->required();
+  in->callback([ia, &rc] {
+    Rng rng(ia->seed);
+    const std::map<std::string, std::string> md = {{"format", "evnexus-weights"}, {"architecture", ia->model},
+                                                   {"init", "pytorch-default seed " + std::to_string(ia->seed)}};
+    if (ia->model == "event") {
+      nn::EventBranchOptions o;
+      o.latent_adapter = ia->adapter;
+      nn::EventBranch net(o, rng);
+      net.save(ia->out, md);
+      std::printf("event branch, %lld parameters -> %s\n", static_cast<long long>(net.parameter_count()), ia->out.c_str());
+    } else {
+      nn::SuperPoint net(rng);
+      net.save(ia->out, md);
+      std::printf("SuperPoint, %lld parameters -> %s\n", static_cast<long long>(net.parameter_count()), ia->out.c_str());
+    }
+    rc = 0;
+  });
+
   auto ea = std::make_shared<ExtractArgs>();
   auto* e = app.add_subcommand("extract", "Keypoints, scores and descriptors (and dense maps) of an image (SuperPoint) "
                                           "or an event window (event branch) into a safetensors file");

@@ -1,7 +1,16 @@
 #pragma once
 // `evnexus extract` and `evnexus match`: features from either network, MNN matches and plots.
 #include <CLI/CLI.hpp>
+#include <memory>
+#include <string>
+
+#include "nn/event_branch.h"
+#include "nn/superpoint.h"
 
 namespace evn::tools {
 void add_model_commands(CLI::App& app, int& rc);
+// SuperPoint from a .pth (original or PyTorch-written) or our .safetensors; the event branch from
+// our .safetensors (architecture read from the keys). Errors name the file.
+std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& path);
+std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& path);
 }  // namespace evn::tools

@@ -402,13 +402,17 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
       // Tasks: event window ending at frame i's time, frame j = i + offset.
       Rng tr(sub_seed(o.seed, 4, (static_cast<uint64_t>(s) << 8) + c));
       std::vector<size_t> eligible;
+      const size_t min_off = o.rig == RigKind::kDavis ? 1 : 0;
+      const size_t max_off = std::max(min_off, static_cast<size_t>(o.task_offset_frames));
       for (size_t k = 0; k < frame_t.size(); ++k)
-        if (frame_t[k] >= window && k + static_cast<size_t>(o.task_offset_frames) < frame_t.size()) eligible.push_back(k);
+        if (frame_t[k] >= window && k + max_off < frame_t.size()) eligible.push_back(k);
       const size_t ntask = std::min(eligible.size(), static_cast<size_t>(o.tasks_per_group));
       for (size_t q = 0; q < ntask; ++q) {
         // Evenly spread over the sequence.
         const size_t i = eligible[ntask > 1 ? q * (eligible.size() - 1) / (ntask - 1) : eligible.size() / 2];
-        const size_t j = i + tr.below(static_cast<uint64_t>(o.task_offset_frames) + 1);
+        // DAVIS: one sensor, so t1 != t0 (a zero offset would be the identity pose); TUM-VIE may
+        // pair the two cameras at one instant (the extrinsics).
+        const size_t j = i + min_off + tr.below(static_cast<uint64_t>(std::max(0, o.task_offset_frames - static_cast<int>(min_off))) + 1);
         const Pose T = relative_pose(traj, ec, frame_t[i], rig.frame, frame_t[j]);
         const Eigen::Matrix3d R = T.R();
         char ff[64];

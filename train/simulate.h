@@ -62,7 +62,7 @@ struct SimulateOptions {
   int frame_supersample = 2, event_supersample = 1;
   bool depth = true;                            // DAVIS: depth maps in the gt file
   int tasks_per_group = 10;                     // relative-pose tasks per (sequence, calibration)
-  int task_offset_frames = 2;                   // frame index t1 - t0 drawn from [0, this]
+  int task_offset_frames = 2;                   // frame index t1 - t0 drawn from [0, this] ([1, this] for DAVIS)
   int64_t event_window_us = 0;                  // 0: DAVIS 100 ms, TUM-VIE 20 ms (METHOD A3)
   geometry::RoomOptions room;
   events::EsimOptions esim;

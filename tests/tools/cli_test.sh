@@ -23,8 +23,19 @@ fi
 "$bin" match "$work/a.safetensors" "$work/b.safetensors" --out "$work/m.safetensors" --plot "$work/m.png" > "$work/m.txt"
 grep -q "matches (300 x 300 keypoints)" "$work/m.txt"
 test -s "$work/m.png" && test -s "$work/features.h5"
+# eval on the simulated task list: the event branch (fresh weights) and the pseudo-image baseline.
+"$bin" init-weights --model event --seed 1 --out "$work/ev.safetensors" > /dev/null
+"$bin" eval --benchmark "$work/sim" --image-weights "$work/sp_zip.pth" --event-weights "$work/ev.safetensors" \
+  --top-k 200 --plots 1 --out "$work/eval" > "$work/eval.txt" 2> /dev/null
+grep -q "^pooled " "$work/eval.txt"
+test -s "$work/eval/summary.json" && test -s "$work/eval/results.csv" && test -s "$work/eval/pose_error_curves.png"
+ls "$work/eval/plots/"*.png > /dev/null
+grep -q '"auc_superglue"' "$work/eval/summary.json"
+"$bin" eval --benchmark "$work/sim" --image-weights "$work/sp_legacy.pth" --baseline pseudo-image --top-k 200 \
+  --out "$work/eval2" > /dev/null 2>&1
+test "$(wc -l < "$work/eval2/results.csv")" -eq 2  # header + one task
 # Bad input: a clear error and a non-zero exit, never a crash.
 if "$bin" extract --model event --weights "$work/sp_zip.pth" --events "$work/sim/seq00/seq00_data.hdf5" --t0 0 --t1 10 \
      --out "$work/x.safetensors" 2> "$work/err.txt"; then echo "accepted SuperPoint weights for the event branch"; exit 1; fi
 grep -q "extract" "$work/err.txt"
-echo "cli: simulate, events info, extract, match: ok"
+echo "cli: simulate, events info, extract, match, init-weights, eval: ok"

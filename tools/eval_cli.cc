@@ -1,0 +1,320 @@
+#include "tools/eval_cli.h"
+
+#include <hdf5.h>
+
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "core/error.h"
+#include "core/file_io.h"
+#include "core/parallel.h"
+#include "core/progress.h"
+#include "core/pth.h"
+#include "events/pseudo_image.h"
+#include "events/readers.h"
+#include "events/voxel_grid.h"
+#include "geometry/matching.h"
+#include "geometry/metrics.h"
+#include "geometry/pose.h"
+#include "nn/keypoints.h"
+#include "tools/model_cli.h"
+
+namespace evn::tools {
+
+namespace {
+
+struct EvalArgs {
+  std::string benchmark, image_weights, event_weights, baseline, out;
+  int top_k = 1024, plots = 4, threads = 0, limit = 0;
+};
+
+geometry::Camera camera_from_json(const nlohmann::json& j, const std::string& where) {
+  geometry::Camera c;
+  const std::string m = j.at("model").get<std::string>();
+  c.model = m == "kb4" ? geometry::CameraModel::kKB4 : m == "radtan" ? geometry::CameraModel::kRadTan
+            : m == "pinhole" ? geometry::CameraModel::kPinhole
+                             : (fail("eval", where, ": unknown camera model '", m, "'"), geometry::CameraModel::kPinhole);
+  c.width = j.at("width").get<int>();
+  c.height = j.at("height").get<int>();
+  c.fx = j.at("fx").get<double>();
+  c.fy = j.at("fy").get<double>();
+  c.cx = j.at("cx").get<double>();
+  c.cy = j.at("cy").get<double>();
+  for (int k = 0; k < 4; ++k) c.dist[static_cast<size_t>(k)] = j.at("dist").at(static_cast<size_t>(k)).get<double>();
+  c.check();
+  return c;
+}
+
+// A frame: a PNG/JPG path, or "file.hdf5#dataset" with an index into [M, H, W] uint8 (MVSEC).
+cv::Mat load_frame(const std::string& root, const std::string& spec, int64_t index) {
+  const size_t hash = spec.find('#');
+  if (hash == std::string::npos) {
+    cv::Mat g = cv::imread(root + "/" + spec, cv::IMREAD_GRAYSCALE);
+    if (g.empty()) fail("eval", root + "/" + spec, ": cannot read the frame");
+    return g;
+  }
+  const std::string file = root + "/" + spec.substr(0, hash), ds = spec.substr(hash + 1);
+  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+  const hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
+  if (f < 0) fail("eval", file, ": cannot open");
+  const hid_t d = H5Dopen2(f, ds.c_str(), H5P_DEFAULT);
+  if (d < 0) {
+    H5Fclose(f);
+    fail("eval", file, ": no dataset ", ds);
+  }
+  const hid_t sp = H5Dget_space(d);
+  hsize_t dims[3] = {0, 0, 0};
+  const int nd = H5Sget_simple_extent_dims(sp, dims, nullptr);
+  if (nd != 3 || index < 0 || static_cast<hsize_t>(index) >= dims[0]) {
+    H5Sclose(sp), H5Dclose(d), H5Fclose(f);
+    fail("eval", file, ": ", ds, " has ", nd, " dims / ", dims[0], " frames; frame ", index, " wanted");
+  }
+  cv::Mat g(static_cast<int>(dims[1]), static_cast<int>(dims[2]), CV_8UC1);
+  hsize_t start[3] = {static_cast<hsize_t>(index), 0, 0}, count[3] = {1, dims[1], dims[2]};
+  H5Sselect_hyperslab(sp, H5S_SELECT_SET, start, nullptr, count, nullptr);
+  const hid_t mem = H5Screate_simple(3, count, nullptr);
+  const herr_t r = H5Dread(d, H5T_NATIVE_UINT8, mem, sp, H5P_DEFAULT, g.data);
+  H5Sclose(mem), H5Sclose(sp), H5Dclose(d), H5Fclose(f);
+  if (r < 0) fail("eval", file, ": reading frame ", index, " of ", ds, " failed");
+  return g;
+}
+
+Tensor to_gray_tensor(const cv::Mat& g) {
+  Tensor t({g.rows, g.cols});
+  for (int y = 0; y < g.rows; ++y)
+    for (int x = 0; x < g.cols; ++x) t[static_cast<int64_t>(y) * g.cols + x] = g.at<uint8_t>(y, x) / 255.f;
+  return t;
+}
+
+geometry::Points2 points_of(const Tensor& kp, const std::vector<int32_t>& idx) {
+  geometry::Points2 p;
+  for (int32_t i : idx) p.emplace_back(kp[2 * i], kp[2 * i + 1]);
+  return p;
+}
+
+struct Result {
+  int64_t id = 0;
+  std::string sequence;
+  int64_t kp0 = 0, kp1 = 0, matches = 0, inliers = 0;
+  double err_R = NAN, err_t = NAN, err = NAN;
+  bool success = false;
+};
+
+// The recall curve of pose errors up to 30 degrees, one polyline per group, as a PNG.
+void plot_curves(const std::string& path, const std::map<std::string, std::vector<double>>& groups) {
+  const int W = 640, H = 420, L = 60, B = 50, T = 20, R = 160;
+  cv::Mat c(H, W, CV_8UC3, cv::Scalar(255, 255, 255));
+  auto px = [&](double e, double r) {
+    return cv::Point(L + static_cast<int>(e / 30.0 * (W - L - R)), H - B - static_cast<int>(r * (H - B - T)));
+  };
+  cv::rectangle(c, px(0, 0), px(30, 1), cv::Scalar(0, 0, 0), 1);
+  for (int e = 0; e <= 30; e += 5) {
+    cv::line(c, px(e, 0), px(e, 1), cv::Scalar(225, 225, 225), 1);
+    cv::putText(c, std::to_string(e), px(e, 0) + cv::Point(-8, 18), cv::FONT_HERSHEY_SIMPLEX, 0.4, cv::Scalar(0, 0, 0));
+  }
+  for (int r = 0; r <= 10; r += 2)
+    cv::putText(c, std::to_string(r * 10) + "%", px(0, r / 10.0) + cv::Point(-45, 4), cv::FONT_HERSHEY_SIMPLEX, 0.4,
+                cv::Scalar(0, 0, 0));
+  cv::putText(c, "pose error (deg)", cv::Point(W / 2 - 80, H - 12), cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0));
+  const cv::Scalar colours[] = {{200, 80, 0}, {0, 140, 0}, {0, 0, 200}, {160, 0, 160}, {0, 140, 160}, {90, 90, 90}};
+  int k = 0;
+  for (const auto& [name, errs] : groups) {
+    const cv::Scalar col = colours[k % 6];
+    std::vector<double> e;
+    for (double v : errs) e.push_back(std::isfinite(v) ? v : 1e9);
+    std::sort(e.begin(), e.end());
+    std::vector<cv::Point> pts = {px(0, 0)};
+    for (size_t i = 0; i < e.size() && e[i] <= 30; ++i) {
+      pts.push_back(px(e[i], static_cast<double>(i) / e.size()));
+      pts.push_back(px(e[i], static_cast<double>(i + 1) / e.size()));
+    }
+    const double last = pts.empty() ? 0 : (H - B - pts.back().y) / static_cast<double>(H - B - T);
+    pts.push_back(px(30, last));
+    cv::polylines(c, pts, false, col, name == "pooled" ? 2 : 1, cv::LINE_AA);
+    cv::putText(c, name, cv::Point(W - R + 10, T + 18 * (k + 1)), cv::FONT_HERSHEY_SIMPLEX, 0.45, col);
+    ++k;
+  }
+  std::vector<uint8_t> buf;
+  cv::imencode(".png", c, buf);
+  write_file_atomic(path, buf.data(), buf.size());
+}
+
+int run_eval(const EvalArgs& a) {
+  set_num_threads(a.threads);
+  const std::string root = a.benchmark;
+  std::ifstream tf(root + "/tasks.json");
+  if (!tf) fail("eval", root, ": no tasks.json (write one with evnexus simulate, or point at a simulated dataset)");
+  nlohmann::json tj;
+  try {
+    tj = nlohmann::json::parse(tf);
+  } catch (const std::exception& e) {
+    fail("eval", root, "/tasks.json: ", e.what());
+  }
+  if (tj.value("format", "") != "evnexus-relative-pose-tasks") fail("eval", root, "/tasks.json: not an EvNexus task list");
+  const bool pseudo = a.baseline == "pseudo-image";
+  if (!a.baseline.empty() && !pseudo) fail("eval", "unknown --baseline '", a.baseline, "' (pseudo-image)");
+  if (!pseudo && a.event_weights.empty()) fail("eval", "--event-weights is required (or --baseline pseudo-image)");
+  auto sp = load_superpoint_weights(a.image_weights);
+  std::unique_ptr<nn::EventBranch> eb = pseudo ? nullptr : load_event_branch_weights(a.event_weights);
+  nn::KeypointOptions ko;
+  ko.top_k = a.top_k;
+  const auto& tasks = tj.at("tasks");
+  const size_t n = a.limit > 0 ? std::min<size_t>(tasks.size(), static_cast<size_t>(a.limit)) : tasks.size();
+  std::vector<Result> res(n);
+  if (!a.out.empty()) std::filesystem::create_directories(a.out + "/plots");
+  Progress bar("eval", static_cast<int64_t>(n), "pairs");
+  for (size_t k = 0; k < n; ++k) {
+    const auto& t = tasks[k];
+    Result& r = res[k];
+    r.id = t.at("id").get<int64_t>();
+    r.sequence = t.at("sequence").get<std::string>();
+    const geometry::Camera ce = camera_from_json(t.at("event_camera"), "task " + std::to_string(r.id));
+    const geometry::Camera cf = camera_from_json(t.at("frame_camera"), "task " + std::to_string(r.id));
+    const int64_t t0 = t.at("t0_us").get<int64_t>(), win = t.at("event_window_us").get<int64_t>();
+    events::EventStream ev = events::read_event_file(root + "/" + t.at("event_file").get<std::string>(), t0 - win, t0);
+    ev.width = ce.width;
+    ev.height = ce.height;
+    nn::Features fe;
+    if (pseudo) {  // SuperPoint on the latest-polarity image, grey = 0.299 R + 0.587 G + 0.114 B (kornia)
+      const std::vector<uint8_t> bgr = events::latest_polarity_bgr(ev);
+      Tensor g({ce.height, ce.width});
+      for (int64_t i = 0; i < g.numel(); ++i)
+        g[i] = (0.114f * bgr[3 * i] + 0.587f * bgr[3 * i + 1] + 0.299f * bgr[3 * i + 2]) / 255.f;
+      fe = nn::extract_superpoint(*sp, g, ko);
+    } else {
+      events::VoxelGridOptions vo;
+      vo.bins = static_cast<int>(eb->options().in_channels) - 1;
+      fe = nn::extract_events(*eb, events::voxel_grid(ev, vo), ko);
+    }
+    const cv::Mat frame = load_frame(root, t.at("frame_file").get<std::string>(), t.at("frame_index").get<int64_t>());
+    const nn::Features ff = nn::extract_superpoint(*sp, to_gray_tensor(frame), ko);
+    r.kp0 = fe.kp.keypoints.shape()[0];
+    r.kp1 = ff.kp.keypoints.shape()[0];
+    const geometry::Matches m = geometry::match_mnn(fe.kp.descriptors, ff.kp.descriptors);
+    r.matches = static_cast<int64_t>(m.size());
+    Eigen::Matrix3d Rg;
+    for (int i = 0; i < 9; ++i) Rg(i / 3, i % 3) = t.at("R_frame_event").at(static_cast<size_t>(i)).get<double>();
+    const Eigen::Vector3d tg(t.at("t_frame_event")[0].get<double>(), t.at("t_frame_event")[1].get<double>(),
+                             t.at("t_frame_event")[2].get<double>());
+    const geometry::Points2 p0 = points_of(fe.kp.keypoints, m.idx0), p1 = points_of(ff.kp.keypoints, m.idx1);
+    const geometry::RelativePose pose = geometry::estimate_relative_pose(p0, p1, ce, cf);
+    if (pose.success) {
+      r.success = true;
+      r.inliers = pose.num_inliers;
+      r.err_R = geometry::rotation_error_deg(pose.R, Rg);
+      r.err_t = geometry::translation_error_deg(pose.t, tg);
+      r.err = geometry::pose_error_deg(pose.R, pose.t, Rg, tg);
+    }
+    if (!a.out.empty() && static_cast<int>(k) < a.plots) {
+      cv::Mat left;
+      if (pseudo || true) {
+        const std::vector<uint8_t> bgr = events::latest_polarity_bgr(ev);
+        left = cv::Mat(ev.height, ev.width, CV_8UC3, const_cast<uint8_t*>(bgr.data())).clone();
+      }
+      cv::Mat right;
+      cv::cvtColor(frame, right, cv::COLOR_GRAY2BGR);
+      cv::Mat canvas(std::max(left.rows, right.rows), left.cols + right.cols, CV_8UC3, cv::Scalar(0, 0, 0));
+      left.copyTo(canvas(cv::Rect(0, 0, left.cols, left.rows)));
+      right.copyTo(canvas(cv::Rect(left.cols, 0, right.cols, right.rows)));
+      for (size_t q = 0; q < m.size(); ++q) {
+        const bool inl = pose.success && q < pose.inlier_mask.size() && pose.inlier_mask[q];
+        const cv::Scalar col = inl ? cv::Scalar(0, 220, 0) : cv::Scalar(0, 0, 220);
+        const cv::Point A(static_cast<int>(p0[q].x()), static_cast<int>(p0[q].y()));
+        const cv::Point Bp(static_cast<int>(p1[q].x()) + left.cols, static_cast<int>(p1[q].y()));
+        cv::line(canvas, A, Bp, col, 1, cv::LINE_AA);
+      }
+      char txt[160];
+      std::snprintf(txt, sizeof txt, "task %lld  matches %lld  inliers %lld  error %.2f deg", static_cast<long long>(r.id),
+                    static_cast<long long>(r.matches), static_cast<long long>(r.inliers), r.err);
+      cv::putText(canvas, txt, cv::Point(8, 18), cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(255, 255, 255), 1, cv::LINE_AA);
+      std::vector<uint8_t> buf;
+      cv::imencode(".png", canvas, buf);
+      char fn[64];
+      std::snprintf(fn, sizeof fn, "/plots/task%05lld.png", static_cast<long long>(r.id));
+      write_file_atomic(a.out + fn, buf.data(), buf.size());
+    }
+    bar.update(static_cast<int64_t>(k + 1), r.sequence);
+  }
+  bar.finish();
+  // Summaries per sequence and pooled, AUC in both conventions.
+  std::map<std::string, std::vector<double>> groups;
+  for (const Result& r : res) {
+    groups[r.sequence].push_back(r.err);
+    groups["pooled"].push_back(r.err);
+  }
+  const std::vector<double> th = {5, 10, 20};
+  nlohmann::ordered_json summary;
+  summary["protocol"] = {
+      {"matcher", "mutual nearest neighbour (no ratio, no threshold)"},
+      {"keypoints", "top " + std::to_string(a.top_k) + ", NMS radius 4, border 4"},
+      {"pose", "OpenCV findEssentialMat on undistorted normalised points, RANSAC 1.0 px / mean focal, 0.999; recoverPose on every 3x3 block, most inliers"},
+      {"error", "max(rotation angle, translation angle folded at 90 deg)"},
+      {"auc", "trapezoid up to 5/10/20 deg; ei-nexus drops failures, superglue counts them as never recalled"},
+      {"event_input", pseudo ? "SuperPoint on the latest-polarity pseudo-image (baseline)" : "event branch on the 16-bin voxel grid + mask"},
+      {"image_weights", a.image_weights}, {"event_weights", pseudo ? "" : a.event_weights}, {"benchmark", root}};
+  std::printf("%-18s %6s %8s %8s %7s | %6s %6s %6s | %6s %6s %6s\n", "sequence", "pairs", "matches", "inl.rat", "fail",
+              "AUC5", "AUC10", "AUC20", "sg@5", "sg@10", "sg@20");
+  for (const auto& [name, errs] : groups) {
+    double matches = 0, inl = 0;
+    int64_t fails = 0, cnt = 0;
+    for (const Result& r : res)
+      if (name == "pooled" || r.sequence == name) {
+        ++cnt;
+        matches += static_cast<double>(r.matches);
+        if (r.matches > 0) inl += static_cast<double>(r.inliers) / static_cast<double>(r.matches);
+        fails += !std::isfinite(r.err);
+      }
+    const auto ei = geometry::pose_auc(errs, th, true), sg = geometry::pose_auc(errs, th, false);
+    std::printf("%-18s %6lld %8.1f %8.3f %7lld | %6.2f %6.2f %6.2f | %6.2f %6.2f %6.2f\n", name.c_str(),
+                static_cast<long long>(cnt), matches / cnt, inl / cnt, static_cast<long long>(fails), 100 * ei[0],
+                100 * ei[1], 100 * ei[2], 100 * sg[0], 100 * sg[1], 100 * sg[2]);
+    summary["groups"][name] = {{"pairs", cnt}, {"mean_matches", matches / cnt}, {"mean_inlier_ratio", inl / cnt},
+                               {"failures", fails}, {"auc_einexus", ei}, {"auc_superglue", sg}};
+  }
+  if (!a.out.empty()) {
+    std::string csv = "id,sequence,keypoints_event,keypoints_frame,matches,inliers,success,err_R_deg,err_t_deg,err_deg\n";
+    char line[256];
+    for (const Result& r : res) {
+      std::snprintf(line, sizeof line, "%lld,%s,%lld,%lld,%lld,%lld,%d,%.6g,%.6g,%.6g\n", static_cast<long long>(r.id),
+                    r.sequence.c_str(), static_cast<long long>(r.kp0), static_cast<long long>(r.kp1),
+                    static_cast<long long>(r.matches), static_cast<long long>(r.inliers), r.success ? 1 : 0, r.err_R,
+                    r.err_t, r.err);
+      csv += line;
+    }
+    write_file_atomic(a.out + "/results.csv", csv.data(), csv.size());
+    const std::string js = summary.dump(2) + "\n";
+    write_file_atomic(a.out + "/summary.json", js.data(), js.size());
+    plot_curves(a.out + "/pose_error_curves.png", groups);
+    std::printf("wrote %s/{results.csv, summary.json, pose_error_curves.png, plots/}\n", a.out.c_str());
+  }
+  return 0;
+}
+
+}  // namespace
+
+void add_eval_command(CLI::App& app, int& rc) {
+  auto a = std::make_shared<EvalArgs>();
+  auto* c = app.add_subcommand("eval", "Relative-pose evaluation (AUC@5/10/20, both conventions) of event-to-image "
+                                       "matching on a task list (evnexus simulate writes one)");
+  c->add_option("--benchmark", a->benchmark, "dataset directory holding tasks.json")->required()->check(CLI::ExistingDirectory);
+  c->add_option("--image-weights", a->image_weights, "SuperPoint weights (.pth or .safetensors)")->required()
+      ->check(CLI::ExistingFile);
+  c->add_option("--event-weights", a->event_weights, "event-branch weights (.safetensors)")->check(CLI::ExistingFile);
+  c->add_option("--baseline", a->baseline, "pseudo-image: SuperPoint on the latest-polarity image instead of the event branch");
+  c->add_option("--top-k", a->top_k, "keypoints per view")->capture_default_str();
+  c->add_option("--plots", a->plots, "match plots for the first N pairs")->capture_default_str();
+  c->add_option("--limit", a->limit, "evaluate only the first N tasks (0: all)");
+  c->add_option("--threads", a->threads, "threads (default: all cores)");
+  c->add_option("--out", a->out, "directory for results.csv, summary.json, pose_error_curves.png and plots/");
+  c->callback([a, &rc] { rc = run_eval(*a); });
+}
+
+}  // namespace evn::tools
