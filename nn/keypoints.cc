@@ -173,8 +173,10 @@ Tensor crop(const Tensor& x, const Padding& p, int64_t H, int64_t W) {
   return out;
 }
 
-Features finish(const Tensor& logits, const Tensor& raw_desc, const Padding& p, int64_t H, int64_t W, const Tensor* mask,
-                const KeypointOptions& o) {
+}  // namespace
+
+Features finish_features(const Tensor& logits, const Tensor& raw_desc, const Padding& p, int64_t H, int64_t W,
+                         const Tensor* mask, const KeypointOptions& o) {
   Features f;
   f.width = static_cast<int>(W);
   f.height = static_cast<int>(H);
@@ -192,20 +194,39 @@ Features finish(const Tensor& logits, const Tensor& raw_desc, const Padding& p, 
   return f;
 }
 
-}  // namespace
+Tensor pad_gray(const Tensor& gray, Padding* p) {
+  const int64_t H = gray.shape()[0], W = gray.shape()[1];
+  *p = pad_to_multiple(H, W, 8);
+  Tensor x({1, 1, H + p->top + p->bottom, W + p->left + p->right});
+  pad2d_forward(gray.reshape({1, 1, H, W}), *p, PadMode::kReplicate, x);
+  return x;
+}
+
+Tensor pad_event_input(const Tensor& in, Padding* p) {
+  const int64_t C = in.shape()[0], H = in.shape()[1], W = in.shape()[2];
+  *p = pad_to_multiple(H, W, 8);
+  const int64_t Hp = H + p->top + p->bottom, Wp = W + p->left + p->right;
+  // Voxel bins replicate-padded, the mask channel zero-padded (METHOD A2).
+  Tensor x({1, C, Hp, Wp});
+  Tensor bins({1, C - 1, Hp, Wp}), mk({1, 1, Hp, Wp});
+  pad2d_forward(in.slice_batch(0, C - 1).reshape({1, C - 1, H, W}), *p, PadMode::kReplicate, bins);
+  pad2d_forward(in.slice_batch(C - 1, C).reshape({1, 1, H, W}), *p, PadMode::kZero, mk);
+  std::copy_n(bins.data(), bins.numel(), x.data());
+  std::copy_n(mk.data(), mk.numel(), x.data() + bins.numel());
+  return x;
+}
 
 Features extract_superpoint(SuperPoint& net, const Tensor& gray, const KeypointOptions& o) {
   check_ndim("extract_superpoint", "image", gray, 2);
   const int64_t H = gray.shape()[0], W = gray.shape()[1];
-  const Padding p = pad_to_multiple(H, W, 8);
-  Tensor x({1, 1, H + p.top + p.bottom, W + p.left + p.right});
-  pad2d_forward(gray.reshape({1, 1, H, W}), p, PadMode::kReplicate, x);
+  Padding p;
+  const Tensor x = pad_gray(gray, &p);
   ag::NoGradGuard ng;
   net.eval();
   const SuperPointOutput out = net.forward_all(ag::constant(x));
   const Tensor& lg = out.logits.value();
   const Tensor& ds = out.descriptors.value();
-  return finish(lg.reshape({lg.shape()[1], lg.shape()[2], lg.shape()[3]}),
+  return finish_features(lg.reshape({lg.shape()[1], lg.shape()[2], lg.shape()[3]}),
                 ds.reshape({ds.shape()[1], ds.shape()[2], ds.shape()[3]}), p, H, W, nullptr, o);
 }
 
@@ -214,22 +235,15 @@ Features extract_events(EventBranch& net, const Tensor& in, const KeypointOption
   const int64_t C = in.shape()[0], H = in.shape()[1], W = in.shape()[2];
   if (C != net.options().in_channels)
     fail("extract_events", "input has ", C, " channels, the event branch expects ", net.options().in_channels);
-  const Padding p = pad_to_multiple(H, W, 8);
-  const int64_t Hp = H + p.top + p.bottom, Wp = W + p.left + p.right;
-  // Voxel bins replicate-padded, the mask channel zero-padded (METHOD A2).
-  Tensor x({1, C, Hp, Wp});
-  Tensor bins({1, C - 1, Hp, Wp}), mk({1, 1, Hp, Wp});
-  pad2d_forward(in.slice_batch(0, C - 1).reshape({1, C - 1, H, W}), p, PadMode::kReplicate, bins);
-  pad2d_forward(in.slice_batch(C - 1, C).reshape({1, 1, H, W}), p, PadMode::kZero, mk);
-  std::copy_n(bins.data(), bins.numel(), x.data());
-  std::copy_n(mk.data(), mk.numel(), x.data() + bins.numel());
+  Padding p;
+  const Tensor x = pad_event_input(in, &p);
   ag::NoGradGuard ng;
   net.eval();
   const EventBranchOutput out = net.forward_all(ag::constant(x));
   const Tensor mask = dilate3x3(in.slice_batch(C - 1, C).reshape({H, W}));
   const Tensor& lg = out.logits.value();
   const Tensor& ds = out.descriptors.value();
-  return finish(lg.reshape({lg.shape()[1], lg.shape()[2], lg.shape()[3]}),
+  return finish_features(lg.reshape({lg.shape()[1], lg.shape()[2], lg.shape()[3]}),
                 ds.reshape({ds.shape()[1], ds.shape()[2], ds.shape()[3]}), p, H, W, &mask, o);
 }
 

@@ -6,6 +6,7 @@
 // the 1/8 map at u = (x - 3.5) (w - 1) / (8 w - 4.5) (align_corners=True grid_sample, zeros outside).
 #include <cstdint>
 
+#include "core/pad.h"
 #include "core/tensor.h"
 #include "nn/event_branch.h"
 #include "nn/superpoint.h"
@@ -57,5 +58,13 @@ Features extract_superpoint(SuperPoint& net, const Tensor& gray, const KeypointO
 // The event branch on its 17-channel input [17, H, W] (16 voxel bins, then the binary mask):
 // scores are zeroed outside the 3x3-dilated event mask.
 Features extract_events(EventBranch& net, const Tensor& input, const KeypointOptions& o);
+
+// Building blocks of the extractors (shared with the fast path, nn/inference.h): padding to a
+// multiple of 8 (grey replicate; voxel bins replicate, mask zero), and the post-processing of the
+// padded network's logits [65, h, w] and raw descriptors [D, h, w] into unpadded Features.
+Tensor pad_gray(const Tensor& gray, Padding* p);          // [H, W] -> [1, 1, Hp, Wp]
+Tensor pad_event_input(const Tensor& in, Padding* p);     // [C, H, W] -> [1, C, Hp, Wp]
+Features finish_features(const Tensor& logits, const Tensor& raw_desc, const Padding& p, int64_t H, int64_t W,
+                         const Tensor* mask, const KeypointOptions& o);
 
 }  // namespace evn::nn

@@ -1,0 +1,136 @@
+#include "core/conv_inference.h"
+
+#include <algorithm>
+
+#include "core/error.h"
+#include "core/gemm.h"
+#include "core/gemm_packed.h"
+#include "core/im2col.h"
+#include "core/parallel.h"
+
+namespace evn {
+
+InferenceConv::InferenceConv(const Tensor& w, const Tensor& b, ConvEpilogue ep) : ep_(std::move(ep)) {
+  check_ndim("InferenceConv", "weight", w, 4);
+  M_ = w.dim(0);
+  C_ = w.dim(1);
+  k_ = w.dim(2);
+  if (w.dim(3) != k_ || k_ % 2 == 0) fail("InferenceConv", "kernel must be odd and square, got ", shape_str(w.shape()));
+  if (b.numel() && b.numel() != M_) fail("InferenceConv", "bias has ", b.numel(), " entries for ", M_, " outputs");
+  if ((!ep_.scale.empty() && static_cast<int64_t>(ep_.scale.size()) != M_) ||
+      (!ep_.shift.empty() && static_cast<int64_t>(ep_.shift.size()) != M_))
+    fail("InferenceConv", "epilogue scale/shift sizes ", ep_.scale.size(), "/", ep_.shift.size(), " for ", M_, " outputs");
+  w_.assign(w.data(), w.data() + w.numel());
+  b_ = b.numel() ? std::vector<float>(b.data(), b.data() + b.numel()) : std::vector<float>(static_cast<size_t>(M_), 0.f);
+  if (packed_gemm_available()) {
+    wp_.resize(packed_a_floats(M_, C_ * k_ * k_));
+    pack_a(Trans::kNo, M_, C_ * k_ * k_, w_.data(), C_ * k_ * k_, wp_.data());
+  }
+}
+
+void InferenceConv::epilogue(float* y, int64_t ldy, int64_t n) const {
+  for (int64_t m = 0; m < M_; ++m) {
+    float* __restrict r = y + m * ldy;
+    const float s = ep_.scale.empty() ? 1.f : ep_.scale[static_cast<size_t>(m)];
+    const float t = ep_.shift.empty() ? 0.f : ep_.shift[static_cast<size_t>(m)];
+    if (ep_.relu)
+      for (int64_t j = 0; j < n; ++j) r[j] = s * std::max(r[j], 0.f) + t;
+    else if (!ep_.scale.empty() || !ep_.shift.empty())
+      for (int64_t j = 0; j < n; ++j) r[j] = s * r[j] + t;
+  }
+}
+
+namespace {
+template <int kSlot>
+std::vector<float>& scratch(size_t n) {
+  thread_local std::vector<float> buf;
+  if (buf.size() < n) buf.resize(n);
+  return buf;
+}
+}  // namespace
+
+void InferenceConv::forward(const float* x, int64_t H, int64_t W, float* y) const {
+  const ConvShape s{C_, H, W, k_, k_, 1, 1, k_ / 2, k_ / 2};
+  const int64_t K = s.K(), P = H * W;
+  int64_t tile = std::clamp<int64_t>((192 * 1024 / 4) / std::max<int64_t>(K, 1) / kPackNR * kPackNR, 2 * kPackNR, 48 * kPackNR);
+  tile = std::min(tile, P);
+  const int64_t nt = (P + tile - 1) / tile;
+  parallel_for(0, nt, 1, [&](int64_t t0, int64_t t1) {
+    for (int64_t t = t0; t < t1; ++t) {
+      const int64_t p0 = t * tile, p1 = std::min(P, p0 + tile), n = p1 - p0;
+      const float* col;
+      int64_t ldc;
+      if (k_ == 1) {
+        col = x + p0;
+        ldc = P;
+      } else {
+        auto& c = scratch<0>(static_cast<size_t>(K * n));
+        im2col(x, s, p0, p1, c.data(), n);
+        col = c.data();
+        ldc = n;
+      }
+      if (!wp_.empty()) {
+        auto& bp = scratch<1>(packed_b_floats(K, n));
+        pack_b(Trans::kNo, K, n, col, ldc, bp.data());
+        gemm_packed(M_, n, K, wp_.data(), bp.data(), y + p0, P, b_.data(), false);
+      } else {
+        for (int64_t m = 0; m < M_; ++m) std::fill(y + m * P + p0, y + m * P + p1, b_[static_cast<size_t>(m)]);
+        gemm_serial(Trans::kNo, Trans::kNo, M_, n, K, 1.f, w_.data(), K, col, ldc, 1.f, y + p0, P);
+      }
+      epilogue(y + p0, P, n);
+    }
+  });
+}
+
+void InferenceConv::forward_pixels(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& pix, float* y) const {
+  const int64_t K = C_ * k_ * k_, P = H * W, r = k_ / 2, npix = static_cast<int64_t>(pix.size());
+  const int64_t tile = std::min<int64_t>(std::max<int64_t>(npix, 1), 24 * kPackNR);
+  const int64_t nt = (npix + tile - 1) / tile;
+  parallel_for(0, nt, 1, [&](int64_t t0, int64_t t1) {
+    for (int64_t t = t0; t < t1; ++t) {
+      const int64_t q0 = t * tile, q1 = std::min(npix, q0 + tile), n = q1 - q0;
+      // Gathered columns of the listed pixels, in the im2col row order (c, kh, kw).
+      auto& col = scratch<2>(static_cast<size_t>(K * n));
+      for (int64_t j = 0; j < n; ++j) {
+        const int64_t p = pix[static_cast<size_t>(q0 + j)], oy = p / W, ox = p % W;
+        for (int64_t c = 0; c < C_; ++c)
+          for (int64_t kh = 0; kh < k_; ++kh) {
+            const int64_t iy = oy + kh - r;
+            for (int64_t kw = 0; kw < k_; ++kw) {
+              const int64_t ix = ox + kw - r;
+              col[static_cast<size_t>(((c * k_ + kh) * k_ + kw) * n + j)] =
+                  iy >= 0 && iy < H && ix >= 0 && ix < W ? x[(c * H + iy) * W + ix] : 0.f;
+            }
+          }
+      }
+      auto& out = scratch<3>(static_cast<size_t>(M_ * n));
+      if (!wp_.empty()) {
+        auto& bp = scratch<4>(packed_b_floats(K, n));
+        pack_b(Trans::kNo, K, n, col.data(), n, bp.data());
+        gemm_packed(M_, n, K, wp_.data(), bp.data(), out.data(), n, b_.data(), false);
+      } else {
+        for (int64_t m = 0; m < M_; ++m) std::fill(out.begin() + m * n, out.begin() + (m + 1) * n, b_[static_cast<size_t>(m)]);
+        gemm_serial(Trans::kNo, Trans::kNo, M_, n, K, 1.f, w_.data(), K, col.data(), n, 1.f, out.data(), n);
+      }
+      epilogue(out.data(), n, n);
+      for (int64_t m = 0; m < M_; ++m)
+        for (int64_t j = 0; j < n; ++j) y[m * P + pix[static_cast<size_t>(q0 + j)]] = out[static_cast<size_t>(m * n + j)];
+    }
+  });
+}
+
+std::vector<float> InferenceConv::constant_response(const std::vector<float>& c) const {
+  if (static_cast<int64_t>(c.size()) != C_) fail("InferenceConv", "constant has ", c.size(), " channels, expected ", C_);
+  // The same arithmetic as the dense path on a k x k patch of constants (a 1-pixel image would pad).
+  const int64_t n = 2 * (k_ / 2) + 1;
+  std::vector<float> x(static_cast<size_t>(C_ * n * n));
+  for (int64_t ch = 0; ch < C_; ++ch) std::fill(x.begin() + ch * n * n, x.begin() + (ch + 1) * n * n, c[static_cast<size_t>(ch)]);
+  std::vector<float> y(static_cast<size_t>(M_));
+  const std::vector<int32_t> centre = {static_cast<int32_t>((n / 2) * n + n / 2)};
+  std::vector<float> full(static_cast<size_t>(M_ * n * n));
+  forward_pixels(x.data(), n, n, centre, full.data());
+  for (int64_t m = 0; m < M_; ++m) y[static_cast<size_t>(m)] = full[static_cast<size_t>(m * n * n + centre[0])];
+  return y;
+}
+
+}  // namespace evn

@@ -1,0 +1,247 @@
+#include "nn/inference.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "core/parallel.h"
+#include "core/safetensors.h"
+
+namespace evn::nn {
+
+namespace {
+
+// Conv (+ReLU) followed by an eval-mode BN: the BN as the fused post-ReLU affine.
+InferenceConv conv_relu_bn(const SafeTensors& st, const std::string& conv, const std::string& bn, double eps) {
+  const Tensor g = st.get(bn + ".weight"), b = st.get(bn + ".bias"), m = st.get(bn + ".running_mean"),
+               v = st.get(bn + ".running_var");
+  ConvEpilogue ep;
+  ep.relu = true;
+  for (int64_t c = 0; c < g.numel(); ++c) {
+    const double s = g[c] / std::sqrt(static_cast<double>(v[c]) + eps);
+    ep.scale.push_back(static_cast<float>(s));
+    ep.shift.push_back(static_cast<float>(b[c] - m[c] * s));
+  }
+  return InferenceConv(st.get(conv + ".weight"), st.get(conv + ".bias"), ep);
+}
+
+// 1x1 conv followed by BN, no activation: folded into the weights, W' = s W, b' = s b + t.
+InferenceConv conv_bn_folded(const SafeTensors& st, const std::string& conv, const std::string& bn, double eps) {
+  Tensor w = st.get(conv + ".weight"), bias = st.get(conv + ".bias");
+  const Tensor g = st.get(bn + ".weight"), b = st.get(bn + ".bias"), m = st.get(bn + ".running_mean"),
+               v = st.get(bn + ".running_var");
+  const int64_t M = w.dim(0), K = w.numel() / M;
+  for (int64_t o = 0; o < M; ++o) {
+    const double s = g[o] / std::sqrt(static_cast<double>(v[o]) + eps);
+    for (int64_t k = 0; k < K; ++k) w[o * K + k] = static_cast<float>(w[o * K + k] * s);
+    bias[o] = static_cast<float>(bias[o] * s + b[o] - m[o] * s);
+  }
+  return InferenceConv(w, bias, {});
+}
+
+// 2x2 max-pool, stride 2, of [C, H, W].
+void maxpool(const float* x, int64_t C, int64_t H, int64_t W, float* y) {
+  const int64_t h = H / 2, w = W / 2;
+  parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
+    for (int64_t c = c0; c < c1; ++c)
+      for (int64_t i = 0; i < h; ++i) {
+        const float* r0 = x + (c * H + 2 * i) * W;
+        const float* r1 = r0 + W;
+        float* o = y + (c * h + i) * w;
+        for (int64_t j = 0; j < w; ++j) o[j] = std::max(std::max(r0[2 * j], r0[2 * j + 1]), std::max(r1[2 * j], r1[2 * j + 1]));
+      }
+  });
+}
+
+// The region where a layer's input may differ from its per-channel constant.
+struct Region {
+  std::vector<uint8_t> dirty;  // [H * W]
+  std::vector<float> constant; // [C]
+  bool dense = false;
+};
+
+std::vector<uint8_t> dilate1(const std::vector<uint8_t>& d, int64_t H, int64_t W, bool mark_border) {
+  std::vector<uint8_t> o(d.size(), 0);
+  for (int64_t y = 0; y < H; ++y)
+    for (int64_t x = 0; x < W; ++x) {
+      uint8_t v = mark_border && (y == 0 || x == 0 || y == H - 1 || x == W - 1);
+      for (int64_t j = std::max<int64_t>(0, y - 1); j <= std::min(H - 1, y + 1) && !v; ++j)
+        for (int64_t i = std::max<int64_t>(0, x - 1); i <= std::min(W - 1, x + 1); ++i) v |= d[j * W + i];
+      o[y * W + x] = v;
+    }
+  return o;
+}
+
+// One backbone conv in sparse or dense mode; updates the region for the next layer.
+void run_conv(const InferenceConv& cv, const float* x, int64_t H, int64_t W, float* y, Region& r, double* fraction) {
+  const int64_t P = H * W;
+  if (!r.dense) {
+    bool nonzero_const = false;
+    for (float c : r.constant) nonzero_const |= c != 0;
+    std::vector<uint8_t> d = dilate1(r.dirty, H, W, nonzero_const);
+    std::vector<int32_t> pix;
+    for (int64_t p = 0; p < P; ++p)
+      if (d[static_cast<size_t>(p)]) pix.push_back(static_cast<int32_t>(p));
+    if (static_cast<int64_t>(pix.size()) * 2 <= P) {
+      const std::vector<float> q = cv.constant_response(r.constant);
+      for (int64_t m = 0; m < cv.out_channels(); ++m) std::fill(y + m * P, y + (m + 1) * P, q[static_cast<size_t>(m)]);
+      cv.forward_pixels(x, H, W, pix, y);
+      r.dirty = std::move(d);
+      r.constant = q;
+      if (fraction) *fraction = static_cast<double>(pix.size()) / static_cast<double>(P);
+      return;
+    }
+    r.dense = true;
+  }
+  cv.forward(x, H, W, y);
+  if (fraction) *fraction = 1.0;
+}
+
+void pool_region(Region& r, int64_t H, int64_t W) {
+  if (r.dense) return;
+  const int64_t h = H / 2, w = W / 2;
+  std::vector<uint8_t> o(static_cast<size_t>(h * w));
+  for (int64_t i = 0; i < h; ++i)
+    for (int64_t j = 0; j < w; ++j)
+      o[static_cast<size_t>(i * w + j)] = r.dirty[static_cast<size_t>(2 * i * W + 2 * j)] |
+                                          r.dirty[static_cast<size_t>(2 * i * W + 2 * j + 1)] |
+                                          r.dirty[static_cast<size_t>((2 * i + 1) * W + 2 * j)] |
+                                          r.dirty[static_cast<size_t>((2 * i + 1) * W + 2 * j + 1)];
+  r.dirty = std::move(o);
+}
+
+void ensure(std::vector<float>& v, size_t n) {
+  if (v.size() < n) v.resize(n);
+}
+
+void copy_out(Tensor& t, const float* src, int64_t C, int64_t h, int64_t w) {
+  if (t.shape() != Shape{C, h, w}) t = Tensor({C, h, w});
+  std::copy_n(src, C * h * w, t.data());
+}
+
+}  // namespace
+
+FastEventBranch::FastEventBranch(EventBranch& net) : in_channels_(net.options().in_channels) {
+  SafeTensors st;
+  net.state_dict(st);
+  const double eps = 1e-5;
+  for (const char* l : {"l1", "l2", "l3", "l4"})
+    for (int k = 0; k < 2; ++k) {
+      const std::string b = std::string("backbone.") + l + "." + std::to_string(k);
+      backbone_.push_back(conv_relu_bn(st, b + ".0", b + ".2", eps));
+    }
+  det1_ = conv_relu_bn(st, "detector_head._detH1.0", "detector_head._detH1.2", eps);
+  det2_ = conv_bn_folded(st, "detector_head._detH2.0", "detector_head._detH2.1", eps);
+  des1_ = conv_relu_bn(st, "descriptor_head._desH1.0", "descriptor_head._desH1.2", eps);
+  des2_ = conv_bn_folded(st, "descriptor_head._desH2.0", "descriptor_head._desH2.1", eps);
+}
+
+const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, SparseStats* stats) {
+  check_ndim("FastEventBranch", "input", x, 3);
+  const int64_t C = x.dim(0), H = x.dim(1), W = x.dim(2);
+  if (C != in_channels_ || H % 8 || W % 8)
+    fail("FastEventBranch", "input ", shape_str(x.shape()), ": expected [", in_channels_, ", H, W] with H, W multiples of 8");
+  ensure(a_, static_cast<size_t>(64 * H * W));
+  ensure(b_, static_cast<size_t>(64 * H * W));
+  Region r;
+  r.constant.assign(static_cast<size_t>(C), 0.f);
+  r.dense = !sparse;
+  if (sparse) {
+    r.dirty.assign(static_cast<size_t>(H * W), 0);
+    for (int64_t c = 0; c < C; ++c)
+      for (int64_t p = 0; p < H * W; ++p) r.dirty[static_cast<size_t>(p)] |= x[c * H * W + p] != 0;
+  }
+  if (stats) stats->computed_fraction.assign(8, 1.0);
+  int64_t h = H, w = W;
+  const float* in = x.data();
+  for (int k = 0; k < 8; ++k) {
+    if (k == 2 || k == 4 || k == 6) {  // max-pool after each pair
+      const int64_t Cin = backbone_[static_cast<size_t>(k - 1)].out_channels();
+      maxpool(a_.data(), Cin, h, w, b_.data());
+      pool_region(r, h, w);
+      h /= 2, w /= 2;
+      in = b_.data();
+    }
+    run_conv(backbone_[static_cast<size_t>(k)], in, h, w, a_.data(), r, stats ? &stats->computed_fraction[static_cast<size_t>(k)] : nullptr);
+    if (k % 2 == 0) {  // second conv of the pair reads a_: move it to b_
+      std::swap(a_, b_);
+      in = b_.data();
+    }
+  }
+  // a_ now holds l4.1's output [128, h, w].
+  copy_out(out_.features, a_.data(), 128, h, w);
+  ensure(head_, static_cast<size_t>(256 * h * w));
+  det1_.forward(a_.data(), h, w, head_.data());
+  ensure(b_, static_cast<size_t>(256 * h * w));
+  det2_.forward(head_.data(), h, w, b_.data());
+  copy_out(out_.logits, b_.data(), 65, h, w);
+  des1_.forward(a_.data(), h, w, head_.data());
+  des2_.forward(head_.data(), h, w, b_.data());
+  copy_out(out_.descriptors, b_.data(), des2_.out_channels(), h, w);
+  return out_;
+}
+
+FastSuperPoint::FastSuperPoint(SuperPoint& net) {
+  SafeTensors st;
+  net.state_dict(st);
+  ConvEpilogue relu;
+  relu.relu = true;
+  for (const char* n : {"conv1a", "conv1b", "conv2a", "conv2b", "conv3a", "conv3b", "conv4a", "conv4b"})
+    backbone_.emplace_back(st.get(std::string(n) + ".weight"), st.get(std::string(n) + ".bias"), relu);
+  pa_ = InferenceConv(st.get("convPa.weight"), st.get("convPa.bias"), relu);
+  pb_ = InferenceConv(st.get("convPb.weight"), st.get("convPb.bias"), {});
+  da_ = InferenceConv(st.get("convDa.weight"), st.get("convDa.bias"), relu);
+  db_ = InferenceConv(st.get("convDb.weight"), st.get("convDb.bias"), {});
+}
+
+const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
+  check_ndim("FastSuperPoint", "input", x, 3);
+  const int64_t H = x.dim(1), W = x.dim(2);
+  if (x.dim(0) != 1 || H % 8 || W % 8) fail("FastSuperPoint", "input ", shape_str(x.shape()), ": expected [1, H, W], multiples of 8");
+  ensure(a_, static_cast<size_t>(64 * H * W));
+  ensure(b_, static_cast<size_t>(64 * H * W));
+  int64_t h = H, w = W;
+  const float* in = x.data();
+  for (int k = 0; k < 8; ++k) {
+    if (k == 2 || k == 4 || k == 6) {
+      maxpool(a_.data(), backbone_[static_cast<size_t>(k - 1)].out_channels(), h, w, b_.data());
+      h /= 2, w /= 2;
+      in = b_.data();
+    }
+    backbone_[static_cast<size_t>(k)].forward(in, h, w, a_.data());
+    if (k % 2 == 0) {
+      std::swap(a_, b_);
+      in = b_.data();
+    }
+  }
+  copy_out(out_.features, a_.data(), 128, h, w);
+  ensure(head_, static_cast<size_t>(256 * h * w));
+  ensure(b_, static_cast<size_t>(256 * h * w));
+  pa_.forward(a_.data(), h, w, head_.data());
+  pb_.forward(head_.data(), h, w, b_.data());
+  copy_out(out_.logits, b_.data(), 65, h, w);
+  da_.forward(a_.data(), h, w, head_.data());
+  db_.forward(head_.data(), h, w, b_.data());
+  copy_out(out_.descriptors, b_.data(), 256, h, w);
+  return out_;
+}
+
+Features extract_superpoint(FastSuperPoint& net, const Tensor& gray, const KeypointOptions& o) {
+  check_ndim("extract_superpoint", "image", gray, 2);
+  Padding p;
+  const Tensor x = pad_gray(gray, &p);
+  const InferenceOutput& out = net.run(x.reshape({1, x.dim(2), x.dim(3)}));
+  return finish_features(out.logits, out.descriptors, p, gray.dim(0), gray.dim(1), nullptr, o);
+}
+
+Features extract_events(FastEventBranch& net, const Tensor& in, const KeypointOptions& o, bool sparse) {
+  check_ndim("extract_events", "input", in, 3);
+  const int64_t C = in.dim(0), H = in.dim(1), W = in.dim(2);
+  if (C != net.in_channels()) fail("extract_events", "input has ", C, " channels, the event branch expects ", net.in_channels());
+  Padding p;
+  const Tensor x = pad_event_input(in, &p);
+  const InferenceOutput& out = net.run(x.reshape({C, x.dim(2), x.dim(3)}), sparse);
+  const Tensor mask = dilate3x3(in.slice_batch(C - 1, C).reshape({H, W}));
+  return finish_features(out.logits, out.descriptors, p, H, W, &mask, o);
+}
+
+}  // namespace evn::nn

@@ -1,0 +1,61 @@
+#pragma once
+// The embedded path: forward-only networks without the tape. Eval-mode BatchNorm becomes a
+// per-channel affine fused into the convolution's output stage (after the ReLU, as the event
+// branch's Conv -> ReLU -> BN blocks order it) or is folded into the weights (the 1x1 heads, where
+// no ReLU intervenes); conv + bias + ReLU run fused; weights are packed once; activation buffers
+// are allocated for the first input size and reused.
+// Sparse event path: an input pixel whose 17 channels are all zero (no event near it) feeds a
+// constant into the network, so every layer's output is a per-channel constant away from the
+// events. Each backbone layer computes only the pixels its input's non-constant region reaches
+// (3x3 dilation, plus the image border where the constant meets the zero padding) and fills the
+// rest with the constant; it switches to the dense kernel once over half the pixels are reached.
+// The outputs equal the dense path's exactly (same kernel, same summation order per pixel).
+#include <vector>
+
+#include "core/conv_inference.h"
+#include "nn/event_branch.h"
+#include "nn/keypoints.h"
+#include "nn/superpoint.h"
+
+namespace evn::nn {
+
+struct InferenceOutput {
+  Tensor features, logits, descriptors;  // [128|65|256, H/8, W/8], raw descriptors
+};
+
+struct SparseStats {
+  std::vector<double> computed_fraction;  // per backbone conv: pixels computed / pixels
+};
+
+class FastEventBranch {
+ public:
+  explicit FastEventBranch(EventBranch& net);  // copies the weights (eval-mode statistics)
+  // x [17, H, W], H and W multiples of 8 (already padded).
+  const InferenceOutput& run(const Tensor& x, bool sparse = true, SparseStats* stats = nullptr);
+  int64_t in_channels() const { return in_channels_; }
+
+ private:
+  int64_t in_channels_;
+  std::vector<InferenceConv> backbone_;  // l1.0 l1.1 | l2.0 l2.1 | l3.0 l3.1 | l4.0 l4.1
+  InferenceConv det1_, det2_, des1_, des2_;
+  std::vector<float> a_, b_, head_;
+  InferenceOutput out_;
+};
+
+class FastSuperPoint {
+ public:
+  explicit FastSuperPoint(SuperPoint& net);
+  const InferenceOutput& run(const Tensor& x);  // x [1, H, W] (grey / 255), multiples of 8
+
+ private:
+  std::vector<InferenceConv> backbone_;  // conv1a .. conv4b
+  InferenceConv pa_, pb_, da_, db_;
+  std::vector<float> a_, b_, head_;
+  InferenceOutput out_;
+};
+
+// The extractors of keypoints.h on the fast networks (same padding, post-processing, outputs).
+Features extract_superpoint(FastSuperPoint& net, const Tensor& gray, const KeypointOptions& o);
+Features extract_events(FastEventBranch& net, const Tensor& input, const KeypointOptions& o, bool sparse = true);
+
+}  // namespace evn::nn

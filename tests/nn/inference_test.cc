@@ -1,0 +1,105 @@
+// The fast inference path against the training path (fused BN affine, folded 1x1 heads), and the
+// sparse event path against the dense one (exactly equal).
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "autograd/ops.h"
+#include "nn/inference.h"
+
+using namespace evn;
+using namespace evn::nn;
+
+namespace {
+
+double max_rel(const Tensor& a, const Tensor& b) {
+  EXPECT_EQ(a.shape(), b.shape());
+  double m = 0, s = 0;
+  for (int64_t i = 0; i < b.numel(); ++i) s = std::max(s, std::abs(static_cast<double>(b[i])));
+  for (int64_t i = 0; i < b.numel(); ++i) m = std::max(m, std::abs(static_cast<double>(a[i]) - b[i]));
+  return m / std::max(s, 1e-30);
+}
+
+// Non-trivial eval statistics: random running mean/var and affine (some negative scales).
+void randomise_bn(Module& m, Rng& rng) {
+  for (auto& [name, t] : m.named_buffers()) {
+    const bool var = name.find("running_var") != std::string::npos;
+    for (int64_t i = 0; i < t->numel(); ++i) (*t)[i] = var ? static_cast<float>(rng.uniform(0.5, 2.0)) : static_cast<float>(0.2 * rng.normal());
+  }
+  for (auto& [name, p] : m.named_parameters()) {
+    Tensor& v = p->var.value();
+    if (v.shape().size() == 1 && name.find("bias") == std::string::npos)  // BN gamma
+      for (int64_t i = 0; i < v.numel(); ++i) v[i] = static_cast<float>(rng.uniform(-0.5, 1.5));
+  }
+}
+
+Tensor event_input(Rng& rng, int64_t H, int64_t W, double density) {
+  Tensor x({17, H, W});
+  for (int64_t p = 0; p < H * W; ++p) {
+    if (rng.uniform() >= density) continue;
+    for (int64_t c = 0; c < 16; ++c) x[c * H * W + p] = static_cast<float>(rng.normal());
+    x[16 * H * W + p] = 1;
+  }
+  return x;
+}
+
+}  // namespace
+
+TEST(FastInference, EventBranchMatchesTheTrainingPath) {
+  Rng rng(2);
+  EventBranch net(EventBranchOptions(), rng);
+  randomise_bn(net, rng);
+  net.eval();
+  const Tensor x = event_input(rng, 48, 64, 0.3);
+  ag::NoGradGuard ng;
+  const EventBranchOutput ref = net.forward_all(ag::constant(x.reshape({1, 17, 48, 64})));
+  FastEventBranch fast(net);
+  const InferenceOutput& o = fast.run(x, false);
+  EXPECT_LT(max_rel(o.features, ref.features.value().reshape({128, 6, 8})), 2e-5);
+  EXPECT_LT(max_rel(o.logits, ref.logits.value().reshape({65, 6, 8})), 2e-5);
+  EXPECT_LT(max_rel(o.descriptors, ref.descriptors.value().reshape({256, 6, 8})), 2e-5);
+}
+
+TEST(FastInference, SparseEventPathEqualsDenseExactly) {
+  Rng rng(3);
+  EventBranch net(EventBranchOptions(), rng);
+  randomise_bn(net, rng);
+  net.eval();
+  FastEventBranch fast(net);
+  for (double density : {0.0, 0.002, 0.05, 0.2}) {
+    // Clustered events (a blob) and scattered ones.
+    Tensor x = event_input(rng, 64, 96, density);
+    const InferenceOutput dense = fast.run(x, false);  // copies
+    SparseStats st;
+    const InferenceOutput& sp = fast.run(x, true, &st);
+    for (const auto& [a, b] : {std::pair{&dense.features, &sp.features}, {&dense.logits, &sp.logits},
+                               {&dense.descriptors, &sp.descriptors}}) {
+      ASSERT_EQ(a->shape(), b->shape());
+      for (int64_t i = 0; i < a->numel(); ++i) ASSERT_EQ((*a)[i], (*b)[i]) << "density " << density << " index " << i;
+    }
+    if (density <= 0.002) EXPECT_LT(st.computed_fraction[0], 0.05) << density;
+  }
+}
+
+TEST(FastInference, SuperPointMatchesTheTrainingPath) {
+  Rng rng(4);
+  SuperPoint net(rng);
+  Tensor x({1, 40, 56});
+  for (int64_t i = 0; i < x.numel(); ++i) x[i] = static_cast<float>(rng.uniform());
+  ag::NoGradGuard ng;
+  const SuperPointOutput ref = net.forward_all(ag::constant(x.reshape({1, 1, 40, 56})));
+  FastSuperPoint fast(net);
+  const InferenceOutput& o = fast.run(x);
+  EXPECT_LT(max_rel(o.logits, ref.logits.value().reshape({65, 5, 7})), 1e-5);
+  EXPECT_LT(max_rel(o.descriptors, ref.descriptors.value().reshape({256, 5, 7})), 1e-5);
+  // The same keypoints through the extractor.
+  Tensor img({40, 56});
+  std::copy_n(x.data(), x.numel(), img.data());
+  KeypointOptions ko;
+  ko.top_k = 30;
+  const Features a = extract_superpoint(net, img, ko), b = extract_superpoint(fast, img, ko);
+  ASSERT_EQ(a.kp.keypoints.shape(), b.kp.keypoints.shape());
+  int same = 0;
+  for (int64_t i = 0; i < a.kp.keypoints.numel(); ++i) same += a.kp.keypoints[i] == b.kp.keypoints[i];
+  EXPECT_GE(same, a.kp.keypoints.numel() - 4);  // near-ties may swap order
+}
