@@ -89,19 +89,33 @@ void InferenceConv::forward_pixels(const float* x, int64_t H, int64_t W, const s
   parallel_for(0, nt, 1, [&](int64_t t0, int64_t t1) {
     for (int64_t t = t0; t < t1; ++t) {
       const int64_t q0 = t * tile, q1 = std::min(npix, q0 + tile), n = q1 - q0;
-      // Gathered columns of the listed pixels, in the im2col row order (c, kh, kw).
+      // Gathered columns of the listed pixels, in the im2col row order (c, kh, kw). Pixels come in
+      // runs along a row (events lie on edges), so each run is copied as contiguous segments.
       auto& col = scratch<2>(static_cast<size_t>(K * n));
-      for (int64_t j = 0; j < n; ++j) {
+      for (int64_t j = 0; j < n;) {
         const int64_t p = pix[static_cast<size_t>(q0 + j)], oy = p / W, ox = p % W;
+        int64_t len = 1;
+        while (j + len < n && pix[static_cast<size_t>(q0 + j + len)] == p + len && ox + len < W) ++len;
         for (int64_t c = 0; c < C_; ++c)
           for (int64_t kh = 0; kh < k_; ++kh) {
             const int64_t iy = oy + kh - r;
+            const float* row = iy >= 0 && iy < H ? x + (c * H + iy) * W : nullptr;
             for (int64_t kw = 0; kw < k_; ++kw) {
-              const int64_t ix = ox + kw - r;
-              col[static_cast<size_t>(((c * k_ + kh) * k_ + kw) * n + j)] =
-                  iy >= 0 && iy < H && ix >= 0 && ix < W ? x[(c * H + iy) * W + ix] : 0.f;
+              float* dst = col.data() + ((c * k_ + kh) * k_ + kw) * n + j;
+              const int64_t ix0 = ox + kw - r;
+              if (!row) {
+                std::fill(dst, dst + len, 0.f);
+                continue;
+              }
+              // Inside [0, W): copied; outside: the zero padding.
+              const int64_t a = std::clamp<int64_t>(-ix0, 0, len), b = std::clamp<int64_t>(W - ix0, 0, len);
+              // Plain loops: runs are short, a library call per segment would cost more than the copy.
+              for (int64_t q = 0; q < a; ++q) dst[q] = 0.f;
+              for (int64_t q = a; q < b; ++q) dst[q] = row[ix0 + q];
+              for (int64_t q = std::max(a, b); q < len; ++q) dst[q] = 0.f;
             }
           }
+        j += len;
       }
       auto& out = scratch<3>(static_cast<size_t>(M_ * n));
       if (!wp_.empty()) {

@@ -59,15 +59,26 @@ struct Region {
   bool dense = false;
 };
 
+// 3x3 dilation, separable (rows then columns); with mark_border the outermost ring is set too.
 std::vector<uint8_t> dilate1(const std::vector<uint8_t>& d, int64_t H, int64_t W, bool mark_border) {
-  std::vector<uint8_t> o(d.size(), 0);
-  for (int64_t y = 0; y < H; ++y)
-    for (int64_t x = 0; x < W; ++x) {
-      uint8_t v = mark_border && (y == 0 || x == 0 || y == H - 1 || x == W - 1);
-      for (int64_t j = std::max<int64_t>(0, y - 1); j <= std::min(H - 1, y + 1) && !v; ++j)
-        for (int64_t i = std::max<int64_t>(0, x - 1); i <= std::min(W - 1, x + 1); ++i) v |= d[j * W + i];
-      o[y * W + x] = v;
-    }
+  std::vector<uint8_t> h(d.size()), o(d.size());
+  for (int64_t y = 0; y < H; ++y) {
+    const uint8_t* r = d.data() + y * W;
+    uint8_t* t = h.data() + y * W;
+    for (int64_t x = 0; x < W; ++x) t[x] = r[x] | (x > 0 ? r[x - 1] : 0) | (x + 1 < W ? r[x + 1] : 0);
+  }
+  for (int64_t y = 0; y < H; ++y) {
+    const uint8_t* up = h.data() + std::max<int64_t>(0, y - 1) * W;
+    const uint8_t* mid = h.data() + y * W;
+    const uint8_t* dn = h.data() + std::min(H - 1, y + 1) * W;
+    uint8_t* t = o.data() + y * W;
+    for (int64_t x = 0; x < W; ++x) t[x] = up[x] | mid[x] | dn[x];
+  }
+  if (mark_border) {
+    std::fill(o.begin(), o.begin() + W, 1);
+    std::fill(o.end() - W, o.end(), 1);
+    for (int64_t y = 0; y < H; ++y) o[static_cast<size_t>(y * W)] = o[static_cast<size_t>(y * W + W - 1)] = 1;
+  }
   return o;
 }
 
@@ -83,7 +94,9 @@ void run_conv(const InferenceConv& cv, const float* x, int64_t H, int64_t W, flo
       if (d[static_cast<size_t>(p)]) pix.push_back(static_cast<int32_t>(p));
     if (static_cast<int64_t>(pix.size()) * 2 <= P) {
       const std::vector<float> q = cv.constant_response(r.constant);
-      for (int64_t m = 0; m < cv.out_channels(); ++m) std::fill(y + m * P, y + (m + 1) * P, q[static_cast<size_t>(m)]);
+      parallel_for(0, cv.out_channels(), 4, [&](int64_t m0, int64_t m1) {
+        for (int64_t m = m0; m < m1; ++m) std::fill(y + m * P, y + (m + 1) * P, q[static_cast<size_t>(m)]);
+      });
       cv.forward_pixels(x, H, W, pix, y);
       r.dirty = std::move(d);
       r.constant = q;

@@ -180,6 +180,7 @@ int main(int argc, char** argv) {
   evn::tools::add_events_commands(app, rc);
   evn::tools::add_simulate_command(app, rc);
   evn::tools::add_model_commands(app, rc);
+  evn::tools::add_infer_bench(bench, rc);
   evn::tools::add_eval_command(app, rc);
 
   try {

@@ -2,7 +2,11 @@
 
 #include <hdf5.h>
 
+#include <chrono>
+#include <cmath>
 #include <cstdio>
+#include <functional>
+#include <nlohmann/json.hpp>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -19,6 +23,7 @@
 #include "events/readers.h"
 #include "events/voxel_grid.h"
 #include "geometry/matching.h"
+#include "nn/inference.h"
 #include "nn/keypoints.h"
 
 namespace evn::tools {
@@ -232,6 +237,98 @@ int run_match(const MatchArgs& m) {
 }
 
 }  // namespace
+
+void add_infer_bench(CLI::App* bench, int& rc) {
+  struct InferArgs {
+    std::string model = "event";
+    int64_t height = 260, width = 346;
+    double density = 1.0;
+    int repeats = 5, threads = 0;
+    bool dense = false, json = false;
+  };
+  auto a = std::make_shared<InferArgs>();
+  auto* c = bench->add_subcommand("infer", "Time the fast inference path (no tape) of either network at one size; for the "
+                                           "event branch, on a random input with the given fraction of active pixels");
+  c->add_option("--model", a->model, "event or superpoint")->check(CLI::IsMember({"event", "superpoint"}))->capture_default_str();
+  c->add_option("--height", a->height, "input height (padded to a multiple of 8)")->capture_default_str();
+  c->add_option("--width", a->width, "input width")->capture_default_str();
+  c->add_option("--density", a->density, "event: fraction of pixels with events (1: all)")->capture_default_str();
+  c->add_flag("--dense", a->dense, "event: the dense kernel even where the input is sparse");
+  c->add_option("--repeats", a->repeats, "timed runs (median), after one warm-up")->capture_default_str();
+  c->add_option("--threads", a->threads, "threads (default: all cores)");
+  c->add_flag("--json", a->json, "print one JSON object");
+  c->callback([a, &rc] {
+    set_num_threads(a->threads);
+    Rng rng(1);
+    const int64_t H = (a->height + 7) / 8 * 8, W = (a->width + 7) / 8 * 8;
+    std::vector<double> secs;
+    double gflop = 0, first_fraction = 1;
+    std::vector<double> fractions;
+    auto time_it = [&](const std::function<void()>& f) {
+      f();
+      for (int r = 0; r < a->repeats; ++r) {
+        const auto t0 = std::chrono::steady_clock::now();
+        f();
+        secs.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+      }
+    };
+    if (a->model == "event") {
+      nn::EventBranch net(nn::EventBranchOptions(), rng);
+      net.eval();
+      nn::FastEventBranch fast(net);
+      // Events lie on edges: activity along random line segments (2 px wide) until the density
+      // is reached; density 1 fills every pixel.
+      Tensor x({17, H, W});
+      std::vector<uint8_t> on(static_cast<size_t>(H * W), a->density >= 1 ? 1 : 0);
+      int64_t count = a->density >= 1 ? H * W : 0;
+      while (count < static_cast<int64_t>(a->density * static_cast<double>(H * W))) {
+        const double x0 = rng.uniform(0, W), y0 = rng.uniform(0, H), ang = rng.uniform(0, M_PI), len = rng.uniform(10, 60);
+        for (double s = 0; s < len; s += 0.5)
+          for (int d = 0; d < 2; ++d) {
+            const int64_t px = static_cast<int64_t>(x0 + s * std::cos(ang) - d * std::sin(ang)),
+                          py = static_cast<int64_t>(y0 + s * std::sin(ang) + d * std::cos(ang));
+            if (px < 0 || py < 0 || px >= W || py >= H || on[static_cast<size_t>(py * W + px)]) continue;
+            on[static_cast<size_t>(py * W + px)] = 1;
+            ++count;
+          }
+      }
+      for (int64_t p = 0; p < H * W; ++p) {
+        if (!on[static_cast<size_t>(p)]) continue;
+        for (int64_t ch = 0; ch < 16; ++ch) x[ch * H * W + p] = static_cast<float>(rng.normal());
+        x[16 * H * W + p] = 1;
+      }
+      nn::SparseStats st;
+      time_it([&] { fast.run(x, !a->dense, &st); });
+      first_fraction = st.computed_fraction.empty() ? 1 : st.computed_fraction[0];
+      fractions = st.computed_fraction;
+      gflop = net.forward_flops(1, H, W) * 1e-9;
+    } else {
+      nn::SuperPoint net(rng);
+      nn::FastSuperPoint fast(net);
+      Tensor x({1, H, W});
+      for (int64_t i = 0; i < x.numel(); ++i) x[i] = static_cast<float>(rng.uniform());
+      time_it([&] { fast.run(x); });
+      const int64_t dims[12][3] = {{1, 64, 1}, {64, 64, 1}, {64, 64, 2}, {64, 64, 2}, {64, 128, 4}, {128, 128, 4},
+                                   {128, 128, 8}, {128, 128, 8}, {128, 256, 8}, {256, 65, 8}, {128, 256, 8}, {256, 256, 8}};
+      for (int i = 0; i < 12; ++i) {
+        const double k = (i == 9 || i == 11) ? 1 : 9;
+        gflop += 2.0 * dims[i][0] * dims[i][1] * k * (H / dims[i][2]) * (W / dims[i][2]) * 1e-9;
+      }
+    }
+    std::sort(secs.begin(), secs.end());
+    const double med = secs[secs.size() / 2];
+    nlohmann::ordered_json j = {{"benchmark", "infer"}, {"model", a->model}, {"height", H}, {"width", W},
+                                {"density", a->density}, {"mode", a->model == "event" && !a->dense ? "sparse" : "dense"},
+                                {"threads", num_threads()}, {"seconds", med}, {"gflop_dense", gflop},
+                                {"gflops_effective", gflop / med}, {"first_layer_computed_fraction", first_fraction}, {"computed_fractions", fractions}};
+    if (a->json) std::printf("%s\n", j.dump().c_str());
+    else
+      std::printf("%s %lldx%lld density %.2f (%s): %.4f s median, %.1f GFLOP dense, %.1f GFLOP/s effective\n",
+                  a->model.c_str(), static_cast<long long>(H), static_cast<long long>(W), a->density,
+                  j["mode"].get<std::string>().c_str(), med, gflop, gflop / med);
+    rc = 0;
+  });
+}
 
 void add_model_commands(CLI::App& app, int& rc) {
   struct InitArgs {

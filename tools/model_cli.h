@@ -9,6 +9,7 @@
 
 namespace evn::tools {
 void add_model_commands(CLI::App& app, int& rc);
+void add_infer_bench(CLI::App* bench, int& rc);  // `evnexus bench infer`
 // SuperPoint from a .pth (original or PyTorch-written) or our .safetensors; the event branch from
 // our .safetensors (architecture read from the keys). Errors name the file.
 std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& path);

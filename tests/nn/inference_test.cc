@@ -77,7 +77,9 @@ TEST(FastInference, SparseEventPathEqualsDenseExactly) {
       ASSERT_EQ(a->shape(), b->shape());
       for (int64_t i = 0; i < a->numel(); ++i) ASSERT_EQ((*a)[i], (*b)[i]) << "density " << density << " index " << i;
     }
-    if (density <= 0.002) EXPECT_LT(st.computed_fraction[0], 0.05) << density;
+    if (density <= 0.002) {
+      EXPECT_LT(st.computed_fraction[0], 0.05) << density;
+    }
   }
 }
 
