@@ -24,6 +24,9 @@
 #include "events/voxel_grid.h"
 #include "geometry/matching.h"
 #include "nn/inference.h"
+#ifdef EVN_HAVE_ONNX
+#include "tools/onnx_export.h"
+#endif
 #include "nn/keypoints.h"
 
 namespace evn::tools {
@@ -331,6 +334,31 @@ void add_infer_bench(CLI::App* bench, int& rc) {
 }
 
 void add_model_commands(CLI::App& app, int& rc) {
+  struct ExportArgs {
+    std::string model = "event", weights, onnx;
+  };
+  auto xa = std::make_shared<ExportArgs>();
+  auto* ex = app.add_subcommand("export", "Export a network with its weights to ONNX (opset 13): outputs features, "
+                                          "logits and raw descriptors, as our forward");
+  ex->add_option("--model", xa->model, "event or superpoint")->check(CLI::IsMember({"event", "superpoint"}))->capture_default_str();
+  ex->add_option("--weights", xa->weights, "weights (.safetensors; SuperPoint also .pth)")->required()->check(CLI::ExistingFile);
+  ex->add_option("--onnx", xa->onnx, "output .onnx")->required();
+  ex->callback([xa, &rc] {
+#ifdef EVN_HAVE_ONNX
+    if (xa->model == "event") {
+      auto net = load_event_branch_weights(xa->weights);
+      export_onnx(*net, xa->onnx);
+    } else {
+      auto net = load_superpoint_weights(xa->weights);
+      export_onnx(*net, xa->onnx);
+    }
+    std::printf("%s -> %s\n", xa->weights.c_str(), xa->onnx.c_str());
+    rc = 0;
+#else
+    fail("export", "built without ONNX support: install libonnx-dev libprotobuf-dev (scripts/setup.sh) and rebuild");
+#endif
+  });
+
   struct InitArgs {
     std::string model = "event", out;
     uint64_t seed = 0;

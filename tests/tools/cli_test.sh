@@ -34,8 +34,20 @@ grep -q '"auc_superglue"' "$work/eval/summary.json"
 "$bin" eval --benchmark "$work/sim" --image-weights "$work/sp_legacy.pth" --baseline pseudo-image --top-k 200 \
   --out "$work/eval2" > /dev/null 2>&1
 test "$(wc -l < "$work/eval2/results.csv")" -eq 2  # header + one task
+# ONNX export of both networks, checked by python3-onnx (skipped when either side lacks ONNX).
+if "$bin" export --model superpoint --weights "$work/sp_zip.pth" --onnx "$work/sp.onnx" > /dev/null 2> "$work/onnx_err.txt"; then
+  "$bin" export --model event --weights "$work/ev.safetensors" --onnx "$work/ev.onnx" > /dev/null
+  if /usr/bin/python3 -c "import onnx" 2> /dev/null; then
+    /usr/bin/python3 "$src/tests/tools/check_onnx.py" "$work/sp.onnx" "$work/sp_zip.pth" --torch-pth
+    /usr/bin/python3 "$src/tests/tools/check_onnx.py" "$work/ev.onnx" "$work/ev.safetensors"
+  else
+    echo "SKIP onnx check: python3-onnx missing"
+  fi
+else
+  grep -q "without ONNX support" "$work/onnx_err.txt" && echo "SKIP onnx: evnexus built without ONNX"
+fi
 # Bad input: a clear error and a non-zero exit, never a crash.
 if "$bin" extract --model event --weights "$work/sp_zip.pth" --events "$work/sim/seq00/seq00_data.hdf5" --t0 0 --t1 10 \
      --out "$work/x.safetensors" 2> "$work/err.txt"; then echo "accepted SuperPoint weights for the event branch"; exit 1; fi
 grep -q "extract" "$work/err.txt"
-echo "cli: simulate, events info, extract, match, init-weights, eval: ok"
+echo "cli: simulate, events info, extract, match, init-weights, eval, export: ok"
