@@ -186,11 +186,13 @@ Features finish_features(const Tensor& logits, const Tensor& raw_desc, const Pad
   if (mask)
     for (int64_t i = 0; i < H * W; ++i) f.score_map[i] *= (*mask)[i] > 0 ? 1.f : 0.f;
   f.kp = detect(f.score_map, o);
-  f.kp.descriptors = sample_descriptors(raw_desc, f.kp.keypoints, static_cast<double>(p.left), static_cast<double>(p.top));
   const int64_t D = raw_desc.shape()[0], h = raw_desc.shape()[1], w = raw_desc.shape()[2];
   Tensor d4 = raw_desc.reshape({1, D, h, w}), y({1, D, h, w}), norm({1, 1, h, w});
   l2_normalize_channels_forward(d4, 1e-12, y, norm);
   f.descriptor_map = y.reshape({D, h, w});
+  // LightGlue samples the L2-normalised map, then normalises again.
+  f.kp.descriptors =
+      sample_descriptors(f.descriptor_map, f.kp.keypoints, static_cast<double>(p.left), static_cast<double>(p.top));
   return f;
 }
 

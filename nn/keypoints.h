@@ -39,8 +39,8 @@ struct Keypoints {
 // Keypoints of a score map (already masked): border, NMS, threshold, top-k (ties: lower row,
 // then lower column first, so the result is deterministic), sorted by decreasing score.
 Keypoints detect(const Tensor& scores, const KeypointOptions& o);
-// desc [D, h, w] (raw or normalised) at keypoints [N, 2] given in pixels of the padded input
-// (offset by the padding's left/top); returns [N, D] L2-normalised.
+// desc [D, h, w] at keypoints [N, 2] given in pixels of the unpadded input (plus the padding's
+// left/top); returns [N, D] L2-normalised. The extractors pass the L2-normalised map (LightGlue).
 Tensor sample_descriptors(const Tensor& desc, const Tensor& keypoints, double pad_left, double pad_top);
 
 // One image's features, unpadded to the input size: keypoints/scores/descriptors, and the dense

@@ -37,6 +37,44 @@ class Evil:
         return (os.system, ("echo pwned > /tmp/evn_pwned",))
 
 
+def simple_nms(scores, r):
+    zeros = torch.zeros_like(scores)
+    mp = lambda x: torch.nn.functional.max_pool2d(x, kernel_size=2 * r + 1, stride=1, padding=r)
+    max_mask = scores == mp(scores)
+    for _ in range(2):
+        supp_mask = mp(max_mask.float()) > 0
+        supp_scores = torch.where(supp_mask, zeros, scores)
+        new_max_mask = supp_scores == mp(supp_scores)
+        max_mask = max_mask | (new_max_mask & (~supp_mask))
+    return torch.where(max_mask, scores, zeros)
+
+
+def sample_descriptors(keypoints, descriptors, s=8):
+    b, c, h, w = descriptors.shape
+    keypoints = keypoints - s / 2 + 0.5
+    keypoints /= torch.tensor([(w * s - s / 2 - 0.5), (h * s - s / 2 - 0.5)]).to(keypoints)[None]
+    keypoints = keypoints * 2 - 1
+    d = torch.nn.functional.grid_sample(descriptors, keypoints.view(b, 1, -1, 2), mode="bilinear", align_corners=True)
+    return torch.nn.functional.normalize(d.reshape(b, c, -1), p=2, dim=1)
+
+
+def lightglue_keypoints(semi, desc, nms_radius, border, k):
+    scores = torch.nn.functional.softmax(semi, 1)[:, :-1]
+    b, _, h, w = scores.shape
+    scores = scores.permute(0, 2, 3, 1).reshape(b, h, w, 8, 8).permute(0, 1, 3, 2, 4).reshape(b, h * 8, w * 8)
+    scores = simple_nms(scores[:, None], nms_radius)[:, 0]
+    scores[:, :border] = -1
+    scores[:, :, :border] = -1
+    scores[:, -border:] = -1
+    scores[:, :, -border:] = -1
+    idx = torch.nonzero(scores[0] > 0)
+    s = scores[0][tuple(idx.t())]
+    s, order = torch.topk(s, min(k, len(s)))
+    kp = torch.flip(idx[order], [1]).float()  # (x, y)
+    d = sample_descriptors(kp[None], torch.nn.functional.normalize(desc, p=2, dim=1), 8)[0].t()
+    return kp, s, d
+
+
 def blob_id(path):
     b = open(path, "rb").read()
     return hashlib.sha1(b"blob %d\0" % len(b) + b).hexdigest()
@@ -54,7 +92,11 @@ def main():
     with torch.no_grad():
         feat, semi, desc = net(x)
     for name, t in (("input", x), ("features", feat), ("logits", semi), ("descriptors", desc)):
-        np.save(os.path.join(out, name + ".npy"), t.numpy().astype(np.float32))
+        np.save(os.path.join(out, name + ".npy"), np.ascontiguousarray(t.numpy().astype(np.float32)))
+    # LightGlue's post-processing (lightglue/superpoint.py), threshold 0 instead of 0.0005, top 200.
+    kp, sc, ds = lightglue_keypoints(semi, desc, 4, 4, 200)
+    for name, t in (("lg_keypoints", kp), ("lg_scores", sc), ("lg_descriptors", ds)):
+        np.save(os.path.join(out, name + ".npy"), np.ascontiguousarray(t.numpy().astype(np.float32)))
     misc = {"strided": torch.arange(12.0).reshape(3, 4).t(), "half": torch.linspace(-2, 2, 5).half(),
             "long": torch.arange(3), "double": torch.tensor([[1.5, -2.25]], dtype=torch.float64),
             "offset": torch.arange(10.0)[4:7]}

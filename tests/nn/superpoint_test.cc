@@ -11,6 +11,7 @@
 #include "core/npy.h"
 #include "core/pth.h"
 #include "autograd/ops.h"
+#include "nn/keypoints.h"
 #include "nn/superpoint.h"
 
 using namespace evn;
@@ -19,12 +20,22 @@ namespace fs = std::filesystem;
 namespace {
 
 // Runs the generator once per test binary; empty when python3-torch is missing.
+struct RemoveAtExit {
+  std::string dir;
+  ~RemoveAtExit() {
+    std::error_code ec;
+    if (!dir.empty()) fs::remove_all(dir, ec);
+  }
+};
+
 const std::string& torch_dir() {
+  static RemoveAtExit cleanup;
   static const std::string d = [] {
     const fs::path p = fs::temp_directory_path() / ("evn_pth_" + std::to_string(::getpid()));
     fs::create_directories(p);
     const std::string cmd = "/usr/bin/python3 " EVN_SOURCE_DIR "/tests/nn/make_superpoint_pth.py " + p.string() +
                             " 3 > " + p.string() + "/log.txt 2>&1";
+    cleanup.dir = p.string();
     return std::system(cmd.c_str()) == 0 ? p.string() : std::string();
   }();
   return d;
@@ -90,6 +101,31 @@ TEST(SuperPoint, LoadsPyTorchCheckpointsAndMatchesItsOutputs) {
     EXPECT_LT(max_rel_err(o.logits.value(), npy_tensor(d + "/logits.npy")), 1e-4) << file;
     EXPECT_LT(max_rel_err(o.descriptors.value(), npy_tensor(d + "/descriptors.npy")), 1e-4) << file;
   }
+}
+
+// Keypoints, scores and descriptors of our post-processing equal LightGlue's (PyTorch) on the same
+// weights and input: a 48x64 input needs no padding, so both see the same frame.
+TEST(SuperPoint, KeypointsAndDescriptorsMatchLightGlue) {
+  NEED_TORCH();
+  const std::string d = torch_dir();
+  Rng rng(7);
+  nn::SuperPoint sp(rng);
+  sp.load_pth(load_pth(d + "/sp_zip.pth"));
+  const Tensor x = npy_tensor(d + "/input.npy");
+  nn::KeypointOptions o;
+  o.top_k = 200;
+  const nn::Features f = nn::extract_superpoint(sp, x.reshape({48, 64}), o);
+  const Tensor kp = npy_tensor(d + "/lg_keypoints.npy"), sc = npy_tensor(d + "/lg_scores.npy"),
+               ds = npy_tensor(d + "/lg_descriptors.npy");
+  ASSERT_EQ(f.kp.keypoints.shape(), kp.shape());
+  const int64_t n = kp.shape()[0];
+  ASSERT_GT(n, 20);
+  for (int64_t i = 0; i < n; ++i) {
+    EXPECT_EQ(f.kp.keypoints[2 * i], kp[2 * i]) << i;
+    EXPECT_EQ(f.kp.keypoints[2 * i + 1], kp[2 * i + 1]) << i;
+    EXPECT_NEAR(f.kp.scores[i], sc[i], 1e-4 * std::abs(sc[i]) + 1e-7) << i;
+  }
+  EXPECT_LT(max_rel_err(f.kp.descriptors, ds), 1e-4);
 }
 
 TEST(Pth, StridedHalfIntegerTensorsAndRefusedGlobals) {
