@@ -24,6 +24,7 @@
 #include "geometry/matching.h"
 #include "geometry/metrics.h"
 #include "geometry/pose.h"
+#include "nn/inference.h"
 #include "nn/keypoints.h"
 #include "tools/model_cli.h"
 
@@ -162,8 +163,11 @@ int run_eval(const EvalArgs& a) {
   const bool pseudo = a.baseline == "pseudo-image";
   if (!a.baseline.empty() && !pseudo) fail("eval", "unknown --baseline '", a.baseline, "' (pseudo-image)");
   if (!pseudo && a.event_weights.empty()) fail("eval", "--event-weights is required (or --baseline pseudo-image)");
-  auto sp = load_superpoint_weights(a.image_weights);
-  std::unique_ptr<nn::EventBranch> eb = pseudo ? nullptr : load_event_branch_weights(a.event_weights);
+  // The fast inference path (fused, sparse for events): the same features as the training path.
+  auto sp_net = load_superpoint_weights(a.image_weights);
+  auto sp = std::make_unique<nn::FastSuperPoint>(*sp_net);
+  std::unique_ptr<nn::EventBranch> eb_net = pseudo ? nullptr : load_event_branch_weights(a.event_weights);
+  std::unique_ptr<nn::FastEventBranch> eb = pseudo ? nullptr : std::make_unique<nn::FastEventBranch>(*eb_net);
   nn::KeypointOptions ko;
   ko.top_k = a.top_k;
   const auto& tasks = tj.at("tasks");
@@ -191,7 +195,7 @@ int run_eval(const EvalArgs& a) {
       fe = nn::extract_superpoint(*sp, g, ko);
     } else {
       events::VoxelGridOptions vo;
-      vo.bins = static_cast<int>(eb->options().in_channels) - 1;
+      vo.bins = static_cast<int>(eb->in_channels()) - 1;
       fe = nn::extract_events(*eb, events::voxel_grid(ev, vo), ko);
     }
     const cv::Mat frame = load_frame(root, t.at("frame_file").get<std::string>(), t.at("frame_index").get<int64_t>());

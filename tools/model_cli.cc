@@ -132,7 +132,8 @@ int run_extract(const ExtractArgs& a) {
   if (a.model == "superpoint") {
     if (a.image.empty()) fail("extract", "--model superpoint needs --image (for events use --model event)");
     auto net = load_superpoint_weights(a.weights);
-    f = nn::extract_superpoint(*net, load_gray(a.image), ko);
+    nn::FastSuperPoint fast(*net);  // the embedded path: same features, no tape
+    f = nn::extract_superpoint(fast, load_gray(a.image), ko);
     md["image"] = std::filesystem::absolute(a.image).string();
   } else if (a.model == "event") {
     if (a.events.empty()) fail("extract", "--model event needs --events FILE --t0 US --t1 US");
@@ -142,7 +143,8 @@ int run_extract(const ExtractArgs& a) {
     events::VoxelGridOptions vo;
     vo.bins = static_cast<int>(net->options().in_channels) - 1;
     const Tensor in = events::voxel_grid(ev, vo);
-    f = nn::extract_events(*net, in, ko);
+    nn::FastEventBranch fast(*net);
+    f = nn::extract_events(fast, in, ko, true);
     md["events"] = std::filesystem::absolute(a.events).string();
     md["t0_us"] = std::to_string(a.t0);
     md["t1_us"] = std::to_string(a.t1);
