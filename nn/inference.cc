@@ -82,6 +82,9 @@ std::vector<uint8_t> dilate1(const std::vector<uint8_t>& d, int64_t H, int64_t W
   return o;
 }
 
+// Above this fraction of reached pixels the dense kernel is faster (measured at 264x352).
+constexpr double kSparseMaxFraction = 0.7;
+
 // One backbone conv in sparse or dense mode; updates the region for the next layer.
 void run_conv(const InferenceConv& cv, const float* x, int64_t H, int64_t W, float* y, Region& r, double* fraction) {
   const int64_t P = H * W;
@@ -92,7 +95,7 @@ void run_conv(const InferenceConv& cv, const float* x, int64_t H, int64_t W, flo
     std::vector<int32_t> pix;
     for (int64_t p = 0; p < P; ++p)
       if (d[static_cast<size_t>(p)]) pix.push_back(static_cast<int32_t>(p));
-    if (static_cast<int64_t>(pix.size()) * 2 <= P) {
+    if (static_cast<double>(pix.size()) <= kSparseMaxFraction * static_cast<double>(P)) {
       const std::vector<float> q = cv.constant_response(r.constant);
       parallel_for(0, cv.out_channels(), 4, [&](int64_t m0, int64_t m1) {
         for (int64_t m = m0; m < m1; ++m) std::fill(y + m * P, y + (m + 1) * P, q[static_cast<size_t>(m)]);

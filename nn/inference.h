@@ -8,7 +8,7 @@
 // constant into the network, so every layer's output is a per-channel constant away from the
 // events. Each backbone layer computes only the pixels its input's non-constant region reaches
 // (3x3 dilation, plus the image border where the constant meets the zero padding) and fills the
-// rest with the constant; it switches to the dense kernel once over half the pixels are reached.
+// rest with the constant; it switches to the dense kernel once over 70% of the pixels are reached.
 // The outputs equal the dense path's exactly (same kernel, same summation order per pixel).
 #include <vector>
 
