@@ -7,7 +7,9 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <algorithm>
 #include <map>
+#include <sstream>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
@@ -27,15 +29,121 @@
 #include "nn/inference.h"
 #include "nn/keypoints.h"
 #include "tools/model_cli.h"
+#include "train/simulate.h"
 
 namespace evn::tools {
 
 namespace {
 
 struct EvalArgs {
-  std::string benchmark, image_weights, event_weights, baseline, out;
-  int top_k = 1024, plots = 4, threads = 0, limit = 0;
+  std::string benchmark, image_weights, event_weights, baseline, out, data;
+  int top_k = 1024, plots = 4, threads = 0, limit = 0, tasks_per_sequence = 100;
+  int64_t window_us = 20'000;
 };
+
+nlohmann::json camera_json_of(const geometry::Camera& c) {
+  return {{"model", geometry::camera_model_name(c.model)}, {"width", c.width}, {"height", c.height}, {"fx", c.fx},
+          {"fy", c.fy}, {"cx", c.cx}, {"cy", c.cy}, {"dist", c.dist}};
+}
+
+// Body (IMU) pose at t by linear interpolation of position and slerp of rotation between the
+// bracketing mocap samples.
+geometry::Pose interpolate(const std::vector<int64_t>& ts, const std::vector<geometry::Pose>& ps, int64_t t,
+                           const std::string& file) {
+  if (ts.empty() || t < ts.front() || t > ts.back())
+    fail("eval", file, ": no mocap pose around t = ", t, " us (covers ", ts.empty() ? 0 : ts.front(), "..",
+         ts.empty() ? 0 : ts.back(), ")");
+  const size_t k = static_cast<size_t>(std::upper_bound(ts.begin(), ts.end(), t) - ts.begin());
+  if (k >= ts.size()) return ps.back();
+  const size_t j = k - 1;
+  const double f = static_cast<double>(t - ts[j]) / static_cast<double>(ts[k] - ts[j]);
+  geometry::Pose r;
+  r.p = (1 - f) * ps[j].p + f * ps[k].p;
+  r.q = ps[j].q.slerp(f, ps[k].q);
+  return r;
+}
+
+// Tasks for a TUM-VIE-layout dataset (real or simulated): every sequence directory with
+// *-events_left.h5, left_images/, image_timestamps_left.txt, mocap_data.txt and a calibration
+// (calibration.txt naming camera-calibration{A,B}.json at the root, else the only json there).
+// The frame camera is the calibration's first camera; the event camera the left event camera
+// (index 2 of TUM-VIE's four, index 1 of our two). Each task pairs the event window ending at a
+// frame's timestamp with that frame (the extrinsics plus the motion inside nothing: same instant).
+nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t window) {
+  namespace fs = std::filesystem;
+  nlohmann::json tasks = nlohmann::json::array();
+  std::vector<fs::path> dirs;
+  for (const auto& e : fs::directory_iterator(root))
+    if (e.is_directory()) dirs.push_back(e.path());
+  std::sort(dirs.begin(), dirs.end());
+  for (const fs::path& d : dirs) {
+    std::string events;
+    for (const auto& e : fs::directory_iterator(d))
+      if (e.path().filename().string().find("events_left.h5") != std::string::npos) events = e.path().filename().string();
+    if (events.empty() || !fs::exists(d / "image_timestamps_left.txt") || !fs::exists(d / "mocap_data.txt")) continue;
+    std::string calib;
+    if (std::ifstream cf(d / "calibration.txt"); cf) std::getline(cf, calib);
+    if (calib.empty())
+      for (const auto& e : fs::directory_iterator(root))
+        if (e.path().extension() == ".json" && e.path().filename().string().rfind("camera-calibration", 0) == 0)
+          calib = e.path().filename().string();
+    if (calib.empty()) fail("eval", d.string(), ": no calibration (calibration.txt or camera-calibration*.json)");
+    const std::vector<train::RigCamera> cams = train::read_basalt_calibration(root + "/" + calib);
+    if (cams.size() != 2 && cams.size() != 4)
+      fail("eval", root, "/", calib, ": ", cams.size(), " cameras, expected 2 (frame, event) or 4 (TUM-VIE)");
+    const train::RigCamera& fc = cams[0];
+    const train::RigCamera& ec = cams[cams.size() == 4 ? 2 : 1];
+    std::vector<int64_t> ft;
+    {
+      std::ifstream f(d / "image_timestamps_left.txt");
+      for (std::string line; std::getline(f, line);)
+        if (!line.empty() && line[0] != '#') ft.push_back(std::stoll(line));
+    }
+    std::vector<fs::path> images;
+    for (const auto& e : fs::directory_iterator(d / "left_images")) images.push_back(e.path());
+    std::sort(images.begin(), images.end());
+    if (images.size() != ft.size())
+      fail("eval", d.string(), ": ", images.size(), " images for ", ft.size(), " timestamps");
+    std::vector<int64_t> mt;
+    std::vector<geometry::Pose> mp;
+    {
+      std::ifstream f(d / "mocap_data.txt");
+      for (std::string line; std::getline(f, line);) {
+        if (line.empty() || line[0] == '#') continue;
+        std::istringstream ss(line);
+        int64_t t;
+        double v[7];
+        if (!(ss >> t >> v[0] >> v[1] >> v[2] >> v[3] >> v[4] >> v[5] >> v[6]))
+          fail("eval", (d / "mocap_data.txt").string(), ": bad line '", line, "'");
+        geometry::Pose p;
+        p.p = Eigen::Vector3d(v[0], v[1], v[2]);
+        p.q = Eigen::Quaterniond(v[6], v[3], v[4], v[5]).normalized();
+        mt.push_back(t);
+        mp.push_back(p);
+      }
+    }
+    std::vector<size_t> ok;
+    for (size_t k = 0; k < ft.size(); ++k)
+      if (ft[k] >= window && ft[k] >= (mt.empty() ? 0 : mt.front()) && ft[k] <= (mt.empty() ? 0 : mt.back())) ok.push_back(k);
+    const size_t n = std::min(ok.size(), static_cast<size_t>(std::max(0, per_sequence)));
+    for (size_t q = 0; q < n; ++q) {
+      const size_t k = ok[n > 1 ? q * (ok.size() - 1) / (n - 1) : ok.size() / 2];
+      const geometry::Pose body = interpolate(mt, mp, ft[k], (d / "mocap_data.txt").string());
+      const geometry::Pose T = (body * fc.T_body_cam).inverse() * (body * ec.T_body_cam);
+      const Eigen::Matrix3d R = T.R();
+      const std::string seq = d.filename().string();
+      tasks.push_back({{"id", tasks.size()}, {"sequence", seq}, {"calibration", calib}, {"event_file", seq + "/" + events},
+                       {"t0_us", ft[k]}, {"event_window_us", window},
+                       {"frame_file", seq + "/left_images/" + images[k].filename().string()}, {"frame_index", k},
+                       {"t1_us", ft[k]}, {"event_camera", camera_json_of(ec.camera)},
+                       {"frame_camera", camera_json_of(fc.camera)},
+                       {"R_frame_event", {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)}},
+                       {"t_frame_event", {T.p.x(), T.p.y(), T.p.z()}}});
+    }
+  }
+  if (tasks.empty()) fail("eval", root, ": no TUM-VIE sequence found (directories with *-events_left.h5, left_images/, ...)");
+  return {{"format", "evnexus-relative-pose-tasks"}, {"version", 1}, {"rig", "tumvie"}, {"tasks", tasks}};
+}
 
 geometry::Camera camera_from_json(const nlohmann::json& j, const std::string& where) {
   geometry::Camera c;
@@ -150,14 +258,20 @@ void plot_curves(const std::string& path, const std::map<std::string, std::vecto
 
 int run_eval(const EvalArgs& a) {
   set_num_threads(a.threads);
-  const std::string root = a.benchmark;
-  std::ifstream tf(root + "/tasks.json");
-  if (!tf) fail("eval", root, ": no tasks.json (write one with evnexus simulate, or point at a simulated dataset)");
+  const bool tumvie = a.benchmark == "tumvie";
+  if (tumvie && a.data.empty()) fail("eval", "--benchmark tumvie needs --data DIR (the TUM-VIE dataset root)");
+  const std::string root = tumvie ? a.data : a.benchmark;
   nlohmann::json tj;
-  try {
-    tj = nlohmann::json::parse(tf);
-  } catch (const std::exception& e) {
-    fail("eval", root, "/tasks.json: ", e.what());
+  if (tumvie) {
+    tj = tumvie_tasks(root, a.tasks_per_sequence, a.window_us);
+  } else {
+    std::ifstream tf(root + "/tasks.json");
+    if (!tf) fail("eval", root, ": no tasks.json (write one with evnexus simulate, or use --benchmark tumvie --data DIR)");
+    try {
+      tj = nlohmann::json::parse(tf);
+    } catch (const std::exception& e) {
+      fail("eval", root, "/tasks.json: ", e.what());
+    }
   }
   if (tj.value("format", "") != "evnexus-relative-pose-tasks") fail("eval", root, "/tasks.json: not an EvNexus task list");
   const bool pseudo = a.baseline == "pseudo-image";
@@ -308,7 +422,12 @@ void add_eval_command(CLI::App& app, int& rc) {
   auto a = std::make_shared<EvalArgs>();
   auto* c = app.add_subcommand("eval", "Relative-pose evaluation (AUC@5/10/20, both conventions) of event-to-image "
                                        "matching on a task list (evnexus simulate writes one)");
-  c->add_option("--benchmark", a->benchmark, "dataset directory holding tasks.json")->required()->check(CLI::ExistingDirectory);
+  c->add_option("--benchmark", a->benchmark, "a dataset directory holding tasks.json, or 'tumvie' (with --data)")->required();
+  c->add_option("--data", a->data, "tumvie: the dataset root (sequence directories, camera-calibration*.json)")
+      ->check(CLI::ExistingDirectory);
+  c->add_option("--tasks-per-sequence", a->tasks_per_sequence, "tumvie: frames evaluated per sequence, evenly spread")
+      ->capture_default_str();
+  c->add_option("--window-us", a->window_us, "tumvie: event window before each frame (METHOD A3: 20 ms)")->capture_default_str();
   c->add_option("--image-weights", a->image_weights, "SuperPoint weights (.pth or .safetensors)")->required()
       ->check(CLI::ExistingFile);
   c->add_option("--event-weights", a->event_weights, "event-branch weights (.safetensors)")->check(CLI::ExistingFile);

@@ -34,6 +34,15 @@ grep -q '"auc_superglue"' "$work/eval/summary.json"
 "$bin" eval --benchmark "$work/sim" --image-weights "$work/sp_legacy.pth" --baseline pseudo-image --top-k 200 \
   --out "$work/eval2" > /dev/null 2>&1
 test "$(wc -l < "$work/eval2/results.csv")" -eq 2  # header + one task
+# eval on a TUM-VIE-layout dataset without a task list: tasks built from the layout itself, with
+# the same-instant ground truth equal to the rig extrinsics the simulator wrote.
+"$bin" simulate --rig tumvie --seconds 0.12 --frame-scale 0.25 --event-scale 0.25 --tasks 2 --task-offset 0 \
+  --window-us 20000 --textures baboon.jpg,board.jpg --quiet --out "$work/tum" > /dev/null
+rm "$work/tum/tasks.json"
+"$bin" eval --benchmark tumvie --data "$work/tum" --tasks-per-sequence 2 --image-weights "$work/sp_zip.pth" \
+  --baseline pseudo-image --top-k 100 --out "$work/evaltum" > "$work/evaltum.txt" 2> /dev/null
+grep -q "seq00-calibA" "$work/evaltum.txt" && grep -q "seq00-calibB" "$work/evaltum.txt"
+test "$(wc -l < "$work/evaltum/results.csv")" -eq 5  # header + 2 sequences x 2 tasks
 # ONNX export of both networks, checked by python3-onnx (skipped when either side lacks ONNX).
 if "$bin" export --model superpoint --weights "$work/sp_zip.pth" --onnx "$work/sp.onnx" > /dev/null 2> "$work/onnx_err.txt"; then
   "$bin" export --model event --weights "$work/ev.safetensors" --onnx "$work/ev.onnx" > /dev/null
