@@ -2,7 +2,9 @@
 
 #include <hdf5.h>
 
+#include <cctype>
 #include <cmath>
+#include <cstdlib>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -38,7 +40,9 @@ namespace {
 struct EvalArgs {
   std::string benchmark, image_weights, event_weights, baseline, out, data;
   int top_k = 1024, plots = 4, threads = 0, limit = 0, tasks_per_sequence = 100;
-  int64_t window_us = 20'000;
+  int64_t window_us = 20'000, window_us_mvsec = 400'000;
+  std::string sequences = "indoor_flying4,outdoor_day1", pairs_dir, write_tasks;
+  int trim0 = 20, trim1 = 40;
 };
 
 nlohmann::json camera_json_of(const geometry::Camera& c) {
@@ -61,6 +65,162 @@ geometry::Pose interpolate(const std::vector<int64_t>& ts, const std::vector<geo
   r.p = (1 - f) * ps[j].p + f * ps[k].p;
   r.q = ps[j].q.slerp(f, ps[k].q);
   return r;
+}
+
+// A whole float64 dataset (any rank), with its dims; missing: empty unless `required`.
+std::vector<double> read_f64(const std::string& file, const std::string& ds, std::vector<hsize_t>* dims, bool required) {
+  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+  const hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
+  if (f < 0) fail("eval", file, ": cannot open");
+  if (H5Lexists(f, ds.c_str(), H5P_DEFAULT) <= 0) {
+    H5Fclose(f);
+    if (required) fail("eval", file, ": no dataset ", ds);
+    return {};
+  }
+  const hid_t d = H5Dopen2(f, ds.c_str(), H5P_DEFAULT);
+  const hid_t sp = H5Dget_space(d);
+  const int nd = H5Sget_simple_extent_ndims(sp);
+  std::vector<hsize_t> dm(static_cast<size_t>(std::max(nd, 0)));
+  H5Sget_simple_extent_dims(sp, dm.data(), nullptr);
+  size_t n = 1;
+  for (hsize_t x : dm) n *= x;
+  std::vector<double> v(n);
+  const herr_t r = n ? H5Dread(d, H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, v.data()) : 0;
+  H5Sclose(sp), H5Dclose(d), H5Fclose(f);
+  if (r < 0) fail("eval", file, ": reading ", ds, " failed");
+  if (dims) *dims = dm;
+  return v;
+}
+
+// MVSEC-RPE (METHOD B 4.1): pairs "idx0 idx1" index the depth-frame list restricted to the pose
+// span and trimmed [trim0 : -trim1]; each depth frame takes the nearest image; poses are
+// interpolated at the depth timestamps; events are the 400 ms ending at view 0's image; the
+// relative pose is T_0to1 = pose1 inv(pose0); both cameras are cam0's pinhole K from the camchain
+// yaml (the protocol's unrectified-K quirk, reproduced as is).
+nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::string>& seqs, const std::string& pairs_dir,
+                               int trim0, int trim1, int64_t window) {
+  namespace fs = std::filesystem;
+  nlohmann::json tasks = nlohmann::json::array();
+  for (const std::string& s : seqs) {
+    const std::string data = root + "/" + s + "_data.hdf5", gt = root + "/" + s + "_gt.hdf5";
+    // Calibration: camchain-imucam-<scene>.yaml (scene = name without the trailing digits), else camchain-<seq>.yaml.
+    std::string scene = s;
+    while (!scene.empty() && std::isdigit(static_cast<unsigned char>(scene.back()))) scene.pop_back();
+    std::string yaml;
+    for (const std::string& c : {root + "/camchain-imucam-" + scene + ".yaml", root + "/camchain-" + s + ".yaml",
+                                 root + "/" + s + "/camchain-" + s + ".yaml"})
+      if (fs::exists(c)) yaml = c;
+    if (yaml.empty()) fail("eval", root, ": no camchain-imucam-", scene, ".yaml (or camchain-", s, ".yaml) for ", s);
+    double K[4] = {0, 0, 0, 0};
+    {
+      std::ifstream f(yaml);
+      std::string line;
+      bool cam0 = false, found = false;
+      while (std::getline(f, line)) {
+        if (line.rfind("cam0", 0) == 0) cam0 = true;
+        else if (!line.empty() && line[0] != ' ' && line[0] != '\t') cam0 = false;
+        const size_t k = line.find("intrinsics:");
+        if (cam0 && k != std::string::npos) {
+          std::string v = line.substr(k + 11);
+          std::replace(v.begin(), v.end(), '[', ' ');
+          std::replace(v.begin(), v.end(), ']', ' ');
+          std::replace(v.begin(), v.end(), ',', ' ');
+          std::istringstream ss(v);
+          found = static_cast<bool>(ss >> K[0] >> K[1] >> K[2] >> K[3]);
+          break;
+        }
+      }
+      if (!found) fail("eval", yaml, ": no cam0 intrinsics [fx, fy, cx, cy]");
+    }
+    std::vector<hsize_t> pdims;
+    const std::vector<double> img_ts = read_f64(data, "/davis/left/image_raw_ts", nullptr, true);
+    std::vector<double> depth_ts = read_f64(gt, "/davis/left/depth_image_rect_ts", nullptr, false);
+    if (depth_ts.empty()) depth_ts = read_f64(gt, "/davis/left/depth_image_raw_ts", nullptr, true);
+    const std::vector<double> pose = read_f64(gt, "/davis/left/pose", &pdims, true),
+                              pose_ts = read_f64(gt, "/davis/left/pose_ts", nullptr, true);
+    if (pdims.size() != 3 || pdims[1] != 4 || pdims[2] != 4 || pdims[0] != pose_ts.size() || pose_ts.empty())
+      fail("eval", gt, ": davis/left/pose must be [K,4,4] with K = len(pose_ts)");
+    // (i) the depth frames inside the pose span, (ii) the trim.
+    const auto [pmin, pmax] = std::minmax_element(pose_ts.begin(), pose_ts.end());
+    const size_t lo = static_cast<size_t>(std::upper_bound(depth_ts.begin(), depth_ts.end(), *pmin) - depth_ts.begin());
+    const size_t hi = static_cast<size_t>(std::lower_bound(depth_ts.begin(), depth_ts.end(), *pmax) - depth_ts.begin());
+    std::vector<double> frames(depth_ts.begin() + static_cast<std::ptrdiff_t>(lo), depth_ts.begin() + static_cast<std::ptrdiff_t>(std::max(lo, hi)));
+    if (static_cast<int>(frames.size()) <= trim0 + trim1)
+      fail("eval", gt, ": ", frames.size(), " depth frames in the pose span, fewer than the trim ", trim0, " + ", trim1);
+    frames = std::vector<double>(frames.begin() + trim0, frames.end() - trim1);
+    auto pose_at = [&](double t) {  // T_cam_world at t: lerp translation, slerp rotation
+      const size_t k = static_cast<size_t>(std::upper_bound(pose_ts.begin(), pose_ts.end(), t) - pose_ts.begin());
+      const size_t a = k == 0 ? 0 : std::min(k - 1, pose_ts.size() - 1), b = std::min(k, pose_ts.size() - 1);
+      auto at = [&](size_t i) {
+        geometry::Pose p;
+        Eigen::Matrix3d R;
+        for (int r = 0; r < 3; ++r) {
+          for (int c = 0; c < 3; ++c) R(r, c) = pose[16 * i + 4 * static_cast<size_t>(r) + static_cast<size_t>(c)];
+          p.p[r] = pose[16 * i + 4 * static_cast<size_t>(r) + 3];
+        }
+        p.q = Eigen::Quaterniond(R).normalized();
+        return p;
+      };
+      const geometry::Pose A = at(a), B = at(b);
+      const double f = b == a ? 0.0 : std::clamp((t - pose_ts[a]) / (pose_ts[b] - pose_ts[a]), 0.0, 1.0);
+      geometry::Pose r;
+      r.p = (1 - f) * A.p + f * B.p;
+      r.q = A.q.slerp(f, B.q);
+      return r;
+    };
+    auto nearest_image = [&](double t) {
+      size_t best = 0;
+      for (size_t i = 1; i < img_ts.size(); ++i)
+        if (std::abs(img_ts[i] - t) < std::abs(img_ts[best] - t)) best = i;
+      return best;
+    };
+    const std::string pf = pairs_dir + "/" + s + "_final_indices.txt";
+    std::ifstream pin(pf);
+    if (!pin) fail("eval", pf, ": cannot open the pair list");
+    geometry::Camera cam;
+    // Image size from the frames dataset.
+    {
+      H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+      const hid_t f = H5Fopen(data.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
+      const hid_t d = f >= 0 ? H5Dopen2(f, "/davis/left/image_raw", H5P_DEFAULT) : -1;
+      if (d >= 0) {
+        const hid_t sp = H5Dget_space(d);
+        hsize_t dm[3] = {0, 0, 0};
+        if (H5Sget_simple_extent_dims(sp, dm, nullptr) == 3) {
+          cam.height = static_cast<int>(dm[1]);
+          cam.width = static_cast<int>(dm[2]);
+        }
+        H5Sclose(sp);
+        H5Dclose(d);
+      }
+      if (f >= 0) H5Fclose(f);
+      if (d < 0) fail("eval", data, ": no davis/left/image_raw");
+    }
+    cam.fx = K[0], cam.fy = K[1], cam.cx = K[2], cam.cy = K[3];
+    int line_no = 0;
+    for (std::string line; std::getline(pin, line);) {
+      ++line_no;
+      std::istringstream ss(line);
+      int64_t i0, i1;
+      if (!(ss >> i0 >> i1)) continue;
+      if (i0 < 0 || i1 < 0 || i0 >= static_cast<int64_t>(frames.size()) || i1 >= static_cast<int64_t>(frames.size()))
+        fail("eval", pf, ":", line_no, ": pair (", i0, ", ", i1, ") outside the ", frames.size(), " trimmed depth frames");
+      const double d0 = frames[static_cast<size_t>(i0)], d1 = frames[static_cast<size_t>(i1)];
+      const size_t j0 = nearest_image(d0), j1 = nearest_image(d1);
+      const geometry::Pose T = pose_at(d1) * pose_at(d0).inverse();  // T_0to1 = pose1 inv(pose0)
+      const Eigen::Matrix3d R = T.R();
+      const int64_t t0 = std::llround(img_ts[j0] * 1e6);
+      tasks.push_back({{"id", tasks.size()}, {"sequence", s}, {"calibration", fs::path(yaml).filename().string()},
+                       {"event_file", s + "_data.hdf5"}, {"t0_us", t0}, {"event_window_us", window},
+                       {"frame_file", s + "_data.hdf5#davis/left/image_raw"}, {"frame_index", j1},
+                       {"t1_us", std::llround(img_ts[j1] * 1e6)}, {"event_camera", camera_json_of(cam)},
+                       {"frame_camera", camera_json_of(cam)},
+                       {"R_frame_event", {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)}},
+                       {"t_frame_event", {T.p.x(), T.p.y(), T.p.z()}}});
+    }
+  }
+  if (tasks.empty()) fail("eval", root, ": the MVSEC-RPE pair lists gave no pairs");
+  return {{"format", "evnexus-relative-pose-tasks"}, {"version", 1}, {"rig", "mvsec-rpe"}, {"tasks", tasks}};
 }
 
 // Tasks for a TUM-VIE-layout dataset (real or simulated): every sequence directory with
@@ -258,12 +418,23 @@ void plot_curves(const std::string& path, const std::map<std::string, std::vecto
 
 int run_eval(const EvalArgs& a) {
   set_num_threads(a.threads);
-  const bool tumvie = a.benchmark == "tumvie";
-  if (tumvie && a.data.empty()) fail("eval", "--benchmark tumvie needs --data DIR (the TUM-VIE dataset root)");
-  const std::string root = tumvie ? a.data : a.benchmark;
+  const bool tumvie = a.benchmark == "tumvie", mvsec = a.benchmark == "mvsec-rpe";
+  if ((tumvie || mvsec) && a.data.empty()) fail("eval", "--benchmark ", a.benchmark, " needs --data DIR (the dataset root)");
+  const std::string root = tumvie || mvsec ? a.data : a.benchmark;
   nlohmann::json tj;
   if (tumvie) {
     tj = tumvie_tasks(root, a.tasks_per_sequence, a.window_us);
+  } else if (mvsec) {
+    std::vector<std::string> seqs;
+    std::stringstream ss(a.sequences);
+    for (std::string x; std::getline(ss, x, ',');)
+      if (!x.empty()) seqs.push_back(x);
+    std::string pairs = a.pairs_dir;
+    if (pairs.empty()) {
+      const char* sh = std::getenv("EVN_SHARED_DIR");
+      pairs = std::string(sh ? sh : "../shared") + "/data/mvsec_rpe";
+    }
+    tj = mvsec_rpe_tasks(root, seqs, pairs, a.trim0, a.trim1, a.window_us_mvsec);
   } else {
     std::ifstream tf(root + "/tasks.json");
     if (!tf) fail("eval", root, ": no tasks.json (write one with evnexus simulate, or use --benchmark tumvie --data DIR)");
@@ -274,6 +445,10 @@ int run_eval(const EvalArgs& a) {
     }
   }
   if (tj.value("format", "") != "evnexus-relative-pose-tasks") fail("eval", root, "/tasks.json: not an EvNexus task list");
+  if (!a.write_tasks.empty()) {
+    const std::string js = tj.dump(1) + "\n";
+    write_file_atomic(a.write_tasks, js.data(), js.size());
+  }
   const bool pseudo = a.baseline == "pseudo-image";
   if (!a.baseline.empty() && !pseudo) fail("eval", "unknown --baseline '", a.baseline, "' (pseudo-image)");
   if (!pseudo && a.event_weights.empty()) fail("eval", "--event-weights is required (or --baseline pseudo-image)");
@@ -428,6 +603,14 @@ void add_eval_command(CLI::App& app, int& rc) {
   c->add_option("--tasks-per-sequence", a->tasks_per_sequence, "tumvie: frames evaluated per sequence, evenly spread")
       ->capture_default_str();
   c->add_option("--window-us", a->window_us, "tumvie: event window before each frame (METHOD A3: 20 ms)")->capture_default_str();
+  c->add_option("--sequences", a->sequences, "mvsec-rpe: comma-separated sequences (<seq>_data.hdf5, <seq>_gt.hdf5 in --data)")
+      ->capture_default_str();
+  c->add_option("--pairs-dir", a->pairs_dir, "mvsec-rpe: directory of <seq>_final_indices.txt (default $EVN_SHARED_DIR or "
+                                             "../shared, data/mvsec_rpe)");
+  c->add_option("--trim-start", a->trim0, "mvsec-rpe: depth frames dropped at the start (MVSECDataset: 20)")->capture_default_str();
+  c->add_option("--trim-end", a->trim1, "mvsec-rpe: depth frames dropped at the end (MVSECDataset: 40)")->capture_default_str();
+  c->add_option("--write-tasks", a->write_tasks, "also write the task list evaluated (built for tumvie / mvsec-rpe) as JSON");
+  c->add_option("--mvsec-window-us", a->window_us_mvsec, "mvsec-rpe: event window before view 0's image")->capture_default_str();
   c->add_option("--image-weights", a->image_weights, "SuperPoint weights (.pth or .safetensors)")->required()
       ->check(CLI::ExistingFile);
   c->add_option("--event-weights", a->event_weights, "event-branch weights (.safetensors)")->check(CLI::ExistingFile);

@@ -342,7 +342,8 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
         for (int64_t t : frame_t) mf.image_ts.push_back(static_cast<double>(t) * 1e-6);
         for (int64_t t = 0; t <= end_us; t += 10'000) {  // 100 Hz ground truth
           mf.pose_ts.push_back(static_cast<double>(t) * 1e-6);
-          mf.poses.push_back(matrix_of(traj.at(static_cast<double>(t) * 1e-6) * ec.T_body_cam));
+          // T_cam_world: the convention EI-Nexus' MVSEC-RPE protocol implies (T_0to1 = pose1 inv(pose0)).
+          mf.poses.push_back(matrix_of((traj.at(static_cast<double>(t) * 1e-6) * ec.T_body_cam).inverse()));
         }
         event_file = dname + "/" + dname + "_data.hdf5";
         events::write_mvsec_hdf5(out + "/" + event_file, dir + "/" + dname + "_gt.hdf5", ev, mf);

@@ -43,6 +43,31 @@ rm "$work/tum/tasks.json"
   --baseline pseudo-image --top-k 100 --out "$work/evaltum" > "$work/evaltum.txt" 2> /dev/null
 grep -q "seq00-calibA" "$work/evaltum.txt" && grep -q "seq00-calibB" "$work/evaltum.txt"
 test "$(wc -l < "$work/evaltum/results.csv")" -eq 5  # header + 2 sequences x 2 tasks
+# MVSEC-RPE on the simulated MVSEC-layout sequence: a pair list written from the simulator's own
+# tasks must give back exactly its ground-truth relative poses.
+"$bin" simulate --rig davis --seconds 1.0 --tasks 4 --task-offset 3 --window-us 30000 --textures baboon.jpg,board.jpg \
+  --quiet --out "$work/mv" > /dev/null
+mkdir -p "$work/mv/pairs"
+/usr/bin/python3 - "$work/mv" <<'PY'
+import json, sys
+t = json.load(open(sys.argv[1] + "/tasks.json"))["tasks"]
+# frames at k * 40 ms for k >= 1 are depth frames 0, 1, ... (no trim)
+open(sys.argv[1] + "/pairs/seq00_final_indices.txt", "w").write("".join(
+    "%d %d\n" % (x["t0_us"] // 40000 - 1, x["frame_index"]) for x in t))
+PY
+"$bin" eval --benchmark mvsec-rpe --data "$work/mv/seq00" --sequences seq00 --pairs-dir "$work/mv/pairs" \
+  --trim-start 0 --trim-end 0 --mvsec-window-us 30000 --image-weights "$work/sp_zip.pth" --baseline pseudo-image \
+  --top-k 100 --write-tasks "$work/mv/built.json" --out "$work/evalmv" > /dev/null 2>&1
+/usr/bin/python3 - "$work/mv" <<'PY'
+import json, sys
+a = json.load(open(sys.argv[1] + "/tasks.json"))["tasks"]
+b = json.load(open(sys.argv[1] + "/built.json"))["tasks"]
+assert len(a) == len(b) == 4, (len(a), len(b))
+for x, y in zip(a, b):
+    assert (x["t0_us"], x["t1_us"], x["frame_index"]) == (y["t0_us"], y["t1_us"], y["frame_index"]), (x, y)
+    d = max(abs(p - q) for p, q in zip(x["R_frame_event"] + x["t_frame_event"], y["R_frame_event"] + y["t_frame_event"]))
+    assert d < 1e-9, d
+PY
 # ONNX export of both networks, checked by python3-onnx (skipped when either side lacks ONNX).
 if "$bin" export --model superpoint --weights "$work/sp_zip.pth" --onnx "$work/sp.onnx" > /dev/null 2> "$work/onnx_err.txt"; then
   "$bin" export --model event --weights "$work/ev.safetensors" --onnx "$work/ev.onnx" > /dev/null
@@ -59,4 +84,4 @@ fi
 if "$bin" extract --model event --weights "$work/sp_zip.pth" --events "$work/sim/seq00/seq00_data.hdf5" --t0 0 --t1 10 \
      --out "$work/x.safetensors" 2> "$work/err.txt"; then echo "accepted SuperPoint weights for the event branch"; exit 1; fi
 grep -q "extract" "$work/err.txt"
-echo "cli: simulate, events info, extract, match, init-weights, eval, export: ok"
+echo "cli: simulate, events info, extract, match, init-weights, eval (tasks, tumvie, mvsec-rpe), export: ok"
