@@ -45,14 +45,10 @@ struct EvalArgs {
   int trim0 = 20, trim1 = 40;
 };
 
-nlohmann::json camera_json_of(const geometry::Camera& c) {
-  return {{"model", geometry::camera_model_name(c.model)}, {"width", c.width}, {"height", c.height}, {"fx", c.fx},
-          {"fy", c.fy}, {"cx", c.cx}, {"cy", c.cy}, {"dist", c.dist}};
-}
-
 // Body (IMU) pose at t by linear interpolation of position and slerp of rotation between the
 // bracketing mocap samples.
-geometry::Pose interpolate(const std::vector<int64_t>& ts, const std::vector<geometry::Pose>& ps, int64_t t,
+template <class Time>
+geometry::Pose interpolate(const std::vector<Time>& ts, const std::vector<geometry::Pose>& ps, Time t,
                            const std::string& file) {
   if (ts.empty() || t < ts.front() || t > ts.back())
     fail("eval", file, ": no mocap pose around t = ", t, " us (covers ", ts.empty() ? 0 : ts.front(), "..",
@@ -148,26 +144,16 @@ nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::s
     if (static_cast<int>(frames.size()) <= trim0 + trim1)
       fail("eval", gt, ": ", frames.size(), " depth frames in the pose span, fewer than the trim ", trim0, " + ", trim1);
     frames = std::vector<double>(frames.begin() + trim0, frames.end() - trim1);
-    auto pose_at = [&](double t) {  // T_cam_world at t: lerp translation, slerp rotation
-      const size_t k = static_cast<size_t>(std::upper_bound(pose_ts.begin(), pose_ts.end(), t) - pose_ts.begin());
-      const size_t a = k == 0 ? 0 : std::min(k - 1, pose_ts.size() - 1), b = std::min(k, pose_ts.size() - 1);
-      auto at = [&](size_t i) {
-        geometry::Pose p;
-        Eigen::Matrix3d R;
-        for (int r = 0; r < 3; ++r) {
-          for (int c = 0; c < 3; ++c) R(r, c) = pose[16 * i + 4 * static_cast<size_t>(r) + static_cast<size_t>(c)];
-          p.p[r] = pose[16 * i + 4 * static_cast<size_t>(r) + 3];
-        }
-        p.q = Eigen::Quaterniond(R).normalized();
-        return p;
-      };
-      const geometry::Pose A = at(a), B = at(b);
-      const double f = b == a ? 0.0 : std::clamp((t - pose_ts[a]) / (pose_ts[b] - pose_ts[a]), 0.0, 1.0);
-      geometry::Pose r;
-      r.p = (1 - f) * A.p + f * B.p;
-      r.q = A.q.slerp(f, B.q);
-      return r;
-    };
+    std::vector<geometry::Pose> poses(pose_ts.size());  // T_cam_world
+    for (size_t i = 0; i < poses.size(); ++i) {
+      Eigen::Matrix3d R;
+      for (size_t r = 0; r < 3; ++r) {
+        for (size_t c = 0; c < 3; ++c) R(static_cast<int>(r), static_cast<int>(c)) = pose[16 * i + 4 * r + c];
+        poses[i].p[static_cast<int>(r)] = pose[16 * i + 4 * r + 3];
+      }
+      poses[i].q = Eigen::Quaterniond(R).normalized();
+    }
+    auto pose_at = [&](double t) { return interpolate(pose_ts, poses, t, gt); };
     auto nearest_image = [&](double t) {
       size_t best = 0;
       for (size_t i = 1; i < img_ts.size(); ++i)
@@ -213,8 +199,8 @@ nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::s
       tasks.push_back({{"id", tasks.size()}, {"sequence", s}, {"calibration", fs::path(yaml).filename().string()},
                        {"event_file", s + "_data.hdf5"}, {"t0_us", t0}, {"event_window_us", window},
                        {"frame_file", s + "_data.hdf5#davis/left/image_raw"}, {"frame_index", j1},
-                       {"t1_us", std::llround(img_ts[j1] * 1e6)}, {"event_camera", camera_json_of(cam)},
-                       {"frame_camera", camera_json_of(cam)},
+                       {"t1_us", std::llround(img_ts[j1] * 1e6)}, {"event_camera", train::camera_to_json(cam)},
+                       {"frame_camera", train::camera_to_json(cam)},
                        {"R_frame_event", {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)}},
                        {"t_frame_event", {T.p.x(), T.p.y(), T.p.z()}}});
     }
@@ -295,31 +281,14 @@ nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t w
       tasks.push_back({{"id", tasks.size()}, {"sequence", seq}, {"calibration", calib}, {"event_file", seq + "/" + events},
                        {"t0_us", ft[k]}, {"event_window_us", window},
                        {"frame_file", seq + "/left_images/" + images[k].filename().string()}, {"frame_index", k},
-                       {"t1_us", ft[k]}, {"event_camera", camera_json_of(ec.camera)},
-                       {"frame_camera", camera_json_of(fc.camera)},
+                       {"t1_us", ft[k]}, {"event_camera", train::camera_to_json(ec.camera)},
+                       {"frame_camera", train::camera_to_json(fc.camera)},
                        {"R_frame_event", {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)}},
                        {"t_frame_event", {T.p.x(), T.p.y(), T.p.z()}}});
     }
   }
   if (tasks.empty()) fail("eval", root, ": no TUM-VIE sequence found (directories with *-events_left.h5, left_images/, ...)");
   return {{"format", "evnexus-relative-pose-tasks"}, {"version", 1}, {"rig", "tumvie"}, {"tasks", tasks}};
-}
-
-geometry::Camera camera_from_json(const nlohmann::json& j, const std::string& where) {
-  geometry::Camera c;
-  const std::string m = j.at("model").get<std::string>();
-  c.model = m == "kb4" ? geometry::CameraModel::kKB4 : m == "radtan" ? geometry::CameraModel::kRadTan
-            : m == "pinhole" ? geometry::CameraModel::kPinhole
-                             : (fail("eval", where, ": unknown camera model '", m, "'"), geometry::CameraModel::kPinhole);
-  c.width = j.at("width").get<int>();
-  c.height = j.at("height").get<int>();
-  c.fx = j.at("fx").get<double>();
-  c.fy = j.at("fy").get<double>();
-  c.cx = j.at("cx").get<double>();
-  c.cy = j.at("cy").get<double>();
-  for (int k = 0; k < 4; ++k) c.dist[static_cast<size_t>(k)] = j.at("dist").at(static_cast<size_t>(k)).get<double>();
-  c.check();
-  return c;
 }
 
 // A frame: a PNG/JPG path, or "file.hdf5#dataset" with an index into [M, H, W] uint8 (MVSEC).
@@ -354,13 +323,6 @@ cv::Mat load_frame(const std::string& root, const std::string& spec, int64_t ind
   H5Sclose(mem), H5Sclose(sp), H5Dclose(d), H5Fclose(f);
   if (r < 0) fail("eval", file, ": reading frame ", index, " of ", ds, " failed");
   return g;
-}
-
-Tensor to_gray_tensor(const cv::Mat& g) {
-  Tensor t({g.rows, g.cols});
-  for (int y = 0; y < g.rows; ++y)
-    for (int x = 0; x < g.cols; ++x) t[static_cast<int64_t>(y) * g.cols + x] = g.at<uint8_t>(y, x) / 255.f;
-  return t;
 }
 
 geometry::Points2 points_of(const Tensor& kp, const std::vector<int32_t>& idx) {
@@ -469,8 +431,8 @@ int run_eval(const EvalArgs& a) {
     Result& r = res[k];
     r.id = t.at("id").get<int64_t>();
     r.sequence = t.at("sequence").get<std::string>();
-    const geometry::Camera ce = camera_from_json(t.at("event_camera"), "task " + std::to_string(r.id));
-    const geometry::Camera cf = camera_from_json(t.at("frame_camera"), "task " + std::to_string(r.id));
+    const geometry::Camera ce = train::camera_from_json(t.at("event_camera"), "task " + std::to_string(r.id));
+    const geometry::Camera cf = train::camera_from_json(t.at("frame_camera"), "task " + std::to_string(r.id));
     const int64_t t0 = t.at("t0_us").get<int64_t>(), win = t.at("event_window_us").get<int64_t>();
     events::EventStream ev = events::read_event_file(root + "/" + t.at("event_file").get<std::string>(), t0 - win, t0);
     ev.width = ce.width;
@@ -488,7 +450,7 @@ int run_eval(const EvalArgs& a) {
       fe = nn::extract_events(*eb, events::voxel_grid(ev, vo), ko);
     }
     const cv::Mat frame = load_frame(root, t.at("frame_file").get<std::string>(), t.at("frame_index").get<int64_t>());
-    const nn::Features ff = nn::extract_superpoint(*sp, to_gray_tensor(frame), ko);
+    const nn::Features ff = nn::extract_superpoint(*sp, gray_tensor(frame), ko);
     r.kp0 = fe.kp.keypoints.shape()[0];
     r.kp1 = ff.kp.keypoints.shape()[0];
     const geometry::Matches m = geometry::match_mnn(fe.kp.descriptors, ff.kp.descriptors);
@@ -507,11 +469,8 @@ int run_eval(const EvalArgs& a) {
       r.err = geometry::pose_error_deg(pose.R, pose.t, Rg, tg);
     }
     if (!a.out.empty() && static_cast<int>(k) < a.plots) {
-      cv::Mat left;
-      if (pseudo || true) {
-        const std::vector<uint8_t> bgr = events::latest_polarity_bgr(ev);
-        left = cv::Mat(ev.height, ev.width, CV_8UC3, const_cast<uint8_t*>(bgr.data())).clone();
-      }
+      const std::vector<uint8_t> bgr = events::latest_polarity_bgr(ev);
+      const cv::Mat left(ev.height, ev.width, CV_8UC3, const_cast<uint8_t*>(bgr.data()));
       cv::Mat right;
       cv::cvtColor(frame, right, cv::COLOR_GRAY2BGR);
       cv::Mat canvas(std::max(left.rows, right.rows), left.cols + right.cols, CV_8UC3, cv::Scalar(0, 0, 0));

@@ -42,6 +42,13 @@ struct ExtractArgs {
 
 }  // namespace
 
+Tensor gray_tensor(const cv::Mat& g) {
+  Tensor t({g.rows, g.cols});
+  for (int y = 0; y < g.rows; ++y)
+    for (int x = 0; x < g.cols; ++x) t[static_cast<int64_t>(y) * g.cols + x] = g.at<uint8_t>(y, x) / 255.f;
+  return t;
+}
+
 std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& w) {
   Rng rng(0);
   auto net = std::make_unique<nn::SuperPoint>(rng);
@@ -81,10 +88,7 @@ namespace {
 Tensor load_gray(const std::string& path) {
   cv::Mat g = cv::imread(path, cv::IMREAD_GRAYSCALE);
   if (g.empty()) fail("extract", path, ": cannot read the image");
-  Tensor t({g.rows, g.cols});
-  for (int y = 0; y < g.rows; ++y)
-    for (int x = 0; x < g.cols; ++x) t[static_cast<int64_t>(y) * g.cols + x] = g.at<uint8_t>(y, x) / 255.f;
-  return t;
+  return gray_tensor(g);
 }
 
 // hloc features.h5: /<name>/{keypoints [N,2] f32, descriptors [D,N] f32, scores [N] f32, image_size [2] i64 (w, h)}.

@@ -2,6 +2,7 @@
 // `evnexus extract` and `evnexus match`: features from either network, MNN matches and plots.
 #include <CLI/CLI.hpp>
 #include <memory>
+#include <opencv2/core.hpp>
 #include <string>
 
 #include "nn/event_branch.h"
@@ -14,4 +15,6 @@ void add_infer_bench(CLI::App* bench, int& rc);  // `evnexus bench infer`
 // our .safetensors (architecture read from the keys). Errors name the file.
 std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& path);
 std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& path);
+// An 8-bit grey image as the networks' input: [H, W] = pixel / 255.
+Tensor gray_tensor(const cv::Mat& grey);
 }  // namespace evn::tools

@@ -22,28 +22,9 @@ class GraphBuilder {
     g_ = model_.mutable_graph();
     g_->set_name(name);
   }
-  void input(const std::string& name, int64_t channels) {
-    auto* v = g_->add_input();
-    v->set_name(name);
-    auto* t = v->mutable_type()->mutable_tensor_type();
-    t->set_elem_type(onnx::TensorProto::FLOAT);
-    auto* s = t->mutable_shape();
-    s->add_dim()->set_dim_value(1);
-    s->add_dim()->set_dim_value(channels);
-    s->add_dim()->set_dim_param("H");
-    s->add_dim()->set_dim_param("W");
-  }
-  void output(const std::string& name, int64_t channels) {  // [1, C, H/8, W/8]
-    auto* v = g_->add_output();
-    v->set_name(name);
-    auto* t = v->mutable_type()->mutable_tensor_type();
-    t->set_elem_type(onnx::TensorProto::FLOAT);
-    auto* s = t->mutable_shape();
-    s->add_dim()->set_dim_value(1);
-    s->add_dim()->set_dim_value(channels);
-    s->add_dim()->set_dim_param("H/8");
-    s->add_dim()->set_dim_param("W/8");
-  }
+  // Float tensors [1, C, H, W]: the input with symbolic H, W; outputs at 1/8 of them.
+  void input(const std::string& name, int64_t channels) { value_info(g_->add_input(), name, channels, "H", "W"); }
+  void output(const std::string& name, int64_t channels) { value_info(g_->add_output(), name, channels, "H/8", "W/8"); }
   // The state_dict tensor as an initializer named after its key.
   std::string weight(const std::string& key) {
     if (!st_.has(key)) fail("export", "missing weight ", key);
@@ -99,6 +80,17 @@ class GraphBuilder {
   }
 
  private:
+  static void value_info(onnx::ValueInfoProto* v, const std::string& name, int64_t channels, const char* h,
+                         const char* w) {
+    v->set_name(name);
+    auto* t = v->mutable_type()->mutable_tensor_type();
+    t->set_elem_type(onnx::TensorProto::FLOAT);
+    auto* s = t->mutable_shape();
+    s->add_dim()->set_dim_value(1);
+    s->add_dim()->set_dim_value(channels);
+    s->add_dim()->set_dim_param(h);
+    s->add_dim()->set_dim_param(w);
+  }
   SafeTensors st_;
   onnx::ModelProto model_;
   onnx::GraphProto* g_ = nullptr;

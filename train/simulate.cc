@@ -144,18 +144,7 @@ Pose relative_pose(const geometry::Trajectory& body, const RigCamera& event, int
   return w_fr.inverse() * w_ev;  // X_frame(t1) = T X_event(t0)
 }
 
-void encode_frame(const float* lin, size_t n, double sigma, uint64_t seed, uint8_t* out) {
-  Rng rng(seed);
-  for (size_t i = 0; i < n; ++i) {
-    double v = 255.0 * std::pow(std::clamp(static_cast<double>(lin[i]), 0.0, 1.0), 1 / 2.2);
-    if (sigma > 0) v += sigma * rng.normal();
-    out[i] = static_cast<uint8_t>(std::clamp(std::lround(v), 0L, 255L));
-  }
-}
-
-namespace {
-
-nlohmann::ordered_json camera_json(const Camera& c) {
+nlohmann::ordered_json camera_to_json(const Camera& c) {
   nlohmann::ordered_json j;
   j["model"] = geometry::camera_model_name(c.model);
   j["width"] = c.width;
@@ -167,6 +156,35 @@ nlohmann::ordered_json camera_json(const Camera& c) {
   j["dist"] = c.dist;
   return j;
 }
+
+Camera camera_from_json(const nlohmann::json& j, const std::string& where) {
+  Camera c;
+  const std::string m = j.at("model").get<std::string>();
+  if (m == "kb4") c.model = CameraModel::kKB4;
+  else if (m == "radtan") c.model = CameraModel::kRadTan;
+  else if (m == "pinhole") c.model = CameraModel::kPinhole;
+  else fail("camera", where, ": unknown camera model '", m, "'");
+  c.width = j.at("width").get<int>();
+  c.height = j.at("height").get<int>();
+  c.fx = j.at("fx").get<double>();
+  c.fy = j.at("fy").get<double>();
+  c.cx = j.at("cx").get<double>();
+  c.cy = j.at("cy").get<double>();
+  for (size_t k = 0; k < 4; ++k) c.dist[k] = j.at("dist").at(k).get<double>();
+  c.check();
+  return c;
+}
+
+void encode_frame(const float* lin, size_t n, double sigma, uint64_t seed, uint8_t* out) {
+  Rng rng(seed);
+  for (size_t i = 0; i < n; ++i) {
+    double v = 255.0 * std::pow(std::clamp(static_cast<double>(lin[i]), 0.0, 1.0), 1 / 2.2);
+    if (sigma > 0) v += sigma * rng.normal();
+    out[i] = static_cast<uint8_t>(std::clamp(std::lround(v), 0L, 255L));
+  }
+}
+
+namespace {
 
 nlohmann::ordered_json pose_json(const Pose& p) {  // Basalt's {px, py, pz, qx, qy, qz, qw}
   return {{"px", p.p.x()}, {"py", p.p.y()}, {"pz", p.p.z()}, {"qx", p.q.x()}, {"qy", p.q.y()}, {"qz", p.q.z()}, {"qw", p.q.w()}};
@@ -432,8 +450,8 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
         tj["frame_file"] = frame_file;
         tj["frame_index"] = j;
         tj["t1_us"] = frame_t[j];
-        tj["event_camera"] = camera_json(ec.camera);
-        tj["frame_camera"] = camera_json(rig.frame.camera);
+        tj["event_camera"] = camera_to_json(ec.camera);
+        tj["frame_camera"] = camera_to_json(rig.frame.camera);
         tj["R_frame_event"] = {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)};
         tj["t_frame_event"] = {T.p.x(), T.p.y(), T.p.z()};
         tasks.push_back(tj);
@@ -463,8 +481,8 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
   ds["photo_validation_holdout"] = texture_photos().validation;
   ds["conventions"] = "t in microseconds; poses T_a_b map b-frame points to a (X_a = R X_b + t), metres; "
                       "tasks: X_frame(t1) = R_frame_event X_event(t0) + t_frame_event; events in [t0 - window, t0)";
-  ds["frame_camera"] = camera_json(rig.frame.camera);
-  for (size_t c = 0; c < ncal; ++c) ds["event_camera"][rig.calibration_names[c]] = camera_json(rig.event[c].camera);
+  ds["frame_camera"] = camera_to_json(rig.frame.camera);
+  for (size_t c = 0; c < ncal; ++c) ds["event_camera"][rig.calibration_names[c]] = camera_to_json(rig.event[c].camera);
   ds["sequences"] = seqs;
   write_text(out + "/dataset.json", ds.dump(2) + "\n");
   nlohmann::ordered_json tl;

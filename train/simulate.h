@@ -5,6 +5,7 @@
 // real on-disk layouts (MVSEC HDF5; TUM-VIE events h5 + images + Basalt-style calibration + mocap)
 // plus a relative-pose task list. Same seed and options: same bytes.
 // Poses: T_a_b maps b-frame points to frame a (X_a = R X_b + t); t in microseconds, metres.
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
 
@@ -95,6 +96,10 @@ std::vector<RigCamera> read_basalt_calibration(const std::string& path);
 // The ground-truth relative pose of a task: frame camera at t1 from event camera at t0.
 geometry::Pose relative_pose(const geometry::Trajectory& body, const RigCamera& event, int64_t t0_us,
                              const RigCamera& frame, int64_t t1_us);
+
+// Cameras in task lists and dataset.json: {model, width, height, fx, fy, cx, cy, dist[4]}.
+nlohmann::ordered_json camera_to_json(const geometry::Camera& c);
+geometry::Camera camera_from_json(const nlohmann::json& j, const std::string& where);  // throws naming `where`
 
 // Encodes linear intensity to an 8-bit frame: gamma 1 / 2.2, Gaussian noise (sigma in grey levels,
 // seeded), rounding and clamping.
