@@ -259,17 +259,34 @@ EventStream read_hdf5_window(const std::string& path, int64_t t0, int64_t t1) {
   return out;
 }
 
+namespace {
+// Writes an HDF5 file through body(file) into a temporary name, then renames it into place.
+template <class Fn>
+void write_atomic_h5(const char* op, const std::string& path, Fn&& body) {
+  quiet();
+  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
+  {
+    Id f(H5Fcreate(tmp.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), H5Fclose);
+    if (f < 0) fail(op, path, ": cannot create ", tmp);
+    body(static_cast<hid_t>(f));
+    H5Fflush(f, H5F_SCOPE_GLOBAL);
+  }
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) {
+    std::filesystem::remove(tmp);
+    fail(op, path, ": rename failed: ", ec.message());
+  }
+}
+}  // namespace
+
 void write_hdf5_events(const std::string& path, const EventStream& ev, const Hdf5WriteOptions& o) {
   ev.check(path);
   if (o.chunk < 1 || o.gzip_level < 0 || o.gzip_level > 9)
     fail("write_hdf5_events", "invalid options chunk=", o.chunk, " gzip_level=", o.gzip_level);
   if (o.blosc && H5Zfilter_avail(kBloscFilter) <= 0)
     fail("write_hdf5_events", path, ": Blosc filter 32001 not available; install hdf5-filter-plugin-blosc-serial");
-  quiet();
-  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
-  {
-    Id f(H5Fcreate(tmp.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), H5Fclose);
-    if (f < 0) fail("write_hdf5_events", path, ": cannot create ", tmp);
+  write_atomic_h5("write_hdf5_events", path, [&](hid_t f) {
     Id gcpl(H5Pcreate(H5P_GROUP_CREATE), H5Pclose);
     H5Pset_obj_track_times(gcpl, 0);  // no timestamps in the file: same data, same bytes
     Id g(H5Gcreate2(f, "/events", H5P_DEFAULT, gcpl, H5P_DEFAULT), H5Gclose);
@@ -316,14 +333,7 @@ void write_hdf5_events(const std::string& path, const EventStream& ev, const Hdf
       Id a(H5Acreate2(f, name, H5T_STD_I64LE, sp, H5P_DEFAULT, H5P_DEFAULT), H5Aclose);
       H5Awrite(a, H5T_NATIVE_INT64, &v);
     }
-    H5Fflush(f, H5F_SCOPE_GLOBAL);
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) {
-    std::filesystem::remove(tmp);
-    fail("write_hdf5_events", path, ": rename failed: ", ec.message());
-  }
+  });
 }
 
 namespace {
@@ -359,23 +369,6 @@ void write_dataset(hid_t f, const std::string& path, const char* name, hid_t fil
     fail("write_mvsec_hdf5", path, ": writing dataset ", name, " failed");
 }
 
-template <class Fn>
-void write_atomic_h5(const std::string& path, Fn&& body) {
-  quiet();
-  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
-  {
-    Id f(H5Fcreate(tmp.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), H5Fclose);
-    if (f < 0) fail("write_mvsec_hdf5", path, ": cannot create ", tmp);
-    body(static_cast<hid_t>(f));
-    H5Fflush(f, H5F_SCOPE_GLOBAL);
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) {
-    std::filesystem::remove(tmp);
-    fail("write_mvsec_hdf5", path, ": rename failed: ", ec.message());
-  }
-}
 
 }  // namespace
 
@@ -389,7 +382,7 @@ void write_mvsec_hdf5(const std::string& data_path, const std::string& gt_path, 
     fail("write_mvsec_hdf5", data_path, ": inconsistent frames: ", fr.images.size(), " image bytes for ", m, " frames of ",
          fr.width, "x", fr.height, ", ", fr.depth.size(), " depth values, ", fr.poses.size(), " poses for ",
          fr.pose_ts.size(), " pose times");
-  write_atomic_h5(data_path, [&](hid_t f) {
+  write_atomic_h5("write_mvsec_hdf5", data_path, [&](hid_t f) {
     std::vector<double> e(ev.size() * 4);
     for (size_t i = 0; i < ev.size(); ++i) {
       e[4 * i] = ev.x[i];
@@ -402,7 +395,7 @@ void write_mvsec_hdf5(const std::string& data_path, const std::string& gt_path, 
                   {m, static_cast<hsize_t>(fr.height), static_cast<hsize_t>(fr.width)}, gzip);
     write_dataset(f, data_path, "/davis/left/image_raw_ts", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, fr.image_ts.data(), {m}, 0);
   });
-  write_atomic_h5(gt_path, [&](hid_t f) {
+  write_atomic_h5("write_mvsec_hdf5", gt_path, [&](hid_t f) {
     std::vector<double> P(fr.poses.size() * 16);
     for (size_t k = 0; k < fr.poses.size(); ++k) std::copy(fr.poses[k].begin(), fr.poses[k].end(), P.begin() + 16 * k);
     write_dataset(f, gt_path, "/davis/left/pose", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, P.data(), {fr.poses.size(), 4, 4}, 0);
