@@ -1,6 +1,6 @@
 find_package(CLI11 REQUIRED)
 find_package(OpenCV REQUIRED COMPONENTS core imgcodecs imgproc)
-add_executable(evnexus main.cc events_cli.cc simulate_cli.cc model_cli.cc eval_cli.cc)
+add_executable(evnexus main.cc events_cli.cc simulate_cli.cc model_cli.cc eval_cli.cc eval_data.cc)
 target_link_libraries(evnexus PRIVATE evn_train evn_events evn_geometry CLI11::CLI11 opencv_core opencv_imgcodecs opencv_imgproc)
 # ONNX export (Debian libonnx-dev + libprotobuf-dev): optional, the command says so when absent.
 find_package(ONNX QUIET)

@@ -1,7 +1,5 @@
 #include "tools/eval_cli.h"
 
-#include <hdf5.h>
-
 #include <cctype>
 #include <cmath>
 #include <cstdlib>
@@ -13,9 +11,12 @@
 #include <map>
 #include <sstream>
 #include <memory>
+#include <mutex>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <tbb/parallel_pipeline.h>
+#include <tbb/task_arena.h>
 
 #include "core/error.h"
 #include "core/file_io.h"
@@ -30,6 +31,7 @@
 #include "geometry/pose.h"
 #include "nn/inference.h"
 #include "nn/keypoints.h"
+#include "tools/eval_data.h"
 #include "tools/model_cli.h"
 #include "train/simulate.h"
 
@@ -45,286 +47,6 @@ struct EvalArgs {
   int trim0 = 20, trim1 = 40;
 };
 
-// Body (IMU) pose at t by linear interpolation of position and slerp of rotation between the
-// bracketing mocap samples.
-template <class Time>
-geometry::Pose interpolate(const std::vector<Time>& ts, const std::vector<geometry::Pose>& ps, Time t,
-                           const std::string& file) {
-  if (ts.empty() || t < ts.front() || t > ts.back())
-    fail("eval", file, ": no mocap pose around t = ", t, " us (covers ", ts.empty() ? 0 : ts.front(), "..",
-         ts.empty() ? 0 : ts.back(), ")");
-  const size_t k = static_cast<size_t>(std::upper_bound(ts.begin(), ts.end(), t) - ts.begin());
-  if (k >= ts.size()) return ps.back();
-  const size_t j = k - 1;
-  const double f = static_cast<double>(t - ts[j]) / static_cast<double>(ts[k] - ts[j]);
-  geometry::Pose r;
-  r.p = (1 - f) * ps[j].p + f * ps[k].p;
-  r.q = ps[j].q.slerp(f, ps[k].q);
-  return r;
-}
-
-// A whole float64 dataset (any rank), with its dims; missing: empty unless `required`.
-std::vector<double> read_f64(const std::string& file, const std::string& ds, std::vector<hsize_t>* dims, bool required) {
-  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
-  const hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
-  if (f < 0) fail("eval", file, ": cannot open");
-  if (H5Lexists(f, ds.c_str(), H5P_DEFAULT) <= 0) {
-    H5Fclose(f);
-    if (required) fail("eval", file, ": no dataset ", ds);
-    return {};
-  }
-  const hid_t d = H5Dopen2(f, ds.c_str(), H5P_DEFAULT);
-  const hid_t sp = H5Dget_space(d);
-  const int nd = H5Sget_simple_extent_ndims(sp);
-  std::vector<hsize_t> dm(static_cast<size_t>(std::max(nd, 0)));
-  H5Sget_simple_extent_dims(sp, dm.data(), nullptr);
-  size_t n = 1;
-  for (hsize_t x : dm) n *= x;
-  std::vector<double> v(n);
-  const herr_t r = n ? H5Dread(d, H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, v.data()) : 0;
-  H5Sclose(sp), H5Dclose(d), H5Fclose(f);
-  if (r < 0) fail("eval", file, ": reading ", ds, " failed");
-  if (dims) *dims = dm;
-  return v;
-}
-
-// MVSEC-RPE (METHOD B 4.1): pairs "idx0 idx1" index the depth-frame list restricted to the pose
-// span and trimmed [trim0 : -trim1]; each depth frame takes the nearest image; poses are
-// interpolated at the depth timestamps; events are the 400 ms ending at view 0's image; the
-// relative pose is T_0to1 = pose1 inv(pose0); both cameras are cam0's pinhole K from the camchain
-// yaml (the protocol's unrectified-K quirk, reproduced as is).
-nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::string>& seqs, const std::string& pairs_dir,
-                               int trim0, int trim1, int64_t window) {
-  namespace fs = std::filesystem;
-  nlohmann::json tasks = nlohmann::json::array();
-  for (const std::string& s : seqs) {
-    const std::string data = root + "/" + s + "_data.hdf5", gt = root + "/" + s + "_gt.hdf5";
-    // Calibration: camchain-imucam-<scene>.yaml (scene = name without the trailing digits), else camchain-<seq>.yaml.
-    std::string scene = s;
-    while (!scene.empty() && std::isdigit(static_cast<unsigned char>(scene.back()))) scene.pop_back();
-    std::string yaml;
-    for (const std::string& c : {root + "/camchain-imucam-" + scene + ".yaml", root + "/camchain-" + s + ".yaml",
-                                 root + "/" + s + "/camchain-" + s + ".yaml"})
-      if (fs::exists(c)) yaml = c;
-    if (yaml.empty()) fail("eval", root, ": no camchain-imucam-", scene, ".yaml (or camchain-", s, ".yaml) for ", s);
-    double K[4] = {0, 0, 0, 0};
-    {
-      std::ifstream f(yaml);
-      std::string line;
-      bool cam0 = false, found = false;
-      while (std::getline(f, line)) {
-        if (line.rfind("cam0", 0) == 0) cam0 = true;
-        else if (!line.empty() && line[0] != ' ' && line[0] != '\t') cam0 = false;
-        const size_t k = line.find("intrinsics:");
-        if (cam0 && k != std::string::npos) {
-          std::string v = line.substr(k + 11);
-          std::replace(v.begin(), v.end(), '[', ' ');
-          std::replace(v.begin(), v.end(), ']', ' ');
-          std::replace(v.begin(), v.end(), ',', ' ');
-          std::istringstream ss(v);
-          found = static_cast<bool>(ss >> K[0] >> K[1] >> K[2] >> K[3]);
-          break;
-        }
-      }
-      if (!found) fail("eval", yaml, ": no cam0 intrinsics [fx, fy, cx, cy]");
-    }
-    std::vector<hsize_t> pdims;
-    const std::vector<double> img_ts = read_f64(data, "/davis/left/image_raw_ts", nullptr, true);
-    std::vector<double> depth_ts = read_f64(gt, "/davis/left/depth_image_rect_ts", nullptr, false);
-    if (depth_ts.empty()) depth_ts = read_f64(gt, "/davis/left/depth_image_raw_ts", nullptr, true);
-    const std::vector<double> pose = read_f64(gt, "/davis/left/pose", &pdims, true),
-                              pose_ts = read_f64(gt, "/davis/left/pose_ts", nullptr, true);
-    if (pdims.size() != 3 || pdims[1] != 4 || pdims[2] != 4 || pdims[0] != pose_ts.size() || pose_ts.empty())
-      fail("eval", gt, ": davis/left/pose must be [K,4,4] with K = len(pose_ts)");
-    // (i) the depth frames inside the pose span, (ii) the trim.
-    const auto [pmin, pmax] = std::minmax_element(pose_ts.begin(), pose_ts.end());
-    const size_t lo = static_cast<size_t>(std::upper_bound(depth_ts.begin(), depth_ts.end(), *pmin) - depth_ts.begin());
-    const size_t hi = static_cast<size_t>(std::lower_bound(depth_ts.begin(), depth_ts.end(), *pmax) - depth_ts.begin());
-    std::vector<double> frames(depth_ts.begin() + static_cast<std::ptrdiff_t>(lo), depth_ts.begin() + static_cast<std::ptrdiff_t>(std::max(lo, hi)));
-    if (static_cast<int>(frames.size()) <= trim0 + trim1)
-      fail("eval", gt, ": ", frames.size(), " depth frames in the pose span, fewer than the trim ", trim0, " + ", trim1);
-    frames = std::vector<double>(frames.begin() + trim0, frames.end() - trim1);
-    std::vector<geometry::Pose> poses(pose_ts.size());  // T_cam_world
-    for (size_t i = 0; i < poses.size(); ++i) {
-      Eigen::Matrix3d R;
-      for (size_t r = 0; r < 3; ++r) {
-        for (size_t c = 0; c < 3; ++c) R(static_cast<int>(r), static_cast<int>(c)) = pose[16 * i + 4 * r + c];
-        poses[i].p[static_cast<int>(r)] = pose[16 * i + 4 * r + 3];
-      }
-      poses[i].q = Eigen::Quaterniond(R).normalized();
-    }
-    auto pose_at = [&](double t) { return interpolate(pose_ts, poses, t, gt); };
-    auto nearest_image = [&](double t) {
-      size_t best = 0;
-      for (size_t i = 1; i < img_ts.size(); ++i)
-        if (std::abs(img_ts[i] - t) < std::abs(img_ts[best] - t)) best = i;
-      return best;
-    };
-    const std::string pf = pairs_dir + "/" + s + "_final_indices.txt";
-    std::ifstream pin(pf);
-    if (!pin) fail("eval", pf, ": cannot open the pair list");
-    geometry::Camera cam;
-    // Image size from the frames dataset.
-    {
-      H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
-      const hid_t f = H5Fopen(data.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
-      const hid_t d = f >= 0 ? H5Dopen2(f, "/davis/left/image_raw", H5P_DEFAULT) : -1;
-      if (d >= 0) {
-        const hid_t sp = H5Dget_space(d);
-        hsize_t dm[3] = {0, 0, 0};
-        if (H5Sget_simple_extent_dims(sp, dm, nullptr) == 3) {
-          cam.height = static_cast<int>(dm[1]);
-          cam.width = static_cast<int>(dm[2]);
-        }
-        H5Sclose(sp);
-        H5Dclose(d);
-      }
-      if (f >= 0) H5Fclose(f);
-      if (d < 0) fail("eval", data, ": no davis/left/image_raw");
-    }
-    cam.fx = K[0], cam.fy = K[1], cam.cx = K[2], cam.cy = K[3];
-    int line_no = 0;
-    for (std::string line; std::getline(pin, line);) {
-      ++line_no;
-      std::istringstream ss(line);
-      int64_t i0, i1;
-      if (!(ss >> i0 >> i1)) continue;
-      if (i0 < 0 || i1 < 0 || i0 >= static_cast<int64_t>(frames.size()) || i1 >= static_cast<int64_t>(frames.size()))
-        fail("eval", pf, ":", line_no, ": pair (", i0, ", ", i1, ") outside the ", frames.size(), " trimmed depth frames");
-      const double d0 = frames[static_cast<size_t>(i0)], d1 = frames[static_cast<size_t>(i1)];
-      const size_t j0 = nearest_image(d0), j1 = nearest_image(d1);
-      const geometry::Pose T = pose_at(d1) * pose_at(d0).inverse();  // T_0to1 = pose1 inv(pose0)
-      const Eigen::Matrix3d R = T.R();
-      const int64_t t0 = std::llround(img_ts[j0] * 1e6);
-      tasks.push_back({{"id", tasks.size()}, {"sequence", s}, {"calibration", fs::path(yaml).filename().string()},
-                       {"event_file", s + "_data.hdf5"}, {"t0_us", t0}, {"event_window_us", window},
-                       {"frame_file", s + "_data.hdf5#davis/left/image_raw"}, {"frame_index", j1},
-                       {"t1_us", std::llround(img_ts[j1] * 1e6)}, {"event_camera", train::camera_to_json(cam)},
-                       {"frame_camera", train::camera_to_json(cam)},
-                       {"R_frame_event", {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)}},
-                       {"t_frame_event", {T.p.x(), T.p.y(), T.p.z()}}});
-    }
-  }
-  if (tasks.empty()) fail("eval", root, ": the MVSEC-RPE pair lists gave no pairs");
-  return {{"format", "evnexus-relative-pose-tasks"}, {"version", 1}, {"rig", "mvsec-rpe"}, {"tasks", tasks}};
-}
-
-// Tasks for a TUM-VIE-layout dataset (real or simulated): every sequence directory with
-// *-events_left.h5, left_images/, image_timestamps_left.txt, mocap_data.txt and a calibration
-// (calibration.txt naming camera-calibration{A,B}.json at the root, else the only json there).
-// The frame camera is the calibration's first camera; the event camera the left event camera
-// (index 2 of TUM-VIE's four, index 1 of our two). Each task pairs the event window ending at a
-// frame's timestamp with that frame (the extrinsics plus the motion inside nothing: same instant).
-nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t window) {
-  namespace fs = std::filesystem;
-  nlohmann::json tasks = nlohmann::json::array();
-  std::vector<fs::path> dirs;
-  for (const auto& e : fs::directory_iterator(root))
-    if (e.is_directory()) dirs.push_back(e.path());
-  std::sort(dirs.begin(), dirs.end());
-  for (const fs::path& d : dirs) {
-    std::string events;
-    for (const auto& e : fs::directory_iterator(d))
-      if (e.path().filename().string().find("events_left.h5") != std::string::npos) events = e.path().filename().string();
-    if (events.empty() || !fs::exists(d / "image_timestamps_left.txt") || !fs::exists(d / "mocap_data.txt")) continue;
-    std::string calib;
-    if (std::ifstream cf(d / "calibration.txt"); cf) std::getline(cf, calib);
-    if (calib.empty())
-      for (const auto& e : fs::directory_iterator(root))
-        if (e.path().extension() == ".json" && e.path().filename().string().rfind("camera-calibration", 0) == 0)
-          calib = e.path().filename().string();
-    if (calib.empty()) fail("eval", d.string(), ": no calibration (calibration.txt or camera-calibration*.json)");
-    const std::vector<train::RigCamera> cams = train::read_basalt_calibration(root + "/" + calib);
-    if (cams.size() != 2 && cams.size() != 4)
-      fail("eval", root, "/", calib, ": ", cams.size(), " cameras, expected 2 (frame, event) or 4 (TUM-VIE)");
-    const train::RigCamera& fc = cams[0];
-    const train::RigCamera& ec = cams[cams.size() == 4 ? 2 : 1];
-    std::vector<int64_t> ft;
-    {
-      std::ifstream f(d / "image_timestamps_left.txt");
-      for (std::string line; std::getline(f, line);)
-        if (!line.empty() && line[0] != '#') ft.push_back(std::stoll(line));
-    }
-    std::vector<fs::path> images;
-    for (const auto& e : fs::directory_iterator(d / "left_images")) images.push_back(e.path());
-    std::sort(images.begin(), images.end());
-    if (images.size() != ft.size())
-      fail("eval", d.string(), ": ", images.size(), " images for ", ft.size(), " timestamps");
-    std::vector<int64_t> mt;
-    std::vector<geometry::Pose> mp;
-    {
-      std::ifstream f(d / "mocap_data.txt");
-      for (std::string line; std::getline(f, line);) {
-        if (line.empty() || line[0] == '#') continue;
-        std::istringstream ss(line);
-        int64_t t;
-        double v[7];
-        if (!(ss >> t >> v[0] >> v[1] >> v[2] >> v[3] >> v[4] >> v[5] >> v[6]))
-          fail("eval", (d / "mocap_data.txt").string(), ": bad line '", line, "'");
-        geometry::Pose p;
-        p.p = Eigen::Vector3d(v[0], v[1], v[2]);
-        p.q = Eigen::Quaterniond(v[6], v[3], v[4], v[5]).normalized();
-        mt.push_back(t);
-        mp.push_back(p);
-      }
-    }
-    std::vector<size_t> ok;
-    for (size_t k = 0; k < ft.size(); ++k)
-      if (ft[k] >= window && ft[k] >= (mt.empty() ? 0 : mt.front()) && ft[k] <= (mt.empty() ? 0 : mt.back())) ok.push_back(k);
-    const size_t n = std::min(ok.size(), static_cast<size_t>(std::max(0, per_sequence)));
-    for (size_t q = 0; q < n; ++q) {
-      const size_t k = ok[n > 1 ? q * (ok.size() - 1) / (n - 1) : ok.size() / 2];
-      const geometry::Pose body = interpolate(mt, mp, ft[k], (d / "mocap_data.txt").string());
-      const geometry::Pose T = (body * fc.T_body_cam).inverse() * (body * ec.T_body_cam);
-      const Eigen::Matrix3d R = T.R();
-      const std::string seq = d.filename().string();
-      tasks.push_back({{"id", tasks.size()}, {"sequence", seq}, {"calibration", calib}, {"event_file", seq + "/" + events},
-                       {"t0_us", ft[k]}, {"event_window_us", window},
-                       {"frame_file", seq + "/left_images/" + images[k].filename().string()}, {"frame_index", k},
-                       {"t1_us", ft[k]}, {"event_camera", train::camera_to_json(ec.camera)},
-                       {"frame_camera", train::camera_to_json(fc.camera)},
-                       {"R_frame_event", {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)}},
-                       {"t_frame_event", {T.p.x(), T.p.y(), T.p.z()}}});
-    }
-  }
-  if (tasks.empty()) fail("eval", root, ": no TUM-VIE sequence found (directories with *-events_left.h5, left_images/, ...)");
-  return {{"format", "evnexus-relative-pose-tasks"}, {"version", 1}, {"rig", "tumvie"}, {"tasks", tasks}};
-}
-
-// A frame: a PNG/JPG path, or "file.hdf5#dataset" with an index into [M, H, W] uint8 (MVSEC).
-cv::Mat load_frame(const std::string& root, const std::string& spec, int64_t index) {
-  const size_t hash = spec.find('#');
-  if (hash == std::string::npos) {
-    cv::Mat g = cv::imread(root + "/" + spec, cv::IMREAD_GRAYSCALE);
-    if (g.empty()) fail("eval", root + "/" + spec, ": cannot read the frame");
-    return g;
-  }
-  const std::string file = root + "/" + spec.substr(0, hash), ds = spec.substr(hash + 1);
-  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
-  const hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
-  if (f < 0) fail("eval", file, ": cannot open");
-  const hid_t d = H5Dopen2(f, ds.c_str(), H5P_DEFAULT);
-  if (d < 0) {
-    H5Fclose(f);
-    fail("eval", file, ": no dataset ", ds);
-  }
-  const hid_t sp = H5Dget_space(d);
-  hsize_t dims[3] = {0, 0, 0};
-  const int nd = H5Sget_simple_extent_dims(sp, dims, nullptr);
-  if (nd != 3 || index < 0 || static_cast<hsize_t>(index) >= dims[0]) {
-    H5Sclose(sp), H5Dclose(d), H5Fclose(f);
-    fail("eval", file, ": ", ds, " has ", nd, " dims / ", dims[0], " frames; frame ", index, " wanted");
-  }
-  cv::Mat g(static_cast<int>(dims[1]), static_cast<int>(dims[2]), CV_8UC1);
-  hsize_t start[3] = {static_cast<hsize_t>(index), 0, 0}, count[3] = {1, dims[1], dims[2]};
-  H5Sselect_hyperslab(sp, H5S_SELECT_SET, start, nullptr, count, nullptr);
-  const hid_t mem = H5Screate_simple(3, count, nullptr);
-  const herr_t r = H5Dread(d, H5T_NATIVE_UINT8, mem, sp, H5P_DEFAULT, g.data);
-  H5Sclose(mem), H5Sclose(sp), H5Dclose(d), H5Fclose(f);
-  if (r < 0) fail("eval", file, ": reading frame ", index, " of ", ds, " failed");
-  return g;
-}
-
 geometry::Points2 points_of(const Tensor& kp, const std::vector<int32_t>& idx) {
   geometry::Points2 p;
   for (int32_t i : idx) p.emplace_back(kp[2 * i], kp[2 * i + 1]);
@@ -338,6 +60,94 @@ struct Result {
   double err_R = NAN, err_t = NAN, err = NAN;
   bool success = false;
 };
+
+// One task's inputs, read by the pipeline's serial stage.
+struct Pair {
+  size_t k = 0;
+  events::EventStream ev;  // [t0 - window, t0), on the event camera's geometry
+  cv::Mat frame;           // grey
+};
+
+// One pair's networks: the fast paths own their activation buffers, so each pair in flight has its own.
+struct Networks {
+  std::unique_ptr<nn::FastSuperPoint> sp;
+  std::unique_ptr<nn::FastEventBranch> eb;  // null for the pseudo-image baseline
+};
+
+void load_pair(const std::string& root, const nlohmann::json& t, Pair& p) {
+  const geometry::Camera ce = train::camera_from_json(t.at("event_camera"), "task " + t.at("id").dump());
+  const int64_t t0 = t.at("t0_us").get<int64_t>(), win = t.at("event_window_us").get<int64_t>();
+  p.ev = events::read_event_file(root + "/" + t.at("event_file").get<std::string>(), t0 - win, t0);
+  p.ev.width = ce.width;
+  p.ev.height = ce.height;
+  p.frame = load_frame(root, t.at("frame_file").get<std::string>(), t.at("frame_index").get<int64_t>());
+}
+
+// Both views' features, MNN matches, the relative pose and its error; a match plot if asked.
+Result evaluate_pair(const Pair& p, const nlohmann::json& t, Networks& nets, const nn::KeypointOptions& ko, bool pseudo,
+                     const std::string& out, bool plot) {
+  Result r;
+  r.id = t.at("id").get<int64_t>();
+  r.sequence = t.at("sequence").get<std::string>();
+  const geometry::Camera ce = train::camera_from_json(t.at("event_camera"), "task " + std::to_string(r.id));
+  const geometry::Camera cf = train::camera_from_json(t.at("frame_camera"), "task " + std::to_string(r.id));
+  const events::EventStream& ev = p.ev;
+  nn::Features fe;
+  if (pseudo) {  // SuperPoint on the latest-polarity image, grey = 0.299 R + 0.587 G + 0.114 B (kornia)
+    const std::vector<uint8_t> bgr = events::latest_polarity_bgr(ev);
+    Tensor g({ce.height, ce.width});
+    for (int64_t i = 0; i < g.numel(); ++i)
+      g[i] = (0.114f * bgr[3 * i] + 0.587f * bgr[3 * i + 1] + 0.299f * bgr[3 * i + 2]) / 255.f;
+    fe = nn::extract_superpoint(*nets.sp, g, ko);
+  } else {
+    events::VoxelGridOptions vo;
+    vo.bins = static_cast<int>(nets.eb->in_channels()) - 1;
+    fe = nn::extract_events(*nets.eb, events::voxel_grid(ev, vo), ko);
+  }
+  const nn::Features ff = nn::extract_superpoint(*nets.sp, gray_tensor(p.frame), ko);
+  r.kp0 = fe.kp.keypoints.shape()[0];
+  r.kp1 = ff.kp.keypoints.shape()[0];
+  const geometry::Matches m = geometry::match_mnn(fe.kp.descriptors, ff.kp.descriptors);
+  r.matches = static_cast<int64_t>(m.size());
+  Eigen::Matrix3d Rg;
+  for (int i = 0; i < 9; ++i) Rg(i / 3, i % 3) = t.at("R_frame_event").at(static_cast<size_t>(i)).get<double>();
+  const Eigen::Vector3d tg(t.at("t_frame_event")[0].get<double>(), t.at("t_frame_event")[1].get<double>(),
+                           t.at("t_frame_event")[2].get<double>());
+  const geometry::Points2 p0 = points_of(fe.kp.keypoints, m.idx0), p1 = points_of(ff.kp.keypoints, m.idx1);
+  const geometry::RelativePose pose = geometry::estimate_relative_pose(p0, p1, ce, cf);
+  if (pose.success) {
+    r.success = true;
+    r.inliers = pose.num_inliers;
+    r.err_R = geometry::rotation_error_deg(pose.R, Rg);
+    r.err_t = geometry::translation_error_deg(pose.t, tg);
+    r.err = geometry::pose_error_deg(pose.R, pose.t, Rg, tg);
+  }
+  if (!plot || out.empty()) return r;
+  const std::vector<uint8_t> bgr = events::latest_polarity_bgr(ev);
+  const cv::Mat left(ev.height, ev.width, CV_8UC3, const_cast<uint8_t*>(bgr.data()));
+  cv::Mat right;
+  cv::cvtColor(p.frame, right, cv::COLOR_GRAY2BGR);
+  cv::Mat canvas(std::max(left.rows, right.rows), left.cols + right.cols, CV_8UC3, cv::Scalar(0, 0, 0));
+  left.copyTo(canvas(cv::Rect(0, 0, left.cols, left.rows)));
+  right.copyTo(canvas(cv::Rect(left.cols, 0, right.cols, right.rows)));
+  for (size_t q = 0; q < m.size(); ++q) {
+    const bool inl = pose.success && q < pose.inlier_mask.size() && pose.inlier_mask[q];
+    const cv::Scalar col = inl ? cv::Scalar(0, 220, 0) : cv::Scalar(0, 0, 220);
+    const cv::Point A(static_cast<int>(p0[q].x()), static_cast<int>(p0[q].y()));
+    const cv::Point Bp(static_cast<int>(p1[q].x()) + left.cols, static_cast<int>(p1[q].y()));
+    cv::line(canvas, A, Bp, col, 1, cv::LINE_AA);
+  }
+  char txt[160];
+  std::snprintf(txt, sizeof txt, "task %lld  matches %lld  inliers %lld  error %.2f deg", static_cast<long long>(r.id),
+                static_cast<long long>(r.matches), static_cast<long long>(r.inliers), r.err);
+  cv::putText(canvas, txt, cv::Point(8, 18), cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(255, 255, 255), 1, cv::LINE_AA);
+  std::vector<uint8_t> buf;
+  cv::imencode(".png", canvas, buf);
+  char fn[64];
+  std::snprintf(fn, sizeof fn, "/plots/task%05lld.png", static_cast<long long>(r.id));
+  write_file_atomic(out + fn, buf.data(), buf.size());
+  return r;
+}
 
 // The recall curve of pose errors up to 30 degrees, one polyline per group, as a PNG.
 void plot_curves(const std::string& path, const std::map<std::string, std::vector<double>>& groups) {
@@ -415,86 +225,66 @@ int run_eval(const EvalArgs& a) {
   if (!a.baseline.empty() && !pseudo) fail("eval", "unknown --baseline '", a.baseline, "' (pseudo-image)");
   if (!pseudo && a.event_weights.empty()) fail("eval", "--event-weights is required (or --baseline pseudo-image)");
   // The fast inference path (fused, sparse for events): the same features as the training path.
+  // Pairs run in parallel, one network set per pair in flight (the fast networks own their
+  // buffers). Reading (HDF5, whose Debian build is not thread-safe) is the pipeline's serial first
+  // stage; each pair's own work is isolated so a waiting thread never picks up another pair's
+  // half-done kernels (they share per-thread scratch). Results land by index: deterministic.
   auto sp_net = load_superpoint_weights(a.image_weights);
-  auto sp = std::make_unique<nn::FastSuperPoint>(*sp_net);
   std::unique_ptr<nn::EventBranch> eb_net = pseudo ? nullptr : load_event_branch_weights(a.event_weights);
-  std::unique_ptr<nn::FastEventBranch> eb = pseudo ? nullptr : std::make_unique<nn::FastEventBranch>(*eb_net);
-  nn::KeypointOptions ko;
-  ko.top_k = a.top_k;
   const auto& tasks = tj.at("tasks");
   const size_t n = a.limit > 0 ? std::min<size_t>(tasks.size(), static_cast<size_t>(a.limit)) : tasks.size();
+  const size_t in_flight = static_cast<size_t>(std::max(1, std::min(num_threads(), static_cast<int>(n))));
+  std::vector<Networks> nets(in_flight);
+  for (Networks& w : nets) {
+    w.sp = std::make_unique<nn::FastSuperPoint>(*sp_net);
+    if (eb_net) w.eb = std::make_unique<nn::FastEventBranch>(*eb_net);
+  }
+  std::mutex pool_mu;
+  std::vector<size_t> pool_free(in_flight);
+  for (size_t i = 0; i < in_flight; ++i) pool_free[i] = in_flight - 1 - i;
+  nn::KeypointOptions ko;
+  ko.top_k = a.top_k;
   std::vector<Result> res(n);
   if (!a.out.empty()) std::filesystem::create_directories(a.out + "/plots");
   Progress bar("eval", static_cast<int64_t>(n), "pairs");
-  for (size_t k = 0; k < n; ++k) {
-    const auto& t = tasks[k];
-    Result& r = res[k];
-    r.id = t.at("id").get<int64_t>();
-    r.sequence = t.at("sequence").get<std::string>();
-    const geometry::Camera ce = train::camera_from_json(t.at("event_camera"), "task " + std::to_string(r.id));
-    const geometry::Camera cf = train::camera_from_json(t.at("frame_camera"), "task " + std::to_string(r.id));
-    const int64_t t0 = t.at("t0_us").get<int64_t>(), win = t.at("event_window_us").get<int64_t>();
-    events::EventStream ev = events::read_event_file(root + "/" + t.at("event_file").get<std::string>(), t0 - win, t0);
-    ev.width = ce.width;
-    ev.height = ce.height;
-    nn::Features fe;
-    if (pseudo) {  // SuperPoint on the latest-polarity image, grey = 0.299 R + 0.587 G + 0.114 B (kornia)
-      const std::vector<uint8_t> bgr = events::latest_polarity_bgr(ev);
-      Tensor g({ce.height, ce.width});
-      for (int64_t i = 0; i < g.numel(); ++i)
-        g[i] = (0.114f * bgr[3 * i] + 0.587f * bgr[3 * i + 1] + 0.299f * bgr[3 * i + 2]) / 255.f;
-      fe = nn::extract_superpoint(*sp, g, ko);
-    } else {
-      events::VoxelGridOptions vo;
-      vo.bins = static_cast<int>(eb->in_channels()) - 1;
-      fe = nn::extract_events(*eb, events::voxel_grid(ev, vo), ko);
-    }
-    const cv::Mat frame = load_frame(root, t.at("frame_file").get<std::string>(), t.at("frame_index").get<int64_t>());
-    const nn::Features ff = nn::extract_superpoint(*sp, gray_tensor(frame), ko);
-    r.kp0 = fe.kp.keypoints.shape()[0];
-    r.kp1 = ff.kp.keypoints.shape()[0];
-    const geometry::Matches m = geometry::match_mnn(fe.kp.descriptors, ff.kp.descriptors);
-    r.matches = static_cast<int64_t>(m.size());
-    Eigen::Matrix3d Rg;
-    for (int i = 0; i < 9; ++i) Rg(i / 3, i % 3) = t.at("R_frame_event").at(static_cast<size_t>(i)).get<double>();
-    const Eigen::Vector3d tg(t.at("t_frame_event")[0].get<double>(), t.at("t_frame_event")[1].get<double>(),
-                             t.at("t_frame_event")[2].get<double>());
-    const geometry::Points2 p0 = points_of(fe.kp.keypoints, m.idx0), p1 = points_of(ff.kp.keypoints, m.idx1);
-    const geometry::RelativePose pose = geometry::estimate_relative_pose(p0, p1, ce, cf);
-    if (pose.success) {
-      r.success = true;
-      r.inliers = pose.num_inliers;
-      r.err_R = geometry::rotation_error_deg(pose.R, Rg);
-      r.err_t = geometry::translation_error_deg(pose.t, tg);
-      r.err = geometry::pose_error_deg(pose.R, pose.t, Rg, tg);
-    }
-    if (!a.out.empty() && static_cast<int>(k) < a.plots) {
-      const std::vector<uint8_t> bgr = events::latest_polarity_bgr(ev);
-      const cv::Mat left(ev.height, ev.width, CV_8UC3, const_cast<uint8_t*>(bgr.data()));
-      cv::Mat right;
-      cv::cvtColor(frame, right, cv::COLOR_GRAY2BGR);
-      cv::Mat canvas(std::max(left.rows, right.rows), left.cols + right.cols, CV_8UC3, cv::Scalar(0, 0, 0));
-      left.copyTo(canvas(cv::Rect(0, 0, left.cols, left.rows)));
-      right.copyTo(canvas(cv::Rect(left.cols, 0, right.cols, right.rows)));
-      for (size_t q = 0; q < m.size(); ++q) {
-        const bool inl = pose.success && q < pose.inlier_mask.size() && pose.inlier_mask[q];
-        const cv::Scalar col = inl ? cv::Scalar(0, 220, 0) : cv::Scalar(0, 0, 220);
-        const cv::Point A(static_cast<int>(p0[q].x()), static_cast<int>(p0[q].y()));
-        const cv::Point Bp(static_cast<int>(p1[q].x()) + left.cols, static_cast<int>(p1[q].y()));
-        cv::line(canvas, A, Bp, col, 1, cv::LINE_AA);
-      }
-      char txt[160];
-      std::snprintf(txt, sizeof txt, "task %lld  matches %lld  inliers %lld  error %.2f deg", static_cast<long long>(r.id),
-                    static_cast<long long>(r.matches), static_cast<long long>(r.inliers), r.err);
-      cv::putText(canvas, txt, cv::Point(8, 18), cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(255, 255, 255), 1, cv::LINE_AA);
-      std::vector<uint8_t> buf;
-      cv::imencode(".png", canvas, buf);
-      char fn[64];
-      std::snprintf(fn, sizeof fn, "/plots/task%05lld.png", static_cast<long long>(r.id));
-      write_file_atomic(a.out + fn, buf.data(), buf.size());
-    }
-    bar.update(static_cast<int64_t>(k + 1), r.sequence);
-  }
+  size_t next = 0, done = 0;
+  using PairPtr = std::shared_ptr<Pair>;
+  tbb::parallel_pipeline(
+      in_flight,
+      tbb::make_filter<void, PairPtr>(tbb::filter_mode::serial_in_order,
+                                      [&](tbb::flow_control& fc) -> PairPtr {
+                                        if (next >= n) {
+                                          fc.stop();
+                                          return nullptr;
+                                        }
+                                        auto p = std::make_shared<Pair>();
+                                        p->k = next++;
+                                        tbb::this_task_arena::isolate([&] { load_pair(root, tasks[p->k], *p); });
+                                        return p;
+                                      }) &
+          tbb::make_filter<PairPtr, PairPtr>(tbb::filter_mode::parallel,
+                                             [&](PairPtr p) {
+                                               size_t w;
+                                               {
+                                                 std::lock_guard<std::mutex> lk(pool_mu);
+                                                 w = pool_free.back();
+                                                 pool_free.pop_back();
+                                               }
+                                               tbb::this_task_arena::isolate([&] {
+                                                 res[p->k] = evaluate_pair(*p, tasks[p->k], nets[w], ko, pseudo,
+                                                                           a.out, static_cast<int>(p->k) < a.plots);
+                                               });
+                                               {
+                                                 std::lock_guard<std::mutex> lk(pool_mu);
+                                                 pool_free.push_back(w);
+                                               }
+                                               p->ev = {};  // the events and frame are not needed past here
+                                               p->frame.release();
+                                               return p;
+                                             }) &
+          tbb::make_filter<PairPtr, void>(tbb::filter_mode::serial_in_order, [&](PairPtr p) {
+            bar.update(static_cast<int64_t>(++done), res[p->k].sequence);
+          }));
   bar.finish();
   // Summaries per sequence and pooled, AUC in both conventions.
   std::map<std::string, std::vector<double>> groups;

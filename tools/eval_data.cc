@@ -1,0 +1,302 @@
+#include "tools/eval_data.h"
+
+#include <hdf5.h>
+
+#include <algorithm>
+#include <cctype>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <opencv2/imgcodecs.hpp>
+
+#include "core/error.h"
+#include "geometry/trajectory.h"
+#include "train/simulate.h"
+
+namespace evn::tools {
+
+namespace {
+// Body (IMU) pose at t by linear interpolation of position and slerp of rotation between the
+// bracketing mocap samples.
+template <class Time>
+geometry::Pose interpolate(const std::vector<Time>& ts, const std::vector<geometry::Pose>& ps, Time t,
+                           const std::string& file) {
+  if (ts.empty() || t < ts.front() || t > ts.back())
+    fail("eval", file, ": no mocap pose around t = ", t, " us (covers ", ts.empty() ? 0 : ts.front(), "..",
+         ts.empty() ? 0 : ts.back(), ")");
+  const size_t k = static_cast<size_t>(std::upper_bound(ts.begin(), ts.end(), t) - ts.begin());
+  if (k >= ts.size()) return ps.back();
+  const size_t j = k - 1;
+  const double f = static_cast<double>(t - ts[j]) / static_cast<double>(ts[k] - ts[j]);
+  geometry::Pose r;
+  r.p = (1 - f) * ps[j].p + f * ps[k].p;
+  r.q = ps[j].q.slerp(f, ps[k].q);
+  return r;
+}
+
+// A whole float64 dataset (any rank), with its dims; missing: empty unless `required`.
+std::vector<double> read_f64(const std::string& file, const std::string& ds, std::vector<hsize_t>* dims, bool required) {
+  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+  const hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
+  if (f < 0) fail("eval", file, ": cannot open");
+  if (H5Lexists(f, ds.c_str(), H5P_DEFAULT) <= 0) {
+    H5Fclose(f);
+    if (required) fail("eval", file, ": no dataset ", ds);
+    return {};
+  }
+  const hid_t d = H5Dopen2(f, ds.c_str(), H5P_DEFAULT);
+  const hid_t sp = H5Dget_space(d);
+  const int nd = H5Sget_simple_extent_ndims(sp);
+  std::vector<hsize_t> dm(static_cast<size_t>(std::max(nd, 0)));
+  H5Sget_simple_extent_dims(sp, dm.data(), nullptr);
+  size_t n = 1;
+  for (hsize_t x : dm) n *= x;
+  std::vector<double> v(n);
+  const herr_t r = n ? H5Dread(d, H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, v.data()) : 0;
+  H5Sclose(sp), H5Dclose(d), H5Fclose(f);
+  if (r < 0) fail("eval", file, ": reading ", ds, " failed");
+  if (dims) *dims = dm;
+  return v;
+}
+
+}  // namespace
+
+// MVSEC-RPE (METHOD B 4.1): pairs "idx0 idx1" index the depth-frame list restricted to the pose
+// span and trimmed [trim0 : -trim1]; each depth frame takes the nearest image; poses are
+// interpolated at the depth timestamps; events are the 400 ms ending at view 0's image; the
+// relative pose is T_0to1 = pose1 inv(pose0); both cameras are cam0's pinhole K from the camchain
+// yaml (the protocol's unrectified-K quirk, reproduced as is).
+nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::string>& seqs, const std::string& pairs_dir,
+                               int trim0, int trim1, int64_t window) {
+  namespace fs = std::filesystem;
+  nlohmann::json tasks = nlohmann::json::array();
+  for (const std::string& s : seqs) {
+    const std::string data = root + "/" + s + "_data.hdf5", gt = root + "/" + s + "_gt.hdf5";
+    // Calibration: camchain-imucam-<scene>.yaml (scene = name without the trailing digits), else camchain-<seq>.yaml.
+    std::string scene = s;
+    while (!scene.empty() && std::isdigit(static_cast<unsigned char>(scene.back()))) scene.pop_back();
+    std::string yaml;
+    for (const std::string& c : {root + "/camchain-imucam-" + scene + ".yaml", root + "/camchain-" + s + ".yaml",
+                                 root + "/" + s + "/camchain-" + s + ".yaml"})
+      if (fs::exists(c)) yaml = c;
+    if (yaml.empty()) fail("eval", root, ": no camchain-imucam-", scene, ".yaml (or camchain-", s, ".yaml) for ", s);
+    double K[4] = {0, 0, 0, 0};
+    {
+      std::ifstream f(yaml);
+      std::string line;
+      bool cam0 = false, found = false;
+      while (std::getline(f, line)) {
+        if (line.rfind("cam0", 0) == 0) cam0 = true;
+        else if (!line.empty() && line[0] != ' ' && line[0] != '\t') cam0 = false;
+        const size_t k = line.find("intrinsics:");
+        if (cam0 && k != std::string::npos) {
+          std::string v = line.substr(k + 11);
+          std::replace(v.begin(), v.end(), '[', ' ');
+          std::replace(v.begin(), v.end(), ']', ' ');
+          std::replace(v.begin(), v.end(), ',', ' ');
+          std::istringstream ss(v);
+          found = static_cast<bool>(ss >> K[0] >> K[1] >> K[2] >> K[3]);
+          break;
+        }
+      }
+      if (!found) fail("eval", yaml, ": no cam0 intrinsics [fx, fy, cx, cy]");
+    }
+    std::vector<hsize_t> pdims;
+    const std::vector<double> img_ts = read_f64(data, "/davis/left/image_raw_ts", nullptr, true);
+    std::vector<double> depth_ts = read_f64(gt, "/davis/left/depth_image_rect_ts", nullptr, false);
+    if (depth_ts.empty()) depth_ts = read_f64(gt, "/davis/left/depth_image_raw_ts", nullptr, true);
+    const std::vector<double> pose = read_f64(gt, "/davis/left/pose", &pdims, true),
+                              pose_ts = read_f64(gt, "/davis/left/pose_ts", nullptr, true);
+    if (pdims.size() != 3 || pdims[1] != 4 || pdims[2] != 4 || pdims[0] != pose_ts.size() || pose_ts.empty())
+      fail("eval", gt, ": davis/left/pose must be [K,4,4] with K = len(pose_ts)");
+    // (i) the depth frames inside the pose span, (ii) the trim.
+    const auto [pmin, pmax] = std::minmax_element(pose_ts.begin(), pose_ts.end());
+    const size_t lo = static_cast<size_t>(std::upper_bound(depth_ts.begin(), depth_ts.end(), *pmin) - depth_ts.begin());
+    const size_t hi = static_cast<size_t>(std::lower_bound(depth_ts.begin(), depth_ts.end(), *pmax) - depth_ts.begin());
+    std::vector<double> frames(depth_ts.begin() + static_cast<std::ptrdiff_t>(lo), depth_ts.begin() + static_cast<std::ptrdiff_t>(std::max(lo, hi)));
+    if (static_cast<int>(frames.size()) <= trim0 + trim1)
+      fail("eval", gt, ": ", frames.size(), " depth frames in the pose span, fewer than the trim ", trim0, " + ", trim1);
+    frames = std::vector<double>(frames.begin() + trim0, frames.end() - trim1);
+    std::vector<geometry::Pose> poses(pose_ts.size());  // T_cam_world
+    for (size_t i = 0; i < poses.size(); ++i) {
+      Eigen::Matrix3d R;
+      for (size_t r = 0; r < 3; ++r) {
+        for (size_t c = 0; c < 3; ++c) R(static_cast<int>(r), static_cast<int>(c)) = pose[16 * i + 4 * r + c];
+        poses[i].p[static_cast<int>(r)] = pose[16 * i + 4 * r + 3];
+      }
+      poses[i].q = Eigen::Quaterniond(R).normalized();
+    }
+    auto pose_at = [&](double t) { return interpolate(pose_ts, poses, t, gt); };
+    auto nearest_image = [&](double t) {
+      size_t best = 0;
+      for (size_t i = 1; i < img_ts.size(); ++i)
+        if (std::abs(img_ts[i] - t) < std::abs(img_ts[best] - t)) best = i;
+      return best;
+    };
+    const std::string pf = pairs_dir + "/" + s + "_final_indices.txt";
+    std::ifstream pin(pf);
+    if (!pin) fail("eval", pf, ": cannot open the pair list");
+    geometry::Camera cam;
+    // Image size from the frames dataset.
+    {
+      H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+      const hid_t f = H5Fopen(data.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
+      const hid_t d = f >= 0 ? H5Dopen2(f, "/davis/left/image_raw", H5P_DEFAULT) : -1;
+      if (d >= 0) {
+        const hid_t sp = H5Dget_space(d);
+        hsize_t dm[3] = {0, 0, 0};
+        if (H5Sget_simple_extent_dims(sp, dm, nullptr) == 3) {
+          cam.height = static_cast<int>(dm[1]);
+          cam.width = static_cast<int>(dm[2]);
+        }
+        H5Sclose(sp);
+        H5Dclose(d);
+      }
+      if (f >= 0) H5Fclose(f);
+      if (d < 0) fail("eval", data, ": no davis/left/image_raw");
+    }
+    cam.fx = K[0], cam.fy = K[1], cam.cx = K[2], cam.cy = K[3];
+    int line_no = 0;
+    for (std::string line; std::getline(pin, line);) {
+      ++line_no;
+      std::istringstream ss(line);
+      int64_t i0, i1;
+      if (!(ss >> i0 >> i1)) continue;
+      if (i0 < 0 || i1 < 0 || i0 >= static_cast<int64_t>(frames.size()) || i1 >= static_cast<int64_t>(frames.size()))
+        fail("eval", pf, ":", line_no, ": pair (", i0, ", ", i1, ") outside the ", frames.size(), " trimmed depth frames");
+      const double d0 = frames[static_cast<size_t>(i0)], d1 = frames[static_cast<size_t>(i1)];
+      const size_t j0 = nearest_image(d0), j1 = nearest_image(d1);
+      const geometry::Pose T = pose_at(d1) * pose_at(d0).inverse();  // T_0to1 = pose1 inv(pose0)
+      const Eigen::Matrix3d R = T.R();
+      const int64_t t0 = std::llround(img_ts[j0] * 1e6);
+      tasks.push_back({{"id", tasks.size()}, {"sequence", s}, {"calibration", fs::path(yaml).filename().string()},
+                       {"event_file", s + "_data.hdf5"}, {"t0_us", t0}, {"event_window_us", window},
+                       {"frame_file", s + "_data.hdf5#davis/left/image_raw"}, {"frame_index", j1},
+                       {"t1_us", std::llround(img_ts[j1] * 1e6)}, {"event_camera", train::camera_to_json(cam)},
+                       {"frame_camera", train::camera_to_json(cam)},
+                       {"R_frame_event", {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)}},
+                       {"t_frame_event", {T.p.x(), T.p.y(), T.p.z()}}});
+    }
+  }
+  if (tasks.empty()) fail("eval", root, ": the MVSEC-RPE pair lists gave no pairs");
+  return {{"format", "evnexus-relative-pose-tasks"}, {"version", 1}, {"rig", "mvsec-rpe"}, {"tasks", tasks}};
+}
+
+// Tasks for a TUM-VIE-layout dataset (real or simulated): every sequence directory with
+// *-events_left.h5, left_images/, image_timestamps_left.txt, mocap_data.txt and a calibration
+// (calibration.txt naming camera-calibration{A,B}.json at the root, else the only json there).
+// The frame camera is the calibration's first camera; the event camera the left event camera
+// (index 2 of TUM-VIE's four, index 1 of our two). Each task pairs the event window ending at a
+// frame's timestamp with that frame (the extrinsics plus the motion inside nothing: same instant).
+nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t window) {
+  namespace fs = std::filesystem;
+  nlohmann::json tasks = nlohmann::json::array();
+  std::vector<fs::path> dirs;
+  for (const auto& e : fs::directory_iterator(root))
+    if (e.is_directory()) dirs.push_back(e.path());
+  std::sort(dirs.begin(), dirs.end());
+  for (const fs::path& d : dirs) {
+    std::string events;
+    for (const auto& e : fs::directory_iterator(d))
+      if (e.path().filename().string().find("events_left.h5") != std::string::npos) events = e.path().filename().string();
+    if (events.empty() || !fs::exists(d / "image_timestamps_left.txt") || !fs::exists(d / "mocap_data.txt")) continue;
+    std::string calib;
+    if (std::ifstream cf(d / "calibration.txt"); cf) std::getline(cf, calib);
+    if (calib.empty())
+      for (const auto& e : fs::directory_iterator(root))
+        if (e.path().extension() == ".json" && e.path().filename().string().rfind("camera-calibration", 0) == 0)
+          calib = e.path().filename().string();
+    if (calib.empty()) fail("eval", d.string(), ": no calibration (calibration.txt or camera-calibration*.json)");
+    const std::vector<train::RigCamera> cams = train::read_basalt_calibration(root + "/" + calib);
+    if (cams.size() != 2 && cams.size() != 4)
+      fail("eval", root, "/", calib, ": ", cams.size(), " cameras, expected 2 (frame, event) or 4 (TUM-VIE)");
+    const train::RigCamera& fc = cams[0];
+    const train::RigCamera& ec = cams[cams.size() == 4 ? 2 : 1];
+    std::vector<int64_t> ft;
+    {
+      std::ifstream f(d / "image_timestamps_left.txt");
+      for (std::string line; std::getline(f, line);)
+        if (!line.empty() && line[0] != '#') ft.push_back(std::stoll(line));
+    }
+    std::vector<fs::path> images;
+    for (const auto& e : fs::directory_iterator(d / "left_images")) images.push_back(e.path());
+    std::sort(images.begin(), images.end());
+    if (images.size() != ft.size())
+      fail("eval", d.string(), ": ", images.size(), " images for ", ft.size(), " timestamps");
+    std::vector<int64_t> mt;
+    std::vector<geometry::Pose> mp;
+    {
+      std::ifstream f(d / "mocap_data.txt");
+      for (std::string line; std::getline(f, line);) {
+        if (line.empty() || line[0] == '#') continue;
+        std::istringstream ss(line);
+        int64_t t;
+        double v[7];
+        if (!(ss >> t >> v[0] >> v[1] >> v[2] >> v[3] >> v[4] >> v[5] >> v[6]))
+          fail("eval", (d / "mocap_data.txt").string(), ": bad line '", line, "'");
+        geometry::Pose p;
+        p.p = Eigen::Vector3d(v[0], v[1], v[2]);
+        p.q = Eigen::Quaterniond(v[6], v[3], v[4], v[5]).normalized();
+        mt.push_back(t);
+        mp.push_back(p);
+      }
+    }
+    std::vector<size_t> ok;
+    for (size_t k = 0; k < ft.size(); ++k)
+      if (ft[k] >= window && ft[k] >= (mt.empty() ? 0 : mt.front()) && ft[k] <= (mt.empty() ? 0 : mt.back())) ok.push_back(k);
+    const size_t n = std::min(ok.size(), static_cast<size_t>(std::max(0, per_sequence)));
+    for (size_t q = 0; q < n; ++q) {
+      const size_t k = ok[n > 1 ? q * (ok.size() - 1) / (n - 1) : ok.size() / 2];
+      const geometry::Pose body = interpolate(mt, mp, ft[k], (d / "mocap_data.txt").string());
+      const geometry::Pose T = (body * fc.T_body_cam).inverse() * (body * ec.T_body_cam);
+      const Eigen::Matrix3d R = T.R();
+      const std::string seq = d.filename().string();
+      tasks.push_back({{"id", tasks.size()}, {"sequence", seq}, {"calibration", calib}, {"event_file", seq + "/" + events},
+                       {"t0_us", ft[k]}, {"event_window_us", window},
+                       {"frame_file", seq + "/left_images/" + images[k].filename().string()}, {"frame_index", k},
+                       {"t1_us", ft[k]}, {"event_camera", train::camera_to_json(ec.camera)},
+                       {"frame_camera", train::camera_to_json(fc.camera)},
+                       {"R_frame_event", {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)}},
+                       {"t_frame_event", {T.p.x(), T.p.y(), T.p.z()}}});
+    }
+  }
+  if (tasks.empty()) fail("eval", root, ": no TUM-VIE sequence found (directories with *-events_left.h5, left_images/, ...)");
+  return {{"format", "evnexus-relative-pose-tasks"}, {"version", 1}, {"rig", "tumvie"}, {"tasks", tasks}};
+}
+
+// A frame: a PNG/JPG path, or "file.hdf5#dataset" with an index into [M, H, W] uint8 (MVSEC).
+cv::Mat load_frame(const std::string& root, const std::string& spec, int64_t index) {
+  const size_t hash = spec.find('#');
+  if (hash == std::string::npos) {
+    cv::Mat g = cv::imread(root + "/" + spec, cv::IMREAD_GRAYSCALE);
+    if (g.empty()) fail("eval", root + "/" + spec, ": cannot read the frame");
+    return g;
+  }
+  const std::string file = root + "/" + spec.substr(0, hash), ds = spec.substr(hash + 1);
+  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+  const hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
+  if (f < 0) fail("eval", file, ": cannot open");
+  const hid_t d = H5Dopen2(f, ds.c_str(), H5P_DEFAULT);
+  if (d < 0) {
+    H5Fclose(f);
+    fail("eval", file, ": no dataset ", ds);
+  }
+  const hid_t sp = H5Dget_space(d);
+  hsize_t dims[3] = {0, 0, 0};
+  const int nd = H5Sget_simple_extent_dims(sp, dims, nullptr);
+  if (nd != 3 || index < 0 || static_cast<hsize_t>(index) >= dims[0]) {
+    H5Sclose(sp), H5Dclose(d), H5Fclose(f);
+    fail("eval", file, ": ", ds, " has ", nd, " dims / ", dims[0], " frames; frame ", index, " wanted");
+  }
+  cv::Mat g(static_cast<int>(dims[1]), static_cast<int>(dims[2]), CV_8UC1);
+  hsize_t start[3] = {static_cast<hsize_t>(index), 0, 0}, count[3] = {1, dims[1], dims[2]};
+  H5Sselect_hyperslab(sp, H5S_SELECT_SET, start, nullptr, count, nullptr);
+  const hid_t mem = H5Screate_simple(3, count, nullptr);
+  const herr_t r = H5Dread(d, H5T_NATIVE_UINT8, mem, sp, H5P_DEFAULT, g.data);
+  H5Sclose(mem), H5Sclose(sp), H5Dclose(d), H5Fclose(f);
+  if (r < 0) fail("eval", file, ": reading frame ", index, " of ", ds, " failed");
+  return g;
+}
+
+}  // namespace evn::tools
