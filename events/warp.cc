@@ -1,12 +1,15 @@
 #include "events/warp.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "core/error.h"
 
 namespace evn::events {
 namespace {
-bool inside(double x, double y, int w, int h) { return x >= 0 && y >= 0 && x < w - 1e-4 && y < h - 1e-4; }
+bool inside(double x, double y, int w, int h, double border = 1e-4) {
+  return x >= 0 && y >= 0 && x < w - border && y < h - border;
+}
 void push(WarpedEvents& o, double x, double y, int64_t t, int8_t p) {
   o.x.push_back(static_cast<float>(x));
   o.y.push_back(static_cast<float>(y));
@@ -43,7 +46,8 @@ WarpedEvents warp_events(const EventStream& ev, const std::array<double, 9>& H, 
 }
 
 WarpedEvents remap_events(const EventStream& ev, const std::vector<float>& map_x, const std::vector<float>& map_y,
-                          int out_w, int out_h, WarpStats* stats) {
+                          int out_w, int out_h, WarpStats* stats, double border) {
+  if (!(border >= 0) || border >= std::min(out_w, out_h)) fail("remap_events", "border ", border, " outside [0, ", std::min(out_w, out_h), ")");
   const size_t n = static_cast<size_t>(ev.width) * ev.height;
   if (!ev.width || map_x.size() != n || map_y.size() != n)
     fail("remap_events", "maps have ", map_x.size(), " / ", map_y.size(), " entries, the ", ev.width, "x", ev.height,
@@ -55,7 +59,7 @@ WarpedEvents remap_events(const EventStream& ev, const std::vector<float>& map_x
   for (size_t i = 0; i < ev.size(); ++i) {
     const size_t k = static_cast<size_t>(ev.y[i]) * ev.width + ev.x[i];
     const double u = map_x[k], v = map_y[k];
-    if (!inside(u, v, out_w, out_h)) {
+    if (!inside(u, v, out_w, out_h, border)) {
       ++st.dropped;
       continue;
     }
@@ -63,6 +67,19 @@ WarpedEvents remap_events(const EventStream& ev, const std::vector<float>& map_x
     ++st.kept;
   }
   if (stats) *stats = st;
+  return o;
+}
+
+EventStream to_pixels(const WarpedEvents& ev) {
+  EventStream o;
+  o.width = ev.width;
+  o.height = ev.height;
+  o.reserve(ev.size());
+  for (size_t i = 0; i < ev.size(); ++i) {
+    if (!(ev.x[i] >= 0 && ev.y[i] >= 0 && ev.x[i] < ev.width && ev.y[i] < ev.height))
+      fail("to_pixels", "event ", i, " at (", ev.x[i], ", ", ev.y[i], ") outside the ", ev.width, "x", ev.height, " sensor");
+    o.push(static_cast<uint16_t>(ev.x[i]), static_cast<uint16_t>(ev.y[i]), ev.t[i], ev.p[i]);
+  }
   return o;
 }
 

@@ -16,9 +16,12 @@ struct WarpStats {
 WarpedEvents warp_events(const EventStream& ev, const std::array<double, 9>& H, int out_w, int out_h,
                          WarpStats* stats = nullptr);
 
-// Rectification maps: event (x, y) goes to (map_x[y*W + x], map_y[y*W + x]) (e.g. from
-// cv::initUndistortRectifyMap), same dropping rule.
+// Rectification maps: event (x, y) goes to (map_x[y*W + x], map_y[y*W + x]) (MVSEC's x/y maps,
+// geometry::rectify_forward_maps). Kept when 0 <= x' < out_w - border and likewise y' (NaN dropped);
+// EI-Nexus' MVSEC_rectify.py keeps x' < W - 1, i.e. border 1.
 WarpedEvents remap_events(const EventStream& ev, const std::vector<float>& map_x, const std::vector<float>& map_y,
-                          int out_w, int out_h, WarpStats* stats = nullptr);
+                          int out_w, int out_h, WarpStats* stats = nullptr, double border = 1e-4);
+// Sub-pixel events back to pixels by truncation (x' >= 0), as numpy indexing with float arrays cast to int does.
+EventStream to_pixels(const WarpedEvents& ev);
 
 }  // namespace evn::events

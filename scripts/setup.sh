@@ -3,7 +3,7 @@
 set -euo pipefail
 PKGS=(build-essential cmake ninja-build pkg-config
       libeigen3-dev libtbb-dev libopencv-dev libceres-dev libbenchmark-dev libgtest-dev
-      libcli11-dev nlohmann-json3-dev libhdf5-dev hdf5-filter-plugin-blosc-serial liblz4-dev libzstd-dev clang libclang-rt-14-dev
+      libcli11-dev nlohmann-json3-dev libyaml-cpp-dev libhdf5-dev hdf5-filter-plugin-blosc-serial liblz4-dev libzstd-dev clang libclang-rt-14-dev
       python3-numpy python3-torch opencv-doc libonnx-dev libprotobuf-dev python3-onnx)
 missing=()
 for p in "${PKGS[@]}"; do

@@ -473,6 +473,32 @@ TEST(Warp, HomographyMovesAndDropsEvents) {
   EXPECT_FLOAT_EQ(r.x[1], 4.f);
 }
 
+TEST(Warp, RemapBorderNaNAndBackToPixels) {
+  EventStream e;
+  e.width = 4;
+  e.height = 1;
+  for (uint16_t x = 0; x < 4; ++x) e.push(x, 0, x, x % 2 ? 1 : -1);
+  // raw x -> 0.2, 2.9 (inside W - 1 = 3), 3.5 (inside W but not W - 1), NaN (does not undistort)
+  const std::vector<float> mx = {0.2f, 2.9f, 3.5f, NAN}, my = {0.f, 0.f, 0.f, 0.f};
+  WarpStats st;
+  const WarpedEvents a = remap_events(e, mx, my, 4, 4, &st);  // default: a hair inside W
+  EXPECT_EQ(a.size(), 3u);
+  EXPECT_EQ(st.dropped, 1u);
+  const WarpedEvents b = remap_events(e, mx, my, 4, 4, &st, 1.0);  // EI-Nexus: x' < W - 1
+  ASSERT_EQ(b.size(), 2u);
+  EXPECT_EQ(b.t[1], 1);
+  EXPECT_THROW(remap_events(e, mx, my, 4, 4, nullptr, -1.0), Error);
+  const EventStream px = to_pixels(a);
+  ASSERT_EQ(px.size(), 3u);
+  EXPECT_EQ(px.x[0], 0);
+  EXPECT_EQ(px.x[1], 2);  // 2.9 truncates
+  EXPECT_EQ(px.x[2], 3);
+  EXPECT_EQ(px.p[1], 1);
+  WarpedEvents bad = a;
+  bad.x[0] = -0.5f;
+  EXPECT_THROW(to_pixels(bad), Error);
+}
+
 }  // namespace
 }  // namespace evn::events
 
