@@ -26,6 +26,7 @@
 #include "events/pseudo_image.h"
 #include "events/readers.h"
 #include "events/voxel_grid.h"
+#include "events/warp.h"
 #include "geometry/matching.h"
 #include "geometry/metrics.h"
 #include "geometry/pose.h"
@@ -45,6 +46,7 @@ struct EvalArgs {
   int64_t window_us = 20'000, window_us_mvsec = 400'000;
   std::string sequences = "indoor_flying4,outdoor_day1", pairs_dir, write_tasks;
   int trim0 = 20, trim1 = 40;
+  std::string rectify = "auto";
 };
 
 geometry::Points2 points_of(const Tensor& kp, const std::vector<int32_t>& idx) {
@@ -64,8 +66,10 @@ struct Result {
 // One task's inputs, read by the pipeline's serial stage.
 struct Pair {
   size_t k = 0;
-  events::EventStream ev;  // [t0 - window, t0), on the event camera's geometry
-  cv::Mat frame;           // grey
+  events::EventStream ev;     // [t0 - window, t0), on the event camera's geometry
+  bool rectified = false;     // the task's event_rectify applied: use rect, not ev
+  events::WarpedEvents rect;  // sub-pixel rectified events
+  cv::Mat frame;              // grey (rectified when the task says so)
 };
 
 // One pair's networks: the fast paths own their activation buffers, so each pair in flight has its own.
@@ -74,13 +78,16 @@ struct Networks {
   std::unique_ptr<nn::FastEventBranch> eb;  // null for the pseudo-image baseline
 };
 
-void load_pair(const std::string& root, const nlohmann::json& t, Pair& p) {
+void load_pair(const std::string& root, const nlohmann::json& t, Rectifier& rectifier, Pair& p) {
   const geometry::Camera ce = train::camera_from_json(t.at("event_camera"), "task " + t.at("id").dump());
   const int64_t t0 = t.at("t0_us").get<int64_t>(), win = t.at("event_window_us").get<int64_t>();
   p.ev = events::read_event_file(root + "/" + t.at("event_file").get<std::string>(), t0 - win, t0);
   p.ev.width = ce.width;
   p.ev.height = ce.height;
-  p.frame = load_frame(root, t.at("frame_file").get<std::string>(), t.at("frame_index").get<int64_t>());
+  p.rectified = rectifier.events(t, p.ev, &p.rect);
+  if (p.rectified) p.ev = {};
+  const cv::Mat raw = load_frame(root, t.at("frame_file").get<std::string>(), t.at("frame_index").get<int64_t>());
+  if (!rectifier.frame(t, raw, &p.frame)) p.frame = raw;
 }
 
 // Both views' features, MNN matches, the relative pose and its error; a match plot if asked.
@@ -91,10 +98,11 @@ Result evaluate_pair(const Pair& p, const nlohmann::json& t, Networks& nets, con
   r.sequence = t.at("sequence").get<std::string>();
   const geometry::Camera ce = train::camera_from_json(t.at("event_camera"), "task " + std::to_string(r.id));
   const geometry::Camera cf = train::camera_from_json(t.at("frame_camera"), "task " + std::to_string(r.id));
-  const events::EventStream& ev = p.ev;
+  const events::EventStream ev = p.rectified ? events::to_pixels(p.rect) : events::EventStream();
+  const events::EventStream& pixels = p.rectified ? ev : p.ev;  // for the pseudo-image and the plot
   nn::Features fe;
   if (pseudo) {  // SuperPoint on the latest-polarity image, grey = 0.299 R + 0.587 G + 0.114 B (kornia)
-    const std::vector<uint8_t> bgr = events::latest_polarity_bgr(ev);
+    const std::vector<uint8_t> bgr = events::latest_polarity_bgr(pixels);
     Tensor g({ce.height, ce.width});
     for (int64_t i = 0; i < g.numel(); ++i)
       g[i] = (0.114f * bgr[3 * i] + 0.587f * bgr[3 * i + 1] + 0.299f * bgr[3 * i + 2]) / 255.f;
@@ -102,7 +110,7 @@ Result evaluate_pair(const Pair& p, const nlohmann::json& t, Networks& nets, con
   } else {
     events::VoxelGridOptions vo;
     vo.bins = static_cast<int>(nets.eb->in_channels()) - 1;
-    fe = nn::extract_events(*nets.eb, events::voxel_grid(ev, vo), ko);
+    fe = nn::extract_events(*nets.eb, p.rectified ? events::voxel_grid(p.rect, vo) : events::voxel_grid(p.ev, vo), ko);
   }
   const nn::Features ff = nn::extract_superpoint(*nets.sp, gray_tensor(p.frame), ko);
   r.kp0 = fe.kp.keypoints.shape()[0];
@@ -123,8 +131,8 @@ Result evaluate_pair(const Pair& p, const nlohmann::json& t, Networks& nets, con
     r.err = geometry::pose_error_deg(pose.R, pose.t, Rg, tg);
   }
   if (!plot || out.empty()) return r;
-  const std::vector<uint8_t> bgr = events::latest_polarity_bgr(ev);
-  const cv::Mat left(ev.height, ev.width, CV_8UC3, const_cast<uint8_t*>(bgr.data()));
+  const std::vector<uint8_t> bgr = events::latest_polarity_bgr(pixels);
+  const cv::Mat left(pixels.height, pixels.width, CV_8UC3, const_cast<uint8_t*>(bgr.data()));
   cv::Mat right;
   cv::cvtColor(p.frame, right, cv::COLOR_GRAY2BGR);
   cv::Mat canvas(std::max(left.rows, right.rows), left.cols + right.cols, CV_8UC3, cv::Scalar(0, 0, 0));
@@ -206,7 +214,7 @@ int run_eval(const EvalArgs& a) {
       const char* sh = std::getenv("EVN_SHARED_DIR");
       pairs = std::string(sh ? sh : "../shared") + "/data/mvsec_rpe";
     }
-    tj = mvsec_rpe_tasks(root, seqs, pairs, a.trim0, a.trim1, a.window_us_mvsec);
+    tj = mvsec_rpe_tasks(root, seqs, pairs, a.trim0, a.trim1, a.window_us_mvsec, a.rectify);
   } else {
     std::ifstream tf(root + "/tasks.json");
     if (!tf) fail("eval", root, ": no tasks.json (write one with evnexus simulate, or use --benchmark tumvie --data DIR)");
@@ -244,6 +252,7 @@ int run_eval(const EvalArgs& a) {
   for (size_t i = 0; i < in_flight; ++i) pool_free[i] = in_flight - 1 - i;
   nn::KeypointOptions ko;
   ko.top_k = a.top_k;
+  Rectifier rectifier(root);
   std::vector<Result> res(n);
   if (!a.out.empty()) std::filesystem::create_directories(a.out + "/plots");
   Progress bar("eval", static_cast<int64_t>(n), "pairs");
@@ -259,7 +268,8 @@ int run_eval(const EvalArgs& a) {
                                         }
                                         auto p = std::make_shared<Pair>();
                                         p->k = next++;
-                                        tbb::this_task_arena::isolate([&] { load_pair(root, tasks[p->k], *p); });
+                                        tbb::this_task_arena::isolate(
+                                            [&] { load_pair(root, tasks[p->k], rectifier, *p); });
                                         return p;
                                       }) &
           tbb::make_filter<PairPtr, PairPtr>(tbb::filter_mode::parallel,
@@ -279,6 +289,7 @@ int run_eval(const EvalArgs& a) {
                                                  pool_free.push_back(w);
                                                }
                                                p->ev = {};  // the events and frame are not needed past here
+                                               p->rect = {};
                                                p->frame.release();
                                                return p;
                                              }) &
@@ -302,6 +313,13 @@ int run_eval(const EvalArgs& a) {
       {"auc", "trapezoid up to 5/10/20 deg; ei-nexus drops failures, superglue counts them as never recalled"},
       {"event_input", pseudo ? "SuperPoint on the latest-polarity pseudo-image (baseline)" : "event branch on the 16-bin voxel grid + mask"},
       {"image_weights", a.image_weights}, {"event_weights", pseudo ? "" : a.event_weights}, {"benchmark", root}};
+  size_t rectified = 0;
+  for (size_t k = 0; k < n; ++k) rectified += tasks[k].contains("event_rectify");
+  summary["protocol"]["rectification"] =
+      rectified == 0 ? "none (raw events and frames)"
+                     : std::to_string(rectified) + " of " + std::to_string(n) +
+                           " pairs rectified: events through the forward x/y maps (kept 0 <= x < W - 1), frames "
+                           "remapped bilinearly (EI-Nexus MVSEC_rectify.py); K stays cam0's unrectified intrinsics";
   std::printf("%-18s %6s %8s %8s %7s | %6s %6s %6s | %6s %6s %6s\n", "sequence", "pairs", "matches", "inl.rat", "fail",
               "AUC5", "AUC10", "AUC20", "sg@5", "sg@10", "sg@20");
   for (const auto& [name, errs] : groups) {
@@ -360,6 +378,10 @@ void add_eval_command(CLI::App& app, int& rc) {
   c->add_option("--trim-end", a->trim1, "mvsec-rpe: depth frames dropped at the end (MVSECDataset: 40)")->capture_default_str();
   c->add_option("--write-tasks", a->write_tasks, "also write the task list evaluated (built for tumvie / mvsec-rpe) as JSON");
   c->add_option("--mvsec-window-us", a->window_us_mvsec, "mvsec-rpe: event window before view 0's image")->capture_default_str();
+  c->add_option("--rectify", a->rectify, "mvsec-rpe: rectify events (x/y maps) and images like EI-Nexus: auto (when the "
+                                         "camchain has cam0's rectification), on (required), off")
+      ->check(CLI::IsMember({"auto", "on", "off"}))
+      ->capture_default_str();
   c->add_option("--image-weights", a->image_weights, "SuperPoint weights (.pth or .safetensors)")->required()
       ->check(CLI::ExistingFile);
   c->add_option("--event-weights", a->event_weights, "event-branch weights (.safetensors)")->check(CLI::ExistingFile);

@@ -5,12 +5,16 @@
 #include <algorithm>
 #include <cctype>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "core/error.h"
+#include "events/warp.h"
+#include "geometry/rectify.h"
 #include "geometry/trajectory.h"
 #include "train/simulate.h"
 
@@ -66,41 +70,45 @@ std::vector<double> read_f64(const std::string& file, const std::string& ds, std
 // span and trimmed [trim0 : -trim1]; each depth frame takes the nearest image; poses are
 // interpolated at the depth timestamps; events are the 400 ms ending at view 0's image; the
 // relative pose is T_0to1 = pose1 inv(pose0); both cameras are cam0's pinhole K from the camchain
-// yaml (the protocol's unrectified-K quirk, reproduced as is).
+// yaml (the protocol's unrectified-K quirk, reproduced as is). Rectified like EI-Nexus'
+// MVSEC_rectify.py unless rectify is "off": the tasks carry event_rectify / frame_rectify.
 nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::string>& seqs, const std::string& pairs_dir,
-                               int trim0, int trim1, int64_t window) {
+                               int trim0, int trim1, int64_t window, const std::string& rectify) {
+  if (rectify != "auto" && rectify != "on" && rectify != "off")
+    fail("eval", "--rectify '", rectify, "': expected auto, on or off");
   namespace fs = std::filesystem;
   nlohmann::json tasks = nlohmann::json::array();
   for (const std::string& s : seqs) {
     const std::string data = root + "/" + s + "_data.hdf5", gt = root + "/" + s + "_gt.hdf5";
-    // Calibration: camchain-imucam-<scene>.yaml (scene = name without the trailing digits), else camchain-<seq>.yaml.
+    // Calibration: camchain-imucam-<scene>.yaml (scene = name without the trailing digits), else
+    // camchain-<seq>.yaml, in DIR or in <scene>_calib/ or <scene>/ below it (where MVSEC's
+    // calibration zips unpack); the rectification maps <scene>_left_{x,y}_map.txt beside it.
     std::string scene = s;
     while (!scene.empty() && std::isdigit(static_cast<unsigned char>(scene.back()))) scene.pop_back();
-    std::string yaml;
-    for (const std::string& c : {root + "/camchain-imucam-" + scene + ".yaml", root + "/camchain-" + s + ".yaml",
-                                 root + "/" + s + "/camchain-" + s + ".yaml"})
-      if (fs::exists(c)) yaml = c;
+    auto find = [&](const std::vector<std::string>& names) -> std::string {
+      for (const std::string& d : {std::string(), scene + "_calib/", scene + "/", s + "/"})
+        for (const std::string& n : names)
+          if (fs::exists(root + "/" + d + n)) return d + n;
+      return "";
+    };
+    const std::string yaml = find({"camchain-imucam-" + scene + ".yaml", "camchain-" + s + ".yaml"});
     if (yaml.empty()) fail("eval", root, ": no camchain-imucam-", scene, ".yaml (or camchain-", s, ".yaml) for ", s);
-    double K[4] = {0, 0, 0, 0};
-    {
-      std::ifstream f(yaml);
-      std::string line;
-      bool cam0 = false, found = false;
-      while (std::getline(f, line)) {
-        if (line.rfind("cam0", 0) == 0) cam0 = true;
-        else if (!line.empty() && line[0] != ' ' && line[0] != '\t') cam0 = false;
-        const size_t k = line.find("intrinsics:");
-        if (cam0 && k != std::string::npos) {
-          std::string v = line.substr(k + 11);
-          std::replace(v.begin(), v.end(), '[', ' ');
-          std::replace(v.begin(), v.end(), ']', ' ');
-          std::replace(v.begin(), v.end(), ',', ' ');
-          std::istringstream ss(v);
-          found = static_cast<bool>(ss >> K[0] >> K[1] >> K[2] >> K[3]);
-          break;
-        }
+    const geometry::KalibrCamera kal = geometry::read_kalibr_camera(root + "/" + yaml, "cam0");
+    const double K[4] = {kal.camera.fx, kal.camera.fy, kal.camera.cx, kal.camera.cy};
+    nlohmann::json event_rect, frame_rect;
+    if (rectify != "off") {
+      if (!kal.has_rectification) {
+        if (rectify == "on") fail("eval", root, "/", yaml, ": --rectify on, but cam0 has no rectification_matrix / projection_matrix");
+        std::fprintf(stderr, "eval: %s has no rectification for cam0: %s evaluated on raw events and images\n", yaml.c_str(), s.c_str());
+      } else {
+        frame_rect = {{"calibration", yaml}, {"camera", "cam0"}};
+        const std::string mx = find({scene + "_left_x_map.txt", s + "_left_x_map.txt"}),
+                          my = find({scene + "_left_y_map.txt", s + "_left_y_map.txt"});
+        if (!mx.empty() && !my.empty())
+          event_rect = {{"x_map", mx}, {"y_map", my}, {"border", 1}};
+        else
+          event_rect = {{"calibration", yaml}, {"camera", "cam0"}, {"border", 1}};
       }
-      if (!found) fail("eval", yaml, ": no cam0 intrinsics [fx, fy, cx, cy]");
     }
     std::vector<hsize_t> pdims;
     const std::vector<double> img_ts = read_f64(data, "/davis/left/image_raw_ts", nullptr, true);
@@ -177,6 +185,10 @@ nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::s
                        {"frame_camera", train::camera_to_json(cam)},
                        {"R_frame_event", {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)}},
                        {"t_frame_event", {T.p.x(), T.p.y(), T.p.z()}}});
+      if (!event_rect.is_null()) {
+        tasks.back()["event_rectify"] = event_rect;
+        tasks.back()["frame_rectify"] = frame_rect;
+      }
     }
   }
   if (tasks.empty()) fail("eval", root, ": the MVSEC-RPE pair lists gave no pairs");
@@ -297,6 +309,48 @@ cv::Mat load_frame(const std::string& root, const std::string& spec, int64_t ind
   H5Sclose(mem), H5Sclose(sp), H5Dclose(d), H5Fclose(f);
   if (r < 0) fail("eval", file, ": reading frame ", index, " of ", ds, " failed");
   return g;
+}
+
+bool Rectifier::events(const nlohmann::json& task, const events::EventStream& raw, events::WarpedEvents* out) {
+  if (!task.contains("event_rectify")) return false;
+  const nlohmann::json& r = task.at("event_rectify");
+  const std::string key = r.dump();
+  auto it = event_maps_.find(key);
+  if (it == event_maps_.end()) {
+    Maps m;
+    if (r.contains("x_map")) {
+      m.x = geometry::read_map_text(root_ + "/" + r.at("x_map").get<std::string>(), raw.width, raw.height);
+      m.y = geometry::read_map_text(root_ + "/" + r.at("y_map").get<std::string>(), raw.width, raw.height);
+    } else {
+      const std::string yaml = root_ + "/" + r.at("calibration").get<std::string>();
+      const geometry::KalibrCamera k = geometry::read_kalibr_camera(yaml, r.value("camera", "cam0"));
+      if (k.camera.width != raw.width || k.camera.height != raw.height)
+        fail("eval", yaml, ": resolution ", k.camera.width, "x", k.camera.height, " but the events are ", raw.width, "x",
+             raw.height);
+      geometry::rectify_forward_maps(k, &m.x, &m.y);
+    }
+    it = event_maps_.emplace(key, std::move(m)).first;
+  }
+  *out = events::remap_events(raw, it->second.x, it->second.y, raw.width, raw.height, nullptr, r.value("border", 1.0));
+  return true;
+}
+
+bool Rectifier::frame(const nlohmann::json& task, const cv::Mat& raw, cv::Mat* out) {
+  if (!task.contains("frame_rectify")) return false;
+  const nlohmann::json& r = task.at("frame_rectify");
+  const std::string key = r.dump() + "@" + std::to_string(raw.cols) + "x" + std::to_string(raw.rows);
+  auto it = frame_maps_.find(key);
+  if (it == frame_maps_.end()) {
+    const std::string yaml = root_ + "/" + r.at("calibration").get<std::string>();
+    const geometry::KalibrCamera k = geometry::read_kalibr_camera(yaml, r.value("camera", "cam0"));
+    if (k.camera.width != raw.cols || k.camera.height != raw.rows)
+      fail("eval", yaml, ": resolution ", k.camera.width, "x", k.camera.height, " but the frame is ", raw.cols, "x", raw.rows);
+    std::pair<cv::Mat, cv::Mat> m;
+    geometry::rectify_inverse_maps(k, raw.cols, raw.rows, &m.first, &m.second);
+    it = frame_maps_.emplace(key, std::move(m)).first;
+  }
+  cv::remap(raw, *out, it->second.first, it->second.second, cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar(0));
+  return true;
 }
 
 }  // namespace evn::tools

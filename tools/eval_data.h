@@ -5,20 +5,46 @@
 // frame frame_file[#dataset] / frame_index seen by frame_camera, ground truth R_frame_event,
 // t_frame_event (x_frame = R x_event + t).
 #include <cstdint>
+#include <map>
+#include <utility>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <string>
 #include <vector>
 
+#include "events/event_stream.h"
+
 namespace evn::tools {
 
 // MVSEC-RPE (METHOD B 4.1) from <root>/<seq>_data.hdf5, <seq>_gt.hdf5, the camchain yaml and the
 // pair lists <pairs_dir>/<seq>_final_indices.txt.
+// rectify: "auto" (rectify when cam0 has a rectification), "on" (required), "off".
 nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::string>& seqs, const std::string& pairs_dir,
-                               int trim0, int trim1, int64_t window);
+                               int trim0, int trim1, int64_t window, const std::string& rectify = "auto");
 
 // TUM-VIE layout (real or simulated): `per_sequence` frames per sequence directory, evenly spread.
 nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t window);
+
+// The rectification a task may ask for (MVSEC, as EI-Nexus' MVSEC_rectify.py): "event_rectify"
+// {"x_map", "y_map" (text maps) | "calibration", "camera" (maps built from the camchain); "border"}
+// sends raw events through the forward maps; "frame_rectify" {"calibration", "camera"} remaps the
+// frame (bilinear, black outside). Paths relative to root; maps are built once per file. Not
+// thread-safe (eval calls it from its serial read stage).
+class Rectifier {
+ public:
+  explicit Rectifier(std::string root) : root_(std::move(root)) {}
+  // false, and `out` untouched, when the task has no event_rectify.
+  bool events(const nlohmann::json& task, const events::EventStream& raw, events::WarpedEvents* out);
+  bool frame(const nlohmann::json& task, const cv::Mat& raw, cv::Mat* out);
+
+ private:
+  struct Maps {
+    std::vector<float> x, y;
+  };
+  std::string root_;
+  std::map<std::string, Maps> event_maps_;
+  std::map<std::string, std::pair<cv::Mat, cv::Mat>> frame_maps_;
+};
 
 // A frame: a PNG/JPG path relative to root, or "file.hdf5#dataset" with an index into [M, H, W] uint8.
 cv::Mat load_frame(const std::string& root, const std::string& spec, int64_t index);

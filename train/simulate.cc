@@ -17,6 +17,7 @@
 #include "events/hdf5_events.h"
 #include "events/pseudo_image.h"
 #include "events/readers.h"
+#include "geometry/rectify.h"
 
 namespace evn::train {
 
@@ -210,14 +211,18 @@ std::string basalt_calibration(const Rig& rig, size_t calib) {
   return j.dump(4) + "\n";
 }
 
-// MVSEC's Kalibr-style camchain yaml for the DAVIS rig.
-std::string camchain_yaml(const Camera& c) {
-  std::ostringstream s;
-  s.precision(10);
-  s << "cam0:\n  camera_model: pinhole\n  intrinsics: [" << c.fx << ", " << c.fy << ", " << c.cx << ", " << c.cy
-    << "]\n  distortion_model: radtan\n  distortion_coeffs: [" << c.dist[0] << ", " << c.dist[1] << ", " << c.dist[2]
-    << ", " << c.dist[3] << "]\n  resolution: [" << c.width << ", " << c.height << "]\n";
-  return s.str();
+// MVSEC's calibration for the DAVIS rig: a Kalibr camchain whose rectification keeps K (R = I,
+// P = [K | 0], so the protocol's unrectified K stays right), and the forward x/y maps MVSEC ships.
+void write_mvsec_calibration(const std::string& dir, const std::string& seq, const Camera& c) {
+  geometry::KalibrCamera k;
+  k.camera = c;
+  k.has_rectification = true;
+  k.P_rect.leftCols<3>() = c.K();
+  geometry::write_kalibr_camchain(dir + "/camchain-" + seq + ".yaml", {k});
+  std::vector<float> mx, my;
+  geometry::rectify_forward_maps(k, &mx, &my);
+  geometry::write_map_text(dir + "/" + seq + "_left_x_map.txt", mx, c.width, c.height);
+  geometry::write_map_text(dir + "/" + seq + "_left_y_map.txt", my, c.width, c.height);
 }
 
 void write_text(const std::string& path, const std::string& s) { write_file_atomic(path, s.data(), s.size()); }
@@ -365,7 +370,7 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
         }
         event_file = dname + "/" + dname + "_data.hdf5";
         events::write_mvsec_hdf5(out + "/" + event_file, dir + "/" + dname + "_gt.hdf5", ev, mf);
-        write_text(dir + "/camchain-" + dname + ".yaml", camchain_yaml(ec.camera));
+        write_mvsec_calibration(dir, dname, ec.camera);
         frame_pattern = event_file + "#davis/left/image_raw";
       } else {
         events::Hdf5WriteOptions ho;

@@ -67,7 +67,22 @@ for x, y in zip(a, b):
     assert (x["t0_us"], x["t1_us"], x["frame_index"]) == (y["t0_us"], y["t1_us"], y["frame_index"]), (x, y)
     d = max(abs(p - q) for p, q in zip(x["R_frame_event"] + x["t_frame_event"], y["R_frame_event"] + y["t_frame_event"]))
     assert d < 1e-9, d
+    assert y["event_rectify"]["x_map"] == "seq00_left_x_map.txt", y  # the maps the simulator wrote
 PY
+grep -q '4 of 4 pairs rectified' "$work/evalmv/summary.json"
+# Pairs run in parallel, deterministically: one thread gives the same results. Maps built from the
+# camchain equal the shipped map files; --rectify off evaluates the raw data.
+mvargs=(--benchmark mvsec-rpe --data "$work/mv/seq00" --sequences seq00 --pairs-dir "$work/mv/pairs" --trim-start 0
+        --trim-end 0 --mvsec-window-us 30000 --image-weights "$work/sp_zip.pth" --baseline pseudo-image --top-k 100)
+"$bin" eval "${mvargs[@]}" --threads 1 --out "$work/evalmv1" > /dev/null 2>&1
+cmp "$work/evalmv/results.csv" "$work/evalmv1/results.csv"
+mkdir "$work/maps" && mv "$work/mv/seq00/"*_map.txt "$work/maps/"
+"$bin" eval "${mvargs[@]}" --write-tasks "$work/mv/built2.json" --out "$work/evalmv2" > /dev/null 2>&1
+grep -q '"calibration": "camchain-seq00.yaml"' "$work/mv/built2.json"
+cmp "$work/evalmv/results.csv" "$work/evalmv2/results.csv"
+"$bin" eval "${mvargs[@]}" --rectify off --out "$work/evalmv3" > /dev/null 2>&1
+grep -q '"rectification": "none' "$work/evalmv3/summary.json"
+if cmp -s "$work/evalmv/results.csv" "$work/evalmv3/results.csv"; then echo "rectification changed nothing"; exit 1; fi
 # ONNX export of both networks, checked by python3-onnx (skipped when either side lacks ONNX).
 if "$bin" export --model superpoint --weights "$work/sp_zip.pth" --onnx "$work/sp.onnx" > /dev/null 2> "$work/onnx_err.txt"; then
   "$bin" export --model event --weights "$work/ev.safetensors" --onnx "$work/ev.onnx" > /dev/null
