@@ -46,7 +46,8 @@ struct EvalArgs {
   int64_t window_us = 20'000, window_us_mvsec = 400'000;
   std::string sequences = "indoor_flying4,outdoor_day1", pairs_dir, write_tasks;
   int trim0 = 20, trim1 = 40;
-  std::string rectify = "auto";
+  std::string rectify = "auto", calibration;
+  int frame_step = 0;
 };
 
 geometry::Points2 points_of(const Tensor& kp, const std::vector<int32_t>& idx) {
@@ -203,7 +204,7 @@ int run_eval(const EvalArgs& a) {
   const std::string root = tumvie || mvsec ? a.data : a.benchmark;
   nlohmann::json tj;
   if (tumvie) {
-    tj = tumvie_tasks(root, a.tasks_per_sequence, a.window_us);
+    tj = tumvie_tasks(root, a.tasks_per_sequence, a.window_us, a.frame_step, a.calibration);
   } else if (mvsec) {
     std::vector<std::string> seqs;
     std::stringstream ss(a.sequences);
@@ -369,6 +370,11 @@ void add_eval_command(CLI::App& app, int& rc) {
       ->check(CLI::ExistingDirectory);
   c->add_option("--tasks-per-sequence", a->tasks_per_sequence, "tumvie: frames evaluated per sequence, evenly spread")
       ->capture_default_str();
+  c->add_option("--frame-step", a->frame_step, "tumvie: pair the events ending at frame k with frame k + N (0: the same "
+                                               "instant, the benchmark)")
+      ->capture_default_str();
+  c->add_option("--calibration", a->calibration, "tumvie: camera-calibration*.json in --data to use for every sequence "
+                                                 "(default: calibration.txt beside the events, else the only one)");
   c->add_option("--window-us", a->window_us, "tumvie: event window before each frame (METHOD A3: 20 ms)")->capture_default_str();
   c->add_option("--sequences", a->sequences, "mvsec-rpe: comma-separated sequences (<seq>_data.hdf5, <seq>_gt.hdf5 in --data)")
       ->capture_default_str();

@@ -195,31 +195,61 @@ nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::s
   return {{"format", "evnexus-relative-pose-tasks"}, {"version", 1}, {"rig", "mvsec-rpe"}, {"tasks", tasks}};
 }
 
-// Tasks for a TUM-VIE-layout dataset (real or simulated): every sequence directory with
-// *-events_left.h5, left_images/, image_timestamps_left.txt, mocap_data.txt and a calibration
-// (calibration.txt naming camera-calibration{A,B}.json at the root, else the only json there).
-// The frame camera is the calibration's first camera; the event camera the left event camera
-// (index 2 of TUM-VIE's four, index 1 of our two). Each task pairs the event window ending at a
-// frame's timestamp with that frame (the extrinsics plus the motion inside nothing: same instant).
-nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t window) {
+// Tasks for a TUM-VIE-layout dataset (real or simulated). A sequence is a `<name>-events_left.h5`
+// in the root or in a directory below it; its frames (left_images/, image_timestamps_left.txt) and
+// mocap_data.txt sit beside it or in a `<name>-vi_gt_data/` directory (how TUM-VIE's archives
+// unpack). Its calibration: calibration.txt beside the events naming camera-calibration{A,B}.json
+// at the root, --calibration, or the only camera-calibration*.json there. The frame camera is the
+// calibration's first camera; the event camera the left event camera (index 2 of TUM-VIE's four,
+// index 1 of our two). Task k pairs the event window ending at frame k's timestamp with frame
+// k + frame_step (0: the same instant, ground truth = the extrinsics); body poses come from the
+// mocap (T_world_body) interpolated at both times.
+nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t window, int frame_step,
+                            const std::string& calibration) {
   namespace fs = std::filesystem;
-  nlohmann::json tasks = nlohmann::json::array();
-  std::vector<fs::path> dirs;
+  if (frame_step < 0) fail("eval", "--frame-step ", frame_step, " must be >= 0");
+  const std::string suffix = "-events_left.h5";
+  auto ends_with = [](const std::string& s, const std::string& x) {
+    return s.size() >= x.size() && s.compare(s.size() - x.size(), x.size(), x) == 0;
+  };
+  std::vector<fs::path> event_files;
+  for (const auto& e : fs::directory_iterator(root)) {
+    if (e.is_regular_file() && ends_with(e.path().filename().string(), suffix)) event_files.push_back(e.path());
+    if (e.is_directory())
+      for (const auto& f : fs::directory_iterator(e.path()))
+        if (f.is_regular_file() && ends_with(f.path().filename().string(), suffix)) event_files.push_back(f.path());
+  }
+  std::sort(event_files.begin(), event_files.end());
+  std::vector<std::string> calibs;
   for (const auto& e : fs::directory_iterator(root))
-    if (e.is_directory()) dirs.push_back(e.path());
-  std::sort(dirs.begin(), dirs.end());
-  for (const fs::path& d : dirs) {
-    std::string events;
-    for (const auto& e : fs::directory_iterator(d))
-      if (e.path().filename().string().find("events_left.h5") != std::string::npos) events = e.path().filename().string();
-    if (events.empty() || !fs::exists(d / "image_timestamps_left.txt") || !fs::exists(d / "mocap_data.txt")) continue;
-    std::string calib;
-    if (std::ifstream cf(d / "calibration.txt"); cf) std::getline(cf, calib);
+    if (e.path().extension() == ".json" && e.path().filename().string().rfind("camera-calibration", 0) == 0)
+      calibs.push_back(e.path().filename().string());
+  std::sort(calibs.begin(), calibs.end());
+  nlohmann::json tasks = nlohmann::json::array();
+  for (const fs::path& ef : event_files) {
+    const fs::path d = ef.parent_path();
+    const std::string file = ef.filename().string(), seq = file.substr(0, file.size() - suffix.size());
+    fs::path g;  // frames and mocap
+    for (const fs::path& c : {d, d / (seq + "-vi_gt_data"), fs::path(root) / (seq + "-vi_gt_data")})
+      if (fs::exists(c / "image_timestamps_left.txt") && fs::exists(c / "mocap_data.txt") && fs::is_directory(c / "left_images")) {
+        g = c;
+        break;
+      }
+    if (g.empty()) {
+      std::fprintf(stderr, "eval: %s: no left_images/, image_timestamps_left.txt, mocap_data.txt beside it or in %s-vi_gt_data/; skipped\n",
+                   ef.string().c_str(), seq.c_str());
+      continue;
+    }
+    std::string calib = calibration;
     if (calib.empty())
-      for (const auto& e : fs::directory_iterator(root))
-        if (e.path().extension() == ".json" && e.path().filename().string().rfind("camera-calibration", 0) == 0)
-          calib = e.path().filename().string();
-    if (calib.empty()) fail("eval", d.string(), ": no calibration (calibration.txt or camera-calibration*.json)");
+      if (std::ifstream cf(d / "calibration.txt"); cf) std::getline(cf, calib);
+    if (calib.empty()) {
+      if (calibs.size() != 1)
+        fail("eval", ef.string(), ": ", calibs.size(), " camera-calibration*.json in ", root,
+             calibs.empty() ? "" : " (" + calibs.front() + ", ...)",
+             "; name one with --calibration or a calibration.txt beside the events");
+      calib = calibs.front();
+    }
     const std::vector<train::RigCamera> cams = train::read_basalt_calibration(root + "/" + calib);
     if (cams.size() != 2 && cams.size() != 4)
       fail("eval", root, "/", calib, ": ", cams.size(), " cameras, expected 2 (frame, event) or 4 (TUM-VIE)");
@@ -227,26 +257,34 @@ nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t w
     const train::RigCamera& ec = cams[cams.size() == 4 ? 2 : 1];
     std::vector<int64_t> ft;
     {
-      std::ifstream f(d / "image_timestamps_left.txt");
-      for (std::string line; std::getline(f, line);)
-        if (!line.empty() && line[0] != '#') ft.push_back(std::stoll(line));
+      std::ifstream f(g / "image_timestamps_left.txt");
+      int line_no = 0;
+      for (std::string line; std::getline(f, line);) {
+        ++line_no;
+        if (line.empty() || line[0] == '#') continue;
+        try {
+          ft.push_back(std::stoll(line));
+        } catch (const std::exception&) {
+          fail("eval", (g / "image_timestamps_left.txt").string(), ":", line_no, ": '", line, "' is not a timestamp (us)");
+        }
+      }
     }
     std::vector<fs::path> images;
-    for (const auto& e : fs::directory_iterator(d / "left_images")) images.push_back(e.path());
+    for (const auto& e : fs::directory_iterator(g / "left_images")) images.push_back(e.path());
     std::sort(images.begin(), images.end());
     if (images.size() != ft.size())
-      fail("eval", d.string(), ": ", images.size(), " images for ", ft.size(), " timestamps");
+      fail("eval", g.string(), ": ", images.size(), " images in left_images/ for ", ft.size(), " timestamps");
     std::vector<int64_t> mt;
     std::vector<geometry::Pose> mp;
     {
-      std::ifstream f(d / "mocap_data.txt");
+      std::ifstream f(g / "mocap_data.txt");
       for (std::string line; std::getline(f, line);) {
         if (line.empty() || line[0] == '#') continue;
         std::istringstream ss(line);
         int64_t t;
         double v[7];
         if (!(ss >> t >> v[0] >> v[1] >> v[2] >> v[3] >> v[4] >> v[5] >> v[6]))
-          fail("eval", (d / "mocap_data.txt").string(), ": bad line '", line, "'");
+          fail("eval", (g / "mocap_data.txt").string(), ": bad line '", line, "' (expected t_us tx ty tz qx qy qz qw)");
         geometry::Pose p;
         p.p = Eigen::Vector3d(v[0], v[1], v[2]);
         p.q = Eigen::Quaterniond(v[6], v[3], v[4], v[5]).normalized();
@@ -254,26 +292,31 @@ nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t w
         mp.push_back(p);
       }
     }
+    auto covered = [&](int64_t t) { return !mt.empty() && t >= mt.front() && t <= mt.back(); };
     std::vector<size_t> ok;
-    for (size_t k = 0; k < ft.size(); ++k)
-      if (ft[k] >= window && ft[k] >= (mt.empty() ? 0 : mt.front()) && ft[k] <= (mt.empty() ? 0 : mt.back())) ok.push_back(k);
+    for (size_t k = 0; k + static_cast<size_t>(frame_step) < ft.size(); ++k)
+      if (ft[k] >= window && covered(ft[k]) && covered(ft[k + static_cast<size_t>(frame_step)])) ok.push_back(k);
     const size_t n = std::min(ok.size(), static_cast<size_t>(std::max(0, per_sequence)));
+    const std::string mocap = (g / "mocap_data.txt").string();
+    const std::string rel_events = fs::relative(ef, root).generic_string(), rel_g = fs::relative(g, root).generic_string();
+    const std::string name = d == fs::path(root) || fs::relative(d, root) == "." ? seq : fs::relative(d, root).generic_string();
     for (size_t q = 0; q < n; ++q) {
-      const size_t k = ok[n > 1 ? q * (ok.size() - 1) / (n - 1) : ok.size() / 2];
-      const geometry::Pose body = interpolate(mt, mp, ft[k], (d / "mocap_data.txt").string());
-      const geometry::Pose T = (body * fc.T_body_cam).inverse() * (body * ec.T_body_cam);
+      const size_t k = ok[n > 1 ? q * (ok.size() - 1) / (n - 1) : ok.size() / 2], k1 = k + static_cast<size_t>(frame_step);
+      const geometry::Pose b0 = interpolate(mt, mp, ft[k], mocap), b1 = interpolate(mt, mp, ft[k1], mocap);
+      const geometry::Pose T = (b1 * fc.T_body_cam).inverse() * (b0 * ec.T_body_cam);
       const Eigen::Matrix3d R = T.R();
-      const std::string seq = d.filename().string();
-      tasks.push_back({{"id", tasks.size()}, {"sequence", seq}, {"calibration", calib}, {"event_file", seq + "/" + events},
+      tasks.push_back({{"id", tasks.size()}, {"sequence", name}, {"calibration", calib}, {"event_file", rel_events},
                        {"t0_us", ft[k]}, {"event_window_us", window},
-                       {"frame_file", seq + "/left_images/" + images[k].filename().string()}, {"frame_index", k},
-                       {"t1_us", ft[k]}, {"event_camera", train::camera_to_json(ec.camera)},
+                       {"frame_file", rel_g + "/left_images/" + images[k1].filename().string()}, {"frame_index", k1},
+                       {"t1_us", ft[k1]}, {"event_camera", train::camera_to_json(ec.camera)},
                        {"frame_camera", train::camera_to_json(fc.camera)},
                        {"R_frame_event", {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)}},
                        {"t_frame_event", {T.p.x(), T.p.y(), T.p.z()}}});
     }
   }
-  if (tasks.empty()) fail("eval", root, ": no TUM-VIE sequence found (directories with *-events_left.h5, left_images/, ...)");
+  if (tasks.empty())
+    fail("eval", root, ": no TUM-VIE sequence with usable frames found (<name>-events_left.h5 with left_images/, "
+                       "image_timestamps_left.txt and mocap_data.txt beside it or in <name>-vi_gt_data/)");
   return {{"format", "evnexus-relative-pose-tasks"}, {"version", 1}, {"rig", "tumvie"}, {"tasks", tasks}};
 }
 

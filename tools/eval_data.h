@@ -22,8 +22,11 @@ namespace evn::tools {
 nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::string>& seqs, const std::string& pairs_dir,
                                int trim0, int trim1, int64_t window, const std::string& rectify = "auto");
 
-// TUM-VIE layout (real or simulated): `per_sequence` frames per sequence directory, evenly spread.
-nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t window);
+// TUM-VIE layout (real or simulated): `per_sequence` frames per sequence, evenly spread; the event
+// window ending at frame k against frame k + frame_step; calibration: a camera-calibration*.json
+// at the root ("" = calibration.txt beside the events, else the only one).
+nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t window, int frame_step = 0,
+                            const std::string& calibration = "");
 
 // The rectification a task may ask for (MVSEC, as EI-Nexus' MVSEC_rectify.py): "event_rectify"
 // {"x_map", "y_map" (text maps) | "calibration", "camera" (maps built from the camchain); "border"}

@@ -43,6 +43,53 @@ rm "$work/tum/tasks.json"
   --baseline pseudo-image --top-k 100 --out "$work/evaltum" > "$work/evaltum.txt" 2> /dev/null
 grep -q "seq00-calibA" "$work/evaltum.txt" && grep -q "seq00-calibB" "$work/evaltum.txt"
 test "$(wc -l < "$work/evaltum/results.csv")" -eq 5  # header + 2 sequences x 2 tasks
+# Across time (--frame-step N: events ending at frame k against frame k + N): the mocap-interpolated
+# ground truth equals the simulator's own tasks with that frame offset.
+"$bin" simulate --rig tumvie --seconds 0.5 --frame-scale 0.25 --event-scale 0.25 --tasks 6 --task-offset 2 \
+  --window-us 20000 --textures baboon.jpg,board.jpg --no-depth --quiet --out "$work/tum2" > /dev/null
+tumargs=(--benchmark tumvie --data "$work/tum2" --tasks-per-sequence 100 --image-weights "$work/sp_zip.pth"
+         --baseline pseudo-image --top-k 50 --limit 1)
+for s in 1 2; do
+  "$bin" eval "${tumargs[@]}" --frame-step $s --write-tasks "$work/tum2/step$s.json" > /dev/null 2>&1
+done
+/usr/bin/python3 - "$work/tum2" <<'PY'
+import json, sys
+d = sys.argv[1]
+sim = json.load(open(d + "/tasks.json"))["tasks"]
+built = {s: json.load(open("%s/step%d.json" % (d, s)))["tasks"] for s in (1, 2)}
+checked = 0
+for x in sim:
+    ts = [int(l) for l in open("%s/%s/image_timestamps_left.txt" % (d, x["sequence"])) if l.strip()]
+    step = x["frame_index"] - ts.index(x["t0_us"])
+    if step not in built: continue
+    y = [b for b in built[step] if b["sequence"] == x["sequence"] and b["t0_us"] == x["t0_us"]]
+    assert len(y) == 1 and y[0]["frame_index"] == x["frame_index"], (x, y)
+    e = max(abs(p - q) for p, q in zip(x["R_frame_event"] + x["t_frame_event"], y[0]["R_frame_event"] + y[0]["t_frame_event"]))
+    assert e < 2e-4, e  # 120 Hz mocap, interpolated, against the exact trajectory
+    checked += 1
+assert checked >= 2, checked
+PY
+# TUM-VIE's own archive layout: <seq>-events_left.h5 at the root, frames and mocap in
+# <seq>-vi_gt_data/, no calibration.txt (two calibrations at the root: --calibration picks one).
+mkdir "$work/tumreal"
+cp "$work/tum2/"camera-calibration*.json "$work/tumreal/"
+mv "$work/tum2/seq00-calibA/seq00-calibA-events_left.h5" "$work/tumreal/"
+mv "$work/tum2/seq00-calibA" "$work/tumreal/seq00-calibA-vi_gt_data"
+rm "$work/tumreal/seq00-calibA-vi_gt_data/calibration.txt"
+if "$bin" eval --benchmark tumvie --data "$work/tumreal" --image-weights "$work/sp_zip.pth" --baseline pseudo-image \
+     --limit 1 2> "$work/err.txt" > /dev/null; then echo "accepted two calibrations without a choice"; exit 1; fi
+grep -q "name one with --calibration" "$work/err.txt"
+"$bin" eval "${tumargs[@]/$work\/tum2/$work/tumreal}" --calibration camera-calibrationA.json --frame-step 1 \
+  --write-tasks "$work/tumreal/step1.json" > /dev/null 2>&1
+/usr/bin/python3 - "$work" <<'PY'
+import json, sys
+a = [t for t in json.load(open(sys.argv[1] + "/tum2/step1.json"))["tasks"] if t["sequence"] == "seq00-calibA"]
+b = json.load(open(sys.argv[1] + "/tumreal/step1.json"))["tasks"]
+assert len(a) == len(b) > 0, (len(a), len(b))
+for x, y in zip(a, b):
+    assert y["event_file"] == "seq00-calibA-events_left.h5" and y["frame_file"].startswith("seq00-calibA-vi_gt_data/left_images/"), y
+    assert (x["t0_us"], x["t1_us"], x["R_frame_event"], x["t_frame_event"]) == (y["t0_us"], y["t1_us"], y["R_frame_event"], y["t_frame_event"])
+PY
 # MVSEC-RPE on the simulated MVSEC-layout sequence: a pair list written from the simulator's own
 # tasks must give back exactly its ground-truth relative poses.
 "$bin" simulate --rig davis --seconds 1.0 --tasks 4 --task-offset 3 --window-us 30000 --textures baboon.jpg,board.jpg \
