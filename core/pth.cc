@@ -8,6 +8,7 @@
 #include <memory>
 
 #include "core/error.h"
+#include "core/sha1.h"
 #include "core/file_io.h"
 #include "core/zip.h"
 
@@ -25,51 +26,12 @@ const PthTensor* PthFile::find(const std::string& name) const {
   return nullptr;
 }
 
-// ---- SHA-1 (FIPS 180-1), for git blob ids ------------------------------------------------------
+// git's blob id: SHA-1 of "blob <size>\0" followed by the bytes.
 std::string git_blob_id(const uint8_t* data, size_t size) {
-  const std::string head = "blob " + std::to_string(size) + std::string(1, '\0');
-  uint32_t h[5] = {0x67452301, 0xEFCDAB89, 0x98BADCFE, 0x10325476, 0xC3D2E1F0};
-  const uint64_t total = head.size() + size;
-  auto byte_at = [&](uint64_t i) -> uint8_t {
-    if (i < head.size()) return static_cast<uint8_t>(head[i]);
-    return data[i - head.size()];
-  };
-  const uint64_t padded = (total + 9 + 63) / 64 * 64;
-  uint8_t blk[64];
-  for (uint64_t off = 0; off < padded; off += 64) {
-    for (int i = 0; i < 64; ++i) {
-      const uint64_t k = off + static_cast<uint64_t>(i);
-      if (k < total) blk[i] = byte_at(k);
-      else if (k == total) blk[i] = 0x80;
-      else if (k >= padded - 8) blk[i] = static_cast<uint8_t>((total * 8) >> (8 * (padded - 1 - k)));
-      else blk[i] = 0;
-    }
-    uint32_t w[80];
-    for (int i = 0; i < 16; ++i)
-      w[i] = (uint32_t(blk[4 * i]) << 24) | (uint32_t(blk[4 * i + 1]) << 16) | (uint32_t(blk[4 * i + 2]) << 8) | blk[4 * i + 3];
-    for (int i = 16; i < 80; ++i) {
-      const uint32_t x = w[i - 3] ^ w[i - 8] ^ w[i - 14] ^ w[i - 16];
-      w[i] = (x << 1) | (x >> 31);
-    }
-    uint32_t a = h[0], b = h[1], c = h[2], d = h[3], e = h[4];
-    for (int i = 0; i < 80; ++i) {
-      uint32_t f, k;
-      if (i < 20) f = (b & c) | (~b & d), k = 0x5A827999;
-      else if (i < 40) f = b ^ c ^ d, k = 0x6ED9EBA1;
-      else if (i < 60) f = (b & c) | (b & d) | (c & d), k = 0x8F1BBCDC;
-      else f = b ^ c ^ d, k = 0xCA62C1D6;
-      const uint32_t t = ((a << 5) | (a >> 27)) + f + e + k + w[i];
-      e = d;
-      d = c;
-      c = (b << 30) | (b >> 2);
-      b = a;
-      a = t;
-    }
-    h[0] += a, h[1] += b, h[2] += c, h[3] += d, h[4] += e;
-  }
-  char out[41];
-  for (int i = 0; i < 5; ++i) std::snprintf(out + 8 * i, 9, "%08x", h[i]);
-  return std::string(out, 40);
+  Sha1 h;
+  h.update("blob " + std::to_string(size) + std::string(1, '\0'));
+  h.update(data, size);
+  return h.hex();
 }
 
 namespace {

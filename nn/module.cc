@@ -2,6 +2,8 @@
 
 #include <set>
 
+#include "core/sha1.h"
+
 namespace evn::nn {
 
 void Module::train(bool on) {
@@ -130,6 +132,13 @@ void Module::load_pth(const PthFile& f, const std::string& prefix, bool strict) 
     for (const PthTensor& t : f.tensors)
       if (!used.count(t.name) && t.name.rfind(prefix, 0) == 0)
         fail("load_pth", f.path, ": unexpected key '", t.name, "' (not in this module)");
+}
+
+std::map<std::string, std::string> weights_metadata(const std::string& architecture, const nlohmann::json& recipe,
+                                                    const std::string& format) {
+  const std::string r = recipe.dump();  // nlohmann's objects keep keys sorted: canonical
+  return {{"format", format}, {"architecture", architecture}, {"evnexus_version", evnexus_version()},
+          {"recipe", r}, {"recipe_sha1", sha1_hex(r)}};
 }
 
 void Module::save(const std::string& path, const std::map<std::string, std::string>& metadata) {

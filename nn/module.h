@@ -8,6 +8,8 @@
 #include <utility>
 #include <vector>
 
+#include <nlohmann/json.hpp>
+
 #include "autograd/var.h"
 #include "core/pth.h"
 #include "core/safetensors.h"
@@ -15,6 +17,12 @@
 namespace evn::nn {
 
 using ag::Var;
+
+// Metadata every EvNexus weights file carries: "format", "architecture" ("event" / "superpoint"),
+// "evnexus_version", "recipe" (how the weights were made, canonical JSON: sorted keys, no spaces)
+// and "recipe_sha1" (its SHA-1), so a result can name exactly which weights produced it.
+std::map<std::string, std::string> weights_metadata(const std::string& architecture, const nlohmann::json& recipe,
+                                                    const std::string& format = "evnexus-weights");
 
 struct Parameter {
   Var var;               // value + grad; requires_grad follows `trainable`

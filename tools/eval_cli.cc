@@ -238,8 +238,9 @@ int run_eval(const EvalArgs& a) {
   // buffers). Reading (HDF5, whose Debian build is not thread-safe) is the pipeline's serial first
   // stage; each pair's own work is isolated so a waiting thread never picks up another pair's
   // half-done kernels (they share per-thread scratch). Results land by index: deterministic.
-  auto sp_net = load_superpoint_weights(a.image_weights);
-  std::unique_ptr<nn::EventBranch> eb_net = pseudo ? nullptr : load_event_branch_weights(a.event_weights);
+  nlohmann::json image_prov, event_prov;
+  auto sp_net = load_superpoint_weights(a.image_weights, &image_prov);
+  std::unique_ptr<nn::EventBranch> eb_net = pseudo ? nullptr : load_event_branch_weights(a.event_weights, &event_prov);
   const auto& tasks = tj.at("tasks");
   const size_t n = a.limit > 0 ? std::min<size_t>(tasks.size(), static_cast<size_t>(a.limit)) : tasks.size();
   const size_t in_flight = static_cast<size_t>(std::max(1, std::min(num_threads(), static_cast<int>(n))));
@@ -313,7 +314,7 @@ int run_eval(const EvalArgs& a) {
       {"error", "max(rotation angle, translation angle folded at 90 deg)"},
       {"auc", "trapezoid up to 5/10/20 deg; ei-nexus drops failures, superglue counts them as never recalled"},
       {"event_input", pseudo ? "SuperPoint on the latest-polarity pseudo-image (baseline)" : "event branch on the 16-bin voxel grid + mask"},
-      {"image_weights", a.image_weights}, {"event_weights", pseudo ? "" : a.event_weights}, {"benchmark", root}};
+      {"image_weights", image_prov}, {"event_weights", pseudo ? nlohmann::json() : event_prov}, {"benchmark", root}};
   size_t rectified = 0;
   for (size_t k = 0; k < n; ++k) rectified += tasks[k].contains("event_rectify");
   summary["protocol"]["rectification"] =

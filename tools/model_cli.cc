@@ -49,7 +49,25 @@ Tensor gray_tensor(const cv::Mat& g) {
   return t;
 }
 
-std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& w) {
+namespace {
+
+// What identifies a safetensors weights file (its metadata, weights_metadata in nn/module.h).
+nlohmann::json safetensors_provenance(const std::string& w, const SafeTensors& st) {
+  nlohmann::json p = {{"file", w}, {"format", "safetensors"}};
+  for (const char* k : {"architecture", "recipe_sha1", "evnexus_version", "recipe"})
+    if (auto it = st.metadata().find(k); it != st.metadata().end()) p[k] = it->second;
+  return p;
+}
+
+void check_architecture(const std::string& w, const SafeTensors& st, const std::string& want) {
+  auto it = st.metadata().find("architecture");
+  if (it != st.metadata().end() && it->second != want)
+    fail("extract", w, ": metadata says architecture '", it->second, "', expected '", want, "'");
+}
+
+}  // namespace
+
+std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& w, nlohmann::json* provenance) {
   Rng rng(0);
   auto net = std::make_unique<nn::SuperPoint>(rng);
   if (w.size() > 4 && (w.compare(w.size() - 4, 4, ".pth") == 0 || w.compare(w.size() - 3, 3, ".pt") == 0)) {
@@ -58,13 +76,23 @@ std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& w) {
       std::fprintf(stderr, "[extract] %s is the original MagicLeap superpoint_v1.pth (git blob %s)\n", w.c_str(),
                    f.git_blob_id.c_str());
     net->load_pth(f);
+    if (provenance)
+      *provenance = {{"file", w}, {"format", "pytorch-pth"}, {"git_blob_id", f.git_blob_id},
+                     {"original_superpoint_v1", f.original_superpoint}};
   } else {
-    net->load(w);
+    const SafeTensors st = SafeTensors::load(w);
+    check_architecture(w, st, "superpoint");
+    try {
+      net->load_state_dict(st);
+    } catch (const Error& e) {
+      throw Error(std::string(e.what()) + " (file " + w + ")");
+    }
+    if (provenance) *provenance = safetensors_provenance(w, st);
   }
   return net;
 }
 
-std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& w) {
+std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& w, nlohmann::json* provenance) {
   {
     std::ifstream f(w, std::ios::binary);
     char head[4] = {0, 0, 0, 0};
@@ -73,6 +101,7 @@ std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& w)
       fail("extract", w, ": a PyTorch checkpoint; event-branch weights are EvNexus .safetensors (from training)");
   }
   const SafeTensors st = SafeTensors::load(w);
+  check_architecture(w, st, "event");
   nn::EventBranchOptions o;
   if (!st.has("backbone.l1.0.0.weight")) fail("extract", w, ": not event-branch weights (no backbone.l1.0.0.weight)");
   o.in_channels = st.get("backbone.l1.0.0.weight").shape()[1];
@@ -80,6 +109,7 @@ std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& w)
   Rng rng(0);
   auto net = std::make_unique<nn::EventBranch>(o, rng);
   net->load_state_dict(st);
+  if (provenance) *provenance = safetensors_provenance(w, st);
   return net;
 }
 
@@ -135,14 +165,18 @@ int run_extract(const ExtractArgs& a) {
   md["conventions"] = "keypoints (x, y) pixels, integer at pixel centres; descriptors L2-normalised; LightGlue sampling";
   if (a.model == "superpoint") {
     if (a.image.empty()) fail("extract", "--model superpoint needs --image (for events use --model event)");
-    auto net = load_superpoint_weights(a.weights);
+    nlohmann::json prov;
+    auto net = load_superpoint_weights(a.weights, &prov);
+    md["weights_provenance"] = prov.dump();
     nn::FastSuperPoint fast(*net);  // the embedded path: same features, no tape
     f = nn::extract_superpoint(fast, load_gray(a.image), ko);
     md["image"] = std::filesystem::absolute(a.image).string();
   } else if (a.model == "event") {
     if (a.events.empty()) fail("extract", "--model event needs --events FILE --t0 US --t1 US");
     if (a.t1 <= a.t0) fail("extract", "window [", a.t0, ", ", a.t1, ") us is empty");
-    auto net = load_event_branch_weights(a.weights);
+    nlohmann::json prov;
+    auto net = load_event_branch_weights(a.weights, &prov);
+    md["weights_provenance"] = prov.dump();
     const events::EventStream ev = events::read_event_file(a.events, a.t0, a.t1);
     events::VoxelGridOptions vo;
     vo.bins = static_cast<int>(net->options().in_channels) - 1;
@@ -379,8 +413,9 @@ void add_model_commands(CLI::App& app, int& rc) {
   in->add_option("--out", ia->out, "output .safetensors")->required();
   in->callback([ia, &rc] {
     Rng rng(ia->seed);
-    const std::map<std::string, std::string> md = {{"format", "evnexus-weights"}, {"architecture", ia->model},
-                                                   {"init", "pytorch-default seed " + std::to_string(ia->seed)}};
+    const nlohmann::json recipe = {{"kind", "init"}, {"init", "pytorch-default"}, {"seed", ia->seed},
+                                   {"latent_adapter", ia->model == "event" && ia->adapter}};
+    const std::map<std::string, std::string> md = nn::weights_metadata(ia->model, recipe);
     if (ia->model == "event") {
       nn::EventBranchOptions o;
       o.latent_adapter = ia->adapter;

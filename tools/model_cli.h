@@ -2,6 +2,7 @@
 // `evnexus extract` and `evnexus match`: features from either network, MNN matches and plots.
 #include <CLI/CLI.hpp>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <string>
 
@@ -12,9 +13,11 @@ namespace evn::tools {
 void add_model_commands(CLI::App& app, int& rc);
 void add_infer_bench(CLI::App* bench, int& rc);  // `evnexus bench infer`
 // SuperPoint from a .pth (original or PyTorch-written) or our .safetensors; the event branch from
-// our .safetensors (architecture read from the keys). Errors name the file.
-std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& path);
-std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& path);
+// our .safetensors (architecture read from the keys). Errors name the file. `provenance` gets what
+// identifies the weights: the file, and its recipe_sha1 / architecture / evnexus_version
+// (safetensors metadata) or git_blob_id and whether it is the original superpoint_v1.pth.
+std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& path, nlohmann::json* provenance = nullptr);
+std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& path, nlohmann::json* provenance = nullptr);
 // An 8-bit grey image as the networks' input: [H, W] = pixel / 255.
 Tensor gray_tensor(const cv::Mat& grey);
 }  // namespace evn::tools

@@ -1,5 +1,7 @@
 #include "train/checkpoint.h"
 
+#include "core/sha1.h"
+
 namespace evn::train {
 
 void save_checkpoint(const std::string& path, const TrainState& s,
@@ -18,6 +20,8 @@ void save_checkpoint(const std::string& path, const TrainState& s,
   st.put_i64("step", step);
   st.metadata() = metadata;
   st.metadata()["format"] = "evnexus-checkpoint-v1";
+  st.metadata()["evnexus_version"] = evnexus_version();
+  if (auto r = metadata.find("recipe"); r != metadata.end()) st.metadata()["recipe_sha1"] = sha1_hex(r->second);
   st.save(path);
 }
 

@@ -19,6 +19,8 @@ struct TrainState {
   long step = 0;
 };
 
+// metadata: free-form; "format" and "evnexus_version" are set here, and "recipe_sha1" when a
+// "recipe" (the training configuration as canonical JSON) is given.
 void save_checkpoint(const std::string& path, const TrainState& s,
                      const std::map<std::string, std::string>& metadata = {});
 // Fills the given objects; returns the step. Errors name the file and the missing key.

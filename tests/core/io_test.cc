@@ -7,6 +7,7 @@
 #include "core/file_io.h"
 #include "core/rng.h"
 #include "core/safetensors.h"
+#include "core/sha1.h"
 #include "tests/common/test_util.h"
 
 namespace evn {
@@ -155,3 +156,21 @@ TEST(Rng, SeededRepeatableAndStateRestores) {
 
 }  // namespace
 }  // namespace evn
+
+// FIPS 180-1 / RFC 3174 test vectors, the million-'a' one streamed in uneven pieces so every
+// buffer boundary case is crossed.
+TEST(Sha1, StandardVectorsAndStreaming) {
+  EXPECT_EQ(evn::sha1_hex(""), "da39a3ee5e6b4b0d3255bfef95601890afd80709");
+  EXPECT_EQ(evn::sha1_hex("abc"), "a9993e364706816aba3e25717850c26c9cd0d89d");
+  EXPECT_EQ(evn::sha1_hex("abcdbcdecdefdefgefghfghighijhijkijkljklmklmnlmnomnopnopq"),
+            "84983e441c3bd26ebaae4aa1f95129e5e54670f1");
+  evn::Sha1 h;
+  const std::string a(1000, 'a');
+  size_t done = 0;
+  for (size_t step = 1; done < 1000000; step = step % 97 + 13) {
+    const size_t n = std::min(step, 1000000 - done);
+    h.update(a.data(), std::min(n, a.size()));
+    done += std::min(n, a.size());
+  }
+  EXPECT_EQ(h.hex(), "34aa973cd4c4daa4f61eeb2bdbad27316534016f");
+}

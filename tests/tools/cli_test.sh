@@ -31,6 +31,19 @@ grep -q "^pooled " "$work/eval.txt"
 test -s "$work/eval/summary.json" && test -s "$work/eval/results.csv" && test -s "$work/eval/pose_error_curves.png"
 ls "$work/eval/plots/"*.png > /dev/null
 grep -q '"auc_superglue"' "$work/eval/summary.json"
+# Weights name their recipe (SHA-1 of the canonical JSON) and the evaluation records which weights it ran.
+/usr/bin/python3 - "$work" <<'PY'
+import hashlib, json, struct, sys
+w = sys.argv[1]
+raw = open(w + "/ev.safetensors", "rb").read()
+md = json.loads(raw[8:8 + struct.unpack("<Q", raw[:8])[0]])["__metadata__"]
+assert md["architecture"] == "event" and md["format"] == "evnexus-weights", md
+assert json.loads(md["recipe"]) == {"init": "pytorch-default", "kind": "init", "latent_adapter": False, "seed": 1}, md
+assert hashlib.sha1(md["recipe"].encode()).hexdigest() == md["recipe_sha1"], md
+p = json.load(open(w + "/eval/summary.json"))["protocol"]
+assert p["event_weights"]["recipe_sha1"] == md["recipe_sha1"], p
+assert p["image_weights"]["format"] == "pytorch-pth" and len(p["image_weights"]["git_blob_id"]) == 40, p
+PY
 "$bin" eval --benchmark "$work/sim" --image-weights "$work/sp_legacy.pth" --baseline pseudo-image --top-k 200 \
   --out "$work/eval2" > /dev/null 2>&1
 test "$(wc -l < "$work/eval2/results.csv")" -eq 2  # header + one task

@@ -5,6 +5,7 @@
 #include <filesystem>
 
 #include "autograd/ops.h"
+#include "core/sha1.h"
 #include "train/checkpoint.h"
 #include "train/ema.h"
 #include "train/optim.h"
@@ -160,7 +161,14 @@ TEST(Checkpoint, ResumeRepeatsTheUninterruptedRunBitForBit) {
   straight.run(10);
   Loop first;
   first.run(6);
-  save_checkpoint(path, first.state());
+  const std::string recipe = R"({"lr":0.001,"steps":10})";
+  save_checkpoint(path, first.state(), {{"recipe", recipe}});
+  {
+    const SafeTensors meta = SafeTensors::load(path);
+    EXPECT_EQ(meta.metadata().at("recipe_sha1"), sha1_hex(recipe));
+    EXPECT_EQ(meta.metadata().at("evnexus_version"), std::string(evnexus_version()));
+    EXPECT_NE(std::string(evnexus_version()), "unknown");
+  }
   Loop resumed;  // fresh objects, then everything restored from the file
   TrainState st = resumed.state();
   EXPECT_EQ(load_checkpoint(path, st), 6);
