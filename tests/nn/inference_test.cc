@@ -69,7 +69,10 @@ TEST(FastInference, SparseEventPathEqualsDenseExactly) {
   for (double density : {0.0, 0.002, 0.05, 0.2}) {
     // Clustered events (a blob) and scattered ones.
     Tensor x = event_input(rng, 64, 96, density);
-    const InferenceOutput dense = fast.run(x, false);  // copies
+    const InferenceOutput& d = fast.run(x, false);
+    const InferenceOutput dense{d.features.clone(), d.logits.clone(), d.descriptors.clone()};  // Tensor copies share storage
+    // The sparse path writes only what it computes: poison the reused buffers with another input.
+    fast.run(event_input(rng, 64, 96, 0.5), false);
     SparseStats st;
     const InferenceOutput& sp = fast.run(x, true, &st);
     for (const auto& [a, b] : {std::pair{&dense.features, &sp.features}, {&dense.logits, &sp.logits},
@@ -81,6 +84,25 @@ TEST(FastInference, SparseEventPathEqualsDenseExactly) {
       EXPECT_LT(st.computed_fraction[0], 0.05) << density;
     }
   }
+}
+
+// No events at all on a larger sensor: every backbone layer stays sparse (only the image border,
+// where the constant meets the zero padding, is computed) and the output is filled in at the end.
+TEST(FastInference, EmptyInputStaysSparseToTheEnd) {
+  Rng rng(5);
+  EventBranch net(EventBranchOptions(), rng);
+  randomise_bn(net, rng);
+  net.eval();
+  FastEventBranch fast(net);
+  const Tensor x({17, 256, 256});
+  const InferenceOutput& d = fast.run(x, false);
+  const InferenceOutput dense{d.features.clone(), d.logits.clone(), d.descriptors.clone()};
+  fast.run(event_input(rng, 256, 256, 0.5), false);  // stale buffers
+  SparseStats st;
+  const InferenceOutput& sp = fast.run(x, true, &st);
+  EXPECT_LT(st.computed_fraction[7], 0.7);
+  for (int64_t i = 0; i < dense.features.numel(); ++i) ASSERT_EQ(dense.features[i], sp.features[i]) << i;
+  for (int64_t i = 0; i < dense.descriptors.numel(); ++i) ASSERT_EQ(dense.descriptors[i], sp.descriptors[i]) << i;
 }
 
 TEST(FastInference, SuperPointMatchesTheTrainingPath) {
