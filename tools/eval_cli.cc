@@ -260,44 +260,37 @@ int run_eval(const EvalArgs& a) {
   Progress bar("eval", static_cast<int64_t>(n), "pairs");
   size_t next = 0, done = 0;
   using PairPtr = std::shared_ptr<Pair>;
-  tbb::parallel_pipeline(
-      in_flight,
-      tbb::make_filter<void, PairPtr>(tbb::filter_mode::serial_in_order,
-                                      [&](tbb::flow_control& fc) -> PairPtr {
-                                        if (next >= n) {
-                                          fc.stop();
-                                          return nullptr;
-                                        }
-                                        auto p = std::make_shared<Pair>();
-                                        p->k = next++;
-                                        tbb::this_task_arena::isolate(
-                                            [&] { load_pair(root, tasks[p->k], rectifier, *p); });
-                                        return p;
-                                      }) &
-          tbb::make_filter<PairPtr, PairPtr>(tbb::filter_mode::parallel,
-                                             [&](PairPtr p) {
-                                               size_t w;
-                                               {
-                                                 std::lock_guard<std::mutex> lk(pool_mu);
-                                                 w = pool_free.back();
-                                                 pool_free.pop_back();
-                                               }
-                                               tbb::this_task_arena::isolate([&] {
-                                                 res[p->k] = evaluate_pair(*p, tasks[p->k], nets[w], ko, pseudo,
-                                                                           a.out, static_cast<int>(p->k) < a.plots);
-                                               });
-                                               {
-                                                 std::lock_guard<std::mutex> lk(pool_mu);
-                                                 pool_free.push_back(w);
-                                               }
-                                               p->ev = {};  // the events and frame are not needed past here
-                                               p->rect = {};
-                                               p->frame.release();
-                                               return p;
-                                             }) &
-          tbb::make_filter<PairPtr, void>(tbb::filter_mode::serial_in_order, [&](PairPtr p) {
-            bar.update(static_cast<int64_t>(++done), res[p->k].sequence);
-          }));
+  auto read = [&](tbb::flow_control& fc) -> PairPtr {  // serial, in task order
+    if (next >= n) {
+      fc.stop();
+      return nullptr;
+    }
+    auto p = std::make_shared<Pair>();
+    p->k = next++;
+    tbb::this_task_arena::isolate([&] { load_pair(root, tasks[p->k], rectifier, *p); });
+    return p;
+  };
+  auto work = [&](PairPtr p) {  // parallel: features, matches, pose, plot
+    size_t w;
+    {
+      std::lock_guard<std::mutex> lk(pool_mu);
+      w = pool_free.back();
+      pool_free.pop_back();
+    }
+    tbb::this_task_arena::isolate([&] {
+      res[p->k] = evaluate_pair(*p, tasks[p->k], nets[w], ko, pseudo, a.out, static_cast<int>(p->k) < a.plots);
+    });
+    {
+      std::lock_guard<std::mutex> lk(pool_mu);
+      pool_free.push_back(w);
+    }
+    *p = Pair{p->k};  // the events and the frame are not needed past here
+    return p;
+  };
+  auto report = [&](PairPtr p) { bar.update(static_cast<int64_t>(++done), res[p->k].sequence); };  // serial, in order
+  tbb::parallel_pipeline(in_flight, tbb::make_filter<void, PairPtr>(tbb::filter_mode::serial_in_order, read) &
+                                        tbb::make_filter<PairPtr, PairPtr>(tbb::filter_mode::parallel, work) &
+                                        tbb::make_filter<PairPtr, void>(tbb::filter_mode::serial_in_order, report));
   bar.finish();
   // Summaries per sequence and pooled, AUC in both conventions.
   std::map<std::string, std::vector<double>> groups;
