@@ -1,2 +1,3 @@
+evn_add_test(tools_test SRCS eval_data_test.cc DEPS evn_eval_data)
 add_test(NAME cli.simulate_extract_match COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/cli_test.sh ${PROJECT_BINARY_DIR} ${PROJECT_SOURCE_DIR})
 set_tests_properties(cli.simulate_extract_match PROPERTIES TIMEOUT 300)
