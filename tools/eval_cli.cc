@@ -359,8 +359,9 @@ void add_eval_command(CLI::App& app, int& rc) {
   auto a = std::make_shared<EvalArgs>();
   auto* c = app.add_subcommand("eval", "Relative-pose evaluation (AUC@5/10/20, both conventions) of event-to-image "
                                        "matching on a task list (evnexus simulate writes one)");
-  c->add_option("--benchmark", a->benchmark, "a dataset directory holding tasks.json, or 'tumvie' (with --data)")->required();
-  c->add_option("--data", a->data, "tumvie: the dataset root (sequence directories, camera-calibration*.json)")
+  c->add_option("--benchmark", a->benchmark, "a dataset directory holding tasks.json, or 'tumvie' / 'mvsec-rpe' (with --data)")->required();
+  c->add_option("--data", a->data, "tumvie / mvsec-rpe: the dataset root (TUM-VIE: sequences and camera-calibration*.json; MVSEC: <seq>_data.hdf5, "
+                                "<seq>_gt.hdf5, the camchain yaml and x/y maps)")
       ->check(CLI::ExistingDirectory);
   c->add_option("--tasks-per-sequence", a->tasks_per_sequence, "tumvie: frames evaluated per sequence, evenly spread")
       ->capture_default_str();
