@@ -410,4 +410,74 @@ void write_mvsec_hdf5(const std::string& data_path, const std::string& gt_path, 
   });
 }
 
+void write_mvsec_rectified(const std::string& path, const WarpedEvents& ev, const std::vector<uint8_t>& images,
+                           size_t frames, int gzip) {
+  const size_t hw = static_cast<size_t>(ev.width) * static_cast<size_t>(ev.height);
+  if (ev.width <= 0 || ev.height <= 0 || images.size() != frames * hw || gzip < 0 || gzip > 9)
+    fail("write_mvsec_rectified", path, ": ", images.size(), " image bytes for ", frames, " frames of ", ev.width, "x",
+         ev.height);
+  std::vector<double> e(ev.size() * 4);
+  for (size_t i = 0; i < ev.size(); ++i) {
+    if (i > 0 && ev.t[i] < ev.t[i - 1]) fail("write_mvsec_rectified", path, ": time goes backwards at event ", i);
+    e[4 * i] = ev.x[i];
+    e[4 * i + 1] = ev.y[i];
+    e[4 * i + 2] = static_cast<double>(ev.t[i]) * 1e-6;
+    e[4 * i + 3] = ev.p[i];
+  }
+  write_atomic_h5("write_mvsec_rectified", path, [&](hid_t f) {
+    write_dataset(f, path, "/davis/left/events_rect", H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, e.data(), {ev.size(), 4}, gzip);
+    write_dataset(f, path, "/davis/left/image_rect", H5T_STD_U8LE, H5T_NATIVE_UINT8, images.data(),
+                  {frames, static_cast<hsize_t>(ev.height), static_cast<hsize_t>(ev.width)}, gzip);
+  });
+}
+
+WarpedEvents read_mvsec_float_window(const std::string& path, const std::string& dataset, int64_t t0, int64_t t1,
+                                     int width, int height) {
+  quiet();
+  Id f(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
+  if (f < 0) fail("hdf5", path, ": cannot open as HDF5");
+  const std::string ds = dataset.empty() || dataset[0] == '/' ? dataset : "/" + dataset;
+  if (!exists(f, ds)) fail("hdf5", path, ": no dataset '", ds, "'");
+  const Column c(f, path, ds);
+  if (c.cols != 4) fail("hdf5", path, ": ", ds, " has ", c.cols, " columns, expected 4 (x, y, t, p)");
+  auto time_at = [&](int64_t i) {
+    double row[4];
+    c.read(i, 1, row, H5T_NATIVE_DOUBLE);
+    return static_cast<int64_t>(std::llround(row[2] * 1e6));
+  };
+  auto first_at_or_after = [&](int64_t t) {
+    int64_t lo = 0, hi = c.n;
+    while (lo < hi) {
+      const int64_t mid = lo + (hi - lo) / 2;
+      if (time_at(mid) < t) lo = mid + 1;
+      else hi = mid;
+    }
+    return lo;
+  };
+  const int64_t a = first_at_or_after(t0), b = std::max(a, first_at_or_after(t1));
+  std::vector<double> rows(static_cast<size_t>(b - a) * 4);
+  c.read(a, b - a, rows.data(), H5T_NATIVE_DOUBLE);
+  WarpedEvents o;
+  o.width = width;
+  o.height = height;
+  o.x.reserve(static_cast<size_t>(b - a));
+  o.y.reserve(static_cast<size_t>(b - a));
+  o.t.reserve(static_cast<size_t>(b - a));
+  o.p.reserve(static_cast<size_t>(b - a));
+  for (int64_t k = 0; k < b - a; ++k) {
+    const double* r = rows.data() + 4 * k;
+    if (!(r[0] >= 0 && r[1] >= 0 && r[0] < width && r[1] < height) || !std::isfinite(r[2]))
+      fail("hdf5", path, ": ", ds, " row ", a + k, " = (", r[0], ", ", r[1], ", ", r[2], ", ", r[3], ") is not an event on the ",
+           width, "x", height, " sensor");
+    const int64_t t = std::llround(r[2] * 1e6);
+    if (!o.t.empty() && t < o.t.back())
+      fail("hdf5", path, ": ", ds, ": time goes backwards at row ", a + k, ": ", t, " us after ", o.t.back(), " us");
+    o.x.push_back(static_cast<float>(r[0]));
+    o.y.push_back(static_cast<float>(r[1]));
+    o.t.push_back(t);
+    o.p.push_back(r[3] > 0 ? 1 : -1);
+  }
+  return o;
+}
+
 }  // namespace evn::events

@@ -45,4 +45,14 @@ struct MvsecFrames {
 void write_mvsec_hdf5(const std::string& data_path, const std::string& gt_path, const EventStream& ev,
                       const MvsecFrames& f, int gzip_level = 1);
 
+// EI-Nexus' rectified MVSEC file (its MVSEC_rectify.py writes <scene>/<seq>_rectified.h5):
+// davis/left/events_rect f64 [N,4] = (x, y sub-pixel on the rectified image, t s, p -1/+1) and
+// davis/left/image_rect u8 [M,H,W]. Atomic.
+void write_mvsec_rectified(const std::string& path, const WarpedEvents& ev, const std::vector<uint8_t>& images,
+                           size_t frames, int gzip_level = 1);
+// The events with t0 <= t < t1 (us) of such an [N,4] float64 dataset (binary search on t, only the
+// window read), coordinates kept sub-pixel, on a width x height sensor (rows outside it throw).
+WarpedEvents read_mvsec_float_window(const std::string& path, const std::string& dataset, int64_t t0, int64_t t1,
+                                     int width, int height);
+
 }  // namespace evn::events

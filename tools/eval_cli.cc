@@ -23,6 +23,7 @@
 #include "core/parallel.h"
 #include "core/progress.h"
 #include "core/pth.h"
+#include "events/hdf5_events.h"
 #include "events/pseudo_image.h"
 #include "events/readers.h"
 #include "events/voxel_grid.h"
@@ -82,11 +83,18 @@ struct Networks {
 void load_pair(const std::string& root, const nlohmann::json& t, Rectifier& rectifier, Pair& p) {
   const geometry::Camera ce = train::camera_from_json(t.at("event_camera"), "task " + t.at("id").dump());
   const int64_t t0 = t.at("t0_us").get<int64_t>(), win = t.at("event_window_us").get<int64_t>();
-  p.ev = events::read_event_file(root + "/" + t.at("event_file").get<std::string>(), t0 - win, t0);
-  p.ev.width = ce.width;
-  p.ev.height = ce.height;
-  p.rectified = rectifier.events(t, p.ev, &p.rect);
-  if (p.rectified) p.ev = {};
+  const std::string ef = t.at("event_file").get<std::string>();
+  if (const size_t hash = ef.find('#'); hash != std::string::npos) {  // sub-pixel events (EI-Nexus' rectified MVSEC)
+    p.rect = events::read_mvsec_float_window(root + "/" + ef.substr(0, hash), ef.substr(hash + 1), t0 - win, t0, ce.width,
+                                             ce.height);
+    p.rectified = true;
+  } else {
+    p.ev = events::read_event_file(root + "/" + ef, t0 - win, t0);
+    p.ev.width = ce.width;
+    p.ev.height = ce.height;
+    p.rectified = rectifier.events(t, p.ev, &p.rect);
+    if (p.rectified) p.ev = {};
+  }
   const cv::Mat raw = load_frame(root, t.at("frame_file").get<std::string>(), t.at("frame_index").get<int64_t>());
   if (!rectifier.frame(t, raw, &p.frame)) p.frame = raw;
 }
@@ -309,12 +317,14 @@ int run_eval(const EvalArgs& a) {
       {"event_input", pseudo ? "SuperPoint on the latest-polarity pseudo-image (baseline)" : "event branch on the 16-bin voxel grid + mask"},
       {"image_weights", image_prov}, {"event_weights", pseudo ? nlohmann::json() : event_prov}, {"benchmark", root}};
   size_t rectified = 0;
-  for (size_t k = 0; k < n; ++k) rectified += tasks[k].contains("event_rectify");
+  for (size_t k = 0; k < n; ++k)
+    rectified += tasks[k].contains("event_rectify") || tasks[k].at("event_file").get<std::string>().find('#') != std::string::npos;
   summary["protocol"]["rectification"] =
       rectified == 0 ? "none (raw events and frames)"
                      : std::to_string(rectified) + " of " + std::to_string(n) +
-                           " pairs rectified: events through the forward x/y maps (kept 0 <= x < W - 1), frames "
-                           "remapped bilinearly (EI-Nexus MVSEC_rectify.py); K stays cam0's unrectified intrinsics";
+                           " pairs rectified (EI-Nexus MVSEC_rectify.py: its _rectified.h5, or events through the "
+                           "forward x/y maps kept 0 <= x < W - 1 and frames remapped bilinearly); K stays cam0's "
+                           "unrectified intrinsics";
   std::printf("%-18s %6s %8s %8s %7s | %6s %6s %6s | %6s %6s %6s\n", "sequence", "pairs", "matches", "inl.rat", "fail",
               "AUC5", "AUC10", "AUC20", "sg@5", "sg@10", "sg@20");
   for (const auto& [name, errs] : groups) {

@@ -64,6 +64,11 @@ std::vector<double> read_f64(const std::string& file, const std::string& ds, std
   return v;
 }
 
+// root/path, or path itself when absolute or root is empty.
+std::string join(const std::string& root, const std::string& path) {
+  return root.empty() || (!path.empty() && path[0] == '/') ? path : root + "/" + path;
+}
+
 }  // namespace
 
 // MVSEC-RPE (METHOD B 4.1): pairs "idx0 idx1" index the depth-frame list restricted to the pose
@@ -71,7 +76,8 @@ std::vector<double> read_f64(const std::string& file, const std::string& ds, std
 // interpolated at the depth timestamps; events are the 400 ms ending at view 0's image; the
 // relative pose is T_0to1 = pose1 inv(pose0); both cameras are cam0's pinhole K from the camchain
 // yaml (the protocol's unrectified-K quirk, reproduced as is). Rectified like EI-Nexus'
-// MVSEC_rectify.py unless rectify is "off": the tasks carry event_rectify / frame_rectify.
+// MVSEC_rectify.py unless rectify is "off": from its <seq>_rectified.h5 when present (event_file
+// "...#davis/left/events_rect", sub-pixel), else the tasks carry event_rectify / frame_rectify.
 nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::string>& seqs, const std::string& pairs_dir,
                                int trim0, int trim1, int64_t window, const std::string& rectify) {
   if (rectify != "auto" && rectify != "on" && rectify != "off")
@@ -96,7 +102,11 @@ nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::s
     const geometry::KalibrCamera kal = geometry::read_kalibr_camera(root + "/" + yaml, "cam0");
     const double K[4] = {kal.camera.fx, kal.camera.fy, kal.camera.cx, kal.camera.cy};
     nlohmann::json event_rect, frame_rect;
-    if (rectify != "off") {
+    // EI-Nexus' own rectified file, when there, is what its evaluation read: events and frames from it.
+    const std::string rect_file = rectify == "off" ? "" : find({s + "_rectified.h5"});
+    const std::string event_file = rect_file.empty() ? s + "_data.hdf5" : rect_file + "#davis/left/events_rect",
+                      frame_file = rect_file.empty() ? s + "_data.hdf5#davis/left/image_raw" : rect_file + "#davis/left/image_rect";
+    if (rectify != "off" && rect_file.empty()) {
       if (!kal.has_rectification) {
         if (rectify == "on") fail("eval", root, "/", yaml, ": --rectify on, but cam0 has no rectification_matrix / projection_matrix");
         std::fprintf(stderr, "eval: %s has no rectification for cam0: %s evaluated on raw events and images\n", yaml.c_str(), s.c_str());
@@ -179,8 +189,8 @@ nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::s
       const Eigen::Matrix3d R = T.R();
       const int64_t t0 = std::llround(img_ts[j0] * 1e6);
       tasks.push_back({{"id", tasks.size()}, {"sequence", s}, {"calibration", fs::path(yaml).filename().string()},
-                       {"event_file", s + "_data.hdf5"}, {"t0_us", t0}, {"event_window_us", window},
-                       {"frame_file", s + "_data.hdf5#davis/left/image_raw"}, {"frame_index", j1},
+                       {"event_file", event_file}, {"t0_us", t0}, {"event_window_us", window},
+                       {"frame_file", frame_file}, {"frame_index", j1},
                        {"t1_us", std::llround(img_ts[j1] * 1e6)}, {"event_camera", train::camera_to_json(cam)},
                        {"frame_camera", train::camera_to_json(cam)},
                        {"R_frame_event", {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)}},
@@ -320,15 +330,35 @@ nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t w
   return {{"format", "evnexus-relative-pose-tasks"}, {"version", 1}, {"rig", "tumvie"}, {"tasks", tasks}};
 }
 
+int64_t frame_count(const std::string& file, const std::string& ds) {
+  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+  const hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
+  if (f < 0) fail("eval", file, ": cannot open");
+  const hid_t d = H5Dopen2(f, ds.c_str(), H5P_DEFAULT);
+  hsize_t dims[3] = {0, 0, 0};
+  int nd = -1;
+  if (d >= 0) {
+    const hid_t sp = H5Dget_space(d);
+    nd = H5Sget_simple_extent_dims(sp, dims, nullptr);
+    H5Sclose(sp);
+    H5Dclose(d);
+  }
+  H5Fclose(f);
+  if (d < 0) fail("eval", file, ": no dataset ", ds);
+  if (nd != 3) fail("eval", file, ": ", ds, " has ", nd, " dimensions, expected [M, H, W]");
+  return static_cast<int64_t>(dims[0]);
+}
+
 // A frame: a PNG/JPG path, or "file.hdf5#dataset" with an index into [M, H, W] uint8 (MVSEC).
 cv::Mat load_frame(const std::string& root, const std::string& spec, int64_t index) {
   const size_t hash = spec.find('#');
   if (hash == std::string::npos) {
-    cv::Mat g = cv::imread(root + "/" + spec, cv::IMREAD_GRAYSCALE);
-    if (g.empty()) fail("eval", root + "/" + spec, ": cannot read the frame");
+    const std::string file = join(root, spec);
+    cv::Mat g = cv::imread(file, cv::IMREAD_GRAYSCALE);
+    if (g.empty()) fail("eval", file, ": cannot read the frame");
     return g;
   }
-  const std::string file = root + "/" + spec.substr(0, hash), ds = spec.substr(hash + 1);
+  const std::string file = join(root, spec.substr(0, hash)), ds = spec.substr(hash + 1);
   H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
   const hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
   if (f < 0) fail("eval", file, ": cannot open");

@@ -49,7 +49,10 @@ class Rectifier {
   std::map<std::string, std::pair<cv::Mat, cv::Mat>> frame_maps_;
 };
 
-// A frame: a PNG/JPG path relative to root, or "file.hdf5#dataset" with an index into [M, H, W] uint8.
+// Frames in an [M, H, W] uint8 HDF5 dataset (M), naming the file and dataset when it is not one.
+int64_t frame_count(const std::string& file, const std::string& dataset);
+
+// A frame: a PNG/JPG path relative to root (or absolute, or root ""), or "file.hdf5#dataset" with an index into [M, H, W] uint8.
 cv::Mat load_frame(const std::string& root, const std::string& spec, int64_t index);
 
 }  // namespace evn::tools

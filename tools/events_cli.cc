@@ -6,19 +6,24 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "core/error.h"
 #include "core/npy.h"
+#include "core/progress.h"
 #include "events/hdf5_events.h"
 #include "events/pseudo_image.h"
 #include "events/readers.h"
 #include "events/voxel_grid.h"
+#include "events/warp.h"
+#include "geometry/rectify.h"
+#include "tools/eval_data.h"
 
 namespace evn::tools {
 namespace {
 
 struct Args {
-  std::string file, out, kind = "latest", raw_format = "evt2";
+  std::string file, out, kind = "latest", raw_format = "evt2", calibration, camera = "cam0", x_map, y_map;
   int64_t t0 = INT64_MIN, t1 = INT64_MAX;
   int bins = 16;
   bool json = false, window_time = false;
@@ -143,10 +148,48 @@ int render(const Args& a) {
   return 0;
 }
 
+// EI-Nexus' MVSEC_rectify.py: every event through the forward maps (MVSEC's text maps, or built
+// from the camchain), kept where 0 <= x < W - 1, and every frame remapped through cam0's rectification.
+int rectify(const Args& a) {
+  const geometry::KalibrCamera k = geometry::read_kalibr_camera(a.calibration, a.camera);
+  const int W = k.camera.width, H = k.camera.height;
+  events::EventStream e = events::read_event_file(a.file);
+  if (e.width != W || e.height != H)
+    fail("events rectify", a.file, ": ", e.width, "x", e.height, " events, but ", a.calibration, " says ", W, "x", H);
+  std::vector<float> mx, my;
+  if (a.x_map.empty() != a.y_map.empty()) fail("events rectify", "give both --x-map and --y-map, or neither");
+  if (!a.x_map.empty()) {
+    mx = geometry::read_map_text(a.x_map, W, H);
+    my = geometry::read_map_text(a.y_map, W, H);
+  } else {
+    geometry::rectify_forward_maps(k, &mx, &my);
+  }
+  events::WarpStats st;
+  const events::WarpedEvents r = events::remap_events(e, mx, my, W, H, &st, 1.0);
+  e = {};
+  const int64_t m = frame_count(a.file, "/davis/left/image_raw");
+  cv::Mat ix, iy;
+  geometry::rectify_inverse_maps(k, W, H, &ix, &iy);
+  std::vector<uint8_t> images(static_cast<size_t>(m) * static_cast<size_t>(W) * static_cast<size_t>(H));
+  Progress bar("rectify", m, "frames");
+  for (int64_t i = 0; i < m; ++i) {
+    const cv::Mat raw = load_frame("", a.file + "#davis/left/image_raw", i);
+    if (raw.cols != W || raw.rows != H) fail("events rectify", a.file, ": frames are ", raw.cols, "x", raw.rows, ", expected ", W, "x", H);
+    cv::Mat out(H, W, CV_8UC1, images.data() + static_cast<size_t>(i) * static_cast<size_t>(W) * static_cast<size_t>(H));
+    cv::remap(raw, out, ix, iy, cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar(0));
+    bar.update(i + 1);
+  }
+  bar.finish();
+  events::write_mvsec_rectified(a.out, r, images, static_cast<size_t>(m));
+  std::printf("wrote %s: %zu events (%zu dropped outside the rectified image), %lld frames\n", a.out.c_str(), st.kept,
+              st.dropped, static_cast<long long>(m));
+  return 0;
+}
+
 }  // namespace
 
 void add_events_commands(CLI::App& app, int& rc) {
-  auto* ev = app.add_subcommand("events", "Event files: info, convert, voxel grid, render");
+  auto* ev = app.add_subcommand("events", "Event files: info, convert, voxel grid, render, rectify");
   ev->require_subcommand(1);
   auto args = std::make_shared<Args>();
   auto run = [&rc, args](int (*f)(const Args&)) { return [&rc, args, f] { rc = f(*args); }; };
@@ -175,6 +218,16 @@ void add_events_commands(CLI::App& app, int& rc) {
   vx->add_flag("--window-time", args->window_time, "normalise time over [t0, t1) instead of first/last event");
   vx->add_option("--out", args->out, "output .npy")->required();
   vx->callback(run(voxel));
+
+  auto* rc_ = ev->add_subcommand("rectify", "MVSEC data file -> EI-Nexus' <seq>_rectified.h5 (davis/left/events_rect "
+                                            "sub-pixel, image_rect), as its MVSEC_rectify.py");
+  rc_->add_option("file", args->file, "MVSEC <seq>_data.hdf5")->required()->check(CLI::ExistingFile);
+  rc_->add_option("--calibration", args->calibration, "camchain-imucam-<scene>.yaml (Kalibr)")->required()->check(CLI::ExistingFile);
+  rc_->add_option("--camera", args->camera, "camera in the camchain")->capture_default_str();
+  rc_->add_option("--x-map", args->x_map, "<scene>_left_x_map.txt (default: maps built from the camchain)")->check(CLI::ExistingFile);
+  rc_->add_option("--y-map", args->y_map, "<scene>_left_y_map.txt")->check(CLI::ExistingFile);
+  rc_->add_option("--out", args->out, "output <seq>_rectified.h5")->required();
+  rc_->callback(run(rectify));
 
   auto* rd = ev->add_subcommand("render", "Render the events with t0 <= t < t1 as a PNG");
   rd->add_option("file", args->file, "event file")->required()->check(CLI::ExistingFile);

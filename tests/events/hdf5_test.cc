@@ -186,3 +186,51 @@ TEST(Hdf5, MissingDatasetsAndBadValuesGiveClearErrors) {
 
 }  // namespace
 }  // namespace evn::events
+
+namespace evn::events {
+namespace {
+
+// EI-Nexus' rectified MVSEC layout: sub-pixel events survive the round trip exactly, windows return
+// exactly the events a filter would, and bad rows are named.
+TEST(Hdf5, MvsecRectifiedFloatEventsAndWindows) {
+  const std::string p = tmp("seq_rectified.h5");
+  WarpedEvents ev;
+  ev.width = 346;
+  ev.height = 260;
+  Rng rng(9);
+  int64_t t = 5'000'000;
+  for (int i = 0; i < 3000; ++i) {
+    t += static_cast<int64_t>(rng.uniform() * 40);
+    ev.x.push_back(static_cast<float>(rng.uniform() * 345));
+    ev.y.push_back(static_cast<float>(rng.uniform() * 259));
+    ev.t.push_back(t);
+    ev.p.push_back(rng.uniform() < 0.5 ? 1 : -1);
+  }
+  const std::vector<uint8_t> images(2 * 346 * 260, 7);
+  write_mvsec_rectified(p, ev, images, 2);
+  for (auto [t0, t1] : {std::pair<int64_t, int64_t>{0, INT64_MAX}, {ev.t[100], ev.t[2000]}, {ev.t[100] + 1, ev.t[100] + 2},
+                        {t + 1, t + 100}}) {
+    const WarpedEvents w = read_mvsec_float_window(p, "davis/left/events_rect", t0, t1, 346, 260);
+    std::vector<size_t> want;
+    for (size_t i = 0; i < ev.size(); ++i)
+      if (ev.t[i] >= t0 && ev.t[i] < t1) want.push_back(i);
+    ASSERT_EQ(w.size(), want.size()) << t0;
+    for (size_t k = 0; k < want.size(); ++k) {
+      ASSERT_EQ(w.x[k], ev.x[want[k]]);
+      ASSERT_EQ(w.y[k], ev.y[want[k]]);
+      ASSERT_EQ(w.t[k], ev.t[want[k]]);
+      ASSERT_EQ(w.p[k], ev.p[want[k]]);
+    }
+  }
+  try {
+    read_mvsec_float_window(p, "davis/left/events_rect", 0, INT64_MAX, 100, 100);  // the wrong sensor
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("not an event on the 100x100 sensor"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(read_mvsec_float_window(p, "davis/left/events", 0, 1, 346, 260), Error);
+  std::filesystem::remove(p);
+}
+
+}  // namespace
+}  // namespace evn::events

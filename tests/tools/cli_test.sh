@@ -143,6 +143,14 @@ cmp "$work/evalmv/results.csv" "$work/evalmv2/results.csv"
 "$bin" eval "${mvargs[@]}" --rectify off --out "$work/evalmv3" > /dev/null 2>&1
 grep -q '"rectification": "none' "$work/evalmv3/summary.json"
 if cmp -s "$work/evalmv/results.csv" "$work/evalmv3/results.csv"; then echo "rectification changed nothing"; exit 1; fi
+# EI-Nexus' own <seq>_rectified.h5 (written by `events rectify`): eval reads it instead of
+# rectifying on the fly, with the same results.
+"$bin" events rectify "$work/mv/seq00/seq00_data.hdf5" --calibration "$work/mv/seq00/camchain-seq00.yaml" \
+  --x-map "$work/maps/seq00_left_x_map.txt" --y-map "$work/maps/seq00_left_y_map.txt" \
+  --out "$work/mv/seq00/seq00_rectified.h5" > /dev/null 2>&1
+"$bin" eval "${mvargs[@]}" --write-tasks "$work/mv/built3.json" --out "$work/evalmv4" > /dev/null 2>&1
+grep -q '"event_file": "seq00_rectified.h5#davis/left/events_rect"' "$work/mv/built3.json"
+cmp "$work/evalmv/results.csv" "$work/evalmv4/results.csv"
 # ONNX export of both networks, checked by python3-onnx (skipped when either side lacks ONNX).
 if "$bin" export --model superpoint --weights "$work/sp_zip.pth" --onnx "$work/sp.onnx" > /dev/null 2> "$work/onnx_err.txt"; then
   "$bin" export --model event --weights "$work/ev.safetensors" --onnx "$work/ev.onnx" > /dev/null
