@@ -180,7 +180,7 @@ Features finish_features(const Tensor& logits, const Tensor& raw_desc, const Pad
   Features f;
   f.width = static_cast<int>(W);
   f.height = static_cast<int>(H);
-  f.logits = logits;
+  f.logits = logits.clone();  // the fast networks reuse their output buffers: no aliasing into the next run
   Tensor full = score_map(logits);
   f.score_map = crop(full.reshape({1, full.shape()[0], full.shape()[1]}), p, H, W).reshape({H, W});
   if (mask)

@@ -122,6 +122,13 @@ TEST(FastInference, SuperPointMatchesTheTrainingPath) {
   KeypointOptions ko;
   ko.top_k = 30;
   const Features a = extract_superpoint(net, img, ko), b = extract_superpoint(fast, img, ko);
+  {  // Features own their data: a second run of the same fast network leaves the first result alone.
+    const Tensor before = b.logits.clone();
+    Tensor other({40, 56});
+    for (int64_t i = 0; i < other.numel(); ++i) other[i] = static_cast<float>(rng.uniform());
+    extract_superpoint(fast, other, ko);
+    for (int64_t i = 0; i < before.numel(); ++i) ASSERT_EQ(b.logits[i], before[i]) << i;
+  }
   ASSERT_EQ(a.kp.keypoints.shape(), b.kp.keypoints.shape());
   int same = 0;
   for (int64_t i = 0; i < a.kp.keypoints.numel(); ++i) same += a.kp.keypoints[i] == b.kp.keypoints[i];
