@@ -30,7 +30,8 @@ struct SparseStats {
 class FastEventBranch {
  public:
   explicit FastEventBranch(EventBranch& net);  // copies the weights (eval-mode statistics)
-  // x [17, H, W], H and W multiples of 8 (already padded).
+  // x [17, H, W], H and W multiples of 8 (already padded). The outputs are this object's buffers,
+  // overwritten by the next run (a Tensor copy shares its storage: clone() to keep one).
   const InferenceOutput& run(const Tensor& x, bool sparse = true, SparseStats* stats = nullptr);
   int64_t in_channels() const { return in_channels_; }
 
@@ -45,7 +46,7 @@ class FastEventBranch {
 class FastSuperPoint {
  public:
   explicit FastSuperPoint(SuperPoint& net);
-  const InferenceOutput& run(const Tensor& x);  // x [1, H, W] (grey / 255), multiples of 8
+  const InferenceOutput& run(const Tensor& x);  // x [1, H, W] (grey / 255), multiples of 8; as above, reused buffers
 
  private:
   std::vector<InferenceConv> backbone_;  // conv1a .. conv4b
