@@ -47,6 +47,8 @@ std::vector<double> numbers(const YAML::Node& c, const std::string& file, const 
   return out;
 }
 
+KalibrCamera read_camera(const YAML::Node& root, const std::string& path, const std::string& cam);
+
 }  // namespace
 
 KalibrCamera read_kalibr_camera(const std::string& path, const std::string& cam) {
@@ -58,6 +60,16 @@ KalibrCamera read_kalibr_camera(const std::string& path, const std::string& cam)
   } catch (const YAML::Exception& e) {
     fail("kalibr", path, ": not YAML: ", e.what());
   }
+  try {
+    return read_camera(root, path, cam);
+  } catch (const YAML::Exception& e) {  // a node of an unexpected kind (a list where a string belongs, ...)
+    fail("kalibr", path, ": ", cam, ": ", e.what());
+  }
+}
+
+namespace {
+
+KalibrCamera read_camera(const YAML::Node& root, const std::string& path, const std::string& cam) {
   const YAML::Node c = root[cam];
   if (!c || !c.IsMap()) fail("kalibr", path, ": no camera '", cam, "'");
   KalibrCamera k;
@@ -67,6 +79,9 @@ KalibrCamera read_kalibr_camera(const std::string& path, const std::string& cam)
   const std::vector<double> in = numbers(c, path, cam, "intrinsics", 4), res = numbers(c, path, cam, "resolution", 2);
   Camera& cm = k.camera;
   cm.fx = in[0], cm.fy = in[1], cm.cx = in[2], cm.cy = in[3];
+  for (double r : res)
+    if (!(r >= 1 && r <= 1 << 16) || r != std::floor(r))
+      fail("kalibr", path, ": ", cam, ".resolution [", res[0], ", ", res[1], "]: expected whole numbers in [1, 65536]");
   cm.width = static_cast<int>(res[0]), cm.height = static_cast<int>(res[1]);
   if (dm == "radtan" || dm == "equidistant") {
     cm.model = dm == "radtan" ? CameraModel::kRadTan : CameraModel::kKB4;
@@ -93,6 +108,8 @@ KalibrCamera read_kalibr_camera(const std::string& path, const std::string& cam)
   }
   return k;
 }
+
+}  // namespace
 
 void write_kalibr_camchain(const std::string& path, const std::vector<KalibrCamera>& cams) {
   YAML::Emitter y;

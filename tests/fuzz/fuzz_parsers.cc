@@ -1,4 +1,4 @@
-// libFuzzer targets, one per binary parser (selected at compile time by EVN_FUZZ_FORMAT). The
+// libFuzzer targets, one per parser (selected at compile time by EVN_FUZZ_FORMAT). The
 // input becomes the body of a file with a valid header, so the fuzzer explores the decoders.
 // Parsers may throw evn::Error on bad input; anything else (crash, sanitizer report) is a finding.
 #include <unistd.h>
@@ -12,6 +12,7 @@
 #include "core/pth.h"
 #include "core/safetensors.h"
 #include "events/readers.h"
+#include "geometry/rectify.h"
 
 namespace {
 const std::string& path() {
@@ -33,6 +34,22 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     }
     if (fmt == "pth") {
       evn::parse_pth(data, size, "fuzz");
+      return 0;
+    }
+    if (fmt == "camchain") {  // the Kalibr yaml (yaml-cpp underneath) and the map text, from the same bytes
+      FILE* f = std::fopen(path().c_str(), "wb");
+      if (!f) return 0;
+      std::fwrite(data, 1, size, f);
+      std::fclose(f);
+      try {
+        const evn::geometry::KalibrCamera k = evn::geometry::read_kalibr_camera(path(), "cam0");
+        if (k.has_rectification && static_cast<int64_t>(k.camera.width) * k.camera.height <= 4096) {
+          std::vector<float> mx, my;
+          evn::geometry::rectify_forward_maps(k, &mx, &my);
+        }
+      } catch (const evn::Error&) {
+      }
+      evn::geometry::read_map_text(path(), 4, 3);
       return 0;
     }
     std::string header;

@@ -9,11 +9,11 @@ bdir="$root/build-fuzz"
 CC=clang CXX=clang++ cmake -S "$root" -B "$bdir" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
   -DEVN_BUILD_FUZZ=ON -DEVN_SANITIZE="address,undefined" -DEVN_BUILD_TESTS=OFF -DEVN_BUILD_BENCH=OFF \
   -DEVN_BUILD_TOOLS=OFF >/dev/null
-cmake --build "$bdir" --target fuzz_evt2 fuzz_evt3 fuzz_dat fuzz_aedat4 fuzz_aedat2 fuzz_npz fuzz_npy fuzz_safetensors fuzz_pth >/dev/null
+cmake --build "$bdir" --target fuzz_evt2 fuzz_evt3 fuzz_dat fuzz_aedat4 fuzz_aedat2 fuzz_npz fuzz_npy fuzz_safetensors fuzz_pth fuzz_camchain >/dev/null
 shared="$root/../shared/data/events"
 corpus="$bdir/corpus"
 rm -rf "$corpus"
-mkdir -p "$corpus"/{evt2,evt3,dat,aedat4,aedat2,npz,npy,safetensors,pth}
+mkdir -p "$corpus"/{evt2,evt3,dat,aedat4,aedat2,npz,npy,safetensors,pth,camchain}
 body() {  # the bytes after a '%' header, first N bytes
   python3 - "$1" "$2" <<'PY'
 import sys
@@ -46,8 +46,26 @@ d = {"w": torch.arange(6.0).reshape(2, 3).t(), "h": torch.ones(2).half(), "n": t
 torch.save(d, sys.argv[1] + "/zip.pth")
 torch.save(d, sys.argv[1] + "/legacy.pth", _use_new_zipfile_serialization=False)
 PY
+cat > "$corpus/camchain/kalibr" <<'YAML'
+cam0:
+  camera_model: pinhole
+  distortion_coeffs: [-0.048, 0.0113, -0.0554,
+    0.0215]
+  distortion_model: equidistant
+  intrinsics: [22.6, 22.6, 17.3, 13.3]
+  projection_matrix:
+  - [19.9, 0.0, 17.7, 0.0]
+  - [0.0, 19.9, 12.6, 0.0]
+  - [0.0, 0.0, 1.0, 0.0]
+  rectification_matrix:
+  - [0.9998, 0.0150, -0.0044]
+  - [-0.0149, 0.9998, 0.0050]
+  - [0.0045, -0.0049, 0.9999]
+  resolution: [34, 26]
+YAML
+printf '0.5 1 2 3\n4 5 6 7.25\n8 9 10 11\n' > "$corpus/camchain/map"
 status=0
-for fmt in evt2 evt3 dat aedat4 aedat2 npz npy safetensors pth; do
+for fmt in evt2 evt3 dat aedat4 aedat2 npz npy safetensors pth camchain; do
   if ! "$bdir/tests/fuzz/fuzz_$fmt" -runs="$runs" -max_len=8192 -seed=1 -print_final_stats=0 -artifact_prefix="$bdir/" "$corpus/$fmt" \
        > "$bdir/fuzz_$fmt.log" 2>&1; then
     echo "fuzz_$fmt: FINDING (see $bdir/fuzz_$fmt.log)"; tail -30 "$bdir/fuzz_$fmt.log"; status=1

@@ -130,6 +130,10 @@ TEST(Kalibr, RoundTripAndBadInput) {
                 .find("'fov'"),
             std::string::npos);
   EXPECT_NE(error_of("cam0: [unclosed\n").find("not YAML"), std::string::npos);
+  EXPECT_NE(error_of("cam0:\n  camera_model: [1, 2]\n").find("[kalibr]"), std::string::npos);  // yaml-cpp's error, ours
+  EXPECT_NE(error_of("cam0:\n  intrinsics: [1, 1, 3, 4]\n  resolution: [1e12, 260]\n").find("whole numbers"),
+            std::string::npos);
+  EXPECT_NE(error_of("just a scalar\n").find("kalibr"), std::string::npos);
   EXPECT_NE(error_of("cam0:\n  intrinsics: [0, 1, 3, 4]\n  resolution: [346, 260]\n").find("camera invalid"),
             std::string::npos);
 }
