@@ -12,7 +12,9 @@
 #include "core/pth.h"
 #include "core/safetensors.h"
 #include "events/readers.h"
+#ifdef EVN_FUZZ_CAMCHAIN
 #include "geometry/rectify.h"
+#endif
 
 namespace {
 const std::string& path() {
@@ -36,6 +38,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       evn::parse_pth(data, size, "fuzz");
       return 0;
     }
+#ifdef EVN_FUZZ_CAMCHAIN
     if (fmt == "camchain") {  // the Kalibr yaml (yaml-cpp underneath) and the map text, from the same bytes
       FILE* f = std::fopen(path().c_str(), "wb");
       if (!f) return 0;
@@ -52,6 +55,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       evn::geometry::read_map_text(path(), 4, 3);
       return 0;
     }
+#endif
     std::string header;
     if (fmt == "evt2") header = "% evt 2.0\n% geometry 640x480\n% end\n";
     else if (fmt == "evt3") header = "% evt 3.0\n% geometry 1280x720\n% end\n";
