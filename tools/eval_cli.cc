@@ -243,8 +243,8 @@ int run_eval(const EvalArgs& a) {
   if (!pseudo && a.event_weights.empty()) fail("eval", "--event-weights is required (or --baseline pseudo-image)");
   // The fast inference path (fused, sparse for events): the same features as the training path.
   // Pairs run in parallel, one network set per pair in flight (the fast networks own their
-  // buffers). Reading (HDF5, whose Debian build is not thread-safe) is the pipeline's serial first
-  // stage; each pair's own work is isolated so a waiting thread never picks up another pair's
+  // buffers). Reading is the pipeline's serial first stage (I/O in task order, and the Rectifier's
+  // map cache needs no lock); each pair's own work is isolated so a waiting thread never picks up another pair's
   // half-done kernels (they share per-thread scratch). Results land by index: deterministic.
   nlohmann::json image_prov, event_prov;
   auto sp_net = load_superpoint_weights(a.image_weights, &image_prov);

@@ -5,7 +5,9 @@
 #include <hdf5.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <cmath>
+#include <thread>
 #include <filesystem>
 
 #include "core/error.h"
@@ -229,6 +231,47 @@ TEST(Hdf5, MvsecRectifiedFloatEventsAndWindows) {
     EXPECT_NE(std::string(e.what()).find("not an event on the 100x100 sensor"), std::string::npos) << e.what();
   }
   EXPECT_THROW(read_mvsec_float_window(p, "davis/left/events", 0, 1, 346, 260), Error);
+  std::filesystem::remove(p);
+}
+
+}  // namespace
+}  // namespace evn::events
+
+namespace evn::events {
+namespace {
+
+// Debian's libhdf5 is built thread-safe (it serialises its own calls), so our readers and writers
+// may run on several threads at once: windows read concurrently equal the serial reads.
+TEST(Hdf5, ReadersAndWritersAreSafeFromManyThreads) {
+  hbool_t threadsafe = 0;
+  H5is_library_threadsafe(&threadsafe);
+  ASSERT_TRUE(threadsafe) << "this libhdf5 is built without thread safety; EvNexus' HDF5 readers assume it";
+  const EventStream ev = uniform_random_events(200000, 320, 240, 4, 20);
+  const std::string p = tmp("threads.h5");
+  write_hdf5_events(p, ev);
+  const int64_t span = ev.t.back() - ev.t.front();
+  std::vector<std::pair<int64_t, int64_t>> windows;
+  for (int k = 0; k < 24; ++k) windows.push_back({ev.t.front() + span * k / 30, ev.t.front() + span * (k + 5) / 30});
+  std::vector<size_t> want;
+  for (auto [a, b] : windows) want.push_back(read_event_file(p, a, b).size());
+  std::atomic<int> bad{0};
+  std::vector<std::thread> th;
+  for (int w = 0; w < 4; ++w)
+    th.emplace_back([&, w] {
+      for (int rep = 0; rep < 3; ++rep)
+        for (size_t k = 0; k < windows.size(); ++k) {
+          const EventStream e = read_event_file(p, windows[k].first, windows[k].second);
+          if (e.size() != want[k] || (!e.empty() && e.t.front() < windows[k].first)) ++bad;
+        }
+      write_hdf5_events(tmp("threads_w" + std::to_string(w) + ".h5"), ev.slice_index(0, 1000));
+    });
+  for (auto& t : th) t.join();
+  EXPECT_EQ(bad.load(), 0);
+  for (int w = 0; w < 4; ++w) {
+    const std::string q = tmp("threads_w" + std::to_string(w) + ".h5");
+    EXPECT_EQ(read_event_file(q).size(), 1000u);
+    std::filesystem::remove(q);
+  }
   std::filesystem::remove(p);
 }
 
