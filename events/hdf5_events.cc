@@ -93,6 +93,24 @@ struct Column {
   }
 };
 
+// t in us of row i of an [N,4] f64 event dataset (x, y, t s, p): MVSEC and EI-Nexus' rectified file.
+int64_t row_time_us(const Column& c, int64_t i) {
+  double row[4];
+  c.read(i, 1, row, H5T_NATIVE_DOUBLE);
+  return static_cast<int64_t>(std::llround(row[2] * 1e6));
+}
+
+// First index in [lo, hi) whose time_at is >= t (times non-decreasing); hi when none.
+template <class TimeAt>
+int64_t first_at_or_after(int64_t lo, int64_t hi, int64_t t, TimeAt time_at) {
+  while (lo < hi) {
+    const int64_t mid = lo + (hi - lo) / 2;
+    if (time_at(mid) < t) lo = mid + 1;
+    else hi = mid;
+  }
+  return lo;
+}
+
 class Hdf5Reader : public EventReader {
  public:
   explicit Hdf5Reader(const std::string& path) {
@@ -154,24 +172,15 @@ class Hdf5Reader : public EventReader {
       }
       lo = std::clamp<int64_t>(lo, 0, n_);
     }
-    while (lo < hi) {  // binary search within the millisecond (or the whole file)
-      const int64_t mid = lo + (hi - lo) / 2;
-      if (time_at(mid) < t_us) lo = mid + 1;
-      else hi = mid;
-    }
-    return lo;
+    // Binary search within the millisecond (or the whole file).
+    return first_at_or_after(lo, hi, t_us, [&](int64_t i) { return time_at(i); });
   }
   void set_position(int64_t i) { next_ = std::clamp<int64_t>(i, 0, n_); }
   int64_t size() const { return n_; }
 
  private:
   int64_t time_at(int64_t i) const {
-    if (mvsec_) {
-      double row[4];
-      mvsec_->read(i, 1, row, H5T_NATIVE_DOUBLE);
-      return static_cast<int64_t>(std::llround(row[2] * 1e6));
-    }
-    return t_->at_int(i) + t_offset_;
+    return mvsec_ ? row_time_us(*mvsec_, i) : t_->at_int(i) + t_offset_;
   }
   void read_geometry_attributes() {
     int w = 0, h = 0;
@@ -440,21 +449,8 @@ WarpedEvents read_mvsec_float_window(const std::string& path, const std::string&
   if (!exists(f, ds)) fail("hdf5", path, ": no dataset '", ds, "'");
   const Column c(f, path, ds);
   if (c.cols != 4) fail("hdf5", path, ": ", ds, " has ", c.cols, " columns, expected 4 (x, y, t, p)");
-  auto time_at = [&](int64_t i) {
-    double row[4];
-    c.read(i, 1, row, H5T_NATIVE_DOUBLE);
-    return static_cast<int64_t>(std::llround(row[2] * 1e6));
-  };
-  auto first_at_or_after = [&](int64_t t) {
-    int64_t lo = 0, hi = c.n;
-    while (lo < hi) {
-      const int64_t mid = lo + (hi - lo) / 2;
-      if (time_at(mid) < t) lo = mid + 1;
-      else hi = mid;
-    }
-    return lo;
-  };
-  const int64_t a = first_at_or_after(t0), b = std::max(a, first_at_or_after(t1));
+  auto time_at = [&](int64_t i) { return row_time_us(c, i); };
+  const int64_t a = first_at_or_after(0, c.n, t0, time_at), b = std::max(a, first_at_or_after(a, c.n, t1, time_at));
   std::vector<double> rows(static_cast<size_t>(b - a) * 4);
   c.read(a, b - a, rows.data(), H5T_NATIVE_DOUBLE);
   WarpedEvents o;

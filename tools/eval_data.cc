@@ -3,6 +3,7 @@
 #include <hdf5.h>
 
 #include <algorithm>
+#include <array>
 #include <cctype>
 #include <cmath>
 #include <cstdio>
@@ -155,25 +156,10 @@ nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::s
     const std::string pf = pairs_dir + "/" + s + "_final_indices.txt";
     std::ifstream pin(pf);
     if (!pin) fail("eval", pf, ": cannot open the pair list");
-    geometry::Camera cam;
-    // Image size from the frames dataset.
-    {
-      H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
-      const hid_t f = H5Fopen(data.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
-      const hid_t d = f >= 0 ? H5Dopen2(f, "/davis/left/image_raw", H5P_DEFAULT) : -1;
-      if (d >= 0) {
-        const hid_t sp = H5Dget_space(d);
-        hsize_t dm[3] = {0, 0, 0};
-        if (H5Sget_simple_extent_dims(sp, dm, nullptr) == 3) {
-          cam.height = static_cast<int>(dm[1]);
-          cam.width = static_cast<int>(dm[2]);
-        }
-        H5Sclose(sp);
-        H5Dclose(d);
-      }
-      if (f >= 0) H5Fclose(f);
-      if (d < 0) fail("eval", data, ": no davis/left/image_raw");
-    }
+    geometry::Camera cam;  // the image size from the frames dataset
+    const std::array<int64_t, 3> dims = frame_dims(data, "/davis/left/image_raw");
+    cam.height = static_cast<int>(dims[1]);
+    cam.width = static_cast<int>(dims[2]);
     cam.fx = K[0], cam.fy = K[1], cam.cx = K[2], cam.cy = K[3];
     int line_no = 0;
     for (std::string line; std::getline(pin, line);) {
@@ -330,7 +316,7 @@ nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t w
   return {{"format", "evnexus-relative-pose-tasks"}, {"version", 1}, {"rig", "tumvie"}, {"tasks", tasks}};
 }
 
-int64_t frame_count(const std::string& file, const std::string& ds) {
+std::array<int64_t, 3> frame_dims(const std::string& file, const std::string& ds) {
   H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
   const hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
   if (f < 0) fail("eval", file, ": cannot open");
@@ -346,7 +332,15 @@ int64_t frame_count(const std::string& file, const std::string& ds) {
   H5Fclose(f);
   if (d < 0) fail("eval", file, ": no dataset ", ds);
   if (nd != 3) fail("eval", file, ": ", ds, " has ", nd, " dimensions, expected [M, H, W]");
-  return static_cast<int64_t>(dims[0]);
+  return {static_cast<int64_t>(dims[0]), static_cast<int64_t>(dims[1]), static_cast<int64_t>(dims[2])};
+}
+
+geometry::KalibrCamera read_camera_for(const std::string& yaml, const std::string& cam, int width, int height,
+                                       const char* what) {
+  const geometry::KalibrCamera k = geometry::read_kalibr_camera(yaml, cam);
+  if (k.camera.width != width || k.camera.height != height)
+    fail("eval", yaml, ": resolution ", k.camera.width, "x", k.camera.height, " but the ", what, " are ", width, "x", height);
+  return k;
 }
 
 // A frame: a PNG/JPG path, or "file.hdf5#dataset" with an index into [M, H, W] uint8 (MVSEC).
@@ -395,11 +389,8 @@ bool Rectifier::events(const nlohmann::json& task, const events::EventStream& ra
       m.x = geometry::read_map_text(root_ + "/" + r.at("x_map").get<std::string>(), raw.width, raw.height);
       m.y = geometry::read_map_text(root_ + "/" + r.at("y_map").get<std::string>(), raw.width, raw.height);
     } else {
-      const std::string yaml = root_ + "/" + r.at("calibration").get<std::string>();
-      const geometry::KalibrCamera k = geometry::read_kalibr_camera(yaml, r.value("camera", "cam0"));
-      if (k.camera.width != raw.width || k.camera.height != raw.height)
-        fail("eval", yaml, ": resolution ", k.camera.width, "x", k.camera.height, " but the events are ", raw.width, "x",
-             raw.height);
+      const geometry::KalibrCamera k = read_camera_for(root_ + "/" + r.at("calibration").get<std::string>(),
+                                                       r.value("camera", "cam0"), raw.width, raw.height, "events");
       geometry::rectify_forward_maps(k, &m.x, &m.y);
     }
     it = event_maps_.emplace(key, std::move(m)).first;
@@ -414,10 +405,8 @@ bool Rectifier::frame(const nlohmann::json& task, const cv::Mat& raw, cv::Mat* o
   const std::string key = r.dump() + "@" + std::to_string(raw.cols) + "x" + std::to_string(raw.rows);
   auto it = frame_maps_.find(key);
   if (it == frame_maps_.end()) {
-    const std::string yaml = root_ + "/" + r.at("calibration").get<std::string>();
-    const geometry::KalibrCamera k = geometry::read_kalibr_camera(yaml, r.value("camera", "cam0"));
-    if (k.camera.width != raw.cols || k.camera.height != raw.rows)
-      fail("eval", yaml, ": resolution ", k.camera.width, "x", k.camera.height, " but the frame is ", raw.cols, "x", raw.rows);
+    const geometry::KalibrCamera k = read_camera_for(root_ + "/" + r.at("calibration").get<std::string>(),
+                                                     r.value("camera", "cam0"), raw.cols, raw.rows, "frames");
     std::pair<cv::Mat, cv::Mat> m;
     geometry::rectify_inverse_maps(k, raw.cols, raw.rows, &m.first, &m.second);
     it = frame_maps_.emplace(key, std::move(m)).first;

@@ -4,6 +4,7 @@
 // A task: event window [t0_us - event_window_us, t0_us) of event_file seen by event_camera, the
 // frame frame_file[#dataset] / frame_index seen by frame_camera, ground truth R_frame_event,
 // t_frame_event (x_frame = R x_event + t).
+#include <array>
 #include <cstdint>
 #include <map>
 #include <utility>
@@ -13,6 +14,7 @@
 #include <vector>
 
 #include "events/event_stream.h"
+#include "geometry/rectify.h"
 
 namespace evn::tools {
 
@@ -49,8 +51,11 @@ class Rectifier {
   std::map<std::string, std::pair<cv::Mat, cv::Mat>> frame_maps_;
 };
 
-// Frames in an [M, H, W] uint8 HDF5 dataset (M), naming the file and dataset when it is not one.
-int64_t frame_count(const std::string& file, const std::string& dataset);
+// {M, H, W} of an [M, H, W] uint8 HDF5 frame dataset, naming the file and dataset when it is not one.
+std::array<int64_t, 3> frame_dims(const std::string& file, const std::string& dataset);
+// Camera `cam` of a Kalibr camchain, which must be width x height (the size of the `what` it rectifies).
+geometry::KalibrCamera read_camera_for(const std::string& yaml, const std::string& cam, int width, int height,
+                                       const char* what);
 
 // A frame: a PNG/JPG path relative to root (or absolute, or root ""), or "file.hdf5#dataset" with an index into [M, H, W] uint8.
 cv::Mat load_frame(const std::string& root, const std::string& spec, int64_t index);

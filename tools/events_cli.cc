@@ -151,11 +151,9 @@ int render(const Args& a) {
 // EI-Nexus' MVSEC_rectify.py: every event through the forward maps (MVSEC's text maps, or built
 // from the camchain), kept where 0 <= x < W - 1, and every frame remapped through cam0's rectification.
 int rectify(const Args& a) {
-  const geometry::KalibrCamera k = geometry::read_kalibr_camera(a.calibration, a.camera);
-  const int W = k.camera.width, H = k.camera.height;
   events::EventStream e = events::read_event_file(a.file);
-  if (e.width != W || e.height != H)
-    fail("events rectify", a.file, ": ", e.width, "x", e.height, " events, but ", a.calibration, " says ", W, "x", H);
+  const geometry::KalibrCamera k = read_camera_for(a.calibration, a.camera, e.width, e.height, "events");
+  const int W = k.camera.width, H = k.camera.height;
   std::vector<float> mx, my;
   if (a.x_map.empty() != a.y_map.empty()) fail("events rectify", "give both --x-map and --y-map, or neither");
   if (!a.x_map.empty()) {
@@ -167,7 +165,7 @@ int rectify(const Args& a) {
   events::WarpStats st;
   const events::WarpedEvents r = events::remap_events(e, mx, my, W, H, &st, 1.0);
   e = {};
-  const int64_t m = frame_count(a.file, "/davis/left/image_raw");
+  const int64_t m = frame_dims(a.file, "/davis/left/image_raw")[0];
   cv::Mat ix, iy;
   geometry::rectify_inverse_maps(k, W, H, &ix, &iy);
   std::vector<uint8_t> images(static_cast<size_t>(m) * static_cast<size_t>(W) * static_cast<size_t>(H));
