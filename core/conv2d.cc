@@ -6,6 +6,7 @@
 
 #include "core/gemm.h"
 #include "core/gemm_packed.h"
+#include "core/gemm_packed_bf16.h"
 #include "core/parallel.h"
 
 namespace evn {
@@ -73,18 +74,59 @@ std::pair<const T*, int64_t> columns(const T* xn, const ConvShape& s, int64_t p0
 
 constexpr int64_t kWeightGradTileBytes = 768 * 1024;
 
+// Whether this call runs the bf16 kernel: float only, and only where it is compiled in.
+template <class T>
+bool use_bf16(const char* op, Precision prec) {
+  if (prec == Precision::kFp32) return false;
+  if constexpr (!std::is_same_v<T, float>) fail(op, "bf16 precision is for float tensors only");
+  return effective_precision(prec) == Precision::kBf16;
+}
+
+// C[M, N] = op(A)[M, K] B[K, N] in bf16 (B stored [K, N], ldb), parallel over fixed column tiles.
+void gemm_bf16_tiled(Trans ta, int64_t M, int64_t N, int64_t K, const float* A, int64_t lda, const float* B,
+                     int64_t ldb, float* C, int64_t ldc) {
+  std::vector<uint32_t> ap(packed_a_bf16_words(M, K));
+  pack_a_bf16(ta, M, K, A, lda, ap.data());
+  const int64_t tile = tile_cols(K, N);
+  parallel_for(0, (N + tile - 1) / tile, 1, [&](int64_t t0, int64_t t1) {
+    for (int64_t t = t0; t < t1; ++t) {
+      const int64_t n0 = t * tile, n1 = std::min(N, n0 + tile);
+      auto& bp = scratch<uint32_t, 3>(packed_b_bf16_words(K, n1 - n0));
+      pack_b_bf16(Trans::kNo, K, n1 - n0, B + n0, ldb, bp.data());
+      gemm_packed_bf16(M, n1 - n0, K, ap.data(), bp.data(), C + n0, ldc, nullptr, false);
+    }
+  });
+}
+
 }  // namespace
 
 template <class T>
 void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* b,
-                    const Conv2dParams& p, TensorT<T>& y) {
+                    const Conv2dParams& p, TensorT<T>& y, Precision prec) {
   const ConvShape s = conv2d_shape("conv2d_forward", x, w, p);
   const int64_t N = x.dim(0), M = w.dim(0), K = s.K(), P = s.P();
   check_shape("conv2d_forward", "output", y, {N, M, s.OH(), s.OW()});
   if (b) check_shape("conv2d_forward", "bias", *b, {M});
   const int64_t tile = tile_cols(K, P);
   const int64_t ntiles = (P + tile - 1) / tile;
+  const bool bf16 = use_bf16<T>("conv2d_forward", prec);
   if constexpr (std::is_same_v<T, float>) {
+    if (bf16) {
+      // As the fp32 path below, with the operands rounded to bf16 pairs while packing.
+      std::vector<uint32_t> wp(packed_a_bf16_words(M, K));
+      pack_a_bf16(Trans::kNo, M, K, w.data(), K, wp.data());
+      parallel_for(0, N * ntiles, 1, [&](int64_t i0, int64_t i1) {
+        for (int64_t it = i0; it < i1; ++it) {
+          const int64_t n = it / ntiles, p0 = (it % ntiles) * tile, p1 = std::min(P, p0 + tile);
+          const auto [colp, ldcol] = columns(x.data() + n * s.C * s.H * s.W, s, p0, p1);
+          auto& bp = scratch<uint32_t, 3>(packed_b_bf16_words(K, p1 - p0));
+          pack_b_bf16(Trans::kNo, K, p1 - p0, colp, ldcol, bp.data());
+          gemm_packed_bf16(M, p1 - p0, K, wp.data(), bp.data(), y.data() + n * M * P + p0, P,
+                           b ? b->data() : nullptr, false);
+        }
+      });
+      return;
+    }
     if (packed_gemm_available()) {
       // Weights packed once for all tiles; each tile's columns packed into 48-wide panels.
       std::vector<float> wp(packed_a_floats(M, K));
@@ -120,7 +162,7 @@ void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* 
 
 template <class T>
 void conv2d_backward_input(const TensorT<T>& dy, const TensorT<T>& w, const Conv2dParams& p,
-                           TensorT<T>& dx) {
+                           TensorT<T>& dx, Precision prec) {
   check_ndim("conv2d_backward_input", "grad_output", dy, 4);
   check_ndim("conv2d_backward_input", "grad_input", dx, 4);
   const ConvShape s = conv2d_shape("conv2d_backward_input", dx, w, p);
@@ -137,28 +179,36 @@ void conv2d_backward_input(const TensorT<T>& dy, const TensorT<T>& w, const Conv
             wt[((c * M + m) * s.KH + (s.KH - 1 - kh)) * s.KW + (s.KW - 1 - kw)] =
                 w[((m * s.C + c) * s.KH + kh) * s.KW + kw];
     Conv2dParams q{1, 1, s.KH - 1 - s.PH, s.KW - 1 - s.PW};
-    conv2d_forward<T>(dy, wt, nullptr, q, dx);
+    conv2d_forward<T>(dy, wt, nullptr, q, dx, prec);
     return;
   }
+  const bool bf16 = use_bf16<T>("conv2d_backward_input", prec);
+  (void)bf16;  // read only in the float instantiation
   // General: dcol = w^T dy per image (tiles over columns), then col2im (parallel over channels).
   dx.fill(T(0));
   const bool pw = is_pointwise(s);
   for (int64_t n = 0; n < N; ++n) {
     const T* dyn = dy.data() + n * M * P;
     T* dxn = dx.data() + n * s.C * HW;
+    auto wt_dy = [&](T* out) {  // out [K, P] = w^T dy
+      if constexpr (std::is_same_v<T, float>) {
+        if (bf16) return gemm_bf16_tiled(Trans::kYes, K, P, M, w.data(), K, dyn, P, out, P);
+      }
+      gemm(Trans::kYes, Trans::kNo, K, P, M, T(1), w.data(), K, dyn, P, T(0), out, P);
+    };
     if (pw) {
-      gemm(Trans::kYes, Trans::kNo, K, P, M, T(1), w.data(), K, dyn, P, T(0), dxn, P);
+      wt_dy(dxn);
       continue;
     }
     TensorT<T> dcol = TensorT<T>::empty({K, P});
-    gemm(Trans::kYes, Trans::kNo, K, P, M, T(1), w.data(), K, dyn, P, T(0), dcol.data(), P);
+    wt_dy(dcol.data());
     col2im(dcol.data(), s, P, dxn);
   }
 }
 
 template <class T>
 void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Conv2dParams& p,
-                            TensorT<T>& dw, TensorT<T>* db) {
+                            TensorT<T>& dw, TensorT<T>* db, Precision prec) {
   const ConvShape s = conv2d_shape("conv2d_backward_weight", x, dw, p);
   const int64_t N = x.dim(0), M = dw.dim(0), K = s.K(), P = s.P();
   check_shape("conv2d_backward_weight", "grad_output", dy, {N, M, s.OH(), s.OW()});
@@ -174,6 +224,7 @@ void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Con
   // A fixed number of groups, each summing its items in order into its own partial dw, then the
   // partials are added in group order: the same bits at any thread count.
   const int64_t groups = std::min<int64_t>(items, 8);
+  const bool bf16 = use_bf16<T>("conv2d_backward_weight", prec);
   std::vector<TensorT<T>> partial(static_cast<size_t>(groups));
   parallel_for(0, groups, 1, [&](int64_t g0, int64_t g1) {
     for (int64_t g = g0; g < g1; ++g) {
@@ -184,6 +235,14 @@ void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Con
         const auto [colp, ldcol] = columns(x.data() + n * s.C * s.H * s.W, s, p0, p1);
         const T* dyp = dy.data() + n * M * P + p0;
         if constexpr (std::is_same_v<T, float>) {
+          if (bf16) {  // the same reduction with bf16 pairs along the pixels
+            auto& ap = scratch<uint32_t, 4>(packed_a_bf16_words(M, p1 - p0));
+            auto& bp = scratch<uint32_t, 3>(packed_b_bf16_words(p1 - p0, K));
+            pack_a_bf16(Trans::kNo, M, p1 - p0, dyp, P, ap.data());
+            pack_b_bf16(Trans::kYes, p1 - p0, K, colp, ldcol, bp.data());
+            gemm_packed_bf16(M, K, p1 - p0, ap.data(), bp.data(), acc.data(), K, nullptr, true);
+            continue;
+          }
           if (packed_gemm_available()) {
             // Reduction over the tile's pixels: A = dy tile [M, cols], B = col^T [cols, K].
             auto& ap = scratch<float, 2>(packed_a_floats(M, p1 - p0));
@@ -222,11 +281,11 @@ void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Con
   template ConvShape conv2d_shape<T>(const char*, const TensorT<T>&, const TensorT<T>&,        \
                                      const Conv2dParams&);                                     \
   template void conv2d_forward<T>(const TensorT<T>&, const TensorT<T>&, const TensorT<T>*,     \
-                                  const Conv2dParams&, TensorT<T>&);                           \
+                                  const Conv2dParams&, TensorT<T>&, Precision);                \
   template void conv2d_backward_input<T>(const TensorT<T>&, const TensorT<T>&,                 \
-                                         const Conv2dParams&, TensorT<T>&);                    \
+                                         const Conv2dParams&, TensorT<T>&, Precision);         \
   template void conv2d_backward_weight<T>(const TensorT<T>&, const TensorT<T>&,                \
-                                          const Conv2dParams&, TensorT<T>&, TensorT<T>*);
+                                          const Conv2dParams&, TensorT<T>&, TensorT<T>*, Precision);
 EVN_INST(float)
 EVN_INST(double)
 #undef EVN_INST

@@ -3,6 +3,7 @@
 //   y[n,m,oh,ow] = b[m] + sum_{c,kh,kw} w[m,c,kh,kw] * x[n,c,oh*SH-PH+kh, ow*SW-PW+kw]
 // x [N,C,H,W], w [M,C,KH,KW], b [M] (optional), y [N,M,OH,OW]. All outputs are overwritten.
 #include "core/im2col.h"
+#include "core/precision.h"
 #include "core/tensor.h"
 
 namespace evn {
@@ -20,19 +21,21 @@ ConvShape conv2d_shape(const char* op, const TensorT<T>& x, const TensorT<T>& w,
                        const Conv2dParams& p);
 Shape conv2d_output_shape(const Shape& x, const Shape& w, const Conv2dParams& p);
 
+// prec: the GEMM operands' precision (core/precision.h); kBf16 is for float only (double throws)
+// and runs fp32 where the bf16 kernel is not compiled in. The bias and db sums stay exact fp32.
 template <class T>
 void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* b,
-                    const Conv2dParams& p, TensorT<T>& y);
+                    const Conv2dParams& p, TensorT<T>& y, Precision prec = Precision::kFp32);
 
 // dx = d(loss)/dx given dy = d(loss)/dy.
 template <class T>
 void conv2d_backward_input(const TensorT<T>& dy, const TensorT<T>& w, const Conv2dParams& p,
-                           TensorT<T>& dx);
+                           TensorT<T>& dx, Precision prec = Precision::kFp32);
 
 // dw (and db if given) = d(loss)/dw, summed over the batch in a fixed order.
 template <class T>
 void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Conv2dParams& p,
-                            TensorT<T>& dw, TensorT<T>* db);
+                            TensorT<T>& dw, TensorT<T>* db, Precision prec = Precision::kFp32);
 
 // FLOPs (2 x MACs) of one forward pass, for throughput counters.
 double conv2d_flops(const Shape& x, const Shape& w, const Conv2dParams& p);

@@ -1,0 +1,260 @@
+#include "core/gemm_packed_bf16.h"
+
+#include <algorithm>
+#include <cstring>
+
+#if defined(__AVX512BF16__)
+#include <immintrin.h>
+#endif
+
+namespace evn {
+
+uint16_t float_to_bf16(float x) {
+  uint32_t u;
+  std::memcpy(&u, &x, sizeof u);
+  const uint32_t exp = u & 0x7f800000u, man = u & 0x007fffffu;
+  if (exp == 0) return static_cast<uint16_t>((u >> 16) & 0x8000u);       // zero, denormal: signed zero
+  if (exp == 0x7f800000u && man) return static_cast<uint16_t>((u >> 16) | 0x0040u);  // quiet NaN
+  u += 0x7fffu + ((u >> 16) & 1u);  // nearest even (infinity stays infinity; overflow rounds to it)
+  return static_cast<uint16_t>(u >> 16);
+}
+
+float bf16_to_float(uint16_t h) {
+  const uint32_t u = static_cast<uint32_t>(h) << 16;
+  float x;
+  std::memcpy(&x, &u, sizeof x);
+  return x;
+}
+
+namespace {
+inline uint32_t pair_scalar(float lo, float hi) {
+  return static_cast<uint32_t>(float_to_bf16(lo)) | (static_cast<uint32_t>(float_to_bf16(hi)) << 16);
+}
+}  // namespace
+
+#if defined(__AVX512BF16__)
+
+bool bf16_packed_available() { return true; }
+
+namespace {
+
+inline __mmask16 mask_n(int64_t n) {
+  return n >= 16 ? static_cast<__mmask16>(0xffff) : static_cast<__mmask16>((1u << std::max<int64_t>(n, 0)) - 1u);
+}
+
+// 16 consecutive pairs of a contiguous row: src[2q], src[2q + 1] for q < 16, n valid floats (<= 32).
+inline __m512i row_pairs(const float* src, int64_t n) {
+  const __m512 lo = _mm512_maskz_loadu_ps(mask_n(n), src), hi = _mm512_maskz_loadu_ps(mask_n(n - 16), src + 16);
+  // cvtne2ps(hi, lo) puts lo's 16 values in the low half: consecutive bf16 = consecutive pairs.
+  return (__m512i)_mm512_cvtne2ps_pbh(hi, lo);
+}
+
+// Interleaves two rows (k even, k + 1) of 16 columns into 16 pair words: word j = lo[j] | hi[j] << 16.
+inline __m512i interleave_pairs(__m512 lo, __m512 hi) {
+  const __m512i packed = (__m512i)_mm512_cvtne2ps_pbh(hi, lo);  // [lo0..lo15, hi0..hi15]
+  const __m512i idx = _mm512_set_epi16(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8, 23, 7, 22, 6,
+                                       21, 5, 20, 4, 19, 3, 18, 2, 17, 1, 16, 0);
+  return _mm512_permutexvar_epi16(idx, packed);
+}
+
+// r[i] = row i of a 16 x 16 block of 32-bit words; on return r[i] = column i.
+inline void transpose16(__m512i r[16]) {
+  __m512i t[16];
+  for (int i = 0; i < 8; ++i) {
+    t[2 * i] = _mm512_unpacklo_epi32(r[2 * i], r[2 * i + 1]);
+    t[2 * i + 1] = _mm512_unpackhi_epi32(r[2 * i], r[2 * i + 1]);
+  }
+  for (int i = 0; i < 4; ++i) {  // r[4i + e]: rows 4i..4i+3 of column 4L + e in 128-bit lane L
+    r[4 * i + 0] = _mm512_unpacklo_epi64(t[4 * i], t[4 * i + 2]);
+    r[4 * i + 1] = _mm512_unpackhi_epi64(t[4 * i], t[4 * i + 2]);
+    r[4 * i + 2] = _mm512_unpacklo_epi64(t[4 * i + 1], t[4 * i + 3]);
+    r[4 * i + 3] = _mm512_unpackhi_epi64(t[4 * i + 1], t[4 * i + 3]);
+  }
+  __m512i o[16];
+  for (int e = 0; e < 4; ++e) {  // column 4L + e gathers lane L of r[e], r[4 + e], r[8 + e], r[12 + e]
+    const __m512i a = _mm512_shuffle_i32x4(r[e], r[4 + e], 0x88), b = _mm512_shuffle_i32x4(r[e], r[4 + e], 0xDD);
+    const __m512i c = _mm512_shuffle_i32x4(r[8 + e], r[12 + e], 0x88), d = _mm512_shuffle_i32x4(r[8 + e], r[12 + e], 0xDD);
+    o[e] = _mm512_shuffle_i32x4(a, c, 0x88);
+    o[8 + e] = _mm512_shuffle_i32x4(a, c, 0xDD);
+    o[4 + e] = _mm512_shuffle_i32x4(b, d, 0x88);
+    o[12 + e] = _mm512_shuffle_i32x4(b, d, 0xDD);
+  }
+  for (int i = 0; i < 16; ++i) r[i] = o[i];
+}
+
+// Pairs q in [0, K2) of `rows` contiguous rows (row r at X + r * ld, K floats) written transposed:
+// P[q * width + col0 + r]. Rows beyond `rows` (up to 16) are zero.
+inline void pack_rows_transposed(const float* X, int64_t ld, int64_t rows, int64_t K, uint32_t* P, int64_t width) {
+  const int64_t K2 = (K + 1) / 2;
+  for (int64_t q0 = 0; q0 < K2; q0 += 16) {
+    __m512i r[16];
+    for (int i = 0; i < 16; ++i)
+      r[i] = i < rows ? row_pairs(X + i * ld + 2 * q0, K - 2 * q0) : _mm512_setzero_si512();
+    transpose16(r);
+    const int64_t nq = std::min<int64_t>(16, K2 - q0);
+    const __mmask16 m = mask_n(rows);
+    for (int64_t i = 0; i < nq; ++i) _mm512_mask_storeu_epi32(P + (q0 + i) * width, m, r[i]);
+    if (rows < 16)  // zero the panel's padding columns of this group
+      for (int64_t i = 0; i < nq; ++i) _mm512_mask_storeu_epi32(P + (q0 + i) * width, static_cast<__mmask16>(~m), _mm512_setzero_si512());
+  }
+}
+
+}  // namespace
+
+void pack_a_bf16(Trans ta, int64_t M, int64_t K, const float* A, int64_t lda, uint32_t* Ap) {
+  const int64_t K2 = (K + 1) / 2;
+  for (int64_t i0 = 0; i0 < M; i0 += kPackMR) {
+    uint32_t* dst = Ap + i0 * K2;
+    const int64_t rows = std::min(kPackMR, M - i0);
+    if (ta == Trans::kNo) {
+      // Each row's pairs are contiguous: convert 16 pairs at a time, scatter with stride 8.
+      for (int64_t r = 0; r < kPackMR; ++r)
+        for (int64_t q0 = 0; q0 < K2; q0 += 16) {
+          alignas(64) uint32_t w[16];
+          _mm512_store_si512(w, r < rows ? row_pairs(A + (i0 + r) * lda + 2 * q0, K - 2 * q0) : _mm512_setzero_si512());
+          const int64_t nq = std::min<int64_t>(16, K2 - q0);
+          for (int64_t i = 0; i < nq; ++i) dst[(q0 + i) * kPackMR + r] = w[i];
+        }
+    } else {
+      for (int64_t q = 0; q < K2; ++q)
+        for (int64_t r = 0; r < kPackMR; ++r)
+          dst[q * kPackMR + r] = r < rows ? pair_scalar(A[2 * q * lda + i0 + r], 2 * q + 1 < K ? A[(2 * q + 1) * lda + i0 + r] : 0.f) : 0u;
+    }
+  }
+}
+
+void pack_b_bf16(Trans tb, int64_t K, int64_t N, const float* B, int64_t ldb, uint32_t* Bp) {
+  const int64_t K2 = (K + 1) / 2;
+  for (int64_t j0 = 0; j0 < N; j0 += kPackNR) {
+    uint32_t* dst = Bp + j0 * K2;
+    const int64_t cols = std::min(kPackNR, N - j0);
+    if (tb == Trans::kNo) {
+      __mmask16 m[3];
+      for (int v = 0; v < 3; ++v) m[v] = mask_n(cols - 16 * v);
+      for (int64_t q = 0; q < K2; ++q) {
+        const float* lo = B + 2 * q * ldb + j0;
+        const float* hi = lo + ldb;
+        const bool has_hi = 2 * q + 1 < K;
+        for (int v = 0; v < 3; ++v) {
+          const __m512 l = _mm512_maskz_loadu_ps(m[v], lo + 16 * v);
+          const __m512 h = has_hi ? _mm512_maskz_loadu_ps(m[v], hi + 16 * v) : _mm512_setzero_ps();
+          _mm512_storeu_si512(dst + q * kPackNR + 16 * v, interleave_pairs(l, h));
+        }
+      }
+    } else {
+      // Column j of op(B) is row j of B, contiguous in k: 16 rows at a time through a transpose.
+      for (int64_t g = 0; g < kPackNR; g += 16)
+        pack_rows_transposed(B + (j0 + g) * ldb, ldb, std::clamp<int64_t>(cols - g, 0, 16), K, dst + g, kPackNR);
+    }
+  }
+}
+
+namespace {
+
+inline void kernel_8x48(int64_t K2, const uint32_t* a, const uint32_t* b, float* c, int64_t ldc, int64_t rows,
+                        int64_t cols, const float* bias, bool accumulate) {
+  __m512 acc[8][3];
+#pragma GCC unroll 8
+  for (int r = 0; r < 8; ++r)
+#pragma GCC unroll 3
+    for (int v = 0; v < 3; ++v) acc[r][v] = _mm512_setzero_ps();
+  for (int64_t q = 0; q < K2; ++q) {
+    const __m512bh b0 = (__m512bh)_mm512_loadu_si512(b), b1 = (__m512bh)_mm512_loadu_si512(b + 16),
+                   b2 = (__m512bh)_mm512_loadu_si512(b + 32);
+#pragma GCC unroll 8
+    for (int r = 0; r < 8; ++r) {
+      const __m512bh ar = (__m512bh)_mm512_set1_epi32(static_cast<int>(a[r]));
+      acc[r][0] = _mm512_dpbf16_ps(acc[r][0], ar, b0);
+      acc[r][1] = _mm512_dpbf16_ps(acc[r][1], ar, b1);
+      acc[r][2] = _mm512_dpbf16_ps(acc[r][2], ar, b2);
+    }
+    a += kPackMR;
+    b += kPackNR;
+  }
+  __mmask16 mask[3];
+  for (int v = 0; v < 3; ++v) mask[v] = mask_n(cols - 16 * v);
+#pragma GCC unroll 8
+  for (int r = 0; r < 8; ++r) {
+    if (r >= rows) break;
+    float* cr = c + r * ldc;
+    const __m512 bv = _mm512_set1_ps(bias ? bias[r] : 0.f);
+#pragma GCC unroll 3
+    for (int v = 0; v < 3; ++v) {
+      __m512 x = _mm512_add_ps(acc[r][v], bv);
+      if (accumulate) x = _mm512_add_ps(x, _mm512_maskz_loadu_ps(mask[v], cr + 16 * v));
+      _mm512_mask_storeu_ps(cr + 16 * v, mask[v], x);
+    }
+  }
+}
+
+}  // namespace
+
+void gemm_packed_bf16(int64_t M, int64_t N, int64_t K, const uint32_t* Ap, const uint32_t* Bp, float* C,
+                      int64_t ldc, const float* bias, bool accumulate) {
+  const int64_t K2 = (K + 1) / 2;
+  // B panel outer: one 48-column panel (K/2 x 48 words) stays hot across all A panels.
+  for (int64_t j0 = 0; j0 < N; j0 += kPackNR) {
+    const uint32_t* bp = Bp + j0 * K2;
+    for (int64_t i0 = 0; i0 < M; i0 += kPackMR)
+      kernel_8x48(K2, Ap + i0 * K2, bp, C + i0 * ldc + j0, ldc, std::min(kPackMR, M - i0),
+                  std::min(kPackNR, N - j0), bias ? bias + i0 : nullptr, accumulate);
+  }
+}
+
+#else
+
+bool bf16_packed_available() { return false; }
+
+// Portable build: the same layouts and rounding in scalar code (callers fall back to fp32 first;
+// these keep the functions defined and testable everywhere).
+namespace {
+// Element (i, k) of op(X) for X stored [rows, k] (kNo) or [k, rows] (kYes).
+inline float at(Trans t, const float* X, int64_t ld, int64_t i, int64_t k) {
+  return t == Trans::kNo ? X[i * ld + k] : X[k * ld + i];
+}
+}  // namespace
+
+void pack_a_bf16(Trans ta, int64_t M, int64_t K, const float* A, int64_t lda, uint32_t* Ap) {
+  const int64_t K2 = (K + 1) / 2;
+  for (int64_t i0 = 0; i0 < M; i0 += kPackMR)
+    for (int64_t q = 0; q < K2; ++q)
+      for (int64_t r = 0; r < kPackMR; ++r) {
+        const int64_t i = i0 + r;
+        Ap[i0 * K2 + q * kPackMR + r] =
+            i < M ? pair_scalar(at(ta, A, lda, i, 2 * q), 2 * q + 1 < K ? at(ta, A, lda, i, 2 * q + 1) : 0.f) : 0u;
+      }
+}
+
+void pack_b_bf16(Trans tb, int64_t K, int64_t N, const float* B, int64_t ldb, uint32_t* Bp) {
+  const int64_t K2 = (K + 1) / 2;
+  const Trans tj = tb == Trans::kNo ? Trans::kYes : Trans::kNo;  // element (j, k) of op(B)^T
+  for (int64_t j0 = 0; j0 < N; j0 += kPackNR)
+    for (int64_t q = 0; q < K2; ++q)
+      for (int64_t c = 0; c < kPackNR; ++c) {
+        const int64_t j = j0 + c;
+        Bp[j0 * K2 + q * kPackNR + c] =
+            j < N ? pair_scalar(at(tj, B, ldb, j, 2 * q), 2 * q + 1 < K ? at(tj, B, ldb, j, 2 * q + 1) : 0.f) : 0u;
+      }
+}
+
+void gemm_packed_bf16(int64_t M, int64_t N, int64_t K, const uint32_t* Ap, const uint32_t* Bp, float* C,
+                      int64_t ldc, const float* bias, bool accumulate) {
+  const int64_t K2 = (K + 1) / 2;
+  for (int64_t i = 0; i < M; ++i)
+    for (int64_t j = 0; j < N; ++j) {
+      float s = 0;
+      const uint32_t* a = Ap + (i / kPackMR) * kPackMR * K2 + i % kPackMR;
+      const uint32_t* b = Bp + (j / kPackNR) * kPackNR * K2 + j % kPackNR;
+      for (int64_t q = 0; q < K2; ++q) {
+        const uint32_t x = a[q * kPackMR], y = b[q * kPackNR];
+        s += bf16_to_float(static_cast<uint16_t>(x)) * bf16_to_float(static_cast<uint16_t>(y));
+        s += bf16_to_float(static_cast<uint16_t>(x >> 16)) * bf16_to_float(static_cast<uint16_t>(y >> 16));
+      }
+      float& c = C[i * ldc + j];
+      c = (accumulate ? c : 0.f) + s + (bias ? bias[i] : 0.f);
+    }
+}
+
+#endif
+
+}  // namespace evn

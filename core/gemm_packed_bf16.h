@@ -1,0 +1,43 @@
+#pragma once
+// Packed single-threaded GEMM with bf16 operands and fp32 accumulation, our own AVX512_BF16
+// micro-kernel (VDPBF16PS, 8 x 48 register tile, the fp32 kernel's tile):
+//   C[M,N] = op(A)[M,K] op(B)[K,N] (+ bias[m]), or C += ... when accumulate; C, bias in fp32.
+// The fp32 operands are rounded to bf16 (round-to-nearest-even, denormals to signed zero, as the
+// hardware's VCVTNE2PS2BF16) inside the packing, never in a separate pass. Packed layout: pairs of
+// consecutive k in one uint32 (low half = even k), A in 8-row panels Ap[M/8][K/2][8], B in
+// 48-column panels Bp[N/48][K/2][48], zero-padded at every tail (odd K included).
+// Error bound (derived in tests/core/kernels_test.cc): |C - C_exact| <= (2u + u^2 + g_K (1 + u)^2)
+// sum_k |a_ik b_kj| with u = 2^-8 and g_K = K 2^-24 / (1 - K 2^-24), plus the flushed denormals.
+#include <cstddef>
+#include <cstdint>
+
+#include "core/gemm.h"
+#include "core/gemm_packed.h"
+
+namespace evn {
+
+// True when the AVX512_BF16 kernel was compiled in (and so runs: -march=native builds).
+bool bf16_packed_available();
+
+// The hardware rounding in scalar code: nearest-even, NaN kept quiet, denormals to signed zero.
+uint16_t float_to_bf16(float x);
+float bf16_to_float(uint16_t h);
+inline float round_to_bf16(float x) { return bf16_to_float(float_to_bf16(x)); }
+
+inline size_t packed_a_bf16_words(int64_t M, int64_t K) {
+  return static_cast<size_t>((M + kPackMR - 1) / kPackMR * kPackMR * ((K + 1) / 2));
+}
+inline size_t packed_b_bf16_words(int64_t K, int64_t N) {
+  return static_cast<size_t>((N + kPackNR - 1) / kPackNR * kPackNR * ((K + 1) / 2));
+}
+
+// op(A) [M,K]: A stored [M,K] (kNo, lda >= K) or [K,M] (kYes, lda >= M).
+void pack_a_bf16(Trans ta, int64_t M, int64_t K, const float* A, int64_t lda, uint32_t* Ap);
+// op(B) [K,N]: B stored [K,N] (kNo, ldb >= N) or [N,K] (kYes, ldb >= K).
+void pack_b_bf16(Trans tb, int64_t K, int64_t N, const float* B, int64_t ldb, uint32_t* Bp);
+
+// bias may be null; with accumulate the bias is added on top of C as well.
+void gemm_packed_bf16(int64_t M, int64_t N, int64_t K, const uint32_t* Ap, const uint32_t* Bp, float* C,
+                      int64_t ldc, const float* bias, bool accumulate);
+
+}  // namespace evn

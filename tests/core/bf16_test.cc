@@ -1,0 +1,248 @@
+// bf16 operands with fp32 accumulation: the rounding itself, the packed GEMM and the convolutions
+// against double references, within a derived bound rather than a guessed tolerance.
+//
+// The bound. Rounding an operand to bf16 (8 significant bits, nearest even) gives a' = a (1 + d)
+// with |d| <= u = 2^-8. A product of two bf16 numbers has at most 16 significant bits, so it is
+// exact in fp32. Summing n such terms (bias included) in fp32, in any order, errs by at most
+// g_n sum |a' b'| with g_n = n 2^-24 / (1 - n 2^-24) (Higham, Accuracy and Stability, 2.4). So with
+// S = sum |a b| over the exact operands:
+//   |computed - exact| <= (2u + u^2) S + g_n (1 + u)^2 S.
+// Against a reference built from the already-rounded operands only g_n remains: that sharper check
+// catches a kernel that rounds differently (truncation errs by up to 2u and would fail it).
+// Denormals are flushed by the hardware; the random operands here are never denormal.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+#include "core/conv2d.h"
+#include "core/gemm_packed_bf16.h"
+#include "core/parallel.h"
+#include "core/precision.h"
+#include "core/reference/reference.h"
+#include "tests/common/test_util.h"
+
+namespace evn {
+namespace {
+
+constexpr double kU = 1.0 / 256;  // bf16 unit roundoff 2^-8
+double gamma_n(double n) { return n * std::ldexp(1.0, -24) / (1 - n * std::ldexp(1.0, -24)); }
+double bf16_bound(double S, double n) { return (2 * kU + kU * kU) * S + gamma_n(n) * (1 + kU) * (1 + kU) * S; }
+
+uint32_t bits(float x) {
+  uint32_t u;
+  std::memcpy(&u, &x, 4);
+  return u;
+}
+
+TEST(Bf16, RoundingIsNearestEvenWithDenormalsFlushed) {
+  EXPECT_EQ(float_to_bf16(1.f), 0x3F80);
+  EXPECT_EQ(float_to_bf16(1.f + std::ldexp(1.f, -8)), 0x3F80);      // tie between 1 (even) and 1 + 2^-7
+  EXPECT_EQ(float_to_bf16(1.f + 3 * std::ldexp(1.f, -8)), 0x3F82);  // tie between 1 + 2^-7 (odd) and 1 + 2^-6
+  EXPECT_EQ(float_to_bf16(1.f + std::ldexp(1.f, -8) + std::ldexp(1.f, -20)), 0x3F81);  // just above the tie
+  EXPECT_EQ(float_to_bf16(-2.5f), 0xC020);
+  EXPECT_EQ(float_to_bf16(1e-40f), 0x0000);   // denormal -> +0
+  EXPECT_EQ(float_to_bf16(-1e-40f), 0x8000);  // denormal -> -0
+  EXPECT_EQ(float_to_bf16(std::numeric_limits<float>::infinity()), 0x7F80);
+  EXPECT_EQ(float_to_bf16(std::numeric_limits<float>::max()), 0x7F80);  // rounds up to infinity
+  const uint16_t nan = float_to_bf16(std::numeric_limits<float>::quiet_NaN());
+  EXPECT_EQ(nan & 0x7F80, 0x7F80);
+  EXPECT_NE(nan & 0x007F, 0);
+  // Every rounding lands within u relative and on a representable value.
+  Rng rng(31);
+  for (int i = 0; i < 10000; ++i) {
+    const float x = static_cast<float>(rng.normal() * std::exp(rng.uniform(-20, 20)));
+    const float r = round_to_bf16(x);
+    EXPECT_LE(std::abs(double(r) - x), kU * std::abs(double(x))) << x;
+    EXPECT_EQ(bits(r) & 0xFFFF, 0u);
+  }
+}
+
+TEST(Bf16, PackingRoundsExactlyAsTheScalarReference) {
+  // Ties, denormals, signs and random values through every packing path: the packed words must be
+  // float_to_bf16 of the inputs bit for bit.
+  Rng rng(32);
+  const int64_t K = 37, N = 53;  // odd K (a zero pair half), ragged panels
+  std::vector<float> v(static_cast<size_t>(K * N));
+  for (size_t i = 0; i < v.size(); ++i) {
+    switch (i % 5) {
+      case 0: v[i] = 1.f + std::ldexp(1.f, -8) * static_cast<float>(1 + 2 * (i % 3)); break;  // ties
+      case 1: v[i] = (i % 2 ? -1 : 1) * std::ldexp(1.f, -130); break;                         // denormals
+      default: v[i] = static_cast<float>(rng.normal() * 10);
+    }
+  }
+  auto expect_word = [](uint32_t w, float lo, float hi, const std::string& what) {
+    EXPECT_EQ(w & 0xFFFF, float_to_bf16(lo)) << what;
+    EXPECT_EQ(w >> 16, float_to_bf16(hi)) << what;
+  };
+  const int64_t K2 = (K + 1) / 2;
+  for (int t = 0; t < 2; ++t) {
+    const Trans tr = t ? Trans::kYes : Trans::kNo;
+    // op(B) [K,N] stored [K,N] (kNo) or [N,K] (kYes); element (k, j).
+    auto b_at = [&](int64_t k, int64_t j) { return k >= K ? 0.f : (t ? v[j * K + k] : v[k * N + j]); };
+    std::vector<uint32_t> bp(packed_b_bf16_words(K, N));
+    pack_b_bf16(tr, K, N, v.data(), t ? K : N, bp.data());
+    for (int64_t j = 0; j < (N + kPackNR - 1) / kPackNR * kPackNR; ++j)
+      for (int64_t q = 0; q < K2; ++q) {
+        const uint32_t w = bp[static_cast<size_t>((j / kPackNR) * kPackNR * K2 + q * kPackNR + j % kPackNR)];
+        if (j >= N) EXPECT_EQ(w, 0u) << "padding column " << j;
+        else expect_word(w, b_at(2 * q, j), b_at(2 * q + 1, j), "B t=" + std::to_string(t) + " j=" + std::to_string(j) + " q=" + std::to_string(q));
+      }
+    // op(A) [M,K] with M = N here: stored [M,K] (kNo) or [K,M] (kYes); element (i, k).
+    auto a_at = [&](int64_t i, int64_t k) { return k >= K ? 0.f : (t ? v[k * N + i] : v[i * K + k]); };
+    std::vector<uint32_t> ap(packed_a_bf16_words(N, K));
+    pack_a_bf16(tr, N, K, v.data(), t ? N : K, ap.data());
+    for (int64_t i = 0; i < (N + kPackMR - 1) / kPackMR * kPackMR; ++i)
+      for (int64_t q = 0; q < K2; ++q) {
+        const uint32_t w = ap[static_cast<size_t>((i / kPackMR) * kPackMR * K2 + q * kPackMR + i % kPackMR)];
+        if (i >= N) EXPECT_EQ(w, 0u) << "padding row " << i;
+        else expect_word(w, a_at(i, 2 * q), a_at(i, 2 * q + 1), "A t=" + std::to_string(t) + " i=" + std::to_string(i));
+      }
+  }
+}
+
+TEST(GemmPackedBf16, WithinTheDerivedBoundWithTailsTransposesBiasAndAccumulate) {
+  Rng rng(33);
+  double worst_ratio = 0;  // largest error / g_n S seen: > 1 shows the operands really were rounded
+  // The fp32 micro-kernel's sweep: M around the 8-row panel, N around the 48-column panel, odd K.
+  for (int64_t M : {1, 7, 8, 9, 65})
+    for (int64_t N : {1, 47, 48, 49, 100})
+      for (int64_t K : {1, 17, 153, 256})
+        for (int t = 0; t < 4; ++t) {
+          const bool ta = t & 1, tb = t & 2, acc = (M + N + K) % 2;
+          Tensor A = test::random_tensor<float>({M, K}, rng), B = test::random_tensor<float>({K, N}, rng);
+          Tensor bias = test::random_tensor<float>({M}, rng), C = test::random_tensor<float>({M, N}, rng);
+          const Tensor C0 = C.clone();
+          Tensor As({ta ? K : M, (ta ? M : K) + 3}), Bs({tb ? N : K, (tb ? K : N) + 5});
+          for (int64_t i = 0; i < M; ++i)
+            for (int64_t k = 0; k < K; ++k) (ta ? As[k * (M + 3) + i] : As[i * (K + 3) + k]) = A[i * K + k];
+          for (int64_t k = 0; k < K; ++k)
+            for (int64_t j = 0; j < N; ++j) (tb ? Bs[j * (K + 5) + k] : Bs[k * (N + 5) + j]) = B[k * N + j];
+          std::vector<uint32_t> ap(packed_a_bf16_words(M, K)), bp(packed_b_bf16_words(K, N));
+          pack_a_bf16(ta ? Trans::kYes : Trans::kNo, M, K, As.data(), As.dim(1), ap.data());
+          pack_b_bf16(tb ? Trans::kYes : Trans::kNo, K, N, Bs.data(), Bs.dim(1), bp.data());
+          gemm_packed_bf16(M, N, K, ap.data(), bp.data(), C.data(), N, bias.data(), acc);
+          for (int64_t i = 0; i < M; ++i)
+            for (int64_t j = 0; j < N; ++j) {
+              double exact = bias[i] + (acc ? C0[i * N + j] : 0.0), S = std::abs(bias[i]) + (acc ? std::abs(C0[i * N + j]) : 0.0);
+              double rounded = exact;  // the same sum over the bf16-rounded operands
+              for (int64_t k = 0; k < K; ++k) {
+                const double a = A[i * K + k], b = B[k * N + j];
+                exact += a * b;
+                S += std::abs(a * b);
+                rounded += double(round_to_bf16(A[i * K + k])) * round_to_bf16(B[k * N + j]);
+              }
+              const double n = K + 2, got = C[i * N + j];
+              const std::string tag = std::to_string(M) + "x" + std::to_string(N) + "x" + std::to_string(K) + " t=" + std::to_string(t);
+              ASSERT_LE(std::abs(got - exact), bf16_bound(S, n)) << tag;
+              if (bf16_packed_available()) {
+                ASSERT_LE(std::abs(got - rounded), gamma_n(n) * (1 + kU) * (1 + kU) * S) << tag << " (rounded operands)";
+                worst_ratio = std::max(worst_ratio, std::abs(got - exact) / (gamma_n(n) * S));
+              }
+            }
+        }
+  if (bf16_packed_available()) EXPECT_GT(worst_ratio, 4.0) << "the results look like fp32: were the operands rounded?";
+}
+
+struct ConvCase {
+  int64_t N, C, H, W, M, K, S, P;
+};
+
+// S = sum |terms| of every output of the forward, grad-input and grad-weight, from the abs values.
+void abs_sums(const TensorD& x, const TensorD& w, const TensorD& dy, const ConvCase& c, TensorD& Sy, TensorD& Sdx,
+              TensorD& Sdw) {
+  auto absd = [](const TensorD& t) {
+    TensorD r = t.clone();
+    for (int64_t i = 0; i < r.numel(); ++i) r[i] = std::abs(r[i]);
+    return r;
+  };
+  const TensorD ax = absd(x), aw = absd(w), ady = absd(dy);
+  Sy = ref::conv2d(ax, aw, static_cast<const TensorD*>(nullptr), c.S, c.S, c.P, c.P);
+  TensorD db;
+  ref::conv2d_backward(ax, aw, ady, c.S, c.S, c.P, c.P, Sdx, Sdw, db);
+}
+
+TEST(Conv2dBf16, ForwardAndBackwardWithinTheDerivedBound) {
+  if (!bf16_packed_available()) GTEST_SKIP() << "no AVX512_BF16 kernel in this build: bf16 runs fp32 (tested in Conv2d.*)";
+  Rng rng(34);
+  std::vector<ConvCase> cases;
+  // The fp32 convolution sweep (tests/core/kernels_test.cc) plus the event branch's 64 -> 64 shape.
+  for (int64_t C : {1, 3, 17})
+    for (int64_t M : {1, 16, 65})
+      for (int64_t HW : {1, 5, 12}) cases.push_back({2, C, HW, HW + 3, M, 3, 1, 1});
+  for (int64_t C : {4, 17}) cases.push_back({1, C, 9, 7, 8, 1, 1, 0});
+  cases.push_back({3, 5, 11, 13, 7, 3, 2, 1});
+  cases.push_back({1, 6, 10, 9, 5, 5, 2, 2});
+  cases.push_back({1, 4, 8, 8, 3, 2, 1, 0});
+  cases.push_back({1, 3, 7, 7, 4, 3, 1, 0});
+  cases.push_back({2, 8, 40, 37, 16, 3, 1, 1});
+  cases.push_back({5, 2, 6, 6, 3, 1, 2, 0});
+  cases.push_back({1, 64, 24, 20, 64, 3, 1, 1});
+  for (const auto& c : cases) {
+    if (c.H + 2 * c.P < c.K || c.W + 2 * c.P < c.K) continue;
+    const Conv2dParams p{c.S, c.S, c.P, c.P};
+    Tensor x = test::random_tensor<float>({c.N, c.C, c.H, c.W}, rng), w = test::random_tensor<float>({c.M, c.C, c.K, c.K}, rng);
+    Tensor b = test::random_tensor<float>({c.M}, rng);
+    Tensor y(conv2d_output_shape(x.shape(), w.shape(), p));
+    Tensor dy = test::random_tensor<float>(y.shape(), rng);
+    const TensorD xd = x.cast<double>(), wd = w.cast<double>(), dyd = dy.cast<double>(), bd = b.cast<double>();
+    const TensorD want = ref::conv2d(xd, wd, &bd, c.S, c.S, c.P, c.P);
+    TensorD rdx, rdw, rdb, Sy, Sdx, Sdw;
+    ref::conv2d_backward(xd, wd, dyd, c.S, c.S, c.P, c.P, rdx, rdw, rdb);
+    abs_sums(xd, wd, dyd, c, Sy, Sdx, Sdw);
+    Tensor dx(x.shape()), dw(w.shape()), db({c.M});
+    conv2d_forward(x, w, &b, p, y, Precision::kBf16);
+    conv2d_backward_input(dy, w, p, dx, Precision::kBf16);
+    conv2d_backward_weight(x, dy, p, dw, &db, Precision::kBf16);
+    const std::string tag = "N=" + std::to_string(c.N) + " C=" + std::to_string(c.C) + " H=" + std::to_string(c.H) +
+                            " W=" + std::to_string(c.W) + " M=" + std::to_string(c.M) + " K=" + std::to_string(c.K) +
+                            " S=" + std::to_string(c.S);
+    const double n_fwd = c.C * c.K * c.K + 1, n_dx = c.M * c.K * c.K + 1,
+                 n_dw = c.N * y.dim(2) * y.dim(3) * (1 + 1.0 / 48) + 16;  // + one add per tile and group
+    for (int64_t i = 0; i < y.numel(); ++i)
+      ASSERT_LE(std::abs(y[i] - want[i]), bf16_bound(Sy[i] + std::abs(b[i / (y.dim(2) * y.dim(3)) % c.M]), n_fwd)) << "y " << tag << " at " << i;
+    for (int64_t i = 0; i < dx.numel(); ++i)
+      ASSERT_LE(std::abs(dx[i] - rdx[i]), bf16_bound(Sdx[i], n_dx)) << "dx " << tag << " at " << i;
+    for (int64_t i = 0; i < dw.numel(); ++i)
+      ASSERT_LE(std::abs(dw[i] - rdw[i]), bf16_bound(Sdw[i], n_dw)) << "dw " << tag << " at " << i;
+    // The bias gradient is a plain fp32 reduction of dy: as exact as the fp32 path.
+    EXPECT_TRUE(test::all_close(db, rdb, 1e-3, 1e-4)) << "db " << tag;
+  }
+}
+
+TEST(Conv2dBf16, BitIdenticalAcrossThreadCounts) {
+  Rng rng(35);
+  Tensor x = test::random_tensor<float>({2, 17, 40, 44}, rng), w = test::random_tensor<float>({64, 17, 3, 3}, rng);
+  Tensor dy = test::random_tensor<float>({2, 64, 40, 44}, rng);
+  auto run = [&](int t) {
+    set_num_threads(t);
+    Tensor y({2, 64, 40, 44}), dw(w.shape()), dx(x.shape());
+    conv2d_forward<float>(x, w, nullptr, Conv2dParams::same3x3(), y, Precision::kBf16);
+    conv2d_backward_weight<float>(x, dy, Conv2dParams::same3x3(), dw, nullptr, Precision::kBf16);
+    conv2d_backward_input(dy, w, Conv2dParams::same3x3(), dx, Precision::kBf16);
+    return std::vector<Tensor>{y, dw, dx};
+  };
+  auto a = run(1), b = run(2), c = run(2);
+  set_num_threads(0);
+  for (size_t k = 0; k < a.size(); ++k) {
+    EXPECT_TRUE(test::all_close(a[k], b[k], 0, 0)) << "output " << k;
+    EXPECT_TRUE(test::all_close(b[k], c[k], 0, 0)) << "output " << k;
+  }
+}
+
+TEST(Precision, ParsesNamesAndRejectsDoubleBf16) {
+  EXPECT_EQ(parse_precision("fp32"), Precision::kFp32);
+  EXPECT_EQ(parse_precision("bf16"), Precision::kBf16);
+  try {
+    parse_precision("fp16", "--precision");
+    FAIL() << "no throw";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("--precision 'fp16' is not one of fp32, bf16"), std::string::npos) << e.what();
+  }
+  TensorD x({1, 1, 4, 4}), w({1, 1, 3, 3}), y({1, 1, 4, 4});
+  EXPECT_THROW(conv2d_forward<double>(x, w, nullptr, Conv2dParams::same3x3(), y, Precision::kBf16), Error);
+}
+
+}  // namespace
+}  // namespace evn
