@@ -14,26 +14,26 @@ namespace evn::ag {
 
 // ---------------------------------------------------------------- convolution, activations
 template <class T>
-VarT<T> conv2d(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const Conv2dParams& p) {
+VarT<T> conv2d(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const Conv2dParams& p, Precision prec) {
   const TensorT<T>* bias = b.defined() ? &b.value() : nullptr;
   conv2d_shape("conv2d", x.value(), w.value(), p);  // checks ranks before the shape is derived
   TensorT<T> y = TensorT<T>::empty(conv2d_output_shape(x.shape(), w.shape(), p));
-  conv2d_forward(x.value(), w.value(), bias, p, y);
+  conv2d_forward(x.value(), w.value(), bias, p, y, prec);
   std::vector<VarT<T>> in{x, w};
   if (b.defined()) in.push_back(b);
   const bool has_b = b.defined();
   TensorT<T> xv = x.value(), wv = w.value();
-  return record<T>("conv2d", std::move(y), in, [xv, wv, p, has_b](Node<T>& n) {
+  return record<T>("conv2d", std::move(y), in, [xv, wv, p, has_b, prec](Node<T>& n) {
     Node<T>& nx = *n.parents[0];
     Node<T>& nw = *n.parents[1];
     if (nx.requires_grad)
-      accumulate_with(nx, xv.shape(), [&](TensorT<T>& g) { conv2d_backward_input(n.grad, wv, p, g); });
+      accumulate_with(nx, xv.shape(), [&](TensorT<T>& g) { conv2d_backward_input(n.grad, wv, p, g, prec); });
     Node<T>* nb = has_b ? n.parents[2].get() : nullptr;
     const bool need_b = nb && nb->requires_grad;
     if (nw.requires_grad || need_b) {
       TensorT<T> dw = TensorT<T>::empty(wv.shape());
       TensorT<T> db = TensorT<T>::empty({wv.dim(0)});
-      conv2d_backward_weight(xv, n.grad, p, dw, need_b ? &db : nullptr);
+      conv2d_backward_weight(xv, n.grad, p, dw, need_b ? &db : nullptr, prec);
       accumulate(nw, std::move(dw));
       if (need_b) accumulate(*nb, std::move(db));
     }
@@ -506,7 +506,7 @@ template <class T> VarT<T> matmul(const VarT<T>& a, const VarT<T>& b, bool trans
 }
 
 #define EVN_INST(T)                                                                                   \
-  template VarT<T> conv2d<T>(const VarT<T>&, const VarT<T>&, const VarT<T>&, const Conv2dParams&);    \
+  template VarT<T> conv2d<T>(const VarT<T>&, const VarT<T>&, const VarT<T>&, const Conv2dParams&, Precision); \
   template VarT<T> relu<T>(const VarT<T>&);                                                           \
   template VarT<T> batchnorm2d<T>(const VarT<T>&, const VarT<T>&, const VarT<T>&, TensorT<T>*,        \
                                   TensorT<T>*, bool, const BatchNormParams&);                         \

@@ -11,7 +11,9 @@
 namespace evn::ag {
 
 // Convolution layer pieces. b may be an undefined Var (no bias).
-template <class T> VarT<T> conv2d(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const Conv2dParams& p);
+// prec: the GEMMs' operand precision, forward and backward (core/precision.h).
+template <class T> VarT<T> conv2d(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const Conv2dParams& p,
+                                  Precision prec = Precision::kFp32);
 template <class T> VarT<T> relu(const VarT<T>& x);  // max(0, x)
 // Train mode uses batch statistics and updates running stats (when given); eval uses running stats.
 template <class T>

@@ -30,7 +30,7 @@ Var Conv2d::forward(const Var& x) {
   if (x.shape().size() != 4 || x.shape()[1] != opt_.in_channels)
     fail("Conv2d", "input ", shape_str(x.shape()), " does not have ", opt_.in_channels, " channels (NCHW)");
   return ag::conv2d(x, *w_, b_ ? *b_ : no_bias_,
-                    Conv2dParams{opt_.stride, opt_.stride, opt_.padding, opt_.padding});
+                    Conv2dParams{opt_.stride, opt_.stride, opt_.padding, opt_.padding}, precision());
 }
 
 BatchNorm2d::BatchNorm2d(int64_t c, BatchNormParams p) : p_(p) {

@@ -11,6 +11,11 @@ void Module::train(bool on) {
   for (auto& [n, c] : children_) c->train(on);
 }
 
+void Module::set_precision(Precision p) {
+  precision_ = p;
+  for (auto& [n, c] : children_) c->set_precision(p);
+}
+
 Var& Module::register_parameter(const std::string& name, Tensor init, bool trainable) {
   params_.emplace_back(name, Parameter{Var(std::move(init), trainable), trainable});
   return params_.back().second.var;

@@ -11,6 +11,7 @@
 #include <nlohmann/json.hpp>
 
 #include "autograd/var.h"
+#include "core/precision.h"
 #include "core/pth.h"
 #include "core/safetensors.h"
 
@@ -35,6 +36,10 @@ class Module {
   virtual Var forward(const Var& x) = 0;
 
   virtual void train(bool on = true);
+  // The GEMM precision of every convolution in this module and below (core/precision.h); the
+  // parameters, their gradients and all other arithmetic stay fp32.
+  void set_precision(Precision p);
+  Precision precision() const { return precision_; }
   void eval() { train(false); }
   bool training() const { return training_; }
 
@@ -69,6 +74,7 @@ class Module {
 
  private:
   bool training_ = true;
+  Precision precision_ = Precision::kFp32;
   // deques: registered members are referenced by pointer, so growth must not move them.
   std::deque<std::pair<std::string, Parameter>> params_;
   std::deque<std::pair<std::string, Tensor>> buffers_;

@@ -7,9 +7,11 @@
 #include <cstdio>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
+#include <sys/resource.h>
 
 #include "core/cpu_peak.h"
 #include "core/parallel.h"
+#include "core/precision.h"
 #include "core/progress.h"
 #include "events/voxel_grid.h"
 #include "tools/eval_cli.h"
@@ -35,8 +37,16 @@ struct StepArgs {
   int64_t batch = 1, height = 256, width = 256;
   int steps = 5, threads = 0;
   uint64_t seed = 0;
+  std::string precision = "fp32";
   bool json = false;
 };
+
+// Peak resident set of this process so far (Linux reports ru_maxrss in KiB).
+long long max_rss_bytes() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return static_cast<long long>(u.ru_maxrss) * 1024;
+}
 
 int run_step_bench(const StepArgs& a) {
   apply_threads(a.threads);
@@ -45,6 +55,7 @@ int run_step_bench(const StepArgs& a) {
   o.height = a.height;
   o.width = a.width;
   o.seed = a.seed;
+  o.precision = evn::effective_precision(evn::parse_precision(a.precision, "--precision"));
   evn::train::SyntheticStep s(o);
   const evn::PeakResult peak = evn::measure_fma_peak(evn::num_threads(), 0.15, 3);
   s.step();  // warm-up: first-touch allocations and caches
@@ -73,13 +84,19 @@ int run_step_bench(const StepArgs& a) {
   j["peak_gflops"] = peak.gflops;
   j["percent_of_peak"] = 100.0 * gf / med / peak.gflops;
   j["isa"] = peak.isa;
+  j["precision"] = evn::precision_name(o.precision);  // what ran (bf16 falls back to fp32 without the kernel)
+  j["precision_requested"] = a.precision;
+  // The bf16 peak (VDPBF16PS) is twice the fp32 FMA peak on this CPU (PERF.md): the bound for bf16 runs.
+  j["peak_gflops_bf16"] = 2 * peak.gflops;
+  j["max_rss_bytes"] = max_rss_bytes();
   if (a.json) {
     std::printf("%s\n", j.dump().c_str());
   } else {
     std::printf("train step  batch %lld  %lldx%lld  threads %d\n", static_cast<long long>(a.batch),
                 static_cast<long long>(a.height), static_cast<long long>(a.width), evn::num_threads());
-    std::printf("  median %.4f s/step   %.1f GFLOP/step   %.1f GFLOP/s   %.1f%% of %.0f GFLOP/s peak\n", med,
-                gf, gf / med, 100.0 * gf / med / peak.gflops, peak.gflops);
+    std::printf("  precision %s   median %.4f s/step   %.1f GFLOP/step   %.1f GFLOP/s   %.1f%% of %.0f GFLOP/s fp32 peak"
+                "   max RSS %.2f GB\n", evn::precision_name(o.precision), med, gf, gf / med,
+                100.0 * gf / med / peak.gflops, peak.gflops, max_rss_bytes() / 1e9);
   }
   return 0;
 }
@@ -112,7 +129,7 @@ int run_voxel_bench(int64_t n, int w, int h, int repeats, int threads, bool json
   return 0;
 }
 
-int run_selfcheck(int steps, int64_t batch, int64_t hw, int threads, uint64_t seed) {
+int run_selfcheck(int steps, int64_t batch, int64_t hw, int threads, uint64_t seed, const std::string& precision) {
   apply_threads(threads);
   std::printf("EvNexus engine self-check: event-branch stack (17 -> 65 + 256, BN train mode), AdamW\n");
   const evn::PeakResult peak = evn::measure_fma_peak(evn::num_threads(), 0.15, 3);
@@ -123,7 +140,9 @@ int run_selfcheck(int steps, int64_t batch, int64_t hw, int threads, uint64_t se
   o.height = hw;
   o.width = hw;
   o.seed = seed;
+  o.precision = evn::effective_precision(evn::parse_precision(precision, "--precision"));
   evn::train::SyntheticStep s(o);
+  std::printf("convolution precision: %s\n", evn::precision_name(o.precision));
   std::printf("parameters: %lld trainable; batch %lld x 17 x %lld x %lld, %.2f GFLOP per step\n",
               static_cast<long long>(s.model().parameter_count()), static_cast<long long>(batch),
               static_cast<long long>(hw), static_cast<long long>(hw), s.train_gflop());
@@ -163,6 +182,8 @@ int main(int argc, char** argv) {
   sc->add_option("--size", sc_size, "input height = width (multiple of 8)")->check(CLI::Range(8, 8192));
   sc->add_option("--threads", sc_threads, "threads (default: all cores)");
   sc->add_option("--seed", sc_seed, "random seed");
+  std::string sc_precision = "fp32";
+  sc->add_option("--precision", sc_precision, "convolution GEMM precision: fp32 | bf16 (bf16 operands, fp32 accumulation)");
 
   auto* bench = app.add_subcommand("bench", "Benchmarks");
   bench->require_subcommand(1);
@@ -174,6 +195,7 @@ int main(int argc, char** argv) {
   step->add_option("--steps", sa.steps, "timed steps (after one warm-up step)")->check(CLI::Range(1, 100000));
   step->add_option("--threads", sa.threads, "threads (default: all cores)");
   step->add_option("--seed", sa.seed, "random seed");
+  step->add_option("--precision", sa.precision, "convolution GEMM precision: fp32 | bf16 (bf16 operands, fp32 accumulation)");
   step->add_flag("--json", sa.json, "print one JSON object");
 
   int rc = 0;
@@ -196,7 +218,7 @@ int main(int argc, char** argv) {
   vb->add_flag("--json", vb_json, "print one JSON object");
 
   CLI11_PARSE(app, argc, argv);  // subcommand callbacks (events ...) run inside parse
-    if (*sc) return run_selfcheck(sc_steps, sc_batch, sc_size, sc_threads, sc_seed);
+    if (*sc) return run_selfcheck(sc_steps, sc_batch, sc_size, sc_threads, sc_seed, sc_precision);
     if (*step) return run_step_bench(sa);
     if (*vb) return run_voxel_bench(vb_events, vb_w, vb_h, vb_rep, vb_threads, vb_json);
   } catch (const std::exception& e) {

@@ -16,6 +16,7 @@ void SyntheticStepOptions::check() const {
 SyntheticStep::SyntheticStep(const SyntheticStepOptions& o) : o_(o), rng_(o.seed) {
   o.check();
   model_ = std::make_unique<nn::EventBranch>(nn::EventBranchOptions{}, rng_);
+  model_->set_precision(effective_precision(o.precision));
   AdamOptions ao;
   ao.lr = o.lr;
   ao.weight_decay = 1e-5;

@@ -16,6 +16,7 @@ struct SyntheticStepOptions {
   double event_density = 0.1;                 // fraction of pixels with events
   double lr = 1e-3;
   uint64_t seed = 0;
+  Precision precision = Precision::kFp32;     // convolution GEMMs (core/precision.h)
   void check() const;
 };
 
