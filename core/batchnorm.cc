@@ -12,6 +12,20 @@ void BatchNormParams::check() const {
 }
 
 namespace {
+// Sums in double over 8 fixed lanes (i mod 8), then the lanes in order: the compiler vectorises
+// the lane loop, and the result does not depend on threads. f(i) gives term i.
+template <class F>
+double lane_sum(int64_t n, F&& f) {
+  double acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  int64_t i = 0;
+  for (; i + 8 <= n; i += 8)
+    for (int l = 0; l < 8; ++l) acc[l] += f(i + l);
+  for (; i < n; ++i) acc[i % 8] += f(i);
+  double s = 0;
+  for (int l = 0; l < 8; ++l) s += acc[l];
+  return s;
+}
+
 template <class T>
 void check_channels(const char* op, const TensorT<T>& x, const TensorT<T>& v, const char* name) {
   check_shape(op, name, v, {x.dim(1)});
@@ -41,16 +55,16 @@ void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, con
       double s = 0;
       for (int64_t n = 0; n < N; ++n) {
         const T* xp = x.data() + (n * C + c) * HW;
-        for (int64_t i = 0; i < HW; ++i) s += xp[i];
+        s += lane_sum(HW, [&](int64_t i) { return static_cast<double>(xp[i]); });
       }
       const double mu = s / static_cast<double>(cnt);
       double ss = 0;
       for (int64_t n = 0; n < N; ++n) {
         const T* xp = x.data() + (n * C + c) * HW;
-        for (int64_t i = 0; i < HW; ++i) {
+        ss += lane_sum(HW, [&](int64_t i) {
           const double d = xp[i] - mu;
-          ss += d * d;
-        }
+          return d * d;
+        });
       }
       const double var = ss / static_cast<double>(cnt);
       const double is = 1.0 / std::sqrt(var + p.eps);
@@ -91,11 +105,10 @@ void batchnorm2d_train_backward(const TensorT<T>& x, const TensorT<T>& dy, const
       for (int64_t n = 0; n < N; ++n) {
         const T* xp = x.data() + (n * C + c) * HW;
         const T* d = dy.data() + (n * C + c) * HW;
-        for (int64_t i = 0; i < HW; ++i) {
-          sdy += d[i];
-          sdyx += d[i] * ((xp[i] - mu) * is);
-        }
+        sdy += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]); });
+        sdyx += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]) * (xp[i] - mu); });
       }
+      sdyx *= is;
       dbeta[c] = static_cast<T>(sdy);
       dgamma[c] = static_cast<T>(sdyx);
       // dx = gamma*is/cnt * (cnt*dy - sum(dy) - xhat*sum(dy*xhat))

@@ -118,9 +118,14 @@ void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* 
       parallel_for(0, N * ntiles, 1, [&](int64_t i0, int64_t i1) {
         for (int64_t it = i0; it < i1; ++it) {
           const int64_t n = it / ntiles, p0 = (it % ntiles) * tile, p1 = std::min(P, p0 + tile);
-          const auto [colp, ldcol] = columns(x.data() + n * s.C * s.H * s.W, s, p0, p1);
+          const float* xn = x.data() + n * s.C * s.H * s.W;
           auto& bp = scratch<uint32_t, 3>(packed_b_bf16_words(K, p1 - p0));
-          pack_b_bf16(Trans::kNo, K, p1 - p0, colp, ldcol, bp.data());
+          if (s.SH == 1 && s.SW == 1 && !is_pointwise(s)) {
+            pack_b_bf16_im2col(xn, s, p0, p1, bp.data());  // no fp32 column buffer
+          } else {
+            const auto [colp, ldcol] = columns(xn, s, p0, p1);
+            pack_b_bf16(Trans::kNo, K, p1 - p0, colp, ldcol, bp.data());
+          }
           gemm_packed_bf16(M, p1 - p0, K, wp.data(), bp.data(), y.data() + n * M * P + p0, P,
                            b ? b->data() : nullptr, false);
         }
@@ -266,11 +271,17 @@ void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Con
   if (db) {
     parallel_for(0, M, 8, [&](int64_t m0, int64_t m1) {
       for (int64_t m = m0; m < m1; ++m) {
-        T sum = 0;
+        // 16 fixed lanes (q mod 16), then the lanes in order: vectorised and thread-independent.
+        T acc[16] = {};
         for (int64_t n = 0; n < N; ++n) {
           const T* d = dy.data() + (n * M + m) * P;
-          for (int64_t q = 0; q < P; ++q) sum += d[q];
+          int64_t q = 0;
+          for (; q + 16 <= P; q += 16)
+            for (int l = 0; l < 16; ++l) acc[l] += d[q + l];
+          for (; q < P; ++q) acc[q % 16] += d[q];
         }
+        T sum = 0;
+        for (int l = 0; l < 16; ++l) sum += acc[l];
         (*db)[m] = sum;
       }
     });

@@ -2,6 +2,9 @@
 
 #include <algorithm>
 #include <cstring>
+#include <vector>
+
+#include "core/error.h"
 
 #if defined(__AVX512BF16__)
 #include <immintrin.h>
@@ -83,7 +86,7 @@ inline void transpose16(__m512i r[16]) {
 }
 
 // Pairs q in [0, K2) of `rows` contiguous rows (row r at X + r * ld, K floats) written transposed:
-// P[q * width + col0 + r]. Rows beyond `rows` (up to 16) are zero.
+// P[q * width + r], for a group of min(16, width) lanes; lanes from `rows` to the group's end are zero.
 inline void pack_rows_transposed(const float* X, int64_t ld, int64_t rows, int64_t K, uint32_t* P, int64_t width) {
   const int64_t K2 = (K + 1) / 2;
   for (int64_t q0 = 0; q0 < K2; q0 += 16) {
@@ -92,10 +95,10 @@ inline void pack_rows_transposed(const float* X, int64_t ld, int64_t rows, int64
       r[i] = i < rows ? row_pairs(X + i * ld + 2 * q0, K - 2 * q0) : _mm512_setzero_si512();
     transpose16(r);
     const int64_t nq = std::min<int64_t>(16, K2 - q0);
-    const __mmask16 m = mask_n(rows);
+    const __mmask16 m = mask_n(rows), pad = static_cast<__mmask16>(mask_n(std::min<int64_t>(16, width)) & ~m);
     for (int64_t i = 0; i < nq; ++i) _mm512_mask_storeu_epi32(P + (q0 + i) * width, m, r[i]);
-    if (rows < 16)  // zero the panel's padding columns of this group
-      for (int64_t i = 0; i < nq; ++i) _mm512_mask_storeu_epi32(P + (q0 + i) * width, static_cast<__mmask16>(~m), _mm512_setzero_si512());
+    if (pad)  // zero the panel's padding lanes of this group
+      for (int64_t i = 0; i < nq; ++i) _mm512_mask_storeu_epi32(P + (q0 + i) * width, pad, _mm512_setzero_si512());
   }
 }
 
@@ -107,14 +110,8 @@ void pack_a_bf16(Trans ta, int64_t M, int64_t K, const float* A, int64_t lda, ui
     uint32_t* dst = Ap + i0 * K2;
     const int64_t rows = std::min(kPackMR, M - i0);
     if (ta == Trans::kNo) {
-      // Each row's pairs are contiguous: convert 16 pairs at a time, scatter with stride 8.
-      for (int64_t r = 0; r < kPackMR; ++r)
-        for (int64_t q0 = 0; q0 < K2; q0 += 16) {
-          alignas(64) uint32_t w[16];
-          _mm512_store_si512(w, r < rows ? row_pairs(A + (i0 + r) * lda + 2 * q0, K - 2 * q0) : _mm512_setzero_si512());
-          const int64_t nq = std::min<int64_t>(16, K2 - q0);
-          for (int64_t i = 0; i < nq; ++i) dst[(q0 + i) * kPackMR + r] = w[i];
-        }
+      // Each row's pairs are contiguous: 8 rows at a time through the transpose.
+      pack_rows_transposed(A + i0 * lda, lda, rows, K, dst, kPackMR);
     } else {
       for (int64_t q = 0; q < K2; ++q)
         for (int64_t r = 0; r < kPackMR; ++r)
@@ -146,6 +143,75 @@ void pack_b_bf16(Trans tb, int64_t K, int64_t N, const float* B, int64_t ldb, ui
       for (int64_t g = 0; g < kPackNR; g += 16)
         pack_rows_transposed(B + (j0 + g) * ldb, ldb, std::clamp<int64_t>(cols - g, 0, 16), K, dst + g, kPackNR);
     }
+  }
+}
+
+void pack_b_bf16_im2col(const float* x, const ConvShape& s, int64_t p0, int64_t p1, uint32_t* Bp) {
+  if (s.SH != 1 || s.SW != 1) fail("pack_b_bf16_im2col", "stride ", s.SH, "x", s.SW, " not supported (stride 1 only)");
+  const int64_t K = s.K(), K2 = (K + 1) / 2, OW = s.OW(), ncols = p1 - p0, taps = s.KH * s.KW;
+  // Row r of the im2col matrix reads x[c, oh - PH + kh, ow - PW + kw] with r = c * taps + tap: its
+  // channel plane and tap. The odd-K pad row reads nothing (tap -1: always masked).
+  thread_local std::vector<const float*> plane;
+  thread_local std::vector<int32_t> tap;
+  plane.resize(static_cast<size_t>(2 * K2));
+  tap.resize(static_cast<size_t>(2 * K2));
+  for (int64_t r = 0; r < 2 * K2; ++r) {
+    plane[static_cast<size_t>(r)] = x + std::min(r, K - 1) / taps * s.H * s.W;
+    tap[static_cast<size_t>(r)] = r < K ? static_cast<int32_t>(r % taps) : static_cast<int32_t>(taps);
+  }
+  // Per run of <= 16 pixels inside one output row and per tap: the offset of its first input pixel
+  // in the channel plane and the mask of lanes inside the image (zero-padding lanes masked: their
+  // addresses are never touched, AVX-512 masked loads suppress faults). Entry `taps` is all-masked.
+  // Local arrays (not heap) so the inner loop keeps its tables in registers and L1.
+  constexpr int kMaxRuns = 8, kMaxTaps = 49;
+  if (taps > kMaxTaps) {  // kernels beyond 7x7: im2col, then pack (same words)
+    std::vector<float> col(static_cast<size_t>(K * ncols));
+    im2col(x, s, p0, p1, col.data(), ncols);
+    return pack_b_bf16(Trans::kNo, K, ncols, col.data(), ncols, Bp);
+  }
+  int64_t off[kMaxRuns][kMaxTaps + 1] = {};
+  __mmask16 msk[kMaxRuns][kMaxTaps + 1] = {};
+  int64_t lane[kMaxRuns], len[kMaxRuns];
+  uint32_t* dst = nullptr;
+  int nruns = 0;
+  const float* const* pl = plane.data();
+  const int32_t* tp = tap.data();
+  auto flush = [&] {
+    for (int64_t q = 0; q < K2; ++q) {
+      const float* a = pl[2 * q];
+      const float* b = pl[2 * q + 1];
+      const int32_t ta = tp[2 * q], tb = tp[2 * q + 1];
+      uint32_t* d = dst + q * kPackNR;
+      for (int i = 0; i < nruns; ++i) {
+        const __m512 lo = _mm512_maskz_loadu_ps(msk[i][ta], reinterpret_cast<const float*>(reinterpret_cast<uintptr_t>(a) + off[i][ta] * 4));
+        const __m512 hi = _mm512_maskz_loadu_ps(msk[i][tb], reinterpret_cast<const float*>(reinterpret_cast<uintptr_t>(b) + off[i][tb] * 4));
+        const __m512i w = interleave_pairs(lo, hi);
+        if (len[i] == 16) _mm512_storeu_si512(d + lane[i], w);
+        else _mm512_mask_storeu_epi32(d + lane[i], mask_n(len[i]), w);
+      }
+    }
+    nruns = 0;
+  };
+  for (int64_t j0 = 0; j0 < ncols; j0 += kPackNR) {
+    dst = Bp + j0 * K2;
+    const int64_t cols = std::min(kPackNR, ncols - j0);
+    if (cols < kPackNR) std::memset(dst, 0, static_cast<size_t>(K2 * kPackNR) * sizeof(uint32_t));
+    for (int64_t j = 0; j < cols;) {
+      const int64_t p = p0 + j0 + j, oh = p / OW, ow = p % OW;
+      const int64_t n = std::min({cols - j, OW - ow, int64_t{16}});
+      for (int64_t t = 0; t < taps; ++t) {
+        const int64_t ih = oh + t / s.KW - s.PH, iw = ow + t % s.KW - s.PW;
+        const int64_t lo = std::max<int64_t>(0, -iw), hi = std::min<int64_t>(n, s.W - iw);
+        const bool inside = ih >= 0 && ih < s.H && hi > lo;
+        msk[nruns][t] = inside ? static_cast<__mmask16>(mask_n(hi) & ~mask_n(lo)) : static_cast<__mmask16>(0);
+        off[nruns][t] = inside ? ih * s.W + iw : 0;
+      }
+      lane[nruns] = j;
+      len[nruns++] = n;
+      j += n;
+      if (nruns == kMaxRuns) flush();  // narrow images split a panel into many runs
+    }
+    if (nruns) flush();
   }
 }
 
@@ -235,6 +301,13 @@ void pack_b_bf16(Trans tb, int64_t K, int64_t N, const float* B, int64_t ldb, ui
         Bp[j0 * K2 + q * kPackNR + c] =
             j < N ? pair_scalar(at(tj, B, ldb, j, 2 * q), 2 * q + 1 < K ? at(tj, B, ldb, j, 2 * q + 1) : 0.f) : 0u;
       }
+}
+
+void pack_b_bf16_im2col(const float* x, const ConvShape& s, int64_t p0, int64_t p1, uint32_t* Bp) {
+  if (s.SH != 1 || s.SW != 1) fail("pack_b_bf16_im2col", "stride ", s.SH, "x", s.SW, " not supported (stride 1 only)");
+  std::vector<float> col(static_cast<size_t>(s.K() * (p1 - p0)));
+  im2col(x, s, p0, p1, col.data(), p1 - p0);
+  pack_b_bf16(Trans::kNo, s.K(), p1 - p0, col.data(), p1 - p0, Bp);
 }
 
 void gemm_packed_bf16(int64_t M, int64_t N, int64_t K, const uint32_t* Ap, const uint32_t* Bp, float* C,

@@ -13,6 +13,7 @@
 
 #include "core/gemm.h"
 #include "core/gemm_packed.h"
+#include "core/im2col.h"
 
 namespace evn {
 
@@ -35,6 +36,11 @@ inline size_t packed_b_bf16_words(int64_t K, int64_t N) {
 void pack_a_bf16(Trans ta, int64_t M, int64_t K, const float* A, int64_t lda, uint32_t* Ap);
 // op(B) [K,N]: B stored [K,N] (kNo, ldb >= N) or [N,K] (kYes, ldb >= K).
 void pack_b_bf16(Trans tb, int64_t K, int64_t N, const float* B, int64_t ldb, uint32_t* Bp);
+
+// im2col fused into the B packing: columns [p0, p1) of image x's im2col matrix (core/im2col.h)
+// packed straight from x, with the same words as im2col followed by pack_b_bf16(kNo) (tested), and
+// no fp32 column buffer. Stride 1 only (s.SH == s.SW == 1); any padding and kernel size.
+void pack_b_bf16_im2col(const float* x, const ConvShape& s, int64_t p0, int64_t p1, uint32_t* Bp);
 
 // bias may be null; with accumulate the bias is added on top of C as well.
 void gemm_packed_bf16(int64_t M, int64_t N, int64_t K, const uint32_t* Ap, const uint32_t* Bp, float* C,

@@ -246,3 +246,30 @@ TEST(Precision, ParsesNamesAndRejectsDoubleBf16) {
 
 }  // namespace
 }  // namespace evn
+
+namespace evn {
+namespace {
+TEST(Bf16, Im2colPackingEqualsIm2colThenPack) {
+  // Kernel sizes, paddings (including none and more than k/2), widths below, at and above the
+  // 16-lane loads and the 48-column panel, tiles starting mid-row: the same words bit for bit.
+  Rng rng(36);
+  for (auto [C, H, W, k, pad] : std::vector<std::tuple<int64_t, int64_t, int64_t, int64_t, int64_t>>{
+           {17, 9, 13, 3, 1}, {1, 5, 1, 3, 1}, {3, 7, 50, 3, 1}, {4, 6, 17, 3, 0}, {2, 8, 33, 5, 2}, {5, 4, 4, 3, 2},
+           {64, 12, 20, 3, 1}, {3, 3, 100, 1, 0}, {2, 6, 7, 2, 1}}) {
+    const ConvShape s{C, H, W, k, k, 1, 1, pad, pad};
+    if (H + 2 * pad < k || W + 2 * pad < k) continue;
+    Tensor x = test::random_tensor<float>({C, H, W}, rng);
+    const int64_t P = s.P(), K = s.K();
+    for (auto [p0, p1] : std::vector<std::pair<int64_t, int64_t>>{{0, P}, {P / 3, P}, {1, std::min<int64_t>(P, 50)}}) {
+      if (p1 <= p0) continue;
+      std::vector<float> col(static_cast<size_t>(K * (p1 - p0)));
+      im2col(x.data(), s, p0, p1, col.data(), p1 - p0);
+      std::vector<uint32_t> want(packed_b_bf16_words(K, p1 - p0)), got(want.size(), 0xDEADBEEFu);
+      pack_b_bf16(Trans::kNo, K, p1 - p0, col.data(), p1 - p0, want.data());
+      pack_b_bf16_im2col(x.data(), s, p0, p1, got.data());
+      ASSERT_EQ(got, want) << "C=" << C << " H=" << H << " W=" << W << " k=" << k << " pad=" << pad << " cols " << p0 << ".." << p1;
+    }
+  }
+}
+}  // namespace
+}  // namespace evn
