@@ -8,6 +8,7 @@
 #include "core/gemm.h"
 #include "core/normalize.h"
 #include "core/pool.h"
+#include "core/relu_batchnorm.h"
 #include "core/softmax.h"
 
 namespace evn::ag {
@@ -47,6 +48,53 @@ VarT<T> relu(const VarT<T>& x) {
   TensorT<T> yv = y;  // the output carries the mask: all the backward keeps
   return record<T>("relu", std::move(y), {x}, [yv](Node<T>& n) {
     accumulate_with(*n.parents[0], yv.shape(), [&](TensorT<T>& g) { relu_backward(yv, n.grad, g); });
+  });
+}
+
+template <class T>
+VarT<T> conv_relu_bn_train(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const VarT<T>& gamma,
+                           const VarT<T>& beta, TensorT<T>* running_mean, TensorT<T>* running_var,
+                           const Conv2dParams& p, const BatchNormParams& bp, Precision prec) {
+  conv2d_shape("conv_relu_bn_train", x.value(), w.value(), p);
+  const bool has_b = b.defined();
+  TensorT<T> r = TensorT<T>::empty(conv2d_output_shape(x.shape(), w.shape(), p));
+  conv2d_forward(x.value(), w.value(), has_b ? &b.value() : nullptr, p, r, prec, /*relu=*/true);
+  const int64_t C = r.dim(1);
+  TensorT<T> y = TensorT<T>::empty(r.shape()), mean = TensorT<T>::empty({C}), invstd = TensorT<T>::empty({C});
+  bool half = false;
+  if constexpr (std::is_same_v<T, float>) half = effective_precision(prec) == Precision::kBf16;
+  TensorT<uint16_t> rh = half ? TensorT<uint16_t>::empty(r.shape()) : TensorT<uint16_t>();
+  batchnorm2d_train_forward(r, gamma.value(), beta.value(), bp, y, mean, invstd, running_mean, running_var,
+                            half ? &rh : nullptr);
+  if (half) r = TensorT<T>();  // the bf16 copy is what backward reads
+  std::vector<VarT<T>> in{x, w, gamma, beta};
+  if (has_b) in.push_back(b);
+  TensorT<T> xv = x.value(), wv = w.value(), gv = gamma.value();
+  return record<T>("conv_relu_bn_train", std::move(y), in,
+                   [xv, wv, gv, r, rh, mean, invstd, p, prec, has_b, half](Node<T>& n) {
+    Node<T>& nx = *n.parents[0];
+    Node<T>& nw = *n.parents[1];
+    Node<T>* nb = has_b ? n.parents[4].get() : nullptr;
+    const int64_t C = gv.numel();
+    TensorT<T> dg = TensorT<T>::empty({C}), dbeta = TensorT<T>::empty({C}), db = TensorT<T>::empty({C});
+    // n.grad is this node's own buffer (accumulate gives every node a private one): dz overwrites it.
+    TensorT<T>& dz = n.grad;
+    if constexpr (std::is_same_v<T, float>) {
+      if (half) relu_batchnorm_train_backward(rh, n.grad, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
+      else relu_batchnorm_train_backward(r, n.grad, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
+    } else {
+      relu_batchnorm_train_backward(r, n.grad, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
+    }
+    accumulate(*n.parents[2], std::move(dg));
+    accumulate(*n.parents[3], std::move(dbeta));
+    if (nb) accumulate(*nb, std::move(db));
+    if (nw.requires_grad) {
+      TensorT<T> dw = TensorT<T>::empty(wv.shape());
+      conv2d_backward_weight(xv, dz, p, dw, static_cast<TensorT<T>*>(nullptr), prec);
+      accumulate(nw, std::move(dw));
+    }
+    if (nx.requires_grad)
+      accumulate_with(nx, xv.shape(), [&](TensorT<T>& g) { conv2d_backward_input(dz, wv, p, g, prec); });
   });
 }
 
@@ -507,7 +555,10 @@ template <class T> VarT<T> matmul(const VarT<T>& a, const VarT<T>& b, bool trans
 
 #define EVN_INST(T)                                                                                   \
   template VarT<T> conv2d<T>(const VarT<T>&, const VarT<T>&, const VarT<T>&, const Conv2dParams&, Precision); \
-  template VarT<T> relu<T>(const VarT<T>&);                                                           \
+  template VarT<T> relu<T>(const VarT<T>&);                                                   \
+  template VarT<T> conv_relu_bn_train<T>(const VarT<T>&, const VarT<T>&, const VarT<T>&, const VarT<T>&,       \
+                                         const VarT<T>&, TensorT<T>*, TensorT<T>*, const Conv2dParams&,         \
+                                         const BatchNormParams&, Precision);                                                           \
   template VarT<T> batchnorm2d<T>(const VarT<T>&, const VarT<T>&, const VarT<T>&, TensorT<T>*,        \
                                   TensorT<T>*, bool, const BatchNormParams&);                         \
   template VarT<T> maxpool2x2<T>(const VarT<T>&);                                                     \

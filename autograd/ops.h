@@ -15,6 +15,14 @@ namespace evn::ag {
 template <class T> VarT<T> conv2d(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const Conv2dParams& p,
                                   Precision prec = Precision::kFp32);
 template <class T> VarT<T> relu(const VarT<T>& x);  // max(0, x)
+// A VGG block in train mode, fused: batchnorm2d(relu(conv2d(x, w, b))) with batch statistics
+// (running stats updated when given), as the three ops give it. The ReLU runs in the conv's output
+// stage; saved for backward: x, w and r = relu(conv + b) only (r rounded to bf16 when prec is
+// kBf16: half the memory), never the conv output or a second copy of r (core/relu_batchnorm.h).
+template <class T>
+VarT<T> conv_relu_bn_train(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const VarT<T>& gamma,
+                           const VarT<T>& beta, TensorT<T>* running_mean, TensorT<T>* running_var,
+                           const Conv2dParams& p, const BatchNormParams& bp, Precision prec = Precision::kFp32);
 // Train mode uses batch statistics and updates running stats (when given); eval uses running stats.
 template <class T>
 VarT<T> batchnorm2d(const VarT<T>& x, const VarT<T>& gamma, const VarT<T>& beta,

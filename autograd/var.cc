@@ -14,6 +14,7 @@ NoGradGuard::~NoGradGuard() { g_grad_enabled = prev_; }
 
 template <class T>
 VarT<T>::VarT(TensorT<T> value, bool requires_grad) : node_(std::make_shared<Node<T>>()) {
+  node_->handles = 1;
   node_->value = std::move(value);
   node_->requires_grad = requires_grad;
 }

@@ -3,6 +3,11 @@
 // a backward closure that keeps only what it needs; backward() runs them in reverse topological
 // order, accumulates into leaves and frees the graph. An op recorded without a backward throws
 // (naming the op) when a gradient reaches it.
+// Memory: an intermediate value lives only while a Var refers to it. When the last Var handle of
+// a non-leaf node that is part of a graph goes away, its value is released: backward closures
+// keep what they need (tensors share storage), so the graph never pins activations nobody uses
+// (a conv output consumed by ReLU, a BN output consumed by max-pool).
+#include <atomic>
 #include <functional>
 #include <memory>
 #include <vector>
@@ -19,6 +24,7 @@ struct Node {
   bool is_leaf = true;
   bool freed = false;         // set once backward has consumed this node's closure
   const char* op = "leaf";
+  std::atomic<int32_t> handles{0};  // Var objects referring to this node (not graph links)
   std::vector<std::shared_ptr<Node>> parents;
   std::function<void(Node&)> backward;  // reads this->grad, accumulates into parents
 };
@@ -28,7 +34,26 @@ class VarT {
  public:
   VarT() = default;
   explicit VarT(TensorT<T> value, bool requires_grad = false);
-  explicit VarT(std::shared_ptr<Node<T>> n) : node_(std::move(n)) {}
+  explicit VarT(std::shared_ptr<Node<T>> n) : node_(std::move(n)) { acquire(); }
+  VarT(const VarT& o) : node_(o.node_) { acquire(); }
+  VarT(VarT&& o) noexcept : node_(std::move(o.node_)) {}  // the handle moves with the pointer
+  VarT& operator=(const VarT& o) {
+    if (this != &o) {
+      auto keep = o.node_;  // o may be owned by what release() frees
+      release();
+      node_ = std::move(keep);
+      acquire();
+    }
+    return *this;
+  }
+  VarT& operator=(VarT&& o) noexcept {
+    if (this != &o) {
+      release();
+      node_ = std::move(o.node_);
+    }
+    return *this;
+  }
+  ~VarT() { release(); }
 
   bool defined() const { return node_ != nullptr; }
   const TensorT<T>& value() const { return node_->value; }
@@ -45,6 +70,15 @@ class VarT {
   const std::shared_ptr<Node<T>>& node_ptr() const { return node_; }
 
  private:
+  void acquire() {
+    if (node_) node_->handles.fetch_add(1, std::memory_order_relaxed);
+  }
+  void release() {
+    if (!node_) return;
+    if (node_->handles.fetch_sub(1, std::memory_order_acq_rel) == 1 && !node_->is_leaf && node_->requires_grad)
+      node_->value = TensorT<T>();
+    node_.reset();
+  }
   std::shared_ptr<Node<T>> node_;
 };
 

@@ -1,14 +1,17 @@
 #!/usr/bin/python3
 """Runs the same event-branch training step (METHOD.md A2: 17 -> conv/ReLU/BN blocks, 65 + 256
 heads, BN in train mode, log-softmax cross-entropy + cosine loss, AdamW) in PyTorch (Debian
-python3-torch) and in `evnexus bench step`, same batch, size and thread count, in one command,
-and prints both timings and the ratio. Usage:
+python3-torch) in all four of its settings (NCHW / channels_last x fp32 / bf16 autocast: forward
+and loss under torch.autocast("cpu", dtype=torch.bfloat16), backward outside it) and in
+`evnexus bench step --precision fp32` and `bf16`, same batch, size and thread count, in one
+command; prints every time, PyTorch's peak RSS per setting (each in its own process) and our
+ratios against PyTorch's best setting. Usage:
   /usr/bin/python3 bench/compare_pytorch.py --batch 1 --height 256 --width 256 --steps 5 --threads 2
 """
 import argparse, json, statistics, subprocess, sys, time
 
 
-def torch_step_seconds(batch, height, width, steps, threads, channels_last):
+def torch_step_seconds(batch, height, width, steps, threads, channels_last, bf16=False):
     import torch
     import torch.nn as nn
     import torch.nn.functional as F
@@ -45,8 +48,9 @@ def torch_step_seconds(batch, height, width, steps, threads, channels_last):
     opt = torch.optim.AdamW(m.parameters(), lr=1e-3, weight_decay=1e-5)
 
     def step():
-        logits, desc = m(x)
-        loss = F.cross_entropy(logits, labels) + (1 - (F.normalize(desc, dim=1) * target).sum(1).mean())
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            logits, desc = m(x)
+            loss = F.cross_entropy(logits, labels) + (1 - (F.normalize(desc, dim=1) * target).sum(1).mean())
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -60,6 +64,24 @@ def torch_step_seconds(batch, height, width, steps, threads, channels_last):
     return statistics.median(times)
 
 
+def torch_setting(args, channels_last, bf16):
+    """One PyTorch setting in its own process: (median seconds, max RSS bytes)."""
+    code = ("import json, resource, sys; sys.path.insert(0, %r); import compare_pytorch as c; "
+            "t = c.torch_step_seconds(%d, %d, %d, %d, %d, %s, %s); "
+            "print(json.dumps([t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024]))") % (
+        __import__("os").path.dirname(__import__("os").path.abspath(__file__)), args.batch, args.height, args.width,
+        args.steps, args.threads, channels_last, bf16)
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def ours(args, precision):
+    return json.loads(subprocess.run(
+        [args.evnexus, "bench", "step", "--batch", str(args.batch), "--height", str(args.height), "--width", str(args.width),
+         "--steps", str(args.steps), "--threads", str(args.threads), "--precision", precision, "--json"],
+        check=True, capture_output=True, text=True).stdout)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batch", type=int, default=1)
@@ -70,27 +92,40 @@ def main():
     ap.add_argument("--evnexus", default="build/evnexus")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
-    ours = json.loads(subprocess.run(
-        [a.evnexus, "bench", "step", "--batch", str(a.batch), "--height", str(a.height), "--width", str(a.width),
-         "--steps", str(a.steps), "--threads", str(a.threads), "--json"],
-        check=True, capture_output=True, text=True).stdout)
-    nchw = torch_step_seconds(a.batch, a.height, a.width, a.steps, a.threads, False)
-    cl = torch_step_seconds(a.batch, a.height, a.width, a.steps, a.threads, True)
-    best = min(nchw, cl)
+    settings = {"torch_nchw_fp32": (False, False), "torch_channels_last_fp32": (True, False),
+                "torch_nchw_bf16": (False, True), "torch_channels_last_bf16": (True, True)}
+    ev = {p: ours(a, p) for p in ("fp32", "bf16")}
+    torch_res = {k: torch_setting(a, cl, bf) for k, (cl, bf) in settings.items()}
+    best_name = min(torch_res, key=lambda k: torch_res[k][0])
+    best = torch_res[best_name][0]
     res = {"batch": a.batch, "height": a.height, "width": a.width, "threads": a.threads,
-           "evnexus_seconds_per_step": ours["seconds_per_step"], "evnexus_gflops": ours["gflops"],
-           "peak_gflops": ours["peak_gflops"], "torch_nchw_seconds_per_step": nchw,
-           "torch_channels_last_seconds_per_step": cl, "torch_gflops": ours["gflop_per_step"] / best,
-           "speedup_vs_best_torch": best / ours["seconds_per_step"]}
+           "gflop_per_step": ev["fp32"]["gflop_per_step"], "peak_gflops": ev["fp32"]["peak_gflops"],
+           "peak_gflops_bf16": ev["bf16"]["peak_gflops_bf16"], "torch_best_setting": best_name}
+    for k, (t, rss) in torch_res.items():
+        res[k + "_seconds_per_step"] = t
+        res[k + "_max_rss_bytes"] = rss
+    for p in ("fp32", "bf16"):
+        res["evnexus_" + p + "_seconds_per_step"] = ev[p]["seconds_per_step"]
+        res["evnexus_" + p + "_gflops"] = ev[p]["gflops"]
+        res["evnexus_" + p + "_max_rss_bytes"] = ev[p]["max_rss_bytes"]
+        res["evnexus_" + p + "_precision_ran"] = ev[p]["precision"]
+        res["speedup_" + p + "_vs_best_torch"] = best / ev[p]["seconds_per_step"]
+    # Kept for scripts written against the fp32-only version of this comparison.
+    res["evnexus_seconds_per_step"] = ev["fp32"]["seconds_per_step"]
+    res["speedup_vs_best_torch"] = res["speedup_fp32_vs_best_torch"]
     if a.json:
         print(json.dumps(res))
     else:
-        print(f"train step batch {a.batch} {a.height}x{a.width}, {a.threads} threads "
-              f"({ours['gflop_per_step']:.1f} GFLOP/step, peak {ours['peak_gflops']:.0f} GFLOP/s)")
-        print(f"  evnexus             {ours['seconds_per_step']:.3f} s  {ours['gflops']:.1f} GFLOP/s")
-        print(f"  torch NCHW          {nchw:.3f} s")
-        print(f"  torch channels_last {cl:.3f} s")
-        print(f"  speedup vs best torch: {res['speedup_vs_best_torch']:.2f}x")
+        gf = ev["fp32"]["gflop_per_step"]
+        print(f"train step batch {a.batch} {a.height}x{a.width}, {a.threads} threads ({gf:.1f} GFLOP/step, "
+              f"peak fp32 {ev['fp32']['peak_gflops']:.0f} / bf16 {ev['bf16']['peak_gflops_bf16']:.0f} GFLOP/s)")
+        for k, (t, rss) in torch_res.items():
+            mark = "  <- best" if k == best_name else ""
+            print(f"  {k:28s} {t:8.3f} s  {gf / t:7.1f} GFLOP/s  max RSS {rss / 1e9:5.2f} GB{mark}")
+        for p in ("fp32", "bf16"):
+            e = ev[p]
+            print(f"  {'evnexus ' + p:28s} {e['seconds_per_step']:8.3f} s  {e['gflops']:7.1f} GFLOP/s  max RSS "
+                  f"{e['max_rss_bytes'] / 1e9:5.2f} GB  {best / e['seconds_per_step']:.2f}x best torch ({e['precision']} ran)")
 
 
 if __name__ == "__main__":

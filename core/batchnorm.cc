@@ -2,7 +2,10 @@
 
 #include <cmath>
 
+#include "core/gemm_packed_bf16.h"
 #include "core/parallel.h"
+
+#include <type_traits>
 
 namespace evn {
 
@@ -36,8 +39,12 @@ template <class T>
 void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, const TensorT<T>& beta,
                                const BatchNormParams& p, TensorT<T>& y, TensorT<T>& mean,
                                TensorT<T>& invstd, TensorT<T>* running_mean,
-                               TensorT<T>* running_var) {
+                               TensorT<T>* running_var, TensorT<uint16_t>* x_bf16) {
   const char* op = "batchnorm2d_train_forward";
+  if (x_bf16) {
+    if constexpr (!std::is_same_v<T, float>) fail(op, "a bf16 copy is for float tensors only");
+    check_shape(op, "bf16 copy", *x_bf16, x.shape());
+  }
   p.check();
   check_ndim(op, "input", x, 4);
   for (auto* v : {&gamma, &beta}) check_channels(op, x, *v, "gamma/beta");
@@ -75,6 +82,12 @@ void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, con
         const T* xp = x.data() + (n * C + c) * HW;
         T* yp = y.data() + (n * C + c) * HW;
         for (int64_t i = 0; i < HW; ++i) yp[i] = xp[i] * scale + shift;
+        if constexpr (std::is_same_v<T, float>) {
+          if (x_bf16) {
+            uint16_t* hp = x_bf16->data() + (n * C + c) * HW;
+            for (int64_t i = 0; i < HW; ++i) hp[i] = float_to_bf16(xp[i]);
+          }
+        }
       }
       if (running_mean)
         (*running_mean)[c] = static_cast<T>((1 - p.momentum) * (*running_mean)[c] + p.momentum * mu);
@@ -153,7 +166,7 @@ void batchnorm2d_eval_forward(const TensorT<T>& x, const TensorT<T>& gamma, cons
   template void batchnorm2d_train_forward<T>(const TensorT<T>&, const TensorT<T>&,               \
                                              const TensorT<T>&, const BatchNormParams&,          \
                                              TensorT<T>&, TensorT<T>&, TensorT<T>&, TensorT<T>*, \
-                                             TensorT<T>*);                                       \
+                                             TensorT<T>*, TensorT<uint16_t>*);                   \
   template void batchnorm2d_train_backward<T>(const TensorT<T>&, const TensorT<T>&,              \
                                               const TensorT<T>&, const TensorT<T>&,              \
                                               const TensorT<T>&, TensorT<T>&, TensorT<T>&,       \

@@ -102,7 +102,7 @@ void gemm_bf16_tiled(Trans ta, int64_t M, int64_t N, int64_t K, const float* A, 
 
 template <class T>
 void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* b,
-                    const Conv2dParams& p, TensorT<T>& y, Precision prec) {
+                    const Conv2dParams& p, TensorT<T>& y, Precision prec, bool relu) {
   const ConvShape s = conv2d_shape("conv2d_forward", x, w, p);
   const int64_t N = x.dim(0), M = w.dim(0), K = s.K(), P = s.P();
   check_shape("conv2d_forward", "output", y, {N, M, s.OH(), s.OW()});
@@ -127,7 +127,7 @@ void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* 
             pack_b_bf16(Trans::kNo, K, p1 - p0, colp, ldcol, bp.data());
           }
           gemm_packed_bf16(M, p1 - p0, K, wp.data(), bp.data(), y.data() + n * M * P + p0, P,
-                           b ? b->data() : nullptr, false);
+                           b ? b->data() : nullptr, false, relu);
         }
       });
       return;
@@ -143,7 +143,7 @@ void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* 
           auto& bp = scratch<float, 1>(packed_b_floats(K, p1 - p0));
           pack_b(Trans::kNo, K, p1 - p0, colp, ldcol, bp.data());
           gemm_packed(M, p1 - p0, K, wp.data(), bp.data(), y.data() + n * M * P + p0, P,
-                      b ? b->data() : nullptr, false);
+                      b ? b->data() : nullptr, false, relu);
         }
       });
       return;
@@ -161,6 +161,9 @@ void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* 
       }
       gemm_serial(Trans::kNo, Trans::kNo, M, p1 - p0, K, T(1), w.data(), K, colp, ldcol,
                   b ? T(1) : T(0), yn, P);
+      if (relu)
+        for (int64_t m = 0; m < M; ++m)
+          for (int64_t q = 0; q < p1 - p0; ++q) yn[m * P + q] = std::max(yn[m * P + q], T(0));
     }
   });
 }
@@ -292,7 +295,7 @@ void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Con
   template ConvShape conv2d_shape<T>(const char*, const TensorT<T>&, const TensorT<T>&,        \
                                      const Conv2dParams&);                                     \
   template void conv2d_forward<T>(const TensorT<T>&, const TensorT<T>&, const TensorT<T>*,     \
-                                  const Conv2dParams&, TensorT<T>&, Precision);                \
+                                  const Conv2dParams&, TensorT<T>&, Precision, bool);          \
   template void conv2d_backward_input<T>(const TensorT<T>&, const TensorT<T>&,                 \
                                          const Conv2dParams&, TensorT<T>&, Precision);         \
   template void conv2d_backward_weight<T>(const TensorT<T>&, const TensorT<T>&,                \

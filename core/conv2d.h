@@ -23,9 +23,10 @@ Shape conv2d_output_shape(const Shape& x, const Shape& w, const Conv2dParams& p)
 
 // prec: the GEMM operands' precision (core/precision.h); kBf16 is for float only (double throws)
 // and runs fp32 where the bf16 kernel is not compiled in. The bias and db sums stay exact fp32.
+// relu: y = max(0, conv + b), applied in the output stage (no extra pass).
 template <class T>
 void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* b,
-                    const Conv2dParams& p, TensorT<T>& y, Precision prec = Precision::kFp32);
+                    const Conv2dParams& p, TensorT<T>& y, Precision prec = Precision::kFp32, bool relu = false);
 
 // dx = d(loss)/dx given dy = d(loss)/dy.
 template <class T>

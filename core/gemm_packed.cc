@@ -54,7 +54,7 @@ namespace {
 // acc[r][v] (8 rows x 3 vectors of 16) over the whole K, then one store pass: rows < `rows`,
 // columns < `cols` (masked), optionally adding C and bias.
 inline void kernel_8x48(int64_t K, const float* a, const float* b, float* c, int64_t ldc, int64_t rows,
-                        int64_t cols, const float* bias, bool accumulate) {
+                        int64_t cols, const float* bias, bool accumulate, bool relu) {
   __m512 acc[8][3];
 #pragma GCC unroll 8
   for (int r = 0; r < 8; ++r)
@@ -86,6 +86,7 @@ inline void kernel_8x48(int64_t K, const float* a, const float* b, float* c, int
     for (int v = 0; v < 3; ++v) {
       __m512 x = _mm512_add_ps(acc[r][v], bv);
       if (accumulate) x = _mm512_add_ps(x, _mm512_maskz_loadu_ps(mask[v], cr + 16 * v));
+      if (relu) x = _mm512_max_ps(x, _mm512_setzero_ps());
       _mm512_mask_storeu_ps(cr + 16 * v, mask[v], x);
     }
   }
@@ -94,13 +95,13 @@ inline void kernel_8x48(int64_t K, const float* a, const float* b, float* c, int
 }  // namespace
 
 void gemm_packed(int64_t M, int64_t N, int64_t K, const float* Ap, const float* Bp, float* C,
-                 int64_t ldc, const float* bias, bool accumulate) {
+                 int64_t ldc, const float* bias, bool accumulate, bool relu) {
   // B panel outer: one 48-column panel (K x 48) stays hot in L1/L2 across all A panels.
   for (int64_t j0 = 0; j0 < N; j0 += kPackNR) {
     const float* bp = Bp + j0 * K;
     for (int64_t i0 = 0; i0 < M; i0 += kPackMR)
       kernel_8x48(K, Ap + i0 * K, bp, C + i0 * ldc + j0, ldc, std::min(kPackMR, M - i0),
-                  std::min(kPackNR, N - j0), bias ? bias + i0 : nullptr, accumulate);
+                  std::min(kPackNR, N - j0), bias ? bias + i0 : nullptr, accumulate, relu);
   }
 }
 
@@ -109,7 +110,7 @@ void gemm_packed(int64_t M, int64_t N, int64_t K, const float* Ap, const float* 
 bool packed_gemm_available() { return false; }
 
 void gemm_packed(int64_t M, int64_t N, int64_t K, const float* Ap, const float* Bp, float* C,
-                 int64_t ldc, const float* bias, bool accumulate) {
+                 int64_t ldc, const float* bias, bool accumulate, bool relu) {
   // Portable build: same packed layout, scalar loops (used only if a caller skips the check).
   for (int64_t i = 0; i < M; ++i)
     for (int64_t j = 0; j < N; ++j) {
@@ -119,6 +120,7 @@ void gemm_packed(int64_t M, int64_t N, int64_t K, const float* Ap, const float* 
       for (int64_t k = 0; k < K; ++k) s += a[k * kPackMR] * b[k * kPackNR];
       float& c = C[i * ldc + j];
       c = (accumulate ? c : 0.f) + s + (bias ? bias[i] : 0.f);
+      if (relu) c = std::max(c, 0.f);
     }
 }
 

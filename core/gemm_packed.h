@@ -25,8 +25,9 @@ void pack_a(Trans ta, int64_t M, int64_t K, const float* A, int64_t lda, float* 
 // op(B) [K,N]: B stored [K,N] (kNo, ldb >= N) or [N,K] (kYes, ldb >= K).
 void pack_b(Trans tb, int64_t K, int64_t N, const float* B, int64_t ldb, float* Bp);
 
-// bias may be null; with accumulate the bias is added on top of C as well.
+// bias may be null; with accumulate the bias is added on top of C as well; relu clamps the stored
+// result at 0 (the conv + bias + ReLU output stage).
 void gemm_packed(int64_t M, int64_t N, int64_t K, const float* Ap, const float* Bp, float* C,
-                 int64_t ldc, const float* bias, bool accumulate);
+                 int64_t ldc, const float* bias, bool accumulate, bool relu = false);
 
 }  // namespace evn

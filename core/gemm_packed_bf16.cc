@@ -12,23 +12,6 @@
 
 namespace evn {
 
-uint16_t float_to_bf16(float x) {
-  uint32_t u;
-  std::memcpy(&u, &x, sizeof u);
-  const uint32_t exp = u & 0x7f800000u, man = u & 0x007fffffu;
-  if (exp == 0) return static_cast<uint16_t>((u >> 16) & 0x8000u);       // zero, denormal: signed zero
-  if (exp == 0x7f800000u && man) return static_cast<uint16_t>((u >> 16) | 0x0040u);  // quiet NaN
-  u += 0x7fffu + ((u >> 16) & 1u);  // nearest even (infinity stays infinity; overflow rounds to it)
-  return static_cast<uint16_t>(u >> 16);
-}
-
-float bf16_to_float(uint16_t h) {
-  const uint32_t u = static_cast<uint32_t>(h) << 16;
-  float x;
-  std::memcpy(&x, &u, sizeof x);
-  return x;
-}
-
 namespace {
 inline uint32_t pair_scalar(float lo, float hi) {
   return static_cast<uint32_t>(float_to_bf16(lo)) | (static_cast<uint32_t>(float_to_bf16(hi)) << 16);
@@ -218,7 +201,7 @@ void pack_b_bf16_im2col(const float* x, const ConvShape& s, int64_t p0, int64_t 
 namespace {
 
 inline void kernel_8x48(int64_t K2, const uint32_t* a, const uint32_t* b, float* c, int64_t ldc, int64_t rows,
-                        int64_t cols, const float* bias, bool accumulate) {
+                        int64_t cols, const float* bias, bool accumulate, bool relu) {
   __m512 acc[8][3];
 #pragma GCC unroll 8
   for (int r = 0; r < 8; ++r)
@@ -248,6 +231,7 @@ inline void kernel_8x48(int64_t K2, const uint32_t* a, const uint32_t* b, float*
     for (int v = 0; v < 3; ++v) {
       __m512 x = _mm512_add_ps(acc[r][v], bv);
       if (accumulate) x = _mm512_add_ps(x, _mm512_maskz_loadu_ps(mask[v], cr + 16 * v));
+      if (relu) x = _mm512_max_ps(x, _mm512_setzero_ps());
       _mm512_mask_storeu_ps(cr + 16 * v, mask[v], x);
     }
   }
@@ -256,14 +240,14 @@ inline void kernel_8x48(int64_t K2, const uint32_t* a, const uint32_t* b, float*
 }  // namespace
 
 void gemm_packed_bf16(int64_t M, int64_t N, int64_t K, const uint32_t* Ap, const uint32_t* Bp, float* C,
-                      int64_t ldc, const float* bias, bool accumulate) {
+                      int64_t ldc, const float* bias, bool accumulate, bool relu) {
   const int64_t K2 = (K + 1) / 2;
   // B panel outer: one 48-column panel (K/2 x 48 words) stays hot across all A panels.
   for (int64_t j0 = 0; j0 < N; j0 += kPackNR) {
     const uint32_t* bp = Bp + j0 * K2;
     for (int64_t i0 = 0; i0 < M; i0 += kPackMR)
       kernel_8x48(K2, Ap + i0 * K2, bp, C + i0 * ldc + j0, ldc, std::min(kPackMR, M - i0),
-                  std::min(kPackNR, N - j0), bias ? bias + i0 : nullptr, accumulate);
+                  std::min(kPackNR, N - j0), bias ? bias + i0 : nullptr, accumulate, relu);
   }
 }
 
@@ -311,7 +295,7 @@ void pack_b_bf16_im2col(const float* x, const ConvShape& s, int64_t p0, int64_t 
 }
 
 void gemm_packed_bf16(int64_t M, int64_t N, int64_t K, const uint32_t* Ap, const uint32_t* Bp, float* C,
-                      int64_t ldc, const float* bias, bool accumulate) {
+                      int64_t ldc, const float* bias, bool accumulate, bool relu) {
   const int64_t K2 = (K + 1) / 2;
   for (int64_t i = 0; i < M; ++i)
     for (int64_t j = 0; j < N; ++j) {
@@ -325,6 +309,7 @@ void gemm_packed_bf16(int64_t M, int64_t N, int64_t K, const uint32_t* Ap, const
       }
       float& c = C[i * ldc + j];
       c = (accumulate ? c : 0.f) + s + (bias ? bias[i] : 0.f);
+      if (relu) c = std::max(c, 0.f);
     }
 }
 

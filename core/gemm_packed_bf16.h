@@ -10,6 +10,7 @@
 // sum_k |a_ik b_kj| with u = 2^-8 and g_K = K 2^-24 / (1 - K 2^-24), plus the flushed denormals.
 #include <cstddef>
 #include <cstdint>
+#include <cstring>
 
 #include "core/gemm.h"
 #include "core/gemm_packed.h"
@@ -21,8 +22,22 @@ namespace evn {
 bool bf16_packed_available();
 
 // The hardware rounding in scalar code: nearest-even, NaN kept quiet, denormals to signed zero.
-uint16_t float_to_bf16(float x);
-float bf16_to_float(uint16_t h);
+// (Inline: called per element in the fused passes.)
+inline uint16_t float_to_bf16(float x) {
+  uint32_t u;
+  std::memcpy(&u, &x, sizeof u);
+  const uint32_t exp = u & 0x7f800000u, man = u & 0x007fffffu;
+  if (exp == 0) return static_cast<uint16_t>((u >> 16) & 0x8000u);                   // zero, denormal: signed zero
+  if (exp == 0x7f800000u && man) return static_cast<uint16_t>((u >> 16) | 0x0040u);  // quiet NaN
+  u += 0x7fffu + ((u >> 16) & 1u);  // nearest even (infinity stays infinity; overflow rounds to it)
+  return static_cast<uint16_t>(u >> 16);
+}
+inline float bf16_to_float(uint16_t h) {
+  const uint32_t u = static_cast<uint32_t>(h) << 16;
+  float x;
+  std::memcpy(&x, &u, sizeof x);
+  return x;
+}
 inline float round_to_bf16(float x) { return bf16_to_float(float_to_bf16(x)); }
 
 inline size_t packed_a_bf16_words(int64_t M, int64_t K) {
@@ -42,8 +57,8 @@ void pack_b_bf16(Trans tb, int64_t K, int64_t N, const float* B, int64_t ldb, ui
 // no fp32 column buffer. Stride 1 only (s.SH == s.SW == 1); any padding and kernel size.
 void pack_b_bf16_im2col(const float* x, const ConvShape& s, int64_t p0, int64_t p1, uint32_t* Bp);
 
-// bias may be null; with accumulate the bias is added on top of C as well.
+// bias may be null; with accumulate the bias is added on top of C as well; relu clamps at 0.
 void gemm_packed_bf16(int64_t M, int64_t N, int64_t K, const uint32_t* Ap, const uint32_t* Bp, float* C,
-                      int64_t ldc, const float* bias, bool accumulate);
+                      int64_t ldc, const float* bias, bool accumulate, bool relu = false);
 
 }  // namespace evn

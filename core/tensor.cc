@@ -193,5 +193,6 @@ template class TensorT<double>;
 template class TensorT<int64_t>;
 template class TensorT<int32_t>;
 template class TensorT<uint8_t>;
+template class TensorT<uint16_t>;  // bfloat16 storage (core/gemm_packed_bf16.h conversions)
 
 }  // namespace evn

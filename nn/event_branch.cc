@@ -15,9 +15,7 @@ std::shared_ptr<Conv2d> conv(int64_t in, int64_t out, int64_t k, Rng& rng) {
 }
 // Conv3x3 -> ReLU -> BN: children 0, 1, 2 as in EI-Nexus vgg_block.
 std::shared_ptr<Sequential> vgg_block(int64_t in, int64_t out, Rng& rng) {
-  auto s = std::make_shared<Sequential>();
-  s->add(conv(in, out, 3, rng)).add(std::make_shared<ReLU>()).add(std::make_shared<BatchNorm2d>(out));
-  return s;
+  return std::make_shared<VggBlock>(conv(in, out, 3, rng), std::make_shared<BatchNorm2d>(out));
 }
 std::shared_ptr<Sequential> pair(int64_t in, int64_t out, Rng& rng) {
   auto s = std::make_shared<Sequential>();

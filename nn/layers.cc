@@ -60,6 +60,21 @@ Sequential& Sequential::add(std::shared_ptr<Module> m) {
   return *this;
 }
 
+VggBlock::VggBlock(std::shared_ptr<Conv2d> conv, std::shared_ptr<BatchNorm2d> bn) : conv_(conv), bn_(bn) {
+  add(conv).add(std::make_shared<ReLU>()).add(bn);
+}
+
+Var VggBlock::forward(const Var& x) {
+  if (!training()) return Sequential::forward(x);
+  const Conv2dOptions& o = conv_->options();
+  if (x.shape().size() != 4 || x.shape()[1] != o.in_channels)
+    fail("Conv2d", "input ", shape_str(x.shape()), " does not have ", o.in_channels, " channels (NCHW)");
+  bn_->count_batch();
+  return ag::conv_relu_bn_train(x, conv_->weight(), o.bias ? conv_->bias() : Var(), bn_->weight(), bn_->bias(),
+                                &bn_->running_mean(), &bn_->running_var(),
+                                Conv2dParams{o.stride, o.stride, o.padding, o.padding}, bn_->params(), precision());
+}
+
 Var Sequential::forward(const Var& x) {
   Var h = x;
   for (auto& m : mods_) h = m->forward(h);

@@ -41,6 +41,8 @@ class BatchNorm2d : public Module {
   Tensor& running_mean() { return *rm_; }
   Tensor& running_var() { return *rv_; }
   const BatchNormParams& params() const { return p_; }
+  // Counts one training batch (num_batches_tracked), for fused callers that bypass forward().
+  void count_batch() { (*nbt_)[0] += 1; }
 
  private:
   BatchNormParams p_;
@@ -72,6 +74,19 @@ class Sequential : public Module {
 
  private:
   std::vector<std::shared_ptr<Module>> mods_;
+};
+
+// Conv2d -> ReLU -> BatchNorm2d (children "0", "1", "2": EI-Nexus' vgg_block names). In train mode
+// the three run as one fused op (ag::conv_relu_bn_train: same values, a third of the saved
+// activations); in eval mode as the plain sequence.
+class VggBlock : public Sequential {
+ public:
+  VggBlock(std::shared_ptr<Conv2d> conv, std::shared_ptr<BatchNorm2d> bn);
+  Var forward(const Var& x) override;
+
+ private:
+  std::shared_ptr<Conv2d> conv_;
+  std::shared_ptr<BatchNorm2d> bn_;
 };
 
 }  // namespace evn::nn

@@ -14,6 +14,7 @@
 #include "core/precision.h"
 #include "core/progress.h"
 #include "events/voxel_grid.h"
+#include "tools/convergence_cli.h"
 #include "tools/eval_cli.h"
 #include "tools/events_cli.h"
 #include "tools/model_cli.h"
@@ -203,6 +204,7 @@ int main(int argc, char** argv) {
   evn::tools::add_simulate_command(app, rc);
   evn::tools::add_model_commands(app, rc);
   evn::tools::add_infer_bench(bench, rc);
+  evn::tools::add_convergence_bench(bench, rc);
   evn::tools::add_eval_command(app, rc);
 
   try {

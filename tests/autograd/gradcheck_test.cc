@@ -201,3 +201,68 @@ TEST(Tape, BackwardNeedsAScalar) {
 
 }  // namespace
 }  // namespace evn::ag
+
+namespace evn::ag {
+namespace {
+TEST(Gradcheck, FusedConvReluBatchNorm) {
+  // Biases pushed positive so most ReLU inputs sit away from the kink; with and without bias.
+  for (bool with_b : {true, false}) {
+    TensorD rm = R({4}), rv = R({4}, 0.5, 2);
+    std::vector<TensorD> in{R({2, 3, 5, 6}), R({4, 3, 3, 3}), R({4}, 0.5, 1.5), R({4})};
+    if (with_b) in.push_back(R({4}, 0.3, 0.6));
+    EXPECT_TRUE(gradcheck([&](auto& v) {
+      TensorD m = rm.clone(), s = rv.clone();
+      return conv_relu_bn_train(v[0], v[1], with_b ? v[4] : VarD(), v[2], v[3], &m, &s, Conv2dParams::same3x3(),
+                                BatchNormParams{});
+    }, in, 1e-5)) << "bias " << with_b;
+  }
+}
+
+TEST(FusedConvReluBatchNorm, EqualsTheThreeOpsInValuesGradientsAndRunningStats) {
+  Rng rng(7);
+  const Tensor x0 = test::random_tensor<float>({2, 5, 9, 11}, rng), w0 = test::random_tensor<float>({6, 5, 3, 3}, rng);
+  const Tensor b0 = test::random_tensor<float>({6}, rng), g0 = test::random_tensor<float>({6}, rng, 0.5, 1.5);
+  const Tensor be0 = test::random_tensor<float>({6}, rng), R0 = test::random_tensor<float>({2, 6, 9, 11}, rng);
+  struct Out {
+    Tensor y, dx, dw, db, dg, dbe, rm, rv;
+  };
+  auto run = [&](bool fused) {
+    Var x(x0.clone(), true), w(w0.clone(), true), b(b0.clone(), true), g(g0.clone(), true), be(be0.clone(), true);
+    Tensor rm({6}), rv = Tensor::full({6}, 1.f);
+    Var y = fused ? conv_relu_bn_train(x, w, b, g, be, &rm, &rv, Conv2dParams::same3x3(), BatchNormParams{})
+                  : batchnorm2d(relu(conv2d(x, w, b, Conv2dParams::same3x3())), g, be, &rm, &rv, true, BatchNormParams{});
+    Out o{y.value().clone(), {}, {}, {}, {}, {}, rm, rv};
+    sum(mul(y, constant(R0))).backward();
+    o.dx = x.grad(), o.dw = w.grad(), o.db = b.grad(), o.dg = g.grad(), o.dbe = be.grad();
+    o.rm = rm, o.rv = rv;
+    return o;
+  };
+  const Out a = run(false), f = run(true);
+  EXPECT_TRUE(test::all_close(f.y, a.y, 0, 0));  // same kernels, same order: bit for bit
+  EXPECT_TRUE(test::all_close(f.rm, a.rm, 0, 0));
+  EXPECT_TRUE(test::all_close(f.rv, a.rv, 0, 0));
+  EXPECT_TRUE(test::all_close(f.dx, a.dx, 1e-5, 1e-5));
+  EXPECT_TRUE(test::all_close(f.dw, a.dw, 1e-5, 1e-5));
+  EXPECT_TRUE(test::all_close(f.db, a.db, 1e-5, 1e-5));
+  EXPECT_TRUE(test::all_close(f.dg, a.dg, 1e-5, 1e-5));
+  EXPECT_TRUE(test::all_close(f.dbe, a.dbe, 1e-5, 1e-5));
+}
+
+TEST(Tape, IntermediateValuesAreReleasedWithTheirLastHandle) {
+  VarD x(R({2, 3}), true);
+  VarD h = exp(x);
+  Node<double>* hn = h.node();
+  VarD y = sum(square(h));
+  EXPECT_TRUE(hn->value.defined());
+  h = VarD();  // the last handle: the graph keeps the node for backward, not its value
+  EXPECT_FALSE(hn->value.defined());
+  y.backward();  // square captured what it needs
+  for (int64_t i = 0; i < 6; ++i) EXPECT_NEAR(x.grad()[i], 2 * std::exp(2 * x.value()[i]), 1e-12);
+  EXPECT_TRUE(x.value().defined());  // leaves keep their values
+  VarD c = exp(constant(TensorD::full({2}, 1.0)));  // constants have no graph: nothing to release
+  VarD c2 = c;
+  c = VarD();
+  EXPECT_TRUE(c2.value().defined());
+}
+}  // namespace
+}  // namespace evn::ag
