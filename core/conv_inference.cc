@@ -5,6 +5,7 @@
 #include "core/error.h"
 #include "core/gemm.h"
 #include "core/gemm_packed.h"
+#include "core/gemm_packed_bf16.h"
 #include "core/im2col.h"
 #include "core/parallel.h"
 
@@ -28,6 +29,15 @@ InferenceConv::InferenceConv(const Tensor& w, const Tensor& b, ConvEpilogue ep) 
   }
 }
 
+void InferenceConv::set_precision(Precision p) {
+  prec_ = effective_precision(p);
+  wpb_.clear();
+  if (prec_ == Precision::kBf16) {
+    wpb_.resize(packed_a_bf16_words(M_, C_ * k_ * k_));
+    pack_a_bf16(Trans::kNo, M_, C_ * k_ * k_, w_.data(), C_ * k_ * k_, wpb_.data());
+  }
+}
+
 void InferenceConv::epilogue(float* y, int64_t ldy, int64_t n) const {
   for (int64_t m = 0; m < M_; ++m) {
     float* __restrict r = y + m * ldy;
@@ -41,9 +51,9 @@ void InferenceConv::epilogue(float* y, int64_t ldy, int64_t n) const {
 }
 
 namespace {
-template <int kSlot>
-std::vector<float>& scratch(size_t n) {
-  thread_local std::vector<float> buf;
+template <int kSlot, class T = float>
+std::vector<T>& scratch(size_t n) {
+  thread_local std::vector<T> buf;
   if (buf.size() < n) buf.resize(n);
   return buf;
 }
@@ -58,6 +68,14 @@ void InferenceConv::forward(const float* x, int64_t H, int64_t W, float* y) cons
   parallel_for(0, nt, 1, [&](int64_t t0, int64_t t1) {
     for (int64_t t = t0; t < t1; ++t) {
       const int64_t p0 = t * tile, p1 = std::min(P, p0 + tile), n = p1 - p0;
+      if (!wpb_.empty()) {  // bf16: im2col fused into the packing
+        auto& bp = scratch<5, uint32_t>(packed_b_bf16_words(K, n));
+        if (k_ == 1) pack_b_bf16(Trans::kNo, K, n, x + p0, P, bp.data());
+        else pack_b_bf16_im2col(x, s, p0, p1, bp.data());
+        gemm_packed_bf16(M_, n, K, wpb_.data(), bp.data(), y + p0, P, b_.data(), false);
+        epilogue(y + p0, P, n);
+        continue;
+      }
       const float* col;
       int64_t ldc;
       if (k_ == 1) {
@@ -118,7 +136,11 @@ void InferenceConv::forward_pixels(const float* x, int64_t H, int64_t W, const s
         j += len;
       }
       auto& out = scratch<3>(static_cast<size_t>(M_ * n));
-      if (!wp_.empty()) {
+      if (!wpb_.empty()) {  // the dense path's words for the same pixel: the same sums
+        auto& bp = scratch<6, uint32_t>(packed_b_bf16_words(K, n));
+        pack_b_bf16(Trans::kNo, K, n, col.data(), n, bp.data());
+        gemm_packed_bf16(M_, n, K, wpb_.data(), bp.data(), out.data(), n, b_.data(), false);
+      } else if (!wp_.empty()) {
         auto& bp = scratch<4>(packed_b_floats(K, n));
         pack_b(Trans::kNo, K, n, col.data(), n, bp.data());
         gemm_packed(M_, n, K, wp_.data(), bp.data(), out.data(), n, b_.data(), false);

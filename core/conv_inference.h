@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "core/precision.h"
 #include "core/tensor.h"
 
 namespace evn {
@@ -23,6 +24,10 @@ class InferenceConv {
   InferenceConv() = default;
   // w [M, C, k, k], b [M] (empty: no bias).
   InferenceConv(const Tensor& w, const Tensor& b, ConvEpilogue ep);
+  // bf16: weights packed once as bf16 pairs, every input tile rounded to bf16 in its packing, fp32
+  // accumulation and epilogue (core/gemm_packed_bf16.h); fp32 where the kernel is not compiled in.
+  void set_precision(Precision p);
+  Precision precision() const { return prec_; }
   void forward(const float* x, int64_t H, int64_t W, float* y) const;
   void forward_pixels(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& pixels, float* y) const;
   // The output where the whole k x k input neighbourhood (inside the image) equals c[channel].
@@ -35,6 +40,8 @@ class InferenceConv {
  private:
   int64_t M_ = 0, C_ = 0, k_ = 1;
   std::vector<float> w_, wp_, b_;  // w_ [M, K] row-major; wp_ packed (when the kernel is available)
+  std::vector<uint32_t> wpb_;      // bf16-packed weights (precision kBf16)
+  Precision prec_ = Precision::kFp32;
   ConvEpilogue ep_;
   void epilogue(float* y, int64_t ldy, int64_t ncols) const;  // y [M, ncols] with row stride ldy
 };

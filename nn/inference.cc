@@ -136,7 +136,7 @@ void copy_out(Tensor& t, const float* src, int64_t C, int64_t h, int64_t w) {
 
 }  // namespace
 
-FastEventBranch::FastEventBranch(EventBranch& net) : in_channels_(net.options().in_channels) {
+FastEventBranch::FastEventBranch(EventBranch& net, Precision prec) : in_channels_(net.options().in_channels) {
   SafeTensors st;
   net.state_dict(st);
   const double eps = 1e-5;
@@ -149,6 +149,8 @@ FastEventBranch::FastEventBranch(EventBranch& net) : in_channels_(net.options().
   det2_ = conv_bn_folded(st, "detector_head._detH2.0", "detector_head._detH2.1", eps);
   des1_ = conv_relu_bn(st, "descriptor_head._desH1.0", "descriptor_head._desH1.2", eps);
   des2_ = conv_bn_folded(st, "descriptor_head._desH2.0", "descriptor_head._desH2.1", eps);
+  for (auto& c : backbone_) c.set_precision(prec);
+  for (auto* c : {&det1_, &det2_, &des1_, &des2_}) c->set_precision(prec);
 }
 
 const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, SparseStats* stats) {
@@ -196,7 +198,7 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
   return out_;
 }
 
-FastSuperPoint::FastSuperPoint(SuperPoint& net) {
+FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec) {
   SafeTensors st;
   net.state_dict(st);
   ConvEpilogue relu;
@@ -207,6 +209,8 @@ FastSuperPoint::FastSuperPoint(SuperPoint& net) {
   pb_ = InferenceConv(st.get("convPb.weight"), st.get("convPb.bias"), {});
   da_ = InferenceConv(st.get("convDa.weight"), st.get("convDa.bias"), relu);
   db_ = InferenceConv(st.get("convDb.weight"), st.get("convDb.bias"), {});
+  for (auto& c : backbone_) c.set_precision(prec);
+  for (auto* c : {&pa_, &pb_, &da_, &db_}) c->set_precision(prec);
 }
 
 const InferenceOutput& FastSuperPoint::run(const Tensor& x) {

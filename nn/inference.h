@@ -29,7 +29,8 @@ struct SparseStats {
 
 class FastEventBranch {
  public:
-  explicit FastEventBranch(EventBranch& net);  // copies the weights (eval-mode statistics)
+  // Copies the weights (eval-mode statistics); prec: the convolutions' GEMM precision.
+  explicit FastEventBranch(EventBranch& net, Precision prec = Precision::kFp32);
   // x [17, H, W], H and W multiples of 8 (already padded). The outputs are this object's buffers,
   // overwritten by the next run (a Tensor copy shares its storage: clone() to keep one).
   const InferenceOutput& run(const Tensor& x, bool sparse = true, SparseStats* stats = nullptr);
@@ -45,7 +46,7 @@ class FastEventBranch {
 
 class FastSuperPoint {
  public:
-  explicit FastSuperPoint(SuperPoint& net);
+  explicit FastSuperPoint(SuperPoint& net, Precision prec = Precision::kFp32);
   const InferenceOutput& run(const Tensor& x);  // x [1, H, W] (grey / 255), multiples of 8; as above, reused buffers
 
  private:

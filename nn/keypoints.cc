@@ -1,6 +1,7 @@
 #include "nn/keypoints.h"
 
 #include <algorithm>
+#include <unordered_map>
 #include <limits>
 #include <numeric>
 
@@ -247,6 +248,47 @@ Features extract_events(EventBranch& net, const Tensor& in, const KeypointOption
   const Tensor& ds = out.descriptors.value();
   return finish_features(lg.reshape({lg.shape()[1], lg.shape()[2], lg.shape()[3]}),
                 ds.reshape({ds.shape()[1], ds.shape()[2], ds.shape()[3]}), p, H, W, &mask, o);
+}
+
+FeatureAgreement feature_agreement(const Features& ref, const Features& test, double radius) {
+  const Tensor& a = ref.kp.keypoints;
+  const Tensor& b = test.kp.keypoints;
+  FeatureAgreement r;
+  r.ref_keypoints = a.defined() ? a.dim(0) : 0;
+  r.test_keypoints = b.defined() ? b.dim(0) : 0;
+  if (r.ref_keypoints == 0) return r;
+  // Bucket the test keypoints by integer pixel: candidates within radius lie in nearby buckets.
+  std::unordered_map<int64_t, std::vector<int64_t>> grid;
+  const int64_t span = static_cast<int64_t>(std::ceil(radius));
+  auto key = [](int64_t x, int64_t y) { return (y << 32) ^ (x & 0xffffffff); };
+  for (int64_t j = 0; j < r.test_keypoints; ++j)
+    grid[key(std::llround(b[2 * j]), std::llround(b[2 * j + 1]))].push_back(j);
+  const int64_t D = ref.kp.descriptors.defined() ? ref.kp.descriptors.dim(1) : 0;
+  double cos_sum = 0, cos_min = 1;
+  for (int64_t i = 0; i < r.ref_keypoints; ++i) {
+    const double x = a[2 * i], y = a[2 * i + 1];
+    int64_t best = -1;
+    double bd = radius * radius;
+    for (int64_t dy = -span; dy <= span; ++dy)
+      for (int64_t dx = -span; dx <= span; ++dx) {
+        auto it = grid.find(key(std::llround(x) + dx, std::llround(y) + dy));
+        if (it == grid.end()) continue;
+        for (int64_t j : it->second) {
+          const double d = (b[2 * j] - x) * (b[2 * j] - x) + (b[2 * j + 1] - y) * (b[2 * j + 1] - y);
+          if (d <= bd && (best < 0 || d < bd || j < best)) bd = d, best = j;
+        }
+      }
+    if (best < 0) continue;
+    ++r.matched;
+    double c = 0;
+    for (int64_t k = 0; k < D; ++k) c += double(ref.kp.descriptors[i * D + k]) * test.kp.descriptors[best * D + k];
+    cos_sum += c;
+    cos_min = std::min(cos_min, c);
+  }
+  r.share_within_radius = static_cast<double>(r.matched) / static_cast<double>(r.ref_keypoints);
+  r.descriptor_cosine_mean = r.matched ? cos_sum / static_cast<double>(r.matched) : 0;
+  r.descriptor_cosine_min = r.matched ? cos_min : 0;
+  return r;
 }
 
 }  // namespace evn::nn

@@ -53,6 +53,15 @@ struct Features {
   Tensor logits, score_map, descriptor_map;
 };
 
+// How far `test` (e.g. bf16) reproduces `ref` (fp32) on the same input: the share of ref's
+// keypoints that have a test keypoint within `radius` pixels, and over those pairs (nearest test
+// keypoint) the mean and minimum cosine of the two descriptors.
+struct FeatureAgreement {
+  int64_t ref_keypoints = 0, test_keypoints = 0, matched = 0;
+  double share_within_radius = 0, descriptor_cosine_mean = 0, descriptor_cosine_min = 0;
+};
+FeatureAgreement feature_agreement(const Features& ref, const Features& test, double radius = 1.0);
+
 // SuperPoint on a grayscale image [H, W] with values in [0, 1] (pixel / 255).
 Features extract_superpoint(SuperPoint& net, const Tensor& gray, const KeypointOptions& o);
 // The event branch on its 17-channel input [17, H, W] (16 voxel bins, then the binary mask):

@@ -49,6 +49,7 @@ struct EvalArgs {
   int trim0 = 20, trim1 = 40;
   std::string rectify = "auto", calibration;
   int frame_step = 0;
+  std::string precision = "fp32";
 };
 
 geometry::Points2 points_of(const Tensor& kp, const std::vector<int32_t>& idx) {
@@ -249,13 +250,14 @@ int run_eval(const EvalArgs& a) {
   nlohmann::json image_prov, event_prov;
   auto sp_net = load_superpoint_weights(a.image_weights, &image_prov);
   std::unique_ptr<nn::EventBranch> eb_net = pseudo ? nullptr : load_event_branch_weights(a.event_weights, &event_prov);
+  const Precision prec = effective_precision(parse_precision(a.precision, "--precision"));
   const auto& tasks = tj.at("tasks");
   const size_t n = a.limit > 0 ? std::min<size_t>(tasks.size(), static_cast<size_t>(a.limit)) : tasks.size();
   const size_t in_flight = static_cast<size_t>(std::max(1, std::min(num_threads(), static_cast<int>(n))));
   std::vector<Networks> nets(in_flight);
   for (Networks& w : nets) {
-    w.sp = std::make_unique<nn::FastSuperPoint>(*sp_net);
-    if (eb_net) w.eb = std::make_unique<nn::FastEventBranch>(*eb_net);
+    w.sp = std::make_unique<nn::FastSuperPoint>(*sp_net, prec);
+    if (eb_net) w.eb = std::make_unique<nn::FastEventBranch>(*eb_net, prec);
   }
   std::mutex pool_mu;
   std::vector<size_t> pool_free(in_flight);
@@ -319,6 +321,7 @@ int run_eval(const EvalArgs& a) {
   size_t rectified = 0;
   for (size_t k = 0; k < n; ++k)
     rectified += tasks[k].contains("event_rectify") || tasks[k].at("event_file").get<std::string>().find('#') != std::string::npos;
+  summary["protocol"]["precision"] = precision_name(prec);
   summary["protocol"]["rectification"] =
       rectified == 0 ? "none (raw events and frames)"
                      : std::to_string(rectified) + " of " + std::to_string(n) +
@@ -401,6 +404,8 @@ void add_eval_command(CLI::App& app, int& rc) {
   c->add_option("--plots", a->plots, "match plots for the first N pairs")->capture_default_str();
   c->add_option("--limit", a->limit, "evaluate only the first N tasks (0: all)");
   c->add_option("--threads", a->threads, "threads (default: all cores)");
+  c->add_option("--precision", a->precision, "networks' convolution precision: fp32 (default) | bf16")
+      ->check(CLI::IsMember({"fp32", "bf16"}))->capture_default_str();
   c->add_option("--out", a->out, "directory for results.csv, summary.json, pose_error_curves.png and plots/");
   c->callback([a, &rc] { rc = run_eval(*a); });
 }

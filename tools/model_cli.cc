@@ -11,6 +11,7 @@
 #include <filesystem>
 #include <fstream>
 #include <memory>
+#include <optional>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -38,6 +39,7 @@ struct ExtractArgs {
   int64_t t0 = 0, t1 = 0;
   int top_k = 1024, threads = 0;
   bool dense = false;
+  std::string precision = "fp32";
 };
 
 }  // namespace
@@ -155,6 +157,7 @@ int run_extract(const ExtractArgs& a) {
   if (a.image.empty() == a.events.empty()) fail("extract", "give exactly one of --image or --events");
   nn::KeypointOptions ko;
   ko.top_k = a.top_k;
+  const Precision prec = effective_precision(parse_precision(a.precision, "--precision"));
   nn::Features f;
   SafeTensors st;
   auto& md = st.metadata();
@@ -163,12 +166,13 @@ int run_extract(const ExtractArgs& a) {
   md["model"] = a.model;
   md["weights"] = a.weights;
   md["conventions"] = "keypoints (x, y) pixels, integer at pixel centres; descriptors L2-normalised; LightGlue sampling";
+  md["precision"] = precision_name(prec);
   if (a.model == "superpoint") {
     if (a.image.empty()) fail("extract", "--model superpoint needs --image (for events use --model event)");
     nlohmann::json prov;
     auto net = load_superpoint_weights(a.weights, &prov);
     md["weights_provenance"] = prov.dump();
-    nn::FastSuperPoint fast(*net);  // the embedded path: same features, no tape
+    nn::FastSuperPoint fast(*net, prec);  // the embedded path: same features, no tape
     f = nn::extract_superpoint(fast, load_gray(a.image), ko);
     md["image"] = std::filesystem::absolute(a.image).string();
   } else if (a.model == "event") {
@@ -181,7 +185,7 @@ int run_extract(const ExtractArgs& a) {
     events::VoxelGridOptions vo;
     vo.bins = static_cast<int>(net->options().in_channels) - 1;
     const Tensor in = events::voxel_grid(ev, vo);
-    nn::FastEventBranch fast(*net);
+    nn::FastEventBranch fast(*net, prec);
     f = nn::extract_events(fast, in, ko, true);
     md["events"] = std::filesystem::absolute(a.events).string();
     md["t0_us"] = std::to_string(a.t0);
@@ -288,6 +292,7 @@ void add_infer_bench(CLI::App* bench, int& rc) {
     double density = 1.0;
     int repeats = 5, threads = 0;
     bool dense = false, json = false;
+    std::string precision = "fp32", weights, image;
   };
   auto a = std::make_shared<InferArgs>();
   auto* c = bench->add_subcommand("infer", "Time the fast inference path (no tape) of either network at one size; for the "
@@ -297,12 +302,20 @@ void add_infer_bench(CLI::App* bench, int& rc) {
   c->add_option("--width", a->width, "input width")->capture_default_str();
   c->add_option("--density", a->density, "event: fraction of pixels with events (1: all)")->capture_default_str();
   c->add_flag("--dense", a->dense, "event: the dense kernel even where the input is sparse");
+  c->add_option("--precision", a->precision, "fp32 | bf16; bf16 also reports its agreement with fp32 on the same input "
+                                             "(share of top-1024 keypoints within 1 px, descriptor cosine)")
+      ->check(CLI::IsMember({"fp32", "bf16"}))->capture_default_str();
+  c->add_option("--weights", a->weights, "weights to time and compare (default: random PyTorch-default init, seed 1)")
+      ->check(CLI::ExistingFile);
+  c->add_option("--image", a->image, "superpoint: a photograph as the input (resized to --height x --width; default: "
+                                     "uniform noise)")->check(CLI::ExistingFile);
   c->add_option("--repeats", a->repeats, "timed runs (median), after one warm-up")->capture_default_str();
   c->add_option("--threads", a->threads, "threads (default: all cores)");
   c->add_flag("--json", a->json, "print one JSON object");
   c->callback([a, &rc] {
     set_num_threads(a->threads);
     Rng rng(1);
+    const Precision prec = effective_precision(parse_precision(a->precision, "--precision"));
     const int64_t H = (a->height + 7) / 8 * 8, W = (a->width + 7) / 8 * 8;
     std::vector<double> secs;
     double gflop = 0, first_fraction = 1;
@@ -315,10 +328,14 @@ void add_infer_bench(CLI::App* bench, int& rc) {
         secs.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
       }
     };
+    nn::KeypointOptions ko;  // the extractors' defaults: top 1024
+    std::optional<nn::FeatureAgreement> agree;
     if (a->model == "event") {
-      nn::EventBranch net(nn::EventBranchOptions(), rng);
-      net.eval();
-      nn::FastEventBranch fast(net);
+      std::unique_ptr<nn::EventBranch> net = a->weights.empty()
+                                                 ? std::make_unique<nn::EventBranch>(nn::EventBranchOptions(), rng)
+                                                 : load_event_branch_weights(a->weights);
+      net->eval();
+      nn::FastEventBranch fast(*net, prec);
       // Events lie on edges: activity along random line segments (2 px wide) until the density
       // is reached; density 1 fills every pixel.
       Tensor x({17, H, W});
@@ -344,12 +361,24 @@ void add_infer_bench(CLI::App* bench, int& rc) {
       time_it([&] { fast.run(x, !a->dense, &st); });
       first_fraction = st.computed_fraction.empty() ? 1 : st.computed_fraction[0];
       fractions = st.computed_fraction;
-      gflop = net.forward_flops(1, H, W) * 1e-9;
+      gflop = net->forward_flops(1, H, W) * 1e-9;
+      if (prec == Precision::kBf16) {
+        nn::FastEventBranch ref(*net, Precision::kFp32);
+        agree = nn::feature_agreement(nn::extract_events(ref, x, ko, !a->dense), nn::extract_events(fast, x, ko, !a->dense));
+      }
     } else {
-      nn::SuperPoint net(rng);
-      nn::FastSuperPoint fast(net);
+      std::unique_ptr<nn::SuperPoint> net = a->weights.empty() ? std::make_unique<nn::SuperPoint>(rng)
+                                                               : load_superpoint_weights(a->weights);
+      nn::FastSuperPoint fast(*net, prec);
       Tensor x({1, H, W});
-      for (int64_t i = 0; i < x.numel(); ++i) x[i] = static_cast<float>(rng.uniform());
+      if (!a->image.empty()) {
+        cv::Mat g = cv::imread(a->image, cv::IMREAD_GRAYSCALE), r;
+        if (g.empty()) fail("bench infer", "cannot read image ", a->image);
+        cv::resize(g, r, cv::Size(static_cast<int>(W), static_cast<int>(H)), 0, 0, cv::INTER_AREA);
+        x = gray_tensor(r).reshape({1, H, W});
+      } else {
+        for (int64_t i = 0; i < x.numel(); ++i) x[i] = static_cast<float>(rng.uniform());
+      }
       time_it([&] { fast.run(x); });
       const int64_t dims[12][3] = {{1, 64, 1}, {64, 64, 1}, {64, 64, 2}, {64, 64, 2}, {64, 128, 4}, {128, 128, 4},
                                    {128, 128, 8}, {128, 128, 8}, {128, 256, 8}, {256, 65, 8}, {128, 256, 8}, {256, 256, 8}};
@@ -357,18 +386,37 @@ void add_infer_bench(CLI::App* bench, int& rc) {
         const double k = (i == 9 || i == 11) ? 1 : 9;
         gflop += 2.0 * dims[i][0] * dims[i][1] * k * (H / dims[i][2]) * (W / dims[i][2]) * 1e-9;
       }
+      if (prec == Precision::kBf16) {
+        nn::FastSuperPoint ref(*net, Precision::kFp32);
+        const Tensor g = x.reshape({H, W});
+        agree = nn::feature_agreement(nn::extract_superpoint(ref, g, ko), nn::extract_superpoint(fast, g, ko));
+      }
     }
     std::sort(secs.begin(), secs.end());
     const double med = secs[secs.size() / 2];
     nlohmann::ordered_json j = {{"benchmark", "infer"}, {"model", a->model}, {"height", H}, {"width", W},
                                 {"density", a->density}, {"mode", a->model == "event" && !a->dense ? "sparse" : "dense"},
                                 {"threads", num_threads()}, {"seconds", med}, {"gflop_dense", gflop},
-                                {"gflops_effective", gflop / med}, {"first_layer_computed_fraction", first_fraction}, {"computed_fractions", fractions}};
-    if (a->json) std::printf("%s\n", j.dump().c_str());
-    else
-      std::printf("%s %lldx%lld density %.2f (%s): %.4f s median, %.1f GFLOP dense, %.1f GFLOP/s effective\n",
+                                {"gflops_effective", gflop / med}, {"first_layer_computed_fraction", first_fraction}, {"computed_fractions", fractions},
+                                {"precision", precision_name(prec)}, {"precision_requested", a->precision},
+                                {"weights", a->weights.empty() ? "random (PyTorch default init, seed 1)" : a->weights},
+                                {"input", a->model == "superpoint" && !a->image.empty() ? a->image : "random"}};
+    if (agree)
+      j["agreement_with_fp32"] = {{"keypoints_fp32", agree->ref_keypoints}, {"keypoints_bf16", agree->test_keypoints},
+                                  {"share_within_1px", agree->share_within_radius},
+                                  {"descriptor_cosine_mean", agree->descriptor_cosine_mean},
+                                  {"descriptor_cosine_min", agree->descriptor_cosine_min}};
+    if (a->json) {
+      std::printf("%s\n", j.dump().c_str());
+    } else {
+      std::printf("%s %lldx%lld density %.2f (%s, %s): %.4f s median, %.1f GFLOP dense, %.1f GFLOP/s effective\n",
                   a->model.c_str(), static_cast<long long>(H), static_cast<long long>(W), a->density,
-                  j["mode"].get<std::string>().c_str(), med, gflop, gflop / med);
+                  j["mode"].get<std::string>().c_str(), precision_name(prec), med, gflop, gflop / med);
+      if (agree)
+        std::printf("  bf16 vs fp32 on the same input: %.2f%% of %lld keypoints within 1 px, descriptor cosine mean %.6f min %.6f\n",
+                    100 * agree->share_within_radius, static_cast<long long>(agree->ref_keypoints),
+                    agree->descriptor_cosine_mean, agree->descriptor_cosine_min);
+    }
     rc = 0;
   });
 }
@@ -444,6 +492,8 @@ void add_model_commands(CLI::App& app, int& rc) {
   e->add_flag("--dense", ea->dense, "also write logits [65,H/8,W/8], score_map [H,W], descriptor_map [256,H/8,W/8]");
   e->add_option("--h5", ea->h5, "also add the features to an hloc-style features.h5");
   e->add_option("--threads", ea->threads, "threads (default: all cores)");
+  e->add_option("--precision", ea->precision, "convolution precision: fp32 (default) | bf16 (bf16 operands, fp32 accumulation)")
+      ->check(CLI::IsMember({"fp32", "bf16"}))->capture_default_str();
   e->add_option("--out", ea->out, "output .safetensors")->required();
   e->callback([ea, &rc] { rc = run_extract(*ea); });
 

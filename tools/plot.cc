@@ -20,7 +20,7 @@ std::string num(double v) {
 }  // namespace
 
 void write_line_plot(const std::string& path, const LinePlot& p) {
-  const int W = 760, H = 460, L = 70, B = 55, T = 34, R = 150;
+  const int W = 800, H = 480, L = 70, B = 55, T = 50, R = 150;
   double x0 = 1e300, x1 = -1e300, y0 = 1e300, y1 = -1e300;
   for (const auto& [name, pts] : p.series)
     for (const auto& [x, y] : pts)
@@ -46,9 +46,9 @@ void write_line_plot(const std::string& path, const LinePlot& p) {
     cv::putText(c, num(y), px(x0, y) + cv::Point(-62, 4), cv::FONT_HERSHEY_SIMPLEX, 0.4, black);
   }
   cv::rectangle(c, px(x0, y0), px(x1, y1), black, 1);
-  cv::putText(c, p.title, cv::Point(L, 22), cv::FONT_HERSHEY_SIMPLEX, 0.55, black, 1, cv::LINE_AA);
+  cv::putText(c, p.title, cv::Point(10, 20), cv::FONT_HERSHEY_SIMPLEX, 0.5, black, 1, cv::LINE_AA);
   cv::putText(c, p.xlabel, cv::Point(L + (W - L - R) / 2 - 30, H - 14), cv::FONT_HERSHEY_SIMPLEX, 0.5, black);
-  cv::putText(c, p.ylabel, cv::Point(6, T - 8), cv::FONT_HERSHEY_SIMPLEX, 0.45, black);
+  cv::putText(c, p.ylabel, cv::Point(10, T - 10), cv::FONT_HERSHEY_SIMPLEX, 0.45, black);
   const cv::Scalar colours[] = {{200, 80, 0}, {0, 0, 200}, {0, 140, 0}, {160, 0, 160}, {0, 140, 160}, {90, 90, 90}};
   int k = 0;
   for (const auto& [name, pts] : p.series) {

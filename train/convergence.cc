@@ -16,7 +16,8 @@ void ConvergenceOptions::check() const {
          " invalid: need steps, batch >= 1 and height, width positive multiples of 8");
   if (!(event_density > 0 && event_density <= 1)) fail("convergence", "event_density ", event_density, " not in (0, 1]");
   if (!(lr > 0)) fail("convergence", "lr ", lr, " must be > 0");
-  if (final_window < 1 || final_window > steps) fail("convergence", "final_window ", final_window, " not in [1, steps ", steps, "]");
+  if (eval_every < 1) fail("convergence", "eval_every ", eval_every, " must be >= 1");
+  if (eval_batch < 1) fail("convergence", "eval_batch ", eval_batch, " must be >= 1");
 }
 
 namespace {
@@ -32,6 +33,12 @@ struct Task {
     o.check();
     Rng init_t(o.seed * 3 + 1), init_s(o.seed * 3);
     teacher = std::make_unique<nn::EventBranch>(nn::EventBranchOptions{}, init_t);
+    {  // BN statistics of the teacher from its own inputs, so its outputs are scaled and input-dependent
+      ag::NoGradGuard ng;
+      teacher->train();
+      Rng cal(o.seed * 3 + 7);
+      for (int i = 0; i < 20; ++i) teacher->forward_all(ag::Var(random_input(o.batch, cal)));
+    }
     teacher->eval();
     student = std::make_unique<nn::EventBranch>(nn::EventBranchOptions{}, init_s);
     student->set_precision(p);
@@ -41,13 +48,15 @@ struct Task {
     opt = std::make_unique<AdamW>(student->trainable_parameters(), ao);
   }
 
-  Tensor next_input() {  // 16 bins with values at event pixels, channel 16 the mask
-    const int64_t B = o.batch, H = o.height, W = o.width;
+  Tensor next_input() { return random_input(o.batch, data_rng); }
+
+  Tensor random_input(int64_t B, Rng& rng) const {  // 16 bins with values at event pixels, channel 16 the mask
+    const int64_t H = o.height, W = o.width;
     Tensor x({B, 17, H, W});
     for (int64_t n = 0; n < B; ++n)
       for (int64_t i = 0; i < H * W; ++i) {
-        if (data_rng.uniform() >= o.event_density) continue;
-        for (int64_t c = 0; c < 16; ++c) x[(n * 17 + c) * H * W + i] = static_cast<float>(data_rng.normal());
+        if (rng.uniform() >= o.event_density) continue;
+        for (int64_t c = 0; c < 16; ++c) x[(n * 17 + c) * H * W + i] = static_cast<float>(rng.normal());
         x[(n * 17 + 16) * H * W + i] = 1.f;
       }
     return x;
@@ -62,7 +71,7 @@ struct Task {
       soft = ag::softmax_channels(ag::scale(t.logits, 4.f)).value();
       desc = ag::l2_normalize_channels(t.descriptors).value();
     }
-    const double cells = static_cast<double>(o.batch * (o.height / 8) * (o.width / 8));
+    const double cells = static_cast<double>(x.dim(0) * (o.height / 8) * (o.width / 8));
     // KL(teacher || student) = sum p (log p - log q): the entropy term is a constant of the batch.
     double entropy = 0;
     for (int64_t i = 0; i < soft.numel(); ++i)
@@ -77,20 +86,27 @@ struct Task {
 
 }  // namespace
 
-std::vector<double> run_distillation(const ConvergenceOptions& o, Precision p,
-                                     const std::function<void(int, double)>& on_step) {
+ConvergenceRun run_distillation(const ConvergenceOptions& o, Precision p,
+                                const std::function<void(int, double)>& on_step) {
   Task t(o, effective_precision(p));
-  t.student->train();
-  std::vector<double> losses;
+  Rng held_out(o.seed * 3 + 11);
+  const Tensor eval_x = t.random_input(o.eval_batch, held_out);
+  ConvergenceRun run;
   for (int step = 0; step < t.o.steps; ++step) {
+    t.student->train();
     ag::Var l = t.loss(t.next_input());
-    losses.push_back(l.value()[0]);
+    run.train_loss.push_back(l.value()[0]);
     t.opt->zero_grad();
     l.backward();
     t.opt->step();
-    if (on_step) on_step(step, losses.back());
+    if ((step + 1) % o.eval_every == 0 || step + 1 == o.steps) {
+      ag::NoGradGuard ng;
+      t.student->eval();
+      run.eval_loss.push_back({step + 1, t.loss(eval_x).value()[0]});
+    }
+    if (on_step) on_step(step, run.train_loss.back());
   }
-  return losses;
+  return run;
 }
 
 std::vector<LayerGradientError> gradient_error_at_init(const ConvergenceOptions& o) {
@@ -119,14 +135,6 @@ std::vector<LayerGradientError> gradient_error_at_init(const ConvergenceOptions&
                    na > 0 && nb > 0 ? ab / std::sqrt(na * nb) : 1.0});
   }
   return out;
-}
-
-double final_loss(const std::vector<double>& losses, int window) {
-  if (losses.empty()) fail("convergence", "no losses");
-  const size_t n = std::min(losses.size(), static_cast<size_t>(std::max(window, 1)));
-  double s = 0;
-  for (size_t i = losses.size() - n; i < losses.size(); ++i) s += losses[i];
-  return s / static_cast<double>(n);
 }
 
 }  // namespace evn::train
