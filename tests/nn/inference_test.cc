@@ -61,11 +61,12 @@ TEST(FastInference, EventBranchMatchesTheTrainingPath) {
 }
 
 TEST(FastInference, SparseEventPathEqualsDenseExactly) {
+  for (Precision prec : {Precision::kFp32, Precision::kBf16}) {
   Rng rng(3);
   EventBranch net(EventBranchOptions(), rng);
   randomise_bn(net, rng);
   net.eval();
-  FastEventBranch fast(net);
+  FastEventBranch fast(net, prec);  // bf16: the sparse path packs the same words, so it is exact too
   for (double density : {0.0, 0.002, 0.05, 0.2}) {
     // Clustered events (a blob) and scattered ones.
     Tensor x = event_input(rng, 64, 96, density);
@@ -78,12 +79,35 @@ TEST(FastInference, SparseEventPathEqualsDenseExactly) {
     for (const auto& [a, b] : {std::pair{&dense.features, &sp.features}, {&dense.logits, &sp.logits},
                                {&dense.descriptors, &sp.descriptors}}) {
       ASSERT_EQ(a->shape(), b->shape());
-      for (int64_t i = 0; i < a->numel(); ++i) ASSERT_EQ((*a)[i], (*b)[i]) << "density " << density << " index " << i;
+      for (int64_t i = 0; i < a->numel(); ++i)
+        ASSERT_EQ((*a)[i], (*b)[i]) << precision_name(prec) << " density " << density << " index " << i;
     }
     if (density <= 0.002) {
       EXPECT_LT(st.computed_fraction[0], 0.05) << density;
     }
   }
+  }
+}
+
+// bf16 inference against fp32 on the same weights and input: close (bf16 operand rounding through
+// 12 layers), and not identical (the bf16 kernel really ran).
+TEST(FastInference, Bf16IsCloseToFp32AndDistinct) {
+  if (effective_precision(Precision::kBf16) != Precision::kBf16) GTEST_SKIP() << "no AVX512_BF16 kernel in this build";
+  Rng rng(8);
+  EventBranch net(EventBranchOptions(), rng);
+  randomise_bn(net, rng);
+  net.eval();
+  FastEventBranch f32(net), b16(net, Precision::kBf16);
+  const Tensor x = event_input(rng, 48, 64, 0.3);
+  const InferenceOutput a = f32.run(x, false), b = b16.run(x, false);
+  double num = 0, den = 0;
+  for (int64_t i = 0; i < a.descriptors.numel(); ++i) {
+    num += (a.descriptors[i] - b.descriptors[i]) * (a.descriptors[i] - b.descriptors[i]);
+    den += a.descriptors[i] * a.descriptors[i];
+  }
+  const double rel = std::sqrt(num / den);
+  EXPECT_LT(rel, 0.05);   // a few 2^-8 roundings per layer, growing with depth
+  EXPECT_GT(rel, 1e-5);   // but not the fp32 result
 }
 
 // No events at all on a larger sensor: every backbone layer stays sparse (only the image border,

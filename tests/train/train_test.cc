@@ -1,6 +1,8 @@
 // Optimizers against hand-computed steps, schedules, clipping, EMA, and exact checkpoint resume.
 #include <gtest/gtest.h>
 
+#include "core/parallel.h"
+
 #include <cmath>
 #include <filesystem>
 
@@ -200,18 +202,40 @@ TEST(Checkpoint, ResumeRepeatsTheUninterruptedRunBitForBit) {
 }
 
 TEST(SyntheticStep, LossFallsAndRunsRepeatBitForBit) {
-  SyntheticStepOptions o;
-  o.batch = 2;
-  o.height = 16;
-  o.width = 16;
-  SyntheticStep a(o), b(o);
-  std::vector<double> la, lb;
-  for (int i = 0; i < 8; ++i) {
-    la.push_back(a.step());
-    lb.push_back(b.step());
+  for (Precision prec : {Precision::kFp32, Precision::kBf16}) {
+    SyntheticStepOptions o;
+    o.batch = 2;
+    o.height = 16;
+    o.width = 16;
+    o.precision = prec;
+    SyntheticStep a(o), b(o);
+    std::vector<double> la, lb;
+    for (int i = 0; i < 8; ++i) {
+      la.push_back(a.step());
+      lb.push_back(b.step());
+    }
+    EXPECT_EQ(la, lb) << precision_name(prec);
+    EXPECT_LT(la.back(), 0.7 * la.front()) << precision_name(prec);
   }
-  EXPECT_EQ(la, lb);
-  EXPECT_LT(la.back(), 0.7 * la.front());
+}
+
+TEST(SyntheticStep, Bf16TracksFp32AndIsThreadCountIndependent) {
+  // The same seed in both precisions: the first loss differs only by bf16 rounding; a bf16 run at
+  // 1 and at 2 threads repeats bit for bit (every reduction has a fixed order).
+  auto losses = [](Precision p, int threads) {
+    set_num_threads(threads);
+    SyntheticStepOptions o;
+    o.batch = 2, o.height = 24, o.width = 32, o.precision = p;
+    SyntheticStep s(o);
+    std::vector<double> l;
+    for (int i = 0; i < 4; ++i) l.push_back(s.step());
+    set_num_threads(0);
+    return l;
+  };
+  const auto f = losses(Precision::kFp32, 2), b1 = losses(Precision::kBf16, 1), b2 = losses(Precision::kBf16, 2);
+  EXPECT_EQ(b1, b2);
+  EXPECT_NEAR(b2[0], f[0], 0.01 * std::abs(f[0]));
+  if (effective_precision(Precision::kBf16) == Precision::kBf16) EXPECT_NE(b2[0], f[0]);
 }
 
 }  // namespace
