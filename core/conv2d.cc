@@ -4,6 +4,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "core/conv3x3_bf16.h"
 #include "core/gemm.h"
 #include "core/gemm_packed.h"
 #include "core/gemm_packed_bf16.h"
@@ -111,6 +112,13 @@ void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* 
   const int64_t ntiles = (P + tile - 1) / tile;
   const bool bf16 = use_bf16<T>("conv2d_forward", prec);
   if constexpr (std::is_same_v<T, float>) {
+    if (bf16 && conv3x3_direct_bf16_supported(s)) {  // the event branch's 3x3 layers: no im2col at all
+      const std::vector<uint32_t> wp = pack_conv3x3_weights_bf16(w.data(), M, s.C);
+      for (int64_t n = 0; n < N; ++n)
+        conv3x3_direct_bf16(x.data() + n * s.C * s.H * s.W, s, wp, M, b ? b->data() : nullptr, relu,
+                            y.data() + n * M * P);
+      return;
+    }
     if (bf16) {
       // As the fp32 path below, with the operands rounded to bf16 pairs while packing.
       std::vector<uint32_t> wp(packed_a_bf16_words(M, K));

@@ -1,0 +1,27 @@
+#pragma once
+// Direct 3x3 convolution (stride 1, zero padding 1) on bf16 channel pairs, without an im2col
+// matrix. The input is packed once per image into pairs of channels per pixel with a zero border,
+//   X2[1 + y][c/2][1 + x] = bf16(x[c even][y][x]) | bf16(x[c + 1][y][x]) << 16   (zero elsewhere;
+//   row-major over image rows, so a tile's three input rows are three contiguous blocks),
+// and the micro-kernel (8 output channels x 48 pixels of one output row, VDPBF16PS) reads each
+// tap's operand straight from it: one pass over the input instead of nine. fp32 accumulation,
+// bias and optional ReLU in the output stage. Summation order: taps outer, channel pairs inner
+// (the im2col GEMM sums channels outer): both within the bf16 bound of core/gemm_packed_bf16.h.
+#include <cstdint>
+#include <vector>
+
+#include "core/im2col.h"
+
+namespace evn {
+
+// 3x3, stride 1, padding 1, and the AVX512_BF16 kernel compiled in.
+bool conv3x3_direct_bf16_supported(const ConvShape& s);
+
+// w [M, C, 3, 3] as bf16 pairs for the kernel: [M/8][tap][C/2][8], zero-padded.
+std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C);
+
+// One image: x [C, H, W] -> y [M, H, W] (row stride W), parallel over output row chunks.
+void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<uint32_t>& wpacked, int64_t M,
+                         const float* bias, bool relu, float* y);
+
+}  // namespace evn
