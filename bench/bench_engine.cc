@@ -61,24 +61,26 @@ struct ConvLayer {
 const ConvLayer kLayers[] = {{17, 64, 3}, {64, 64, 3}, {64, 128, 3}, {128, 128, 3}, {128, 256, 3}, {256, 65, 1}, {256, 256, 1}};
 const int kLevel[] = {0, 0, 2, 2, 3, 3, 3};
 
-// mode 0 forward, 1 backward-input, 2 backward-weight
+// mode 0 forward, 1 backward-input, 2 backward-weight; bf16 0 fp32, 1 bf16 operands (fp32 accumulation;
+// report it against twice the fp32 peak, the VDPBF16PS rate)
 void BM_Conv(benchmark::State& st) {
   const ConvLayer L = kLayers[st.range(0)];
   const int64_t div = int64_t{1} << kLevel[st.range(0)];
   const int64_t H = st.range(1) / div, W = st.range(2) / div, mode = st.range(3);
+  const Precision prec = st.range(4) ? Precision::kBf16 : Precision::kFp32;
   Conv2dParams p{1, 1, L.k / 2, L.k / 2};
   Tensor x = rnd({1, L.cin, H, W}, 1), w = rnd({L.cout, L.cin, L.k, L.k}, 2), b = rnd({L.cout}, 3);
   Tensor y({1, L.cout, H, W}), dx(x.shape()), dw(w.shape()), db({L.cout});
   for (auto _ : st) {
-    if (mode == 0) conv2d_forward(x, w, &b, p, y);
-    else if (mode == 1) conv2d_backward_input(y, w, p, dx);
-    else conv2d_backward_weight(x, y, p, dw, &db);
+    if (mode == 0) conv2d_forward(x, w, &b, p, y, prec);
+    else if (mode == 1) conv2d_backward_input(y, w, p, dx, prec);
+    else conv2d_backward_weight(x, y, p, dw, &db, prec);
   }
   report(st, conv2d_flops(x.shape(), w.shape(), p));
 }
-BENCHMARK(BM_Conv)->ArgNames({"layer", "H", "W", "mode"})
-    ->ArgsProduct({{0, 1, 2, 3, 4, 5, 6}, {256}, {256}, {0, 1, 2}})
-    ->ArgsProduct({{0, 1, 2, 3, 4, 5, 6}, {264}, {352}, {0, 1, 2}})  // 260x346 padded to 8
+BENCHMARK(BM_Conv)->ArgNames({"layer", "H", "W", "mode", "bf16"})
+    ->ArgsProduct({{0, 1, 2, 3, 4, 5, 6}, {256}, {256}, {0, 1, 2}, {0, 1}})
+    ->ArgsProduct({{0, 1, 2, 3, 4, 5, 6}, {264}, {352}, {0, 1, 2}, {0, 1}})  // 260x346 padded to 8
     ->Unit(benchmark::kMillisecond)->UseRealTime();
 
 void BM_EventBranchForward(benchmark::State& st) {
@@ -100,13 +102,15 @@ void BM_EventBranchTrainStep(benchmark::State& st) {
   o.batch = st.range(0);
   o.height = st.range(1);
   o.width = st.range(2);
+  o.precision = st.range(3) ? Precision::kBf16 : Precision::kFp32;
   train::SyntheticStep s(o);
   s.step();
   for (auto _ : st) benchmark::DoNotOptimize(s.step());
   report(st, s.train_gflop() * 1e9);
 }
-BENCHMARK(BM_EventBranchTrainStep)->ArgNames({"batch", "H", "W"})
-    ->Args({1, 256, 256})->Args({8, 256, 256})->Args({32, 256, 256})->Args({8, 264, 352})
+BENCHMARK(BM_EventBranchTrainStep)->ArgNames({"batch", "H", "W", "bf16"})
+    ->ArgsProduct({{1}, {256}, {256}, {0, 1}})->ArgsProduct({{8}, {256}, {256}, {0, 1}})
+    ->ArgsProduct({{32}, {256}, {256}, {0, 1}})->ArgsProduct({{8}, {264}, {352}, {0, 1}})
     ->Iterations(2)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 }  // namespace
