@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "core/gemm_packed_bf16.h"
+#include "core/detail/lane_sum.h"
 #include "core/parallel.h"
 
 #include <type_traits>
@@ -15,19 +16,7 @@ void BatchNormParams::check() const {
 }
 
 namespace {
-// Sums in double over 8 fixed lanes (i mod 8), then the lanes in order: the compiler vectorises
-// the lane loop, and the result does not depend on threads. f(i) gives term i.
-template <class F>
-double lane_sum(int64_t n, F&& f) {
-  double acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-  int64_t i = 0;
-  for (; i + 8 <= n; i += 8)
-    for (int l = 0; l < 8; ++l) acc[l] += f(i + l);
-  for (; i < n; ++i) acc[i % 8] += f(i);
-  double s = 0;
-  for (int l = 0; l < 8; ++l) s += acc[l];
-  return s;
-}
+using detail::lane_sum;
 
 template <class T>
 void check_channels(const char* op, const TensorT<T>& x, const TensorT<T>& v, const char* name) {

@@ -9,7 +9,7 @@
 #include "core/tensor.h"
 
 #if defined(__AVX512BF16__)
-#include <immintrin.h>
+#include "core/detail/bf16_tile.h"
 #endif
 
 namespace evn {
@@ -40,15 +40,12 @@ bool conv3x3_direct_bf16_supported(const ConvShape& s) {
 
 namespace {
 
-inline __mmask16 mask_n(int64_t n) {
-  return n >= 16 ? static_cast<__mmask16>(0xffff) : static_cast<__mmask16>((1u << std::max<int64_t>(n, 0)) - 1u);
-}
+using detail::interleave_pairs;
+using detail::mask_n;
 
 // X2 for one image (layout in the header), Wp = padded_width(W) words per row.
 void pack_input(const float* x, int64_t C, int64_t H, int64_t W, uint32_t* X2) {
   const int64_t C2 = (C + 1) / 2, Wp = padded_width(W);
-  const __m512i idx = _mm512_set_epi16(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8, 23, 7, 22, 6,
-                                       21, 5, 20, 4, 19, 3, 18, 2, 17, 1, 16, 0);
   parallel_for(0, C2 * (H + 2), 64, [&](int64_t r0, int64_t r1) {
     for (int64_t r = r0; r < r1; ++r) {
       const int64_t q = r % C2, yy = r / C2;
@@ -63,7 +60,7 @@ void pack_input(const float* x, int64_t C, int64_t H, int64_t W, uint32_t* X2) {
       for (int64_t c = 0; c < W; c += 16) {
         const __mmask16 m = mask_n(W - c);
         const __m512 l = _mm512_maskz_loadu_ps(m, lo + c), h = hi ? _mm512_maskz_loadu_ps(m, hi + c) : _mm512_setzero_ps();
-        _mm512_mask_storeu_epi32(row + 1 + c, m, _mm512_permutexvar_epi16(idx, (__m512i)_mm512_cvtne2ps_pbh(h, l)));
+        _mm512_mask_storeu_epi32(row + 1 + c, m, interleave_pairs(l, h));
       }
       std::memset(row + 1 + W, 0, static_cast<size_t>(Wp - 1 - W) * 4);
     }
@@ -73,41 +70,12 @@ void pack_input(const float* x, int64_t C, int64_t H, int64_t W, uint32_t* X2) {
 // 8 output channels x n (<= 48) pixels of output row oh from column ow0.
 inline void kernel(const uint32_t* X2, int64_t C2, int64_t Wp, const uint32_t* a, int64_t oh,
                    int64_t ow0, int64_t n, float* y, int64_t ldy, int64_t rows, const float* bias, bool relu) {
-  __m512 acc[8][3];
-#pragma GCC unroll 8
-  for (int r = 0; r < 8; ++r)
-#pragma GCC unroll 3
-    for (int v = 0; v < 3; ++v) acc[r][v] = _mm512_setzero_ps();
+  detail::Tile8x48 tile;
   for (int t = 0; t < 9; ++t) {
     const uint32_t* b = X2 + (oh + t / 3) * C2 * Wp + ow0 + t % 3;
-    for (int64_t q = 0; q < C2; ++q) {
-      const __m512bh b0 = (__m512bh)_mm512_loadu_si512(b), b1 = (__m512bh)_mm512_loadu_si512(b + 16),
-                     b2 = (__m512bh)_mm512_loadu_si512(b + 32);
-#pragma GCC unroll 8
-      for (int r = 0; r < 8; ++r) {
-        const __m512bh ar = (__m512bh)_mm512_set1_epi32(static_cast<int>(a[r]));
-        acc[r][0] = _mm512_dpbf16_ps(acc[r][0], ar, b0);
-        acc[r][1] = _mm512_dpbf16_ps(acc[r][1], ar, b1);
-        acc[r][2] = _mm512_dpbf16_ps(acc[r][2], ar, b2);
-      }
-      a += kMR;
-      b += Wp;
-    }
+    for (int64_t q = 0; q < C2; ++q, a += kMR, b += Wp) tile.step(a, b);
   }
-  __mmask16 mask[3];
-  for (int v = 0; v < 3; ++v) mask[v] = mask_n(n - 16 * v);
-#pragma GCC unroll 8
-  for (int r = 0; r < 8; ++r) {
-    if (r >= rows) break;
-    float* yr = y + r * ldy;
-    const __m512 bv = _mm512_set1_ps(bias ? bias[r] : 0.f);
-#pragma GCC unroll 3
-    for (int v = 0; v < 3; ++v) {
-      __m512 o = _mm512_add_ps(acc[r][v], bv);
-      if (relu) o = _mm512_max_ps(o, _mm512_setzero_ps());
-      _mm512_mask_storeu_ps(yr + 16 * v, mask[v], o);
-    }
-  }
+  tile.store(y, ldy, rows, n, bias, false, relu);
 }
 
 }  // namespace

@@ -7,7 +7,7 @@
 #include "core/error.h"
 
 #if defined(__AVX512BF16__)
-#include <immintrin.h>
+#include "core/detail/bf16_tile.h"
 #endif
 
 namespace evn {
@@ -24,23 +24,14 @@ bool bf16_packed_available() { return true; }
 
 namespace {
 
-inline __mmask16 mask_n(int64_t n) {
-  return n >= 16 ? static_cast<__mmask16>(0xffff) : static_cast<__mmask16>((1u << std::max<int64_t>(n, 0)) - 1u);
-}
+using detail::interleave_pairs;
+using detail::mask_n;
 
 // 16 consecutive pairs of a contiguous row: src[2q], src[2q + 1] for q < 16, n valid floats (<= 32).
 inline __m512i row_pairs(const float* src, int64_t n) {
   const __m512 lo = _mm512_maskz_loadu_ps(mask_n(n), src), hi = _mm512_maskz_loadu_ps(mask_n(n - 16), src + 16);
   // cvtne2ps(hi, lo) puts lo's 16 values in the low half: consecutive bf16 = consecutive pairs.
   return (__m512i)_mm512_cvtne2ps_pbh(hi, lo);
-}
-
-// Interleaves two rows (k even, k + 1) of 16 columns into 16 pair words: word j = lo[j] | hi[j] << 16.
-inline __m512i interleave_pairs(__m512 lo, __m512 hi) {
-  const __m512i packed = (__m512i)_mm512_cvtne2ps_pbh(hi, lo);  // [lo0..lo15, hi0..hi15]
-  const __m512i idx = _mm512_set_epi16(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8, 23, 7, 22, 6,
-                                       21, 5, 20, 4, 19, 3, 18, 2, 17, 1, 16, 0);
-  return _mm512_permutexvar_epi16(idx, packed);
 }
 
 // r[i] = row i of a 16 x 16 block of 32-bit words; on return r[i] = column i.
@@ -202,39 +193,9 @@ namespace {
 
 inline void kernel_8x48(int64_t K2, const uint32_t* a, const uint32_t* b, float* c, int64_t ldc, int64_t rows,
                         int64_t cols, const float* bias, bool accumulate, bool relu) {
-  __m512 acc[8][3];
-#pragma GCC unroll 8
-  for (int r = 0; r < 8; ++r)
-#pragma GCC unroll 3
-    for (int v = 0; v < 3; ++v) acc[r][v] = _mm512_setzero_ps();
-  for (int64_t q = 0; q < K2; ++q) {
-    const __m512bh b0 = (__m512bh)_mm512_loadu_si512(b), b1 = (__m512bh)_mm512_loadu_si512(b + 16),
-                   b2 = (__m512bh)_mm512_loadu_si512(b + 32);
-#pragma GCC unroll 8
-    for (int r = 0; r < 8; ++r) {
-      const __m512bh ar = (__m512bh)_mm512_set1_epi32(static_cast<int>(a[r]));
-      acc[r][0] = _mm512_dpbf16_ps(acc[r][0], ar, b0);
-      acc[r][1] = _mm512_dpbf16_ps(acc[r][1], ar, b1);
-      acc[r][2] = _mm512_dpbf16_ps(acc[r][2], ar, b2);
-    }
-    a += kPackMR;
-    b += kPackNR;
-  }
-  __mmask16 mask[3];
-  for (int v = 0; v < 3; ++v) mask[v] = mask_n(cols - 16 * v);
-#pragma GCC unroll 8
-  for (int r = 0; r < 8; ++r) {
-    if (r >= rows) break;
-    float* cr = c + r * ldc;
-    const __m512 bv = _mm512_set1_ps(bias ? bias[r] : 0.f);
-#pragma GCC unroll 3
-    for (int v = 0; v < 3; ++v) {
-      __m512 x = _mm512_add_ps(acc[r][v], bv);
-      if (accumulate) x = _mm512_add_ps(x, _mm512_maskz_loadu_ps(mask[v], cr + 16 * v));
-      if (relu) x = _mm512_max_ps(x, _mm512_setzero_ps());
-      _mm512_mask_storeu_ps(cr + 16 * v, mask[v], x);
-    }
-  }
+  detail::Tile8x48 t;
+  for (int64_t q = 0; q < K2; ++q, a += kPackMR, b += kPackNR) t.step(a, b);
+  t.store(c, ldc, rows, cols, bias, accumulate, relu);
 }
 
 }  // namespace

@@ -1,6 +1,7 @@
 #include "core/relu_batchnorm.h"
 
 #include "core/gemm_packed_bf16.h"
+#include "core/detail/lane_sum.h"
 #include "core/parallel.h"
 
 namespace evn {
@@ -10,18 +11,7 @@ inline double value(float v) { return v; }
 inline double value(double v) { return v; }
 inline double value(uint16_t h) { return bf16_to_float(h); }
 
-// Sum over [0, n) in double over 8 fixed lanes, then the lanes in order.
-template <class F>
-double lane_sum(int64_t n, F&& f) {
-  double acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-  int64_t i = 0;
-  for (; i + 8 <= n; i += 8)
-    for (int l = 0; l < 8; ++l) acc[l] += f(i + l);
-  for (; i < n; ++i) acc[i % 8] += f(i);
-  double s = 0;
-  for (int l = 0; l < 8; ++l) s += acc[l];
-  return s;
-}
+using detail::lane_sum;
 }  // namespace
 
 template <class T, class R>
