@@ -3,6 +3,8 @@
 #include <cstdlib>
 #include <map>
 #include <mutex>
+
+#include <sys/mman.h>
 #include <cstring>
 #include <sstream>
 
@@ -33,6 +35,7 @@ namespace {
 class BlockCache {
  public:
   static constexpr size_t kMinBytes = size_t{256} << 10;
+  static constexpr size_t kHugeBytes = size_t{2} << 20;
   static constexpr size_t kMaxCached = size_t{8} << 30;  // of the 24 GiB machine
   void* get(size_t bytes) {
     if (bytes >= kMinBytes) {
@@ -44,6 +47,14 @@ class BlockCache {
         cached_ -= bytes;
         return p;
       }
+    }
+    if (bytes >= 4 * kHugeBytes) {  // rounding up costs at most a quarter
+      // 2 MiB-aligned and advised as transparent huge pages: one fault per 2 MiB instead of 512
+      // (first-touch faults dominated a one-shot 1024x1024 extraction).
+      const size_t rounded = (bytes + kHugeBytes - 1) / kHugeBytes * kHugeBytes;
+      void* p = std::aligned_alloc(kHugeBytes, rounded);
+      if (p) madvise(p, rounded, MADV_HUGEPAGE);
+      return p;
     }
     return std::aligned_alloc(64, bytes);
   }

@@ -125,12 +125,14 @@ void pool_region(Region& r, int64_t H, int64_t W) {
   r.dirty = std::move(o);
 }
 
-void ensure(std::vector<float>& v, size_t n) {
-  if (v.size() < n) v.resize(n);
+// Reused activation buffers: uninitialised block-cache storage (huge pages, no zero fill; every
+// element is written before it is read).
+void ensure(Tensor& v, size_t n) {
+  if (static_cast<size_t>(v.numel()) < n) v = Tensor::empty({static_cast<int64_t>(n)});
 }
 
 void copy_out(Tensor& t, const float* src, int64_t C, int64_t h, int64_t w) {
-  if (t.shape() != Shape{C, h, w}) t = Tensor({C, h, w});
+  if (t.shape() != Shape{C, h, w}) t = Tensor::empty({C, h, w});
   std::copy_n(src, C * h * w, t.data());
 }
 
@@ -198,6 +200,11 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
   return out_;
 }
 
+void FastSuperPoint::set_band_rows(int64_t rows) {
+  if (rows != 0 && (rows < 2 || rows % 2)) fail("FastSuperPoint", "band rows ", rows, " must be even and >= 2 (or 0: no bands)");
+  band_rows_ = rows;
+}
+
 FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec) {
   SafeTensors st;
   net.state_dict(st);
@@ -217,12 +224,35 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
   check_ndim("FastSuperPoint", "input", x, 3);
   const int64_t H = x.dim(1), W = x.dim(2);
   if (x.dim(0) != 1 || H % 8 || W % 8) fail("FastSuperPoint", "input ", shape_str(x.shape()), ": expected [1, H, W], multiples of 8");
-  ensure(a_, static_cast<size_t>(64 * H * W));
-  ensure(b_, static_cast<size_t>(64 * H * W));
-  int64_t h = H, w = W;
-  const float* in = x.data();
-  for (int k = 0; k < 8; ++k) {
-    if (k == 2 || k == 4 || k == 6) {
+  // Full resolution, banded: pooled rows [y0 / 2, y1 / 2) from conv1b rows [y0, y1), which need
+  // conv1a rows [y0 - 1, y1 + 1) and so input rows [y0 - 2, y1 + 2) (clipped at the image border,
+  // where the zero padding is the true one). Rows computed next to a band cut are discarded.
+  const int64_t C1 = backbone_[0].out_channels(), C2 = backbone_[1].out_channels();
+  const int64_t band = band_rows_ > 0 ? std::min(band_rows_, H) : H;
+  ensure(b_, static_cast<size_t>(C2 * (H / 2) * (W / 2)));
+  for (int64_t y0 = 0; y0 < H; y0 += band) {
+    const int64_t y1 = std::min(H, y0 + band), i0 = std::max<int64_t>(0, y0 - 2), i1 = std::min(H, y1 + 2), hb = i1 - i0;
+    ensure(band1_, static_cast<size_t>(C1 * hb * W));
+    ensure(band2_, static_cast<size_t>(C2 * hb * W));
+    backbone_[0].forward(x.data() + i0 * W, hb, W, band1_.data());
+    backbone_[1].forward(band1_.data(), hb, W, band2_.data());
+    // 2x2 max-pool of rows [y0, y1) (y0 even: band is even) into the half-resolution map.
+    const int64_t w2 = W / 2, H2 = H / 2;
+    parallel_for(0, C2, 1, [&](int64_t c0, int64_t c1) {
+      for (int64_t c = c0; c < c1; ++c)
+        for (int64_t y = y0; y < y1; y += 2) {
+          const float* r0 = band2_.data() + (c * hb + y - i0) * W;
+          const float* r1 = r0 + W;
+          float* o = b_.data() + (c * H2 + y / 2) * w2;
+          for (int64_t j = 0; j < w2; ++j) o[j] = std::max(std::max(r0[2 * j], r0[2 * j + 1]), std::max(r1[2 * j], r1[2 * j + 1]));
+        }
+    });
+  }
+  ensure(a_, static_cast<size_t>(C2 * (H / 2) * (W / 2)));
+  int64_t h = H / 2, w = W / 2;
+  const float* in = b_.data();
+  for (int k = 2; k < 8; ++k) {
+    if (k == 4 || k == 6) {
       maxpool(a_.data(), backbone_[static_cast<size_t>(k - 1)].out_channels(), h, w, b_.data());
       h /= 2, w /= 2;
       in = b_.data();

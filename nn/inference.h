@@ -40,19 +40,25 @@ class FastEventBranch {
   int64_t in_channels_;
   std::vector<InferenceConv> backbone_;  // l1.0 l1.1 | l2.0 l2.1 | l3.0 l3.1 | l4.0 l4.1
   InferenceConv det1_, det2_, des1_, des2_;
-  std::vector<float> a_, b_, head_;
+  Tensor a_, b_, head_;  // reused buffers (block cache: no zero fill, no page faults after the first run)
   InferenceOutput out_;
 };
 
+// The two full-resolution layers (conv1a, conv1b, then the first max-pool) run in bands of
+// output rows with a 2-row halo, so no full-resolution 64-channel map is ever held: at 1024x1024
+// that is 2 x 256 MB of buffers avoided, for 4 halo rows of recomputation per band. The outputs
+// equal the unbanded network's bit for bit (every output row sees the same inputs and kernel).
 class FastSuperPoint {
  public:
   explicit FastSuperPoint(SuperPoint& net, Precision prec = Precision::kFp32);
   const InferenceOutput& run(const Tensor& x);  // x [1, H, W] (grey / 255), multiples of 8; as above, reused buffers
+  void set_band_rows(int64_t rows);  // even, >= 2; 0 = the whole image in one band (for tests)
 
  private:
   std::vector<InferenceConv> backbone_;  // conv1a .. conv4b
   InferenceConv pa_, pb_, da_, db_;
-  std::vector<float> a_, b_, head_;
+  int64_t band_rows_ = 32;
+  Tensor a_, b_, head_, band1_, band2_;
   InferenceOutput out_;
 };
 

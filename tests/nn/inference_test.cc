@@ -158,3 +158,30 @@ TEST(FastInference, SuperPointMatchesTheTrainingPath) {
   for (int64_t i = 0; i < a.kp.keypoints.numel(); ++i) same += a.kp.keypoints[i] == b.kp.keypoints[i];
   EXPECT_GE(same, a.kp.keypoints.numel() - 4);  // near-ties may swap order
 }
+
+// Banded full-resolution layers: every band size gives the unbanded outputs bit for bit, in fp32
+// and bf16 (bands of 2 rows, a size that does not divide the height, one band for all).
+TEST(FastInference, SuperPointBandsEqualTheWholeImage) {
+  for (Precision prec : {Precision::kFp32, Precision::kBf16}) {
+    Rng rng(9);
+    SuperPoint net(rng);
+    FastSuperPoint fast(net, prec);
+    Tensor x({1, 40, 48});
+    for (int64_t i = 0; i < x.numel(); ++i) x[i] = static_cast<float>(rng.uniform());
+    fast.set_band_rows(0);
+    const InferenceOutput& w = fast.run(x);
+    const InferenceOutput whole{w.features.clone(), w.logits.clone(), w.descriptors.clone()};
+    for (int64_t band : {2, 6, 16, 64}) {
+      fast.set_band_rows(band);
+      const InferenceOutput& b = fast.run(x);
+      for (const auto& [p, q] : {std::pair{&whole.features, &b.features}, {&whole.logits, &b.logits},
+                                 {&whole.descriptors, &b.descriptors}})
+        for (int64_t i = 0; i < p->numel(); ++i)
+          ASSERT_EQ((*p)[i], (*q)[i]) << precision_name(prec) << " band " << band << " index " << i;
+    }
+  }
+  Rng rng(1);
+  SuperPoint net(rng);
+  FastSuperPoint fast(net);
+  EXPECT_THROW(fast.set_band_rows(3), Error);
+}
