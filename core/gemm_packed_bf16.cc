@@ -34,6 +34,12 @@ inline __m512i row_pairs(const float* src, int64_t n) {
   return (__m512i)_mm512_cvtne2ps_pbh(hi, lo);
 }
 
+// The same 16 pairs from a row already in bf16 bits (n valid values, <= 32): the words as they lie.
+inline __m512i row_pairs(const uint16_t* src, int64_t n) {
+  const __mmask32 m = n >= 32 ? ~__mmask32{0} : static_cast<__mmask32>((uint64_t{1} << std::max<int64_t>(n, 0)) - 1u);
+  return _mm512_maskz_loadu_epi16(m, src);
+}
+
 // r[i] = row i of a 16 x 16 block of 32-bit words; on return r[i] = column i.
 inline void transpose16(__m512i r[16]) {
   __m512i t[16];
@@ -61,7 +67,8 @@ inline void transpose16(__m512i r[16]) {
 
 // Pairs q in [0, K2) of `rows` contiguous rows (row r at X + r * ld, K floats) written transposed:
 // P[q * width + r], for a group of min(16, width) lanes; lanes from `rows` to the group's end are zero.
-inline void pack_rows_transposed(const float* X, int64_t ld, int64_t rows, int64_t K, uint32_t* P, int64_t width) {
+template <class S>  // S = float (rounded here) or uint16_t (bf16 bits)
+inline void pack_rows_transposed(const S* X, int64_t ld, int64_t rows, int64_t K, uint32_t* P, int64_t width) {
   const int64_t K2 = (K + 1) / 2;
   for (int64_t q0 = 0; q0 < K2; q0 += 16) {
     __m512i r[16];
@@ -92,6 +99,14 @@ void pack_a_bf16(Trans ta, int64_t M, int64_t K, const float* A, int64_t lda, ui
           dst[q * kPackMR + r] = r < rows ? pair_scalar(A[2 * q * lda + i0 + r], 2 * q + 1 < K ? A[(2 * q + 1) * lda + i0 + r] : 0.f) : 0u;
     }
   }
+}
+
+void pack_b_bf16_rows(int64_t K, int64_t N, const uint16_t* B, int64_t ldb, uint32_t* Bp) {
+  const int64_t K2 = (K + 1) / 2;
+  for (int64_t j0 = 0; j0 < N; j0 += kPackNR)
+    for (int64_t g = 0; g < kPackNR; g += 16)
+      pack_rows_transposed(B + (j0 + g) * ldb, ldb, std::clamp<int64_t>(std::min(kPackNR, N - j0) - g, 0, 16), K,
+                           Bp + j0 * K2 + g, kPackNR);
 }
 
 void pack_b_bf16(Trans tb, int64_t K, int64_t N, const float* B, int64_t ldb, uint32_t* Bp) {
@@ -253,6 +268,17 @@ void pack_b_bf16_im2col(const float* x, const ConvShape& s, int64_t p0, int64_t 
   std::vector<float> col(static_cast<size_t>(s.K() * (p1 - p0)));
   im2col(x, s, p0, p1, col.data(), p1 - p0);
   pack_b_bf16(Trans::kNo, s.K(), p1 - p0, col.data(), p1 - p0, Bp);
+}
+
+void pack_b_bf16_rows(int64_t K, int64_t N, const uint16_t* B, int64_t ldb, uint32_t* Bp) {
+  const int64_t K2 = (K + 1) / 2;
+  for (int64_t j0 = 0; j0 < N; j0 += kPackNR)
+    for (int64_t q = 0; q < K2; ++q)
+      for (int64_t c = 0; c < kPackNR; ++c) {
+        const int64_t j = j0 + c;
+        const uint32_t lo = j < N ? B[j * ldb + 2 * q] : 0u, hi = j < N && 2 * q + 1 < K ? B[j * ldb + 2 * q + 1] : 0u;
+        Bp[j0 * K2 + q * kPackNR + c] = lo | (hi << 16);
+      }
 }
 
 void gemm_packed_bf16(int64_t M, int64_t N, int64_t K, const uint32_t* Ap, const uint32_t* Bp, float* C,

@@ -36,7 +36,12 @@ class BlockCache {
  public:
   static constexpr size_t kMinBytes = size_t{256} << 10;
   static constexpr size_t kHugeBytes = size_t{2} << 20;
-  static constexpr size_t kMaxCached = size_t{8} << 30;  // of the 24 GiB machine
+  // At most 8 GiB of the 24 GiB machine; EVN_BLOCK_CACHE_MB overrides (0: no cache, every block
+  // goes back to malloc: the smallest footprint, paid in page faults).
+  const size_t kMaxCached = [] {
+    const char* e = std::getenv("EVN_BLOCK_CACHE_MB");
+    return e ? static_cast<size_t>(std::strtoull(e, nullptr, 10)) << 20 : size_t{8} << 30;
+  }();
   void* get(size_t bytes) {
     if (bytes >= kMinBytes) {
       std::lock_guard<std::mutex> lock(mu_);

@@ -273,3 +273,29 @@ TEST(Bf16, Im2colPackingEqualsIm2colThenPack) {
 }
 }  // namespace
 }  // namespace evn
+
+namespace evn {
+namespace {
+// A saved bf16 copy gives the grad-weight of the fp32 input bit for bit: the same rounding (the
+// packing's and to_bf16's are both nearest-even), the same reduction.
+TEST(Conv2dBf16, GradWeightFromSavedBf16BitsEqualsRoundingInThePacking) {
+  Rng rng(37);
+  for (auto [C, M, H, W, k] : std::vector<std::tuple<int64_t, int64_t, int64_t, int64_t, int64_t>>{
+           {17, 16, 12, 15, 3}, {64, 64, 20, 24, 3}, {7, 5, 9, 9, 1}, {4, 3, 5, 33, 3}}) {
+    const Conv2dParams p{1, 1, k / 2, k / 2};
+    Tensor x = test::random_tensor<float>({2, C, H, W}, rng), dy = test::random_tensor<float>({2, M, H, W}, rng);
+    Tensor a({M, C, k, k}), b({M, C, k, k}), da({M}), dbb({M});
+    conv2d_backward_weight(x, dy, p, a, &da, Precision::kBf16);
+    const TensorT<uint16_t> xh = to_bf16(x);
+    for (int64_t i = 0; i < x.numel(); ++i) ASSERT_EQ(xh[i], float_to_bf16(x[i])) << i;
+    conv2d_backward_weight_bf16(xh, dy, p, b, &dbb);
+    if (bf16_packed_available()) {
+      EXPECT_TRUE(test::all_close(b, a, 0, 0)) << "C=" << C << " M=" << M << " k=" << k;
+    } else {  // portable build: fp32 from the rounded values, within the bound of the rounding
+      EXPECT_TRUE(test::all_close(b, a, 1e-1, 1e-2)) << "C=" << C << " M=" << M << " k=" << k;
+    }
+    EXPECT_TRUE(test::all_close(dbb, da, 0, 0));
+  }
+}
+}  // namespace
+}  // namespace evn
