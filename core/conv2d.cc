@@ -227,6 +227,9 @@ void conv2d_backward_input(const TensorT<T>& dy, const TensorT<T>& w, const Conv
 }
 
 namespace {
+template <class T>
+void bias_grad(const TensorT<T>& dy, int64_t N, int64_t M, int64_t P, TensorT<T>& db);
+
 // The grad-weight reduction, with x stored as S: T itself, or uint16_t bf16 bits (then bf16 is set).
 template <class T, class S>
 void weight_grad(const S* xdata, const ConvShape& s, int64_t N, const TensorT<T>& dy, TensorT<T>& dw, TensorT<T>* db,
@@ -291,24 +294,28 @@ void weight_grad(const S* xdata, const ConvShape& s, int64_t N, const TensorT<T>
   dw.fill(T(0));
   for (const auto& pt : partial)
     for (int64_t i = 0; i < M * K; ++i) dw[i] += pt[i];
-  if (db) {
-    parallel_for(0, M, 8, [&](int64_t m0, int64_t m1) {
-      for (int64_t m = m0; m < m1; ++m) {
-        // 16 fixed lanes (q mod 16), then the lanes in order: vectorised and thread-independent.
-        T acc[16] = {};
-        for (int64_t n = 0; n < N; ++n) {
-          const T* d = dy.data() + (n * M + m) * P;
-          int64_t q = 0;
-          for (; q + 16 <= P; q += 16)
-            for (int l = 0; l < 16; ++l) acc[l] += d[q + l];
-          for (; q < P; ++q) acc[q % 16] += d[q];
-        }
-        T sum = 0;
-        for (int l = 0; l < 16; ++l) sum += acc[l];
-        (*db)[m] = sum;
+  if (db) bias_grad(dy, N, M, P, *db);
+}
+
+// db[m] = sum of dy over images and pixels: 16 fixed lanes (q mod 16), then the lanes in order,
+// vectorised and thread-independent.
+template <class T>
+void bias_grad(const TensorT<T>& dy, int64_t N, int64_t M, int64_t P, TensorT<T>& db) {
+  parallel_for(0, M, 8, [&](int64_t m0, int64_t m1) {
+    for (int64_t m = m0; m < m1; ++m) {
+      T acc[16] = {};
+      for (int64_t n = 0; n < N; ++n) {
+        const T* d = dy.data() + (n * M + m) * P;
+        int64_t q = 0;
+        for (; q + 16 <= P; q += 16)
+          for (int l = 0; l < 16; ++l) acc[l] += d[q + l];
+        for (; q < P; ++q) acc[q % 16] += d[q];
       }
-    });
-  }
+      T sum = 0;
+      for (int l = 0; l < 16; ++l) sum += acc[l];
+      db[m] = sum;
+    }
+  });
 }
 }  // namespace
 
@@ -331,7 +338,16 @@ void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Con
   const ConvShape s = conv2d_shape("conv2d_backward_weight", x, dw, p);
   check_shape("conv2d_backward_weight", "grad_output", dy, {x.dim(0), dw.dim(0), s.OH(), s.OW()});
   if (db) check_shape("conv2d_backward_weight", "grad_bias", *db, {dw.dim(0)});
-  weight_grad<T, T>(x.data(), s, x.dim(0), dy, dw, db, use_bf16<T>("conv2d_backward_weight", prec));
+  const bool bf16 = use_bf16<T>("conv2d_backward_weight", prec);
+  if constexpr (std::is_same_v<T, float>) {
+    // Wide 3x3 layers: the direct kernel, no im2col (on small maps the GEMM path is faster).
+    if (bf16 && conv3x3_weight_grad_bf16_supported(s) && s.W >= 64) {
+      conv3x3_weight_grad_bf16(x.data(), dy.data(), x.dim(0), s, dw.dim(0), dw.data());
+      if (db) bias_grad(dy, x.dim(0), dw.dim(0), s.P(), *db);
+      return;
+    }
+  }
+  weight_grad<T, T>(x.data(), s, x.dim(0), dy, dw, db, bf16);
 }
 
 void conv2d_backward_weight_bf16(const TensorT<uint16_t>& x, const Tensor& dy, const Conv2dParams& p, Tensor& dw,

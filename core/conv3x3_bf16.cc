@@ -42,6 +42,8 @@ namespace {
 
 using detail::interleave_pairs;
 using detail::mask_n;
+using detail::pack_rows_transposed;
+using detail::transpose16;
 
 // X2 for one image (layout in the header), Wp = padded_width(W) words per row.
 void pack_input(const float* x, int64_t C, int64_t H, int64_t W, uint32_t* X2) {
@@ -80,6 +82,98 @@ inline void kernel(const uint32_t* X2, int64_t C2, int64_t Wp, const uint32_t* a
 
 }  // namespace
 
+bool conv3x3_weight_grad_bf16_supported(const ConvShape& s) { return conv3x3_direct_bf16_supported(s) && s.C % 16 == 0; }
+
+namespace {
+// 16 pair words of one image row from column col0 on: (row[col0 + 2q], row[col0 + 2q + 1]), zero
+// outside [0, W) (col0 may be -1: the left border).
+inline __m512i row_pairs_window(const float* row, int64_t col0, int64_t W) {
+  const int64_t a = std::max<int64_t>(0, -col0), b = std::min<int64_t>(32, W - col0);
+  const __mmask16 lo = b > a ? static_cast<__mmask16>(mask_n(std::min<int64_t>(b, 16)) & ~mask_n(a)) : __mmask16{0};
+  const __mmask16 hi = b > 16 ? static_cast<__mmask16>(mask_n(b - 16) & ~mask_n(a - 16)) : __mmask16{0};
+  const uintptr_t base = reinterpret_cast<uintptr_t>(row) + col0 * 4;  // masked lanes are never touched
+  const __m512 l = _mm512_maskz_loadu_ps(lo, reinterpret_cast<const float*>(base));
+  const __m512 h = _mm512_maskz_loadu_ps(hi, reinterpret_cast<const float*>(base + 64));
+  return (__m512i)_mm512_cvtne2ps_pbh(h, l);
+}
+}  // namespace
+
+void conv3x3_weight_grad_bf16(const float* x, const float* dz, int64_t N, const ConvShape& s, int64_t M, float* dw) {
+  if (!conv3x3_weight_grad_bf16_supported(s)) fail("conv3x3_weight_grad_bf16", "needs 3x3, stride 1, padding 1, C % 16 == 0; C = ", s.C);
+  const int64_t C = s.C, H = s.H, W = s.W, np = (W + 1) / 2, npE = np + 1, J = 9 * C;
+  const int64_t panels = (M + kMR - 1) / kMR, jblocks = J / kNR, G = std::min<int64_t>(8, H);
+  // Pair layouts of one image: XO[1 + y][i][c] = (x[c][y][2i], x[c][y][2i + 1]) and XE the same
+  // one pixel to the left, (x[c][y][2i - 1], x[c][y][2i]); rows 0 and H + 1 zero. Tap kw reads
+  // XE at i = p (kw 0), XO at p (kw 1), XE at p + 1 (kw 2) for output pixels (2p, 2p + 1).
+  TensorT<int32_t> xe_buf = TensorT<int32_t>::empty({H + 2, npE, C}), xo_buf = TensorT<int32_t>::empty({H + 2, npE, C});
+  TensorT<int32_t> dz_buf = TensorT<int32_t>::empty({panels, H, np, kMR});
+  uint32_t* XE = reinterpret_cast<uint32_t*>(xe_buf.data());
+  uint32_t* XO = reinterpret_cast<uint32_t*>(xo_buf.data());
+  uint32_t* DZ = reinterpret_cast<uint32_t*>(dz_buf.data());
+  std::vector<Tensor> partial;
+  for (int64_t g = 0; g < G; ++g) partial.emplace_back(Shape{panels * kMR, J});
+  for (int64_t n = 0; n < N; ++n) {
+    const float* xn = x + n * C * H * W;
+    const float* dzn = dz + n * M * H * W;
+    parallel_for(0, H + 2, 4, [&](int64_t y0, int64_t y1) {
+      for (int64_t yy = y0; yy < y1; ++yy)
+        for (int a = 0; a < 2; ++a) {
+          uint32_t* X2 = (a ? XO : XE) + yy * npE * C;
+          if (yy == 0 || yy == H + 1) {
+            std::memset(X2, 0, static_cast<size_t>(npE * C) * 4);
+            continue;
+          }
+          for (int64_t c0 = 0; c0 < C; c0 += 16)
+            for (int64_t i0 = 0; i0 < npE; i0 += 16) {
+              __m512i r[16];
+              for (int k = 0; k < 16; ++k) r[k] = row_pairs_window(xn + ((c0 + k) * H + yy - 1) * W, 2 * i0 - (a ? 0 : 1), W);
+              transpose16(r);
+              for (int64_t k = 0; k < std::min<int64_t>(16, npE - i0); ++k) _mm512_storeu_si512(X2 + (i0 + k) * C + c0, r[k]);
+            }
+        }
+    });
+    parallel_for(0, panels * H, 16, [&](int64_t r0, int64_t r1) {
+      for (int64_t r = r0; r < r1; ++r) {
+        const int64_t pm = r / H, oh = r % H;
+        pack_rows_transposed(dzn + (pm * kMR * H + oh) * W, H * W, std::min(kMR, M - pm * kMR), W, DZ + r * np * kMR, kMR);
+      }
+    });
+    parallel_for(0, G * jblocks, 1, [&](int64_t t0, int64_t t1) {
+      for (int64_t task = t0; task < t1; ++task) {
+        const int64_t g = task / jblocks, jb = task % jblocks;
+        const uint32_t* src[3];
+        int64_t kh[3];
+        for (int v = 0; v < 3; ++v) {
+          const int64_t j = jb * kNR + 16 * v, t = j / C, c0 = j % C, kw = t % 3;
+          kh[v] = t / 3;
+          src[v] = (kw == 1 ? XO : XE) + (kw == 2 ? 1 : 0) * C + c0;
+        }
+        float* out = partial[static_cast<size_t>(g)].data() + jb * kNR;
+        for (int64_t oh = H * g / G; oh < H * (g + 1) / G; ++oh)
+          for (int64_t pm = 0; pm < panels; ++pm) {
+            detail::Tile8x48 tile;
+            const uint32_t* a = DZ + (pm * H + oh) * np * kMR;
+            const uint32_t* b0 = src[0] + (oh + kh[0]) * npE * C;
+            const uint32_t* b1 = src[1] + (oh + kh[1]) * npE * C;
+            const uint32_t* b2 = src[2] + (oh + kh[2]) * npE * C;
+            for (int64_t p = 0; p < np; ++p, a += kMR, b0 += C, b1 += C, b2 += C) tile.step(a, b0, b1, b2);
+            tile.store(out + pm * kMR * J, J, std::min(kMR, M - pm * kMR), kNR, nullptr, true, false);
+          }
+      }
+    });
+  }
+  // dw[m][c][t] = sum of the groups' partials in group order, from the (tap, channel) columns.
+  parallel_for(0, M, 4, [&](int64_t m0, int64_t m1) {
+    for (int64_t m = m0; m < m1; ++m)
+      for (int64_t t = 0; t < 9; ++t)
+        for (int64_t c = 0; c < C; ++c) {
+          float v = 0;
+          for (int64_t g = 0; g < G; ++g) v += partial[static_cast<size_t>(g)][m * J + t * C + c];
+          dw[(m * C + c) * 9 + t] = v;
+        }
+  });
+}
+
 void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
                          const float* bias, bool relu, float* y) {
   if (!conv3x3_direct_bf16_supported(s)) fail("conv3x3_direct_bf16", "needs 3x3, stride 1, padding 1");
@@ -105,6 +199,11 @@ void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<u
 #else
 
 bool conv3x3_direct_bf16_supported(const ConvShape&) { return false; }
+bool conv3x3_weight_grad_bf16_supported(const ConvShape&) { return false; }
+
+void conv3x3_weight_grad_bf16(const float*, const float*, int64_t, const ConvShape&, int64_t, float*) {
+  fail("conv3x3_weight_grad_bf16", "built without AVX512_BF16 (check conv3x3_weight_grad_bf16_supported first)");
+}
 
 void conv3x3_direct_bf16(const float*, const ConvShape&, const std::vector<uint32_t>&, int64_t, const float*, bool,
                          float*) {

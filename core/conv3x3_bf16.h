@@ -24,4 +24,14 @@ std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64
 void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<uint32_t>& wpacked, int64_t M,
                          const float* bias, bool relu, float* y);
 
+// Grad-weight of the same convolution in bf16, without an im2col matrix: dw [M, C, 3, 3] =
+// sum over images and pixels of dz[m] x shifted by the tap. The reduction runs over pixel pairs
+// along each output row: dz is packed once per image into pixel pairs (8 output channels a
+// panel), x into pixel pairs with the channels innermost, in the two pair alignments the taps
+// need (zero-bordered), and the 8 x 48 tile (8 output channels x 48 (tap, channel) columns) reads
+// them in place. Needs C % 16 == 0 (the 48 columns of a tile then span whole 16-channel runs);
+// rows are split into 8 fixed groups summed in order: the same bits at any thread count.
+bool conv3x3_weight_grad_bf16_supported(const ConvShape& s);
+void conv3x3_weight_grad_bf16(const float* x, const float* dz, int64_t N, const ConvShape& s, int64_t M, float* dw);
+
 }  // namespace evn

@@ -27,61 +27,9 @@ namespace {
 using detail::interleave_pairs;
 using detail::mask_n;
 
-// 16 consecutive pairs of a contiguous row: src[2q], src[2q + 1] for q < 16, n valid floats (<= 32).
-inline __m512i row_pairs(const float* src, int64_t n) {
-  const __m512 lo = _mm512_maskz_loadu_ps(mask_n(n), src), hi = _mm512_maskz_loadu_ps(mask_n(n - 16), src + 16);
-  // cvtne2ps(hi, lo) puts lo's 16 values in the low half: consecutive bf16 = consecutive pairs.
-  return (__m512i)_mm512_cvtne2ps_pbh(hi, lo);
-}
-
-// The same 16 pairs from a row already in bf16 bits (n valid values, <= 32): the words as they lie.
-inline __m512i row_pairs(const uint16_t* src, int64_t n) {
-  const __mmask32 m = n >= 32 ? ~__mmask32{0} : static_cast<__mmask32>((uint64_t{1} << std::max<int64_t>(n, 0)) - 1u);
-  return _mm512_maskz_loadu_epi16(m, src);
-}
-
-// r[i] = row i of a 16 x 16 block of 32-bit words; on return r[i] = column i.
-inline void transpose16(__m512i r[16]) {
-  __m512i t[16];
-  for (int i = 0; i < 8; ++i) {
-    t[2 * i] = _mm512_unpacklo_epi32(r[2 * i], r[2 * i + 1]);
-    t[2 * i + 1] = _mm512_unpackhi_epi32(r[2 * i], r[2 * i + 1]);
-  }
-  for (int i = 0; i < 4; ++i) {  // r[4i + e]: rows 4i..4i+3 of column 4L + e in 128-bit lane L
-    r[4 * i + 0] = _mm512_unpacklo_epi64(t[4 * i], t[4 * i + 2]);
-    r[4 * i + 1] = _mm512_unpackhi_epi64(t[4 * i], t[4 * i + 2]);
-    r[4 * i + 2] = _mm512_unpacklo_epi64(t[4 * i + 1], t[4 * i + 3]);
-    r[4 * i + 3] = _mm512_unpackhi_epi64(t[4 * i + 1], t[4 * i + 3]);
-  }
-  __m512i o[16];
-  for (int e = 0; e < 4; ++e) {  // column 4L + e gathers lane L of r[e], r[4 + e], r[8 + e], r[12 + e]
-    const __m512i a = _mm512_shuffle_i32x4(r[e], r[4 + e], 0x88), b = _mm512_shuffle_i32x4(r[e], r[4 + e], 0xDD);
-    const __m512i c = _mm512_shuffle_i32x4(r[8 + e], r[12 + e], 0x88), d = _mm512_shuffle_i32x4(r[8 + e], r[12 + e], 0xDD);
-    o[e] = _mm512_shuffle_i32x4(a, c, 0x88);
-    o[8 + e] = _mm512_shuffle_i32x4(a, c, 0xDD);
-    o[4 + e] = _mm512_shuffle_i32x4(b, d, 0x88);
-    o[12 + e] = _mm512_shuffle_i32x4(b, d, 0xDD);
-  }
-  for (int i = 0; i < 16; ++i) r[i] = o[i];
-}
-
-// Pairs q in [0, K2) of `rows` contiguous rows (row r at X + r * ld, K floats) written transposed:
-// P[q * width + r], for a group of min(16, width) lanes; lanes from `rows` to the group's end are zero.
-template <class S>  // S = float (rounded here) or uint16_t (bf16 bits)
-inline void pack_rows_transposed(const S* X, int64_t ld, int64_t rows, int64_t K, uint32_t* P, int64_t width) {
-  const int64_t K2 = (K + 1) / 2;
-  for (int64_t q0 = 0; q0 < K2; q0 += 16) {
-    __m512i r[16];
-    for (int i = 0; i < 16; ++i)
-      r[i] = i < rows ? row_pairs(X + i * ld + 2 * q0, K - 2 * q0) : _mm512_setzero_si512();
-    transpose16(r);
-    const int64_t nq = std::min<int64_t>(16, K2 - q0);
-    const __mmask16 m = mask_n(rows), pad = static_cast<__mmask16>(mask_n(std::min<int64_t>(16, width)) & ~m);
-    for (int64_t i = 0; i < nq; ++i) _mm512_mask_storeu_epi32(P + (q0 + i) * width, m, r[i]);
-    if (pad)  // zero the panel's padding lanes of this group
-      for (int64_t i = 0; i < nq; ++i) _mm512_mask_storeu_epi32(P + (q0 + i) * width, pad, _mm512_setzero_si512());
-  }
-}
+using detail::pack_rows_transposed;
+using detail::row_pairs;
+using detail::transpose16;
 
 }  // namespace
 

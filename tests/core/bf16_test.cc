@@ -179,6 +179,11 @@ TEST(Conv2dBf16, ForwardAndBackwardWithinTheDerivedBound) {
   cases.push_back({2, 8, 40, 37, 16, 3, 1, 1});
   cases.push_back({5, 2, 6, 6, 3, 1, 2, 0});
   cases.push_back({1, 64, 24, 20, 64, 3, 1, 1});
+  // The direct grad-weight kernel (C a multiple of 16, width >= 64): odd widths (a half pair at
+  // each row's end), M not a multiple of 8, several images, more rows than row groups.
+  cases.push_back({2, 16, 3, 67, 13, 3, 1, 1});
+  cases.push_back({1, 32, 11, 64, 8, 3, 1, 1});
+  cases.push_back({2, 16, 9, 66, 70, 3, 1, 1});
   for (const auto& c : cases) {
     if (c.H + 2 * c.P < c.K || c.W + 2 * c.P < c.K) continue;
     const Conv2dParams p{c.S, c.S, c.P, c.P};
@@ -199,7 +204,7 @@ TEST(Conv2dBf16, ForwardAndBackwardWithinTheDerivedBound) {
                             " W=" + std::to_string(c.W) + " M=" + std::to_string(c.M) + " K=" + std::to_string(c.K) +
                             " S=" + std::to_string(c.S);
     const double n_fwd = c.C * c.K * c.K + 1, n_dx = c.M * c.K * c.K + 1,
-                 n_dw = c.N * y.dim(2) * y.dim(3) * (1 + 1.0 / 48) + 16;  // + one add per tile and group
+                 n_dw = c.N * y.dim(2) * y.dim(3) * (1 + 1.0 / 48) + c.N * y.dim(2) + 16;  // + one add per tile / row, group
     for (int64_t i = 0; i < y.numel(); ++i)
       ASSERT_LE(std::abs(y[i] - want[i]), bf16_bound(Sy[i] + std::abs(b[i / (y.dim(2) * y.dim(3)) % c.M]), n_fwd)) << "y " << tag << " at " << i;
     for (int64_t i = 0; i < dx.numel(); ++i)
@@ -212,12 +217,14 @@ TEST(Conv2dBf16, ForwardAndBackwardWithinTheDerivedBound) {
 }
 
 TEST(Conv2dBf16, BitIdenticalAcrossThreadCounts) {
+  for (int64_t C : {17, 32}) {  // 32: the direct grad-weight kernel (width >= 64)
   Rng rng(35);
-  Tensor x = test::random_tensor<float>({2, 17, 40, 44}, rng), w = test::random_tensor<float>({64, 17, 3, 3}, rng);
-  Tensor dy = test::random_tensor<float>({2, 64, 40, 44}, rng);
+  const int64_t W = C == 32 ? 70 : 44;
+  Tensor x = test::random_tensor<float>({2, C, 40, W}, rng), w = test::random_tensor<float>({64, C, 3, 3}, rng);
+  Tensor dy = test::random_tensor<float>({2, 64, 40, W}, rng);
   auto run = [&](int t) {
     set_num_threads(t);
-    Tensor y({2, 64, 40, 44}), dw(w.shape()), dx(x.shape());
+    Tensor y({2, 64, 40, W}), dw(w.shape()), dx(x.shape());
     conv2d_forward<float>(x, w, nullptr, Conv2dParams::same3x3(), y, Precision::kBf16);
     conv2d_backward_weight<float>(x, dy, Conv2dParams::same3x3(), dw, nullptr, Precision::kBf16);
     conv2d_backward_input(dy, w, Conv2dParams::same3x3(), dx, Precision::kBf16);
@@ -226,8 +233,9 @@ TEST(Conv2dBf16, BitIdenticalAcrossThreadCounts) {
   auto a = run(1), b = run(2), c = run(2);
   set_num_threads(0);
   for (size_t k = 0; k < a.size(); ++k) {
-    EXPECT_TRUE(test::all_close(a[k], b[k], 0, 0)) << "output " << k;
-    EXPECT_TRUE(test::all_close(b[k], c[k], 0, 0)) << "output " << k;
+    EXPECT_TRUE(test::all_close(a[k], b[k], 0, 0)) << "C " << C << " output " << k;
+    EXPECT_TRUE(test::all_close(b[k], c[k], 0, 0)) << "C " << C << " output " << k;
+  }
   }
 }
 
@@ -281,7 +289,7 @@ namespace {
 TEST(Conv2dBf16, GradWeightFromSavedBf16BitsEqualsRoundingInThePacking) {
   Rng rng(37);
   for (auto [C, M, H, W, k] : std::vector<std::tuple<int64_t, int64_t, int64_t, int64_t, int64_t>>{
-           {17, 16, 12, 15, 3}, {64, 64, 20, 24, 3}, {7, 5, 9, 9, 1}, {4, 3, 5, 33, 3}}) {
+           {17, 16, 12, 15, 3}, {24, 64, 20, 24, 3}, {7, 5, 9, 9, 1}, {4, 3, 5, 33, 3}}) {  // C % 16 != 0: both the GEMM path
     const Conv2dParams p{1, 1, k / 2, k / 2};
     Tensor x = test::random_tensor<float>({2, C, H, W}, rng), dy = test::random_tensor<float>({2, M, H, W}, rng);
     Tensor a({M, C, k, k}), b({M, C, k, k}), da({M}), dbb({M});
