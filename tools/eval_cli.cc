@@ -83,14 +83,14 @@ struct Networks {
 
 void load_pair(const std::string& root, const nlohmann::json& t, Rectifier& rectifier, Pair& p) {
   const geometry::Camera ce = train::camera_from_json(t.at("event_camera"), "task " + t.at("id").dump());
-  const int64_t t0 = t.at("t0_us").get<int64_t>(), win = t.at("event_window_us").get<int64_t>();
+  const auto [tb, te] = event_window(t);
   const std::string ef = t.at("event_file").get<std::string>();
   if (const size_t hash = ef.find('#'); hash != std::string::npos) {  // sub-pixel events (EI-Nexus' rectified MVSEC)
-    p.rect = events::read_mvsec_float_window(root + "/" + ef.substr(0, hash), ef.substr(hash + 1), t0 - win, t0, ce.width,
+    p.rect = events::read_mvsec_float_window(root + "/" + ef.substr(0, hash), ef.substr(hash + 1), tb, te, ce.width,
                                              ce.height);
     p.rectified = true;
   } else {
-    p.ev = events::read_event_file(root + "/" + ef, t0 - win, t0);
+    p.ev = events::read_event_file(root + "/" + ef, tb, te);
     p.ev.width = ce.width;
     p.ev.height = ce.height;
     p.rectified = rectifier.events(t, p.ev, &p.rect);
@@ -322,6 +322,13 @@ int run_eval(const EvalArgs& a) {
   for (size_t k = 0; k < n; ++k)
     rectified += tasks[k].contains("event_rectify") || tasks[k].at("event_file").get<std::string>().find('#') != std::string::npos;
   summary["protocol"]["precision"] = precision_name(prec);
+  if (a.benchmark == "mvsec-rpe")
+    summary["protocol"]["ground_truth"] =
+        "EI-Nexus PoseInterpolator: davis/left/pose read as camera to world (T_world_cam), interpolated at the two "
+        "depth timestamps (translation linear, rotation slerp) and inverted; T_0to1 = pose1 inv(pose0) = inv(P1) P0";
+  if (a.benchmark == "mvsec-rpe")
+    summary["protocol"]["event_window"] = "[image_ts - " + std::to_string(a.window_us_mvsec / 1000) +
+                                          " ms, image_ts] of view 0's image, an event at image_ts included";
   summary["protocol"]["rectification"] =
       rectified == 0 ? "none (raw events and frames)"
                      : std::to_string(rectified) + " of " + std::to_string(n) +

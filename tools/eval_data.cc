@@ -72,10 +72,17 @@ std::string join(const std::string& root, const std::string& path) {
 
 }  // namespace
 
+std::pair<int64_t, int64_t> event_window(const nlohmann::json& t) {
+  const int64_t t0 = t.at("t0_us").get<int64_t>(), win = t.at("event_window_us").get<int64_t>();
+  const bool inclusive = t.contains("event_window_end_inclusive") && t.at("event_window_end_inclusive").get<bool>();
+  return {t0 - win, inclusive ? t0 + 1 : t0};
+}
+
 // MVSEC-RPE (METHOD B 4.1): pairs "idx0 idx1" index the depth-frame list restricted to the pose
-// span and trimmed [trim0 : -trim1]; each depth frame takes the nearest image; poses are
-// interpolated at the depth timestamps; events are the 400 ms ending at view 0's image; the
-// relative pose is T_0to1 = pose1 inv(pose0); both cameras are cam0's pinhole K from the camchain
+// span and trimmed [trim0 : -trim1]; each depth frame takes the nearest image; the stored poses
+// (camera to world, EI-Nexus' PoseInterpolator) are interpolated at the depth timestamps and
+// inverted; events are the 400 ms ending at view 0's image, its timestamp included; the relative
+// pose is T_0to1 = pose1 inv(pose0) = inv(P1) P0; both cameras are cam0's pinhole K from the camchain
 // yaml (the protocol's unrectified-K quirk, reproduced as is). Rectified like EI-Nexus'
 // MVSEC_rectify.py unless rectify is "off": from its <seq>_rectified.h5 when present (event_file
 // "...#davis/left/events_rect", sub-pixel), else the tasks carry event_rectify / frame_rectify.
@@ -137,7 +144,7 @@ nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::s
     if (static_cast<int>(frames.size()) <= trim0 + trim1)
       fail("eval", gt, ": ", frames.size(), " depth frames in the pose span, fewer than the trim ", trim0, " + ", trim1);
     frames = std::vector<double>(frames.begin() + trim0, frames.end() - trim1);
-    std::vector<geometry::Pose> poses(pose_ts.size());  // T_cam_world
+    std::vector<geometry::Pose> poses(pose_ts.size());  // as stored: T_world_cam (camera to world)
     for (size_t i = 0; i < poses.size(); ++i) {
       Eigen::Matrix3d R;
       for (size_t r = 0; r < 3; ++r) {
@@ -171,11 +178,13 @@ nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::s
         fail("eval", pf, ":", line_no, ": pair (", i0, ", ", i1, ") outside the ", frames.size(), " trimmed depth frames");
       const double d0 = frames[static_cast<size_t>(i0)], d1 = frames[static_cast<size_t>(i1)];
       const size_t j0 = nearest_image(d0), j1 = nearest_image(d1);
-      const geometry::Pose T = pose_at(d1) * pose_at(d0).inverse();  // T_0to1 = pose1 inv(pose0)
+      // PoseInterpolator returns inv(P(t)): T_0to1 = inv(P(d1)) inv(inv(P(d0))) = inv(P(d1)) P(d0).
+      const geometry::Pose T = pose_at(d1).inverse() * pose_at(d0);
       const Eigen::Matrix3d R = T.R();
       const int64_t t0 = std::llround(img_ts[j0] * 1e6);
       tasks.push_back({{"id", tasks.size()}, {"sequence", s}, {"calibration", fs::path(yaml).filename().string()},
                        {"event_file", event_file}, {"t0_us", t0}, {"event_window_us", window},
+                       {"event_window_end_inclusive", true},
                        {"frame_file", frame_file}, {"frame_index", j1},
                        {"t1_us", std::llround(img_ts[j1] * 1e6)}, {"event_camera", train::camera_to_json(cam)},
                        {"frame_camera", train::camera_to_json(cam)},

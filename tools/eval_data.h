@@ -1,9 +1,10 @@
 #pragma once
 // The benchmarks `evnexus eval` runs, as relative-pose task lists (format
 // "evnexus-relative-pose-tasks", the one `evnexus simulate` writes), and the data they point at.
-// A task: event window [t0_us - event_window_us, t0_us) of event_file seen by event_camera, the
-// frame frame_file[#dataset] / frame_index seen by frame_camera, ground truth R_frame_event,
-// t_frame_event (x_frame = R x_event + t).
+// A task: event window [t0_us - event_window_us, t0_us) of event_file seen by event_camera (with
+// "event_window_end_inclusive": true, [t0_us - event_window_us, t0_us]: MVSEC-RPE, as EI-Nexus
+// slices it), the frame frame_file[#dataset] / frame_index seen by frame_camera, ground truth
+// R_frame_event, t_frame_event (x_frame = R x_event + t).
 #include <array>
 #include <cstdint>
 #include <map>
@@ -18,8 +19,15 @@
 
 namespace evn::tools {
 
+// The task's event window as a half-open [t_begin, t_end) in microseconds (an inclusive end is
+// t0_us + 1: timestamps are integer microseconds).
+std::pair<int64_t, int64_t> event_window(const nlohmann::json& task);
+
 // MVSEC-RPE (METHOD B 4.1) from <root>/<seq>_data.hdf5, <seq>_gt.hdf5, the camchain yaml and the
-// pair lists <pairs_dir>/<seq>_final_indices.txt.
+// pair lists <pairs_dir>/<seq>_final_indices.txt. Ground truth as EI-Nexus' PoseInterpolator: the
+// stored davis/left/pose P is camera to world (T_world_cam); P is interpolated at the two depth
+// timestamps (translation linearly, rotation by slerp) and inverted, so T_0to1 = pose1 inv(pose0)
+// = inv(P1) P0. Events: [image_ts - window, image_ts], the end included.
 // rectify: "auto" (rectify when cam0 has a rectification), "on" (required), "off".
 nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::string>& seqs, const std::string& pairs_dir,
                                int trim0, int trim1, int64_t window, const std::string& rectify = "auto");

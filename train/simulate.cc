@@ -365,8 +365,8 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
         for (int64_t t : frame_t) mf.image_ts.push_back(static_cast<double>(t) * 1e-6);
         for (int64_t t = 0; t <= end_us; t += 10'000) {  // 100 Hz ground truth
           mf.pose_ts.push_back(static_cast<double>(t) * 1e-6);
-          // T_cam_world: the convention EI-Nexus' MVSEC-RPE protocol implies (T_0to1 = pose1 inv(pose0)).
-          mf.poses.push_back(matrix_of((traj.at(static_cast<double>(t) * 1e-6) * ec.T_body_cam).inverse()));
+          // MVSEC's convention, camera to world (T_world_cam), as EI-Nexus' PoseInterpolator reads it.
+          mf.poses.push_back(matrix_of(traj.at(static_cast<double>(t) * 1e-6) * ec.T_body_cam));
         }
         event_file = dname + "/" + dname + "_data.hdf5";
         events::write_mvsec_hdf5(out + "/" + event_file, dir + "/" + dname + "_gt.hdf5", ev, mf);
@@ -486,6 +486,9 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
   ds["photo_validation_holdout"] = texture_photos().validation;
   ds["conventions"] = "t in microseconds; poses T_a_b map b-frame points to a (X_a = R X_b + t), metres; "
                       "tasks: X_frame(t1) = R_frame_event X_event(t0) + t_frame_event; events in [t0 - window, t0)";
+  if (o.rig == RigKind::kDavis)
+    ds["mvsec_pose_convention"] = "seqNN_gt.hdf5 davis/left/pose [K,4,4]: T_world_cam (camera to world, MVSEC's "
+                                  "convention) at pose_ts seconds, 100 Hz";
   ds["frame_camera"] = camera_to_json(rig.frame.camera);
   for (size_t c = 0; c < ncal; ++c) ds["event_camera"][rig.calibration_names[c]] = camera_to_json(rig.event[c].camera);
   ds["sequences"] = seqs;
