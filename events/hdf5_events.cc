@@ -93,6 +93,35 @@ struct Column {
   }
 };
 
+// A scalar integer dataset as DSEC's EventSlicer reads it (int(h5f[name][()])): a 0-dimensional
+// dataset (how h5py writes np.int64(...)) or a one-element array, of any integer or float type.
+int64_t read_scalar_int(hid_t f, const std::string& file, const std::string& p) {
+  Id ds(H5Dopen2(f, p.c_str(), H5P_DEFAULT), H5Dclose);
+  if (ds < 0) fail("hdf5", file, ": cannot open dataset '", p, "'");
+  Id space(H5Dget_space(ds), H5Sclose);
+  const int nd = H5Sget_simple_extent_ndims(space);
+  const hssize_t n = H5Sget_simple_extent_npoints(space);
+  if (nd < 0 || n != 1) {
+    std::vector<hsize_t> dims(static_cast<size_t>(std::max(nd, 0)));
+    if (nd > 0) H5Sget_simple_extent_dims(space, dims.data(), nullptr);
+    std::string shape = "[";
+    for (size_t i = 0; i < dims.size(); ++i) shape += (i ? "," : "") + std::to_string(dims[i]);
+    fail("hdf5", file, ": dataset '", p, "' has shape ", shape, "], expected a scalar or one element");
+  }
+  Id type(H5Dget_type(ds), H5Tclose);
+  const H5T_class_t cls = H5Tget_class(type);
+  if (cls == H5T_FLOAT) {
+    double v = 0;
+    if (H5Dread(ds, H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, &v) < 0 || !std::isfinite(v))
+      fail("hdf5", file, ": reading '", p, "' failed or gave a non-finite value");
+    return static_cast<int64_t>(v);  // int() truncates, as Python's
+  }
+  if (cls != H5T_INTEGER) fail("hdf5", file, ": dataset '", p, "' is not a number (HDF5 type class ", static_cast<int>(cls), ")");
+  int64_t v = 0;
+  if (H5Dread(ds, H5T_NATIVE_INT64, H5S_ALL, H5S_ALL, H5P_DEFAULT, &v) < 0) fail("hdf5", file, ": reading '", p, "' failed");
+  return v;
+}
+
 // t in us of row i of an [N,4] f64 event dataset (x, y, t s, p): MVSEC and EI-Nexus' rectified file.
 int64_t row_time_us(const Column& c, int64_t i) {
   double row[4];
@@ -129,10 +158,7 @@ class Hdf5Reader : public EventReader {
         if (c->n != x_->n)
           fail("hdf5", path, ": dataset '", c->path, "' has ", c->n, " entries, /events/x has ", x_->n);
       n_ = x_->n;
-      if (exists(file_, "/t_offset")) {
-        Column to(file_, path, "/t_offset");
-        t_offset_ = to.at_int(0);
-      }
+      if (exists(file_, "/t_offset")) t_offset_ = read_scalar_int(file_, path, "/t_offset");
       if (exists(file_, "/ms_to_idx")) ms_ = std::make_unique<Column>(file_, path, "/ms_to_idx");
       info_.format = t_offset_ != 0 || exists(file_, "/t_offset") ? "dsec-h5" : "tumvie-h5";
       read_geometry_attributes();

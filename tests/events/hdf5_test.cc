@@ -46,8 +46,9 @@ void dataset(hid_t f, const char* name, hid_t type, const std::vector<T>& v, boo
   H5Sclose(sp);
 }
 
-// DSEC: u32 relative t, t_offset, ms_to_idx, Blosc/ZSTD.
-void write_dsec(const std::string& path, const EventStream& e, int64_t t_offset, bool blosc) {
+// DSEC: u32 relative t, t_offset, ms_to_idx, Blosc/ZSTD. t_offset as DSEC writes it: a
+// 0-dimensional int64 (h5py's np.int64(...)); scalar_offset false writes a one-element array.
+void write_dsec(const std::string& path, const EventStream& e, int64_t t_offset, bool blosc, bool scalar_offset = true) {
   hid_t f = H5Fcreate(path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT);
   H5Gclose(H5Gcreate2(f, "/events", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT));
   std::vector<uint32_t> t;
@@ -67,8 +68,48 @@ void write_dsec(const std::string& path, const EventStream& e, int64_t t_offset,
     ms.push_back(i);
   }
   dataset(f, "/ms_to_idx", H5T_NATIVE_UINT64, ms, false);
-  dataset(f, "/t_offset", H5T_NATIVE_INT64, std::vector<int64_t>{t_offset}, false);
+  if (scalar_offset) {
+    hid_t sp = H5Screate(H5S_SCALAR);
+    hid_t ds = H5Dcreate2(f, "/t_offset", H5T_STD_I64LE, sp, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT);
+    EXPECT_GE(H5Dwrite(ds, H5T_NATIVE_INT64, H5S_ALL, H5S_ALL, H5P_DEFAULT, &t_offset), 0);
+    H5Dclose(ds);
+    H5Sclose(sp);
+  } else {
+    dataset(f, "/t_offset", H5T_NATIVE_INT64, std::vector<int64_t>{t_offset}, false);
+  }
   H5Fclose(f);
+}
+
+TEST(Hdf5, DsecTOffsetScalarOrOneElementAndBadShapes) {
+  const EventStream e = synthetic(3000, 64, 48, 3);
+  for (bool scalar : {true, false}) {
+    const std::string p = tmp(scalar ? "dsec_scalar.h5" : "dsec_array.h5");
+    write_dsec(p, e, 7'000'123, false, scalar);
+    EventFileInfo info;
+    const EventStream r = read_event_file(p, INT64_MIN, INT64_MAX, &info);
+    EXPECT_EQ(info.format, "dsec-h5");
+    ASSERT_EQ(r.size(), e.size());
+    for (size_t i = 0; i < e.size(); ++i) ASSERT_EQ(r.t[i], e.t[i] + 7'000'123) << (scalar ? "scalar " : "array ") << i;
+    const EventStream w = read_event_file(p, 7'000'123 + 1000, 7'000'123 + 5000);
+    EXPECT_EQ(w.t, r.slice_time(7'000'123 + 1000, 7'000'123 + 5000).t);
+    std::filesystem::remove(p);
+  }
+  // Two offsets cannot be one: the error names the file, the dataset and its shape.
+  const std::string bad = tmp("dsec_bad_offset.h5");
+  write_dsec(bad, e, 0, false, false);
+  hid_t f = H5Fopen(bad.c_str(), H5F_ACC_RDWR, H5P_DEFAULT);
+  H5Ldelete(f, "/t_offset", H5P_DEFAULT);
+  dataset(f, "/t_offset", H5T_NATIVE_INT64, std::vector<int64_t>{1, 2}, false);
+  H5Fclose(f);
+  try {
+    read_event_file(bad);
+    FAIL() << "no error";
+  } catch (const Error& err) {
+    EXPECT_NE(std::string(err.what()).find("dataset '/t_offset' has shape [2], expected a scalar or one element"), std::string::npos)
+        << err.what();
+    EXPECT_NE(std::string(err.what()).find(bad), std::string::npos) << err.what();
+  }
+  std::filesystem::remove(bad);
 }
 
 TEST(Hdf5, DsecLayoutBloscCompressedWithOffsetAndWindows) {
