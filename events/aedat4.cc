@@ -125,7 +125,17 @@ class Aedat4Reader : public EventReader {
         ++stats_.skipped_other;  // IMU, triggers, frames
         continue;
       }
-      decode(decompress(payload, at), at);
+      // A packet whose payload fails to decompress or parse loses only its own events: the
+      // framing (stream id, size) still locates the next one. Structural damage (the header, a
+      // truncated file) still throws.
+      try {
+        decode(decompress(payload, at), at);
+      } catch (const Error& e) {
+        pending_ = EventStream();
+        pending_next_ = 0;
+        ++stats_.bad_packets;
+        if (stats_.bad_packet_offsets.size() < DecodeStats::kMaxBadOffsets) stats_.bad_packet_offsets.push_back({at, e.what()});
+      }
     }
     return true;
   }

@@ -9,6 +9,9 @@
 // file, the byte offset or field, and the value.
 #include <cstdint>
 #include <map>
+#include <string>
+#include <utility>
+#include <vector>
 #include <memory>
 #include <string>
 
@@ -24,6 +27,10 @@ struct DecodeStats {
   uint64_t out_of_bounds = 0;      // events outside the geometry, dropped
   uint64_t time_clamped = 0;       // events older than their predecessor, t raised to keep order
   uint64_t before_time_base = 0;   // CD events before the first TIME_HIGH, dropped
+  uint64_t bad_packets = 0;        // AEDAT 4.0 packets that failed to decompress or parse, skipped
+  // Byte offsets of the first bad packets (at most kMaxBadOffsets) and why each failed.
+  static constexpr size_t kMaxBadOffsets = 32;
+  std::vector<std::pair<uint64_t, std::string>> bad_packet_offsets;
 };
 
 struct EventFileInfo {

@@ -59,7 +59,13 @@ int info(const Args& a) {
                  {"unknown", st.unknown},
                  {"out_of_bounds", st.out_of_bounds},
                  {"time_clamped", st.time_clamped},
-                 {"before_time_base", st.before_time_base}};
+                 {"before_time_base", st.before_time_base},
+                 {"bad_packets", st.bad_packets}};
+  if (st.bad_packets) {
+    nlohmann::json bad = nlohmann::json::array();
+    for (const auto& [off, why] : st.bad_packet_offsets) bad.push_back({{"offset", off}, {"error", why}});
+    j["decode"]["bad_packet_offsets"] = bad;  // the first ones (events of every good packet are kept)
+  }
   j["header"] = fi.header;
   if (a.json) {
     std::printf("%s\n", j.dump(2).c_str());
@@ -77,6 +83,13 @@ int info(const Args& a) {
               static_cast<unsigned long long>(st.words), static_cast<unsigned long long>(st.skipped_other),
               static_cast<unsigned long long>(st.unknown), static_cast<unsigned long long>(st.out_of_bounds),
               static_cast<unsigned long long>(st.time_clamped));
+  if (st.bad_packets) {
+    std::printf("%-16s %llu skipped (their events lost, every other packet kept), at byte offsets:", "bad packets",
+                static_cast<unsigned long long>(st.bad_packets));
+    for (const auto& [off, why] : st.bad_packet_offsets) std::printf(" %llu", static_cast<unsigned long long>(off));
+    if (st.bad_packets > st.bad_packet_offsets.size()) std::printf(" ...");
+    std::printf("\n%-16s %s\n", "first error", st.bad_packet_offsets.front().second.c_str());
+  }
   return 0;
 }
 

@@ -158,17 +158,68 @@ TEST(Aedat4, BrokenFilesGiveClearErrors) {
   const int32_t big = 1 << 20;
   std::memcpy(&short_hdr[14], &big, 4);
   expect(short_hdr, "truncated header");
-  std::string lz = good;
-  lz[lz.size() - 5] ^= 0x5A;  // corrupt the compressed payload
-  try {
-    std::ofstream(p, std::ios::binary | std::ios::trunc) << lz;
-    read_event_file(p);  // either a clean LZ4 error or (rarely) a different valid decode: never a crash
-  } catch (const Error&) {
-  }
+
   std::string no_ev = good;
   const size_t at = no_ev.find(">EVTS<");
   no_ev.replace(at, 6, ">IMUS<");
   expect(no_ev, "no events stream");
+  std::filesystem::remove(p);
+}
+
+// One corrupted LZ4 packet among good ones: its events are lost, every other packet's are kept,
+// and the stats name the packet's offset; the same for ZSTD and for a payload that decompresses
+// but does not parse as an EventPacket.
+TEST(Aedat4, CorruptedPacketIsSkippedAndCounted) {
+  for (int compression : {1, 3}) {  // LZ4, ZSTD (the header's CompressionType values)
+    const std::vector<std::vector<Ev>> packets = {{{100, 1, 2, true}, {110, 3, 4, false}},
+                                                  {{120, 5, 5, true}},  // another stream: skipped
+                                                  {{200, 6, 7, true}, {210, 8, 9, true}},
+                                                  {{300, 10, 11, false}}};
+    std::string f = make_file(compression, packets);
+    // Locate packet 2 (the third): walk the framing after the header.
+    uint32_t hs;
+    std::memcpy(&hs, &f[14], 4);
+    size_t pos = 18 + hs, third = 0;
+    for (int k = 0; k < 3; ++k) {
+      uint32_t sz;
+      std::memcpy(&sz, &f[pos + 4], 4);
+      if (k == 2) third = pos;
+      pos += 8 + sz;
+    }
+    uint32_t sz;
+    std::memcpy(&sz, &f[third + 4], 4);
+    for (size_t i = third + 8 + 4; i < third + 8 + sz - 4; ++i) f[i] = static_cast<char>(f[i] ^ 0xA5);  // wreck the payload
+    const std::string p = tmp("corrupt.aedat4");
+    std::ofstream(p, std::ios::binary | std::ios::trunc) << f;
+    DecodeStats st;
+    const EventStream e = read_event_file(p, INT64_MIN, INT64_MAX, nullptr, &st);
+    ASSERT_EQ(e.size(), 3u) << "compression " << compression;  // packets 0 and 3 survive
+    EXPECT_EQ(e.t, (std::vector<int64_t>{100, 110, 300}));
+    EXPECT_EQ(st.bad_packets, 1u);
+    ASSERT_EQ(st.bad_packet_offsets.size(), 1u);
+    EXPECT_EQ(st.bad_packet_offsets[0].first, third);
+    EXPECT_NE(st.bad_packet_offsets[0].second.find("offset " + std::to_string(third)), std::string::npos)
+        << st.bad_packet_offsets[0].second;
+    std::filesystem::remove(p);
+  }
+  // Uncompressed: a packet claiming more events than it holds is a parse failure, skipped too.
+  std::string f = make_file(0, {{{100, 1, 2, true}}, {{5, 1, 1, true}}, {{200, 2, 3, true}}, {{300, 4, 5, true}}});
+  uint32_t hs;
+  std::memcpy(&hs, &f[14], 4);
+  size_t pos = 18 + hs;
+  for (int k = 0; k < 2; ++k) {
+    uint32_t sz;
+    std::memcpy(&sz, &f[pos + 4], 4);
+    pos += 8 + sz;
+  }
+  const uint32_t lots = 1u << 30;
+  std::memcpy(&f[pos + 8 + 24], &lots, 4);  // the elements vector's count of packet 2
+  const std::string p = tmp("claims.aedat4");
+  std::ofstream(p, std::ios::binary | std::ios::trunc) << f;
+  DecodeStats st;
+  const EventStream e = read_event_file(p, INT64_MIN, INT64_MAX, nullptr, &st);
+  EXPECT_EQ(e.t, (std::vector<int64_t>{100, 300}));
+  EXPECT_EQ(st.bad_packets, 1u);
   std::filesystem::remove(p);
 }
 
