@@ -1,4 +1,10 @@
-#include "events/aedat4.h"
+// AEDAT 4.0 (iniVation DV): "#!AER-DAT4.0\r\n", i32 header size, a FlatBuffer IOHeader
+// {compression: i32 (0 none, 1/2 LZ4, 3/4 ZSTD), dataTablePosition: i64, infoNode: string (XML)},
+// then packets {i32 stream id, i32 size, payload}; each payload (compressed as the header says) is
+// a size-prefixed FlatBuffer; "EVTS" packets hold EventPacket{elements: [Event]}, Event = 16-byte
+// struct {i64 t (us, absolute), i16 x, i16 y, u8 polarity, 3 pad}. The FlatBuffers are read by
+// hand with every offset bounds-checked.
+#include "events/formats.h"
 
 #include <lz4frame.h>
 #include <zstd.h>
@@ -8,7 +14,7 @@
 #include <vector>
 
 #include "core/error.h"
-#include "events/readers.h"
+#include "events/reader.h"
 
 namespace evn::events {
 namespace {

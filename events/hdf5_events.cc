@@ -10,7 +10,8 @@
 #include <vector>
 
 #include "core/error.h"
-#include "events/readers.h"
+#include "events/formats.h"
+#include "events/reader.h"
 
 namespace evn::events {
 namespace {

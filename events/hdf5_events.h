@@ -14,8 +14,7 @@
 
 namespace evn::events {
 
-class EventReader;
-std::unique_ptr<EventReader> open_hdf5_events(const std::string& path);
+// The reader (open_hdf5_events) is declared with the other formats' in events/formats.h.
 // Seeks with ms_to_idx (or a binary search on t) to the first event with t >= t0, then reads
 // while t < t1: only the window's chunks are read.
 EventStream read_hdf5_window(const std::string& path, int64_t t0, int64_t t1);
