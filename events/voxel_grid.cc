@@ -55,20 +55,45 @@ TimeMap time_map(const std::vector<int64_t>& t, const VoxelGridOptions& o) {
 // bin plane is written by one task in event order (deterministic, no bucketing), and the
 // statistics and normalisation visit only the touched pixels: O(N + touched * bins) beyond the
 // zero fill of the output.
+// Coordinates as float or uint16: the integer path skips the spatial weights.
+// Work is split by time bin: events are time-sorted, so the events splatting into bin b (those
+// with trunc(t_norm) in {b - 1, b}) are one contiguous index range, found by binary search. Each
+// bin plane is written by one task in event order (deterministic, no bucketing), and the
+// statistics and normalisation visit only the touched pixels: O(N + touched * bins) beyond the
+// zero fill of the output. The stages, in order: validate (float), bin ranges, splat (with the
+// dense planes' statistics), the mask of events past the last bin, the touched pixels, the sparse
+// planes' statistics, normalisation, the mask channel and the stats.
 template <class C>
-Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std::vector<int8_t>& ps, int W, int H,
-             const VoxelGridOptions& o, VoxelGridStats* stats) {
+struct GridBuild {
   using V = typename C::value_type;
-  constexpr bool kFloat = std::is_floating_point_v<V>;
-  o.check();
-  if (W <= 0 || H <= 0) fail("voxel_grid", "unknown sensor geometry ", W, "x", H);
-  const int64_t n = static_cast<int64_t>(ts.size());
-  const int B = o.bins, C_out = B + (o.mask_channel ? 1 : 0);
-  const int64_t HW = static_cast<int64_t>(H) * W;
+  static constexpr bool kFloat = std::is_floating_point_v<V>;
+  const C& xs;
+  const C& ys;
+  const std::vector<int64_t>& ts;
+  const std::vector<int8_t>& ps;
+  const int W, H;
+  const VoxelGridOptions& o;
+  const int64_t n;
+  const int B;
+  const int64_t HW;
+  TimeMap tm;
+  std::vector<int64_t> first;  // first[b] = first event with bin >= b (non-decreasing in the index)
+  float* g = nullptr;          // the output planes
+  Scratch& scratch;
+  bool dense = false;          // many events per pixel: statistics swept per plane right after its splat
+  std::vector<double> bsum, bsq;
+  std::vector<int64_t> bcnt;
+
+  GridBuild(const C& x, const C& y, const std::vector<int64_t>& t, const std::vector<int8_t>& p, int w, int h,
+            const VoxelGridOptions& opt, Scratch& s)
+      : xs(x), ys(y), ts(t), ps(p), W(w), H(h), o(opt), n(static_cast<int64_t>(t.size())), B(opt.bins),
+        HW(static_cast<int64_t>(h) * w), scratch(s), bsum(static_cast<size_t>(opt.bins)), bsq(static_cast<size_t>(opt.bins)),
+        bcnt(static_cast<size_t>(opt.bins)) {}
+
   // One parallel pass checks bounds and time order and reports the first bad event (lowest index).
   // Integer coordinates fold these checks into the splat (saving a pass over the events) and call
   // this only to name the culprit.
-  auto validate = [&] {
+  void validate() const {
     std::atomic<int64_t> bad{n};
     parallel_for(0, n, 1 << 18, [&](int64_t a, int64_t e) {
       bool ok = true;
@@ -94,47 +119,27 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
         fail("voxel_grid", "event ", i, " at (", x, ", ", y, ") outside the ", W, "x", H, " sensor");
       fail("voxel_grid", "time goes backwards at event ", i, ": ", ts[k], " after ", ts[k - 1]);
     }
-  };
-  if constexpr (kFloat) validate();
-  // The events must lie in the window (sorted order, checked below, makes the ends enough).
-  if (o.time == TimeNormalisation::kWindow && n > 0 && (ts.front() < o.t0 || ts.back() >= o.t1))
-    fail("voxel_grid", "events span [", ts.front(), ", ", ts.back(), "] us, outside the window [", o.t0, ", ", o.t1,
-         ")");
-  const TimeMap tm = time_map(ts, o);
-  auto bin_of = [&](int64_t i) {
-    const double tn = (static_cast<double>(ts[static_cast<size_t>(i)]) - tm.origin) * tm.scale;
-    return static_cast<int>(tn);  // truncation, as EI-Nexus
-  };
-  // first[b] = first event with bin >= b (bins are non-decreasing in the event index).
-  std::vector<int64_t> first(static_cast<size_t>(B) + 2);
-  for (int b = 0; b <= B + 1; ++b) {
-    int64_t lo = 0, hi = n;
-    while (lo < hi) {
-      const int64_t mid = (lo + hi) / 2;
-      if (bin_of(mid) < b) lo = mid + 1;
-      else hi = mid;
-    }
-    first[static_cast<size_t>(b)] = lo;
   }
-  // Uninitialised: each task zeroes its own planes just before splatting into them (in parallel,
-  // and the planes are then in cache).
-  Tensor out = Tensor::empty({C_out, H, W});
-  float* g = out.data();
-  if (o.mask_channel) std::memset(g + static_cast<int64_t>(B) * HW, 0, static_cast<size_t>(HW) * sizeof(float));
-  // Scratch kept per calling thread: fresh multi-MB vectors would cost a page fault per 4 KiB on
-  // every call (a third of the time at 1280x720).
-  thread_local Scratch scratch;
-  std::vector<uint8_t>& hit = scratch.hit;
-  std::vector<uint8_t>& touched = scratch.touched;
-  hit.assign(static_cast<size_t>(HW), 0);
-  if constexpr (kFloat) touched.assign(static_cast<size_t>(HW), 0);
-  // Many events per pixel: the planes end up dense, and their statistics are taken by sweeping each
-  // plane right after its splat, while it is still in cache. Few events: gather over the touched
-  // pixels afterwards. Which path runs depends only on (n, H, W), so results stay deterministic.
-  const bool dense = n * 4 > HW;
-  std::vector<double> bsum(static_cast<size_t>(B)), bsq(static_cast<size_t>(B));
-  std::vector<int64_t> bcnt(static_cast<size_t>(B));
-  auto plane_stats = [&](int64_t b) {
+
+  void bin_ranges() {
+    tm = time_map(ts, o);
+    auto bin_of = [&](int64_t i) {
+      const double tn = (static_cast<double>(ts[static_cast<size_t>(i)]) - tm.origin) * tm.scale;
+      return static_cast<int>(tn);  // truncation, as EI-Nexus
+    };
+    first.assign(static_cast<size_t>(B) + 2, 0);
+    for (int b = 0; b <= B + 1; ++b) {
+      int64_t lo = 0, hi = n;
+      while (lo < hi) {
+        const int64_t mid = (lo + hi) / 2;
+        if (bin_of(mid) < b) lo = mid + 1;
+        else hi = mid;
+      }
+      first[static_cast<size_t>(b)] = lo;
+    }
+  }
+
+  void plane_stats(int64_t b) {
     const float* __restrict plane = g + b * HW;
     double s = 0, q = 0;
     int64_t c = 0;
@@ -157,8 +162,10 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
     bsum[static_cast<size_t>(b)] = s;
     bsq[static_cast<size_t>(b)] = q;
     bcnt[static_cast<size_t>(b)] = c;
-  };
-  if constexpr (!kFloat) {
+  }
+
+  void splat_integer() {
+    std::vector<uint8_t>& hit = scratch.hit;
     // Tasks own runs of `chunk` bin planes and read each event once: an event of bin tb adds
     // (1 - ft) to plane tb and ft to plane tb + 1 when the task owns them. Every plane still receives
     // its contributions in event order (bin b - 1's events, then bin b's), so the sums do not depend
@@ -258,7 +265,11 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
       validate();
       fail("voxel_grid", "internal error: the splat rejected an event that validation accepts");
     }
-  } else {
+  }
+
+  void splat_float() {
+    std::vector<uint8_t>& hit = scratch.hit;
+    std::vector<uint8_t>& touched = scratch.touched;
     // Float coordinates: one task per bin plane, bilinear in x and y.
     parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
       for (int64_t b = b0; b < b1; ++b) {
@@ -292,94 +303,155 @@ Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std
       }
     });
   }
-  // Events past the last bin's range still mark the mask (kWindow allows none; guard anyway).
-  for (int64_t i = first[static_cast<size_t>(B)]; i < n; ++i) {
-    const size_t k = static_cast<size_t>(i);
-    if constexpr (!kFloat)
-      if (xs[k] >= W || ys[k] >= H || (i > 0 && ts[k] < ts[k - 1])) validate();
-    hit[static_cast<size_t>(static_cast<int64_t>(ys[k]) * W + static_cast<int64_t>(xs[k]))] = 1;
+
+  void mark_events_past_last_bin() {
+    std::vector<uint8_t>& hit = scratch.hit;
+    // Events past the last bin's range still mark the mask (kWindow allows none; guard anyway).
+    for (int64_t i = first[static_cast<size_t>(B)]; i < n; ++i) {
+      const size_t k = static_cast<size_t>(i);
+      if constexpr (!kFloat)
+        if (xs[k] >= W || ys[k] >= H || (i > 0 && ts[k] < ts[k - 1])) validate();
+      hit[static_cast<size_t>(static_cast<int64_t>(ys[k]) * W + static_cast<int64_t>(xs[k]))] = 1;
+    }
   }
-  // Touched pixels in increasing order (fixed-order reductions over them).
-  const std::vector<uint8_t>& tmask = kFloat ? touched : hit;
-  std::vector<int64_t>& active = scratch.active;
-  active.clear();
-  for (int64_t k = 0; k < HW; ++k)
-    if (tmask[static_cast<size_t>(k)]) active.push_back(k);
-  if (!dense) {
-    parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
-      for (int64_t b = b0; b < b1; ++b) {
-        const float* __restrict plane = g + b * HW;
-        double s = 0, q = 0;
-        int64_t c = 0;
-        for (int64_t pix : active) {
-          const float v = plane[pix];
-          if (v != 0) {
-            s += v;
-            q += static_cast<double>(v) * v;
-            ++c;
+
+  // The touched pixels in increasing order (fixed-order reductions over them).
+  void touched_pixels() {
+    const std::vector<uint8_t>& tmask = kFloat ? scratch.touched : scratch.hit;
+    std::vector<int64_t>& active = scratch.active;
+    active.clear();
+    for (int64_t k = 0; k < HW; ++k)
+      if (tmask[static_cast<size_t>(k)]) active.push_back(k);
+  }
+
+  void sparse_stats() {
+    const std::vector<int64_t>& active = scratch.active;
+      parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
+        for (int64_t b = b0; b < b1; ++b) {
+          const float* __restrict plane = g + b * HW;
+          double s = 0, q = 0;
+          int64_t c = 0;
+          for (int64_t pix : active) {
+            const float v = plane[pix];
+            if (v != 0) {
+              s += v;
+              q += static_cast<double>(v) * v;
+              ++c;
+            }
+          }
+          bsum[static_cast<size_t>(b)] = s;
+          bsq[static_cast<size_t>(b)] = q;
+          bcnt[static_cast<size_t>(b)] = c;
+        }
+      });
+  }
+
+  // Mean and unbiased standard deviation over the non-zero voxels, from the per-plane sums in order.
+  std::pair<double, double> moments() const {
+    double s = 0, q = 0;
+    int64_t c = 0;
+    for (int b = 0; b < B; ++b) {
+      s += bsum[static_cast<size_t>(b)];
+      q += bsq[static_cast<size_t>(b)];
+      c += bcnt[static_cast<size_t>(b)];
+    }
+    const double mean = c ? s / c : 0.0;
+    const double var = c > 1 ? std::max(0.0, (q - c * mean * mean) / (c - 1)) : 0.0;
+    return {mean, std::sqrt(var)};
+  }
+
+  void normalise(double mean, double sd, int64_t c) {
+    const std::vector<int64_t>& active = scratch.active;
+    if (o.normalise && c > 0) {
+      const float m = static_cast<float>(mean), inv = sd > 0 ? static_cast<float>(1.0 / sd) : 1.f;
+      parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
+        for (int64_t b = b0; b < b1; ++b) {
+          float* __restrict plane = g + b * HW;
+          const float mm = m, ii = inv;  // locals: the captures would otherwise block vectorisation
+          const int64_t len = HW;
+          if (dense) {
+            for (int64_t k = 0; k < len; ++k) plane[k] = plane[k] != 0 ? (plane[k] - mm) * ii : 0.f;
+          } else {
+            for (int64_t pix : active)
+              if (plane[pix] != 0) plane[pix] = (plane[pix] - m) * inv;
           }
         }
-        bsum[static_cast<size_t>(b)] = s;
-        bsq[static_cast<size_t>(b)] = q;
-        bcnt[static_cast<size_t>(b)] = c;
-      }
-    });
+      });
+    }
   }
-  double s = 0, q = 0;
+
+  void mask_and_stats(double mean, double sd, VoxelGridStats* stats) {
+    const std::vector<uint8_t>& hit = scratch.hit;
+    const std::vector<int64_t>& active = scratch.active;
+    int64_t nhit = 0;
+    std::vector<int64_t>& hit_list = scratch.hit_list;
+    hit_list.clear();
+    if (kFloat) {
+      for (int64_t k = 0; k < HW; ++k)
+        if (hit[static_cast<size_t>(k)]) hit_list.push_back(k);
+    }
+    const std::vector<int64_t>& hits = kFloat ? hit_list : active;
+    nhit = static_cast<int64_t>(hits.size());
+    if (o.mask_channel) {
+      float* mk = g + static_cast<int64_t>(B) * HW;
+      for (int64_t k : hits) mk[k] = 1.f;
+    }
+    if (stats) {
+      VoxelGridStats& st = *stats;
+      st = VoxelGridStats();
+      st.events = n;
+      st.active_pixels = nhit;
+      st.mean = mean;
+      st.stddev = sd;
+      st.tiles_x = (W + o.tile - 1) / o.tile;
+      st.tiles_y = (H + o.tile - 1) / o.tile;
+      std::vector<uint8_t> tl(static_cast<size_t>(st.tiles_x) * st.tiles_y, 0);
+      for (int64_t k : hits) tl[static_cast<size_t>((k / W) / o.tile * st.tiles_x + (k % W) / o.tile)] = 1;
+      for (size_t k = 0; k < tl.size(); ++k)
+        if (tl[k]) st.active_tiles.push_back(static_cast<int32_t>(k));
+      st.active_pixel_fraction = static_cast<double>(nhit) / static_cast<double>(HW);
+      st.active_tile_fraction = static_cast<double>(st.active_tiles.size()) / static_cast<double>(tl.size());
+    }
+  }
+};
+
+template <class C>
+Tensor build(const C& xs, const C& ys, const std::vector<int64_t>& ts, const std::vector<int8_t>& ps, int W, int H,
+             const VoxelGridOptions& o, VoxelGridStats* stats) {
+  o.check();
+  if (W <= 0 || H <= 0) fail("voxel_grid", "unknown sensor geometry ", W, "x", H);
+  // Scratch kept per calling thread: fresh multi-MB vectors would cost a page fault per 4 KiB on
+  // every call (a third of the time at 1280x720).
+  thread_local Scratch scratch;
+  GridBuild<C> gb(xs, ys, ts, ps, W, H, o, scratch);
+  if constexpr (GridBuild<C>::kFloat) gb.validate();
+  // The events must lie in the window (sorted order, checked below, makes the ends enough).
+  if (o.time == TimeNormalisation::kWindow && gb.n > 0 && (ts.front() < o.t0 || ts.back() >= o.t1))
+    fail("voxel_grid", "events span [", ts.front(), ", ", ts.back(), "] us, outside the window [", o.t0, ", ", o.t1,
+         ")");
+  gb.bin_ranges();
+  // Uninitialised: each task zeroes its own planes just before splatting into them (in parallel,
+  // and the planes are then in cache).
+  const int C_out = gb.B + (o.mask_channel ? 1 : 0);
+  Tensor out = Tensor::empty({C_out, H, W});
+  gb.g = out.data();
+  if (o.mask_channel) std::memset(gb.g + static_cast<int64_t>(gb.B) * gb.HW, 0, static_cast<size_t>(gb.HW) * sizeof(float));
+  scratch.hit.assign(static_cast<size_t>(gb.HW), 0);
+  if constexpr (GridBuild<C>::kFloat) scratch.touched.assign(static_cast<size_t>(gb.HW), 0);
+  // Many events per pixel: the planes end up dense, and their statistics are taken by sweeping each
+  // plane right after its splat, while it is still in cache. Few events: gather over the touched
+  // pixels afterwards. Which path runs depends only on (n, H, W), so results stay deterministic.
+  gb.dense = gb.n * 4 > gb.HW;
+  if constexpr (GridBuild<C>::kFloat) gb.splat_float();
+  else gb.splat_integer();
+  gb.mark_events_past_last_bin();
+  gb.touched_pixels();
+  if (!gb.dense) gb.sparse_stats();
+  const auto [mean, sd] = gb.moments();
   int64_t c = 0;
-  for (int b = 0; b < B; ++b) {
-    s += bsum[static_cast<size_t>(b)];
-    q += bsq[static_cast<size_t>(b)];
-    c += bcnt[static_cast<size_t>(b)];
-  }
-  const double mean = c ? s / c : 0.0;
-  const double var = c > 1 ? std::max(0.0, (q - c * mean * mean) / (c - 1)) : 0.0;
-  const double sd = std::sqrt(var);
-  if (o.normalise && c > 0) {
-    const float m = static_cast<float>(mean), inv = sd > 0 ? static_cast<float>(1.0 / sd) : 1.f;
-    parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
-      for (int64_t b = b0; b < b1; ++b) {
-        float* __restrict plane = g + b * HW;
-        const float mm = m, ii = inv;  // locals: the captures would otherwise block vectorisation
-        const int64_t len = HW;
-        if (dense) {
-          for (int64_t k = 0; k < len; ++k) plane[k] = plane[k] != 0 ? (plane[k] - mm) * ii : 0.f;
-        } else {
-          for (int64_t pix : active)
-            if (plane[pix] != 0) plane[pix] = (plane[pix] - m) * inv;
-        }
-      }
-    });
-  }
-  int64_t nhit = 0;
-  std::vector<int64_t>& hit_list = scratch.hit_list;
-  hit_list.clear();
-  if (kFloat) {
-    for (int64_t k = 0; k < HW; ++k)
-      if (hit[static_cast<size_t>(k)]) hit_list.push_back(k);
-  }
-  const std::vector<int64_t>& hits = kFloat ? hit_list : active;
-  nhit = static_cast<int64_t>(hits.size());
-  if (o.mask_channel) {
-    float* mk = g + static_cast<int64_t>(B) * HW;
-    for (int64_t k : hits) mk[k] = 1.f;
-  }
-  if (stats) {
-    VoxelGridStats& st = *stats;
-    st = VoxelGridStats();
-    st.events = n;
-    st.active_pixels = nhit;
-    st.mean = mean;
-    st.stddev = sd;
-    st.tiles_x = (W + o.tile - 1) / o.tile;
-    st.tiles_y = (H + o.tile - 1) / o.tile;
-    std::vector<uint8_t> tl(static_cast<size_t>(st.tiles_x) * st.tiles_y, 0);
-    for (int64_t k : hits) tl[static_cast<size_t>((k / W) / o.tile * st.tiles_x + (k % W) / o.tile)] = 1;
-    for (size_t k = 0; k < tl.size(); ++k)
-      if (tl[k]) st.active_tiles.push_back(static_cast<int32_t>(k));
-    st.active_pixel_fraction = static_cast<double>(nhit) / static_cast<double>(HW);
-    st.active_tile_fraction = static_cast<double>(st.active_tiles.size()) / static_cast<double>(tl.size());
-  }
+  for (int64_t v : gb.bcnt) c += v;
+  gb.normalise(mean, sd, c);
+  gb.mask_and_stats(mean, sd, stats);
   return out;
 }
 
