@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <sstream>
@@ -250,20 +251,10 @@ uint64_t sub_seed(uint64_t seed, uint64_t a, uint64_t b) {
   return r.next_u64();
 }
 
-}  // namespace
+// ---- simulate_dataset's stages, in the order it runs them.
 
-SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out) {
-  o.check();
-  const auto wall0 = std::chrono::steady_clock::now();
-  const Rig rig = o.rig == RigKind::kDavis ? Rig::davis() : Rig::tumvie(o.frame_scale, o.event_scale);
-  const double fps = o.frame_rate_hz > 0 ? o.frame_rate_hz : rig.frame_rate_hz;
-  const int64_t window = o.event_window_us > 0 ? o.event_window_us : (o.rig == RigKind::kDavis ? 100'000 : 20'000);
-  const std::vector<std::string> names = o.textures.empty() ? texture_photos().training : o.textures;
-  const std::string pdir = o.photo_dir.empty() ? photo_directory() : o.photo_dir;
-  const std::vector<geometry::Texture> textures = load_photos(names, pdir);
-  fs::create_directories(out);
-  const int64_t end_us = static_cast<int64_t>(std::llround(o.seconds * 1e6));
-  // Frame k at k / fps (mid-exposure), for every k whose exposure fits in [0, seconds].
+// Frame k at k / fps (mid-exposure), for every k whose exposure fits in [0, seconds].
+std::vector<int64_t> frame_times(const SimulateOptions& o, double fps, int64_t end_us) {
   std::vector<int64_t> frame_t;
   const int64_t half_exp = static_cast<int64_t>(std::llround(o.exposure_ms * 500));
   for (int k = 0;; ++k) {
@@ -272,204 +263,220 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
     if (t - half_exp >= 0) frame_t.push_back(t);
   }
   if (frame_t.empty()) fail("simulate", o.seconds, " s holds no frame at ", fps, " Hz");
-  const size_t ncal = rig.event.size();
-  const geometry::Renderer frame_renderer(rig.frame.camera, {o.frame_supersample});
-  std::vector<geometry::Renderer> event_renderers;
-  for (const RigCamera& e : rig.event) event_renderers.emplace_back(e.camera, geometry::RenderOptions{o.event_supersample});
-  SimulateReport rep;
-  nlohmann::ordered_json tasks = nlohmann::ordered_json::array(), seqs = nlohmann::ordered_json::array();
-  std::string csv = "id,sequence,calibration,event_file,t0_us,event_window_us,frame_file,frame_index,t1_us,"
-                    "R00,R01,R02,R10,R11,R12,R20,R21,R22,tx,ty,tz\n";
-  Progress bar("simulate", static_cast<int64_t>(o.sequences) * static_cast<int64_t>(ncal) * end_us / 1000, "sim-ms");
-  int64_t bar_done = 0;
-  for (int s = 0; s < o.sequences; ++s) {
-    Rng rng(sub_seed(o.seed, 1, static_cast<uint64_t>(s)));
-    const geometry::Scene scene = geometry::Scene::room(textures, o.room, rng);
-    geometry::TrajectoryOptions to;
-    to.profile = o.profile;
-    to.seconds = o.seconds;
-    const geometry::Trajectory traj = geometry::Trajectory::random(to, rng);
-    char sname[32];
-    std::snprintf(sname, sizeof sname, "seq%02d", s);
-    // Frames (shared by the calibrations: the frame camera does not move on the rig).
-    const auto tf0 = std::chrono::steady_clock::now();
-    const int FW = rig.frame.camera.width, FH = rig.frame.camera.height;
-    const size_t fpx = static_cast<size_t>(FW) * FH;
-    std::vector<uint8_t> frames(frame_t.size() * fpx);
-    std::vector<float> depth(o.depth && o.rig == RigKind::kDavis ? frame_t.size() * fpx : 0);
-    {
-      std::vector<float> acc(fpx), one(fpx);
-      for (size_t k = 0; k < frame_t.size(); ++k) {
-        std::fill(acc.begin(), acc.end(), 0.f);
-        const int nsub = o.exposure_ms > 0 ? o.blur_subframes : 1;
-        for (int j = 0; j < nsub; ++j) {
-          const double tt = static_cast<double>(frame_t[k]) * 1e-6 +
-                            (nsub > 1 ? (o.exposure_ms * 1e-3) * ((j + 0.5) / nsub - 0.5) : 0.0);
-          const Pose T = traj.at(tt) * rig.frame.T_body_cam;
-          const bool want_depth = !depth.empty() && j == nsub / 2;
-          frame_renderer.render(scene, T, one.data(), want_depth ? depth.data() + k * fpx : nullptr);
-          for (size_t i = 0; i < fpx; ++i) acc[i] += one[i] / static_cast<float>(nsub);
-        }
-        encode_frame(acc.data(), fpx, o.read_noise, sub_seed(o.seed, 2, (static_cast<uint64_t>(s) << 32) + k),
-                     frames.data() + k * fpx);
+  return frame_t;
+}
+
+// The frame camera's images (shared by the calibrations: the frame camera does not move on the
+// rig): blurred over the exposure, encoded with read noise; the depth of the middle sub-render
+// for DAVIS (NaN where nothing was hit).
+struct Frames {
+  std::vector<uint8_t> images;
+  std::vector<float> depth;
+  double seconds = 0;  // wall time
+};
+Frames render_frames(const SimulateOptions& o, const Rig& rig, const geometry::Renderer& frame_renderer,
+                     const geometry::Scene& scene, const geometry::Trajectory& traj, const std::vector<int64_t>& frame_t,
+                     int s) {
+  const auto tf0 = std::chrono::steady_clock::now();
+  const size_t fpx = static_cast<size_t>(rig.frame.camera.width) * rig.frame.camera.height;
+  Frames fr;
+  fr.images.resize(frame_t.size() * fpx);
+  fr.depth.resize(o.depth && o.rig == RigKind::kDavis ? frame_t.size() * fpx : 0);
+  std::vector<uint8_t>& frames = fr.images;
+  std::vector<float>& depth = fr.depth;
+  {
+    std::vector<float> acc(fpx), one(fpx);
+    for (size_t k = 0; k < frame_t.size(); ++k) {
+      std::fill(acc.begin(), acc.end(), 0.f);
+      const int nsub = o.exposure_ms > 0 ? o.blur_subframes : 1;
+      for (int j = 0; j < nsub; ++j) {
+        const double tt = static_cast<double>(frame_t[k]) * 1e-6 +
+                          (nsub > 1 ? (o.exposure_ms * 1e-3) * ((j + 0.5) / nsub - 0.5) : 0.0);
+        const Pose T = traj.at(tt) * rig.frame.T_body_cam;
+        const bool want_depth = !depth.empty() && j == nsub / 2;
+        frame_renderer.render(scene, T, one.data(), want_depth ? depth.data() + k * fpx : nullptr);
+        for (size_t i = 0; i < fpx; ++i) acc[i] += one[i] / static_cast<float>(nsub);
       }
-    }
-    for (float& d : depth)
-      if (d <= 0) d = std::nanf("");
-    const double frame_secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - tf0).count();
-    for (size_t c = 0; c < ncal; ++c) {
-      const RigCamera& ec = rig.event[c];
-      const std::string cal = rig.calibration_names[c];
-      const std::string dname = o.rig == RigKind::kDavis ? std::string(sname) : std::string(sname) + "-calib" + cal;
-      const std::string dir = out + "/" + dname;
-      fs::create_directories(dir);
-      // Events.
-      const auto te0 = std::chrono::steady_clock::now();
-      events::EsimOptions eo = o.esim;
-      eo.seed = sub_seed(o.seed, 3, (static_cast<uint64_t>(s) << 8) + c);
-      events::EventSimulator sim(ec.camera.width, ec.camera.height, eo);
-      events::EventStream ev;
-      const geometry::Renderer& er = event_renderers[c];
-      // Geometric step bound: no image point moves more than half a pixel per step (rotation plus
-      // translation seen at the nearest depth the scene allows, ~1 m).
-      const double focal = std::max(ec.camera.fx, ec.camera.fy);
-      auto step_limit = [&](int64_t t) {
-        Eigen::Vector3d v, w;
-        traj.velocity(static_cast<double>(t) * 1e-6, &v, &w);
-        const double px_per_s = focal * (w.norm() + v.norm() / 1.0);
-        return static_cast<int64_t>(px_per_s > 0 ? 0.5 / px_per_s * 1e6 : 1e9);
-      };
-      sim.run([&](int64_t t, float* img) { er.render(scene, traj.at(static_cast<double>(t) * 1e-6) * ec.T_body_cam, img); },
-              0, end_us, &ev,
-              [&](double f) {
-                if (o.progress) bar.update(bar_done + static_cast<int64_t>(f * static_cast<double>(end_us) / 1000), dname);
-              },
-              step_limit);
-      bar_done += end_us / 1000;
-      SequenceReport sr;
-      sr.name = dname;
-      sr.calibration = cal;
-      sr.events = static_cast<int64_t>(ev.size());
-      sr.frames = static_cast<int>(frame_t.size());
-      sr.event_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - te0).count();
-      sr.frame_seconds = c == 0 ? frame_secs : 0;
-      sr.esim = sim.stats();
-      rep.sequences.push_back(sr);
-      std::string event_file, frame_pattern;
-      if (o.rig == RigKind::kDavis) {
-        events::MvsecFrames mf;
-        mf.width = FW;
-        mf.height = FH;
-        mf.images = frames;
-        mf.depth = depth;
-        for (int64_t t : frame_t) mf.image_ts.push_back(static_cast<double>(t) * 1e-6);
-        for (int64_t t = 0; t <= end_us; t += 10'000) {  // 100 Hz ground truth
-          mf.pose_ts.push_back(static_cast<double>(t) * 1e-6);
-          // MVSEC's convention, camera to world (T_world_cam), as EI-Nexus' PoseInterpolator reads it.
-          mf.poses.push_back(matrix_of(traj.at(static_cast<double>(t) * 1e-6) * ec.T_body_cam));
-        }
-        event_file = dname + "/" + dname + "_data.hdf5";
-        events::write_mvsec_hdf5(out + "/" + event_file, dir + "/" + dname + "_gt.hdf5", ev, mf);
-        write_mvsec_calibration(dir, dname, ec.camera);
-        frame_pattern = event_file + "#davis/left/image_raw";
-      } else {
-        events::Hdf5WriteOptions ho;
-        ho.blosc = events::hdf5_blosc_available();
-        ho.gzip_level = ho.blosc ? 0 : 4;
-        event_file = dname + "/" + dname + "-events_left.h5";
-        events::write_hdf5_events(out + "/" + event_file, ev, ho);
-        fs::create_directories(dir + "/left_images");
-        std::string ts;
-        for (size_t k = 0; k < frame_t.size(); ++k) {
-          char fn[32];
-          std::snprintf(fn, sizeof fn, "%05zu.png", k);
-          write_png(dir + "/left_images/" + fn, frames.data() + k * fpx, FW, FH);
-          ts += std::to_string(frame_t[k]) + "\n";
-        }
-        write_text(dir + "/image_timestamps_left.txt", ts);
-        std::string mocap = "# timestamp[us] tx ty tz qx qy qz qw\n";
-        char line[256];
-        for (int64_t t = 0; t <= end_us; t += 8333) {  // 120 Hz body (IMU) poses
-          const Pose p = traj.at(static_cast<double>(t) * 1e-6);
-          std::snprintf(line, sizeof line, "%lld %.9f %.9f %.9f %.9f %.9f %.9f %.9f\n", static_cast<long long>(t), p.p.x(),
-                        p.p.y(), p.p.z(), p.q.x(), p.q.y(), p.q.z(), p.q.w());
-          mocap += line;
-        }
-        write_text(dir + "/mocap_data.txt", mocap);
-        write_text(dir + "/calibration.txt", "camera-calibration" + cal + ".json\n");
-        frame_pattern = dname + "/left_images/%05d.png";
-      }
-      // Previews to look at: the middle frame, and the event window ending at the same instant
-      // (latest polarity, as the baseline's pseudo-image).
-      {
-        fs::create_directories(out + "/previews");
-        const size_t k = frame_t.size() / 2;
-        write_png(out + "/previews/" + dname + "_frame.png", frames.data() + k * fpx, FW, FH);
-        const events::EventStream win = ev.slice_time(frame_t[k] - window, frame_t[k]);
-        const std::vector<uint8_t> bgr = events::latest_polarity_bgr(win);
-        cv::Mat m(ev.height, ev.width, CV_8UC3, const_cast<uint8_t*>(bgr.data()));
-        std::vector<uint8_t> buf;
-        cv::imencode(".png", m, buf);
-        write_file_atomic(out + "/previews/" + dname + "_events.png", buf.data(), buf.size());
-      }
-      nlohmann::ordered_json sj;
-      sj["name"] = dname;
-      sj["calibration"] = cal;
-      sj["events"] = sr.events;
-      sj["frames"] = sr.frames;
-      sj["event_file"] = event_file;
-      sj["scene_planes"] = scene.planes.size();
-      const geometry::MotionStats ms = traj.stats();
-      sj["mean_speed_m_s"] = ms.mean_speed;
-      sj["mean_angular_rad_s"] = ms.mean_angular;
-      seqs.push_back(sj);
-      // Tasks: event window ending at frame i's time, frame j = i + offset.
-      Rng tr(sub_seed(o.seed, 4, (static_cast<uint64_t>(s) << 8) + c));
-      std::vector<size_t> eligible;
-      const size_t min_off = o.rig == RigKind::kDavis ? 1 : 0;
-      const size_t max_off = std::max(min_off, static_cast<size_t>(o.task_offset_frames));
-      for (size_t k = 0; k < frame_t.size(); ++k)
-        if (frame_t[k] >= window && k + max_off < frame_t.size()) eligible.push_back(k);
-      const size_t ntask = std::min(eligible.size(), static_cast<size_t>(o.tasks_per_group));
-      for (size_t q = 0; q < ntask; ++q) {
-        // Evenly spread over the sequence.
-        const size_t i = eligible[ntask > 1 ? q * (eligible.size() - 1) / (ntask - 1) : eligible.size() / 2];
-        // DAVIS: one sensor, so t1 != t0 (a zero offset would be the identity pose); TUM-VIE may
-        // pair the two cameras at one instant (the extrinsics).
-        const size_t j = i + min_off + tr.below(static_cast<uint64_t>(std::max(0, o.task_offset_frames - static_cast<int>(min_off))) + 1);
-        const Pose T = relative_pose(traj, ec, frame_t[i], rig.frame, frame_t[j]);
-        const Eigen::Matrix3d R = T.R();
-        char ff[64];
-        std::string frame_file = frame_pattern;
-        if (o.rig == RigKind::kTumVie) {
-          std::snprintf(ff, sizeof ff, "%05zu.png", j);
-          frame_file = dname + "/left_images/" + ff;
-        }
-        nlohmann::ordered_json tj;
-        tj["id"] = tasks.size();
-        tj["sequence"] = dname;
-        tj["calibration"] = cal;
-        tj["event_file"] = event_file;
-        tj["t0_us"] = frame_t[i];
-        tj["event_window_us"] = window;
-        tj["frame_file"] = frame_file;
-        tj["frame_index"] = j;
-        tj["t1_us"] = frame_t[j];
-        tj["event_camera"] = camera_to_json(ec.camera);
-        tj["frame_camera"] = camera_to_json(rig.frame.camera);
-        tj["R_frame_event"] = {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)};
-        tj["t_frame_event"] = {T.p.x(), T.p.y(), T.p.z()};
-        tasks.push_back(tj);
-        char row[512];
-        std::snprintf(row, sizeof row, "%zu,%s,%s,%s,%lld,%lld,%s,%zu,%lld,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g\n",
-                      tasks.size() - 1, dname.c_str(), cal.c_str(), event_file.c_str(), static_cast<long long>(frame_t[i]),
-                      static_cast<long long>(window), frame_file.c_str(), j, static_cast<long long>(frame_t[j]), R(0, 0),
-                      R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2), T.p.x(), T.p.y(), T.p.z());
-        csv += row;
-      }
+      encode_frame(acc.data(), fpx, o.read_noise, sub_seed(o.seed, 2, (static_cast<uint64_t>(s) << 32) + k),
+                   frames.data() + k * fpx);
     }
   }
-  if (o.progress) bar.finish();
+  for (float& d : depth)
+    if (d <= 0) d = std::nanf("");
+  fr.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - tf0).count();
+  return fr;
+}
+
+// ESIM on the event camera along the trajectory. The geometric step bound: no image point moves
+// more than half a pixel per step (rotation plus translation seen at the nearest depth the scene
+// allows, ~1 m).
+events::EventStream simulate_events(const SimulateOptions& o, const RigCamera& ec, const geometry::Renderer& er,
+                                    const geometry::Scene& scene, const geometry::Trajectory& traj, int64_t end_us,
+                                    uint64_t seed, const std::function<void(double)>& progress, events::EsimStats* stats) {
+  events::EsimOptions eo = o.esim;
+  eo.seed = seed;
+  events::EventSimulator sim(ec.camera.width, ec.camera.height, eo);
+  events::EventStream ev;
+  const double focal = std::max(ec.camera.fx, ec.camera.fy);
+  auto step_limit = [&](int64_t t) {
+    Eigen::Vector3d v, w;
+    traj.velocity(static_cast<double>(t) * 1e-6, &v, &w);
+    const double px_per_s = focal * (w.norm() + v.norm() / 1.0);
+    return static_cast<int64_t>(px_per_s > 0 ? 0.5 / px_per_s * 1e6 : 1e9);
+  };
+  sim.run([&](int64_t t, float* img) { er.render(scene, traj.at(static_cast<double>(t) * 1e-6) * ec.T_body_cam, img); },
+          0, end_us, &ev, progress, step_limit);
+  *stats = sim.stats();
+  return ev;
+}
+
+// Where a written sequence's events and frames are, relative to the dataset root.
+struct SequenceFiles {
+  std::string event_file, frame_pattern;
+};
+
+// DAVIS: MVSEC's layout (seqNN_data.hdf5 with the images, seqNN_gt.hdf5 with poses and depth, the
+// camchain and rectification maps).
+SequenceFiles write_mvsec_sequence(const std::string& out, const std::string& dir, const std::string& dname,
+                                   const RigCamera& ec, const Rig& rig, const events::EventStream& ev, const Frames& fr,
+                                   const std::vector<int64_t>& frame_t, const geometry::Trajectory& traj, int64_t end_us) {
+  const int FW = rig.frame.camera.width, FH = rig.frame.camera.height;
+  const std::vector<uint8_t>& frames = fr.images;
+  const std::vector<float>& depth = fr.depth;
+  std::string event_file, frame_pattern;
+  events::MvsecFrames mf;
+  mf.width = FW;
+  mf.height = FH;
+  mf.images = frames;
+  mf.depth = depth;
+  for (int64_t t : frame_t) mf.image_ts.push_back(static_cast<double>(t) * 1e-6);
+  for (int64_t t = 0; t <= end_us; t += 10'000) {  // 100 Hz ground truth
+    mf.pose_ts.push_back(static_cast<double>(t) * 1e-6);
+    // MVSEC's convention, camera to world (T_world_cam), as EI-Nexus' PoseInterpolator reads it.
+    mf.poses.push_back(matrix_of(traj.at(static_cast<double>(t) * 1e-6) * ec.T_body_cam));
+  }
+  event_file = dname + "/" + dname + "_data.hdf5";
+  events::write_mvsec_hdf5(out + "/" + event_file, dir + "/" + dname + "_gt.hdf5", ev, mf);
+  write_mvsec_calibration(dir, dname, ec.camera);
+  frame_pattern = event_file + "#davis/left/image_raw";
+  return {event_file, frame_pattern};
+}
+
+// TUM-VIE's layout: the events h5, left_images/ with their timestamps, 120 Hz mocap body poses and
+// calibration.txt naming the rig's calibration json.
+SequenceFiles write_tumvie_sequence(const std::string& out, const std::string& dir, const std::string& dname,
+                                    const std::string& cal, const Rig& rig, const events::EventStream& ev,
+                                    const Frames& fr, const std::vector<int64_t>& frame_t,
+                                    const geometry::Trajectory& traj, int64_t end_us) {
+  const int FW = rig.frame.camera.width, FH = rig.frame.camera.height;
+  const size_t fpx = static_cast<size_t>(FW) * FH;
+  const std::vector<uint8_t>& frames = fr.images;
+  std::string event_file, frame_pattern;
+  events::Hdf5WriteOptions ho;
+  ho.blosc = events::hdf5_blosc_available();
+  ho.gzip_level = ho.blosc ? 0 : 4;
+  event_file = dname + "/" + dname + "-events_left.h5";
+  events::write_hdf5_events(out + "/" + event_file, ev, ho);
+  fs::create_directories(dir + "/left_images");
+  std::string ts;
+  for (size_t k = 0; k < frame_t.size(); ++k) {
+    char fn[32];
+    std::snprintf(fn, sizeof fn, "%05zu.png", k);
+    write_png(dir + "/left_images/" + fn, frames.data() + k * fpx, FW, FH);
+    ts += std::to_string(frame_t[k]) + "\n";
+  }
+  write_text(dir + "/image_timestamps_left.txt", ts);
+  std::string mocap = "# timestamp[us] tx ty tz qx qy qz qw\n";
+  char line[256];
+  for (int64_t t = 0; t <= end_us; t += 8333) {  // 120 Hz body (IMU) poses
+    const Pose p = traj.at(static_cast<double>(t) * 1e-6);
+    std::snprintf(line, sizeof line, "%lld %.9f %.9f %.9f %.9f %.9f %.9f %.9f\n", static_cast<long long>(t), p.p.x(),
+                  p.p.y(), p.p.z(), p.q.x(), p.q.y(), p.q.z(), p.q.w());
+    mocap += line;
+  }
+  write_text(dir + "/mocap_data.txt", mocap);
+  write_text(dir + "/calibration.txt", "camera-calibration" + cal + ".json\n");
+  frame_pattern = dname + "/left_images/%05d.png";
+  return {event_file, frame_pattern};
+}
+
+// Previews to look at: the middle frame, and the event window ending at the same instant (latest
+// polarity, as the baseline's pseudo-image).
+void write_previews(const std::string& out, const std::string& dname, const Rig& rig, const Frames& fr,
+                    const std::vector<int64_t>& frame_t, const events::EventStream& ev, int64_t window) {
+  const int FW = rig.frame.camera.width, FH = rig.frame.camera.height;
+  const size_t fpx = static_cast<size_t>(FW) * FH;
+  const std::vector<uint8_t>& frames = fr.images;
+  fs::create_directories(out + "/previews");
+  const size_t k = frame_t.size() / 2;
+  write_png(out + "/previews/" + dname + "_frame.png", frames.data() + k * fpx, FW, FH);
+  const events::EventStream win = ev.slice_time(frame_t[k] - window, frame_t[k]);
+  const std::vector<uint8_t> bgr = events::latest_polarity_bgr(win);
+  cv::Mat m(ev.height, ev.width, CV_8UC3, const_cast<uint8_t*>(bgr.data()));
+  std::vector<uint8_t> buf;
+  cv::imencode(".png", m, buf);
+  write_file_atomic(out + "/previews/" + dname + "_events.png", buf.data(), buf.size());
+}
+
+// The relative-pose tasks of one (sequence, calibration), appended to the task list and its CSV.
+void append_tasks(const SimulateOptions& o, const Rig& rig, const RigCamera& ec, const std::string& dname,
+                  const std::string& cal, const SequenceFiles& files, const std::vector<int64_t>& frame_t,
+                  const geometry::Trajectory& traj, int64_t window, int s, size_t c, nlohmann::ordered_json& tasks,
+                  std::string& csv) {
+  const std::string& event_file = files.event_file;
+  const std::string& frame_pattern = files.frame_pattern;
+  // Tasks: event window ending at frame i's time, frame j = i + offset.
+  Rng tr(sub_seed(o.seed, 4, (static_cast<uint64_t>(s) << 8) + c));
+  std::vector<size_t> eligible;
+  const size_t min_off = o.rig == RigKind::kDavis ? 1 : 0;
+  const size_t max_off = std::max(min_off, static_cast<size_t>(o.task_offset_frames));
+  for (size_t k = 0; k < frame_t.size(); ++k)
+    if (frame_t[k] >= window && k + max_off < frame_t.size()) eligible.push_back(k);
+  const size_t ntask = std::min(eligible.size(), static_cast<size_t>(o.tasks_per_group));
+  for (size_t q = 0; q < ntask; ++q) {
+    // Evenly spread over the sequence.
+    const size_t i = eligible[ntask > 1 ? q * (eligible.size() - 1) / (ntask - 1) : eligible.size() / 2];
+    // DAVIS: one sensor, so t1 != t0 (a zero offset would be the identity pose); TUM-VIE may
+    // pair the two cameras at one instant (the extrinsics).
+    const size_t j = i + min_off + tr.below(static_cast<uint64_t>(std::max(0, o.task_offset_frames - static_cast<int>(min_off))) + 1);
+    const Pose T = relative_pose(traj, ec, frame_t[i], rig.frame, frame_t[j]);
+    const Eigen::Matrix3d R = T.R();
+    char ff[64];
+    std::string frame_file = frame_pattern;
+    if (o.rig == RigKind::kTumVie) {
+      std::snprintf(ff, sizeof ff, "%05zu.png", j);
+      frame_file = dname + "/left_images/" + ff;
+    }
+    nlohmann::ordered_json tj;
+    tj["id"] = tasks.size();
+    tj["sequence"] = dname;
+    tj["calibration"] = cal;
+    tj["event_file"] = event_file;
+    tj["t0_us"] = frame_t[i];
+    tj["event_window_us"] = window;
+    tj["frame_file"] = frame_file;
+    tj["frame_index"] = j;
+    tj["t1_us"] = frame_t[j];
+    tj["event_camera"] = camera_to_json(ec.camera);
+    tj["frame_camera"] = camera_to_json(rig.frame.camera);
+    tj["R_frame_event"] = {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)};
+    tj["t_frame_event"] = {T.p.x(), T.p.y(), T.p.z()};
+    tasks.push_back(tj);
+    char row[512];
+    std::snprintf(row, sizeof row, "%zu,%s,%s,%s,%lld,%lld,%s,%zu,%lld,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g\n",
+                  tasks.size() - 1, dname.c_str(), cal.c_str(), event_file.c_str(), static_cast<long long>(frame_t[i]),
+                  static_cast<long long>(window), frame_file.c_str(), j, static_cast<long long>(frame_t[j]), R(0, 0),
+                  R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2), T.p.x(), T.p.y(), T.p.z());
+    csv += row;
+  }
+}
+
+// dataset.json (rig, cameras, seed, textures, conventions, sequences), tasks.json, tasks.csv and,
+// for TUM-VIE, the calibration jsons.
+void write_dataset_files(const SimulateOptions& o, const std::string& out, const Rig& rig, double fps, int64_t window,
+                         const std::vector<std::string>& names, const nlohmann::ordered_json& seqs,
+                         const nlohmann::ordered_json& tasks, const std::string& csv) {
+  const size_t ncal = rig.event.size();
   if (o.rig == RigKind::kTumVie)
     for (size_t c = 0; c < ncal; ++c)
       write_text(out + "/camera-calibration" + rig.calibration_names[c] + ".json", basalt_calibration(rig, c));
@@ -501,6 +508,84 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
   tl["tasks"] = tasks;
   write_text(out + "/tasks.json", tl.dump(1) + "\n");
   write_text(out + "/tasks.csv", csv);
+}
+
+}  // namespace
+
+SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out) {
+  o.check();
+  const auto wall0 = std::chrono::steady_clock::now();
+  const Rig rig = o.rig == RigKind::kDavis ? Rig::davis() : Rig::tumvie(o.frame_scale, o.event_scale);
+  const double fps = o.frame_rate_hz > 0 ? o.frame_rate_hz : rig.frame_rate_hz;
+  const int64_t window = o.event_window_us > 0 ? o.event_window_us : (o.rig == RigKind::kDavis ? 100'000 : 20'000);
+  const std::vector<std::string> names = o.textures.empty() ? texture_photos().training : o.textures;
+  const std::string pdir = o.photo_dir.empty() ? photo_directory() : o.photo_dir;
+  const std::vector<geometry::Texture> textures = load_photos(names, pdir);
+  fs::create_directories(out);
+  const int64_t end_us = static_cast<int64_t>(std::llround(o.seconds * 1e6));
+  const std::vector<int64_t> frame_t = frame_times(o, fps, end_us);
+  const size_t ncal = rig.event.size();
+  const geometry::Renderer frame_renderer(rig.frame.camera, {o.frame_supersample});
+  std::vector<geometry::Renderer> event_renderers;
+  for (const RigCamera& e : rig.event) event_renderers.emplace_back(e.camera, geometry::RenderOptions{o.event_supersample});
+  SimulateReport rep;
+  nlohmann::ordered_json tasks = nlohmann::ordered_json::array(), seqs = nlohmann::ordered_json::array();
+  std::string csv = "id,sequence,calibration,event_file,t0_us,event_window_us,frame_file,frame_index,t1_us,"
+                    "R00,R01,R02,R10,R11,R12,R20,R21,R22,tx,ty,tz\n";
+  Progress bar("simulate", static_cast<int64_t>(o.sequences) * static_cast<int64_t>(ncal) * end_us / 1000, "sim-ms");
+  int64_t bar_done = 0;
+  for (int s = 0; s < o.sequences; ++s) {
+    Rng rng(sub_seed(o.seed, 1, static_cast<uint64_t>(s)));
+    const geometry::Scene scene = geometry::Scene::room(textures, o.room, rng);
+    geometry::TrajectoryOptions to;
+    to.profile = o.profile;
+    to.seconds = o.seconds;
+    const geometry::Trajectory traj = geometry::Trajectory::random(to, rng);
+    char sname[32];
+    std::snprintf(sname, sizeof sname, "seq%02d", s);
+    const Frames fr = render_frames(o, rig, frame_renderer, scene, traj, frame_t, s);
+    for (size_t c = 0; c < ncal; ++c) {
+      const RigCamera& ec = rig.event[c];
+      const std::string cal = rig.calibration_names[c];
+      const std::string dname = o.rig == RigKind::kDavis ? std::string(sname) : std::string(sname) + "-calib" + cal;
+      const std::string dir = out + "/" + dname;
+      fs::create_directories(dir);
+      const auto te0 = std::chrono::steady_clock::now();
+      SequenceReport sr;
+      const events::EventStream ev = simulate_events(
+          o, ec, event_renderers[c], scene, traj, end_us, sub_seed(o.seed, 3, (static_cast<uint64_t>(s) << 8) + c),
+          [&](double f) {
+            if (o.progress) bar.update(bar_done + static_cast<int64_t>(f * static_cast<double>(end_us) / 1000), dname);
+          },
+          &sr.esim);
+      bar_done += end_us / 1000;
+      sr.name = dname;
+      sr.calibration = cal;
+      sr.events = static_cast<int64_t>(ev.size());
+      sr.frames = static_cast<int>(frame_t.size());
+      sr.event_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - te0).count();
+      sr.frame_seconds = c == 0 ? fr.seconds : 0;
+      rep.sequences.push_back(sr);
+      const SequenceFiles files = o.rig == RigKind::kDavis
+                                      ? write_mvsec_sequence(out, dir, dname, ec, rig, ev, fr, frame_t, traj, end_us)
+                                      : write_tumvie_sequence(out, dir, dname, cal, rig, ev, fr, frame_t, traj, end_us);
+      write_previews(out, dname, rig, fr, frame_t, ev, window);
+      nlohmann::ordered_json sj;
+      sj["name"] = dname;
+      sj["calibration"] = cal;
+      sj["events"] = sr.events;
+      sj["frames"] = sr.frames;
+      sj["event_file"] = files.event_file;
+      sj["scene_planes"] = scene.planes.size();
+      const geometry::MotionStats ms = traj.stats();
+      sj["mean_speed_m_s"] = ms.mean_speed;
+      sj["mean_angular_rad_s"] = ms.mean_angular;
+      seqs.push_back(sj);
+      append_tasks(o, rig, ec, dname, cal, files, frame_t, traj, window, s, c, tasks, csv);
+    }
+  }
+  if (o.progress) bar.finish();
+  write_dataset_files(o, out, rig, fps, window, names, seqs, tasks, csv);
   rep.tasks = static_cast<int>(tasks.size());
   rep.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall0).count();
   return rep;
