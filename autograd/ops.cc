@@ -150,7 +150,7 @@ VarT<T> maxpool2x2(const VarT<T>& x) {
   check_ndim("maxpool2x2", "input", x.value(), 4);
   const Shape& s = x.shape();
   TensorT<T> y = TensorT<T>::empty({s[0], s[1], s[2] / 2, s[3] / 2});
-  TensorT<int32_t> am = TensorT<int32_t>::empty(y.shape());
+  TensorT<uint8_t> am = TensorT<uint8_t>::empty(y.shape());  // one byte a window: what backward keeps
   maxpool2x2_forward(x.value(), y, am);
   Shape xs = s;
   return record<T>("maxpool2x2", std::move(y), {x}, [am, xs](Node<T>& n) {

@@ -218,11 +218,22 @@ TEST(Pool, MaxPoolMatchesReferenceAndRoutesGradient) {
   Rng rng(9);
   Tensor x = random_tensor<float>({2, 3, 7, 9}, rng);  // odd sizes: floor
   Tensor y({2, 3, 3, 4});
-  TensorT<int32_t> am({2, 3, 3, 4});
+  TensorT<uint8_t> am({2, 3, 3, 4});
   maxpool2x2_forward(x, y, am);
   EXPECT_TRUE(all_close(y, ref::maxpool2x2(x), 0, 0));
   Tensor dy = random_tensor<float>(y.shape(), rng), dx(x.shape());
   maxpool2x2_backward(dy, am, dx);
+  // Each window's gradient lands on the window's maximum (distinct random values: no ties).
+  for (int64_t nc = 0; nc < 6; ++nc)
+    for (int64_t oh = 0; oh < 3; ++oh)
+      for (int64_t ow = 0; ow < 4; ++ow) {
+        int64_t best = -1;
+        for (int64_t k = 0; k < 4; ++k) {
+          const int64_t i = (nc * 7 + 2 * oh + k / 2) * 9 + 2 * ow + k % 2;
+          if (best < 0 || x[i] > x[best]) best = i;
+        }
+        EXPECT_EQ(dx[best], dy[(nc * 3 + oh) * 4 + ow]) << nc << " " << oh << " " << ow;
+      }
   double sdx = 0, sdy = 0;
   for (int64_t i = 0; i < dx.numel(); ++i) sdx += dx[i];
   for (int64_t i = 0; i < dy.numel(); ++i) sdy += dy[i];
@@ -231,7 +242,7 @@ TEST(Pool, MaxPoolMatchesReferenceAndRoutesGradient) {
   // Ties keep the first element of the window.
   Tensor t({1, 1, 2, 2});
   Tensor ty({1, 1, 1, 1});
-  TensorT<int32_t> ta({1, 1, 1, 1});
+  TensorT<uint8_t> ta({1, 1, 1, 1});
   maxpool2x2_forward(t, ty, ta);
   EXPECT_EQ(ta[0], 0);
 }
