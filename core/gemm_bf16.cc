@@ -8,7 +8,7 @@
 #include "core/parallel.h"
 
 #if defined(__AVX512BF16__)
-#include <immintrin.h>
+#include "core/detail/bf16_tile.h"
 #endif
 
 namespace evn {
@@ -51,31 +51,12 @@ void pack_panel(const float* X, int64_t ld, int64_t r0, int64_t rows, int64_t wi
   }
 }
 
+// The 8 x 48 tile of core/detail/bf16_tile.h (the training kernels' tile), stored without bias.
 inline void kernel(int64_t K2, const uint32_t* a, const uint32_t* b, float* c, int64_t ldc, int64_t rows,
                    int64_t cols) {
-  __m512 acc[8][3];
-#pragma GCC unroll 8
-  for (int r = 0; r < 8; ++r)
-#pragma GCC unroll 3
-    for (int v = 0; v < 3; ++v) acc[r][v] = _mm512_setzero_ps();
-  for (int64_t q = 0; q < K2; ++q) {
-    const __m512bh b0 = (__m512bh)_mm512_loadu_si512(b), b1 = (__m512bh)_mm512_loadu_si512(b + 16),
-                   b2 = (__m512bh)_mm512_loadu_si512(b + 32);
-#pragma GCC unroll 8
-    for (int r = 0; r < 8; ++r) {
-      const __m512bh ar = (__m512bh)_mm512_set1_epi32(static_cast<int>(a[r]));
-      acc[r][0] = _mm512_dpbf16_ps(acc[r][0], ar, b0);
-      acc[r][1] = _mm512_dpbf16_ps(acc[r][1], ar, b1);
-      acc[r][2] = _mm512_dpbf16_ps(acc[r][2], ar, b2);
-    }
-    a += kMR;
-    b += kNR;
-  }
-  for (int r = 0; r < 8 && r < rows; ++r)
-    for (int v = 0; v < 3; ++v) {
-      const int64_t n = std::clamp<int64_t>(cols - 16 * v, 0, 16);
-      _mm512_mask_storeu_ps(c + r * ldc + 16 * v, static_cast<__mmask16>((1u << n) - 1u), acc[r][v]);
-    }
+  detail::Tile8x48 t;
+  for (int64_t q = 0; q < K2; ++q, a += kMR, b += kNR) t.step(a, b);
+  t.store(c, ldc, rows, cols, nullptr, false, false);
 }
 }  // namespace
 
