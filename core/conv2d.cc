@@ -10,9 +10,6 @@
 #include "core/gemm_packed_bf16.h"
 #include "core/parallel.h"
 
-#if defined(__AVX512BF16__)
-#include <immintrin.h>
-#endif
 
 namespace evn {
 
@@ -230,12 +227,12 @@ namespace {
 template <class T>
 void bias_grad(const TensorT<T>& dy, int64_t N, int64_t M, int64_t P, TensorT<T>& db);
 
-// The grad-weight reduction, with x stored as S: T itself, or uint16_t bf16 bits (then bf16 is set).
-template <class T, class S>
-void weight_grad(const S* xdata, const ConvShape& s, int64_t N, const TensorT<T>& dy, TensorT<T>& dw, TensorT<T>* db,
+// The grad-weight reduction over fixed column tiles (im2col, then the packed or Eigen GEMM).
+template <class T>
+void weight_grad(const T* xdata, const ConvShape& s, int64_t N, const TensorT<T>& dy, TensorT<T>& dw, TensorT<T>* db,
                  bool bf16) {
   const int64_t M = dw.dim(0), K = s.K(), P = s.P();
-  (void)bf16;  // read only where S is float
+  (void)bf16;  // read only in the float instantiation
   // Longer tiles here: the tile is the reduction length of each micro-kernel call.
   int64_t tile = tile_cols(K, P, kWeightGradTileBytes);
   // ...but at least 8 work items where the maps are small (the 1/8-resolution heads).
@@ -256,14 +253,7 @@ void weight_grad(const S* xdata, const ConvShape& s, int64_t N, const TensorT<T>
         const int64_t n = it / ntiles, p0 = (it % ntiles) * tile, p1 = std::min(P, p0 + tile);
         const auto [colp, ldcol] = columns(xdata + n * s.C * s.H * s.W, s, p0, p1);
         const T* dyp = dy.data() + n * M * P + p0;
-        if constexpr (std::is_same_v<S, uint16_t>) {  // saved bf16 activations: the pairs as they lie
-          auto& ap = scratch<uint32_t, 4>(packed_a_bf16_words(M, p1 - p0));
-          auto& bp = scratch<uint32_t, 3>(packed_b_bf16_words(p1 - p0, K));
-          pack_a_bf16(Trans::kNo, M, p1 - p0, dyp, P, ap.data());
-          pack_b_bf16_rows(p1 - p0, K, colp, ldcol, bp.data());
-          gemm_packed_bf16(M, K, p1 - p0, ap.data(), bp.data(), acc.data(), K, nullptr, true);
-          continue;
-        } else if constexpr (std::is_same_v<T, float>) {
+        if constexpr (std::is_same_v<T, float>) {
           if (bf16) {  // the same reduction with bf16 pairs along the pixels
             auto& ap = scratch<uint32_t, 4>(packed_a_bf16_words(M, p1 - p0));
             auto& bp = scratch<uint32_t, 3>(packed_b_bf16_words(p1 - p0, K));
@@ -282,11 +272,9 @@ void weight_grad(const S* xdata, const ConvShape& s, int64_t N, const TensorT<T>
             continue;
           }
         }
-        if constexpr (!std::is_same_v<S, uint16_t>) {
-          // acc[M,K] += dy[M, p0:p1] * col[K, p0:p1]^T
-          gemm_serial(Trans::kNo, Trans::kYes, M, K, p1 - p0, T(1), dyp, P,
-                      colp, ldcol, T(1), acc.data(), K);
-        }
+        // acc[M,K] += dy[M, p0:p1] * col[K, p0:p1]^T
+        gemm_serial(Trans::kNo, Trans::kYes, M, K, p1 - p0, T(1), dyp, P,
+                    colp, ldcol, T(1), acc.data(), K);
       }
       partial[static_cast<size_t>(g)] = std::move(acc);
     }
@@ -319,19 +307,6 @@ void bias_grad(const TensorT<T>& dy, int64_t N, int64_t M, int64_t P, TensorT<T>
 }
 }  // namespace
 
-TensorT<uint16_t> to_bf16(const Tensor& x) {
-  TensorT<uint16_t> h = TensorT<uint16_t>::empty(x.shape());
-  parallel_for(0, x.numel(), int64_t{1} << 16, [&](int64_t i0, int64_t i1) {
-    int64_t i = i0;
-#if defined(__AVX512BF16__)
-    for (; i + 16 <= i1; i += 16)  // VCVTNEPS2BF16: the packing's rounding
-      _mm256_storeu_si256(reinterpret_cast<__m256i*>(h.data() + i), (__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(x.data() + i)));
-#endif
-    for (; i < i1; ++i) h[i] = float_to_bf16(x[i]);
-  });
-  return h;
-}
-
 template <class T>
 void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Conv2dParams& p,
                             TensorT<T>& dw, TensorT<T>* db, Precision prec) {
@@ -347,24 +322,9 @@ void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Con
       return;
     }
   }
-  weight_grad<T, T>(x.data(), s, x.dim(0), dy, dw, db, bf16);
+  weight_grad<T>(x.data(), s, x.dim(0), dy, dw, db, bf16);
 }
 
-void conv2d_backward_weight_bf16(const TensorT<uint16_t>& x, const Tensor& dy, const Conv2dParams& p, Tensor& dw,
-                                 Tensor* db) {
-  const char* op = "conv2d_backward_weight_bf16";
-  p.check();
-  check_ndim(op, "input", x, 4);
-  check_ndim(op, "grad_weight", dw, 4);
-  if (x.dim(1) != dw.dim(1))
-    fail(op, "input ", shape_str(x.shape()), " has ", x.dim(1), " channels, grad_weight ", shape_str(dw.shape()),
-         " expects ", dw.dim(1));
-  const ConvShape s{x.dim(1), x.dim(2), x.dim(3), dw.dim(2), dw.dim(3), p.stride_h, p.stride_w, p.pad_h, p.pad_w};
-  s.check(op);
-  check_shape(op, "grad_output", dy, {x.dim(0), dw.dim(0), s.OH(), s.OW()});
-  if (db) check_shape(op, "grad_bias", *db, {dw.dim(0)});
-  weight_grad<float, uint16_t>(x.data(), s, x.dim(0), dy, dw, db, true);
-}
 #define EVN_INST(T)                                                                            \
   template ConvShape conv2d_shape<T>(const char*, const TensorT<T>&, const TensorT<T>&,        \
                                      const Conv2dParams&);                                     \

@@ -38,14 +38,6 @@ template <class T>
 void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Conv2dParams& p,
                             TensorT<T>& dw, TensorT<T>* db, Precision prec = Precision::kFp32);
 
-// The same with the input given as bf16 bits (a saved bf16 activation, e.g. from to_bf16): the
-// bf16 kernel on those values as they are (no second rounding); dy is rounded in the packing.
-void conv2d_backward_weight_bf16(const TensorT<uint16_t>& x, const Tensor& dy, const Conv2dParams& p, Tensor& dw,
-                                 Tensor* db);
-
-// x rounded to bf16 bits (nearest even), in one vectorised pass: what a bf16 consumer saves.
-TensorT<uint16_t> to_bf16(const Tensor& x);
-
 // FLOPs (2 x MACs) of one forward pass, for throughput counters.
 double conv2d_flops(const Shape& x, const Shape& w, const Conv2dParams& p);
 

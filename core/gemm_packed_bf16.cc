@@ -49,14 +49,6 @@ void pack_a_bf16(Trans ta, int64_t M, int64_t K, const float* A, int64_t lda, ui
   }
 }
 
-void pack_b_bf16_rows(int64_t K, int64_t N, const uint16_t* B, int64_t ldb, uint32_t* Bp) {
-  const int64_t K2 = (K + 1) / 2;
-  for (int64_t j0 = 0; j0 < N; j0 += kPackNR)
-    for (int64_t g = 0; g < kPackNR; g += 16)
-      pack_rows_transposed(B + (j0 + g) * ldb, ldb, std::clamp<int64_t>(std::min(kPackNR, N - j0) - g, 0, 16), K,
-                           Bp + j0 * K2 + g, kPackNR);
-}
-
 void pack_b_bf16(Trans tb, int64_t K, int64_t N, const float* B, int64_t ldb, uint32_t* Bp) {
   const int64_t K2 = (K + 1) / 2;
   for (int64_t j0 = 0; j0 < N; j0 += kPackNR) {
@@ -216,17 +208,6 @@ void pack_b_bf16_im2col(const float* x, const ConvShape& s, int64_t p0, int64_t 
   std::vector<float> col(static_cast<size_t>(s.K() * (p1 - p0)));
   im2col(x, s, p0, p1, col.data(), p1 - p0);
   pack_b_bf16(Trans::kNo, s.K(), p1 - p0, col.data(), p1 - p0, Bp);
-}
-
-void pack_b_bf16_rows(int64_t K, int64_t N, const uint16_t* B, int64_t ldb, uint32_t* Bp) {
-  const int64_t K2 = (K + 1) / 2;
-  for (int64_t j0 = 0; j0 < N; j0 += kPackNR)
-    for (int64_t q = 0; q < K2; ++q)
-      for (int64_t c = 0; c < kPackNR; ++c) {
-        const int64_t j = j0 + c;
-        const uint32_t lo = j < N ? B[j * ldb + 2 * q] : 0u, hi = j < N && 2 * q + 1 < K ? B[j * ldb + 2 * q + 1] : 0u;
-        Bp[j0 * K2 + q * kPackNR + c] = lo | (hi << 16);
-      }
 }
 
 void gemm_packed_bf16(int64_t M, int64_t N, int64_t K, const uint32_t* Ap, const uint32_t* Bp, float* C,

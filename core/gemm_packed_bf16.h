@@ -52,11 +52,6 @@ void pack_a_bf16(Trans ta, int64_t M, int64_t K, const float* A, int64_t lda, ui
 // op(B) [K,N]: B stored [K,N] (kNo, ldb >= N) or [N,K] (kYes, ldb >= K).
 void pack_b_bf16(Trans tb, int64_t K, int64_t N, const float* B, int64_t ldb, uint32_t* Bp);
 
-// op(B) [K,N] given as bf16 bits, stored [N,K] (each column of op(B) contiguous, ldb >= K): the
-// pairs are copied as they lie (no rounding: the values already are bf16). For saved bf16
-// activations (the grad-weight of the bf16 training path).
-void pack_b_bf16_rows(int64_t K, int64_t N, const uint16_t* B, int64_t ldb, uint32_t* Bp);
-
 // im2col fused into the B packing: columns [p0, p1) of image x's im2col matrix (core/im2col.h)
 // packed straight from x, with the same words as im2col followed by pack_b_bf16(kNo) (tested), and
 // no fp32 column buffer. Stride 1 only (s.SH == s.SW == 1); any padding and kernel size.

@@ -93,7 +93,6 @@ void col2im(const T* col, const ConvShape& s, int64_t ldcol, T* x) {
 
 template void im2col<float>(const float*, const ConvShape&, int64_t, int64_t, float*, int64_t);
 template void im2col<double>(const double*, const ConvShape&, int64_t, int64_t, double*, int64_t);
-template void im2col<uint16_t>(const uint16_t*, const ConvShape&, int64_t, int64_t, uint16_t*, int64_t);  // bf16 bits
 template void col2im<float>(const float*, const ConvShape&, int64_t, float*);
 template void col2im<double>(const double*, const ConvShape&, int64_t, double*);
 

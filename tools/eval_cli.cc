@@ -322,13 +322,13 @@ int run_eval(const EvalArgs& a) {
   for (size_t k = 0; k < n; ++k)
     rectified += tasks[k].contains("event_rectify") || tasks[k].at("event_file").get<std::string>().find('#') != std::string::npos;
   summary["protocol"]["precision"] = precision_name(prec);
-  if (a.benchmark == "mvsec-rpe")
+  if (a.benchmark == "mvsec-rpe") {
     summary["protocol"]["ground_truth"] =
         "EI-Nexus PoseInterpolator: davis/left/pose read as camera to world (T_world_cam), interpolated at the two "
         "depth timestamps (translation linear, rotation slerp) and inverted; T_0to1 = pose1 inv(pose0) = inv(P1) P0";
-  if (a.benchmark == "mvsec-rpe")
     summary["protocol"]["event_window"] = "[image_ts - " + std::to_string(a.window_us_mvsec / 1000) +
                                           " ms, image_ts] of view 0's image, an event at image_ts included";
+  }
   summary["protocol"]["rectification"] =
       rectified == 0 ? "none (raw events and frames)"
                      : std::to_string(rectified) + " of " + std::to_string(n) +

@@ -7,7 +7,6 @@
 #include <cstdio>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
-#include <malloc.h>
 #include <sys/resource.h>
 
 #include "core/cpu_peak.h"
@@ -171,11 +170,6 @@ int run_selfcheck(int steps, int64_t batch, int64_t hw, int threads, uint64_t se
 }  // namespace
 
 int main(int argc, char** argv) {
-  // Keep freed mid-size blocks (below the tensor block cache's 256 KiB) in the heap instead of
-  // returning them to the kernel: every training step allocates the same sizes again, and fresh
-  // pages cost a fault per 4 KiB.
-  mallopt(M_MMAP_THRESHOLD, 64 << 20);
-  mallopt(M_TRIM_THRESHOLD, 256 << 20);
   CLI::App app{"EvNexus: event-camera to image feature matching on CPUs"};
   app.require_subcommand(1);
 

@@ -21,6 +21,7 @@
 #include "core/parallel.h"
 #include "core/precision.h"
 #include "core/reference/reference.h"
+#include "tests/common/conv_cases.h"
 #include "tests/common/test_util.h"
 
 namespace evn {
@@ -142,12 +143,12 @@ TEST(GemmPackedBf16, WithinTheDerivedBoundWithTailsTransposesBiasAndAccumulate) 
               }
             }
         }
-  if (bf16_packed_available()) EXPECT_GT(worst_ratio, 4.0) << "the results look like fp32: were the operands rounded?";
+  if (bf16_packed_available()) {
+    EXPECT_GT(worst_ratio, 4.0) << "the results look like fp32: were the operands rounded?";
+  }
 }
 
-struct ConvCase {
-  int64_t N, C, H, W, M, K, S, P;
-};
+using test::ConvCase;
 
 // S = sum |terms| of every output of the forward, grad-input and grad-weight, from the abs values.
 void abs_sums(const TensorD& x, const TensorD& w, const TensorD& dy, const ConvCase& c, TensorD& Sy, TensorD& Sdx,
@@ -166,18 +167,8 @@ void abs_sums(const TensorD& x, const TensorD& w, const TensorD& dy, const ConvC
 TEST(Conv2dBf16, ForwardAndBackwardWithinTheDerivedBound) {
   if (!bf16_packed_available()) GTEST_SKIP() << "no AVX512_BF16 kernel in this build: bf16 runs fp32 (tested in Conv2d.*)";
   Rng rng(34);
-  std::vector<ConvCase> cases;
-  // The fp32 convolution sweep (tests/core/kernels_test.cc) plus the event branch's 64 -> 64 shape.
-  for (int64_t C : {1, 3, 17})
-    for (int64_t M : {1, 16, 65})
-      for (int64_t HW : {1, 5, 12}) cases.push_back({2, C, HW, HW + 3, M, 3, 1, 1});
-  for (int64_t C : {4, 17}) cases.push_back({1, C, 9, 7, 8, 1, 1, 0});
-  cases.push_back({3, 5, 11, 13, 7, 3, 2, 1});
-  cases.push_back({1, 6, 10, 9, 5, 5, 2, 2});
-  cases.push_back({1, 4, 8, 8, 3, 2, 1, 0});
-  cases.push_back({1, 3, 7, 7, 4, 3, 1, 0});
-  cases.push_back({2, 8, 40, 37, 16, 3, 1, 1});
-  cases.push_back({5, 2, 6, 6, 3, 1, 2, 0});
+  // The fp32 convolution sweep plus the event branch's 64 -> 64 shape.
+  std::vector<ConvCase> cases = test::conv_cases();
   cases.push_back({1, 64, 24, 20, 64, 3, 1, 1});
   // The direct grad-weight kernel (C a multiple of 16, width >= 64): odd widths (a half pair at
   // each row's end), M not a multiple of 8, several images, more rows than row groups.
@@ -282,28 +273,3 @@ TEST(Bf16, Im2colPackingEqualsIm2colThenPack) {
 }  // namespace
 }  // namespace evn
 
-namespace evn {
-namespace {
-// A saved bf16 copy gives the grad-weight of the fp32 input bit for bit: the same rounding (the
-// packing's and to_bf16's are both nearest-even), the same reduction.
-TEST(Conv2dBf16, GradWeightFromSavedBf16BitsEqualsRoundingInThePacking) {
-  Rng rng(37);
-  for (auto [C, M, H, W, k] : std::vector<std::tuple<int64_t, int64_t, int64_t, int64_t, int64_t>>{
-           {17, 16, 12, 15, 3}, {24, 64, 20, 24, 3}, {7, 5, 9, 9, 1}, {4, 3, 5, 33, 3}}) {  // C % 16 != 0: both the GEMM path
-    const Conv2dParams p{1, 1, k / 2, k / 2};
-    Tensor x = test::random_tensor<float>({2, C, H, W}, rng), dy = test::random_tensor<float>({2, M, H, W}, rng);
-    Tensor a({M, C, k, k}), b({M, C, k, k}), da({M}), dbb({M});
-    conv2d_backward_weight(x, dy, p, a, &da, Precision::kBf16);
-    const TensorT<uint16_t> xh = to_bf16(x);
-    for (int64_t i = 0; i < x.numel(); ++i) ASSERT_EQ(xh[i], float_to_bf16(x[i])) << i;
-    conv2d_backward_weight_bf16(xh, dy, p, b, &dbb);
-    if (bf16_packed_available()) {
-      EXPECT_TRUE(test::all_close(b, a, 0, 0)) << "C=" << C << " M=" << M << " k=" << k;
-    } else {  // portable build: fp32 from the rounded values, within the bound of the rounding
-      EXPECT_TRUE(test::all_close(b, a, 1e-1, 1e-2)) << "C=" << C << " M=" << M << " k=" << k;
-    }
-    EXPECT_TRUE(test::all_close(dbb, da, 0, 0));
-  }
-}
-}  // namespace
-}  // namespace evn

@@ -16,6 +16,7 @@
 #include "core/pool.h"
 #include "core/reference/reference.h"
 #include "core/softmax.h"
+#include "tests/common/conv_cases.h"
 #include "tests/common/test_util.h"
 
 namespace evn {
@@ -23,25 +24,8 @@ namespace {
 using test::all_close;
 using test::random_tensor;
 
-struct ConvCase {
-  int64_t N, C, H, W, M, K, S, P;
-};
-std::vector<ConvCase> conv_cases() {
-  std::vector<ConvCase> v;
-  // Hot paths (3x3/s1/p1 and 1x1), channel counts around SIMD widths (17), odd sizes, stride 2,
-  // batch 1 and many, spatial sizes around the im2col tile.
-  for (int64_t C : {1, 3, 17})
-    for (int64_t M : {1, 16, 65})
-      for (int64_t HW : {1, 5, 12}) v.push_back({2, C, HW, HW + 3, M, 3, 1, 1});
-  for (int64_t C : {4, 17}) v.push_back({1, C, 9, 7, 8, 1, 1, 0});
-  v.push_back({3, 5, 11, 13, 7, 3, 2, 1});
-  v.push_back({1, 6, 10, 9, 5, 5, 2, 2});
-  v.push_back({1, 4, 8, 8, 3, 2, 1, 0});
-  v.push_back({1, 3, 7, 7, 4, 3, 1, 0});
-  v.push_back({2, 8, 40, 37, 16, 3, 1, 1});   // several im2col tiles per image
-  v.push_back({5, 2, 6, 6, 3, 1, 2, 0});      // 1x1 stride 2
-  return v;
-}
+using test::ConvCase;
+using test::conv_cases;
 
 TEST(Gemm, MatchesReferenceAllTransposes) {
   Rng rng(1);

@@ -235,7 +235,9 @@ TEST(SyntheticStep, Bf16TracksFp32AndIsThreadCountIndependent) {
   const auto f = losses(Precision::kFp32, 2), b1 = losses(Precision::kBf16, 1), b2 = losses(Precision::kBf16, 2);
   EXPECT_EQ(b1, b2);
   EXPECT_NEAR(b2[0], f[0], 0.01 * std::abs(f[0]));
-  if (effective_precision(Precision::kBf16) == Precision::kBf16) EXPECT_NE(b2[0], f[0]);
+  if (effective_precision(Precision::kBf16) == Precision::kBf16) {
+    EXPECT_NE(b2[0], f[0]);
+  }
 }
 
 }  // namespace
