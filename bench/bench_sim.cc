@@ -1,5 +1,5 @@
 // Simulator benchmarks: rendering (rays/s) for each rig camera, one ESIM step (render + crossings)
-// and whole-sequence throughput. Needs the opencv-doc photographs. Run: build/bench/bench_sim
+// and whole-sequence throughput. Needs the photo registry's packages. Run: build/bench/bench_sim
 // Dataset-level figures (events/s, frames/s for a 10 s sequence): evnexus simulate ... --json.
 #include <benchmark/benchmark.h>
 
@@ -14,10 +14,10 @@ using namespace evn;
 
 const geometry::Scene* scene() {
   static const geometry::Scene* s = [] () -> const geometry::Scene* {
-    if (!std::filesystem::is_directory(train::photo_directory())) return nullptr;
+    const auto photos = train::available_photos({train::PhotoSplit::kTraining, {}});
+    if (photos.empty()) return nullptr;
     Rng rng(1);
-    return new geometry::Scene(geometry::Scene::room(
-        train::load_photos(train::texture_photos().training, train::photo_directory()), geometry::RoomOptions(), rng));
+    return new geometry::Scene(geometry::Scene::room(train::load_textures(photos), geometry::RoomOptions(), rng));
   }();
   return s;
 }
@@ -29,7 +29,7 @@ geometry::Camera rig_camera(int which) {
 
 // Arg 0: DAVIS 346x260, 1: TUM-VIE event 640x360, 2: TUM-VIE frame 512x512; arg 1: supersample.
 void BM_Render(benchmark::State& st) {
-  if (!scene()) return st.SkipWithError("photos missing (install opencv-doc)");
+  if (!scene()) return st.SkipWithError("photos missing (scripts/setup.sh installs them)");
   const geometry::Camera cam = rig_camera(static_cast<int>(st.range(0)));
   const int ss = static_cast<int>(st.range(1));
   const geometry::Renderer r(cam, {ss});
@@ -50,7 +50,7 @@ BENCHMARK(BM_Render)->ArgNames({"cam", "ss"})->Args({0, 1})->Args({0, 2})->Args(
 
 // 50 ms of ESIM on the TUM-VIE event camera along a handheld trajectory: events/s of wall time.
 void BM_EsimTumVieEventCamera(benchmark::State& st) {
-  if (!scene()) return st.SkipWithError("photos missing (install opencv-doc)");
+  if (!scene()) return st.SkipWithError("photos missing (scripts/setup.sh installs them)");
   const geometry::Camera cam = rig_camera(1);
   const geometry::Renderer r(cam, {1});
   geometry::TrajectoryOptions to;

@@ -45,13 +45,17 @@ Texture Texture::load(const std::string& path, int max_side) {
                cv::INTER_AREA);
     g = r;
   }
+  const size_t slash = path.find_last_of('/');
+  return from_gray8(slash == std::string::npos ? path : path.substr(slash + 1), g.cols, g.rows, g.data, g.step[0]);
+}
+
+Texture Texture::from_gray8(std::string name, int width, int height, const uint8_t* data, size_t stride) {
   float lut[256];
   for (int i = 0; i < 256; ++i) lut[i] = static_cast<float>(std::pow(i / 255.0, 2.2));
-  std::vector<float> v(static_cast<size_t>(g.cols) * g.rows);
-  for (int y = 0; y < g.rows; ++y)
-    for (int x = 0; x < g.cols; ++x) v[static_cast<size_t>(y) * g.cols + x] = lut[g.at<uint8_t>(y, x)];
-  const size_t slash = path.find_last_of('/');
-  return Texture(slash == std::string::npos ? path : path.substr(slash + 1), g.cols, g.rows, std::move(v));
+  std::vector<float> v(static_cast<size_t>(width) * height);
+  for (int y = 0; y < height; ++y)
+    for (int x = 0; x < width; ++x) v[static_cast<size_t>(y) * width + x] = lut[data[static_cast<size_t>(y) * stride + x]];
+  return Texture(std::move(name), width, height, std::move(v));
 }
 
 // Bilinear at one level with clamped edges; float math (texture coordinates stay below 2^20).

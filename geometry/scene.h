@@ -4,6 +4,7 @@
 // plus trilinear mip-mapped texture lookups). World frame: metres, y down (as the cameras).
 // Intensities are linear (photo sRGB values decoded with gamma 2.2), in [0, 1].
 #include <Eigen/Core>
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -22,6 +23,8 @@ class Texture {
   // Loads a photograph (any format OpenCV reads) as grayscale, decoding sRGB-ish gamma 2.2;
   // longer side limited to max_side by area resampling. Throws naming the file.
   static Texture load(const std::string& path, int max_side = 1024);
+  // From 8-bit grayscale rows `stride` bytes apart, decoded with the same gamma 2.2.
+  static Texture from_gray8(std::string name, int width, int height, const uint8_t* data, size_t stride);
   // Bilinear at level floor(lod) and floor(lod) + 1, blended (trilinear). (s, t) in level-0 texel
   // units, clamped at the edges.
   float sample(double s, double t, double lod) const;

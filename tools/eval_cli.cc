@@ -294,7 +294,9 @@ int run_eval(const EvalArgs& a) {
       std::lock_guard<std::mutex> lk(pool_mu);
       pool_free.push_back(w);
     }
-    *p = Pair{p->k};  // the events and the frame are not needed past here
+    const size_t k = p->k;  // the events and the frame are not needed past here
+    *p = Pair();
+    p->k = k;
     return p;
   };
   auto report = [&](PairPtr p) { bar.update(static_cast<int64_t>(++done), res[p->k].sequence); };  // serial, in order

@@ -202,6 +202,7 @@ int main(int argc, char** argv) {
   int rc = 0;
   evn::tools::add_events_commands(app, rc);
   evn::tools::add_simulate_command(app, rc);
+  evn::tools::add_photos_command(app, rc);
   evn::tools::add_model_commands(app, rc);
   evn::tools::add_infer_bench(bench, rc);
   evn::tools::add_convergence_bench(bench, rc);

@@ -1,12 +1,14 @@
 #include "tools/simulate_cli.h"
 
 #include <cstdio>
+#include <map>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <sstream>
 
 #include "core/parallel.h"
+#include "train/photos.h"
 #include "train/simulate.h"
 
 namespace evn::tools {
@@ -50,8 +52,7 @@ int run(const SimArgs& a) {
   o.esim.contrast_pos = o.esim.contrast_neg = a.contrast;
   o.esim.noise_rate_hz = a.noise_rate;
   o.progress = !a.quiet;
-  if (a.textures == "validation") o.textures = train::texture_photos().validation;
-  else if (!a.textures.empty() && a.textures != "training") o.textures = split_list(a.textures);
+  if (!a.textures.empty()) o.textures = split_list(a.textures);
   if (a.paper) {  // the paper's TUM-VIE benchmark shape: 4 sequences x 200 timestamps over 8 extrinsics
     o.sequences = 4;
     o.tasks_per_group = 100;
@@ -100,7 +101,59 @@ int run(const SimArgs& a) {
   return 0;
 }
 
+struct PhotosArgs {
+  std::string split = "all";
+  bool json = false, cache = false;
+};
+
+// The registry as a table (or JSON): what each entry is, where it is read from on this machine.
+int run_photos(const PhotosArgs& a) {
+  std::vector<const train::PhotoEntry*> rows;
+  for (const train::PhotoEntry& e : train::photo_registry())
+    if (a.split == "all" || a.split == train::photo_split_name(e.split)) rows.push_back(&e);
+  std::map<const train::PhotoEntry*, std::string> file;
+  for (const train::PhotoSource& s : train::available_photos({})) file[s.entry] = s.file;
+  nlohmann::ordered_json j = nlohmann::ordered_json::array();
+  if (!a.json) std::printf("%-46s %-28s %-10s %-10s %-9s %s\n", "id", "package", "kind", "split", "working", "file");
+  int present = 0;
+  for (const train::PhotoEntry* e : rows) {
+    const auto it = file.find(e);
+    std::string size = "-";
+    if (it != file.end()) {
+      ++present;
+      if (a.cache) {
+        const cv::Mat g = train::load_working_gray({e, e->id, it->second});
+        size = std::to_string(g.cols) + "x" + std::to_string(g.rows);
+      }
+    }
+    const std::string f = it == file.end() ? "(missing: install " + e->package + ")" : it->second;
+    if (a.json) {
+      j.push_back({{"id", e->id}, {"package", e->package}, {"kind", train::photo_kind_name(e->kind)},
+                   {"split", train::photo_split_name(e->split)}, {"file", it == file.end() ? "" : it->second},
+                   {"available", it != file.end()}});
+      if (a.cache && it != file.end()) j.back()["working_size"] = size;
+    } else {
+      std::printf("%-46s %-28s %-10s %-10s %-9s %s\n", e->id.c_str(), e->package.c_str(), train::photo_kind_name(e->kind),
+                  train::photo_split_name(e->split), size.c_str(), f.c_str());
+    }
+  }
+  if (a.json) std::printf("%s\n", j.dump(2).c_str());
+  else std::printf("%d of %zu entries present; cache: %s\n", present, rows.size(), train::photo_cache_directory().c_str());
+  return 0;
+}
+
 }  // namespace
+
+void add_photos_command(CLI::App& app, int& rc) {
+  auto a = std::make_shared<PhotosArgs>();
+  auto* c = app.add_subcommand("photos", "List the photo registry: every real image used for training and validation, "
+                                         "its package, kind, split and file on this machine");
+  c->add_option("--split", a->split, "training, validation or all")
+      ->check(CLI::IsMember({"training", "validation", "all"}))->capture_default_str();
+  c->add_flag("--cache", a->cache, "also derive (or read) each working-size image and show its size");
+  c->add_flag("--json", a->json, "print the list as JSON");
+  c->callback([a, &rc] { rc = run_photos(*a); });
+}
 
 void add_simulate_command(CLI::App& app, int& rc) {
   auto a = std::make_shared<SimArgs>();
@@ -116,7 +169,8 @@ void add_simulate_command(CLI::App& app, int& rc) {
   c->add_option("--seconds", a->seconds, "duration of each sequence")->check(CLI::Range(0.05, 3600.0))->capture_default_str();
   c->add_option("--seed", a->seed, "random seed: same seed and options, same bytes")->capture_default_str();
   c->add_option("--textures", a->textures,
-                "comma-separated photo names from the photo directory, or 'training' (default) / 'validation'");
+                "photo registry split 'training' (default), 'validation' or 'all', or a comma-separated list of "
+                "registry ids (evnexus photos lists them), opencv-doc file names or image paths");
   c->add_option("--profile", a->profile, "motion: handheld, drone or walking")
       ->check(CLI::IsMember({"handheld", "drone", "walking"}))->capture_default_str();
   c->add_option("--frame-scale", a->frame_scale, "tumvie: frame camera scale of 1024x1024")->capture_default_str();

@@ -1,3 +1,3 @@
-find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
-evn_add_library(train SRCS optim.cc schedule.cc ema.cc checkpoint.cc synthetic_step.cc convergence.cc simulate.cc
-  DEPS evn_nn evn_events evn_geometry opencv_core opencv_imgcodecs)
+find_package(OpenCV REQUIRED COMPONENTS core imgcodecs imgproc)
+evn_add_library(train SRCS optim.cc schedule.cc ema.cc checkpoint.cc synthetic_step.cc convergence.cc simulate.cc photos.cc
+  DEPS evn_nn evn_events evn_geometry opencv_core opencv_imgcodecs opencv_imgproc)

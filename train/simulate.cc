@@ -27,31 +27,6 @@ using geometry::Camera;
 using geometry::CameraModel;
 using geometry::Pose;
 
-const PhotoList& texture_photos() {
-  // Validation holds out two classic homography pairs (graf, leuven) and two scenes, so no view of
-  // a validation photograph is seen in training.
-  static const PhotoList l = {
-      {"aloeL.jpg", "aloeR.jpg", "box_in_scene.png", "baboon.jpg", "fruits.jpg", "board.jpg", "starry_night.jpg",
-       "rubberwhale1.png", "basketball1.png", "aero1.jpg", "blox.jpg", "butterfly.jpg", "orange.jpg", "messi5.jpg",
-       "smarties.png", "stuff.jpg", "HappyFish.jpg", "apple.jpg", "chicky_512.png", "cards.png"},
-      {"graf1.png", "graf3.png", "leuvenA.jpg", "leuvenB.jpg", "building.jpg", "home.jpg"}};
-  return l;
-}
-
-std::string photo_directory() {
-  const char* d = std::getenv("EVN_PHOTO_DIR");
-  return d && *d ? d : "/usr/share/doc/opencv-doc/examples/data";
-}
-
-std::vector<geometry::Texture> load_photos(const std::vector<std::string>& names, const std::string& dir) {
-  if (!fs::is_directory(dir))
-    fail("simulate", "photo directory ", dir,
-         " not found: install Debian's opencv-doc (scripts/setup.sh does) or set EVN_PHOTO_DIR");
-  std::vector<geometry::Texture> t;
-  for (const std::string& n : names) t.push_back(geometry::Texture::load(dir + "/" + n));
-  return t;
-}
-
 RigKind rig_from_name(const std::string& n) {
   if (n == "davis") return RigKind::kDavis;
   if (n == "tumvie") return RigKind::kTumVie;
@@ -490,7 +465,10 @@ void write_dataset_files(const SimulateOptions& o, const std::string& out, const
   ds["frame_rate_hz"] = fps;
   ds["event_window_us"] = window;
   ds["textures"] = names;
-  ds["photo_validation_holdout"] = texture_photos().validation;
+  std::vector<std::string> holdout;
+  for (const PhotoEntry& e : photo_registry())
+    if (e.split == PhotoSplit::kValidation) holdout.push_back(e.id);
+  ds["photo_validation_holdout"] = holdout;
   ds["conventions"] = "t in microseconds; poses T_a_b map b-frame points to a (X_a = R X_b + t), metres; "
                       "tasks: X_frame(t1) = R_frame_event X_event(t0) + t_frame_event; events in [t0 - window, t0)";
   if (o.rig == RigKind::kDavis)
@@ -518,9 +496,10 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
   const Rig rig = o.rig == RigKind::kDavis ? Rig::davis() : Rig::tumvie(o.frame_scale, o.event_scale);
   const double fps = o.frame_rate_hz > 0 ? o.frame_rate_hz : rig.frame_rate_hz;
   const int64_t window = o.event_window_us > 0 ? o.event_window_us : (o.rig == RigKind::kDavis ? 100'000 : 20'000);
-  const std::vector<std::string> names = o.textures.empty() ? texture_photos().training : o.textures;
-  const std::string pdir = o.photo_dir.empty() ? photo_directory() : o.photo_dir;
-  const std::vector<geometry::Texture> textures = load_photos(names, pdir);
+  const std::vector<PhotoSource> photos = resolve_photos(o.textures.empty() ? std::vector<std::string>{"training"} : o.textures);
+  std::vector<std::string> names;
+  for (const PhotoSource& p : photos) names.push_back(p.id);
+  const std::vector<geometry::Texture> textures = load_textures(photos);
   fs::create_directories(out);
   const int64_t end_us = static_cast<int64_t>(std::llround(o.seconds * 1e6));
   const std::vector<int64_t> frame_t = frame_times(o, fps, end_us);

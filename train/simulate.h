@@ -13,17 +13,9 @@
 #include "geometry/camera.h"
 #include "geometry/scene.h"
 #include "geometry/trajectory.h"
+#include "train/photos.h"
 
 namespace evn::train {
-
-// The photographs used as textures (Debian opencv-doc's examples/data): the one list, and the
-// hold-out that training must not see (validation of the teacher and of the matchers).
-struct PhotoList {
-  std::vector<std::string> training, validation;
-};
-const PhotoList& texture_photos();
-std::string photo_directory();  // $EVN_PHOTO_DIR, else /usr/share/doc/opencv-doc/examples/data
-std::vector<geometry::Texture> load_photos(const std::vector<std::string>& names, const std::string& dir);
 
 enum class RigKind { kDavis, kTumVie };
 RigKind rig_from_name(const std::string& name);  // "davis", "tumvie"
@@ -52,8 +44,9 @@ struct SimulateOptions {
   int sequences = 1;
   double seconds = 2;
   uint64_t seed = 0;
-  std::vector<std::string> textures;  // photo file names; empty: texture_photos().training
-  std::string photo_dir;              // empty: photo_directory()
+  // Photo names for resolve_photos (train/photos.h): registry ids, "training", "validation", "all",
+  // opencv-doc file names or image paths. Empty: "training", every kind of the training split.
+  std::vector<std::string> textures;
   geometry::MotionProfile profile = geometry::MotionProfile::kHandheld;
   double frame_scale = 0.5, event_scale = 0.5;  // TUM-VIE only
   double frame_rate_hz = 0;                     // 0: the rig's (DAVIS 25, TUM-VIE 20)

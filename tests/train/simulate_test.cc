@@ -177,6 +177,6 @@ TEST(Simulate, BadInputsGiveClearErrors) {
   }
   fs::remove(bad);
   SimulateOptions p = small(RigKind::kDavis);
-  p.photo_dir = "/nonexistent";
+  p.textures = {"/nonexistent/photo.png"};
   EXPECT_THROW(simulate_dataset(p, tmpdir("nophotos")), Error);
 }
