@@ -11,6 +11,8 @@ class Progress {
  public:
   Progress(std::string label, int64_t total, std::string unit = "it");
   void update(int64_t done, const std::string& note = "");
+  // A resumed job: the rate and ETA count only work done from `done` on.
+  void resume_from(int64_t done) { start_ = done; }
   void finish(const std::string& note = "");
 
  private:
@@ -18,6 +20,7 @@ class Progress {
   int64_t total_;
   bool tty_;
   int last_decile_ = -1;
+  int64_t start_ = 0;
   std::chrono::steady_clock::time_point t0_;
 };
 

@@ -22,7 +22,7 @@ SuperPoint::SuperPoint(Rng& rng) {
   cDb_ = conv("convDb", 256, 256, 1);
 }
 
-SuperPointOutput SuperPoint::forward_all(const Var& x) {
+Var SuperPoint::encode(const Var& x) {
   const Shape& s = x.value().shape();
   if (s.size() != 4 || s[1] != 1 || s[2] % 8 || s[3] % 8)
     fail("SuperPoint", "input must be [N,1,H,W] with H, W multiples of 8, got ", shape_str(s));
@@ -30,7 +30,14 @@ SuperPointOutput SuperPoint::forward_all(const Var& x) {
   Var h = relu(c1b_->forward(relu(c1a_->forward(x))));
   h = relu(c2b_->forward(relu(c2a_->forward(ag::maxpool2x2(h)))));
   h = relu(c3b_->forward(relu(c3a_->forward(ag::maxpool2x2(h)))));
-  h = relu(c4b_->forward(relu(c4a_->forward(ag::maxpool2x2(h)))));
+  return relu(c4b_->forward(relu(c4a_->forward(ag::maxpool2x2(h)))));
+}
+
+Var SuperPoint::forward_detector(const Var& x) { return cPb_->forward(ag::relu(cPa_->forward(encode(x)))); }
+
+SuperPointOutput SuperPoint::forward_all(const Var& x) {
+  using ag::relu;
+  const Var h = encode(x);
   SuperPointOutput o;
   o.features = h;
   o.logits = cPb_->forward(relu(cPa_->forward(h)));

@@ -20,9 +20,12 @@ class SuperPoint : public Module {
   explicit SuperPoint(Rng& rng);
   SuperPointOutput forward_all(const Var& x);
   Var forward(const Var& x) override { return forward_all(x).logits; }
+  // Encoder + detector head only (MagicPoint training: the descriptor head is not computed).
+  Var forward_detector(const Var& x);
   static constexpr int64_t kParameters = 1'300'865;
 
  private:
+  Var encode(const Var& x);  // conv1a .. conv4b with ReLUs and pools
   std::shared_ptr<Conv2d> c1a_, c1b_, c2a_, c2b_, c3a_, c3b_, c4a_, c4b_, cPa_, cPb_, cDa_, cDb_;
 };
 

@@ -1,3 +1,4 @@
 find_package(OpenCV REQUIRED COMPONENTS core imgcodecs imgproc)
 evn_add_library(train SRCS optim.cc schedule.cc ema.cc checkpoint.cc synthetic_step.cc convergence.cc simulate.cc photos.cc
+  synthetic_shapes.cc config.cc trainer.cc magicpoint.cc
   DEPS evn_nn evn_events evn_geometry opencv_core opencv_imgcodecs opencv_imgproc)

@@ -25,8 +25,9 @@ void save_checkpoint(const std::string& path, const TrainState& s,
   st.save(path);
 }
 
-long load_checkpoint(const std::string& path, TrainState& s) {
+long load_checkpoint(const std::string& path, TrainState& s, std::map<std::string, std::string>* metadata) {
   SafeTensors st = SafeTensors::load(path);
+  if (metadata) *metadata = st.metadata();
   try {
     auto it = st.metadata().find("format");
     if (it == st.metadata().end() || it->second != "evnexus-checkpoint-v1")

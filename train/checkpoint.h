@@ -24,6 +24,6 @@ struct TrainState {
 void save_checkpoint(const std::string& path, const TrainState& s,
                      const std::map<std::string, std::string>& metadata = {});
 // Fills the given objects; returns the step. Errors name the file and the missing key.
-long load_checkpoint(const std::string& path, TrainState& s);
+long load_checkpoint(const std::string& path, TrainState& s, std::map<std::string, std::string>* metadata = nullptr);
 
 }  // namespace evn::train

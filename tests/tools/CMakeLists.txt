@@ -1,3 +1,7 @@
 evn_add_test(tools_test SRCS eval_data_test.cc DEPS evn_eval_data)
 add_test(NAME cli.simulate_extract_match COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/cli_test.sh ${PROJECT_BINARY_DIR} ${PROJECT_SOURCE_DIR})
 set_tests_properties(cli.simulate_extract_match PROPERTIES TIMEOUT 300)
+# Kills `evnexus train` with SIGKILL at random moments and checks the resumed run's bytes.
+evn_add_test(train_kill_test SRCS train_kill_test.cc DEPS evn_core)
+target_compile_definitions(train_kill_test PRIVATE EVN_CLI="$<TARGET_FILE:evnexus>")
+add_dependencies(train_kill_test evnexus)

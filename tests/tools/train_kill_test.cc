@@ -1,0 +1,122 @@
+// `evnexus train` killed with SIGKILL at random moments (some of them while a checkpoint is being
+// written) and restarted each time ends on weights, optimizer state and log values bit-identical
+// to an uninterrupted run; SIGTERM writes a checkpoint and exits 143.
+#include <gtest/gtest.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <thread>
+
+#include "core/rng.h"
+#include "core/safetensors.h"
+
+namespace fs = std::filesystem;
+
+namespace {
+
+const char* kConfig = R"({"steps": 40, "batch": 2, "log_every": 1, "checkpoint_every": 1, "validate_every": 10,
+  "optimizer": {"warmup_steps": 2}, "data": {"height": 32, "width": 32}, "validation": {"samples": 2}})";
+
+pid_t spawn(const std::string& cfg, const std::string& run) {
+  const pid_t pid = fork();
+  if (pid == 0) {
+    const std::string log = run + ".stderr";
+    freopen(log.c_str(), "a", stderr);
+    freopen("/dev/null", "w", stdout);
+    execl(EVN_CLI, EVN_CLI, "train", "magicpoint", "--config", cfg.c_str(), "--run", run.c_str(), "--threads", "1",
+          "--quiet", static_cast<char*>(nullptr));
+    _exit(127);
+  }
+  return pid;
+}
+
+int wait_exit(pid_t pid) {
+  int st = 0;
+  waitpid(pid, &st, 0);
+  return WIFEXITED(st) ? WEXITSTATUS(st) : 128 + WTERMSIG(st);
+}
+
+bool temp_file_left(const std::string& run) {  // write_file_atomic's ".name.tmp.*" in the run directory
+  if (!fs::exists(run)) return false;
+  for (const auto& e : fs::directory_iterator(run))
+    if (e.path().filename().string().find(".checkpoint.safetensors.tmp.") == 0) return true;
+  return false;
+}
+
+std::string text(const std::string& p) {
+  std::ifstream f(p, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(f), {});
+}
+
+std::string log_values(const std::string& p) {  // log.csv without samples_per_s and wall_s
+  std::stringstream in(text(p)), out;
+  std::string line;
+  while (std::getline(in, line)) {
+    std::stringstream ls(line);
+    std::string c;
+    std::vector<std::string> v;
+    while (std::getline(ls, c, ',')) v.push_back(c);
+    for (size_t i = 0; i + 1 < v.size(); ++i)
+      if (i != 3) out << v[i] << ",";
+    out << "\n";
+  }
+  return out.str();
+}
+
+}  // namespace
+
+TEST(TrainKill, SigkillAtRandomMomentsThenResumeIsBitIdentical) {
+  const fs::path dir = fs::temp_directory_path() / ("evn_kill_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  const std::string cfg = (dir / "c.json").string(), whole = (dir / "whole").string(), killed = (dir / "killed").string();
+  std::ofstream(cfg) << kConfig;
+  ASSERT_EQ(wait_exit(spawn(cfg, whole)), 0) << text(whole + ".stderr");
+
+  evn::Rng rng(2024);
+  int kills = 0, during_write = 0, attempts = 0;
+  bool finished = false;
+  while ((kills < 5 || during_write < 1) && attempts < 60 && !finished) {
+    ++attempts;
+    const pid_t pid = spawn(cfg, killed);
+    // Startup (loading, the validation set) takes a few hundred ms; kill anywhere after it.
+    std::this_thread::sleep_for(std::chrono::milliseconds(250 + static_cast<int>(rng.below(900))));
+    if (waitpid(pid, nullptr, WNOHANG) == pid) {  // it finished before the kill
+      finished = true;
+      break;
+    }
+    kill(pid, SIGKILL);
+    wait_exit(pid);
+    ++kills;
+    during_write += temp_file_left(killed);
+  }
+  std::printf("%d SIGKILLs, %d of them during a checkpoint write\n", kills, during_write);
+  EXPECT_GE(kills, 5) << "the run finished before five kills";
+  EXPECT_GE(during_write, 1) << "no kill landed during a checkpoint write in " << kills << " kills";
+  // SIGTERM: a clean stop with a checkpoint, exit status 128 + 15.
+  if (!finished) {
+    const pid_t pid = spawn(cfg, killed);
+    std::this_thread::sleep_for(std::chrono::milliseconds(600));
+    if (waitpid(pid, nullptr, WNOHANG) != pid) {
+      kill(pid, SIGTERM);
+      EXPECT_EQ(wait_exit(pid), 143);
+    }
+  }
+  ASSERT_EQ(wait_exit(spawn(cfg, killed)), 0) << text(killed + ".stderr");
+  EXPECT_NE(text(killed + ".stderr").find("resuming"), std::string::npos);
+
+  const evn::SafeTensors a = evn::SafeTensors::load(whole + "/checkpoint.safetensors"),
+                        b = evn::SafeTensors::load(killed + "/checkpoint.safetensors");
+  ASSERT_EQ(a.names(), b.names());
+  for (const std::string& k : a.names()) EXPECT_EQ(a.entry(k).bytes, b.entry(k).bytes) << k;
+  EXPECT_EQ(text(whole + "/best.safetensors"), text(killed + "/best.safetensors"));
+  EXPECT_EQ(log_values(whole + "/log.csv"), log_values(killed + "/log.csv"));
+  EXPECT_FALSE(temp_file_left(killed)) << "the finished run left a temp file";
+  fs::remove_all(dir);
+}

@@ -1,0 +1,139 @@
+#include "tools/train_cli.h"
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <sstream>
+
+#include "core/error.h"
+#include "core/file_io.h"
+#include "core/parallel.h"
+#include "tools/plot.h"
+#include "train/config.h"
+#include "train/magicpoint.h"
+#include "train/trainer.h"
+
+namespace evn::tools {
+
+namespace fs = std::filesystem;
+using json = nlohmann::ordered_json;
+
+namespace {
+
+struct TrainArgs {
+  std::string stage, config, run, preview;
+  bool force_new = false, quiet = false, print_config = false;
+  int threads = 0;
+};
+
+json stage_defaults(const std::string& stage) {
+  if (stage == "magicpoint") return train::magicpoint_config_defaults();
+  if (stage == "superpoint" || stage == "pretrain" || stage == "distill")
+    fail("train", "stage '", stage, "' is not built yet (magicpoint is)");
+  fail("train", "unknown stage '", stage, "' (expected magicpoint, superpoint, pretrain or distill)");
+}
+
+// log.csv -> loss.png (losses against step) and validation.png (figures against training hours).
+void redraw_curves(const std::string& dir) {
+  std::ifstream f(dir + "/log.csv");
+  std::string line;
+  if (!std::getline(f, line)) return;
+  std::vector<std::string> cols;
+  {
+    std::stringstream ss(line);
+    std::string c;
+    while (std::getline(ss, c, ',')) cols.push_back(c);
+  }
+  LinePlot loss{"training loss", "step", "loss", {}, 5}, val{"validation", "training wall time (h)", "figure", {}, 1};
+  while (std::getline(f, line)) {
+    std::vector<std::string> v;
+    std::stringstream ss(line);
+    std::string c;
+    while (std::getline(ss, c, ',')) v.push_back(c);
+    if (v.size() < cols.size()) v.resize(cols.size());
+    const double step = std::atof(v[0].c_str()), hours = std::atof(v.back().c_str()) / 3600;
+    for (size_t i = 1; i + 1 < cols.size(); ++i) {
+      if (v[i].empty()) continue;
+      const double y = std::atof(v[i].c_str());
+      if (cols[i].rfind("val_", 0) == 0) val.series[cols[i].substr(4)].push_back({hours, y});
+      else if (cols[i] != "lr" && cols[i] != "samples_per_s") loss.series[cols[i]].push_back({step, y});
+    }
+  }
+  if (!loss.series.empty()) write_line_plot(dir + "/loss.png", loss);
+  if (!val.series.empty()) write_line_plot(dir + "/validation.png", val);
+}
+
+int run(const TrainArgs& a) {
+  set_num_threads(a.threads);
+  cv::setNumThreads(1);  // the loader thread's OpenCV calls stay on it: no second pool fighting the trainer
+  const json defaults = stage_defaults(a.stage);
+  json user = json::object();
+  if (!a.config.empty()) user = train::read_json_file(a.config);
+  if (user.contains("stage") && user["stage"] != a.stage)
+    fail("train", a.config, ": 'stage' is ", user["stage"].dump(), " but the command trains ", a.stage);
+  const json cfg = train::merge_config(defaults, user, a.config.empty() ? "defaults" : a.config);
+  if (a.print_config) {
+    std::printf("%s\n", cfg.dump(2).c_str());
+    return 0;
+  }
+  if (!a.preview.empty()) {
+    if (a.stage != "magicpoint") fail("train", "--preview is for magicpoint's synthetic shapes");
+    fs::create_directories(a.preview);
+    train::ShapesOptions so;
+    so.height = cfg["data"]["height"].get<int>();
+    so.width = cfg["data"]["width"].get<int>();
+    so.blur_sigma_max = cfg["data"]["blur_sigma_max"].get<double>();
+    so.noise_sigma_max = cfg["data"]["noise_sigma_max"].get<double>();
+    const cv::Mat sheet = train::shapes_preview(so, cfg["seed"].get<uint64_t>(), 6);
+    std::vector<uint8_t> png;
+    cv::imencode(".png", sheet, png);
+    write_file_atomic(a.preview + "/shapes.png", png.data(), png.size());
+    // The training view: augmented samples with the cell labels the loss sees.
+    const cv::Mat aug = train::MagicPointStage(cfg).training_preview(24);
+    cv::imencode(".png", aug, png);
+    write_file_atomic(a.preview + "/training.png", png.data(), png.size());
+    std::printf("wrote %s/shapes.png (one row per kind, labels in red) and training.png (augmented, cell labels in "
+                "red, cells outside the warp dimmed)\n", a.preview.c_str());
+    return 0;
+  }
+  if (a.run.empty()) fail("train", "--run DIR is required");
+  train::MagicPointStage stage(cfg);
+  train::TrainerOptions o;
+  o.run_dir = a.run;
+  o.force_new = a.force_new;
+  o.progress = !a.quiet;
+  o.on_log = [](const std::string& d) {
+    try {
+      redraw_curves(d);
+    } catch (const std::exception& e) {  // a curve is a convenience: never stop training for it
+      std::fprintf(stderr, "[train] curves not redrawn: %s\n", e.what());
+    }
+  };
+  const train::TrainResult r = train::run_training(stage, cfg, o);
+  std::printf("%s %s: steps %lld -> %lld, best %s %.4f, %.1f s of training in all\n", a.stage.c_str(),
+              r.interrupted ? "interrupted" : "done", static_cast<long long>(r.start_step),
+              static_cast<long long>(r.end_step), stage.validation_names()[0].c_str(), r.best, r.wall_seconds);
+  return r.interrupted ? 128 + train::stop_signal().load() : 0;
+}
+
+}  // namespace
+
+void add_train_command(CLI::App& app, int& rc) {
+  auto a = std::make_shared<TrainArgs>();
+  auto* c = app.add_subcommand("train", "Train a stage with the shared trainer: a run directory with config.json, log.csv, "
+                                        "curves, checkpoint.safetensors (resumed exactly when present) and best.safetensors");
+  c->add_option("stage", a->stage, "magicpoint, superpoint, pretrain or distill")->required();
+  c->add_option("--config", a->config, "JSON config; keys it omits take the defaults (--print-config shows them)");
+  c->add_option("--run", a->run, "run directory (resumed when it holds a checkpoint)");
+  c->add_flag("--force-new", a->force_new, "start over on a run directory that holds another run");
+  c->add_flag("--print-config", a->print_config, "print the resolved config and exit");
+  c->add_option("--preview", a->preview, "magicpoint: write a sheet of synthetic shapes with their labels to DIR and exit");
+  c->add_option("--threads", a->threads, "threads (default: all cores); a run repeats bit for bit at a fixed count");
+  c->add_flag("--quiet", a->quiet, "no progress bar");
+  c->callback([a, &rc] { rc = run(*a); });
+}
+
+}  // namespace evn::tools

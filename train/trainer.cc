@@ -1,0 +1,276 @@
+#include "train/trainer.h"
+
+#include <csignal>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <future>
+#include <limits>
+#include <sstream>
+
+#include "core/error.h"
+#include "core/file_io.h"
+#include "core/precision.h"
+#include "core/progress.h"
+#include "train/checkpoint.h"
+#include "train/config.h"
+#include "train/schedule.h"
+
+namespace evn::train {
+
+namespace fs = std::filesystem;
+using json = nlohmann::ordered_json;
+
+json common_config_defaults(const std::string& stage) {
+  json j;
+  j["stage"] = stage;
+  j["seed"] = 0;
+  j["steps"] = 1000;
+  j["batch"] = 16;
+  j["precision"] = "bf16";  // the convergence evidence allows it (README "Precision")
+  j["optimizer"] = {{"lr", 1e-3}, {"beta1", 0.9}, {"beta2", 0.999}, {"eps", 1e-8}, {"weight_decay", 0.0},
+                    {"schedule", "cosine"}, {"warmup_steps", 0}, {"min_lr", 1e-5}};
+  j["clip_grad_norm"] = 0.0;  // 0: off
+  j["checkpoint_every"] = 100;
+  j["validate_every"] = 500;
+  j["log_every"] = 10;
+  return j;
+}
+
+std::atomic<int>& stop_signal() {
+  static std::atomic<int> s{0};
+  return s;
+}
+
+void TrainerOptions::check() const {
+  if (run_dir.empty()) fail("train", "a run directory is required (--run DIR)");
+}
+
+namespace {
+
+// Keys that may change between sessions of one run: they do not change what is computed.
+bool resumable_change(const std::string& key) {
+  return key == "checkpoint_every" || key == "log_every";
+}
+
+extern "C" void on_stop_signal(int sig) { stop_signal().store(sig); }
+
+struct SignalScope {  // SIGINT / SIGTERM -> stop_signal() for the loop's lifetime
+  struct sigaction old_int {}, old_term {};
+  SignalScope() {
+    stop_signal().store(0);
+    struct sigaction sa {};
+    sa.sa_handler = on_stop_signal;
+    sigemptyset(&sa.sa_mask);
+    sigaction(SIGINT, &sa, &old_int);
+    sigaction(SIGTERM, &sa, &old_term);
+  }
+  ~SignalScope() {
+    sigaction(SIGINT, &old_int, nullptr);
+    sigaction(SIGTERM, &old_term, nullptr);
+  }
+};
+
+int64_t get_int(const json& c, const char* key, int64_t lo) {
+  const int64_t v = c.at(key).get<int64_t>();
+  if (v < lo) fail("config", "'", key, "' = ", v, " must be >= ", lo);
+  return v;
+}
+
+std::string csv_header(const Stage& s) {
+  std::string h = "step";
+  for (const auto& n : s.loss_names()) h += "," + n;
+  h += ",lr,samples_per_s";
+  for (const auto& n : s.validation_names()) h += ",val_" + n;
+  return h + ",wall_s\n";
+}
+
+// The log's rows up to `step` (a row past the checkpoint, or a torn last line, is dropped).
+std::string log_upto(const std::string& path, int64_t step, const std::string& header) {
+  std::ifstream f(path);
+  std::string line, out = header;
+  if (!f) return out;
+  std::getline(f, line);  // header
+  while (std::getline(f, line)) {
+    if (f.eof() && !line.empty()) break;  // no newline: torn by a kill
+    char* end = nullptr;
+    const long long s = std::strtoll(line.c_str(), &end, 10);
+    if (end == line.c_str() || *end != ',' || s > step) break;
+    out += line + "\n";
+  }
+  return out;
+}
+
+std::string fmt(double v) {
+  if (std::isnan(v)) return "";
+  char b[32];
+  std::snprintf(b, sizeof b, "%.6g", v);
+  return b;
+}
+
+}  // namespace
+
+TrainResult run_training(Stage& stage, const json& config, const TrainerOptions& o) {
+  o.check();
+  const std::string dir = o.run_dir;
+  fs::create_directories(dir);
+  const std::string cfg_path = dir + "/config.json", ckpt = dir + "/checkpoint.safetensors", log_path = dir + "/log.csv",
+                    best_path = dir + "/best.safetensors";
+  for (const auto& e : fs::directory_iterator(dir)) {  // a kill mid-write leaves a temp file behind
+    const std::string n = e.path().filename().string();
+    if (n.size() > 1 && n[0] == '.' && n.find(".tmp.") != std::string::npos) fs::remove(e.path());
+  }
+  if (o.force_new)
+    for (const std::string& p : {ckpt, best_path, log_path, cfg_path}) fs::remove(p);
+  const int64_t steps = get_int(config, "steps", 1), log_every = get_int(config, "log_every", 1),
+                val_every = get_int(config, "validate_every", 1), ckpt_every = get_int(config, "checkpoint_every", 1);
+  const json& oc = config.at("optimizer");
+  AdamOptions ao;
+  ao.lr = oc.at("lr").get<double>();
+  ao.beta1 = oc.at("beta1").get<double>();
+  ao.beta2 = oc.at("beta2").get<double>();
+  ao.eps = oc.at("eps").get<double>();
+  ao.weight_decay = oc.at("weight_decay").get<double>();
+  ao.check();
+  const std::string sched_name = oc.at("schedule").get<std::string>();
+  if (sched_name != "cosine" && sched_name != "constant")
+    fail("config", "'optimizer.schedule' = '", sched_name, "' (expected cosine or constant)");
+  CosineSchedule sched;
+  sched.base_lr = ao.lr;
+  sched.min_lr = sched_name == "constant" ? ao.lr : oc.at("min_lr").get<double>();
+  sched.total_steps = steps;
+  sched.warmup_steps = oc.at("warmup_steps").get<int64_t>();
+  if (sched.warmup_steps < 0 || sched.warmup_steps >= steps)
+    fail("config", "'optimizer.warmup_steps' = ", sched.warmup_steps, " must be in [0, steps = ", steps, ")");
+  if (sched.min_lr < 0 || sched.min_lr > ao.lr)
+    fail("config", "'optimizer.min_lr' = ", sched.min_lr, " must be in [0, optimizer.lr = ", ao.lr, "]");
+  sched.check();
+  const double clip = config.at("clip_grad_norm").get<double>();
+  stage.model().set_precision(effective_precision(parse_precision(config.at("precision").get<std::string>(), "precision")));
+  stage.model().train();
+
+  if (fs::exists(ckpt) && fs::exists(cfg_path)) {  // a config without a checkpoint is no run yet
+    const json saved = read_json_file(cfg_path);
+    std::string keys;
+    for (const std::string& k : config_differences(saved, config))
+      if (!resumable_change(k)) keys += (keys.empty() ? "" : ", ") + k;
+    if (!keys.empty())
+      fail("train", dir, " holds a run with another config (differs in: ", keys,
+           "); pass --force-new to start over there, or choose another --run");
+  }
+  const std::string cfg_text = config.dump(2) + "\n";
+  write_file_atomic(cfg_path, cfg_text.data(), cfg_text.size());
+
+  Adam opt(stage.model().trainable_parameters(), ao);
+  Rng rng(config.at("seed").get<uint64_t>());
+  TrainResult r;
+  double wall0 = 0, best = -std::numeric_limits<double>::infinity();
+  if (fs::exists(ckpt)) {
+    TrainState ts{&stage.model(), &opt, nullptr, &rng, 0};
+    std::map<std::string, std::string> md;
+    r.start_step = load_checkpoint(ckpt, ts, &md);
+    if (auto it = md.find("wall_seconds"); it != md.end()) wall0 = std::stod(it->second);
+    if (auto it = md.find("best"); it != md.end()) best = std::stod(it->second);
+    std::fprintf(stderr, "[train] resuming %s at step %lld of %lld\n", dir.c_str(), static_cast<long long>(r.start_step),
+                 static_cast<long long>(steps));
+  }
+  const std::string header = csv_header(stage);
+  {
+    const std::string kept = log_upto(log_path, r.start_step, header);
+    write_file_atomic(log_path, kept.data(), kept.size());
+  }
+  std::ofstream log(log_path, std::ios::app);
+  const size_t nl = stage.loss_names().size(), nv = stage.validation_names().size();
+
+  SignalScope signals;
+  using clock = std::chrono::steady_clock;
+  const auto t_start = clock::now();
+  auto wall = [&] { return wall0 + std::chrono::duration<double>(clock::now() - t_start).count(); };
+  auto save_ckpt = [&](int64_t step) {
+    TrainState ts{&stage.model(), &opt, nullptr, &rng, static_cast<long>(step)};
+    char b[64], c[64];
+    std::snprintf(b, sizeof b, "%.17g", wall());
+    std::snprintf(c, sizeof c, "%.17g", best);
+    save_checkpoint(ckpt, ts, {{"recipe", config.dump()}, {"wall_seconds", b}, {"best", c}, {"stage", config.at("stage").get<std::string>()}});
+  };
+
+  int64_t step = r.start_step;
+  std::future<std::unique_ptr<Stage::Batch>> next;
+  if (step < steps) next = std::async(std::launch::async, [&stage, step] { return stage.make_batch(step); });
+  Progress bar("train " + config.at("stage").get<std::string>(), steps, "steps");
+  bar.resume_from(step);
+  std::vector<double> acc(nl, 0.0);
+  int64_t acc_n = 0;
+  auto t_window = clock::now();
+  int64_t window_steps = 0;
+  std::string note;
+  while (step < steps) {
+    std::unique_ptr<Stage::Batch> batch = next.get();
+    if (step + 1 < steps) next = std::async(std::launch::async, [&stage, s = step + 1] { return stage.make_batch(s); });
+    const double lr = sched.lr(step);
+    opt.set_lr(lr);
+    opt.zero_grad();
+    const std::vector<double> losses = stage.train_step(*batch);
+    if (losses.size() != nl) fail("train", "stage returned ", losses.size(), " losses, expected ", nl);
+    if (!std::isfinite(losses[0]))
+      fail("train", "loss is ", losses[0], " at step ", step, ": diverged (lower optimizer.lr or set clip_grad_norm); the "
+           "last checkpoint is kept");
+    if (clip > 0) clip_grad_norm(opt.params(), clip);
+    opt.step();
+    ++step;
+    ++window_steps;
+    for (size_t i = 0; i < nl; ++i) acc[i] += losses[i];
+    ++acc_n;
+    const bool do_val = step % val_every == 0 || step == steps;
+    bool stop = stop_signal().load() != 0;
+    std::vector<double> val(nv, std::numeric_limits<double>::quiet_NaN());
+    if (do_val) {
+      val = stage.validate();
+      if (val.size() != nv) fail("train", "stage returned ", val.size(), " validation figures, expected ", nv);
+      stage.model().train();
+      r.last_validation = val;
+      if (val[0] > best) {
+        best = val[0];
+        json recipe = config;
+        recipe["step"] = step;
+        for (size_t i = 0; i < nv; ++i) recipe["validation"][stage.validation_names()[i]] = val[i];
+        stage.model().save(best_path, nn::weights_metadata(stage.architecture(), recipe));
+      }
+    }
+    if (step % log_every == 0 || step == steps || do_val || stop) {
+      const double sec = std::chrono::duration<double>(clock::now() - t_window).count();
+      std::string row = std::to_string(step);
+      for (size_t i = 0; i < nl; ++i) row += "," + fmt(acc[i] / static_cast<double>(acc_n));
+      row += "," + fmt(lr) + "," + fmt(sec > 0 ? window_steps * stage.samples_per_step() / sec : 0);
+      for (double v : val) row += "," + fmt(v);
+      row += "," + fmt(wall()) + "\n";
+      log << row << std::flush;
+      note = "loss " + fmt(acc[0] / static_cast<double>(acc_n));
+      if (do_val) note += " | val " + stage.validation_names()[0] + " " + fmt(val[0]);
+      std::fill(acc.begin(), acc.end(), 0.0);
+      acc_n = 0;
+      t_window = clock::now();
+      window_steps = 0;
+      if (o.on_log) o.on_log(dir);
+    }
+    stop = stop || stop_signal().load() != 0;  // a signal during validation or logging counts now
+    if (step % ckpt_every == 0 || step == steps || stop) save_ckpt(step);
+    if (o.progress) bar.update(step, note);
+    if (stop) {
+      r.interrupted = true;
+      std::fprintf(stderr, "\n[train] signal %d: checkpoint written at step %lld; run the same command to resume\n",
+                   stop_signal().load(), static_cast<long long>(step));
+      break;
+    }
+  }
+  if (next.valid()) next.wait();
+  if (o.progress && !r.interrupted) bar.finish(note);
+  r.end_step = step;
+  r.best = best;
+  r.wall_seconds = wall();
+  return r;
+}
+
+}  // namespace evn::train
