@@ -553,6 +553,31 @@ template <class T> VarT<T> matmul(const VarT<T>& a, const VarT<T>& b, bool trans
   });
 }
 
+template <class T> VarT<T> matmul_tn(const VarT<T>& a, const VarT<T>& b) {
+  check_ndim("matmul_tn", "a", a.value(), 2);
+  check_ndim("matmul_tn", "b", b.value(), 2);
+  const int64_t K = a.shape()[0], M = a.shape()[1], N = b.shape()[1];
+  if (b.shape()[0] != K)
+    fail("matmul_tn", "a^T with a ", shape_str(a.shape()), " times b ", shape_str(b.shape()), ": inner sizes ", K, " and ",
+         b.shape()[0], " differ");
+  TensorT<T> y = TensorT<T>::empty({M, N});
+  gemm(Trans::kYes, Trans::kNo, M, N, K, T(1), a.value().data(), M, b.value().data(), N, T(0), y.data(), N);
+  TensorT<T> av = a.value(), bv = b.value();
+  return record<T>("matmul_tn", std::move(y), {a, b}, [av, bv, M, N, K](Node<T>& n) {
+    // y = a^T b: da = b dy^T [K,M]; db = a dy [K,N].
+    if (n.parents[0]->requires_grad) {
+      TensorT<T> da = TensorT<T>::empty({K, M});
+      gemm(Trans::kNo, Trans::kYes, K, M, N, T(1), bv.data(), N, n.grad.data(), N, T(0), da.data(), M);
+      accumulate(*n.parents[0], std::move(da));
+    }
+    if (n.parents[1]->requires_grad) {
+      TensorT<T> db = TensorT<T>::empty({K, N});
+      gemm(Trans::kNo, Trans::kNo, K, N, M, T(1), av.data(), M, n.grad.data(), N, T(0), db.data(), N);
+      accumulate(*n.parents[1], std::move(db));
+    }
+  });
+}
+
 #define EVN_INST(T)                                                                                   \
   template VarT<T> conv2d<T>(const VarT<T>&, const VarT<T>&, const VarT<T>&, const Conv2dParams&, Precision); \
   template VarT<T> relu<T>(const VarT<T>&);                                                   \
@@ -586,7 +611,8 @@ template <class T> VarT<T> matmul(const VarT<T>& a, const VarT<T>& b, bool trans
   template VarT<T> concat_channels<T>(const std::vector<VarT<T>>&);                                   \
   template VarT<T> slice<T>(const VarT<T>&, int64_t, int64_t, int64_t);                               \
   template VarT<T> reshape<T>(const VarT<T>&, const Shape&);                                          \
-  template VarT<T> matmul<T>(const VarT<T>&, const VarT<T>&, bool);
+  template VarT<T> matmul<T>(const VarT<T>&, const VarT<T>&, bool);                                   \
+  template VarT<T> matmul_tn<T>(const VarT<T>&, const VarT<T>&);
 EVN_INST(float)
 EVN_INST(double)
 #undef EVN_INST

@@ -64,6 +64,8 @@ template <class T> VarT<T> slice(const VarT<T>& a, int64_t dim, int64_t start, i
 template <class T> VarT<T> reshape(const VarT<T>& a, const Shape& s);
 // 2-D product: a [M,K] x (b [K,N] or, with trans_b, b [N,K]) -> [M,N] (similarity matrices).
 template <class T> VarT<T> matmul(const VarT<T>& a, const VarT<T>& b, bool trans_b = false);
+// a^T b for a [K, M], b [K, N] -> [M, N] (descriptor similarities from channel-major maps).
+template <class T> VarT<T> matmul_tn(const VarT<T>& a, const VarT<T>& b);
 
 template <class T> VarT<T> constant(TensorT<T> t) { return VarT<T>(std::move(t), false); }
 

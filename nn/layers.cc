@@ -12,6 +12,20 @@ void Conv2dOptions::check() const {
          " stride=", stride, " padding=", padding);
 }
 
+void he_init(Module& m, Rng& rng) {
+  for (auto& [name, p] : m.named_parameters()) {
+    Tensor& v = p->var.value();
+    const bool weight = name.size() > 7 && name.compare(name.size() - 7, 7, ".weight") == 0;
+    const bool bias = name.size() > 5 && name.compare(name.size() - 5, 5, ".bias") == 0;
+    if (weight && v.ndim() == 4) {
+      const double sd = std::sqrt(2.0 / static_cast<double>(v.shape()[1] * v.shape()[2] * v.shape()[3]));
+      for (int64_t i = 0; i < v.numel(); ++i) v[i] = static_cast<float>(sd * rng.normal());
+    } else if (bias && v.ndim() == 1) {
+      v.fill(0.f);
+    }
+  }
+}
+
 Conv2d::Conv2d(const Conv2dOptions& o, Rng& rng) : opt_(o) {
   o.check();
   const int64_t fan_in = o.in_channels * o.kernel * o.kernel;

@@ -32,6 +32,11 @@ class Conv2d : public Module {
   Var no_bias_;
 };
 
+// He (Kaiming) normal initialisation of every convolution below `m`: weight ~ N(0, 2 / fan_in),
+// bias 0. PyTorch's default U(+-1/sqrt(fan_in)) shrinks activations ~1.7x per ReLU layer, which
+// leaves a from-scratch network without BatchNorm (SuperPoint) on a long plateau.
+void he_init(Module& m, Rng& rng);
+
 class BatchNorm2d : public Module {
  public:
   explicit BatchNorm2d(int64_t channels, BatchNormParams p = {});

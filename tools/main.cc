@@ -20,6 +20,7 @@
 #include "tools/model_cli.h"
 #include "tools/simulate_cli.h"
 #include "tools/train_cli.h"
+#include "tools/homography_cli.h"
 #include "train/synthetic_step.h"
 
 namespace {
@@ -205,6 +206,8 @@ int main(int argc, char** argv) {
   evn::tools::add_simulate_command(app, rc);
   evn::tools::add_photos_command(app, rc);
   evn::tools::add_train_command(app, rc);
+  evn::tools::add_adaptation_command(app, rc);
+  evn::tools::add_eval_homography_command(app, rc);
   evn::tools::add_model_commands(app, rc);
   evn::tools::add_infer_bench(bench, rc);
   evn::tools::add_convergence_bench(bench, rc);

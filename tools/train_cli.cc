@@ -1,5 +1,7 @@
 #include "tools/train_cli.h"
 
+#include <algorithm>
+#include <chrono>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -11,9 +13,13 @@
 #include "core/error.h"
 #include "core/file_io.h"
 #include "core/parallel.h"
+#include "core/precision.h"
 #include "tools/plot.h"
+#include "tools/model_cli.h"
 #include "train/config.h"
+#include "train/homographic_adaptation.h"
 #include "train/magicpoint.h"
+#include "train/superpoint_stage.h"
 #include "train/trainer.h"
 
 namespace evn::tools {
@@ -31,8 +37,9 @@ struct TrainArgs {
 
 json stage_defaults(const std::string& stage) {
   if (stage == "magicpoint") return train::magicpoint_config_defaults();
-  if (stage == "superpoint" || stage == "pretrain" || stage == "distill")
-    fail("train", "stage '", stage, "' is not built yet (magicpoint is)");
+  if (stage == "superpoint") return train::superpoint_config_defaults();
+  if (stage == "pretrain" || stage == "distill")
+    fail("train", "stage '", stage, "' is not built yet (magicpoint and superpoint are)");
   fail("train", "unknown stage '", stage, "' (expected magicpoint, superpoint, pretrain or distill)");
 }
 
@@ -100,7 +107,10 @@ int run(const TrainArgs& a) {
     return 0;
   }
   if (a.run.empty()) fail("train", "--run DIR is required");
-  train::MagicPointStage stage(cfg);
+  std::unique_ptr<train::Stage> st;
+  if (a.stage == "magicpoint") st = std::make_unique<train::MagicPointStage>(cfg);
+  else st = std::make_unique<train::SuperPointStage>(cfg);
+  train::Stage& stage = *st;
   train::TrainerOptions o;
   o.run_dir = a.run;
   o.force_new = a.force_new;
@@ -119,7 +129,82 @@ int run(const TrainArgs& a) {
   return r.interrupted ? 128 + train::stop_signal().load() : 0;
 }
 
+struct AdaptArgs {
+  std::string weights, images = "training", out, precision = "bf16";
+  int homographies = 100, height = 240, width = 320, crops = 4, threads = 0;
+  std::vector<double> scales = {1.0, 0.75, 0.5};
+  uint64_t seed = 0;
+  bool quiet = false;
+};
+
+// --images: "training" / "validation" (the registry's photographs of that split), or a folder.
+std::vector<train::PhotoSource> adaptation_images(const std::string& images) {
+  if (images == "training" || images == "validation") {
+    train::PhotoFilter f;
+    f.split = images == "training" ? train::PhotoSplit::kTraining : train::PhotoSplit::kValidation;
+    f.kinds = {train::PhotoKind::kPhotograph};
+    return train::available_photos(f);
+  }
+  if (!fs::is_directory(images)) fail("homographic-adaptation", "--images ", images, ": not a folder (or training / validation)");
+  std::vector<std::string> files;
+  for (const auto& e : fs::directory_iterator(images)) {
+    std::string x = e.path().extension().string();
+    for (char& c : x) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+    if (e.is_regular_file() && (x == ".png" || x == ".jpg" || x == ".jpeg" || x == ".bmp" || x == ".tif" || x == ".tiff" || x == ".webp"))
+      files.push_back(e.path().string());
+  }
+  std::sort(files.begin(), files.end());  // a fixed order: the same folder gives the same label set
+  if (files.empty()) fail("homographic-adaptation", "--images ", images, ": no image files");
+  return train::resolve_photos(files);
+}
+
+int run_adapt(const AdaptArgs& a) {
+  set_num_threads(a.threads);
+  cv::setNumThreads(1);
+  nlohmann::json prov;
+  auto net = load_superpoint_weights(a.weights, &prov);
+  train::LabelSetOptions o;
+  o.adaptation.homographies = a.homographies;
+  o.crops.height = a.height;
+  o.crops.width = a.width;
+  o.crops.crops_per_scale = a.crops;
+  o.crops.scales = a.scales;
+  o.seed = a.seed;
+  o.progress = !a.quiet;
+  const auto photos = adaptation_images(a.images);
+  const auto t0 = std::chrono::steady_clock::now();
+  const int64_t n = train::build_label_set(*net, effective_precision(parse_precision(a.precision, "--precision")), photos, o,
+                                           a.out, prov.value("recipe_sha1", prov.value("git_blob_id", a.weights)));
+  const double sec = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  int64_t kp = 0;
+  for (const auto& e : train::read_label_set(a.out)) kp += static_cast<int64_t>(e.keypoints.size());
+  std::printf("%lld crops of %zu photographs, %.1f keypoints per crop, in %s (%.1f s)\n", static_cast<long long>(n),
+              photos.size(), n ? static_cast<double>(kp) / static_cast<double>(n) : 0.0, a.out.c_str(), sec);
+  return 0;
+}
+
 }  // namespace
+
+void add_adaptation_command(CLI::App& app, int& rc) {
+  auto a = std::make_shared<AdaptArgs>();
+  auto* c = app.add_subcommand("homographic-adaptation",
+                               "Pseudo ground-truth keypoints for SuperPoint training: the detector's heat map averaged "
+                               "over random homographies of crops and rescales of photographs, then NMS; resumable");
+  c->add_option("--weights", a->weights, "detector weights (MagicPoint / SuperPoint .safetensors, or superpoint_v1.pth)")->required();
+  c->add_option("--images", a->images, "a folder of photographs, or the photo registry's 'training' / 'validation' photographs")
+      ->capture_default_str();
+  c->add_option("--out", a->out, "label set directory (index.json, NNNNN.png, NNNNN.kp.npy)")->required();
+  c->add_option("--homographies", a->homographies, "homographies per crop (the identity included)")->capture_default_str();
+  c->add_option("--height", a->height, "crop height")->capture_default_str();
+  c->add_option("--width", a->width, "crop width")->capture_default_str();
+  c->add_option("--scales", a->scales, "rescales of each photograph's working image")->capture_default_str();
+  c->add_option("--crops-per-scale", a->crops, "random crops at each scale")->capture_default_str();
+  c->add_option("--seed", a->seed, "seed of the crops and homographies")->capture_default_str();
+  c->add_option("--precision", a->precision, "fp32 or bf16 network")->capture_default_str();
+  c->add_option("--threads", a->threads, "threads (default: all cores)");
+  c->add_flag("--quiet", a->quiet, "no progress bar");
+  c->callback([a, &rc] { rc = run_adapt(*a); });
+}
 
 void add_train_command(CLI::App& app, int& rc) {
   auto a = std::make_shared<TrainArgs>();

@@ -5,4 +5,6 @@
 
 namespace evn::tools {
 void add_train_command(CLI::App& app, int& rc);
+// `evnexus homographic-adaptation --weights W --images DIR --out DIR`: pseudo ground truth.
+void add_adaptation_command(CLI::App& app, int& rc);
 }  // namespace evn::tools

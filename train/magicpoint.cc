@@ -25,6 +25,7 @@ json magicpoint_config_defaults() {
                                 {"max_angle", 1.57}, {"border_margin", 3}}},
                {"photometric", {{"enabled", true}, {"brightness", 50.0}, {"contrast_min", 0.5}, {"contrast_max", 1.5},
                                 {"noise_sigma_max", 5.0}, {"motion_blur_max", 5}, {"shade_max", 0.5}}}};
+  j["init"] = "he";  // "he" (Kaiming normal) or "pytorch" (the layers' default uniform)
   j["validation"] = {{"samples", 240}, {"seed", 1000003}, {"threshold", 0.015}, {"nms_radius", 4}, {"distance_px", 2.0}};
   return j;
 }
@@ -190,6 +191,9 @@ MagicPointStage::MagicPointStage(const json& c) : cfg_(c) {
   seed_ = c.at("seed").get<uint64_t>();
   Rng init(seed_);
   net_ = std::make_unique<nn::SuperPoint>(init);
+  const std::string how = c.at("init").get<std::string>();
+  if (how == "he") nn::he_init(*net_, init);
+  else if (how != "pytorch") fail("config", "'init' = '", how, "' (expected he or pytorch)");
   const json& v = c.at("validation");
   val_threshold_ = v.at("threshold").get<double>();
   val_distance_ = v.at("distance_px").get<double>();

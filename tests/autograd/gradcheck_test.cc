@@ -140,7 +140,23 @@ TEST(Gradcheck, Structure) {
   EXPECT_TRUE(gradcheck([](auto& v) { return reshape(v[0], {6, 2}); }, {R({3, 4})}));
   EXPECT_TRUE(gradcheck([](auto& v) { return matmul(v[0], v[1]); }, {R({3, 5}), R({5, 4})}));
   EXPECT_TRUE(gradcheck([](auto& v) { return matmul(v[0], v[1], true); }, {R({3, 5}), R({4, 5})}));
+  EXPECT_TRUE(gradcheck([](auto& v) { return matmul_tn(v[0], v[1]); }, {R({5, 3}), R({5, 4})}));
 }
+TEST(Ops, MatmulTnIsATransposedTimesB) {
+  Rng rng(3);
+  TensorT<double> a({4, 3}), b({4, 2});
+  for (int64_t i = 0; i < a.numel(); ++i) a[i] = rng.normal();
+  for (int64_t i = 0; i < b.numel(); ++i) b[i] = rng.normal();
+  const auto y = matmul_tn(VarT<double>(a), VarT<double>(b)).value();
+  ASSERT_EQ(y.shape(), (Shape{3, 2}));
+  for (int m = 0; m < 3; ++m)
+    for (int n = 0; n < 2; ++n) {
+      double r = 0;
+      for (int k = 0; k < 4; ++k) r += a[k * 3 + m] * b[k * 2 + n];
+      EXPECT_NEAR(y[m * 2 + n], r, 1e-12);
+    }
+}
+
 TEST(Gradcheck, ComposedLossThroughTheLayerStack) {
   // conv -> relu -> BN -> pool -> conv(1x1) -> log-softmax, the event-branch pattern in miniature.
   TensorD rm({4}), rv = TensorD::full({4}, 1.0);

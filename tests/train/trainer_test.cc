@@ -2,6 +2,7 @@
 // MagicPoint's pieces (synthetic shapes, labels, warps, detection figures).
 #include <gtest/gtest.h>
 
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
@@ -220,4 +221,26 @@ TEST(MagicPoint, CellLabelsWarpsAndDetectionFigures) {
   const DetectionFigures g = detection_figures({{{{10, 10}, 0.9}, {{10.5, 10}, 0.8}}}, {{{10, 10}}}, 2.0, 0.0);
   EXPECT_NEAR(g.precision, 0.5, 1e-12);
   EXPECT_NEAR(g.recall, 1.0, 1e-12);
+}
+
+// The detector loss and its gradients are wired right: MagicPoint fits one fixed batch, far below
+// the dustbin-only predictor's cross-entropy.
+TEST(MagicPoint, FitsOneBatch) {
+  json user = json::parse(R"({"batch": 4, "precision": "fp32", "data": {"height": 48, "width": 64,
+    "photometric": {"enabled": false}}, "validation": {"samples": 1}})");
+  const json cfg = merge_config(magicpoint_config_defaults(), user, "test");
+  MagicPointStage s(cfg);
+  const auto batch = s.make_batch(0);
+  AdamOptions ao;
+  ao.lr = 1e-3;
+  Adam opt(s.model().trainable_parameters(), ao);
+  double first = 0, last = 0;
+  for (int i = 0; i < 120; ++i) {
+    opt.zero_grad();
+    last = s.train_step(*batch)[0];
+    if (i == 0) first = last;
+    opt.step();
+  }
+  std::printf("MagicPoint on one batch: loss %.4f -> %.4f\n", first, last);
+  EXPECT_LT(last, 0.05) << "from " << first;
 }
