@@ -1,5 +1,7 @@
 #include "core/file_io.h"
 
+#include <sys/file.h>
+
 #include <fcntl.h>
 #include <unistd.h>
 
@@ -60,6 +62,21 @@ std::vector<char> read_file(const std::string& path) {
   f.seekg(0);
   if (n > 0 && !f.read(buf.data(), n)) fail("read_file", path, ": short read");
   return buf;
+}
+
+DirLock::DirLock(const std::string& dir) {
+  const std::string p = dir + "/.lock";
+  fd_ = ::open(p.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+  if (fd_ < 0) fail("lock", p, ": cannot open: ", std::strerror(errno));
+  if (::flock(fd_, LOCK_EX | LOCK_NB) != 0) {
+    ::close(fd_);
+    fd_ = -1;
+    fail("lock", dir, " is in use by another process (", p, " is locked): wait for it, or choose another directory");
+  }
+}
+
+DirLock::~DirLock() {
+  if (fd_ >= 0) ::close(fd_);  // closing releases the flock
 }
 
 }  // namespace evn

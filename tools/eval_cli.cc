@@ -405,7 +405,9 @@ void add_eval_command(CLI::App& app, int& rc) {
                                          "camchain has cam0's rectification), on (required), off")
       ->check(CLI::IsMember({"auto", "on", "off"}))
       ->capture_default_str();
-  c->add_option("--image-weights", a->image_weights, "SuperPoint weights (.pth or .safetensors)")->required()
+  c->add_option("--image-weights", a->image_weights,
+                "SuperPoint weights (.pth or .safetensors; default: weights/superpoint_evnexus.safetensors, EvNexus' own "
+                "teacher; superpoint_v1.pth switches to the original)")
       ->check(CLI::ExistingFile);
   c->add_option("--event-weights", a->event_weights, "event-branch weights (.safetensors)")->check(CLI::ExistingFile);
   c->add_option("--baseline", a->baseline, "pseudo-image: SuperPoint on the latest-polarity image instead of the event branch");

@@ -50,9 +50,11 @@ std::vector<train::PhotoSource> eval_images(const std::string& images) {
 }
 
 std::string default_weights() {
-  for (const char* p : {"weights/superpoint_evnexus.safetensors", EVN_SOURCE_DIR "/weights/superpoint_evnexus.safetensors"})
-    if (fs::exists(p)) return p;
-  return "";
+  try {
+    return default_superpoint_weights();
+  } catch (const Error&) {
+    return "";
+  }
 }
 
 int run(const Args& a) {

@@ -69,7 +69,16 @@ void check_architecture(const std::string& w, const SafeTensors& st, const std::
 
 }  // namespace
 
-std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& w, nlohmann::json* provenance) {
+std::string default_superpoint_weights() {
+  for (const std::string& p : {std::string("weights/superpoint_evnexus.safetensors"),
+                              std::string(EVN_SOURCE_DIR) + "/weights/superpoint_evnexus.safetensors"})
+    if (std::filesystem::exists(p)) return p;
+  fail("weights", "weights/superpoint_evnexus.safetensors not found (the teacher EvNexus trains: weights/README.md); "
+       "pass --image-weights / --weights, e.g. the original superpoint_v1.pth");
+}
+
+std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& path, nlohmann::json* provenance) {
+  const std::string w = path.empty() ? default_superpoint_weights() : path;
   Rng rng(0);
   auto net = std::make_unique<nn::SuperPoint>(rng);
   if (w.size() > 4 && (w.compare(w.size() - 4, 4, ".pth") == 0 || w.compare(w.size() - 3, 3, ".pt") == 0)) {
@@ -179,6 +188,7 @@ int run_extract(const ExtractArgs& a) {
     if (a.events.empty()) fail("extract", "--model event needs --events FILE --t0 US --t1 US");
     if (a.t1 <= a.t0) fail("extract", "window [", a.t0, ", ", a.t1, ") us is empty");
     nlohmann::json prov;
+    if (a.weights.empty()) fail("extract", "--weights is required for the event branch");
     auto net = load_event_branch_weights(a.weights, &prov);
     md["weights_provenance"] = prov.dump();
     const events::EventStream ev = events::read_event_file(a.events, a.t0, a.t1);
@@ -482,8 +492,10 @@ void add_model_commands(CLI::App& app, int& rc) {
   auto* e = app.add_subcommand("extract", "Keypoints, scores and descriptors (and dense maps) of an image (SuperPoint) "
                                           "or an event window (event branch) into a safetensors file");
   e->add_option("--model", ea->model, "superpoint or event")->check(CLI::IsMember({"superpoint", "event"}))->capture_default_str();
-  e->add_option("--weights", ea->weights, "SuperPoint: .pth (e.g. superpoint_v1.pth) or our .safetensors; event: .safetensors")
-      ->required()->check(CLI::ExistingFile);
+  e->add_option("--weights", ea->weights,
+                "SuperPoint: .pth (e.g. superpoint_v1.pth) or our .safetensors (default: weights/superpoint_evnexus."
+                "safetensors); event: .safetensors (required)")
+      ->check(CLI::ExistingFile);
   e->add_option("--image", ea->image, "input image (SuperPoint; read as grayscale / 255)")->check(CLI::ExistingFile);
   e->add_option("--events", ea->events, "event file (event branch)")->check(CLI::ExistingFile);
   e->add_option("--t0", ea->t0, "event window start, us (inclusive)");

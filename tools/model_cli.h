@@ -16,7 +16,11 @@ void add_infer_bench(CLI::App* bench, int& rc);  // `evnexus bench infer`
 // our .safetensors (architecture read from the keys). Errors name the file. `provenance` gets what
 // identifies the weights: the file, and its recipe_sha1 / architecture / evnexus_version
 // (safetensors metadata) or git_blob_id and whether it is the original superpoint_v1.pth.
+// An empty path means the shipped teacher, default_superpoint_weights().
 std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& path, nlohmann::json* provenance = nullptr);
+// weights/superpoint_evnexus.safetensors (in the working directory, else the source tree); throws
+// saying how to get it or what to pass instead.
+std::string default_superpoint_weights();
 std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& path, nlohmann::json* provenance = nullptr);
 // An 8-bit grey image as the networks' input: [H, W] = pixel / 255.
 Tensor gray_tensor(const cv::Mat& grey);

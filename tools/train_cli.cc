@@ -31,6 +31,7 @@ namespace {
 
 struct TrainArgs {
   std::string stage, config, run, preview;
+  std::vector<std::string> set;
   bool force_new = false, quiet = false, print_config = false;
   int threads = 0;
 };
@@ -79,6 +80,26 @@ int run(const TrainArgs& a) {
   const json defaults = stage_defaults(a.stage);
   json user = json::object();
   if (!a.config.empty()) user = train::read_json_file(a.config);
+  for (const std::string& kv : a.set) {  // --set a.b=value: JSON when it parses, else a string
+    const size_t eq = kv.find('=');
+    if (eq == std::string::npos || eq == 0) fail("train", "--set ", kv, ": expected KEY=VALUE (KEY dotted, e.g. data.labels)");
+    json v;
+    try {
+      v = json::parse(kv.substr(eq + 1));
+    } catch (const std::exception&) {
+      v = kv.substr(eq + 1);
+    }
+    json* at = &user;
+    std::stringstream ks(kv.substr(0, eq));
+    std::string part, last;
+    std::vector<std::string> parts;
+    while (std::getline(ks, part, '.')) parts.push_back(part);
+    for (size_t i = 0; i + 1 < parts.size(); ++i) {
+      if (!at->contains(parts[i]) || !(*at)[parts[i]].is_object()) (*at)[parts[i]] = json::object();
+      at = &(*at)[parts[i]];
+    }
+    (*at)[parts.back()] = v;
+  }
   if (user.contains("stage") && user["stage"] != a.stage)
     fail("train", a.config, ": 'stage' is ", user["stage"].dump(), " but the command trains ", a.stage);
   const json cfg = train::merge_config(defaults, user, a.config.empty() ? "defaults" : a.config);
@@ -213,6 +234,7 @@ void add_train_command(CLI::App& app, int& rc) {
   c->add_option("stage", a->stage, "magicpoint, superpoint, pretrain or distill")->required();
   c->add_option("--config", a->config, "JSON config; keys it omits take the defaults (--print-config shows them)");
   c->add_option("--run", a->run, "run directory (resumed when it holds a checkpoint)");
+  c->add_option("--set", a->set, "override one config key, KEY=VALUE with a dotted KEY (data.labels=DIR); repeatable");
   c->add_flag("--force-new", a->force_new, "start over on a run directory that holds another run");
   c->add_flag("--print-config", a->print_config, "print the resolved config and exit");
   c->add_option("--preview", a->preview, "magicpoint: write a sheet of synthetic shapes with their labels to DIR and exit");

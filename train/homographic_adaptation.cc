@@ -44,7 +44,17 @@ cv::Mat to_cv(const Eigen::Matrix3d& H) {
 
 }  // namespace
 
-cv::Mat adapted_heatmap(nn::FastSuperPoint& net, const cv::Mat& gray, const AdaptationOptions& o, Rng& rng) {
+HeatmapFn superpoint_heatmap(nn::FastSuperPoint& net) {
+  return [&net](const cv::Mat& g) {
+    Tensor x({1, g.rows, g.cols});
+    for (int y = 0; y < g.rows; ++y)
+      for (int xx = 0; xx < g.cols; ++xx) x[y * g.cols + xx] = g.at<uint8_t>(y, xx) / 255.f;
+    const Tensor prob = nn::score_map(net.run(x).logits);
+    return cv::Mat(g.rows, g.cols, CV_32F, const_cast<float*>(prob.data())).clone();
+  };
+}
+
+cv::Mat adapted_heatmap(const HeatmapFn& detector, const cv::Mat& gray, const AdaptationOptions& o, Rng& rng) {
   o.check();
   if (gray.type() != CV_8UC1 || gray.rows % 8 || gray.cols % 8)
     fail("adaptation", "image must be 8-bit grey with sides multiples of 8, got ", gray.cols, "x", gray.rows);
@@ -52,7 +62,6 @@ cv::Mat adapted_heatmap(nn::FastSuperPoint& net, const cv::Mat& gray, const Adap
   cv::Mat sum = cv::Mat::zeros(H, W, CV_32F), count = cv::Mat::zeros(H, W, CV_32F);
   const cv::Mat ones(H, W, CV_32F, cv::Scalar(1));
   const cv::Mat erode_k = cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * o.border_margin + 1, 2 * o.border_margin + 1));
-  Tensor x({1, H, W});
   for (int i = 0; i < o.homographies; ++i) {
     const Eigen::Matrix3d Hm = i == 0 ? Eigen::Matrix3d::Identity() : geometry::sample_homography(W, H, o.sampler, rng);
     const cv::Mat h = to_cv(Hm);
@@ -60,10 +69,8 @@ cv::Mat adapted_heatmap(nn::FastSuperPoint& net, const cv::Mat& gray, const Adap
     cv::warpPerspective(gray, warped, h, gray.size(), cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar(0));
     cv::warpPerspective(ones, valid, h, gray.size(), cv::INTER_NEAREST, cv::BORDER_CONSTANT, cv::Scalar(0));
     if (o.border_margin > 0) cv::erode(valid, valid, erode_k);
-    for (int y = 0; y < H; ++y)
-      for (int xx = 0; xx < W; ++xx) x[y * W + xx] = warped.at<uint8_t>(y, xx) / 255.f;
-    const Tensor prob = nn::score_map(net.run(x).logits);
-    cv::Mat p(H, W, CV_32F, const_cast<float*>(prob.data()));
+    cv::Mat p = detector(warped);
+    if (p.type() != CV_32F || p.size() != gray.size()) fail("adaptation", "the detector must return a CV_32F map of the image's size");
     p = p.mul(valid);
     // Back to the original frame: back(x) = p(Hm x).
     cv::Mat back, vback;
@@ -151,6 +158,7 @@ int64_t build_label_set(nn::SuperPoint& net, Precision prec, const std::vector<P
   o.crops.check();
   if (photos.empty()) fail("adaptation", "no photographs to adapt");
   fs::create_directories(dir);
+  const DirLock lock(dir);
   const json opts = adaptation_json(o);
   if (fs::exists(dir + "/index.json")) {  // resuming: the same options and detector, or refuse
     const json old = read_json_file(dir + "/index.json");
@@ -169,6 +177,7 @@ int64_t build_label_set(nn::SuperPoint& net, Precision prec, const std::vector<P
     for (Crop& c : photo_crops(load_working_gray(photos[p]), o.crops, rng)) jobs.push_back({p, std::move(c)});
   }
   nn::FastSuperPoint fast(net, prec);
+  const HeatmapFn heat = superpoint_heatmap(fast);
   Progress bar("homographic adaptation", static_cast<int64_t>(jobs.size()), "crops");
   json entries = json::array();
   for (size_t i = 0; i < jobs.size(); ++i) {
@@ -180,7 +189,8 @@ int64_t build_label_set(nn::SuperPoint& net, Precision prec, const std::vector<P
       n = npy_load(npy).shape.at(0);
     } else {
       Rng rng(sample_seed(o.seed ^ 0x5851F42D4C957F2DULL, i));
-      const std::vector<Eigen::Vector3f> kp = heatmap_keypoints(adapted_heatmap(fast, jobs[i].crop.image, o.adaptation, rng), o.adaptation);
+      const std::vector<Eigen::Vector3f> kp =
+          heatmap_keypoints(adapted_heatmap(heat, jobs[i].crop.image, o.adaptation, rng), o.adaptation);
       n = static_cast<int64_t>(kp.size());
       Tensor t({n, 3});
       for (int64_t k = 0; k < n; ++k)

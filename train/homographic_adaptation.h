@@ -8,6 +8,7 @@
 // keypoints}]}, NNNNN.png (8-bit grey crop), NNNNN.kp.npy (float32 [N, 3]: x, y, score; pixel
 // centres at integers). Complete entries are kept on a rerun, so a run resumes where it stopped.
 #include <Eigen/Core>
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <opencv2/core/mat.hpp>
 #include <string>
@@ -30,8 +31,12 @@ struct AdaptationOptions {
   static geometry::HomographySamplerOptions default_sampler();  // patch 0.85, perspective 0.2, scaling 0.2, angle 1.57
 };
 
-// Mean heat map [H, W] of `gray` (CV_8UC1, H and W multiples of 8) over the homographies.
-cv::Mat adapted_heatmap(nn::FastSuperPoint& net, const cv::Mat& gray, const AdaptationOptions& o, Rng& rng);
+// Mean heat map [H, W] (CV_32F) of `gray` (CV_8UC1, H and W multiples of 8) over the homographies,
+// for any detector mapping an 8-bit image to a same-size CV_32F heat map.
+using HeatmapFn = std::function<cv::Mat(const cv::Mat& gray)>;
+cv::Mat adapted_heatmap(const HeatmapFn& detector, const cv::Mat& gray, const AdaptationOptions& o, Rng& rng);
+// SuperPoint's score map (softmax, dustbin dropped, depth-to-space) as a HeatmapFn.
+HeatmapFn superpoint_heatmap(nn::FastSuperPoint& net);
 // Keypoints of a heat map: (x, y, score) rows, NMS, border, threshold, top-k, by decreasing score.
 std::vector<Eigen::Vector3f> heatmap_keypoints(const cv::Mat& heat, const AdaptationOptions& o);
 

@@ -150,7 +150,7 @@ PairResult evaluate_pair(const HomographyPair& p, const LocalFeatures& fa, const
   r.matching_score = vis ? static_cast<double>(correct) / (0.5 * (vis_a + vis_b)) : 0;
   if (m.size() < 4) return r;
   cv::Mat inl;
-  cv::setRNGSeed(0);  // OpenCV's RANSAC draws from its own generator: fixed for repeatable figures
+  // OpenCV's RANSAC seeds its own generator (a fixed seed), so the figures repeat.
   const cv::Mat h = cv::findHomography(pa, pb, cv::RANSAC, o.ransac_px, inl, 2000, 0.995);
   if (h.empty()) return r;
   for (int i = 0; i < inl.rows; ++i) r.inlier_mask.push_back(inl.at<uint8_t>(i) != 0), r.inliers += inl.at<uint8_t>(i) != 0;

@@ -7,6 +7,8 @@
 #include "autograd/ops.h"
 #include "core/error.h"
 #include "nn/layers.h"
+#include "core/safetensors.h"
+#include "train/config.h"
 #include "train/homography_eval.h"
 #include "train/synthetic_shapes.h"
 
@@ -125,7 +127,18 @@ SuperPointStage::SuperPointStage(const json& c) : cfg_(c) {
   net_ = std::make_unique<nn::SuperPoint>(init);
   nn::he_init(*net_, init);
   const std::string from = c.at("init").get<std::string>();
-  if (!from.empty()) net_->load(from);
+  if (!from.empty()) {
+    net_->load(from);
+    const SafeTensors st = SafeTensors::load(from);
+    const auto& md = st.metadata();
+    provenance_["init"] = {{"file", from}, {"recipe_sha1", md.count("recipe_sha1") ? md.at("recipe_sha1") : ""},
+                           {"recipe", md.count("recipe") ? json::parse(md.at("recipe")) : json()}};
+  }
+  {
+    const json index = read_json_file(dir + "/index.json");
+    provenance_["labels"] = {{"dir", dir}, {"entries", labels_.size()}, {"options", index.at("options")},
+                             {"weights_recipe_sha1", index.at("weights_recipe_sha1")}};
+  }
   validation_ = c.at("validation");
 }
 

@@ -37,8 +37,10 @@ class SuperPointStage : public Stage {
   std::unique_ptr<Batch> make_batch(int64_t step) const override;
   std::vector<double> train_step(const Batch& b) override;
   std::vector<double> validate() override;
+  nlohmann::ordered_json provenance() const override { return provenance_; }
 
  private:
+  nlohmann::ordered_json provenance_;
   nlohmann::ordered_json cfg_;
   std::vector<LabelEntry> labels_;
   std::vector<cv::Mat> images_;  // the label set's crops, decoded once

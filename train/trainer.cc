@@ -116,6 +116,7 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
   o.check();
   const std::string dir = o.run_dir;
   fs::create_directories(dir);
+  const DirLock lock(dir);
   const std::string cfg_path = dir + "/config.json", ckpt = dir + "/checkpoint.safetensors", log_path = dir + "/log.csv",
                     best_path = dir + "/best.safetensors";
   for (const auto& e : fs::directory_iterator(dir)) {  // a kill mid-write leaves a temp file behind
@@ -235,6 +236,7 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
         best = val[0];
         json recipe = config;
         recipe["step"] = step;
+        recipe["provenance"] = stage.provenance();
         for (size_t i = 0; i < nv; ++i) recipe["validation"][stage.validation_names()[i]] = val[i];
         stage.model().save(best_path, nn::weights_metadata(stage.architecture(), recipe));
       }

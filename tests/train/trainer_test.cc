@@ -10,6 +10,7 @@
 #include <opencv2/core.hpp>
 
 #include "core/error.h"
+#include "core/file_io.h"
 #include "core/safetensors.h"
 #include "train/config.h"
 #include "train/magicpoint.h"
@@ -144,6 +145,15 @@ TEST(Trainer, StopAndResumeEndsOnTheUninterruptedBytes) {
   }
   o.force_new = true;
   EXPECT_EQ(run_training(s2, other, o).start_step, 0);
+  {  // another process (here: a lock held by this one) on the directory: refused, naming it
+    const DirLock held(b);
+    try {
+      run_training(s2, other, o);
+      FAIL() << "a locked run directory was accepted";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("in use by another process"), std::string::npos) << e.what();
+    }
+  }
   fs::remove_all(a);
   fs::remove_all(b);
 }
