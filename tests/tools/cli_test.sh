@@ -14,6 +14,16 @@ grep -q "1 tasks" "$work/sim.txt"
 "$bin" events info "$work/sim/seq00/seq00_data.hdf5" --json > "$work/info.json"
 grep -q '"format": *"mvsec-h5"' "$work/info.json" || { cat "$work/info.json"; exit 1; }
 test -s "$work/sim/previews/seq00_events.png"
+# The photo registry, the MagicPoint preview, and eval-homography (fresh SuperPoint weights, ORB, SIFT).
+"$bin" photos --split validation > "$work/photos.txt"
+grep -q "entries present" "$work/photos.txt"
+"$bin" train magicpoint --preview "$work/preview" > /dev/null
+test -s "$work/preview/shapes.png" && test -s "$work/preview/training.png"
+"$bin" init-weights --model superpoint --seed 1 --out "$work/sp_init.safetensors" > /dev/null
+"$bin" eval-homography --weights "$work/sp_init.safetensors" --pairs 2 --height 240 --width 320 --top-k 300 --plots 1 \
+  --out "$work/eh" > "$work/eh.txt" 2> /dev/null
+grep -q "^orb " "$work/eh.txt" && grep -q "^sift-ratio " "$work/eh.txt" && grep -q "^evnexus-superpoint " "$work/eh.txt"
+grep -q '"accuracy_3px"' "$work/eh/summary.json" && test -s "$work/eh/results.csv" && test -s "$work/eh/plots/orb_0.png"
 if ! /usr/bin/python3 "$src/tests/nn/make_superpoint_pth.py" "$work" 1 > /dev/null 2>&1; then
   echo "SKIP extract/match: python3-torch missing"; exit 0
 fi

@@ -2,9 +2,15 @@
 // descriptor loss's cell correspondences, homography evaluation on exact and on broken features.
 #include <gtest/gtest.h>
 
+#include <unistd.h>
+
+#include <cstdlib>
+#include <filesystem>
 #include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "core/error.h"
 #include "train/homographic_adaptation.h"
 #include "train/homography_eval.h"
 #include "train/superpoint_stage.h"
@@ -22,6 +28,18 @@ cv::Mat smooth_image(int H, int W, uint64_t seed) {
   big.convertTo(out, CV_8U);
   return out;
 }
+
+struct ScopedCache {  // the photo cache in a temporary folder for one test
+  std::string old;
+  bool had;
+  explicit ScopedCache(const std::string& d) {
+    const char* o = std::getenv("EVN_CACHE_DIR");
+    had = o != nullptr;
+    if (had) old = o;
+    setenv("EVN_CACHE_DIR", d.c_str(), 1);
+  }
+  ~ScopedCache() { had ? setenv("EVN_CACHE_DIR", old.c_str(), 1) : unsetenv("EVN_CACHE_DIR"); }
+};
 
 }  // namespace
 
@@ -128,4 +146,47 @@ TEST(HomographyEval, ExactFeaturesScorePerfectlyAndShuffledOnesFail) {
   const HomographyFigures f = summarize({r, bad});
   EXPECT_NEAR(f.accuracy_3px, 0.5, 1e-12);
   EXPECT_NEAR(f.repeatability, 1.0, 1e-12);
+}
+
+TEST(HomographicAdaptation, LabelSetRoundTripResumeAndRefusal) {
+  namespace fs = std::filesystem;
+  const fs::path dir = fs::temp_directory_path() / ("evn_labels_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  fs::create_directories(dir / "photos");
+  ScopedCache cache((dir / "cache").string());
+  for (int i = 0; i < 2; ++i) cv::imwrite((dir / "photos" / ("p" + std::to_string(i) + ".png")).string(), smooth_image(64, 96, 10 + i));
+  const auto photos = resolve_photos({(dir / "photos/p0.png").string(), (dir / "photos/p1.png").string()});
+  Rng rng(1);
+  nn::SuperPoint net(rng);
+  LabelSetOptions o;
+  o.adaptation.homographies = 2;
+  o.adaptation.threshold = 0.f;  // a random detector: keep every NMS peak so the files hold points
+  o.crops.height = 32;
+  o.crops.width = 48;
+  o.crops.scales = {1.0};
+  o.crops.crops_per_scale = 2;
+  o.progress = false;
+  const std::string out = (dir / "labels").string();
+  EXPECT_EQ(build_label_set(net, Precision::kFp32, photos, o, out, "abc"), 4);
+  const auto a = read_label_set(out);
+  ASSERT_EQ(a.size(), 4u);
+  EXPECT_EQ(a[0].source, "p0.png");
+  EXPECT_EQ(a[3].source, "p1.png");
+  EXPECT_FALSE(a[0].keypoints.empty());
+  for (const auto& e : a) {
+    const cv::Mat g = cv::imread(e.image_file, cv::IMREAD_GRAYSCALE);
+    EXPECT_EQ(g.size(), cv::Size(48, 32));
+    for (const auto& k : e.keypoints) EXPECT_TRUE(k.x() >= 0 && k.x() < 48 && k.y() >= 0 && k.y() < 32);
+  }
+  // A rerun keeps the finished entries (a removed one is redone, identically).
+  fs::remove(dir / "labels/00002.png");
+  EXPECT_EQ(build_label_set(net, Precision::kFp32, photos, o, out, "abc"), 4);
+  const auto b = read_label_set(out);
+  for (size_t i = 0; i < a.size(); ++i) EXPECT_EQ(a[i].keypoints, b[i].keypoints) << i;
+  // Other options or other weights on the same directory are refused.
+  o.adaptation.homographies = 3;
+  EXPECT_THROW(build_label_set(net, Precision::kFp32, photos, o, out, "abc"), Error);
+  o.adaptation.homographies = 2;
+  EXPECT_THROW(build_label_set(net, Precision::kFp32, photos, o, out, "other"), Error);
+  fs::remove_all(dir);
 }
