@@ -1,0 +1,111 @@
+// Stage-1 losses: hand-computed values and double-precision gradchecks (METHOD.md B 3.2-3.4).
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "tests/common/gradcheck.h"
+#include "train/pretrain_losses.h"
+
+using namespace evn;
+using namespace evn::train;
+using ag::VarD;
+
+namespace {
+
+TensorD rnd(const Shape& s, uint64_t seed) {
+  Rng rng(seed);
+  return test::random_tensor<double>(s, rng);
+}
+
+TensorD mask_of(int64_t B, int64_t Hc, int64_t Wc, std::initializer_list<int> on) {
+  TensorD m({B, 1, Hc, Wc});
+  for (int i : on) m[i] = 1;
+  return m;
+}
+
+}  // namespace
+
+TEST(PretrainLosses, EventCellMask) {
+  TensorD px({1, 1, 16, 24});
+  px[(9) * 24 + 17] = 1;  // pixel (17, 9) -> cell (1, 2)
+  const TensorD m = event_cell_mask(px);
+  ASSERT_EQ(m.shape(), (Shape{1, 1, 2, 3}));
+  for (int i = 0; i < 6; ++i) EXPECT_EQ(m[i], i == 5 ? 1.0 : 0.0);
+}
+
+TEST(PretrainLosses, LatentL2ByHandAndGradcheck) {
+  TensorD s({1, 2, 1, 2}), t({1, 2, 1, 2});
+  // cells 0 and 1, channels 0 and 1; only cell 0 masked: ((1-0)^2 + (3-1)^2) / (1 cell x 2 channels)
+  s[0] = 1, s[1] = 5, s[2] = 3, s[3] = -4;
+  t[0] = 0, t[1] = 0, t[2] = 1, t[3] = 0;
+  EXPECT_NEAR(latent_l2_loss(VarD(s), t, mask_of(1, 1, 2, {0})).value()[0], 2.5, 1e-12);
+  const TensorD tt = rnd({2, 3, 2, 3}, 1), m = mask_of(2, 2, 3, {0, 2, 5, 7, 8});
+  EXPECT_TRUE(test::gradcheck([&](auto& v) { return latent_l2_loss(v[0], tt, m); }, {rnd({2, 3, 2, 3}, 2)}));
+}
+
+TEST(PretrainLosses, ScoreKlByHandAndGradcheck) {
+  const int C = 65;
+  TensorD zs({1, C, 1, 2}), zt({1, C, 1, 2});
+  Rng rng(5);
+  for (int64_t i = 0; i < zs.numel(); ++i) zs[i] = rng.normal(), zt[i] = 3 * rng.normal();
+  const TensorD m = mask_of(1, 1, 2, {1});
+  for (double tau : {1.0, 2.0}) {
+    // Direct: tau^2 KL(p_t || q_s) in cell 1 only.
+    double lse_t = 0, lse_s = 0;
+    for (int c = 0; c < C; ++c) lse_t += std::exp(zt[c * 2 + 1] / tau), lse_s += std::exp(zs[c * 2 + 1] / tau);
+    lse_t = std::log(lse_t), lse_s = std::log(lse_s);
+    double kl = 0;
+    for (int c = 0; c < C; ++c) {
+      const double lp = zt[c * 2 + 1] / tau - lse_t, lq = zs[c * 2 + 1] / tau - lse_s;
+      kl += std::exp(lp) * (lp - lq);
+    }
+    EXPECT_NEAR(score_kl_loss(VarD(zs), zt, m, tau).value()[0], tau * tau * kl, 1e-10) << tau;
+  }
+  EXPECT_NEAR(score_kl_loss(VarD(zt), zt, m).value()[0], 0.0, 1e-12);  // identical distributions
+  // Large logits: log-sum-exp keeps it finite.
+  TensorD big = zt;
+  for (int64_t i = 0; i < big.numel(); ++i) big[i] *= 300;
+  EXPECT_TRUE(std::isfinite(score_kl_loss(VarD(big), zt, m).value()[0]));
+  const TensorD t2 = rnd({2, 65, 2, 2}, 3), m2 = mask_of(2, 2, 2, {0, 3, 5});
+  EXPECT_TRUE(test::gradcheck([&](auto& v) { return score_kl_loss(v[0], t2, m2, 2.0); }, {rnd({2, 65, 2, 2}, 4)}));
+}
+
+TEST(PretrainLosses, HingeHardestNegativeByHandAndGradcheck) {
+  // Three cells in a row, radius 1: cell 0's only negative is cell 2 (and back); cell 1 has none.
+  // 2-d unit descriptors at angles: student a_i, teacher b_j; s = cos(a_i - b_j).
+  const double as[3] = {0.0, 1.0, 2.0}, bs[3] = {0.3, 1.0, 0.5};
+  TensorD ds({1, 2, 1, 3}), dt({1, 2, 1, 3});
+  for (int i = 0; i < 3; ++i) {
+    ds[i] = std::cos(as[i]), ds[3 + i] = std::sin(as[i]);
+    dt[i] = std::cos(bs[i]), dt[3 + i] = std::sin(bs[i]);
+  }
+  auto s = [&](int i, int j) { return std::cos(as[i] - bs[j]); };
+  const double l0 = 1 - s(0, 0) + std::max(0.0, std::max(s(0, 2), s(2, 0)) - 0.2);
+  const double l1 = 1 - s(1, 1);
+  const double l2 = 1 - s(2, 2) + std::max(0.0, std::max(s(2, 0), s(0, 2)) - 0.2);
+  const TensorD m = mask_of(1, 1, 3, {0, 1, 2});
+  EXPECT_NEAR(descriptor_hinge_loss(VarD(ds), dt, m).value()[0], (l0 + l1 + l2) / 3, 1e-12);
+  // Radius 0: every other cell is a candidate, in both directions.
+  double r0 = 0;
+  for (int i = 0; i < 3; ++i) {
+    double neg = -1;
+    for (int j = 0; j < 3; ++j)
+      if (j != i) neg = std::max({neg, s(i, j), s(j, i)});
+    r0 += 1 - s(i, i) + std::max(0.0, neg - 0.2);
+  }
+  EXPECT_NEAR(descriptor_hinge_loss(VarD(ds), dt, m, 0.2, 0).value()[0], r0 / 3, 1e-12);
+  EXPECT_NEAR(descriptor_hinge_loss(VarD(ds), dt, mask_of(1, 1, 3, {0}), 0.2, 0).value()[0], 1 - s(0, 0), 1e-12)
+      << "a lone masked cell has no negatives";
+  // Gradcheck on normalised random descriptors (the hardest negatives fixed by the values).
+  const TensorD t = rnd({2, 8, 3, 3}, 7), mm = mask_of(2, 3, 3, {0, 1, 2, 4, 8, 9, 11, 13, 17});
+  TensorD tn = t;
+  for (int64_t b = 0; b < 2; ++b)
+    for (int64_t p = 0; p < 9; ++p) {
+      double n = 0;
+      for (int64_t c = 0; c < 8; ++c) n += t[(b * 8 + c) * 9 + p] * t[(b * 8 + c) * 9 + p];
+      for (int64_t c = 0; c < 8; ++c) tn[(b * 8 + c) * 9 + p] = t[(b * 8 + c) * 9 + p] / std::sqrt(n);
+    }
+  EXPECT_TRUE(test::gradcheck(
+      [&](auto& v) { return descriptor_hinge_loss(ag::l2_normalize_channels(v[0]), tn, mm, 0.2, 1); },
+      {rnd({2, 8, 3, 3}, 8)}));
+}

@@ -1,0 +1,138 @@
+#include "train/pretrain_losses.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
+#include <vector>
+
+#include "core/error.h"
+
+namespace evn::train {
+
+using ag::VarT;
+
+namespace {
+
+template <class T> void check_cells(const char* op, const Shape& s, const TensorT<T>& m) {
+  if (s.size() != 4 || m.ndim() != 4 || m.shape()[0] != s[0] || m.shape()[1] != 1 || m.shape()[2] != s[2] ||
+      m.shape()[3] != s[3])
+    fail(op, "map ", shape_str(s), " and cell mask ", shape_str(m.shape()), " disagree (expected [B,1,Hc,Wc])");
+}
+
+template <class T> double mask_sum(const TensorT<T>& m) {
+  double s = 0;
+  for (int64_t i = 0; i < m.numel(); ++i) s += m[i];
+  return s;
+}
+
+// A zero that keeps the graph connected (backward through it gives zero gradients).
+template <class T> VarT<T> zero_like(const VarT<T>& x) { return ag::scale(ag::sum(x), T(0)); }
+
+}  // namespace
+
+template <class T> TensorT<T> event_cell_mask(const TensorT<T>& pm) {
+  if (pm.ndim() != 4 || pm.shape()[1] != 1 || pm.shape()[2] % 8 || pm.shape()[3] % 8)
+    fail("event_cell_mask", "pixel mask must be [B,1,H,W] with H, W multiples of 8, got ", shape_str(pm.shape()));
+  const int64_t B = pm.shape()[0], H = pm.shape()[2], W = pm.shape()[3], Hc = H / 8, Wc = W / 8;
+  TensorT<T> m({B, 1, Hc, Wc});
+  for (int64_t b = 0; b < B; ++b)
+    for (int64_t y = 0; y < H; ++y)
+      for (int64_t x = 0; x < W; ++x)
+        if (pm[(b * H + y) * W + x] > 0) m[(b * Hc + y / 8) * Wc + x / 8] = T(1);
+  return m;
+}
+
+template <class T> VarT<T> latent_l2_loss(const VarT<T>& s, const TensorT<T>& t, const TensorT<T>& m) {
+  check_cells("latent_l2_loss", s.shape(), m);
+  if (t.shape() != s.shape()) fail("latent_l2_loss", "student ", shape_str(s.shape()), " vs teacher ", shape_str(t.shape()));
+  const int64_t B = s.shape()[0], C = s.shape()[1], P = s.shape()[2] * s.shape()[3];
+  const double n = mask_sum(m);
+  if (n == 0) return zero_like(s);
+  TensorT<T> w(s.shape());  // the mask over channels, with the mean's 1 / (cells x C)
+  for (int64_t b = 0; b < B; ++b)
+    for (int64_t c = 0; c < C; ++c)
+      for (int64_t p = 0; p < P; ++p) w[(b * C + c) * P + p] = static_cast<T>(m[b * P + p] / (n * static_cast<double>(C)));
+  return ag::masked_sum(ag::square(ag::sub(s, ag::constant(t))), w);
+}
+
+template <class T>
+VarT<T> score_kl_loss(const VarT<T>& zs, const TensorT<T>& zt, const TensorT<T>& m, double tau) {
+  check_cells("score_kl_loss", zs.shape(), m);
+  if (zt.shape() != zs.shape()) fail("score_kl_loss", "student ", shape_str(zs.shape()), " vs teacher ", shape_str(zt.shape()));
+  if (!(tau > 0)) fail("score_kl_loss", "temperature ", tau, " must be > 0");
+  const int64_t B = zs.shape()[0], C = zs.shape()[1], P = zs.shape()[2] * zs.shape()[3];
+  const double n = std::max(1.0, mask_sum(m));
+  TensorT<T> w(zs.shape());  // p_t * m / n
+  double plogp = 0;          // sum_cells m sum_c p log p: the teacher's entropy term, a constant
+  for (int64_t b = 0; b < B; ++b)
+    for (int64_t p = 0; p < P; ++p) {
+      const double mk = m[b * P + p];
+      if (mk == 0) continue;
+      double mx = -INFINITY;
+      for (int64_t c = 0; c < C; ++c) mx = std::max(mx, static_cast<double>(zt[(b * C + c) * P + p]) / tau);
+      double se = 0;
+      for (int64_t c = 0; c < C; ++c) se += std::exp(static_cast<double>(zt[(b * C + c) * P + p]) / tau - mx);
+      const double lse = mx + std::log(se);
+      for (int64_t c = 0; c < C; ++c) {
+        const double lp = static_cast<double>(zt[(b * C + c) * P + p]) / tau - lse, pr = std::exp(lp);
+        w[(b * C + c) * P + p] = static_cast<T>(pr * mk / n);
+        plogp += mk * pr * lp;
+      }
+    }
+  const VarT<T> logq = ag::log_softmax_channels(tau == 1.0 ? zs : ag::scale(zs, static_cast<T>(1.0 / tau)));
+  const T t2 = static_cast<T>(tau * tau);
+  return ag::add_scalar(ag::scale(ag::masked_sum(logq, w), -t2), static_cast<T>(tau * tau * plogp / n));
+}
+
+template <class T>
+VarT<T> descriptor_hinge_loss(const VarT<T>& ds, const TensorT<T>& dt, const TensorT<T>& m, double margin, int radius) {
+  check_cells("descriptor_hinge_loss", ds.shape(), m);
+  if (dt.shape() != ds.shape())
+    fail("descriptor_hinge_loss", "student ", shape_str(ds.shape()), " vs teacher ", shape_str(dt.shape()));
+  if (radius < 0) fail("descriptor_hinge_loss", "radius ", radius, " must be >= 0");
+  const int64_t B = ds.shape()[0], D = ds.shape()[1], Hc = ds.shape()[2], Wc = ds.shape()[3], P = Hc * Wc;
+  const double n = mask_sum(m);
+  if (n == 0) return zero_like(ds);
+  VarT<T> total;
+  bool first = true;
+  for (int64_t b = 0; b < B; ++b) {
+    std::vector<int64_t> cells;
+    for (int64_t p = 0; p < P; ++p)
+      if (m[b * P + p] > 0) cells.push_back(p);
+    if (cells.empty()) continue;
+    TensorT<T> tb({D, P});
+    std::copy(dt.data() + b * D * P, dt.data() + (b + 1) * D * P, tb.data());
+    const VarT<T> S = ag::reshape(ag::matmul_tn(ag::reshape(ag::slice(ds, 0, b, b + 1), {D, P}), ag::constant(tb)), {1, P, P});
+    const TensorT<T>& sv = S.value();  // S[i, j] = d_i . t_j
+    std::vector<std::pair<int64_t, int64_t>> diag, neg;  // (col, row) of the entries used
+    for (int64_t i : cells) {
+      diag.push_back({i, i});
+      double best = -INFINITY;
+      std::pair<int64_t, int64_t> at{-1, -1};
+      for (int64_t j : cells) {
+        if (std::max(std::abs(i / Wc - j / Wc), std::abs(i % Wc - j % Wc)) <= radius) continue;
+        // Both directions: student i against teacher j, and teacher i against student j.
+        if (sv[i * P + j] > best) best = sv[i * P + j], at = {j, i};
+        if (sv[j * P + i] > best) best = sv[j * P + i], at = {i, j};
+      }
+      if (at.first >= 0) neg.push_back(at);
+    }
+    VarT<T> lb = ag::add_scalar(ag::scale(ag::sum(ag::gather_pixels(S, diag)), T(-1)), static_cast<T>(diag.size()));
+    if (!neg.empty())
+      lb = ag::add(lb, ag::sum(ag::relu(ag::add_scalar(ag::gather_pixels(S, neg), static_cast<T>(-margin)))));
+    total = first ? lb : ag::add(total, lb);
+    first = false;
+  }
+  return ag::scale(total, static_cast<T>(1.0 / n));
+}
+
+#define EVN_INST(T)                                                                                              \
+  template TensorT<T> event_cell_mask<T>(const TensorT<T>&);                                                     \
+  template VarT<T> latent_l2_loss<T>(const VarT<T>&, const TensorT<T>&, const TensorT<T>&);                      \
+  template VarT<T> score_kl_loss<T>(const VarT<T>&, const TensorT<T>&, const TensorT<T>&, double);               \
+  template VarT<T> descriptor_hinge_loss<T>(const VarT<T>&, const TensorT<T>&, const TensorT<T>&, double, int);
+EVN_INST(float)
+EVN_INST(double)
+#undef EVN_INST
+
+}  // namespace evn::train
