@@ -31,7 +31,8 @@ void write_hdf5_events(const std::string& path, const EventStream& ev, const Hdf
 
 // MVSEC-layout files (FORMATS.md): <seq>_data.hdf5 with davis/left/events f64 [N,4] (x, y, t s,
 // p -1/+1), davis/left/image_raw u8 [M,H,W] and image_raw_ts f64 [M] (s); <seq>_gt.hdf5 with
-// davis/left/pose f64 [K,4,4] (T_cam_world, as EI-Nexus reads MVSEC) and pose_ts [K], and depth_image_raw f32 [M,H,W]
+// davis/left/pose f64 [K,4,4] (as the caller gives them; the simulator writes T_world_cam, camera to world, MVSEC's
+// convention) and pose_ts [K], and depth_image_raw f32 [M,H,W]
 // (metres, NaN where unknown, as MVSEC) with depth_image_raw_ts when depth is given. Atomic.
 struct MvsecFrames {
   int width = 0, height = 0;

@@ -235,17 +235,13 @@ std::vector<double> SuperPointStage::validate() {
   po.height = validation_.at("height").get<int>();
   po.width = validation_.at("width").get<int>();
   po.seed = validation_.at("seed").get<uint64_t>();
-  static thread_local std::vector<HomographyPair> cached;  // the same pairs every time: build once
-  static thread_local std::string cached_key;
-  const std::string key = std::to_string(po.pairs) + "/" + std::to_string(po.height) + "/" + std::to_string(po.width) + "/" +
-                          std::to_string(po.seed);
-  if (cached_key != key) {
+  if (val_pairs_.empty()) {  // the same pairs at every validation: built once
     PhotoFilter f;
     f.split = PhotoSplit::kValidation;
     f.kinds = {PhotoKind::kPhotograph};
-    cached = make_homography_pairs(available_photos(f), po);
-    cached_key = key;
+    val_pairs_ = make_homography_pairs(available_photos(f), po);
   }
+  const std::vector<HomographyPair>& cached = val_pairs_;
   net_->eval();
   const FeatureExtractor ex = superpoint_extractor(*net_, net_->precision(), validation_.at("top_k").get<int>());
   std::vector<PairResult> r;

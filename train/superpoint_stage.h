@@ -12,6 +12,7 @@
 #include "geometry/homography.h"
 #include "nn/superpoint.h"
 #include "train/homographic_adaptation.h"
+#include "train/homography_eval.h"
 #include "train/magicpoint.h"
 #include "train/trainer.h"
 
@@ -54,6 +55,7 @@ class SuperPointStage : public Stage {
   uint64_t seed_ = 0;
   std::unique_ptr<nn::SuperPoint> net_;
   nlohmann::ordered_json validation_;
+  std::vector<HomographyPair> val_pairs_;
 };
 
 }  // namespace evn::train

@@ -1,4 +1,4 @@
-// `evnexus train` killed with SIGKILL at random moments (some of them while a checkpoint is being
+// `evnexus train` killed with SIGKILL at random moments (half of them while a checkpoint is being
 // written) and restarted each time ends on weights, optimizer state and log values bit-identical
 // to an uninterrupted run; SIGTERM writes a checkpoint and exits 143.
 #include <gtest/gtest.h>
@@ -20,10 +20,11 @@ namespace fs = std::filesystem;
 
 namespace {
 
-const char* kConfig = R"({"steps": 40, "batch": 2, "log_every": 1, "checkpoint_every": 1, "validate_every": 10,
+const char* kConfig = R"({"steps": 60, "batch": 2, "log_every": 1, "checkpoint_every": 1, "validate_every": 10,
   "optimizer": {"warmup_steps": 2}, "data": {"height": 32, "width": 32}, "validation": {"samples": 2}})";
 
 pid_t spawn(const std::string& cfg, const std::string& run) {
+  std::fflush(nullptr);  // a child must not inherit (and print again) buffered output
   const pid_t pid = fork();
   if (pid == 0) {
     const std::string log = run + ".stderr";
@@ -79,18 +80,38 @@ TEST(TrainKill, SigkillAtRandomMomentsThenResumeIsBitIdentical) {
   std::ofstream(cfg) << kConfig;
   ASSERT_EQ(wait_exit(spawn(cfg, whole)), 0) << text(whole + ".stderr");
 
+  // Kill moments follow the run's own progress (log rows, a checkpoint's temp file), not the wall
+  // clock, so a loaded machine (slow start-up) cannot turn them all into kills before training.
   evn::Rng rng(2024);
   int kills = 0, during_write = 0, attempts = 0;
   bool finished = false;
-  while ((kills < 5 || during_write < 1) && attempts < 60 && !finished) {
+  auto rows = [&] {  // log rows written so far
+    std::ifstream f(killed + "/log.csv");
+    int n = 0;
+    std::string l;
+    while (std::getline(f, l)) ++n;
+    return n;
+  };
+  while ((kills < 6 || during_write < 1) && attempts < 40 && !finished) {
     ++attempts;
+    const int before = rows();
     const pid_t pid = spawn(cfg, killed);
-    // Startup (loading, the validation set) takes a few hundred ms; kill anywhere after it.
-    std::this_thread::sleep_for(std::chrono::milliseconds(250 + static_cast<int>(rng.below(900))));
-    if (waitpid(pid, nullptr, WNOHANG) == pid) {  // it finished before the kill
-      finished = true;
-      break;
+    const bool at_write = attempts % 2 == 0;
+    const int extra = 1 + static_cast<int>(rng.below(4));
+    const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+    bool fire = false;
+    while (!fire && std::chrono::steady_clock::now() < give_up) {
+      if (waitpid(pid, nullptr, WNOHANG) == pid) {
+        finished = true;
+        break;
+      }
+      // Every other kill lands inside a checkpoint write (the temp file exists); the others a
+      // random 0-30 ms after a random number of new log rows.
+      fire = at_write ? (rows() > before && temp_file_left(killed)) : rows() >= before + extra;
+      if (!fire) std::this_thread::sleep_for(std::chrono::microseconds(200));
     }
+    if (finished) break;
+    if (!at_write) std::this_thread::sleep_for(std::chrono::milliseconds(rng.below(30)));
     kill(pid, SIGKILL);
     wait_exit(pid);
     ++kills;
@@ -98,12 +119,16 @@ TEST(TrainKill, SigkillAtRandomMomentsThenResumeIsBitIdentical) {
   }
   std::printf("%d SIGKILLs, %d of them during a checkpoint write\n", kills, during_write);
   EXPECT_GE(kills, 5) << "the run finished before five kills";
+  EXPECT_FALSE(finished) << "the run finished before the kills were done";
   EXPECT_GE(during_write, 1) << "no kill landed during a checkpoint write in " << kills << " kills";
   // SIGTERM: a clean stop with a checkpoint, exit status 128 + 15.
   if (!finished) {
+    const int before = rows();
     const pid_t pid = spawn(cfg, killed);
-    std::this_thread::sleep_for(std::chrono::milliseconds(600));
-    if (waitpid(pid, nullptr, WNOHANG) != pid) {
+    const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+    while (rows() <= before && std::chrono::steady_clock::now() < give_up && waitpid(pid, nullptr, WNOHANG) != pid)
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    if (kill(pid, 0) == 0) {
       kill(pid, SIGTERM);
       EXPECT_EQ(wait_exit(pid), 143);
     }

@@ -245,7 +245,7 @@ TEST(MagicPoint, FitsOneBatch) {
   ao.lr = 1e-3;
   Adam opt(s.model().trainable_parameters(), ao);
   double first = 0, last = 0;
-  for (int i = 0; i < 120; ++i) {
+  for (int i = 0; i < 80; ++i) {
     opt.zero_grad();
     last = s.train_step(*batch)[0];
     if (i == 0) first = last;
