@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -144,9 +145,11 @@ int run(const TrainArgs& a) {
     }
   };
   const train::TrainResult r = train::run_training(stage, cfg, o);
-  std::printf("%s %s: steps %lld -> %lld, best %s %.4f, %.1f s of training in all\n", a.stage.c_str(),
+  const std::string best = std::isfinite(r.best) ? "best " + stage.validation_names()[0] + " " + std::to_string(r.best)
+                                                  : std::string("no validation yet");
+  std::printf("%s %s: steps %lld -> %lld, %s, %.1f s of training in all\n", a.stage.c_str(),
               r.interrupted ? "interrupted" : "done", static_cast<long long>(r.start_step),
-              static_cast<long long>(r.end_step), stage.validation_names()[0].c_str(), r.best, r.wall_seconds);
+              static_cast<long long>(r.end_step), best.c_str(), r.wall_seconds);
   return r.interrupted ? 128 + train::stop_signal().load() : 0;
 }
 
