@@ -237,7 +237,7 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
         json recipe = config;
         recipe["step"] = step;
         recipe["provenance"] = stage.provenance();
-        for (size_t i = 0; i < nv; ++i) recipe["validation"][stage.validation_names()[i]] = val[i];
+        for (size_t i = 0; i < nv; ++i) recipe["figures"][stage.validation_names()[i]] = val[i];
         stage.model().save(best_path, nn::weights_metadata(stage.architecture(), recipe));
       }
     }
