@@ -29,26 +29,6 @@ struct Args {
   uint64_t seed = 0;
 };
 
-std::vector<train::PhotoSource> eval_images(const std::string& images) {
-  if (images == "validation" || images == "training") {
-    train::PhotoFilter f;
-    f.split = images == "validation" ? train::PhotoSplit::kValidation : train::PhotoSplit::kTraining;
-    f.kinds = {train::PhotoKind::kPhotograph};
-    return train::available_photos(f);
-  }
-  if (!fs::is_directory(images)) fail("eval-homography", "--images ", images, ": not a folder (or validation / training)");
-  std::vector<std::string> files;
-  for (const auto& e : fs::directory_iterator(images)) {
-    std::string x = e.path().extension().string();
-    for (char& c : x) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-    if (e.is_regular_file() && (x == ".png" || x == ".jpg" || x == ".jpeg" || x == ".bmp" || x == ".tif" || x == ".webp"))
-      files.push_back(e.path().string());
-  }
-  std::sort(files.begin(), files.end());
-  if (files.empty()) fail("eval-homography", "--images ", images, ": no image files");
-  return train::resolve_photos(files);
-}
-
 std::string default_weights() {
   try {
     return default_superpoint_weights();
@@ -62,7 +42,7 @@ int run(const Args& a) {
   cv::setNumThreads(1);
   if (a.out.empty()) fail("eval-homography", "--out DIR is required");
   fs::create_directories(a.out + "/plots");
-  const auto photos = eval_images(a.images);
+  const auto photos = train::photographs_from(a.images, "--images");
   train::PairSetOptions po;
   po.pairs = a.pairs;
   po.height = a.height;

@@ -161,27 +161,6 @@ struct AdaptArgs {
   bool quiet = false;
 };
 
-// --images: "training" / "validation" (the registry's photographs of that split), or a folder.
-std::vector<train::PhotoSource> adaptation_images(const std::string& images) {
-  if (images == "training" || images == "validation") {
-    train::PhotoFilter f;
-    f.split = images == "training" ? train::PhotoSplit::kTraining : train::PhotoSplit::kValidation;
-    f.kinds = {train::PhotoKind::kPhotograph};
-    return train::available_photos(f);
-  }
-  if (!fs::is_directory(images)) fail("homographic-adaptation", "--images ", images, ": not a folder (or training / validation)");
-  std::vector<std::string> files;
-  for (const auto& e : fs::directory_iterator(images)) {
-    std::string x = e.path().extension().string();
-    for (char& c : x) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-    if (e.is_regular_file() && (x == ".png" || x == ".jpg" || x == ".jpeg" || x == ".bmp" || x == ".tif" || x == ".tiff" || x == ".webp"))
-      files.push_back(e.path().string());
-  }
-  std::sort(files.begin(), files.end());  // a fixed order: the same folder gives the same label set
-  if (files.empty()) fail("homographic-adaptation", "--images ", images, ": no image files");
-  return train::resolve_photos(files);
-}
-
 int run_adapt(const AdaptArgs& a) {
   set_num_threads(a.threads);
   cv::setNumThreads(1);
@@ -195,7 +174,7 @@ int run_adapt(const AdaptArgs& a) {
   o.crops.scales = a.scales;
   o.seed = a.seed;
   o.progress = !a.quiet;
-  const auto photos = adaptation_images(a.images);
+  const auto photos = train::photographs_from(a.images, "--images");
   const auto t0 = std::chrono::steady_clock::now();
   const int64_t n = train::build_label_set(*net, effective_precision(parse_precision(a.precision, "--precision")), photos, o,
                                            a.out, prov.value("recipe_sha1", prov.value("git_blob_id", a.weights)));

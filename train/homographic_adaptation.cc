@@ -11,6 +11,7 @@
 #include "core/progress.h"
 #include "nn/keypoints.h"
 #include "train/config.h"
+#include "train/magicpoint.h"
 #include "train/synthetic_shapes.h"
 
 namespace evn::train {
@@ -33,17 +34,6 @@ void AdaptationOptions::check() const {
   sampler.check();
 }
 
-namespace {
-
-cv::Mat to_cv(const Eigen::Matrix3d& H) {
-  cv::Mat h(3, 3, CV_64F);
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) h.at<double>(i, j) = H(i, j);
-  return h;
-}
-
-}  // namespace
-
 HeatmapFn superpoint_heatmap(nn::FastSuperPoint& net) {
   return [&net](const cv::Mat& g) {
     Tensor x({1, g.rows, g.cols});
@@ -64,7 +54,7 @@ cv::Mat adapted_heatmap(const HeatmapFn& detector, const cv::Mat& gray, const Ad
   const cv::Mat erode_k = cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * o.border_margin + 1, 2 * o.border_margin + 1));
   for (int i = 0; i < o.homographies; ++i) {
     const Eigen::Matrix3d Hm = i == 0 ? Eigen::Matrix3d::Identity() : geometry::sample_homography(W, H, o.sampler, rng);
-    const cv::Mat h = to_cv(Hm);
+    const cv::Mat h = homography_to_cv(Hm);
     cv::Mat warped, valid;
     cv::warpPerspective(gray, warped, h, gray.size(), cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar(0));
     cv::warpPerspective(ones, valid, h, gray.size(), cv::INTER_NEAREST, cv::BORDER_CONSTANT, cv::Scalar(0));

@@ -46,13 +46,6 @@ void PairSetOptions::check() const {
 
 namespace {
 
-cv::Mat to_cv(const Eigen::Matrix3d& H) {
-  cv::Mat h(3, 3, CV_64F);
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) h.at<double>(i, j) = H(i, j);
-  return h;
-}
-
 bool inside(const V2& p, int W, int H) { return p.x() >= 0 && p.y() >= 0 && p.x() <= W - 1 && p.y() <= H - 1; }
 
 }  // namespace
@@ -81,7 +74,7 @@ std::vector<HomographyPair> make_homography_pairs(const std::vector<PhotoSource>
     Eigen::Matrix3d T = Eigen::Matrix3d::Identity();
     T(0, 2) = -x0;
     T(1, 2) = -y0;
-    cv::warpPerspective(r, p.b, to_cv(p.H * T), cv::Size(o.width, o.height), cv::INTER_LINEAR, cv::BORDER_REFLECT);
+    cv::warpPerspective(r, p.b, homography_to_cv(p.H * T), cv::Size(o.width, o.height), cv::INTER_LINEAR, cv::BORDER_REFLECT);
     photometric_augment(p.b, o.photometric, rng);
     out.push_back(std::move(p));
   }

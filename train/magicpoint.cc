@@ -73,11 +73,39 @@ void photometric_augment(cv::Mat& img, const PhotometricOptions& o, Rng& rng) {
   }
 }
 
-DetectorSample warp_sample(const cv::Mat& image, const std::vector<V2>& points, const Eigen::Matrix3d& H, int margin) {
-  DetectorSample s;
+PhotometricOptions photometric_from_json(const json& p) {
+  PhotometricOptions o;
+  o.enabled = p.at("enabled").get<bool>();
+  o.brightness = p.at("brightness").get<double>();
+  o.contrast_min = p.at("contrast_min").get<double>();
+  o.contrast_max = p.at("contrast_max").get<double>();
+  o.noise_sigma_max = p.at("noise_sigma_max").get<double>();
+  o.motion_blur_max = p.at("motion_blur_max").get<int>();
+  o.shade_max = p.at("shade_max").get<double>();
+  o.check();
+  return o;
+}
+
+geometry::HomographySamplerOptions sampler_from_json(const json& h) {
+  geometry::HomographySamplerOptions o;
+  o.patch_ratio = h.at("patch_ratio").get<double>();
+  o.perspective_amplitude_x = o.perspective_amplitude_y = h.at("perspective").get<double>();
+  o.scaling_amplitude = h.at("scaling").get<double>();
+  o.max_angle = h.at("max_angle").get<double>();
+  o.check();
+  return o;
+}
+
+cv::Mat homography_to_cv(const Eigen::Matrix3d& H) {
   cv::Mat h(3, 3, CV_64F);
   for (int i = 0; i < 3; ++i)
     for (int j = 0; j < 3; ++j) h.at<double>(i, j) = H(i, j);
+  return h;
+}
+
+DetectorSample warp_sample(const cv::Mat& image, const std::vector<V2>& points, const Eigen::Matrix3d& H, int margin) {
+  DetectorSample s;
+  const cv::Mat h = homography_to_cv(H);
   cv::warpPerspective(image, s.image, h, image.size(), cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar(0));
   cv::Mat ones(image.size(), CV_8UC1, cv::Scalar(1)), valid;
   cv::warpPerspective(ones, valid, h, image.size(), cv::INTER_NEAREST, cv::BORDER_CONSTANT, cv::Scalar(0));
@@ -171,21 +199,9 @@ MagicPointStage::MagicPointStage(const json& c) : cfg_(c) {
   shapes_.check();
   const json& h = d.at("homographic");
   homographic_ = h.at("enabled").get<bool>();
-  homography_.patch_ratio = h.at("patch_ratio").get<double>();
-  homography_.perspective_amplitude_x = homography_.perspective_amplitude_y = h.at("perspective").get<double>();
-  homography_.scaling_amplitude = h.at("scaling").get<double>();
-  homography_.max_angle = h.at("max_angle").get<double>();
-  homography_.check();
+  homography_ = sampler_from_json(h);
   margin_ = h.at("border_margin").get<int>();
-  const json& p = d.at("photometric");
-  photometric_.enabled = p.at("enabled").get<bool>();
-  photometric_.brightness = p.at("brightness").get<double>();
-  photometric_.contrast_min = p.at("contrast_min").get<double>();
-  photometric_.contrast_max = p.at("contrast_max").get<double>();
-  photometric_.noise_sigma_max = p.at("noise_sigma_max").get<double>();
-  photometric_.motion_blur_max = p.at("motion_blur_max").get<int>();
-  photometric_.shade_max = p.at("shade_max").get<double>();
-  photometric_.check();
+  photometric_ = photometric_from_json(d.at("photometric"));
   batch_ = c.at("batch").get<int64_t>();
   if (batch_ < 1) fail("config", "'batch' = ", batch_, " must be >= 1");
   seed_ = c.at("seed").get<uint64_t>();

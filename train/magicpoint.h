@@ -30,6 +30,12 @@ struct PhotometricOptions {
   void check() const;
 };
 void photometric_augment(cv::Mat& img, const PhotometricOptions& o, Rng& rng);
+// The config blocks both teacher stages share: "photometric" and "homographic" (its
+// patch_ratio, perspective, scaling, max_angle; the stages read their other keys themselves).
+PhotometricOptions photometric_from_json(const nlohmann::ordered_json& j);
+geometry::HomographySamplerOptions sampler_from_json(const nlohmann::ordered_json& j);
+// An Eigen homography as OpenCV's 3x3 CV_64F matrix (for warpPerspective).
+cv::Mat homography_to_cv(const Eigen::Matrix3d& H);
 
 // A training sample: image and keypoints after augmentation, and its cell labels.
 struct DetectorSample {

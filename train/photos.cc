@@ -221,6 +221,23 @@ std::vector<PhotoSource> resolve_photos(const std::vector<std::string>& names) {
   return out;
 }
 
+std::vector<PhotoSource> photographs_from(const std::string& images, const std::string& flag) {
+  if (images == "training" || images == "validation") {
+    PhotoFilter f;
+    f.split = images == "training" ? PhotoSplit::kTraining : PhotoSplit::kValidation;
+    f.kinds = {PhotoKind::kPhotograph};
+    return available_photos(f);
+  }
+  std::error_code ec;
+  if (!fs::is_directory(images, ec)) fail("photos", flag, " ", images, ": not a folder (nor training / validation)");
+  std::vector<std::string> files;
+  for (const auto& e : fs::directory_iterator(images, ec))
+    if (e.is_regular_file(ec) && is_image_name(e.path().string())) files.push_back(e.path().string());
+  std::sort(files.begin(), files.end());
+  if (files.empty()) fail("photos", flag, " ", images, ": no image files");
+  return resolve_photos(files);
+}
+
 void refuse_reserved_photo(const std::string& path) {
   if (path.find("/skimage/data") != std::string::npos || path.find("/scikit-image/") != std::string::npos)
     fail("photos", path, ": scikit-image's bundled images are reserved for independent evaluation; "

@@ -62,6 +62,10 @@ std::vector<PhotoSource> available_photos(const PhotoFilter& f);
 // or a path to any image file. Throws naming the first name that resolves to nothing.
 std::vector<PhotoSource> resolve_photos(const std::vector<std::string>& names);
 
+// An --images argument: "training" / "validation" (the registry's photographs of that split), or a
+// folder of images (sorted by name, so the same folder gives the same order). Errors name `flag`.
+std::vector<PhotoSource> photographs_from(const std::string& images, const std::string& flag);
+
 // The working-size 8-bit grayscale image, from the cache when it holds this source at this size
 // (keyed by path, size and mtime), else decoded, area-downscaled, cached atomically and returned.
 // Throws naming the file when it cannot be decoded; refuses scikit-image's reserved images.

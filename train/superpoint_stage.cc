@@ -99,21 +99,9 @@ SuperPointStage::SuperPointStage(const json& c) : cfg_(c) {
     fail("config", "'data.height' x 'data.width' = ", H_, "x", W_, ": multiples of 8, at most the label crops' ",
          images_[0].rows, "x", images_[0].cols);
   const json& h = d.at("homographic");
-  homography_.patch_ratio = h.at("patch_ratio").get<double>();
-  homography_.perspective_amplitude_x = homography_.perspective_amplitude_y = h.at("perspective").get<double>();
-  homography_.scaling_amplitude = h.at("scaling").get<double>();
-  homography_.max_angle = h.at("max_angle").get<double>();
-  homography_.check();
+  homography_ = sampler_from_json(h);
   margin_ = h.at("border_margin").get<int>();
-  const json& p = d.at("photometric");
-  photometric_.enabled = p.at("enabled").get<bool>();
-  photometric_.brightness = p.at("brightness").get<double>();
-  photometric_.contrast_min = p.at("contrast_min").get<double>();
-  photometric_.contrast_max = p.at("contrast_max").get<double>();
-  photometric_.noise_sigma_max = p.at("noise_sigma_max").get<double>();
-  photometric_.motion_blur_max = p.at("motion_blur_max").get<int>();
-  photometric_.shade_max = p.at("shade_max").get<double>();
-  photometric_.check();
+  photometric_ = photometric_from_json(d.at("photometric"));
   const json& l = c.at("loss");
   desc_.lambda_d = l.at("lambda_d").get<double>();
   desc_.positive_margin = l.at("positive_margin").get<double>();

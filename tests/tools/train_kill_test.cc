@@ -14,9 +14,11 @@
 #include <thread>
 
 #include "core/rng.h"
+#include "tests/common/train_log.h"
 #include "core/safetensors.h"
 
 namespace fs = std::filesystem;
+namespace test = evn::test;
 
 namespace {
 
@@ -50,26 +52,6 @@ bool temp_file_left(const std::string& run) {  // write_file_atomic's ".name.tmp
   return false;
 }
 
-std::string text(const std::string& p) {
-  std::ifstream f(p, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(f), {});
-}
-
-std::string log_values(const std::string& p) {  // log.csv without samples_per_s and wall_s
-  std::stringstream in(text(p)), out;
-  std::string line;
-  while (std::getline(in, line)) {
-    std::stringstream ls(line);
-    std::string c;
-    std::vector<std::string> v;
-    while (std::getline(ls, c, ',')) v.push_back(c);
-    for (size_t i = 0; i + 1 < v.size(); ++i)
-      if (i != 3) out << v[i] << ",";
-    out << "\n";
-  }
-  return out.str();
-}
-
 }  // namespace
 
 TEST(TrainKill, SigkillAtRandomMomentsThenResumeIsBitIdentical) {
@@ -78,7 +60,7 @@ TEST(TrainKill, SigkillAtRandomMomentsThenResumeIsBitIdentical) {
   fs::create_directories(dir);
   const std::string cfg = (dir / "c.json").string(), whole = (dir / "whole").string(), killed = (dir / "killed").string();
   std::ofstream(cfg) << kConfig;
-  ASSERT_EQ(wait_exit(spawn(cfg, whole)), 0) << text(whole + ".stderr");
+  ASSERT_EQ(wait_exit(spawn(cfg, whole)), 0) << test::file_text(whole + ".stderr");
 
   // Kill moments follow the run's own progress (log rows, a checkpoint's temp file), not the wall
   // clock, so a loaded machine (slow start-up) cannot turn them all into kills before training.
@@ -133,15 +115,15 @@ TEST(TrainKill, SigkillAtRandomMomentsThenResumeIsBitIdentical) {
       EXPECT_EQ(wait_exit(pid), 143);
     }
   }
-  ASSERT_EQ(wait_exit(spawn(cfg, killed)), 0) << text(killed + ".stderr");
-  EXPECT_NE(text(killed + ".stderr").find("resuming"), std::string::npos);
+  ASSERT_EQ(wait_exit(spawn(cfg, killed)), 0) << test::file_text(killed + ".stderr");
+  EXPECT_NE(test::file_text(killed + ".stderr").find("resuming"), std::string::npos);
 
   const evn::SafeTensors a = evn::SafeTensors::load(whole + "/checkpoint.safetensors"),
                         b = evn::SafeTensors::load(killed + "/checkpoint.safetensors");
   ASSERT_EQ(a.names(), b.names());
   for (const std::string& k : a.names()) EXPECT_EQ(a.entry(k).bytes, b.entry(k).bytes) << k;
-  EXPECT_EQ(text(whole + "/best.safetensors"), text(killed + "/best.safetensors"));
-  EXPECT_EQ(log_values(whole + "/log.csv"), log_values(killed + "/log.csv"));
+  EXPECT_EQ(test::file_text(whole + "/best.safetensors"), test::file_text(killed + "/best.safetensors"));
+  EXPECT_EQ(test::log_values(whole + "/log.csv"), test::log_values(killed + "/log.csv"));
   EXPECT_FALSE(temp_file_left(killed)) << "the finished run left a temp file";
   fs::remove_all(dir);
 }

@@ -10,6 +10,7 @@
 #include <opencv2/core.hpp>
 
 #include "core/error.h"
+#include "tests/common/train_log.h"
 #include "core/file_io.h"
 #include "core/safetensors.h"
 #include "train/config.h"
@@ -34,27 +35,6 @@ json tiny_magicpoint() {
   json user = json::parse(R"({"steps": 8, "batch": 2, "log_every": 1, "checkpoint_every": 3, "validate_every": 4,
     "optimizer": {"warmup_steps": 1}, "data": {"height": 32, "width": 32}, "validation": {"samples": 3}})");
   return merge_config(magicpoint_config_defaults(), user, "test");
-}
-
-std::string read_text(const std::string& p) {
-  std::ifstream f(p, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(f), {});
-}
-
-// log.csv without the columns that measure time (samples_per_s, wall_s).
-std::string log_values(const std::string& p) {
-  std::stringstream in(read_text(p)), out;
-  std::string line;
-  while (std::getline(in, line)) {
-    std::stringstream ls(line);
-    std::string c;
-    std::vector<std::string> v;
-    while (std::getline(ls, c, ',')) v.push_back(c);
-    for (size_t i = 0; i + 1 < v.size(); ++i)
-      if (i != 3) out << v[i] << ",";
-    out << "\n";
-  }
-  return out.str();
 }
 
 void expect_same_tensors(const std::string& a, const std::string& b, const std::string& prefix) {
@@ -129,7 +109,7 @@ TEST(Trainer, StopAndResumeEndsOnTheUninterruptedBytes) {
   expect_same_tensors(a + "/checkpoint.safetensors", b + "/checkpoint.safetensors", "model.");
   expect_same_tensors(a + "/checkpoint.safetensors", b + "/checkpoint.safetensors", "optim.");
   expect_same_tensors(a + "/best.safetensors", b + "/best.safetensors", "conv");
-  EXPECT_EQ(log_values(a + "/log.csv"), log_values(b + "/log.csv"));
+  EXPECT_EQ(test::log_values(a + "/log.csv"), test::log_values(b + "/log.csv"));
   // config.json holds every default.
   EXPECT_EQ(read_json_file(a + "/config.json"), cfg);
   // A different config on the same run directory is refused, naming the keys; --force-new starts over.
