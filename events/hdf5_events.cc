@@ -503,4 +503,28 @@ WarpedEvents read_mvsec_float_window(const std::string& path, const std::string&
   return o;
 }
 
+std::vector<double> read_hdf5_f64(const std::string& file, const std::string& ds, std::vector<uint64_t>* dims, bool required) {
+  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+  const hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
+  if (f < 0) fail("hdf5", file, ": cannot open");
+  if (H5Lexists(f, ds.c_str(), H5P_DEFAULT) <= 0) {
+    H5Fclose(f);
+    if (required) fail("hdf5", file, ": no dataset ", ds);
+    return {};
+  }
+  const hid_t d = H5Dopen2(f, ds.c_str(), H5P_DEFAULT);
+  const hid_t sp = H5Dget_space(d);
+  const int nd = H5Sget_simple_extent_ndims(sp);
+  std::vector<hsize_t> dm(static_cast<size_t>(std::max(nd, 0)));
+  H5Sget_simple_extent_dims(sp, dm.data(), nullptr);
+  size_t n = 1;
+  for (hsize_t x : dm) n *= x;
+  std::vector<double> v(n);
+  const herr_t r = n ? H5Dread(d, H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, v.data()) : 0;
+  H5Sclose(sp), H5Dclose(d), H5Fclose(f);
+  if (r < 0) fail("hdf5", file, ": reading ", ds, " failed");
+  if (dims) dims->assign(dm.begin(), dm.end());
+  return v;
+}
+
 }  // namespace evn::events

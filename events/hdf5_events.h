@@ -55,4 +55,9 @@ void write_mvsec_rectified(const std::string& path, const WarpedEvents& ev, cons
 WarpedEvents read_mvsec_float_window(const std::string& path, const std::string& dataset, int64_t t0, int64_t t1,
                                      int width, int height);
 
+// A whole dataset read as float64 (any rank), row-major, with its dims; a missing dataset gives an
+// empty vector unless `required` (then it throws naming the file and the dataset).
+std::vector<double> read_hdf5_f64(const std::string& file, const std::string& dataset, std::vector<uint64_t>* dims = nullptr,
+                                  bool required = true);
+
 }  // namespace evn::events

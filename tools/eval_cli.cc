@@ -52,11 +52,6 @@ struct EvalArgs {
   std::string precision = "fp32";
 };
 
-geometry::Points2 points_of(const Tensor& kp, const std::vector<int32_t>& idx) {
-  geometry::Points2 p;
-  for (int32_t i : idx) p.emplace_back(kp[2 * i], kp[2 * i + 1]);
-  return p;
-}
 
 struct Result {
   int64_t id = 0;
@@ -123,23 +118,15 @@ Result evaluate_pair(const Pair& p, const nlohmann::json& t, Networks& nets, con
     fe = nn::extract_events(*nets.eb, p.rectified ? events::voxel_grid(p.rect, vo) : events::voxel_grid(p.ev, vo), ko);
   }
   const nn::Features ff = nn::extract_superpoint(*nets.sp, gray_tensor(p.frame), ko);
-  r.kp0 = fe.kp.keypoints.shape()[0];
-  r.kp1 = ff.kp.keypoints.shape()[0];
-  const geometry::Matches m = geometry::match_mnn(fe.kp.descriptors, ff.kp.descriptors);
-  r.matches = static_cast<int64_t>(m.size());
   Eigen::Matrix3d Rg;
-  for (int i = 0; i < 9; ++i) Rg(i / 3, i % 3) = t.at("R_frame_event").at(static_cast<size_t>(i)).get<double>();
-  const Eigen::Vector3d tg(t.at("t_frame_event")[0].get<double>(), t.at("t_frame_event")[1].get<double>(),
-                           t.at("t_frame_event")[2].get<double>());
-  const geometry::Points2 p0 = points_of(fe.kp.keypoints, m.idx0), p1 = points_of(ff.kp.keypoints, m.idx1);
-  const geometry::RelativePose pose = geometry::estimate_relative_pose(p0, p1, ce, cf);
-  if (pose.success) {
-    r.success = true;
-    r.inliers = pose.num_inliers;
-    r.err_R = geometry::rotation_error_deg(pose.R, Rg);
-    r.err_t = geometry::translation_error_deg(pose.t, tg);
-    r.err = geometry::pose_error_deg(pose.R, pose.t, Rg, tg);
-  }
+  Eigen::Vector3d tg;
+  train::task_ground_truth(t, &Rg, &tg);
+  const train::PoseOutcome o = train::pose_outcome(fe, ff, ce, cf, Rg, tg);
+  r.kp0 = o.kp0, r.kp1 = o.kp1, r.matches = o.matches, r.inliers = o.inliers;
+  r.err_R = o.err_R, r.err_t = o.err_t, r.err = o.err, r.success = o.success;
+  const geometry::Matches& m = o.m;
+  const geometry::Points2 &p0 = o.p0, &p1 = o.p1;
+  const geometry::RelativePose& pose = o.pose;
   if (!plot || out.empty()) return r;
   const std::vector<uint8_t> bgr = events::latest_polarity_bgr(pixels);
   const cv::Mat left(pixels.height, pixels.width, CV_8UC3, const_cast<uint8_t*>(bgr.data()));

@@ -14,6 +14,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "core/error.h"
+#include "events/hdf5_events.h"
 #include "events/warp.h"
 #include "geometry/rectify.h"
 #include "geometry/trajectory.h"
@@ -40,43 +41,10 @@ geometry::Pose interpolate(const std::vector<Time>& ts, const std::vector<geomet
   return r;
 }
 
-// A whole float64 dataset (any rank), with its dims; missing: empty unless `required`.
-std::vector<double> read_f64(const std::string& file, const std::string& ds, std::vector<hsize_t>* dims, bool required) {
-  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
-  const hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
-  if (f < 0) fail("eval", file, ": cannot open");
-  if (H5Lexists(f, ds.c_str(), H5P_DEFAULT) <= 0) {
-    H5Fclose(f);
-    if (required) fail("eval", file, ": no dataset ", ds);
-    return {};
-  }
-  const hid_t d = H5Dopen2(f, ds.c_str(), H5P_DEFAULT);
-  const hid_t sp = H5Dget_space(d);
-  const int nd = H5Sget_simple_extent_ndims(sp);
-  std::vector<hsize_t> dm(static_cast<size_t>(std::max(nd, 0)));
-  H5Sget_simple_extent_dims(sp, dm.data(), nullptr);
-  size_t n = 1;
-  for (hsize_t x : dm) n *= x;
-  std::vector<double> v(n);
-  const herr_t r = n ? H5Dread(d, H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, v.data()) : 0;
-  H5Sclose(sp), H5Dclose(d), H5Fclose(f);
-  if (r < 0) fail("eval", file, ": reading ", ds, " failed");
-  if (dims) *dims = dm;
-  return v;
-}
 
-// root/path, or path itself when absolute or root is empty.
-std::string join(const std::string& root, const std::string& path) {
-  return root.empty() || (!path.empty() && path[0] == '/') ? path : root + "/" + path;
-}
 
 }  // namespace
 
-std::pair<int64_t, int64_t> event_window(const nlohmann::json& t) {
-  const int64_t t0 = t.at("t0_us").get<int64_t>(), win = t.at("event_window_us").get<int64_t>();
-  const bool inclusive = t.contains("event_window_end_inclusive") && t.at("event_window_end_inclusive").get<bool>();
-  return {t0 - win, inclusive ? t0 + 1 : t0};
-}
 
 // MVSEC-RPE (METHOD B 4.1): pairs "idx0 idx1" index the depth-frame list restricted to the pose
 // span and trimmed [trim0 : -trim1]; each depth frame takes the nearest image; the stored poses
@@ -128,12 +96,12 @@ nlohmann::json mvsec_rpe_tasks(const std::string& root, const std::vector<std::s
           event_rect = {{"calibration", yaml}, {"camera", "cam0"}, {"border", 1}};
       }
     }
-    std::vector<hsize_t> pdims;
-    const std::vector<double> img_ts = read_f64(data, "/davis/left/image_raw_ts", nullptr, true);
-    std::vector<double> depth_ts = read_f64(gt, "/davis/left/depth_image_rect_ts", nullptr, false);
-    if (depth_ts.empty()) depth_ts = read_f64(gt, "/davis/left/depth_image_raw_ts", nullptr, true);
-    const std::vector<double> pose = read_f64(gt, "/davis/left/pose", &pdims, true),
-                              pose_ts = read_f64(gt, "/davis/left/pose_ts", nullptr, true);
+    std::vector<uint64_t> pdims;
+    const std::vector<double> img_ts = events::read_hdf5_f64(data, "/davis/left/image_raw_ts", nullptr, true);
+    std::vector<double> depth_ts = events::read_hdf5_f64(gt, "/davis/left/depth_image_rect_ts", nullptr, false);
+    if (depth_ts.empty()) depth_ts = events::read_hdf5_f64(gt, "/davis/left/depth_image_raw_ts", nullptr, true);
+    const std::vector<double> pose = events::read_hdf5_f64(gt, "/davis/left/pose", &pdims, true),
+                              pose_ts = events::read_hdf5_f64(gt, "/davis/left/pose_ts", nullptr, true);
     if (pdims.size() != 3 || pdims[1] != 4 || pdims[2] != 4 || pdims[0] != pose_ts.size() || pose_ts.empty())
       fail("eval", gt, ": davis/left/pose must be [K,4,4] with K = len(pose_ts)");
     // (i) the depth frames inside the pose span, (ii) the trim.
@@ -325,24 +293,6 @@ nlohmann::json tumvie_tasks(const std::string& root, int per_sequence, int64_t w
   return {{"format", "evnexus-relative-pose-tasks"}, {"version", 1}, {"rig", "tumvie"}, {"tasks", tasks}};
 }
 
-std::array<int64_t, 3> frame_dims(const std::string& file, const std::string& ds) {
-  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
-  const hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
-  if (f < 0) fail("eval", file, ": cannot open");
-  const hid_t d = H5Dopen2(f, ds.c_str(), H5P_DEFAULT);
-  hsize_t dims[3] = {0, 0, 0};
-  int nd = -1;
-  if (d >= 0) {
-    const hid_t sp = H5Dget_space(d);
-    nd = H5Sget_simple_extent_dims(sp, dims, nullptr);
-    H5Sclose(sp);
-    H5Dclose(d);
-  }
-  H5Fclose(f);
-  if (d < 0) fail("eval", file, ": no dataset ", ds);
-  if (nd != 3) fail("eval", file, ": ", ds, " has ", nd, " dimensions, expected [M, H, W]");
-  return {static_cast<int64_t>(dims[0]), static_cast<int64_t>(dims[1]), static_cast<int64_t>(dims[2])};
-}
 
 geometry::KalibrCamera read_camera_for(const std::string& yaml, const std::string& cam, int width, int height,
                                        const char* what) {
@@ -352,40 +302,6 @@ geometry::KalibrCamera read_camera_for(const std::string& yaml, const std::strin
   return k;
 }
 
-// A frame: a PNG/JPG path, or "file.hdf5#dataset" with an index into [M, H, W] uint8 (MVSEC).
-cv::Mat load_frame(const std::string& root, const std::string& spec, int64_t index) {
-  const size_t hash = spec.find('#');
-  if (hash == std::string::npos) {
-    const std::string file = join(root, spec);
-    cv::Mat g = cv::imread(file, cv::IMREAD_GRAYSCALE);
-    if (g.empty()) fail("eval", file, ": cannot read the frame");
-    return g;
-  }
-  const std::string file = join(root, spec.substr(0, hash)), ds = spec.substr(hash + 1);
-  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
-  const hid_t f = H5Fopen(file.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
-  if (f < 0) fail("eval", file, ": cannot open");
-  const hid_t d = H5Dopen2(f, ds.c_str(), H5P_DEFAULT);
-  if (d < 0) {
-    H5Fclose(f);
-    fail("eval", file, ": no dataset ", ds);
-  }
-  const hid_t sp = H5Dget_space(d);
-  hsize_t dims[3] = {0, 0, 0};
-  const int nd = H5Sget_simple_extent_dims(sp, dims, nullptr);
-  if (nd != 3 || index < 0 || static_cast<hsize_t>(index) >= dims[0]) {
-    H5Sclose(sp), H5Dclose(d), H5Fclose(f);
-    fail("eval", file, ": ", ds, " has ", nd, " dims / ", dims[0], " frames; frame ", index, " wanted");
-  }
-  cv::Mat g(static_cast<int>(dims[1]), static_cast<int>(dims[2]), CV_8UC1);
-  hsize_t start[3] = {static_cast<hsize_t>(index), 0, 0}, count[3] = {1, dims[1], dims[2]};
-  H5Sselect_hyperslab(sp, H5S_SELECT_SET, start, nullptr, count, nullptr);
-  const hid_t mem = H5Screate_simple(3, count, nullptr);
-  const herr_t r = H5Dread(d, H5T_NATIVE_UINT8, mem, sp, H5P_DEFAULT, g.data);
-  H5Sclose(mem), H5Sclose(sp), H5Dclose(d), H5Fclose(f);
-  if (r < 0) fail("eval", file, ": reading frame ", index, " of ", ds, " failed");
-  return g;
-}
 
 bool Rectifier::events(const nlohmann::json& task, const events::EventStream& raw, events::WarpedEvents* out) {
   if (!task.contains("event_rectify")) return false;

@@ -16,12 +16,13 @@
 
 #include "events/event_stream.h"
 #include "geometry/rectify.h"
+#include "train/pose_tasks.h"
 
 namespace evn::tools {
 
-// The task's event window as a half-open [t_begin, t_end) in microseconds (an inclusive end is
-// t0_us + 1: timestamps are integer microseconds).
-std::pair<int64_t, int64_t> event_window(const nlohmann::json& task);
+using train::event_window;  // the task helpers live in train/pose_tasks.h (the trainer validates on tasks too)
+using train::frame_dims;
+using train::load_frame;
 
 // MVSEC-RPE (METHOD B 4.1) from <root>/<seq>_data.hdf5, <seq>_gt.hdf5, the camchain yaml and the
 // pair lists <pairs_dir>/<seq>_final_indices.txt. Ground truth as EI-Nexus' PoseInterpolator: the
@@ -59,13 +60,9 @@ class Rectifier {
   std::map<std::string, std::pair<cv::Mat, cv::Mat>> frame_maps_;
 };
 
-// {M, H, W} of an [M, H, W] uint8 HDF5 frame dataset, naming the file and dataset when it is not one.
-std::array<int64_t, 3> frame_dims(const std::string& file, const std::string& dataset);
 // Camera `cam` of a Kalibr camchain, which must be width x height (the size of the `what` it rectifies).
 geometry::KalibrCamera read_camera_for(const std::string& yaml, const std::string& cam, int width, int height,
                                        const char* what);
 
-// A frame: a PNG/JPG path relative to root (or absolute, or root ""), or "file.hdf5#dataset" with an index into [M, H, W] uint8.
-cv::Mat load_frame(const std::string& root, const std::string& spec, int64_t index);
 
 }  // namespace evn::tools

@@ -20,6 +20,7 @@
 #include "train/config.h"
 #include "train/homographic_adaptation.h"
 #include "train/magicpoint.h"
+#include "train/pretrain_stage.h"
 #include "train/superpoint_stage.h"
 #include "train/trainer.h"
 
@@ -40,8 +41,8 @@ struct TrainArgs {
 json stage_defaults(const std::string& stage) {
   if (stage == "magicpoint") return train::magicpoint_config_defaults();
   if (stage == "superpoint") return train::superpoint_config_defaults();
-  if (stage == "pretrain" || stage == "distill")
-    fail("train", "stage '", stage, "' is not built yet (magicpoint and superpoint are)");
+  if (stage == "pretrain") return train::pretrain_config_defaults();
+  if (stage == "distill") fail("train", "stage 'distill' is not built yet (magicpoint, superpoint and pretrain are)");
   fail("train", "unknown stage '", stage, "' (expected magicpoint, superpoint, pretrain or distill)");
 }
 
@@ -130,8 +131,22 @@ int run(const TrainArgs& a) {
   }
   if (a.run.empty()) fail("train", "--run DIR is required");
   std::unique_ptr<train::Stage> st;
-  if (a.stage == "magicpoint") st = std::make_unique<train::MagicPointStage>(cfg);
-  else st = std::make_unique<train::SuperPointStage>(cfg);
+  json run_cfg = cfg;
+  if (a.stage == "magicpoint") {
+    st = std::make_unique<train::MagicPointStage>(cfg);
+  } else if (a.stage == "superpoint") {
+    st = std::make_unique<train::SuperPointStage>(cfg);
+  } else {
+    nlohmann::json prov;
+    auto teacher = load_superpoint_weights(cfg.at("teacher").get<std::string>(), &prov);
+    auto ps = std::make_unique<train::PretrainStage>(cfg, std::move(teacher), json::parse(prov.dump()));
+    // "epochs" > 0 sizes the run by the corpus: whole epochs, validation after each.
+    if (const double ep = cfg.at("epochs").get<double>(); ep > 0) {
+      run_cfg["steps"] = static_cast<int64_t>(std::ceil(ep * static_cast<double>(ps->steps_per_epoch())));
+      run_cfg["validate_every"] = ps->steps_per_epoch();
+    }
+    st = std::move(ps);
+  }
   train::Stage& stage = *st;
   train::TrainerOptions o;
   o.run_dir = a.run;
@@ -144,7 +159,7 @@ int run(const TrainArgs& a) {
       std::fprintf(stderr, "[train] curves not redrawn: %s\n", e.what());
     }
   };
-  const train::TrainResult r = train::run_training(stage, cfg, o);
+  const train::TrainResult r = train::run_training(stage, run_cfg, o);
   const std::string best = std::isfinite(r.best) ? "best " + stage.validation_names()[0] + " " + std::to_string(r.best)
                                                   : std::string("no validation yet");
   std::printf("%s %s: steps %lld -> %lld, %s, %.1f s of training in all\n", a.stage.c_str(),

@@ -164,7 +164,9 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
   const std::string cfg_text = config.dump(2) + "\n";
   write_file_atomic(cfg_path, cfg_text.data(), cfg_text.size());
 
-  Adam opt(stage.model().trainable_parameters(), ao);
+  // AdamW (decoupled decay) where the stage's config asks for it; the teacher's stages train without decay.
+  const bool decoupled = oc.contains("decoupled_weight_decay") && oc.at("decoupled_weight_decay").get<bool>();
+  Adam opt(stage.model().trainable_parameters(), ao, decoupled);
   Rng rng(config.at("seed").get<uint64_t>());
   TrainResult r;
   double wall0 = 0, best = -std::numeric_limits<double>::infinity();

@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# Simulates the stage-1 pretraining corpus (issue 13, METHOD.md A5) and its held-out benchmarks:
+#   ROOT/train/<profile>-<k>/   40 DAVIS-like sequences (MVSEC layout, 346x260, 25 fps, 10 s each,
+#                               training photographs; 14 handheld, 13 drone, 13 walking; one seed
+#                               per sequence, so every room and trajectory differs): ~10,000 aligned pairs
+#   ROOT/val-tumvie/            TUM-VIE-like benchmark from the validation photographs, unseen seeds
+#   ROOT/val-davis/             DAVIS-like (MVSEC layout, 400 ms windows) benchmark, validation photographs
+# Each part is skipped when its dataset.json exists, so a rerun resumes part by part.
+# Usage: scripts/make_pretrain_corpus.sh ROOT [THREADS] [SEQUENCES] [SECONDS]
+set -euo pipefail
+root="${1:?usage: scripts/make_pretrain_corpus.sh ROOT [THREADS] [SEQUENCES] [SECONDS]}"
+threads="${2:-2}"
+sequences="${3:-40}"
+seconds="${4:-10}"
+bin="${EVN_BIN:-build/evnexus}"
+cd "$(dirname "$0")/.."
+mkdir -p "$root"
+sim() {  # OUT ARGS...: one simulate call, skipped when done
+  local out="$1"; shift
+  [ -f "$out/dataset.json" ] && return 0
+  rm -rf "$out.partial"
+  "$bin" simulate "$@" --threads "$threads" --quiet --out "$out.partial" > /dev/null
+  mv "$out.partial" "$out"
+}
+profiles=(handheld drone walking)
+start=$(date +%s)
+for ((k = 0; k < sequences; ++k)); do
+  p="${profiles[$((k % 3))]}"
+  echo "[corpus] $(date -u +%FT%TZ) training sequence $((k + 1))/$sequences ($p)"
+  sim "$root/train/$p-$(printf %02d "$k")" --rig davis --sequences 1 --seconds "$seconds" --seed $((1000 + k)) \
+    --profile "$p" --textures training --no-depth --tasks 1
+done
+echo "[corpus] $(date -u +%FT%TZ) held-out TUM-VIE-like benchmark"
+sim "$root/val-tumvie" --rig tumvie --sequences 4 --seconds 4 --seed 9001 --textures validation --tasks 25
+echo "[corpus] $(date -u +%FT%TZ) held-out DAVIS-like benchmark (400 ms windows)"
+sim "$root/val-davis" --rig davis --sequences 4 --seconds 4 --seed 9101 --textures validation --tasks 25 \
+  --window-us 400000 --task-offset 2
+echo "[corpus] done in $(( $(date +%s) - start )) s"

@@ -1,0 +1,227 @@
+#include "train/pretrain_stage.h"
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+
+#include "autograd/ops.h"
+#include "core/error.h"
+#include "train/config.h"
+#include "train/pretrain_losses.h"
+#include "train/synthetic_shapes.h"
+
+namespace evn::train {
+
+using json = nlohmann::ordered_json;
+
+json pretrain_config_defaults() {
+  json j = common_config_defaults("pretrain");
+  j["batch"] = 32;
+  j["steps"] = 3000;
+  j["epochs"] = 0.0;  // > 0: steps = ceil(epochs x pairs / batch), and validation once per epoch
+  // METHOD.md A5: AdamW 5e-4, cosine to 1e-7, wd 1e-5, betas (0.9, 0.999), eps 1e-8.
+  j["optimizer"]["lr"] = 5e-4;
+  j["optimizer"]["min_lr"] = 1e-7;
+  j["optimizer"]["weight_decay"] = 1e-5;
+  j["optimizer"]["decoupled_weight_decay"] = true;
+  j["checkpoint_every"] = 25;
+  j["validate_every"] = 250;
+  j["teacher"] = "";  // SuperPoint weights; empty: the shipped weights/superpoint_evnexus.safetensors
+  j["model"] = {{"bins", 16}, {"latent_adapter", true}};
+  j["data"] = {{"roots", json::array()},
+               {"window_us", 100000},
+               {"crop", 256},
+               {"flips", true},
+               {"laplacian", {{"enabled", true}, {"threshold", 100.0}}}};
+  j["loss"] = {{"latent", true}, {"latent_weight", 1.0}, {"kl_weight", 1.0}, {"hinge_weight", 1.0},
+               {"tau", 1.0},     {"margin", 0.2},        {"radius", 1}};
+  j["validation"] = {{"tasks", ""}, {"limit", 100}, {"top_k", 1024}};
+  return j;
+}
+
+void PretrainLossOptions::check() const {
+  for (double w : {latent_weight, kl_weight, hinge_weight})
+    if (!(w >= 0)) fail("config", "loss weights must be >= 0, got ", w);
+  if (!(tau > 0)) fail("config", "'loss.tau' = ", tau, " must be > 0");
+  if (!(margin >= 0)) fail("config", "'loss.margin' = ", margin, " must be >= 0");
+  if (radius < 0) fail("config", "'loss.radius' = ", radius, " must be >= 0");
+}
+
+namespace {
+
+struct PretrainBatch : Stage::Batch {
+  Tensor x;                         // [B, bins + 1, S, S] voxel grid + mask, augmented
+  Tensor cell_mask;                 // [B, 1, S/8, S/8]
+  Tensor t_feat, t_logits, t_desc;  // teacher relu(conv4b), logits, L2-normalised descriptors at 1/8
+  double event_cells = 0;           // fraction of cells with events
+};
+
+Tensor frame_tensor(const cv::Mat& g) {
+  Tensor t({1, g.rows, g.cols});
+  for (int y = 0; y < g.rows; ++y)
+    for (int x = 0; x < g.cols; ++x) t[static_cast<int64_t>(y) * g.cols + x] = g.at<uint8_t>(y, x) / 255.f;
+  return t;
+}
+
+void put(Tensor& dst, int64_t n, const Tensor& src) {
+  const int64_t per = dst.numel() / dst.shape()[0];
+  if (src.numel() != per) fail("pretrain", "sample of ", src.numel(), " values for a slot of ", per);
+  std::copy(src.data(), src.data() + per, dst.data() + n * per);
+}
+
+}  // namespace
+
+PretrainStage::PretrainStage(const json& c, std::unique_ptr<nn::SuperPoint> teacher, json teacher_provenance)
+    : teacher_(std::move(teacher)) {
+  if (!teacher_) fail("pretrain", "a teacher SuperPoint is required");
+  const json& d = c.at("data");
+  AlignedPairOptions po;
+  po.window_us = d.at("window_us").get<int64_t>();
+  po.laplacian_filter = d.at("laplacian").at("enabled").get<bool>();
+  po.laplacian_threshold = d.at("laplacian").at("threshold").get<double>();
+  std::vector<std::string> roots;
+  if (!d.at("roots").is_array()) fail("config", "'data.roots' must be an array of directories");
+  for (const auto& r : d.at("roots")) roots.push_back(r.get<std::string>());
+  if (roots.empty())
+    fail("config", "'data.roots' is empty: name the aligned-pair corpus (scripts/make_pretrain_corpus.sh ROOT writes "
+         "ROOT/train), e.g. --set data.roots=[\"/path/to/corpus/train\"]");
+  pairs_ = std::make_unique<AlignedPairs>(roots, po);
+  crop_ = d.at("crop").get<int>();
+  if (crop_ < 16 || crop_ % 8 || crop_ > pairs_->min_width() || crop_ > pairs_->min_height())
+    fail("config", "'data.crop' = ", crop_, ": a multiple of 8, >= 16, at most the smallest sequence (",
+         pairs_->min_width(), "x", pairs_->min_height(), ")");
+  flips_ = d.at("flips").get<bool>();
+  const json& m = c.at("model");
+  voxel_.bins = m.at("bins").get<int>();
+  voxel_.check();
+  const json& l = c.at("loss");
+  loss_.latent = l.at("latent").get<bool>();
+  loss_.latent_weight = l.at("latent_weight").get<double>();
+  loss_.kl_weight = l.at("kl_weight").get<double>();
+  loss_.hinge_weight = l.at("hinge_weight").get<double>();
+  loss_.tau = l.at("tau").get<double>();
+  loss_.margin = l.at("margin").get<double>();
+  loss_.radius = l.at("radius").get<int>();
+  loss_.check();
+  batch_ = c.at("batch").get<int64_t>();
+  if (batch_ < 1) fail("config", "'batch' = ", batch_, " must be >= 1");
+  seed_ = c.at("seed").get<uint64_t>();
+  validation_ = c.at("validation");
+  if (validation_.at("tasks").get<std::string>().empty())
+    fail("config", "'validation.tasks' must name a held-out task list (evnexus simulate's tasks.json; "
+         "scripts/make_pretrain_corpus.sh ROOT writes ROOT/val-tumvie/tasks.json)");
+  teacher_->eval();
+  teacher_precision_ = effective_precision(parse_precision(c.at("precision").get<std::string>(), "precision"));
+  teacher_fast_ = std::make_unique<nn::FastSuperPoint>(*teacher_, teacher_precision_);
+  Rng init(seed_);
+  nn::EventBranchOptions eo;
+  eo.in_channels = voxel_.bins + 1;
+  eo.latent_adapter = m.at("latent_adapter").get<bool>();
+  net_ = std::make_unique<nn::EventBranch>(eo, init);
+  provenance_["teacher"] = std::move(teacher_provenance);
+  provenance_["data"] = pairs_->summary();
+  provenance_["data"].erase("per_sequence");
+  provenance_["data"]["roots"] = d.at("roots");
+  std::fprintf(stderr, "[pretrain] %zu aligned pairs from %d sequences; the Laplacian-variance filter (%s, %.0f) "
+               "dropped %.1f%% of the frames\n", pairs_->size(), pairs_->summary().at("sequences").get<int>(),
+               po.laplacian_filter ? "on" : "off", po.laplacian_threshold,
+               100 * pairs_->summary().at("laplacian_dropped_fraction").get<double>());
+}
+
+int64_t PretrainStage::steps_per_epoch() const {
+  return (static_cast<int64_t>(pairs_->size()) + batch_ - 1) / batch_;
+}
+
+std::vector<std::string> PretrainStage::validation_names() const {
+  return {"auc20", "auc5", "auc10", "auc5_sg", "auc10_sg", "auc20_sg", "matches"};
+}
+
+std::unique_ptr<Stage::Batch> PretrainStage::make_batch(int64_t step) const {
+  auto b = std::make_unique<PretrainBatch>();
+  const int64_t S = crop_, Sc = crop_ / 8, C = voxel_.bins + 1;
+  b->x = Tensor({batch_, C, S, S});
+  Tensor pixel_mask({batch_, 1, S, S});
+  b->t_feat = Tensor({batch_, 128, Sc, Sc});
+  b->t_logits = Tensor({batch_, 65, Sc, Sc});
+  b->t_desc = Tensor({batch_, 256, Sc, Sc});
+  const uint64_t N = pairs_->size();
+  for (int64_t n = 0; n < batch_; ++n) {
+    const uint64_t index = static_cast<uint64_t>(step * batch_ + n), epoch = index / N;
+    // A fresh permutation of the pairs each epoch, from (seed, epoch) alone.
+    std::vector<uint64_t> perm(N);
+    std::iota(perm.begin(), perm.end(), 0);
+    Rng prng(sample_seed(seed_ ^ 0x6A09E667F3BCC908ULL, epoch));
+    for (uint64_t i = N - 1; i > 0; --i) std::swap(perm[i], perm[prng.below(i + 1)]);
+    const AlignedPair p = pairs_->load(perm[index % N]);
+    Rng rng(sample_seed(seed_ ^ 0xBB67AE8584CAA73BULL, index));
+    const PairAugmentation a = sample_pair_augmentation(p.frame.cols, p.frame.rows, crop_, flips_, rng);
+    const Tensor x = crop_flip(events::voxel_grid(p.events, voxel_), a, crop_);
+    put(b->x, n, x);
+    std::copy(x.data() + (C - 1) * S * S, x.data() + C * S * S, pixel_mask.data() + n * S * S);
+    const Tensor f = crop_flip(frame_tensor(p.frame), a, crop_);
+    std::lock_guard<std::mutex> lock(teacher_mutex_);
+    const nn::InferenceOutput& o = teacher_fast_->run(f);
+    put(b->t_feat, n, o.features);
+    put(b->t_logits, n, o.logits);
+    float* d = b->t_desc.data() + n * 256 * Sc * Sc;
+    for (int64_t q = 0; q < Sc * Sc; ++q) {  // L2-normalise each cell's descriptor (as l2_normalize_channels)
+      double s = 0;
+      for (int64_t k = 0; k < 256; ++k) s += static_cast<double>(o.descriptors[k * Sc * Sc + q]) * o.descriptors[k * Sc * Sc + q];
+      const float inv = static_cast<float>(1.0 / std::max(std::sqrt(s), 1e-12));
+      for (int64_t k = 0; k < 256; ++k) d[k * Sc * Sc + q] = o.descriptors[k * Sc * Sc + q] * inv;
+    }
+  }
+  b->cell_mask = event_cell_mask(pixel_mask);
+  b->event_cells = std::accumulate(b->cell_mask.data(), b->cell_mask.data() + b->cell_mask.numel(), 0.0) /
+                   static_cast<double>(b->cell_mask.numel());
+  return b;
+}
+
+std::vector<double> PretrainStage::train_step(const Batch& batch) {
+  const auto& b = static_cast<const PretrainBatch&>(batch);
+  const nn::EventBranchOutput o = net_->forward_all(ag::constant(b.x));
+  const ag::Var kl = score_kl_loss(o.logits, b.t_logits, b.cell_mask, loss_.tau);
+  const ag::Var hinge = descriptor_hinge_loss(ag::l2_normalize_channels(o.descriptors), b.t_desc, b.cell_mask,
+                                              loss_.margin, loss_.radius);
+  ag::Var loss = ag::add(ag::scale(kl, static_cast<float>(loss_.kl_weight)),
+                         ag::scale(hinge, static_cast<float>(loss_.hinge_weight)));
+  double latent = 0;
+  if (loss_.latent) {
+    const ag::Var lat = latent_l2_loss(o.latent, b.t_feat, b.cell_mask);
+    latent = lat.value()[0];
+    loss = ag::add(loss, ag::scale(lat, static_cast<float>(loss_.latent_weight)));
+  }
+  const std::vector<double> out = {loss.value()[0], latent, kl.value()[0], hinge.value()[0], b.event_cells};
+  loss.backward();
+  return out;
+}
+
+std::vector<double> PretrainStage::validate() {
+  nn::KeypointOptions ko;
+  ko.top_k = validation_.at("top_k").get<int>();
+  if (val_tasks_.empty()) {  // the same tasks and teacher frame features at every validation
+    val_tasks_ = load_plain_tasks(validation_.at("tasks").get<std::string>(), validation_.at("limit").get<int>());
+    nn::FastSuperPoint sp(*teacher_, teacher_precision_);
+    for (const LoadedTask& t : val_tasks_) {
+      Tensor g({t.frame.rows, t.frame.cols});
+      for (int64_t i = 0; i < g.numel(); ++i) g[i] = t.frame.data[i] / 255.f;
+      val_frames_.push_back(nn::extract_superpoint(sp, g, ko));
+    }
+  }
+  net_->eval();
+  nn::FastEventBranch eb(*net_, net_->precision());
+  std::vector<double> errs;
+  double matches = 0;
+  for (size_t k = 0; k < val_tasks_.size(); ++k) {
+    const LoadedTask& t = val_tasks_[k];
+    const nn::Features fe = nn::extract_events(eb, events::voxel_grid(t.events, voxel_), ko);
+    const PoseOutcome r = pose_outcome(fe, val_frames_[k], t.event_camera, t.frame_camera, t.R, t.t);
+    errs.push_back(r.success ? r.err : NAN);
+    matches += static_cast<double>(r.matches);
+  }
+  const PoseAuc a = pose_auc_of(errs);
+  return {a.einexus[2], a.einexus[0], a.einexus[1], a.superglue[0], a.superglue[1], a.superglue[2],
+          matches / std::max<size_t>(val_tasks_.size(), 1)};
+}
+
+}  // namespace evn::train

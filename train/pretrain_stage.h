@@ -1,0 +1,71 @@
+#pragma once
+// Stage 1, label-agnostic pretraining (METHOD.md A5): the event branch (student, with the latent
+// adapter) learns from the frozen SuperPoint teacher on aligned event/frame pairs. Each sample:
+// voxel grid + mask of the 100 ms before the frame on the full sensor, then one synchronized random
+// crop (256x256) and independent flips on both modalities; the teacher runs on the augmented frame
+// (SuperPoint is not flip-equivariant). Loss = w_latent L2(adapter(features), relu(conv4b))
+// + w_kl tau^2 KL(teacher || student) + w_hinge hardest-negative cosine hinge, all on cells with
+// events (train/pretrain_losses.h). Validation: relative-pose AUC on a held-out task list.
+#include <memory>
+#include <mutex>
+#include <nlohmann/json.hpp>
+
+#include "events/voxel_grid.h"
+#include "nn/event_branch.h"
+#include "nn/inference.h"
+#include "nn/superpoint.h"
+#include "train/aligned_pairs.h"
+#include "train/pose_tasks.h"
+#include "train/trainer.h"
+
+namespace evn::train {
+
+nlohmann::ordered_json pretrain_config_defaults();
+
+// The pretraining objectives' weights and constants (config "loss").
+struct PretrainLossOptions {
+  bool latent = true;
+  double latent_weight = 1, kl_weight = 1, hinge_weight = 1;
+  double tau = 1, margin = 0.2;
+  int radius = 1;
+  void check() const;
+};
+
+class PretrainStage : public Stage {
+ public:
+  // teacher: the frozen SuperPoint (weights as the CLI resolved config "teacher"), its provenance.
+  PretrainStage(const nlohmann::ordered_json& config, std::unique_ptr<nn::SuperPoint> teacher,
+                nlohmann::ordered_json teacher_provenance);
+  std::string architecture() const override { return "event"; }
+  nn::Module& model() override { return *net_; }
+  nn::EventBranch& net() { return *net_; }
+  std::vector<std::string> loss_names() const override { return {"loss", "latent", "kl", "hinge", "event_cells"}; }
+  std::vector<std::string> validation_names() const override;
+  int64_t samples_per_step() const override { return batch_; }
+  std::unique_ptr<Batch> make_batch(int64_t step) const override;
+  std::vector<double> train_step(const Batch& b) override;
+  std::vector<double> validate() override;
+  nlohmann::ordered_json provenance() const override { return provenance_; }
+  const AlignedPairs& pairs() const { return *pairs_; }
+  // Steps in one epoch over the pairs (the last partial batch rounds up).
+  int64_t steps_per_epoch() const;
+
+ private:
+  nlohmann::ordered_json provenance_, validation_;
+  std::unique_ptr<AlignedPairs> pairs_;
+  int crop_ = 256;
+  bool flips_ = true;
+  events::VoxelGridOptions voxel_;
+  PretrainLossOptions loss_;
+  int64_t batch_ = 32;
+  uint64_t seed_ = 0;
+  Precision teacher_precision_ = Precision::kFp32;
+  std::unique_ptr<nn::SuperPoint> teacher_;
+  mutable std::unique_ptr<nn::FastSuperPoint> teacher_fast_;  // make_batch's (the loader thread's) teacher
+  mutable std::mutex teacher_mutex_;
+  std::unique_ptr<nn::EventBranch> net_;
+  std::vector<LoadedTask> val_tasks_;
+  std::vector<nn::Features> val_frames_;  // the teacher's frame features: frozen, computed once
+};
+
+}  // namespace evn::train
