@@ -3,7 +3,8 @@
 #   ROOT/train/<profile>-<k>/   40 DAVIS-like sequences (MVSEC layout, 346x260, 25 fps, 10 s each,
 #                               training photographs; 14 handheld, 13 drone, 13 walking; one seed
 #                               per sequence, so every room and trajectory differs): ~10,000 aligned pairs
-#   ROOT/val-tumvie/            TUM-VIE-like benchmark from the validation photographs, unseen seeds
+#   ROOT/val-tumvie/            TUM-VIE-like benchmark from the validation photographs, unseen seeds,
+#                               with oracle frames (eval --baseline oracle-frame)
 #   ROOT/val-davis/             DAVIS-like (MVSEC layout, 400 ms windows) benchmark, validation photographs
 # Each part is skipped when its dataset.json exists, so a rerun resumes part by part.
 # Usage: scripts/make_pretrain_corpus.sh ROOT [THREADS] [SEQUENCES] [SECONDS]
@@ -31,8 +32,8 @@ for ((k = 0; k < sequences; ++k)); do
     --profile "$p" --textures training --no-depth --tasks 1
 done
 echo "[corpus] $(date -u +%FT%TZ) held-out TUM-VIE-like benchmark"
-sim "$root/val-tumvie" --rig tumvie --sequences 4 --seconds 4 --seed 9001 --textures validation --tasks 25
+sim "$root/val-tumvie" --rig tumvie --sequences 4 --seconds 4 --seed 9001 --textures validation --tasks 25 --oracle-frames
 echo "[corpus] $(date -u +%FT%TZ) held-out DAVIS-like benchmark (400 ms windows)"
-sim "$root/val-davis" --rig davis --sequences 4 --seconds 4 --seed 9101 --textures validation --tasks 25 \
+sim "$root/val-davis" --rig davis --sequences 4 --seconds 4 --seed 9101 --textures validation --tasks 25 --oracle-frames \
   --window-us 400000 --task-offset 2
 echo "[corpus] done in $(( $(date +%s) - start )) s"

@@ -68,15 +68,24 @@ struct Pair {
   bool rectified = false;     // the task's event_rectify applied: use rect, not ev
   events::WarpedEvents rect;  // sub-pixel rectified events
   cv::Mat frame;              // grey (rectified when the task says so)
+  cv::Mat oracle;             // --baseline oracle-frame: the event camera's rendered grey frame at t0
 };
+
+// What sees the event camera's view: the event branch, or SuperPoint on a stand-in image.
+enum class EventView { kBranch, kPseudoImage, kOracleFrame };
 
 // One pair's networks: the fast paths own their activation buffers, so each pair in flight has its own.
 struct Networks {
   std::unique_ptr<nn::FastSuperPoint> sp;
-  std::unique_ptr<nn::FastEventBranch> eb;  // null for the pseudo-image baseline
+  std::unique_ptr<nn::FastEventBranch> eb;  // null for the baselines
 };
 
-void load_pair(const std::string& root, const nlohmann::json& t, Rectifier& rectifier, Pair& p) {
+void load_pair(const std::string& root, const nlohmann::json& t, Rectifier& rectifier, EventView view, Pair& p) {
+  if (view == EventView::kOracleFrame) {
+    if (!t.contains("oracle_frame_file"))
+      fail("eval", "task ", t.at("id").dump(), " has no oracle_frame_file: simulate the benchmark with --oracle-frames");
+    p.oracle = load_frame(root, t.at("oracle_frame_file").get<std::string>(), 0);
+  }
   const geometry::Camera ce = train::camera_from_json(t.at("event_camera"), "task " + t.at("id").dump());
   const auto [tb, te] = event_window(t);
   const std::string ef = t.at("event_file").get<std::string>();
@@ -96,7 +105,7 @@ void load_pair(const std::string& root, const nlohmann::json& t, Rectifier& rect
 }
 
 // Both views' features, MNN matches, the relative pose and its error; a match plot if asked.
-Result evaluate_pair(const Pair& p, const nlohmann::json& t, Networks& nets, const nn::KeypointOptions& ko, bool pseudo,
+Result evaluate_pair(const Pair& p, const nlohmann::json& t, Networks& nets, const nn::KeypointOptions& ko, EventView view,
                      const std::string& out, bool plot) {
   Result r;
   r.id = t.at("id").get<int64_t>();
@@ -106,7 +115,9 @@ Result evaluate_pair(const Pair& p, const nlohmann::json& t, Networks& nets, con
   const events::EventStream ev = p.rectified ? events::to_pixels(p.rect) : events::EventStream();
   const events::EventStream& pixels = p.rectified ? ev : p.ev;  // for the pseudo-image and the plot
   nn::Features fe;
-  if (pseudo) {  // SuperPoint on the latest-polarity image, grey = 0.299 R + 0.587 G + 0.114 B (kornia)
+  if (view == EventView::kOracleFrame) {  // SuperPoint on what a frame camera there would have seen
+    fe = nn::extract_superpoint(*nets.sp, gray_tensor(p.oracle), ko);
+  } else if (view == EventView::kPseudoImage) {  // SuperPoint on the latest-polarity image, grey = 0.299 R + 0.587 G + 0.114 B (kornia)
     const std::vector<uint8_t> bgr = events::latest_polarity_bgr(pixels);
     Tensor g({ce.height, ce.width});
     for (int64_t i = 0; i < g.numel(); ++i)
@@ -226,9 +237,12 @@ int run_eval(const EvalArgs& a) {
     const std::string js = tj.dump(1) + "\n";
     write_file_atomic(a.write_tasks, js.data(), js.size());
   }
-  const bool pseudo = a.baseline == "pseudo-image";
-  if (!a.baseline.empty() && !pseudo) fail("eval", "unknown --baseline '", a.baseline, "' (pseudo-image)");
-  if (!pseudo && a.event_weights.empty()) fail("eval", "--event-weights is required (or --baseline pseudo-image)");
+  if (!a.baseline.empty() && a.baseline != "pseudo-image" && a.baseline != "oracle-frame")
+    fail("eval", "unknown --baseline '", a.baseline, "' (pseudo-image or oracle-frame)");
+  const EventView view = a.baseline == "pseudo-image"   ? EventView::kPseudoImage
+                         : a.baseline == "oracle-frame" ? EventView::kOracleFrame
+                                                        : EventView::kBranch;
+  const bool pseudo = view != EventView::kBranch;  // no event branch
   // The fast inference path (fused, sparse for events): the same features as the training path.
   // Pairs run in parallel, one network set per pair in flight (the fast networks own their
   // buffers). Reading is the pipeline's serial first stage (I/O in task order, and the Rectifier's
@@ -236,7 +250,8 @@ int run_eval(const EvalArgs& a) {
   // half-done kernels (they share per-thread scratch). Results land by index: deterministic.
   nlohmann::json image_prov, event_prov;
   auto sp_net = load_superpoint_weights(a.image_weights, &image_prov);
-  std::unique_ptr<nn::EventBranch> eb_net = pseudo ? nullptr : load_event_branch_weights(a.event_weights, &event_prov);
+  std::unique_ptr<nn::EventBranch> eb_net =
+      pseudo ? nullptr : load_event_branch_weights(a.event_weights.empty() ? default_event_weights() : a.event_weights, &event_prov);
   const Precision prec = effective_precision(parse_precision(a.precision, "--precision"));
   const auto& tasks = tj.at("tasks");
   const size_t n = a.limit > 0 ? std::min<size_t>(tasks.size(), static_cast<size_t>(a.limit)) : tasks.size();
@@ -264,7 +279,7 @@ int run_eval(const EvalArgs& a) {
     }
     auto p = std::make_shared<Pair>();
     p->k = next++;
-    tbb::this_task_arena::isolate([&] { load_pair(root, tasks[p->k], rectifier, *p); });
+    tbb::this_task_arena::isolate([&] { load_pair(root, tasks[p->k], rectifier, view, *p); });
     return p;
   };
   auto work = [&](PairPtr p) {  // parallel: features, matches, pose, plot
@@ -275,7 +290,7 @@ int run_eval(const EvalArgs& a) {
       pool_free.pop_back();
     }
     tbb::this_task_arena::isolate([&] {
-      res[p->k] = evaluate_pair(*p, tasks[p->k], nets[w], ko, pseudo, a.out, static_cast<int>(p->k) < a.plots);
+      res[p->k] = evaluate_pair(*p, tasks[p->k], nets[w], ko, view, a.out, static_cast<int>(p->k) < a.plots);
     });
     {
       std::lock_guard<std::mutex> lk(pool_mu);
@@ -305,7 +320,9 @@ int run_eval(const EvalArgs& a) {
       {"pose", "OpenCV findEssentialMat on undistorted normalised points, RANSAC 1.0 px / mean focal, 0.999; recoverPose on every 3x3 block, most inliers"},
       {"error", "max(rotation angle, translation angle folded at 90 deg)"},
       {"auc", "trapezoid up to 5/10/20 deg; ei-nexus drops failures, superglue counts them as never recalled"},
-      {"event_input", pseudo ? "SuperPoint on the latest-polarity pseudo-image (baseline)" : "event branch on the 16-bin voxel grid + mask"},
+      {"event_input", view == EventView::kPseudoImage   ? "SuperPoint on the latest-polarity pseudo-image (baseline)"
+                      : view == EventView::kOracleFrame ? "SuperPoint on a grey frame rendered from the event camera at t0 (oracle upper bound)"
+                                                        : "event branch on the 16-bin voxel grid + mask"},
       {"image_weights", image_prov}, {"event_weights", pseudo ? nlohmann::json() : event_prov}, {"benchmark", root}};
   size_t rectified = 0;
   for (size_t k = 0; k < n; ++k)
@@ -396,8 +413,10 @@ void add_eval_command(CLI::App& app, int& rc) {
                 "SuperPoint weights (.pth or .safetensors; default: weights/superpoint_evnexus.safetensors, EvNexus' own "
                 "teacher; superpoint_v1.pth switches to the original)")
       ->check(CLI::ExistingFile);
-  c->add_option("--event-weights", a->event_weights, "event-branch weights (.safetensors)")->check(CLI::ExistingFile);
-  c->add_option("--baseline", a->baseline, "pseudo-image: SuperPoint on the latest-polarity image instead of the event branch");
+  c->add_option("--event-weights", a->event_weights, "event-branch weights (.safetensors; default weights/event_pretrained.safetensors)")->check(CLI::ExistingFile);
+  c->add_option("--baseline", a->baseline,
+                 "pseudo-image: SuperPoint on the latest-polarity image instead of the event branch; oracle-frame: "
+                 "SuperPoint on the event camera's rendered frame (simulate --oracle-frames), the upper bound");
   c->add_option("--top-k", a->top_k, "keypoints per view")->capture_default_str();
   c->add_option("--plots", a->plots, "match plots for the first N pairs")->capture_default_str();
   c->add_option("--limit", a->limit, "evaluate only the first N tasks (0: all)");

@@ -77,6 +77,14 @@ std::string default_superpoint_weights() {
        "pass --image-weights / --weights, e.g. the original superpoint_v1.pth");
 }
 
+std::string default_event_weights() {
+  for (const std::string& p : {std::string("weights/event_pretrained.safetensors"),
+                              std::string(EVN_SOURCE_DIR) + "/weights/event_pretrained.safetensors"})
+    if (std::filesystem::exists(p)) return p;
+  fail("weights", "weights/event_pretrained.safetensors not found (the stage-1 event branch: weights/README.md); "
+       "pass --event-weights, or train one with evnexus train pretrain");
+}
+
 std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& path, nlohmann::json* provenance) {
   const std::string w = path.empty() ? default_superpoint_weights() : path;
   Rng rng(0);

@@ -21,6 +21,8 @@ std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& path,
 // weights/superpoint_evnexus.safetensors (in the working directory, else the source tree); throws
 // saying how to get it or what to pass instead.
 std::string default_superpoint_weights();
+// The shipped stage-1 event branch, weights/event_pretrained.safetensors (eval's and distill's default).
+std::string default_event_weights();
 std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& path, nlohmann::json* provenance = nullptr);
 // An 8-bit grey image as the networks' input: [H, W] = pixel / 255.
 Tensor gray_tensor(const cv::Mat& grey);

@@ -21,7 +21,7 @@ struct SimArgs {
   double seconds = 2, frame_scale = 0.5, event_scale = 0.5, fps = 0, contrast = 0.25, noise_rate = 0.05;
   int64_t window_us = 0;
   uint64_t seed = 0;
-  bool no_depth = false, paper = false, json = false, quiet = false;
+  bool no_depth = false, oracle = false, paper = false, json = false, quiet = false;
 };
 
 std::vector<std::string> split_list(const std::string& s) {
@@ -49,6 +49,7 @@ int run(const SimArgs& a) {
   o.task_offset_frames = a.task_offset;
   o.event_window_us = a.window_us;
   o.depth = !a.no_depth;
+  o.oracle_frames = a.oracle;
   o.esim.contrast_pos = o.esim.contrast_neg = a.contrast;
   o.esim.noise_rate_hz = a.noise_rate;
   o.progress = !a.quiet;
@@ -182,6 +183,9 @@ void add_simulate_command(CLI::App& app, int& rc) {
   c->add_option("--task-offset", a->task_offset, "frame offset t1 - t0 drawn from [0, this] frames")->capture_default_str();
   c->add_option("--window-us", a->window_us, "event window before t0 (default: davis 100000, tumvie 20000)");
   c->add_flag("--no-depth", a->no_depth, "davis: skip the depth maps");
+  c->add_flag("--oracle-frames", a->oracle,
+              "also render a grey frame from the event camera at each task's t0 (<seq>/oracle/, the task's "
+              "oracle_frame_file) for eval --baseline oracle-frame");
   c->add_flag("--paper-benchmark", a->paper, "4 sequences x 100 tasks per calibration (800 tasks), >= 10.5 s each");
   c->add_option("--threads", a->threads, "threads (default: all cores)");
   c->add_flag("--json", a->json, "print the report as one JSON object");

@@ -241,6 +241,33 @@ std::vector<int64_t> frame_times(const SimulateOptions& o, double fps, int64_t e
   return frame_t;
 }
 
+// Linear intensity of one exposure centred at t (us) seen by camera `cam`: the average of
+// blur_subframes renders over exposure_ms; the depth of the middle one when `depth` is given.
+void render_exposure(const SimulateOptions& o, const RigCamera& cam, const geometry::Renderer& renderer,
+                     const geometry::Scene& scene, const geometry::Trajectory& traj, int64_t t, float* acc, float* depth) {
+  const size_t px = static_cast<size_t>(cam.camera.width) * cam.camera.height;
+  std::vector<float> one(px);
+  std::fill(acc, acc + px, 0.f);
+  const int nsub = o.exposure_ms > 0 ? o.blur_subframes : 1;
+  for (int j = 0; j < nsub; ++j) {
+    const double tt = static_cast<double>(t) * 1e-6 + (nsub > 1 ? (o.exposure_ms * 1e-3) * ((j + 0.5) / nsub - 0.5) : 0.0);
+    const Pose T = traj.at(tt) * cam.T_body_cam;
+    renderer.render(scene, T, one.data(), depth && j == nsub / 2 ? depth : nullptr);
+    for (size_t i = 0; i < px; ++i) acc[i] += one[i] / static_cast<float>(nsub);
+  }
+}
+
+// An 8-bit frame (exposure, gamma, read noise as the frame camera's) from camera `cam` at t.
+std::vector<uint8_t> render_frame(const SimulateOptions& o, const RigCamera& cam, const geometry::Renderer& renderer,
+                                  const geometry::Scene& scene, const geometry::Trajectory& traj, int64_t t, uint64_t seed) {
+  const size_t px = static_cast<size_t>(cam.camera.width) * cam.camera.height;
+  std::vector<float> acc(px);
+  render_exposure(o, cam, renderer, scene, traj, t, acc.data(), nullptr);
+  std::vector<uint8_t> img(px);
+  encode_frame(acc.data(), px, o.read_noise, seed, img.data());
+  return img;
+}
+
 // The frame camera's images (shared by the calibrations: the frame camera does not move on the
 // rig): blurred over the exposure, encoded with read noise; the depth of the middle sub-render
 // for DAVIS (NaN where nothing was hit).
@@ -260,18 +287,10 @@ Frames render_frames(const SimulateOptions& o, const Rig& rig, const geometry::R
   std::vector<uint8_t>& frames = fr.images;
   std::vector<float>& depth = fr.depth;
   {
-    std::vector<float> acc(fpx), one(fpx);
+    std::vector<float> acc(fpx);
     for (size_t k = 0; k < frame_t.size(); ++k) {
-      std::fill(acc.begin(), acc.end(), 0.f);
-      const int nsub = o.exposure_ms > 0 ? o.blur_subframes : 1;
-      for (int j = 0; j < nsub; ++j) {
-        const double tt = static_cast<double>(frame_t[k]) * 1e-6 +
-                          (nsub > 1 ? (o.exposure_ms * 1e-3) * ((j + 0.5) / nsub - 0.5) : 0.0);
-        const Pose T = traj.at(tt) * rig.frame.T_body_cam;
-        const bool want_depth = !depth.empty() && j == nsub / 2;
-        frame_renderer.render(scene, T, one.data(), want_depth ? depth.data() + k * fpx : nullptr);
-        for (size_t i = 0; i < fpx; ++i) acc[i] += one[i] / static_cast<float>(nsub);
-      }
+      render_exposure(o, rig.frame, frame_renderer, scene, traj, frame_t[k], acc.data(),
+                      depth.empty() ? nullptr : depth.data() + k * fpx);
       encode_frame(acc.data(), fpx, o.read_noise, sub_seed(o.seed, 2, (static_cast<uint64_t>(s) << 32) + k),
                    frames.data() + k * fpx);
     }
@@ -396,8 +415,8 @@ void write_previews(const std::string& out, const std::string& dname, const Rig&
 // The relative-pose tasks of one (sequence, calibration), appended to the task list and its CSV.
 void append_tasks(const SimulateOptions& o, const Rig& rig, const RigCamera& ec, const std::string& dname,
                   const std::string& cal, const SequenceFiles& files, const std::vector<int64_t>& frame_t,
-                  const geometry::Trajectory& traj, int64_t window, int s, size_t c, nlohmann::ordered_json& tasks,
-                  std::string& csv) {
+                  const geometry::Trajectory& traj, int64_t window, int s, size_t c, const geometry::Renderer& er,
+                  const geometry::Scene& scene, const std::string& out, nlohmann::ordered_json& tasks, std::string& csv) {
   const std::string& event_file = files.event_file;
   const std::string& frame_pattern = files.frame_pattern;
   // Tasks: event window ending at frame i's time, frame j = i + offset.
@@ -436,6 +455,15 @@ void append_tasks(const SimulateOptions& o, const Rig& rig, const RigCamera& ec,
     tj["frame_camera"] = camera_to_json(rig.frame.camera);
     tj["R_frame_event"] = {R(0, 0), R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2)};
     tj["t_frame_event"] = {T.p.x(), T.p.y(), T.p.z()};
+    if (o.oracle_frames) {  // what a frame camera in the event camera's place would see at t0
+      char of[64];
+      std::snprintf(of, sizeof of, "/oracle/%05zu.png", tasks.size());
+      const std::vector<uint8_t> img = render_frame(o, ec, er, scene, traj, frame_t[i],
+                                                    sub_seed(o.seed, 5, (static_cast<uint64_t>(s) << 32) + tasks.size()));
+      fs::create_directories(out + "/" + dname + "/oracle");
+      write_png(out + "/" + dname + of, img.data(), ec.camera.width, ec.camera.height);
+      tj["oracle_frame_file"] = dname + of;
+    }
     tasks.push_back(tj);
     char row[512];
     std::snprintf(row, sizeof row, "%zu,%s,%s,%s,%lld,%lld,%s,%zu,%lld,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g\n",
@@ -465,6 +493,7 @@ void write_dataset_files(const SimulateOptions& o, const std::string& out, const
   ds["frame_rate_hz"] = fps;
   ds["event_window_us"] = window;
   ds["textures"] = names;
+  ds["oracle_frames"] = o.oracle_frames;
   std::vector<std::string> holdout;
   for (const PhotoEntry& e : photo_registry())
     if (e.split == PhotoSplit::kValidation) holdout.push_back(e.id);
@@ -507,6 +536,9 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
   const geometry::Renderer frame_renderer(rig.frame.camera, {o.frame_supersample});
   std::vector<geometry::Renderer> event_renderers;
   for (const RigCamera& e : rig.event) event_renderers.emplace_back(e.camera, geometry::RenderOptions{o.event_supersample});
+  std::vector<geometry::Renderer> oracle_renderers;  // the event cameras rendering frames, supersampled as frames are
+  if (o.oracle_frames)
+    for (const RigCamera& e : rig.event) oracle_renderers.emplace_back(e.camera, geometry::RenderOptions{o.frame_supersample});
   SimulateReport rep;
   nlohmann::ordered_json tasks = nlohmann::ordered_json::array(), seqs = nlohmann::ordered_json::array();
   std::string csv = "id,sequence,calibration,event_file,t0_us,event_window_us,frame_file,frame_index,t1_us,"
@@ -560,7 +592,8 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
       sj["mean_speed_m_s"] = ms.mean_speed;
       sj["mean_angular_rad_s"] = ms.mean_angular;
       seqs.push_back(sj);
-      append_tasks(o, rig, ec, dname, cal, files, frame_t, traj, window, s, c, tasks, csv);
+      append_tasks(o, rig, ec, dname, cal, files, frame_t, traj, window, s, c,
+                   o.oracle_frames ? oracle_renderers[c] : event_renderers[c], scene, out, tasks, csv);
     }
   }
   if (o.progress) bar.finish();

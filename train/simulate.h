@@ -55,6 +55,9 @@ struct SimulateOptions {
   double read_noise = 1.5;                      // Gaussian noise on uint8 frames, in grey levels
   int frame_supersample = 2, event_supersample = 1;
   bool depth = true;                            // DAVIS: depth maps in the gt file
+  // Also render a grey frame from the event camera at each task's t0 (<seq>/oracle/<id>.png, the
+  // task's oracle_frame_file): the upper bound `evnexus eval --baseline oracle-frame` measures.
+  bool oracle_frames = false;
   int tasks_per_group = 10;                     // relative-pose tasks per (sequence, calibration)
   int task_offset_frames = 2;                   // frame index t1 - t0 drawn from [0, this] ([1, this] for DAVIS)
   int64_t event_window_us = 0;                  // 0: DAVIS 100 ms, TUM-VIE 20 ms (METHOD A3)

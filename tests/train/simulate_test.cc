@@ -11,7 +11,9 @@
 #include "core/error.h"
 #include "core/parallel.h"
 #include "events/readers.h"
+#include "train/pose_tasks.h"
 #include "train/simulate.h"
+#include "events/hdf5_events.h"
 
 using namespace evn;
 using namespace evn::train;
@@ -56,6 +58,36 @@ std::string tmpdir(const std::string& name) {
 }
 
 }  // namespace
+
+// The oracle frame is what a frame camera in the event camera's place would see at t0. On the DAVIS
+// rig the two are one sensor, so without read noise the oracle frame must equal the frame recorded
+// at t0, pixel for pixel.
+TEST(Simulate, OracleFramesAreTheEventCamerasView) {
+  NEED_PHOTOS();
+  SimulateOptions o = small(RigKind::kDavis);
+  o.read_noise = 0;
+  o.oracle_frames = true;
+  const std::string a = tmpdir("oracle");
+  simulate_dataset(o, a);
+  const auto tasks = nlohmann::json::parse(read_tree(a).at("tasks.json"));
+  const std::vector<double> ts = events::read_hdf5_f64(a + "/seq00/seq00_data.hdf5", "/davis/left/image_raw_ts");
+  ASSERT_FALSE(tasks["tasks"].empty());
+  for (const auto& t : tasks["tasks"]) {
+    const int64_t t0 = t["t0_us"].get<int64_t>();
+    int64_t k = -1;
+    for (size_t i = 0; i < ts.size(); ++i)
+      if (std::llround(ts[i] * 1e6) == t0) k = static_cast<int64_t>(i);
+    ASSERT_GE(k, 0) << "no frame at t0 = " << t0;
+    const cv::Mat oracle = load_frame(a, t["oracle_frame_file"].get<std::string>(), 0);
+    const cv::Mat frame = load_frame(a, "seq00/seq00_data.hdf5#/davis/left/image_raw", k);
+    ASSERT_EQ(oracle.size(), frame.size());
+    EXPECT_EQ(cv::norm(oracle, frame, cv::NORM_INF), 0.0) << "task " << t["id"];
+    // The task's own frame (t1 > t0) is another view: it must differ.
+    const cv::Mat later = load_frame(a, "seq00/seq00_data.hdf5#/davis/left/image_raw", t["frame_index"].get<int64_t>());
+    EXPECT_GT(cv::norm(oracle, later, cv::NORM_L1), 0.0);
+  }
+  fs::remove_all(a);
+}
 
 TEST(Simulate, DavisDatasetIsDeterministicAndReadsBack) {
   NEED_PHOTOS();
