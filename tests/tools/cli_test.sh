@@ -24,6 +24,31 @@ test -s "$work/preview/shapes.png" && test -s "$work/preview/training.png"
   --out "$work/eh" > "$work/eh.txt" 2> /dev/null
 grep -q "^orb " "$work/eh.txt" && grep -q "^sift-ratio " "$work/eh.txt" && grep -q "^evnexus-superpoint " "$work/eh.txt"
 grep -q '"accuracy_3px"' "$work/eh/summary.json" && test -s "$work/eh/results.csv" && test -s "$work/eh/plots/orb_0.png"
+# Stage-1 pretraining end to end on a tiny corpus (a DAVIS-like sequence; a TUM-VIE-like task list
+# with oracle frames; a fresh teacher), one epoch; then eval with the trained branch and with the
+# oracle-frame baseline.
+"$bin" simulate --rig davis --seconds 0.4 --tasks 1 --no-depth --textures baboon.jpg,board.jpg --quiet \
+  --out "$work/pt/train" > /dev/null
+"$bin" simulate --rig tumvie --seconds 0.12 --frame-scale 0.25 --event-scale 0.25 --tasks 2 --task-offset 0 \
+  --window-us 20000 --textures baboon.jpg,board.jpg --oracle-frames --quiet --out "$work/pt/val" > /dev/null
+test -s "$work/pt/val/seq00-calibA/oracle/00000.png"
+"$bin" train pretrain --run "$work/pt/run" --quiet --set teacher="$work/sp_init.safetensors" \
+  --set "data.roots=[\"$work/pt/train\"]" --set validation.tasks="$work/pt/val/tasks.json" --set batch=2 \
+  --set data.crop=64 --set epochs=1 --set checkpoint_every=2 --set log_every=1 --set precision=fp32 \
+  > "$work/pt.txt" 2> "$work/pt.err"
+grep -q "pretrain done: steps 0 -> " "$work/pt.txt" || { cat "$work/pt.txt" "$work/pt.err"; exit 1; }
+grep -q "aligned pairs from 1 sequences" "$work/pt.err"
+test -s "$work/pt/run/best.safetensors" && test -s "$work/pt/run/validation.png" && test -s "$work/pt/run/loss.png"
+head -1 "$work/pt/run/log.csv" | grep -q "latent,kl,hinge,event_cells,.*val_auc20"
+"$bin" eval --benchmark "$work/pt/val" --image-weights "$work/sp_init.safetensors" \
+  --event-weights "$work/pt/run/best.safetensors" --top-k 100 --out "$work/pt/eval" > /dev/null 2>&1
+test "$(wc -l < "$work/pt/eval/results.csv")" -eq 5  # header + 2 calibrations x 2 tasks
+"$bin" eval --benchmark "$work/pt/val" --image-weights "$work/sp_init.safetensors" --baseline oracle-frame \
+  --top-k 100 --out "$work/pt/oracle" > /dev/null 2>&1
+grep -q "oracle upper bound" "$work/pt/oracle/summary.json"
+if "$bin" eval --benchmark "$work/sim" --image-weights "$work/sp_init.safetensors" --baseline oracle-frame \
+  > /dev/null 2> "$work/noracle.err"; then echo "oracle-frame on a list without oracle frames must fail"; exit 1; fi
+grep -q "simulate the benchmark with --oracle-frames" "$work/noracle.err"
 if ! /usr/bin/python3 "$src/tests/nn/make_superpoint_pth.py" "$work" 1 > /dev/null 2>&1; then
   echo "SKIP extract/match: python3-torch missing"; exit 0
 fi
