@@ -1,6 +1,7 @@
 // evnexus: the EvNexus command line. Subcommands:
 //   selfcheck   the engine self-check (main job until the training pipeline lands)
 //   bench step  the stable training-step benchmark (JSON keys are public interface)
+//   bench pretrain-step  the stage-1 step (student, KL + hinge + latent on cells with events, AdamW)
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
@@ -21,6 +22,11 @@
 #include "tools/simulate_cli.h"
 #include "tools/train_cli.h"
 #include "tools/homography_cli.h"
+#include "nn/inference.h"
+#include "nn/superpoint.h"
+#include "train/optim.h"
+#include "train/pretrain_losses.h"
+#include "train/pretrain_stage.h"
 #include "train/synthetic_step.h"
 
 namespace {
@@ -100,6 +106,116 @@ int run_step_bench(const StepArgs& a) {
     std::printf("  precision %s   median %.4f s/step   %.1f GFLOP/step   %.1f GFLOP/s   %.1f%% of %.0f GFLOP/s fp32 peak"
                 "   max RSS %.2f GB\n", evn::precision_name(o.precision), med, gf, gf / med,
                 100.0 * gf / med / peak.gflops, peak.gflops, max_rss_bytes() / 1e9);
+  }
+  return 0;
+}
+
+struct PretrainStepArgs {
+  int64_t batch = 32, size = 256;
+  int steps = 3, threads = 0;
+  double density = 0.1;
+  uint64_t seed = 0;
+  std::string precision = "bf16";
+  bool json = false;
+};
+
+// The stage-1 training step as the trainer runs it, on synthetic targets: event pixels at
+// `density` (voxel values N(0,1), mask 1), teacher features relu(N(0,1)), logits N(0,4),
+// descriptors N(0,1) L2-normalised, the cell mask from the event pixels. Timed: the student's
+// forward, the three losses, backward and AdamW. The teacher's forward (the trainer's loader
+// thread runs it beside the step) is timed on its own, per batch.
+int run_pretrain_step_bench(const PretrainStepArgs& a) {
+  apply_threads(a.threads);
+  if (a.size % 8) evn::fail("bench", "--size ", a.size, " must be a multiple of 8");
+  const evn::Precision prec = evn::effective_precision(evn::parse_precision(a.precision, "--precision"));
+  evn::Rng rng(a.seed);
+  const int64_t B = a.batch, S = a.size, Sc = S / 8;
+  evn::train::PretrainTargets t;
+  t.x = evn::Tensor({B, 17, S, S});
+  evn::Tensor pm({B, 1, S, S});
+  for (int64_t b = 0; b < B; ++b)
+    for (int64_t p = 0; p < S * S; ++p)
+      if (rng.uniform() < a.density) {
+        for (int64_t c = 0; c < 16; ++c) t.x[(b * 17 + c) * S * S + p] = static_cast<float>(rng.normal());
+        t.x[(b * 17 + 16) * S * S + p] = 1.f;
+        pm[b * S * S + p] = 1.f;
+      }
+  t.cell_mask = evn::train::event_cell_mask(pm);
+  t.t_feat = evn::Tensor({B, 128, Sc, Sc});
+  t.t_logits = evn::Tensor({B, 65, Sc, Sc});
+  t.t_desc = evn::Tensor({B, 256, Sc, Sc});
+  for (int64_t i = 0; i < t.t_feat.numel(); ++i) t.t_feat[i] = std::max(0.f, static_cast<float>(rng.normal()));
+  for (int64_t i = 0; i < t.t_logits.numel(); ++i) t.t_logits[i] = static_cast<float>(2 * rng.normal());
+  for (int64_t i = 0; i < t.t_desc.numel(); ++i) t.t_desc[i] = static_cast<float>(rng.normal());
+  for (int64_t b = 0; b < B; ++b)
+    for (int64_t q = 0; q < Sc * Sc; ++q) {
+      double n = 0;
+      for (int64_t k = 0; k < 256; ++k) n += std::pow(t.t_desc[(b * 256 + k) * Sc * Sc + q], 2);
+      for (int64_t k = 0; k < 256; ++k) t.t_desc[(b * 256 + k) * Sc * Sc + q] /= static_cast<float>(std::sqrt(n));
+    }
+  evn::nn::EventBranchOptions eo;
+  eo.latent_adapter = true;
+  evn::nn::EventBranch net(eo, rng);
+  net.set_precision(prec);
+  net.train();
+  evn::train::AdamOptions ao;
+  ao.lr = 5e-4;
+  ao.weight_decay = 1e-5;
+  evn::train::Adam opt(net.trainable_parameters(), ao, true);
+  const evn::train::PretrainLossOptions lo;
+  auto step = [&] {
+    opt.zero_grad();
+    evn::train::PretrainLosses l = evn::train::pretrain_objective(net, t, lo);
+    l.total.backward();
+    opt.step();
+    return l.total.value()[0];
+  };
+  const evn::PeakResult peak = evn::measure_fma_peak(evn::num_threads(), 0.15, 3);
+  step();  // warm-up
+  std::vector<double> secs;
+  evn::Progress bar("bench pretrain-step", a.steps, "steps");
+  for (int i = 0; i < a.steps; ++i) {
+    const auto t0 = std::chrono::steady_clock::now();
+    step();
+    secs.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    bar.update(i + 1);
+  }
+  // The teacher: SuperPoint's fast forward on each of the batch's grey crops.
+  evn::nn::SuperPoint sp(rng);
+  sp.eval();
+  evn::nn::FastSuperPoint fsp(sp, prec);
+  evn::Tensor img({1, S, S});
+  for (int64_t i = 0; i < img.numel(); ++i) img[i] = static_cast<float>(rng.uniform());
+  fsp.run(img);
+  const auto t0 = std::chrono::steady_clock::now();
+  for (int64_t b = 0; b < B; ++b) fsp.run(img);
+  const double teacher = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const double med = median(secs), gf = net.train_flops(B, S, S) / 1e9;
+  nlohmann::ordered_json j;
+  j["benchmark"] = "pretrain_step";
+  j["batch"] = B;
+  j["size"] = S;
+  j["density"] = a.density;
+  j["steps"] = a.steps;
+  j["threads"] = evn::num_threads();
+  j["precision"] = evn::precision_name(prec);
+  j["precision_requested"] = a.precision;
+  j["seconds_per_step"] = med;
+  j["seconds_all"] = secs;
+  j["teacher_seconds_per_batch"] = teacher;
+  j["gflop_per_step"] = gf;
+  j["gflops"] = gf / med;
+  j["peak_gflops"] = peak.gflops;
+  j["peak_gflops_bf16"] = 2 * peak.gflops;
+  j["max_rss_bytes"] = max_rss_bytes();
+  if (a.json) {
+    std::printf("%s\n", j.dump().c_str());
+  } else {
+    std::printf("pretrain step  batch %lld  %lldx%lld  density %.2f  threads %d  precision %s\n", static_cast<long long>(B),
+                static_cast<long long>(S), static_cast<long long>(S), a.density, evn::num_threads(),
+                evn::precision_name(prec));
+    std::printf("  median %.3f s/step   %.1f GFLOP (convolutions)   %.1f GFLOP/s   teacher %.3f s/batch   max RSS %.2f GB\n",
+                med, gf, gf / med, teacher, max_rss_bytes() / 1e9);
   }
   return 0;
 }
@@ -200,6 +316,17 @@ int main(int argc, char** argv) {
   step->add_option("--seed", sa.seed, "random seed");
   step->add_option("--precision", sa.precision, "convolution GEMM precision: fp32 | bf16 (bf16 operands, fp32 accumulation)");
   step->add_flag("--json", sa.json, "print one JSON object");
+  auto* pstep = bench->add_subcommand("pretrain-step", "Time the stage-1 pretraining step (student forward, KL + hinge + "
+                                      "latent losses, backward, AdamW) on synthetic targets, and the teacher per batch");
+  PretrainStepArgs pa;
+  pstep->add_option("--batch", pa.batch, "batch size")->check(CLI::Range(1, 4096))->capture_default_str();
+  pstep->add_option("--size", pa.size, "crop height = width (multiple of 8)")->check(CLI::Range(16, 4096))->capture_default_str();
+  pstep->add_option("--steps", pa.steps, "timed steps (after one warm-up step)")->check(CLI::Range(1, 100000))->capture_default_str();
+  pstep->add_option("--density", pa.density, "fraction of pixels with events")->check(CLI::Range(0.0, 1.0))->capture_default_str();
+  pstep->add_option("--threads", pa.threads, "threads (default: all cores)");
+  pstep->add_option("--seed", pa.seed, "random seed");
+  pstep->add_option("--precision", pa.precision, "fp32 | bf16")->capture_default_str();
+  pstep->add_flag("--json", pa.json, "print one JSON object");
 
   int rc = 0;
   evn::tools::add_events_commands(app, rc);
@@ -228,6 +355,7 @@ int main(int argc, char** argv) {
   CLI11_PARSE(app, argc, argv);  // subcommand callbacks (events ...) run inside parse
     if (*sc) return run_selfcheck(sc_steps, sc_batch, sc_size, sc_threads, sc_seed, sc_precision);
     if (*step) return run_step_bench(sa);
+    if (*pstep) return run_pretrain_step_bench(pa);
     if (*vb) return run_voxel_bench(vb_events, vb_w, vb_h, vb_rep, vb_threads, vb_json);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "evnexus: %s\n", e.what());

@@ -49,11 +49,8 @@ void PretrainLossOptions::check() const {
 
 namespace {
 
-struct PretrainBatch : Stage::Batch {
-  Tensor x;                         // [B, bins + 1, S, S] voxel grid + mask, augmented
-  Tensor cell_mask;                 // [B, 1, S/8, S/8]
-  Tensor t_feat, t_logits, t_desc;  // teacher relu(conv4b), logits, L2-normalised descriptors at 1/8
-  double event_cells = 0;           // fraction of cells with events
+struct PretrainBatch : Stage::Batch, PretrainTargets {
+  double event_cells = 0;  // fraction of cells with events
 };
 
 Tensor frame_tensor(const cv::Mat& g) {
@@ -177,22 +174,28 @@ std::unique_ptr<Stage::Batch> PretrainStage::make_batch(int64_t step) const {
   return b;
 }
 
+PretrainLosses pretrain_objective(nn::EventBranch& net, const PretrainTargets& b, const PretrainLossOptions& o) {
+  const nn::EventBranchOutput out = net.forward_all(ag::constant(b.x));
+  const ag::Var kl = score_kl_loss(out.logits, b.t_logits, b.cell_mask, o.tau);
+  const ag::Var hinge =
+      descriptor_hinge_loss(ag::l2_normalize_channels(out.descriptors), b.t_desc, b.cell_mask, o.margin, o.radius);
+  PretrainLosses r;
+  r.total = ag::add(ag::scale(kl, static_cast<float>(o.kl_weight)), ag::scale(hinge, static_cast<float>(o.hinge_weight)));
+  r.kl = kl.value()[0];
+  r.hinge = hinge.value()[0];
+  if (o.latent) {
+    const ag::Var lat = latent_l2_loss(out.latent, b.t_feat, b.cell_mask);
+    r.latent = lat.value()[0];
+    r.total = ag::add(r.total, ag::scale(lat, static_cast<float>(o.latent_weight)));
+  }
+  return r;
+}
+
 std::vector<double> PretrainStage::train_step(const Batch& batch) {
   const auto& b = static_cast<const PretrainBatch&>(batch);
-  const nn::EventBranchOutput o = net_->forward_all(ag::constant(b.x));
-  const ag::Var kl = score_kl_loss(o.logits, b.t_logits, b.cell_mask, loss_.tau);
-  const ag::Var hinge = descriptor_hinge_loss(ag::l2_normalize_channels(o.descriptors), b.t_desc, b.cell_mask,
-                                              loss_.margin, loss_.radius);
-  ag::Var loss = ag::add(ag::scale(kl, static_cast<float>(loss_.kl_weight)),
-                         ag::scale(hinge, static_cast<float>(loss_.hinge_weight)));
-  double latent = 0;
-  if (loss_.latent) {
-    const ag::Var lat = latent_l2_loss(o.latent, b.t_feat, b.cell_mask);
-    latent = lat.value()[0];
-    loss = ag::add(loss, ag::scale(lat, static_cast<float>(loss_.latent_weight)));
-  }
-  const std::vector<double> out = {loss.value()[0], latent, kl.value()[0], hinge.value()[0], b.event_cells};
-  loss.backward();
+  PretrainLosses l = pretrain_objective(*net_, b, loss_);
+  const std::vector<double> out = {l.total.value()[0], l.latent, l.kl, l.hinge, b.event_cells};
+  l.total.backward();
   return out;
 }
 

@@ -31,6 +31,19 @@ struct PretrainLossOptions {
   void check() const;
 };
 
+// One batch as the objective sees it (the teacher's outputs already computed).
+struct PretrainTargets {
+  Tensor x;                         // [B, bins + 1, S, S] voxel grid + mask, augmented
+  Tensor cell_mask;                 // [B, 1, S/8, S/8]: cells with an event pixel
+  Tensor t_feat, t_logits, t_desc;  // teacher relu(conv4b) [B,128], logits [B,65], L2-normalised descriptors [B,256]
+};
+struct PretrainLosses {
+  ag::Var total;
+  double latent = 0, kl = 0, hinge = 0;
+};
+// The student's forward pass and the weighted stage-1 objective (backward is the caller's).
+PretrainLosses pretrain_objective(nn::EventBranch& student, const PretrainTargets& b, const PretrainLossOptions& o);
+
 class PretrainStage : public Stage {
  public:
   // teacher: the frozen SuperPoint (weights as the CLI resolved config "teacher"), its provenance.

@@ -1,0 +1,160 @@
+#!/usr/bin/python3
+"""The stage-1 pretraining step (METHOD.md A5; issue 13) in PyTorch (Debian python3-torch) in its
+four settings (NCHW / channels_last x fp32 / bf16 autocast: forward and losses under
+torch.autocast("cpu", dtype=torch.bfloat16), backward outside it) and in `evnexus bench
+pretrain-step --precision fp32` and `bf16`, same batch, crop, event density and threads, in one
+command. The step: the event branch with the latent adapter (BN in train mode), latent L2 +
+tau^2 KL(teacher || student) over 65 channels + cosine hinge with the hardest negative outside a
+1-cell radius in both directions, all on cells with events, then AdamW (5e-4, wd 1e-5). The
+teacher's outputs are given tensors on both sides (EvNexus computes them in the loader thread
+beside the step; `teacher_seconds_per_batch` reports that cost). Prints every time, PyTorch's
+peak RSS per setting (each in its own process) and our ratios against PyTorch's best setting.
+Usage:
+  /usr/bin/python3 bench/compare_pytorch_pretrain.py --batch 32 --size 256 --steps 3 --threads 2
+"""
+import argparse, json, os, statistics, subprocess, sys, time
+
+
+def torch_step_seconds(batch, size, steps, threads, density, channels_last, bf16=False):
+    import torch
+    import torch.nn as nn
+    import torch.nn.functional as F
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+
+    def block(i, o):
+        return nn.Sequential(nn.Conv2d(i, o, 3, padding=1), nn.ReLU(inplace=True), nn.BatchNorm2d(o))
+
+    class EventBranch(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.l1 = nn.Sequential(block(17, 64), block(64, 64))
+            self.l2 = nn.Sequential(block(64, 64), block(64, 64))
+            self.l3 = nn.Sequential(block(64, 128), block(128, 128))
+            self.l4 = nn.Sequential(block(128, 128), block(128, 128))
+            self.det = nn.Sequential(block(128, 256), nn.Conv2d(256, 65, 1), nn.BatchNorm2d(65))
+            self.des = nn.Sequential(block(128, 256), nn.Conv2d(256, 256, 1), nn.BatchNorm2d(256))
+            self.adapter = nn.Sequential(nn.Conv2d(128, 128, 3, padding=1), nn.BatchNorm2d(128), nn.ReLU(inplace=True),
+                                         nn.Conv2d(128, 128, 1), nn.BatchNorm2d(128))
+
+        def forward(self, x):
+            x = F.max_pool2d(self.l1(x), 2)
+            x = F.max_pool2d(self.l2(x), 2)
+            x = F.max_pool2d(self.l3(x), 2)
+            f = self.l4(x)
+            return self.det(f), self.des(f), self.adapter(f)
+
+    B, S, Sc = batch, size, size // 8
+    m = EventBranch().train()
+    ev = (torch.rand(B, 1, S, S) < density).float()
+    x = torch.cat([torch.randn(B, 16, S, S) * ev, ev], 1)
+    cell = (F.max_pool2d(ev, 8) > 0).float()  # [B,1,Sc,Sc]
+    t_feat = torch.relu(torch.randn(B, 128, Sc, Sc))
+    t_logits = 2 * torch.randn(B, 65, Sc, Sc)
+    t_desc = F.normalize(torch.randn(B, 256, Sc, Sc), dim=1)
+    yy, xx = torch.meshgrid(torch.arange(Sc), torch.arange(Sc), indexing="ij")
+    yy, xx = yy.reshape(-1), xx.reshape(-1)
+    near = torch.maximum((yy[:, None] - yy[None]).abs(), (xx[:, None] - xx[None]).abs()) <= 1  # [P,P]
+    if channels_last:
+        m = m.to(memory_format=torch.channels_last)
+        x = x.contiguous(memory_format=torch.channels_last)
+    opt = torch.optim.AdamW(m.parameters(), lr=5e-4, weight_decay=1e-5)
+
+    def losses(logits, desc, lat):
+        mk = cell.flatten(1)  # [B,P]
+        n = mk.sum().clamp(min=1)
+        latent = (((lat.float() - t_feat) ** 2).mean(1).flatten(1) * mk).sum() / n
+        p_t = F.softmax(t_logits, 1)
+        kl = ((p_t * (F.log_softmax(t_logits, 1) - F.log_softmax(logits.float(), 1))).sum(1).flatten(1) * mk).sum() / n
+        d = F.normalize(desc.float(), dim=1).flatten(2)  # [B,256,P]
+        t = t_desc.flatten(2)
+        sim = torch.einsum("bdi,bdj->bij", d, t)  # student i . teacher j
+        valid = (mk[:, :, None] * mk[:, None, :]) > 0
+        excl = ~valid | near[None]
+        neg = torch.maximum(sim.masked_fill(excl, -10).amax(2), sim.transpose(1, 2).masked_fill(excl, -10).amax(2))
+        pos = torch.diagonal(sim, dim1=1, dim2=2)
+        hinge = (((1 - pos) + torch.where(neg > -10, torch.relu(neg - 0.2), torch.zeros_like(neg))) * mk).sum() / n
+        return latent + kl + hinge
+
+    def step():
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            logits, desc, lat = m(x)
+            loss = losses(logits, desc, lat)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    step()
+    times = []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def torch_setting(a, channels_last, bf16):
+    """One PyTorch setting in its own process: (median seconds, max RSS bytes)."""
+    code = ("import json, resource, sys; sys.path.insert(0, %r); import compare_pytorch_pretrain as c; "
+            "t = c.torch_step_seconds(%d, %d, %d, %d, %r, %s, %s); "
+            "print(json.dumps([t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024]))") % (
+        os.path.dirname(os.path.abspath(__file__)), a.batch, a.size, a.steps, a.threads, a.density, channels_last, bf16)
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def ours(a, precision):
+    return json.loads(subprocess.run(
+        [a.evnexus, "bench", "pretrain-step", "--batch", str(a.batch), "--size", str(a.size), "--steps", str(a.steps),
+         "--density", str(a.density), "--threads", str(a.threads), "--precision", precision, "--json"],
+        check=True, capture_output=True, text=True).stdout)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--steps", type=int, default=3)
+    ap.add_argument("--density", type=float, default=0.1)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--evnexus", default="build/evnexus")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    settings = {"torch_nchw_fp32": (False, False), "torch_channels_last_fp32": (True, False),
+                "torch_nchw_bf16": (False, True), "torch_channels_last_bf16": (True, True)}
+    ev = {p: ours(a, p) for p in ("fp32", "bf16")}
+    torch_res = {k: torch_setting(a, cl, bf) for k, (cl, bf) in settings.items()}
+    best_name = min(torch_res, key=lambda k: torch_res[k][0])
+    best = torch_res[best_name][0]
+    res = {"batch": a.batch, "size": a.size, "density": a.density, "threads": a.threads,
+           "gflop_per_step": ev["fp32"]["gflop_per_step"], "peak_gflops": ev["fp32"]["peak_gflops"],
+           "peak_gflops_bf16": ev["bf16"]["peak_gflops_bf16"], "torch_best_setting": best_name,
+           "teacher_seconds_per_batch_bf16": ev["bf16"]["teacher_seconds_per_batch"]}
+    for k, (t, rss) in torch_res.items():
+        res[k + "_seconds_per_step"] = t
+        res[k + "_max_rss_bytes"] = rss
+    for p in ("fp32", "bf16"):
+        res["evnexus_" + p + "_seconds_per_step"] = ev[p]["seconds_per_step"]
+        res["evnexus_" + p + "_gflops"] = ev[p]["gflops"]
+        res["evnexus_" + p + "_max_rss_bytes"] = ev[p]["max_rss_bytes"]
+        res["evnexus_" + p + "_precision_ran"] = ev[p]["precision"]
+        res["speedup_" + p + "_vs_best_torch"] = best / ev[p]["seconds_per_step"]
+    if a.json:
+        print(json.dumps(res))
+        return 0
+    gf = ev["fp32"]["gflop_per_step"]
+    print(f"pretrain step batch {a.batch} {a.size}x{a.size}, density {a.density}, {a.threads} threads ({gf:.1f} GFLOP "
+          f"of convolutions, peak fp32 {ev['fp32']['peak_gflops']:.0f} / bf16 {ev['bf16']['peak_gflops_bf16']:.0f} GFLOP/s)")
+    for k, (t, rss) in torch_res.items():
+        mark = "  <- best" if k == best_name else ""
+        print(f"  {k:28s} {t:8.3f} s  {gf / t:7.1f} GFLOP/s  max RSS {rss / 1e9:5.2f} GB{mark}")
+    for p in ("fp32", "bf16"):
+        e = ev[p]
+        print(f"  {'evnexus ' + p:28s} {e['seconds_per_step']:8.3f} s  {e['gflops']:7.1f} GFLOP/s  max RSS "
+              f"{e['max_rss_bytes'] / 1e9:5.2f} GB  {best / e['seconds_per_step']:.2f}x best torch ({e['precision']} ran)")
+    print(f"  teacher (evnexus bf16, loader thread): {ev['bf16']['teacher_seconds_per_batch']:.3f} s per batch")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
