@@ -12,7 +12,10 @@ class Progress {
   Progress(std::string label, int64_t total, std::string unit = "it");
   void update(int64_t done, const std::string& note = "");
   // A resumed job: the rate and ETA count only work done from `done` on.
-  void resume_from(int64_t done) { start_ = done; }
+  void resume_from(int64_t done) {
+    start_ = done;
+    t0_ = std::chrono::steady_clock::now();
+  }
   void finish(const std::string& note = "");
 
  private:

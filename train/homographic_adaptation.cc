@@ -170,6 +170,7 @@ int64_t build_label_set(nn::SuperPoint& net, Precision prec, const std::vector<P
   const HeatmapFn heat = superpoint_heatmap(fast);
   Progress bar("homographic adaptation", static_cast<int64_t>(jobs.size()), "crops");
   json entries = json::array();
+  bool resuming = true;  // the leading entries done in an earlier session do not count towards the rate
   for (size_t i = 0; i < jobs.size(); ++i) {
     char name[32];
     std::snprintf(name, sizeof name, "%05zu", i);
@@ -178,6 +179,8 @@ int64_t build_label_set(nn::SuperPoint& net, Precision prec, const std::vector<P
     if (fs::exists(png) && fs::exists(npy)) {  // done in an earlier session
       n = npy_load(npy).shape.at(0);
     } else {
+      if (resuming) bar.resume_from(static_cast<int64_t>(i));
+      resuming = false;
       Rng rng(sample_seed(o.seed ^ 0x5851F42D4C957F2DULL, i));
       const std::vector<Eigen::Vector3f> kp =
           heatmap_keypoints(adapted_heatmap(heat, jobs[i].crop.image, o.adaptation, rng), o.adaptation);
