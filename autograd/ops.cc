@@ -381,6 +381,9 @@ template <class T> VarT<T> add_scalar(const VarT<T>& a, T s) {
 template <class T> VarT<T> square(const VarT<T>& a) {
   return unary("square", a, [](T x) { return x * x; }, [](T x, T) { return 2 * x; });
 }
+template <class T> VarT<T> abs(const VarT<T>& a) {  // d|x|/dx = sign(x), 0 at 0 (as torch.abs)
+  return unary("abs", a, [](T x) { return std::abs(x); }, [](T x, T) { return x > 0 ? T(1) : x < 0 ? T(-1) : T(0); });
+}
 template <class T> VarT<T> exp(const VarT<T>& a) {
   return unary("exp", a, [](T x) { return std::exp(x); }, [](T, T y) { return y; });
 }
@@ -601,6 +604,7 @@ template <class T> VarT<T> matmul_tn(const VarT<T>& a, const VarT<T>& b) {
   template VarT<T> scale<T>(const VarT<T>&, T);                                                       \
   template VarT<T> add_scalar<T>(const VarT<T>&, T);                                                  \
   template VarT<T> square<T>(const VarT<T>&);                                                         \
+  template VarT<T> abs<T>(const VarT<T>&);                                                            \
   template VarT<T> exp<T>(const VarT<T>&);                                                            \
   template VarT<T> log<T>(const VarT<T>&);                                                            \
   template VarT<T> sum<T>(const VarT<T>&);                                                            \

@@ -47,6 +47,7 @@ template <class T> VarT<T> div(const VarT<T>& a, const VarT<T>& b);
 template <class T> VarT<T> scale(const VarT<T>& a, T s);       // s * a
 template <class T> VarT<T> add_scalar(const VarT<T>& a, T s);  // a + s
 template <class T> VarT<T> square(const VarT<T>& a);
+template <class T> VarT<T> abs(const VarT<T>& a);  // subgradient 0 at 0
 template <class T> VarT<T> exp(const VarT<T>& a);
 template <class T> VarT<T> log(const VarT<T>& a);
 

@@ -121,7 +121,7 @@ struct PretrainStepArgs {
 
 // The stage-1 training step as the trainer runs it, on synthetic targets: event pixels at
 // `density` (voxel values N(0,1), mask 1), teacher features relu(N(0,1)), logits N(0,4),
-// descriptors N(0,1) L2-normalised, the cell mask from the event pixels. Timed: the student's
+// raw descriptors N(0,1), the cell mask from the event pixels. Timed: the student's
 // forward, the three losses, backward and AdamW. The teacher's forward (the trainer's loader
 // thread runs it beside the step) is timed on its own, per batch.
 int run_pretrain_step_bench(const PretrainStepArgs& a) {
@@ -147,12 +147,6 @@ int run_pretrain_step_bench(const PretrainStepArgs& a) {
   for (int64_t i = 0; i < t.t_feat.numel(); ++i) t.t_feat[i] = std::max(0.f, static_cast<float>(rng.normal()));
   for (int64_t i = 0; i < t.t_logits.numel(); ++i) t.t_logits[i] = static_cast<float>(2 * rng.normal());
   for (int64_t i = 0; i < t.t_desc.numel(); ++i) t.t_desc[i] = static_cast<float>(rng.normal());
-  for (int64_t b = 0; b < B; ++b)
-    for (int64_t q = 0; q < Sc * Sc; ++q) {
-      double n = 0;
-      for (int64_t k = 0; k < 256; ++k) n += std::pow(t.t_desc[(b * 256 + k) * Sc * Sc + q], 2);
-      for (int64_t k = 0; k < 256; ++k) t.t_desc[(b * 256 + k) * Sc * Sc + q] /= static_cast<float>(std::sqrt(n));
-    }
   evn::nn::EventBranchOptions eo;
   eo.latent_adapter = true;
   evn::nn::EventBranch net(eo, rng);

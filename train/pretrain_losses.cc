@@ -126,11 +126,69 @@ VarT<T> descriptor_hinge_loss(const VarT<T>& ds, const TensorT<T>& dt, const Ten
   return ag::scale(total, static_cast<T>(1.0 / n));
 }
 
+namespace {
+template <class T> void check_pixels(const char* op, const Shape& s, const TensorT<T>& m) {
+  if (s.size() != 4 || m.ndim() != 4 || m.shape()[0] != s[0] || m.shape()[1] != 1 || m.shape()[2] != 8 * s[2] ||
+      m.shape()[3] != 8 * s[3])
+    fail(op, "map ", shape_str(s), " and pixel mask ", shape_str(m.shape()), " disagree (expected [B,1,8Hc,8Wc])");
+}
+// The full-resolution score map [B,1,8Hc,8Wc] of logits [B,65,Hc,Wc].
+template <class T> VarT<T> full_scores(const VarT<T>& z) {
+  return ag::depth_to_space(ag::slice(ag::softmax_channels(z), 1, 0, 64), 8);
+}
+}  // namespace
+
+template <class T>
+VarT<T> score_mse_loss(const VarT<T>& zs, const TensorT<T>& zt, const TensorT<T>& pm) {
+  if (zt.shape() != zs.shape()) fail("score_mse_loss", "student ", shape_str(zs.shape()), " vs teacher ", shape_str(zt.shape()));
+  check_pixels("score_mse_loss", zs.shape(), pm);
+  if (mask_sum(pm) == 0) return zero_like(zs);
+  const TensorT<T> st = full_scores(ag::constant(zt)).value();
+  return ag::masked_mean(ag::square(ag::sub(full_scores(zs), ag::constant(st))), pm);
+}
+
+template <class T>
+VarT<T> descriptor_mae_loss(const VarT<T>& ds, const TensorT<T>& dt, const TensorT<T>& pm, int64_t max_pixels) {
+  if (dt.shape() != ds.shape()) fail("descriptor_mae_loss", "student ", shape_str(ds.shape()), " vs teacher ", shape_str(dt.shape()));
+  check_pixels("descriptor_mae_loss", ds.shape(), pm);
+  const int64_t B = ds.shape()[0], D = ds.shape()[1], Hc = ds.shape()[2], Wc = ds.shape()[3], H = 8 * Hc, W = 8 * Wc;
+  VarT<T> total;
+  int64_t count = 0;
+  for (int64_t b = 0; b < B; ++b) {
+    std::vector<int64_t> px;
+    for (int64_t i = 0; i < H * W; ++i)
+      if (pm[b * H * W + i] > 0) px.push_back(i);
+    if (px.empty()) continue;
+    const int64_t n = max_pixels > 0 ? std::min<int64_t>(max_pixels, static_cast<int64_t>(px.size()))
+                                     : static_cast<int64_t>(px.size());
+    TensorT<T> pts({n, 2});
+    for (int64_t k = 0; k < n; ++k) {
+      const int64_t i = px[static_cast<size_t>(k * static_cast<int64_t>(px.size()) / n)];
+      // Output pixel centre x -> source (x + 0.5) / 8 - 0.5 in cell units, clamped at the edges.
+      pts[2 * k] = static_cast<T>(std::clamp(((i % W) + 0.5) / 8 - 0.5, 0.0, static_cast<double>(Wc - 1)));
+      pts[2 * k + 1] = static_cast<T>(std::clamp(((i / W) + 0.5) / 8 - 0.5, 0.0, static_cast<double>(Hc - 1)));
+    }
+    auto sample = [&](const VarT<T>& map, int64_t bi) {  // [n, D], each row L2-normalised
+      const VarT<T> s = ag::bilinear_sample(ag::reshape(ag::slice(map, 0, bi, bi + 1), {D, Hc, Wc}), pts);
+      return ag::reshape(ag::l2_normalize_channels(ag::reshape(s, {n, D, 1, 1})), {n, D});
+    };
+    TensorT<T> tb({1, D, Hc, Wc});
+    std::copy(dt.data() + b * D * Hc * Wc, dt.data() + (b + 1) * D * Hc * Wc, tb.data());
+    const VarT<T> lb = ag::sum(ag::abs(ag::sub(sample(ds, b), ag::constant(sample(ag::constant(tb), 0).value()))));
+    total = count == 0 ? lb : ag::add(total, lb);
+    count += n;
+  }
+  if (count == 0) return zero_like(ds);
+  return ag::scale(total, static_cast<T>(1.0 / (static_cast<double>(count) * static_cast<double>(D))));
+}
+
 #define EVN_INST(T)                                                                                              \
   template TensorT<T> event_cell_mask<T>(const TensorT<T>&);                                                     \
   template VarT<T> latent_l2_loss<T>(const VarT<T>&, const TensorT<T>&, const TensorT<T>&);                      \
   template VarT<T> score_kl_loss<T>(const VarT<T>&, const TensorT<T>&, const TensorT<T>&, double);               \
-  template VarT<T> descriptor_hinge_loss<T>(const VarT<T>&, const TensorT<T>&, const TensorT<T>&, double, int);
+  template VarT<T> descriptor_hinge_loss<T>(const VarT<T>&, const TensorT<T>&, const TensorT<T>&, double, int); \
+  template VarT<T> score_mse_loss<T>(const VarT<T>&, const TensorT<T>&, const TensorT<T>&);                      \
+  template VarT<T> descriptor_mae_loss<T>(const VarT<T>&, const TensorT<T>&, const TensorT<T>&, int64_t);
 EVN_INST(float)
 EVN_INST(double)
 #undef EVN_INST

@@ -31,4 +31,19 @@ template <class T>
 ag::VarT<T> descriptor_hinge_loss(const ag::VarT<T>& student_desc, const TensorT<T>& teacher_desc,
                                   const TensorT<T>& cell_mask, double margin = 0.2, int radius = 1);
 
+// EI-Nexus' stage-1 regression losses (B 3.1), the ablation's alternative to KL + hinge. Both take
+// the pixel mask [B, 1, H, W] (1 on event pixels), H = 8 Hc, W = 8 Wc.
+// Score MSE: mean over event pixels of (s_s - s_t)^2, s the full-resolution score map (65-way
+// softmax, dustbin dropped, depth-to-space 8).
+template <class T>
+ag::VarT<T> score_mse_loss(const ag::VarT<T>& student_logits, const TensorT<T>& teacher_logits,
+                           const TensorT<T>& pixel_mask);
+// Descriptor MAE: mean over event pixels x channels of |D_s - D_t|, D the raw descriptors
+// bilinearly upsampled x8 (align_corners = False, edges clamped, as torchvision's resize) and
+// L2-normalised per pixel. max_pixels > 0 takes an even subsample of at most that many event
+// pixels per image (the full-resolution maps of a batch of 32 would not fit); 0 takes all.
+template <class T>
+ag::VarT<T> descriptor_mae_loss(const ag::VarT<T>& student_desc, const TensorT<T>& teacher_desc,
+                                const TensorT<T>& pixel_mask, int64_t max_pixels = 0);
+
 }  // namespace evn::train

@@ -33,13 +33,28 @@ json pretrain_config_defaults() {
                {"crop", 256},
                {"flips", true},
                {"laplacian", {{"enabled", true}, {"threshold", 100.0}}}};
-  j["loss"] = {{"latent", true}, {"latent_weight", 1.0}, {"kl_weight", 1.0}, {"hinge_weight", 1.0},
-               {"tau", 1.0},     {"margin", 0.2},        {"radius", 1}};
+  // objective "kl-hinge" (A5) or "einexus-regression" (B 3.1: score MSE and descriptor MAE on
+  // event pixels, the ablation; kl_weight and hinge_weight then weight those two).
+  j["loss"] = {{"objective", "kl-hinge"}, {"latent", true}, {"latent_weight", 1.0}, {"kl_weight", 1.0},
+               {"hinge_weight", 1.0},     {"tau", 1.0},     {"margin", 0.2},        {"radius", 1},
+               {"max_pixels", 4096}};
   j["validation"] = {{"tasks", ""}, {"limit", 100}, {"top_k", 1024}};
   return j;
 }
 
+PretrainObjective pretrain_objective_from_name(const std::string& n) {
+  if (n == "kl-hinge") return PretrainObjective::kKlHinge;
+  if (n == "einexus-regression") return PretrainObjective::kEiNexusRegression;
+  fail("config", "'loss.objective' = '", n, "' (expected kl-hinge or einexus-regression)");
+}
+
+std::vector<std::string> PretrainStage::loss_names() const {
+  if (loss_.objective == PretrainObjective::kKlHinge) return {"loss", "latent", "kl", "hinge", "event_cells"};
+  return {"loss", "latent", "score_mse", "desc_mae", "event_cells"};
+}
+
 void PretrainLossOptions::check() const {
+  if (max_pixels < 0) fail("config", "'loss.max_pixels' = ", max_pixels, " must be >= 0 (0: every event pixel)");
   for (double w : {latent_weight, kl_weight, hinge_weight})
     if (!(w >= 0)) fail("config", "loss weights must be >= 0, got ", w);
   if (!(tau > 0)) fail("config", "'loss.tau' = ", tau, " must be > 0");
@@ -99,6 +114,8 @@ PretrainStage::PretrainStage(const json& c, std::unique_ptr<nn::SuperPoint> teac
   loss_.tau = l.at("tau").get<double>();
   loss_.margin = l.at("margin").get<double>();
   loss_.radius = l.at("radius").get<int>();
+  loss_.objective = pretrain_objective_from_name(l.at("objective").get<std::string>());
+  loss_.max_pixels = l.at("max_pixels").get<int64_t>();
   loss_.check();
   batch_ = c.at("batch").get<int64_t>();
   if (batch_ < 1) fail("config", "'batch' = ", batch_, " must be >= 1");
@@ -160,13 +177,7 @@ std::unique_ptr<Stage::Batch> PretrainStage::make_batch(int64_t step) const {
     const nn::InferenceOutput& o = teacher_fast_->run(f);
     put(b->t_feat, n, o.features);
     put(b->t_logits, n, o.logits);
-    float* d = b->t_desc.data() + n * 256 * Sc * Sc;
-    for (int64_t q = 0; q < Sc * Sc; ++q) {  // L2-normalise each cell's descriptor (as l2_normalize_channels)
-      double s = 0;
-      for (int64_t k = 0; k < 256; ++k) s += static_cast<double>(o.descriptors[k * Sc * Sc + q]) * o.descriptors[k * Sc * Sc + q];
-      const float inv = static_cast<float>(1.0 / std::max(std::sqrt(s), 1e-12));
-      for (int64_t k = 0; k < 256; ++k) d[k * Sc * Sc + q] = o.descriptors[k * Sc * Sc + q] * inv;
-    }
+    put(b->t_desc, n, o.descriptors);
   }
   b->cell_mask = event_cell_mask(pixel_mask);
   b->event_cells = std::accumulate(b->cell_mask.data(), b->cell_mask.data() + b->cell_mask.numel(), 0.0) /
@@ -176,13 +187,23 @@ std::unique_ptr<Stage::Batch> PretrainStage::make_batch(int64_t step) const {
 
 PretrainLosses pretrain_objective(nn::EventBranch& net, const PretrainTargets& b, const PretrainLossOptions& o) {
   const nn::EventBranchOutput out = net.forward_all(ag::constant(b.x));
-  const ag::Var kl = score_kl_loss(out.logits, b.t_logits, b.cell_mask, o.tau);
-  const ag::Var hinge =
-      descriptor_hinge_loss(ag::l2_normalize_channels(out.descriptors), b.t_desc, b.cell_mask, o.margin, o.radius);
+  ag::Var score, desc;
+  if (o.objective == PretrainObjective::kKlHinge) {
+    score = score_kl_loss(out.logits, b.t_logits, b.cell_mask, o.tau);
+    const Tensor t_desc = ag::l2_normalize_channels(ag::constant(b.t_desc)).value();
+    desc = descriptor_hinge_loss(ag::l2_normalize_channels(out.descriptors), t_desc, b.cell_mask, o.margin, o.radius);
+  } else {  // EI-Nexus' regression losses on the event pixels (B 3.1)
+    const int64_t B = b.x.shape()[0], C = b.x.shape()[1], H = b.x.shape()[2], W = b.x.shape()[3];
+    Tensor pm({B, 1, H, W});
+    for (int64_t n = 0; n < B; ++n)
+      std::copy(b.x.data() + ((n * C) + C - 1) * H * W, b.x.data() + (n * C + C) * H * W, pm.data() + n * H * W);
+    score = score_mse_loss(out.logits, b.t_logits, pm);
+    desc = descriptor_mae_loss(out.descriptors, b.t_desc, pm, o.max_pixels);
+  }
   PretrainLosses r;
-  r.total = ag::add(ag::scale(kl, static_cast<float>(o.kl_weight)), ag::scale(hinge, static_cast<float>(o.hinge_weight)));
-  r.kl = kl.value()[0];
-  r.hinge = hinge.value()[0];
+  r.total = ag::add(ag::scale(score, static_cast<float>(o.kl_weight)), ag::scale(desc, static_cast<float>(o.hinge_weight)));
+  r.kl = score.value()[0];
+  r.hinge = desc.value()[0];
   if (o.latent) {
     const ag::Var lat = latent_l2_loss(out.latent, b.t_feat, b.cell_mask);
     r.latent = lat.value()[0];

@@ -22,8 +22,14 @@ namespace evn::train {
 
 nlohmann::ordered_json pretrain_config_defaults();
 
-// The pretraining objectives' weights and constants (config "loss").
+enum class PretrainObjective { kKlHinge, kEiNexusRegression };
+PretrainObjective pretrain_objective_from_name(const std::string& name);  // "kl-hinge", "einexus-regression"
+
+// The pretraining objectives' weights and constants (config "loss"). With kEiNexusRegression the
+// score and descriptor terms are B 3.1's MSE and MAE, weighted by kl_weight and hinge_weight.
 struct PretrainLossOptions {
+  PretrainObjective objective = PretrainObjective::kKlHinge;
+  int64_t max_pixels = 4096;  // einexus-regression: event pixels per image in the descriptor MAE
   bool latent = true;
   double latent_weight = 1, kl_weight = 1, hinge_weight = 1;
   double tau = 1, margin = 0.2;
@@ -35,11 +41,11 @@ struct PretrainLossOptions {
 struct PretrainTargets {
   Tensor x;                         // [B, bins + 1, S, S] voxel grid + mask, augmented
   Tensor cell_mask;                 // [B, 1, S/8, S/8]: cells with an event pixel
-  Tensor t_feat, t_logits, t_desc;  // teacher relu(conv4b) [B,128], logits [B,65], L2-normalised descriptors [B,256]
+  Tensor t_feat, t_logits, t_desc;  // teacher relu(conv4b) [B,128], logits [B,65], raw descriptors [B,256]
 };
 struct PretrainLosses {
   ag::Var total;
-  double latent = 0, kl = 0, hinge = 0;
+  double latent = 0, kl = 0, hinge = 0;  // kl, hinge: the score and descriptor terms, whichever objective
 };
 // The student's forward pass and the weighted stage-1 objective (backward is the caller's).
 PretrainLosses pretrain_objective(nn::EventBranch& student, const PretrainTargets& b, const PretrainLossOptions& o);
@@ -52,7 +58,7 @@ class PretrainStage : public Stage {
   std::string architecture() const override { return "event"; }
   nn::Module& model() override { return *net_; }
   nn::EventBranch& net() { return *net_; }
-  std::vector<std::string> loss_names() const override { return {"loss", "latent", "kl", "hinge", "event_cells"}; }
+  std::vector<std::string> loss_names() const override;
   std::vector<std::string> validation_names() const override;
   int64_t samples_per_step() const override { return batch_; }
   std::unique_ptr<Batch> make_batch(int64_t step) const override;

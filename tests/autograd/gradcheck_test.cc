@@ -84,6 +84,9 @@ TEST(Gradcheck, UnaryAndReductions) {
   EXPECT_TRUE(gradcheck([](auto& v) { return scale(v[0], 2.5); }, {R({3, 4})}));
   EXPECT_TRUE(gradcheck([](auto& v) { return add_scalar(v[0], 2.5); }, {R({3, 4})}));
   EXPECT_TRUE(gradcheck([](auto& v) { return square(v[0]); }, {R({3, 4})}));
+  // |x| on both sides of 0 (finite differences need the kink out of reach): sign(x) as the slope.
+  EXPECT_TRUE(gradcheck([](auto& v) { return mul(abs(v[0]), v[1]); }, {R({3, 4}, 0.2, 2), R({3, 4})}));
+  EXPECT_TRUE(gradcheck([](auto& v) { return mul(abs(scale(v[0], -1.0)), v[1]); }, {R({3, 4}, 0.2, 2), R({3, 4})}));
   EXPECT_TRUE(gradcheck([](auto& v) { return exp(v[0]); }, {R({3, 4})}));
   EXPECT_TRUE(gradcheck([](auto& v) { return log(v[0]); }, {R({3, 4}, 0.5, 3)}));
   EXPECT_TRUE(gradcheck([](auto& v) { return sum(v[0]); }, {R({3, 4})}));

@@ -109,3 +109,50 @@ TEST(PretrainLosses, HingeHardestNegativeByHandAndGradcheck) {
       [&](auto& v) { return descriptor_hinge_loss(ag::l2_normalize_channels(v[0]), tn, mm, 0.2, 1); },
       {rnd({2, 8, 3, 3}, 8)}));
 }
+
+TEST(PretrainLosses, EiNexusScoreMseByHandAndGradcheck) {
+  // One cell; student logits all 0 (every score 1/65); teacher channel 10 at 100 (score ~1 at
+  // pixel (2, 1) of the cell, the others ~0). All 64 pixels masked.
+  TensorD zs({1, 65, 1, 1}), zt({1, 65, 1, 1}), pm({1, 1, 8, 8});
+  zt[10] = 100;
+  for (int64_t i = 0; i < 64; ++i) pm[i] = 1;
+  const double q = 1.0 / 65, expect = ((1 - q) * (1 - q) + 63 * q * q) / 64;
+  EXPECT_NEAR(score_mse_loss(VarD(zs), zt, pm).value()[0], expect, 1e-12);
+  // Only pixel (2, 1) (channel 10 = 8 x 1 + 2) masked: (1 - 1/65)^2.
+  TensorD one({1, 1, 8, 8});
+  one[1 * 8 + 2] = 1;
+  EXPECT_NEAR(score_mse_loss(VarD(zs), zt, one).value()[0], (1 - q) * (1 - q), 1e-12);
+  Rng rng(9);
+  TensorD m2({2, 1, 16, 8});
+  for (int64_t i = 0; i < m2.numel(); ++i) m2[i] = rng.uniform() < 0.3;
+  const TensorD t2 = rnd({2, 65, 2, 1}, 6);
+  EXPECT_TRUE(test::gradcheck([&](auto& v) { return score_mse_loss(v[0], t2, m2); }, {rnd({2, 65, 2, 1}, 7)}));
+}
+
+TEST(PretrainLosses, EiNexusDescriptorMaeByHandAndGradcheck) {
+  // Constant maps upsample to the same constant: student (1,1,1,1) -> 0.5 each after
+  // normalisation; teacher (3,0,0,0) -> (1,0,0,0); |diff| = 0.5 in every channel.
+  TensorD ds({1, 4, 2, 2}), dt({1, 4, 2, 2}), pm({1, 1, 16, 16});
+  for (int64_t i = 0; i < 16; ++i) ds[i] = 1;
+  for (int64_t i = 0; i < 4; ++i) dt[i] = 3;
+  pm[5] = pm[100] = pm[255] = 1;
+  EXPECT_NEAR(descriptor_mae_loss(VarD(ds), dt, pm).value()[0], 0.5, 1e-12);
+  // Bilinear x8 with align_corners = False: pixel x = 4 of a 2-cell row sits at source
+  // (4 + 0.5) / 8 - 0.5 = 0.0625, between cells 0 and 1; pixels x < 4 clamp to cell 0.
+  TensorD s1({1, 2, 1, 2}), t1({1, 2, 1, 2}), p1({1, 1, 8, 16});
+  s1[0] = 1, s1[1] = 0, s1[2] = 0, s1[3] = 1;  // cell 0 = (1, 0), cell 1 = (0, 1)
+  t1[0] = 1, t1[1] = 1, t1[2] = 0, t1[3] = 0;  // the teacher (1, 0) everywhere
+  p1[4] = 1;
+  const double w = 0.0625, a = 1 - w, b = w, n = std::sqrt(a * a + b * b);
+  EXPECT_NEAR(descriptor_mae_loss(VarD(s1), t1, p1).value()[0], (std::abs(a / n - 1) + b / n) / 2, 1e-12);
+  p1[4] = 0, p1[2] = 1;  // clamped: exactly cell 0, no error
+  EXPECT_NEAR(descriptor_mae_loss(VarD(s1), t1, p1).value()[0], 0.0, 1e-12);
+  // The subsample takes evenly spaced event pixels: all pixels and a 2-pixel subsample differ.
+  Rng rng(4);
+  TensorD m2({2, 1, 16, 8});
+  for (int64_t i = 0; i < m2.numel(); ++i) m2[i] = rng.uniform() < 0.3;
+  const TensorD t2 = rnd({2, 3, 2, 1}, 8), s2 = rnd({2, 3, 2, 1}, 9);
+  EXPECT_NE(descriptor_mae_loss(VarD(s2), t2, m2).value()[0], descriptor_mae_loss(VarD(s2), t2, m2, 2).value()[0]);
+  EXPECT_TRUE(test::gradcheck([&](auto& v) { return descriptor_mae_loss(v[0], t2, m2); }, {s2}));
+  EXPECT_TRUE(test::gradcheck([&](auto& v) { return descriptor_mae_loss(v[0], t2, m2, 5); }, {s2}));
+}

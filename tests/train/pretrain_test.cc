@@ -247,4 +247,39 @@ TEST(PretrainStage, ConfigErrorsNameTheKey) {
   c = corpus.config();
   c["loss"]["tau"] = 0.0;
   expect_error(c, "loss.tau");
+  c = corpus.config();
+  c["loss"]["objective"] = "mse";
+  expect_error(c, "loss.objective");
+}
+
+// The ablation objective (EI-Nexus' regression losses, B 3.1) runs through the same stage: its own
+// log columns, a total that adds up, a fixed batch it learns.
+TEST(PretrainStage, EiNexusRegressionAblationLearns) {
+  if (!fs::is_directory(photo_directory())) GTEST_SKIP() << "photo directory " << photo_directory() << " missing";
+  const TinyCorpus corpus;
+  auto c = corpus.config();
+  c["loss"]["objective"] = "einexus-regression";
+  c["loss"]["latent"] = false;
+  PretrainStage stage(c, random_teacher(), {});
+  EXPECT_EQ(stage.loss_names(), (std::vector<std::string>{"loss", "latent", "score_mse", "desc_mae", "event_cells"}));
+  stage.model().train();
+  AdamOptions ao;
+  ao.lr = 1e-3;
+  Adam opt(stage.model().trainable_parameters(), ao, true);
+  const auto fixed = stage.make_batch(1);
+  double first = 0, last = 0;
+  for (int it = 0; it < 30; ++it) {
+    opt.zero_grad();
+    const std::vector<double> l = stage.train_step(*fixed);
+    if (it == 0) {
+      first = l[0];
+      EXPECT_EQ(l[1], 0.0);  // latent off
+      EXPECT_GT(l[2], 0.0);
+      EXPECT_GT(l[3], 0.0);
+      EXPECT_NEAR(l[0], l[2] + l[3], 1e-6 * l[0]);
+    }
+    last = l[0];
+    opt.step();
+  }
+  EXPECT_LT(last, 0.7 * first);
 }
