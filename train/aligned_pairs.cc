@@ -7,7 +7,9 @@
 
 #include "core/error.h"
 #include "core/progress.h"
+#include "events/aedat4_frames.h"
 #include "events/formats.h"
+#include "events/readers.h"
 #include "events/hdf5_events.h"
 #include "train/pose_tasks.h"
 
@@ -34,14 +36,17 @@ double laplacian_variance(const cv::Mat& gray) {
 namespace {
 const char* kImages = "/davis/left/image_raw";
 
+bool is_aedat4(const std::string& p) { return p.size() > 7 && p.compare(p.size() - 7, 7, ".aedat4") == 0; }
+
 std::vector<std::string> find_sequences(const std::string& root) {
   std::vector<std::string> out;
   auto is_data = [](const fs::path& p) {
     const std::string n = p.filename().string();
-    return n.size() > 10 && n.compare(n.size() - 10, 10, "_data.hdf5") == 0;
+    return (n.size() > 10 && n.compare(n.size() - 10, 10, "_data.hdf5") == 0) ||
+           (n.size() > 7 && n.compare(n.size() - 7, 7, ".aedat4") == 0 && events::aedat4_has_frames(p.string()));
   };
   if (fs::is_regular_file(root)) {
-    if (!is_data(root)) fail("aligned pairs", root, ": not an MVSEC-layout <seq>_data.hdf5 file");
+    if (!is_data(root)) fail("aligned pairs", root, ": neither an MVSEC-layout <seq>_data.hdf5 nor an AEDAT 4.0 file with frames");
     return {root};
   }
   if (!fs::is_directory(root)) fail("aligned pairs", root, ": no such file or directory");
@@ -62,16 +67,28 @@ AlignedPairs::AlignedPairs(const std::vector<std::string>& roots, const AlignedP
   for (const std::string& r : roots) {
     const std::vector<std::string> f = find_sequences(r);
     if (f.empty())
-      fail("aligned pairs", r, ": no <seq>_data.hdf5 (MVSEC layout: davis/left/events, image_raw, image_raw_ts) "
-           "within three levels; make one with evnexus simulate --rig davis or scripts/make_pretrain_corpus.sh");
+      fail("aligned pairs", r, ": no <seq>_data.hdf5 (MVSEC layout: davis/left/events, image_raw, image_raw_ts) and "
+           "no .aedat4 with a frames stream (COESOT) within three levels; make a corpus with evnexus simulate --rig "
+           "davis or scripts/make_pretrain_corpus.sh");
     for (const std::string& p : f)
       files.emplace_back(p, fs::is_directory(r) ? fs::relative(p, r).string() : fs::path(p).filename().string());
   }
   int64_t frames = 0, no_history = 0, blurred = 0;
   int64_t total_frames = 0;
   std::vector<std::array<int64_t, 3>> dims;
-  for (const auto& f : files) {
-    dims.push_back(frame_dims(f.first, kImages));
+  std::vector<std::vector<events::Aedat4FrameInfo>> a4(files.size());  // AEDAT 4.0 sequences' frames
+  for (size_t s = 0; s < files.size(); ++s) {
+    if (is_aedat4(files[s].first)) {
+      a4[s] = events::aedat4_frames(files[s].first);
+      if (a4[s].empty()) fail("aligned pairs", files[s].first, ": the frames stream holds no frame");
+      dims.push_back({static_cast<int64_t>(a4[s].size()), a4[s][0].height, a4[s][0].width});
+      for (const auto& f : a4[s])
+        if (f.width != a4[s][0].width || f.height != a4[s][0].height)
+          fail("aligned pairs", files[s].first, ": frames change size (", f.width, "x", f.height, " at offset ",
+               f.packet_offset, " after ", a4[s][0].width, "x", a4[s][0].height, ")");
+    } else {
+      dims.push_back(frame_dims(files[s].first, kImages));
+    }
     total_frames += dims.back()[0];
   }
   std::unique_ptr<Progress> bar;
@@ -79,13 +96,19 @@ AlignedPairs::AlignedPairs(const std::vector<std::string>& roots, const AlignedP
   nlohmann::ordered_json per = nlohmann::ordered_json::array();
   for (size_t s = 0; s < files.size(); ++s) {
     const std::string& file = files[s].first;
-    const std::vector<double> ts = events::read_hdf5_f64(file, "/davis/left/image_raw_ts");
-    if (static_cast<int64_t>(ts.size()) != dims[s][0])
-      fail("aligned pairs", file, ": ", ts.size(), " image_raw_ts for ", dims[s][0], " frames in ", kImages);
-    Sequence q{file, files[s].second, static_cast<int>(dims[s][2]), static_cast<int>(dims[s][1])};
+    const bool aedat = !a4[s].empty();
+    std::vector<int64_t> ts;
+    if (aedat) {
+      for (const auto& f : a4[s]) ts.push_back(f.t_us);
+    } else {
+      for (double v : events::read_hdf5_f64(file, "/davis/left/image_raw_ts")) ts.push_back(std::llround(v * 1e6));
+      if (static_cast<int64_t>(ts.size()) != dims[s][0])
+        fail("aligned pairs", file, ": ", ts.size(), " image_raw_ts for ", dims[s][0], " frames in ", kImages);
+    }
+    Sequence q{file, files[s].second, static_cast<int>(dims[s][2]), static_cast<int>(dims[s][1]), a4[s]};
     int64_t t_first = INT64_MAX;
     {
-      auto reader = events::open_hdf5_events(file);
+      auto reader = events::open_event_file(file);
       events::EventStream first;
       reader->read(first, 1);
       if (first.size() > 0) t_first = first.t[0];
@@ -93,12 +116,12 @@ AlignedPairs::AlignedPairs(const std::vector<std::string>& roots, const AlignedP
     int64_t kept = 0, hist = 0, blur = 0;
     for (int64_t k = 0; k < dims[s][0]; ++k) {
       if (++frames % 64 == 0 && bar) bar->update(frames);
-      const int64_t t = static_cast<int64_t>(std::llround(ts[static_cast<size_t>(k)] * 1e6));
+      const int64_t t = ts[static_cast<size_t>(k)];
       if (t - o.window_us < t_first) {
         ++hist;
         continue;
       }
-      if (o.laplacian_filter && laplacian_variance(load_frame("", file + "#" + kImages, k)) < o.laplacian_threshold) {
+      if (o.laplacian_filter && laplacian_variance(frame_of(q, k)) < o.laplacian_threshold) {
         ++blur;
         continue;
       }
@@ -129,6 +152,12 @@ AlignedPairs::AlignedPairs(const std::vector<std::string>& roots, const AlignedP
               {"per_sequence", per}};
 }
 
+cv::Mat AlignedPairs::frame_of(const Sequence& s, int64_t k) {
+  if (s.aedat4.empty()) return load_frame("", s.file + "#" + kImages, k);
+  const std::vector<uint8_t> g = events::aedat4_frame_gray(s.file, s.aedat4[static_cast<size_t>(k)]);
+  return cv::Mat(s.height, s.width, CV_8UC1, const_cast<uint8_t*>(g.data())).clone();
+}
+
 AlignedPair AlignedPairs::load(size_t i) const {
   if (i >= index_.size()) fail("aligned pairs", "pair ", i, " of ", index_.size());
   const Entry& e = index_[i];
@@ -137,8 +166,9 @@ AlignedPair AlignedPairs::load(size_t i) const {
   p.sequence = s.name;
   p.frame_index = e.frame;
   p.t_us = e.t_us;
-  p.frame = load_frame("", s.file + "#" + kImages, e.frame);
-  p.events = events::read_hdf5_window(s.file, e.t_us - o_.window_us, e.t_us);
+  p.frame = frame_of(s, e.frame);
+  p.events = s.aedat4.empty() ? events::read_hdf5_window(s.file, e.t_us - o_.window_us, e.t_us)
+                              : events::read_event_file(s.file, e.t_us - o_.window_us, e.t_us);
   p.events.width = s.width;
   p.events.height = s.height;
   for (size_t k = 0; k < p.events.size(); ++k)

@@ -1,8 +1,10 @@
 #pragma once
 // Aligned event/frame pairs for stage-1 pretraining (METHOD.md A5): frame k of a sequence and the
 // events of the `window_us` before its timestamp, [t_k - window, t_k), on the same pixel array.
-// Layout: MVSEC HDF5 (<seq>_data.hdf5 with davis/left/events f64 [N,4], image_raw u8 [M,H,W],
-// image_raw_ts f64 [M] seconds) -- real MVSEC and the simulator's DAVIS rig alike. Frames whose
+// Layouts: MVSEC HDF5 (<seq>_data.hdf5 with davis/left/events f64 [N,4], image_raw u8 [M,H,W],
+// image_raw_ts f64 [M] seconds) -- real MVSEC and the simulator's DAVIS rig alike; and AEDAT 4.0
+// files with a frames stream (COESOT's <video>/<video>.aedat4: the DAVIS346's events and APS
+// frames, each frame at its Frame timestamp; color frames as grey). Frames whose
 // window starts before the sequence's first event are skipped, and, with the filter on, frames whose
 // Laplacian variance is under the threshold (blurred or textureless: the teacher has nothing to teach).
 // Pixels: x right, y down, both modalities in the sensor's raw (unrectified) geometry.
@@ -14,6 +16,7 @@
 
 #include "core/rng.h"
 #include "core/tensor.h"
+#include "events/aedat4_frames.h"
 #include "events/event_stream.h"
 
 namespace evn::train {
@@ -39,7 +42,8 @@ struct AlignedPair {
 
 class AlignedPairs {
  public:
-  // Every *_data.hdf5 in each root (a file, or a directory searched three levels deep), sorted.
+  // Every *_data.hdf5 and every .aedat4 with frames in each root (a file, or a directory searched
+  // three levels deep), sorted.
   AlignedPairs(const std::vector<std::string>& roots, const AlignedPairOptions& o);
   size_t size() const { return index_.size(); }
   AlignedPair load(size_t i) const;  // thread-safe (HDF5 is built thread-safe; each call opens its files)
@@ -52,7 +56,9 @@ class AlignedPairs {
   struct Sequence {
     std::string file, name;
     int width = 0, height = 0;
+    std::vector<events::Aedat4FrameInfo> aedat4;  // AEDAT 4.0 sequences: their frames (MVSEC: empty)
   };
+  static cv::Mat frame_of(const Sequence& s, int64_t k);
   struct Entry {
     int sequence;
     int64_t frame, t_us;

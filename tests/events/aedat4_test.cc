@@ -11,11 +11,14 @@
 #include <fstream>
 
 #include "core/error.h"
+#include "events/aedat4_frames.h"
 #include "events/readers.h"
+#include "tests/common/aedat4_writer.h"
 #include "tests/common/test_util.h"
 
 namespace evn::events {
 namespace {
+using namespace evn::test::aedat4;
 
 std::string shared(const std::string& name) { return test::shared_data("events", name); }
 std::string tmp(const std::string& n) {
@@ -43,51 +46,8 @@ TEST(Aedat4, RealRecordingDecodes) {
   EXPECT_EQ(st.time_clamped, 0u);
 }
 
-void put16(std::string& b, uint16_t v) { b.append(reinterpret_cast<const char*>(&v), 2); }
-void put32(std::string& b, uint32_t v) { b.append(reinterpret_cast<const char*>(&v), 4); }
-void put64(std::string& b, uint64_t v) { b.append(reinterpret_cast<const char*>(&v), 8); }
 
-std::string io_header(int32_t compression, const std::string& xml) {
-  std::string b;
-  put32(b, 16);                                // root table at 16
-  put16(b, 10); put16(b, 20); put16(b, 4); put16(b, 8); put16(b, 16);  // vtable at 4
-  b.append(2, '\0');                           // pad to 16
-  put32(b, 12);                                // table: soffset to the vtable (16 - 4)
-  put32(b, static_cast<uint32_t>(compression));
-  put64(b, static_cast<uint64_t>(-1));         // dataTablePosition
-  put32(b, 4);                                 // infoNode: string at 32 + 4
-  put32(b, static_cast<uint32_t>(xml.size()));
-  b += xml;
-  b.push_back('\0');
-  return b;
-}
 
-struct Ev {
-  int64_t t;
-  int16_t x, y;
-  bool p;
-};
-
-std::string event_packet(const std::vector<Ev>& evs) {
-  std::string body;
-  put32(body, 16);
-  body += "EVTS";
-  put16(body, 6); put16(body, 8); put16(body, 4);
-  body.append(2, '\0');
-  put32(body, 8);   // table at 16: soffset to the vtable at 8
-  put32(body, 4);   // elements vector at 20 + 4
-  put32(body, static_cast<uint32_t>(evs.size()));
-  for (const Ev& e : evs) {
-    put64(body, static_cast<uint64_t>(e.t));
-    put16(body, static_cast<uint16_t>(e.x));
-    put16(body, static_cast<uint16_t>(e.y));
-    body.push_back(e.p ? 1 : 0);
-    body.append(3, '\0');
-  }
-  std::string out;
-  put32(out, static_cast<uint32_t>(body.size()));
-  return out + body;
-}
 
 std::string compress(const std::string& raw, int compression) {
   if (compression == 0) return raw;
@@ -221,6 +181,82 @@ TEST(Aedat4, CorruptedPacketIsSkippedAndCounted) {
   EXPECT_EQ(e.t, (std::vector<int64_t>{100, 300}));
   EXPECT_EQ(st.bad_packets, 1u);
   std::filesystem::remove(p);
+}
+
+}  // namespace
+}  // namespace evn::events
+
+namespace evn::events {
+namespace {
+using namespace evn::test::aedat4;
+
+
+std::string file_with_frames(int compression, bool bad = false) {
+  const std::string xml =
+      "<dv version=\"2.0\"><node name=\"outInfo\" path=\"/\"><node name=\"3\" path=\"/3/\">"
+      "<attr key=\"typeIdentifier\" type=\"string\">EVTS</attr><node name=\"info\" path=\"/3/info/\">"
+      "<attr key=\"sizeX\" type=\"int\">4</attr><attr key=\"sizeY\" type=\"int\">3</attr></node></node>"
+      "<node name=\"4\" path=\"/4/\"><attr key=\"typeIdentifier\" type=\"string\">FRME</attr></node></node></dv>";
+  const std::string hd = io_header(compression, xml);
+  std::string f = "#!AER-DAT4.0\r\n";
+  put32(f, static_cast<uint32_t>(hd.size()));
+  f += hd;
+  std::string grey, bgr;
+  for (int i = 0; i < 12; ++i) grey.push_back(static_cast<char>(10 * i));
+  for (int i = 0; i < 12; ++i) bgr += std::string{static_cast<char>(i), static_cast<char>(100), static_cast<char>(200)};
+  auto packet = [&](uint32_t sid, const std::string& raw) {
+    const std::string p = compress(raw, compression);
+    put32(f, sid);
+    put32(f, static_cast<uint32_t>(p.size()));
+    f += p;
+  };
+  packet(3, event_packet({{1000, 1, 2, true}, {1500, 3, 2, false}}));
+  packet(4, frame_packet(2000, 1990, 2010, 0, 4, 3, grey));
+  packet(3, event_packet({{2500, 0, 0, true}}));
+  packet(4, frame_packet(3000, 2900, 3100, 16, 4, 3, bgr, bad));
+  return f;
+}
+
+TEST(Aedat4Frames, FramesStreamBesideTheEvents) {
+  for (int c : {0, 1, 3}) {
+    const std::string p = tmp("frames" + std::to_string(c) + ".aedat4");
+    std::ofstream(p, std::ios::binary) << file_with_frames(c);
+    EXPECT_TRUE(aedat4_has_frames(p));
+    const std::vector<Aedat4FrameInfo> fr = aedat4_frames(p);
+    ASSERT_EQ(fr.size(), 2u) << "compression " << c;
+    EXPECT_EQ(fr[0].t_us, 2000);
+    EXPECT_EQ(fr[0].exposure_start_us, 1990);
+    EXPECT_EQ(fr[0].exposure_end_us, 2010);
+    EXPECT_EQ(fr[1].t_us, 3000);
+    EXPECT_EQ(fr[1].format, 16);
+    EXPECT_EQ(fr[1].width, 4);
+    EXPECT_EQ(fr[1].height, 3);
+    const std::vector<uint8_t> g0 = aedat4_frame_gray(p, fr[0]), g1 = aedat4_frame_gray(p, fr[1]);
+    ASSERT_EQ(g0.size(), 12u);
+    EXPECT_EQ(g0[5], 50);
+    // BGR (i, 100, 200): (114 i + 587 x 100 + 299 x 200 + 500) / 1000.
+    for (int i = 0; i < 12; ++i) EXPECT_EQ(g1[static_cast<size_t>(i)], (114 * i + 58700 + 59800 + 500) / 1000) << i;
+    // The events stream reads as before; the frame packets are other streams' packets.
+    DecodeStats st;
+    const EventStream e = read_event_file(p, INT64_MIN, INT64_MAX, nullptr, &st);
+    EXPECT_EQ(e.t, (std::vector<int64_t>{1000, 1500, 2500}));
+    EXPECT_EQ(st.skipped_other, 2u);
+    std::filesystem::remove(p);
+  }
+  const std::string bad = tmp("badframe.aedat4");
+  std::ofstream(bad, std::ios::binary) << file_with_frames(0, true);
+  try {
+    aedat4_frames(bad);
+    ADD_FAILURE() << "a frame claiming more pixel bytes than 4x3 must throw";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("pixel bytes, expected 4x3x3"), std::string::npos) << e.what();
+  }
+  std::filesystem::remove(bad);
+  const std::string none = tmp("noframes.aedat4");
+  std::ofstream(none, std::ios::binary) << make_file(0, {{{100, 1, 2, true}}});
+  EXPECT_FALSE(aedat4_has_frames(none));
+  EXPECT_THROW(aedat4_frames(none), Error);
+  std::filesystem::remove(none);
 }
 
 }  // namespace

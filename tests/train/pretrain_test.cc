@@ -6,6 +6,7 @@
 
 #include <cmath>
 #include <filesystem>
+#include <fstream>
 
 #include "core/error.h"
 #include "events/hdf5_events.h"
@@ -14,6 +15,7 @@
 #include "train/config.h"
 #include "train/pretrain_stage.h"
 #include "train/simulate.h"
+#include "tests/common/aedat4_writer.h"
 
 using namespace evn;
 using namespace evn::train;
@@ -99,6 +101,58 @@ TEST(AlignedPairs, WindowsHistoryAndFilter) {
   EXPECT_THROW(AlignedPairs({root + "/nothing"}, o), Error);
   fs::create_directories(root + "/empty");
   EXPECT_THROW(AlignedPairs({root + "/empty"}, o), Error);
+  fs::remove_all(root);
+}
+
+// COESOT's layout: <video>/<video>.aedat4 holding the DAVIS346's events and APS frames. The pair
+// is each frame (at its Frame timestamp, BGR as grey) with the 100 ms of events before it.
+TEST(AlignedPairs, CoesotAedat4Videos) {
+  namespace a4 = evn::test::aedat4;
+  const std::string root = tmpdir("coesot");
+  const std::string video = "dvSave-2021_09_01_06_59_10";
+  fs::create_directories(root + "/" + video + "/color_frames");
+  const int W = 16, H = 8;
+  std::string grey, flat, bgr;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      const uint8_t v = ((x / 2 + y / 2) % 2) ? 230 : 20;
+      grey.push_back(static_cast<char>(v));
+      flat.push_back(static_cast<char>(128));
+      bgr += std::string(3, static_cast<char>(v));
+    }
+  const int64_t T0 = 1630479550000000;  // absolute microseconds, as dv records them
+  std::vector<a4::Ev> ev;
+  for (int k = 0; k < 100; ++k) ev.push_back({T0 + 5000 * k, static_cast<int16_t>(k % W), static_cast<int16_t>(k % H), k % 2 == 0});
+  const std::vector<a4::Ev> ev0(ev.begin(), ev.begin() + 50), ev1(ev.begin() + 50, ev.end());
+  std::ofstream(root + "/" + video + "/" + video + ".aedat4", std::ios::binary) << a4::file(
+      {{3, a4::event_packet(ev0)},
+       {4, a4::frame_packet(T0 + 50'000, T0 + 45'000, T0 + 55'000, 0, W, H, grey)},     // 50 ms: no history
+       {4, a4::frame_packet(T0 + 150'000, T0 + 145'000, T0 + 155'000, 16, W, H, bgr)},  // kept (BGR)
+       {3, a4::event_packet(ev1)},
+       {4, a4::frame_packet(T0 + 300'000, T0 + 295'000, T0 + 305'000, 0, W, H, flat)},  // filtered
+       {4, a4::frame_packet(T0 + 400'000, T0 + 395'000, T0 + 405'000, 0, W, H, grey)}}, // kept
+      W, H);
+  AlignedPairOptions o;
+  o.progress = false;
+  const AlignedPairs pairs({root}, o);
+  ASSERT_EQ(pairs.size(), 2u);
+  EXPECT_EQ(pairs.summary().at("dropped_no_history").get<int>(), 1);
+  EXPECT_EQ(pairs.summary().at("dropped_laplacian").get<int>(), 1);
+  const AlignedPair p = pairs.load(0);
+  EXPECT_EQ(p.sequence, video + "/" + video + ".aedat4");
+  EXPECT_EQ(p.frame_index, 1);
+  EXPECT_EQ(p.t_us, T0 + 150'000);
+  ASSERT_EQ(p.frame.cols, W);
+  EXPECT_EQ(p.frame.at<uint8_t>(0, 0), 20);   // grey of (20, 20, 20)
+  EXPECT_EQ(p.frame.at<uint8_t>(0, 2), 230);
+  // [T0 + 50 ms, T0 + 150 ms): events 10 .. 29.
+  ASSERT_EQ(p.events.size(), 20u);
+  EXPECT_EQ(p.events.t.front(), T0 + 50'000);
+  EXPECT_EQ(p.events.t.back(), T0 + 145'000);
+  EXPECT_EQ(p.events.width, W);
+  const AlignedPair q = pairs.load(1);  // frame 3 at 400 ms: events 60 .. 79, across both packets' boundary
+  EXPECT_EQ(q.events.size(), 20u);
+  EXPECT_EQ(q.events.t.front(), T0 + 300'000);
   fs::remove_all(root);
 }
 
