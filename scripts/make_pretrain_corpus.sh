@@ -6,7 +6,9 @@
 #   ROOT/val-tumvie/            TUM-VIE-like benchmark from the validation photographs, unseen seeds,
 #                               with oracle frames (eval --baseline oracle-frame)
 #   ROOT/val-davis/             DAVIS-like (MVSEC layout, 400 ms windows) benchmark, validation photographs
-# Each part is skipped when its dataset.json exists, so a rerun resumes part by part.
+# Each part is skipped when its dataset.json exists, so a rerun resumes part by part. Several
+# workers may run at once on one ROOT (e.g. one per core, THREADS 1): each part is claimed with a
+# flock on ROOT/.../<part>.lock, a worker skips parts another holds, and waits for them at the end.
 # Usage: scripts/make_pretrain_corpus.sh ROOT [THREADS] [SEQUENCES] [SECONDS]
 set -euo pipefail
 root="${1:?usage: scripts/make_pretrain_corpus.sh ROOT [THREADS] [SEQUENCES] [SECONDS]}"
@@ -16,12 +18,20 @@ seconds="${4:-10}"
 bin="${EVN_BIN:-build/evnexus}"
 cd "$(dirname "$0")/.."
 mkdir -p "$root"
-sim() {  # OUT ARGS...: one simulate call, skipped when done
+parts=()
+sim() {  # OUT ARGS...: one simulate call, skipped when done or held by another worker
   local out="$1"; shift
+  parts+=("$out")
   [ -f "$out/dataset.json" ] && return 0
-  rm -rf "$out.partial"
-  "$bin" simulate "$@" --threads "$threads" --quiet --out "$out.partial" > /dev/null
-  mv "$out.partial" "$out"
+  mkdir -p "$(dirname "$out")"
+  exec 9> "$out.lock"
+  if ! flock -n 9; then exec 9>&-; echo "[corpus] $out: another worker has it"; return 0; fi
+  if [ ! -f "$out/dataset.json" ]; then
+    rm -rf "$out.partial"
+    "$bin" simulate "$@" --threads "$threads" --quiet --out "$out.partial" > /dev/null
+    mv "$out.partial" "$out"
+  fi
+  exec 9>&-
 }
 profiles=(handheld drone walking)
 start=$(date +%s)
@@ -36,4 +46,8 @@ sim "$root/val-tumvie" --rig tumvie --sequences 4 --seconds 4 --seed 9001 --text
 echo "[corpus] $(date -u +%FT%TZ) held-out DAVIS-like benchmark (400 ms windows)"
 sim "$root/val-davis" --rig davis --sequences 4 --seconds 4 --seed 9101 --textures validation --tasks 25 --oracle-frames \
   --window-us 400000 --task-offset 2
+for out in "${parts[@]}"; do  # parts other workers held: wait for them
+  exec 9> "$out.lock"; flock 9; exec 9>&-
+  [ -f "$out/dataset.json" ] || { echo "[corpus] $out missing: rerun this script"; exit 1; }
+done
 echo "[corpus] done in $(( $(date +%s) - start )) s"
