@@ -11,6 +11,7 @@
 #include "core/npy.h"
 #include "core/pth.h"
 #include "core/safetensors.h"
+#include "events/aedat4_frames.h"
 #include "events/readers.h"
 #ifdef EVN_FUZZ_CAMCHAIN
 #include "geometry/rectify.h"
@@ -67,6 +68,13 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     std::fwrite(header.data(), 1, header.size(), f);
     std::fwrite(data, 1, size, f);
     std::fclose(f);
+    if (fmt == "aedat4") {  // the frames stream too: every frame's metadata, then each frame's pixels
+      try {
+        for (const auto& fr : evn::events::aedat4_frames(path()))
+          if (evn::events::aedat4_frame_gray(path(), fr).size() != static_cast<size_t>(fr.width) * fr.height) __builtin_trap();
+      } catch (const evn::Error&) {
+      }
+    }
     evn::events::EventStream e = evn::events::read_event_file(path());
     e.check("fuzz");  // whatever a reader returns must satisfy the stream invariants
   } catch (const evn::Error&) {
