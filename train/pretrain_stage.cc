@@ -160,13 +160,8 @@ std::unique_ptr<Stage::Batch> PretrainStage::make_batch(int64_t step) const {
   b->t_desc = Tensor({batch_, 256, Sc, Sc});
   const uint64_t N = pairs_->size();
   for (int64_t n = 0; n < batch_; ++n) {
-    const uint64_t index = static_cast<uint64_t>(step * batch_ + n), epoch = index / N;
-    // A fresh permutation of the pairs each epoch, from (seed, epoch) alone.
-    std::vector<uint64_t> perm(N);
-    std::iota(perm.begin(), perm.end(), 0);
-    Rng prng(sample_seed(seed_ ^ 0x6A09E667F3BCC908ULL, epoch));
-    for (uint64_t i = N - 1; i > 0; --i) std::swap(perm[i], perm[prng.below(i + 1)]);
-    const AlignedPair p = pairs_->load(perm[index % N]);
+    const uint64_t index = static_cast<uint64_t>(step * batch_ + n);
+    const AlignedPair p = pairs_->load(epoch_shuffled(seed_ ^ 0x6A09E667F3BCC908ULL, index, N));  // reshuffled each epoch
     Rng rng(sample_seed(seed_ ^ 0xBB67AE8584CAA73BULL, index));
     const PairAugmentation a = sample_pair_augmentation(p.frame.cols, p.frame.rows, crop_, flips_, rng);
     const Tensor x = crop_flip(events::voxel_grid(p.events, voxel_), a, crop_);

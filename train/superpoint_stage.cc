@@ -143,13 +143,8 @@ std::unique_ptr<Stage::Batch> SuperPointStage::make_batch(int64_t step) const {
   b->onehot2 = Tensor({batch_, 65, Hc, Wc});
   const uint64_t N = labels_.size();
   for (int64_t n = 0; n < batch_; ++n) {
-    const uint64_t index = static_cast<uint64_t>(step * batch_ + n), epoch = index / N;
-    // A fresh permutation of the label set each epoch, from (seed, epoch) alone.
-    std::vector<uint64_t> perm(N);
-    std::iota(perm.begin(), perm.end(), 0);
-    Rng prng(sample_seed(seed_ ^ 0x2545F4914F6CDD1DULL, epoch));
-    for (uint64_t i = N - 1; i > 0; --i) std::swap(perm[i], perm[prng.below(i + 1)]);
-    const uint64_t e = perm[index % N];
+    const uint64_t index = static_cast<uint64_t>(step * batch_ + n);
+    const uint64_t e = epoch_shuffled(seed_ ^ 0x2545F4914F6CDD1DULL, index, N);  // a fresh permutation each epoch
     Rng rng(sample_seed(seed_ ^ 0x9FB21C651E98DF25ULL, index));
     const cv::Mat& full = images_[e];
     const int x0 = static_cast<int>(rng.below(static_cast<uint64_t>(full.cols - W_ + 1))),

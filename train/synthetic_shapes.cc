@@ -1,6 +1,7 @@
 #include "train/synthetic_shapes.h"
 
 #include <algorithm>
+#include <numeric>
 #include <Eigen/Geometry>
 #include <cmath>
 #include <opencv2/imgproc.hpp>
@@ -296,6 +297,15 @@ void ShapesOptions::check() const {
   if (height < 16 || width < 16 || height % 8 || width % 8)
     fail("shapes", "image size ", width, "x", height, " must be multiples of 8, at least 16");
   if (blur_sigma_max < 0 || noise_sigma_max < 0) fail("shapes", "blur and noise sigmas must be >= 0");
+}
+
+uint64_t epoch_shuffled(uint64_t seed, uint64_t index, uint64_t n) {
+  if (n == 0) fail("epoch_shuffled", "no items to draw from");
+  std::vector<uint64_t> perm(n);
+  std::iota(perm.begin(), perm.end(), 0);
+  Rng prng(sample_seed(seed, index / n));
+  for (uint64_t i = n - 1; i > 0; --i) std::swap(perm[i], perm[prng.below(i + 1)]);
+  return perm[index % n];
 }
 
 uint64_t sample_seed(uint64_t seed, uint64_t index) {

@@ -42,5 +42,8 @@ cv::Mat shapes_preview(const ShapesOptions& o, uint64_t seed, int per_kind);
 
 // Per-sample stream seeds: distinct, well-mixed seeds from (stream seed, index).
 uint64_t sample_seed(uint64_t seed, uint64_t index);
+// Sample `index` of an epoch-wise shuffled stream over n items: item perm_e[index % n] of epoch
+// e = index / n, perm_e a Fisher-Yates permutation drawn from (seed, e) alone.
+uint64_t epoch_shuffled(uint64_t seed, uint64_t index, uint64_t n);
 
 }  // namespace evn::train
