@@ -8,7 +8,9 @@ command; prints every time, PyTorch's peak RSS per setting (each in its own proc
 ratios against PyTorch's best setting. Usage:
   /usr/bin/python3 bench/compare_pytorch.py --batch 1 --height 256 --width 256 --steps 5 --threads 2
 """
-import argparse, json, statistics, subprocess, sys, time
+import argparse, json, statistics, sys, time
+
+import torch_compare as tc
 
 
 def torch_step_seconds(batch, height, width, steps, threads, channels_last, bf16=False):
@@ -64,24 +66,6 @@ def torch_step_seconds(batch, height, width, steps, threads, channels_last, bf16
     return statistics.median(times)
 
 
-def torch_setting(args, channels_last, bf16):
-    """One PyTorch setting in its own process: (median seconds, max RSS bytes)."""
-    code = ("import json, resource, sys; sys.path.insert(0, %r); import compare_pytorch as c; "
-            "t = c.torch_step_seconds(%d, %d, %d, %d, %d, %s, %s); "
-            "print(json.dumps([t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024]))") % (
-        __import__("os").path.dirname(__import__("os").path.abspath(__file__)), args.batch, args.height, args.width,
-        args.steps, args.threads, channels_last, bf16)
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
-    return json.loads(out.strip().splitlines()[-1])
-
-
-def ours(args, precision):
-    return json.loads(subprocess.run(
-        [args.evnexus, "bench", "step", "--batch", str(args.batch), "--height", str(args.height), "--width", str(args.width),
-         "--steps", str(args.steps), "--threads", str(args.threads), "--precision", precision, "--json"],
-        check=True, capture_output=True, text=True).stdout)
-
-
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batch", type=int, default=1)
@@ -92,40 +76,19 @@ def main():
     ap.add_argument("--evnexus", default="build/evnexus")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
-    settings = {"torch_nchw_fp32": (False, False), "torch_channels_last_fp32": (True, False),
-                "torch_nchw_bf16": (False, True), "torch_channels_last_bf16": (True, True)}
-    ev = {p: ours(a, p) for p in ("fp32", "bf16")}
-    torch_res = {k: torch_setting(a, cl, bf) for k, (cl, bf) in settings.items()}
-    best_name = min(torch_res, key=lambda k: torch_res[k][0])
-    best = torch_res[best_name][0]
-    res = {"batch": a.batch, "height": a.height, "width": a.width, "threads": a.threads,
-           "gflop_per_step": ev["fp32"]["gflop_per_step"], "peak_gflops": ev["fp32"]["peak_gflops"],
-           "peak_gflops_bf16": ev["bf16"]["peak_gflops_bf16"], "torch_best_setting": best_name}
-    for k, (t, rss) in torch_res.items():
-        res[k + "_seconds_per_step"] = t
-        res[k + "_max_rss_bytes"] = rss
-    for p in ("fp32", "bf16"):
-        res["evnexus_" + p + "_seconds_per_step"] = ev[p]["seconds_per_step"]
-        res["evnexus_" + p + "_gflops"] = ev[p]["gflops"]
-        res["evnexus_" + p + "_max_rss_bytes"] = ev[p]["max_rss_bytes"]
-        res["evnexus_" + p + "_precision_ran"] = ev[p]["precision"]
-        res["speedup_" + p + "_vs_best_torch"] = best / ev[p]["seconds_per_step"]
+    ev = {p: tc.ours([a.evnexus, "bench", "step", "--batch", str(a.batch), "--height", str(a.height), "--width",
+                      str(a.width), "--steps", str(a.steps), "--threads", str(a.threads), "--precision", p, "--json"])
+          for p in ("fp32", "bf16")}
+    torch_res = tc.torch_settings("compare_pytorch", "torch_step_seconds",
+                                  [a.batch, a.height, a.width, a.steps, a.threads])
+    res = tc.results(ev, torch_res, {"batch": a.batch, "height": a.height, "width": a.width, "threads": a.threads})
     # Kept for scripts written against the fp32-only version of this comparison.
     res["evnexus_seconds_per_step"] = ev["fp32"]["seconds_per_step"]
     res["speedup_vs_best_torch"] = res["speedup_fp32_vs_best_torch"]
     if a.json:
         print(json.dumps(res))
     else:
-        gf = ev["fp32"]["gflop_per_step"]
-        print(f"train step batch {a.batch} {a.height}x{a.width}, {a.threads} threads ({gf:.1f} GFLOP/step, "
-              f"peak fp32 {ev['fp32']['peak_gflops']:.0f} / bf16 {ev['bf16']['peak_gflops_bf16']:.0f} GFLOP/s)")
-        for k, (t, rss) in torch_res.items():
-            mark = "  <- best" if k == best_name else ""
-            print(f"  {k:28s} {t:8.3f} s  {gf / t:7.1f} GFLOP/s  max RSS {rss / 1e9:5.2f} GB{mark}")
-        for p in ("fp32", "bf16"):
-            e = ev[p]
-            print(f"  {'evnexus ' + p:28s} {e['seconds_per_step']:8.3f} s  {e['gflops']:7.1f} GFLOP/s  max RSS "
-                  f"{e['max_rss_bytes'] / 1e9:5.2f} GB  {best / e['seconds_per_step']:.2f}x best torch ({e['precision']} ran)")
+        tc.print_table(f"train step batch {a.batch} {a.height}x{a.width}, {a.threads} threads", ev, torch_res)
 
 
 if __name__ == "__main__":

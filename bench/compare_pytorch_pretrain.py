@@ -12,7 +12,9 @@ peak RSS per setting (each in its own process) and our ratios against PyTorch's 
 Usage:
   /usr/bin/python3 bench/compare_pytorch_pretrain.py --batch 32 --size 256 --steps 3 --threads 2
 """
-import argparse, json, os, statistics, subprocess, sys, time
+import argparse, json, statistics, sys, time
+
+import torch_compare as tc
 
 
 def torch_step_seconds(batch, size, steps, threads, density, channels_last, bf16=False):
@@ -93,23 +95,6 @@ def torch_step_seconds(batch, size, steps, threads, density, channels_last, bf16
     return statistics.median(times)
 
 
-def torch_setting(a, channels_last, bf16):
-    """One PyTorch setting in its own process: (median seconds, max RSS bytes)."""
-    code = ("import json, resource, sys; sys.path.insert(0, %r); import compare_pytorch_pretrain as c; "
-            "t = c.torch_step_seconds(%d, %d, %d, %d, %r, %s, %s); "
-            "print(json.dumps([t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024]))") % (
-        os.path.dirname(os.path.abspath(__file__)), a.batch, a.size, a.steps, a.threads, a.density, channels_last, bf16)
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
-    return json.loads(out.strip().splitlines()[-1])
-
-
-def ours(a, precision):
-    return json.loads(subprocess.run(
-        [a.evnexus, "bench", "pretrain-step", "--batch", str(a.batch), "--size", str(a.size), "--steps", str(a.steps),
-         "--density", str(a.density), "--threads", str(a.threads), "--precision", precision, "--json"],
-        check=True, capture_output=True, text=True).stdout)
-
-
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batch", type=int, default=32)
@@ -120,38 +105,18 @@ def main():
     ap.add_argument("--evnexus", default="build/evnexus")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
-    settings = {"torch_nchw_fp32": (False, False), "torch_channels_last_fp32": (True, False),
-                "torch_nchw_bf16": (False, True), "torch_channels_last_bf16": (True, True)}
-    ev = {p: ours(a, p) for p in ("fp32", "bf16")}
-    torch_res = {k: torch_setting(a, cl, bf) for k, (cl, bf) in settings.items()}
-    best_name = min(torch_res, key=lambda k: torch_res[k][0])
-    best = torch_res[best_name][0]
-    res = {"batch": a.batch, "size": a.size, "density": a.density, "threads": a.threads,
-           "gflop_per_step": ev["fp32"]["gflop_per_step"], "peak_gflops": ev["fp32"]["peak_gflops"],
-           "peak_gflops_bf16": ev["bf16"]["peak_gflops_bf16"], "torch_best_setting": best_name,
-           "teacher_seconds_per_batch_bf16": ev["bf16"]["teacher_seconds_per_batch"]}
-    for k, (t, rss) in torch_res.items():
-        res[k + "_seconds_per_step"] = t
-        res[k + "_max_rss_bytes"] = rss
-    for p in ("fp32", "bf16"):
-        res["evnexus_" + p + "_seconds_per_step"] = ev[p]["seconds_per_step"]
-        res["evnexus_" + p + "_gflops"] = ev[p]["gflops"]
-        res["evnexus_" + p + "_max_rss_bytes"] = ev[p]["max_rss_bytes"]
-        res["evnexus_" + p + "_precision_ran"] = ev[p]["precision"]
-        res["speedup_" + p + "_vs_best_torch"] = best / ev[p]["seconds_per_step"]
+    ev = {p: tc.ours([a.evnexus, "bench", "pretrain-step", "--batch", str(a.batch), "--size", str(a.size), "--steps",
+                      str(a.steps), "--density", str(a.density), "--threads", str(a.threads), "--precision", p, "--json"])
+          for p in ("fp32", "bf16")}
+    torch_res = tc.torch_settings("compare_pytorch_pretrain", "torch_step_seconds",
+                                  [a.batch, a.size, a.steps, a.threads, a.density])
+    res = tc.results(ev, torch_res, {"batch": a.batch, "size": a.size, "density": a.density, "threads": a.threads,
+                                     "teacher_seconds_per_batch_bf16": ev["bf16"]["teacher_seconds_per_batch"]})
     if a.json:
         print(json.dumps(res))
         return 0
-    gf = ev["fp32"]["gflop_per_step"]
-    print(f"pretrain step batch {a.batch} {a.size}x{a.size}, density {a.density}, {a.threads} threads ({gf:.1f} GFLOP "
-          f"of convolutions, peak fp32 {ev['fp32']['peak_gflops']:.0f} / bf16 {ev['bf16']['peak_gflops_bf16']:.0f} GFLOP/s)")
-    for k, (t, rss) in torch_res.items():
-        mark = "  <- best" if k == best_name else ""
-        print(f"  {k:28s} {t:8.3f} s  {gf / t:7.1f} GFLOP/s  max RSS {rss / 1e9:5.2f} GB{mark}")
-    for p in ("fp32", "bf16"):
-        e = ev[p]
-        print(f"  {'evnexus ' + p:28s} {e['seconds_per_step']:8.3f} s  {e['gflops']:7.1f} GFLOP/s  max RSS "
-              f"{e['max_rss_bytes'] / 1e9:5.2f} GB  {best / e['seconds_per_step']:.2f}x best torch ({e['precision']} ran)")
+    tc.print_table(f"pretrain step batch {a.batch} {a.size}x{a.size}, density {a.density}, {a.threads} threads "
+                   "(convolution FLOPs)", ev, torch_res)
     print(f"  teacher (evnexus bf16, loader thread): {ev['bf16']['teacher_seconds_per_batch']:.3f} s per batch")
     return 0
 
