@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Simulates the stage-1 pretraining corpus (issue 13, METHOD.md A5) and its held-out benchmarks:
-#   ROOT/train/<profile>-<k>/   40 DAVIS-like sequences (MVSEC layout, 346x260, 25 fps, 10 s each,
-#                               training photographs; 14 handheld, 13 drone, 13 walking; one seed
-#                               per sequence, so every room and trajectory differs): ~10,000 aligned pairs
+#   ROOT/train/<profile>-<k>/   41 DAVIS-like sequences (MVSEC layout, 346x260, 25 fps, 10 s each,
+#                               training photographs; 14 handheld, 14 drone, 13 walking; one seed
+#                               per sequence, so every room and trajectory differs): 249 frames each,
+#                               247 with 100 ms of events before them, 10,127 aligned pairs
 #   ROOT/val-tumvie/            TUM-VIE-like benchmark from the validation photographs, unseen seeds,
 #                               with oracle frames (eval --baseline oracle-frame)
 #   ROOT/val-davis/             DAVIS-like (MVSEC layout, 400 ms windows) benchmark, validation photographs
@@ -13,7 +14,7 @@
 set -euo pipefail
 root="${1:?usage: scripts/make_pretrain_corpus.sh ROOT [THREADS] [SEQUENCES] [SECONDS]}"
 threads="${2:-2}"
-sequences="${3:-40}"
+sequences="${3:-41}"
 seconds="${4:-10}"
 bin="${EVN_BIN:-build/evnexus}"
 cd "$(dirname "$0")/.."
