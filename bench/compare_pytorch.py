@@ -8,7 +8,7 @@ command; prints every time, PyTorch's peak RSS per setting (each in its own proc
 ratios against PyTorch's best setting. Usage:
   /usr/bin/python3 bench/compare_pytorch.py --batch 1 --height 256 --width 256 --steps 5 --threads 2
 """
-import argparse, json, statistics, sys, time
+import argparse, json, sys
 
 import torch_compare as tc
 
@@ -57,13 +57,7 @@ def torch_step_seconds(batch, height, width, steps, threads, channels_last, bf16
         loss.backward()
         opt.step()
 
-    step()
-    times = []
-    for _ in range(steps):
-        t0 = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return tc.median_seconds(step, steps)
 
 
 def main():

@@ -12,7 +12,7 @@ peak RSS per setting (each in its own process) and our ratios against PyTorch's 
 Usage:
   /usr/bin/python3 bench/compare_pytorch_pretrain.py --batch 32 --size 256 --steps 3 --threads 2
 """
-import argparse, json, statistics, sys, time
+import argparse, json, sys
 
 import torch_compare as tc
 
@@ -86,13 +86,7 @@ def torch_step_seconds(batch, size, steps, threads, density, channels_last, bf16
         loss.backward()
         opt.step()
 
-    step()
-    times = []
-    for _ in range(steps):
-        t0 = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return tc.median_seconds(step, steps)
 
 
 def main():

@@ -1,11 +1,22 @@
 """What bench/compare_pytorch.py and compare_pytorch_pretrain.py share: PyTorch's four settings,
 each timed in its own process (so each peak RSS is its own), and the table of every time against
 the best PyTorch setting."""
-import json, os, subprocess, sys
+import json, os, statistics, subprocess, sys, time
 
 # name: (channels_last, bf16 autocast)
 SETTINGS = {"torch_nchw_fp32": (False, False), "torch_channels_last_fp32": (True, False),
             "torch_nchw_bf16": (False, True), "torch_channels_last_bf16": (True, True)}
+
+
+def median_seconds(step, steps):
+    """One warm-up call of step(), then the median wall time of `steps` calls."""
+    step()
+    times = []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 
 def in_own_process(module, func, args):
