@@ -82,7 +82,7 @@ std::string default_event_weights() {
                               std::string(EVN_SOURCE_DIR) + "/weights/event_pretrained.safetensors"})
     if (std::filesystem::exists(p)) return p;
   fail("weights", "weights/event_pretrained.safetensors not found (the stage-1 event branch: weights/README.md); "
-       "pass --event-weights, or train one with evnexus train pretrain");
+       "pass --event-weights W (eval) or --set init=W (train distill), or train one with evnexus train pretrain");
 }
 
 std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& path, nlohmann::json* provenance) {

@@ -18,6 +18,7 @@
 #include "tools/plot.h"
 #include "tools/model_cli.h"
 #include "train/config.h"
+#include "train/distill.h"
 #include "train/homographic_adaptation.h"
 #include "train/magicpoint.h"
 #include "train/pretrain_stage.h"
@@ -33,7 +34,7 @@ namespace {
 
 struct TrainArgs {
   std::string stage, config, run, preview;
-  std::vector<std::string> set;
+  std::vector<std::string> set, data;
   bool force_new = false, quiet = false, print_config = false;
   int threads = 0;
 };
@@ -42,7 +43,7 @@ json stage_defaults(const std::string& stage) {
   if (stage == "magicpoint") return train::magicpoint_config_defaults();
   if (stage == "superpoint") return train::superpoint_config_defaults();
   if (stage == "pretrain") return train::pretrain_config_defaults();
-  if (stage == "distill") fail("train", "stage 'distill' is not built yet (magicpoint, superpoint and pretrain are)");
+  if (stage == "distill") return train::distill_config_defaults();
   fail("train", "unknown stage '", stage, "' (expected magicpoint, superpoint, pretrain or distill)");
 }
 
@@ -102,6 +103,10 @@ int run(const TrainArgs& a) {
     }
     (*at)[parts.back()] = v;
   }
+  if (!a.data.empty()) {  // --data DIR: the target recordings (distill), as data.roots
+    if (a.stage != "distill") fail("train", "--data is for distill's target recordings; ", a.stage, " reads data.roots");
+    user["data"]["roots"] = a.data;
+  }
   if (user.contains("stage") && user["stage"] != a.stage)
     fail("train", a.config, ": 'stage' is ", user["stage"].dump(), " but the command trains ", a.stage);
   const json cfg = train::merge_config(defaults, user, a.config.empty() ? "defaults" : a.config);
@@ -136,6 +141,18 @@ int run(const TrainArgs& a) {
     st = std::make_unique<train::MagicPointStage>(cfg);
   } else if (a.stage == "superpoint") {
     st = std::make_unique<train::SuperPointStage>(cfg);
+  } else if (a.stage == "distill") {
+    nlohmann::json tprov, iprov;
+    auto teacher = load_superpoint_weights(cfg.at("teacher").get<std::string>(), &tprov);
+    const std::string init_path = cfg.at("init").get<std::string>().empty() ? default_event_weights() : cfg.at("init").get<std::string>();
+    auto init = load_event_branch_weights(init_path, &iprov);
+    json prov;
+    prov["teacher"] = json::parse(tprov.dump());
+    prov["init"] = json::parse(iprov.dump());
+    auto ds = std::make_unique<train::DistillStage>(cfg, std::move(init), std::move(teacher), prov);
+    if (const double ep = cfg.at("epochs").get<double>(); ep > 0)
+      run_cfg["steps"] = static_cast<int64_t>(std::ceil(ep * static_cast<double>(ds->steps_per_epoch())));
+    st = std::move(ds);
   } else {
     nlohmann::json prov;
     auto teacher = load_superpoint_weights(cfg.at("teacher").get<std::string>(), &prov);
@@ -231,6 +248,8 @@ void add_train_command(CLI::App& app, int& rc) {
   c->add_option("stage", a->stage, "magicpoint, superpoint, pretrain or distill")->required();
   c->add_option("--config", a->config, "JSON config; keys it omits take the defaults (--print-config shows them)");
   c->add_option("--run", a->run, "run directory (resumed when it holds a checkpoint)");
+  c->add_option("--data", a->data, "distill: target recordings (TUM-VIE or MVSEC layout; events and frames only), "
+                 "the same as --set data.roots=[DIR]; repeatable");
   c->add_option("--set", a->set, "override one config key, KEY=VALUE with a dotted KEY (data.labels=DIR); repeatable");
   c->add_flag("--force-new", a->force_new, "start over on a run directory that holds another run");
   c->add_flag("--print-config", a->print_config, "print the resolved config and exit");

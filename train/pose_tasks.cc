@@ -11,6 +11,7 @@
 #include "geometry/metrics.h"
 #include "train/config.h"
 #include "train/simulate.h"
+#include "nn/inference.h"
 
 namespace evn::train {
 
@@ -154,6 +155,42 @@ std::vector<LoadedTask> load_plain_tasks(const std::string& path, int limit) {
     out.push_back(std::move(L));
   }
   return out;
+}
+
+PoseValidator::PoseValidator(std::string tasks_json, int limit, int top_k, events::VoxelGridOptions voxel)
+    : tasks_json_(std::move(tasks_json)), limit_(limit), top_k_(top_k), voxel_(voxel) {
+  if (tasks_json_.empty())
+    fail("config", "'validation.tasks' must name a held-out task list (evnexus simulate's tasks.json)");
+  if (limit_ < 0) fail("config", "'validation.limit' = ", limit_, " must be >= 0 (0: every task)");
+  voxel_.check();
+}
+
+std::vector<double> PoseValidator::run(nn::EventBranch& net, nn::SuperPoint& teacher, Precision teacher_precision) {
+  nn::KeypointOptions ko;
+  ko.top_k = top_k_;
+  if (tasks_.empty()) {
+    tasks_ = load_plain_tasks(tasks_json_, limit_);
+    nn::FastSuperPoint sp(teacher, teacher_precision);
+    for (const LoadedTask& t : tasks_) {
+      Tensor g({t.frame.rows, t.frame.cols});
+      for (int64_t i = 0; i < g.numel(); ++i) g[i] = t.frame.data[i] / 255.f;
+      frames_.push_back(nn::extract_superpoint(sp, g, ko));
+    }
+  }
+  net.eval();
+  nn::FastEventBranch eb(net, net.precision());
+  std::vector<double> errs;
+  double matches = 0;
+  for (size_t k = 0; k < tasks_.size(); ++k) {
+    const LoadedTask& t = tasks_[k];
+    const nn::Features fe = nn::extract_events(eb, events::voxel_grid(t.events, voxel_), ko);
+    const PoseOutcome r = pose_outcome(fe, frames_[k], t.event_camera, t.frame_camera, t.R, t.t);
+    errs.push_back(r.success ? r.err : NAN);
+    matches += static_cast<double>(r.matches);
+  }
+  const PoseAuc a = pose_auc_of(errs);
+  return {a.einexus[2], a.einexus[0], a.einexus[1], a.superglue[0], a.superglue[1], a.superglue[2],
+          matches / static_cast<double>(std::max<size_t>(tasks_.size(), 1))};
 }
 
 }  // namespace evn::train

@@ -16,7 +16,10 @@
 #include "geometry/camera.h"
 #include "geometry/matching.h"
 #include "geometry/pose.h"
+#include "events/voxel_grid.h"
+#include "nn/event_branch.h"
 #include "nn/keypoints.h"
+#include "nn/superpoint.h"
 
 namespace evn::train {
 
@@ -65,5 +68,24 @@ struct LoadedTask {
 // that need rectification (MVSEC's event_rectify / frame_rectify, sub-pixel event files) are refused
 // naming the task: `evnexus eval` evaluates those.
 std::vector<LoadedTask> load_plain_tasks(const std::string& tasks_json, int limit);
+
+// The trainers' validation: relative-pose AUC of an event branch on held-out tasks. The tasks and the
+// teacher's frame features are loaded on the first run and kept (the teacher is frozen).
+class PoseValidator {
+ public:
+  PoseValidator(std::string tasks_json, int limit, int top_k, events::VoxelGridOptions voxel);
+  // auc20 (EI-Nexus convention, the figure best.safetensors follows), auc5, auc10, the SuperGlue
+  // convention's three, and the mean matches per task.
+  static std::vector<std::string> names() { return {"auc20", "auc5", "auc10", "auc5_sg", "auc10_sg", "auc20_sg", "matches"}; }
+  // net runs in eval mode at its own precision (the caller restores train mode).
+  std::vector<double> run(nn::EventBranch& net, nn::SuperPoint& teacher, Precision teacher_precision);
+
+ private:
+  std::string tasks_json_;
+  int limit_, top_k_;
+  events::VoxelGridOptions voxel_;
+  std::vector<LoadedTask> tasks_;
+  std::vector<nn::Features> frames_;
+};
 
 }  // namespace evn::train

@@ -120,10 +120,12 @@ PretrainStage::PretrainStage(const json& c, std::unique_ptr<nn::SuperPoint> teac
   batch_ = c.at("batch").get<int64_t>();
   if (batch_ < 1) fail("config", "'batch' = ", batch_, " must be >= 1");
   seed_ = c.at("seed").get<uint64_t>();
-  validation_ = c.at("validation");
-  if (validation_.at("tasks").get<std::string>().empty())
+  const json& v = c.at("validation");
+  if (v.at("tasks").get<std::string>().empty())
     fail("config", "'validation.tasks' must name a held-out task list (evnexus simulate's tasks.json; "
          "scripts/make_pretrain_corpus.sh ROOT writes ROOT/val-tumvie/tasks.json)");
+  validator_ = std::make_unique<PoseValidator>(v.at("tasks").get<std::string>(), v.at("limit").get<int>(),
+                                               v.at("top_k").get<int>(), voxel_);
   teacher_->eval();
   teacher_precision_ = effective_precision(parse_precision(c.at("precision").get<std::string>(), "precision"));
   teacher_fast_ = std::make_unique<nn::FastSuperPoint>(*teacher_, teacher_precision_);
@@ -144,10 +146,6 @@ PretrainStage::PretrainStage(const json& c, std::unique_ptr<nn::SuperPoint> teac
 
 int64_t PretrainStage::steps_per_epoch() const {
   return (static_cast<int64_t>(pairs_->size()) + batch_ - 1) / batch_;
-}
-
-std::vector<std::string> PretrainStage::validation_names() const {
-  return {"auc20", "auc5", "auc10", "auc5_sg", "auc10_sg", "auc20_sg", "matches"};
 }
 
 std::unique_ptr<Stage::Batch> PretrainStage::make_batch(int64_t step) const {
@@ -216,31 +214,7 @@ std::vector<double> PretrainStage::train_step(const Batch& batch) {
 }
 
 std::vector<double> PretrainStage::validate() {
-  nn::KeypointOptions ko;
-  ko.top_k = validation_.at("top_k").get<int>();
-  if (val_tasks_.empty()) {  // the same tasks and teacher frame features at every validation
-    val_tasks_ = load_plain_tasks(validation_.at("tasks").get<std::string>(), validation_.at("limit").get<int>());
-    nn::FastSuperPoint sp(*teacher_, teacher_precision_);
-    for (const LoadedTask& t : val_tasks_) {
-      Tensor g({t.frame.rows, t.frame.cols});
-      for (int64_t i = 0; i < g.numel(); ++i) g[i] = t.frame.data[i] / 255.f;
-      val_frames_.push_back(nn::extract_superpoint(sp, g, ko));
-    }
-  }
-  net_->eval();
-  nn::FastEventBranch eb(*net_, net_->precision());
-  std::vector<double> errs;
-  double matches = 0;
-  for (size_t k = 0; k < val_tasks_.size(); ++k) {
-    const LoadedTask& t = val_tasks_[k];
-    const nn::Features fe = nn::extract_events(eb, events::voxel_grid(t.events, voxel_), ko);
-    const PoseOutcome r = pose_outcome(fe, val_frames_[k], t.event_camera, t.frame_camera, t.R, t.t);
-    errs.push_back(r.success ? r.err : NAN);
-    matches += static_cast<double>(r.matches);
-  }
-  const PoseAuc a = pose_auc_of(errs);
-  return {a.einexus[2], a.einexus[0], a.einexus[1], a.superglue[0], a.superglue[1], a.superglue[2],
-          matches / std::max<size_t>(val_tasks_.size(), 1)};
+  return validator_->run(*net_, *teacher_, teacher_precision_);
 }
 
 }  // namespace evn::train

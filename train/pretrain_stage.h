@@ -59,7 +59,7 @@ class PretrainStage : public Stage {
   nn::Module& model() override { return *net_; }
   nn::EventBranch& net() { return *net_; }
   std::vector<std::string> loss_names() const override;
-  std::vector<std::string> validation_names() const override;
+  std::vector<std::string> validation_names() const override { return PoseValidator::names(); }
   int64_t samples_per_step() const override { return batch_; }
   std::unique_ptr<Batch> make_batch(int64_t step) const override;
   std::vector<double> train_step(const Batch& b) override;
@@ -70,7 +70,7 @@ class PretrainStage : public Stage {
   int64_t steps_per_epoch() const;
 
  private:
-  nlohmann::ordered_json provenance_, validation_;
+  nlohmann::ordered_json provenance_;
   std::unique_ptr<AlignedPairs> pairs_;
   int crop_ = 256;
   bool flips_ = true;
@@ -83,8 +83,7 @@ class PretrainStage : public Stage {
   mutable std::unique_ptr<nn::FastSuperPoint> teacher_fast_;  // make_batch's (the loader thread's) teacher
   mutable std::mutex teacher_mutex_;
   std::unique_ptr<nn::EventBranch> net_;
-  std::vector<LoadedTask> val_tasks_;
-  std::vector<nn::Features> val_frames_;  // the teacher's frame features: frozen, computed once
+  std::unique_ptr<PoseValidator> validator_;
 };
 
 }  // namespace evn::train

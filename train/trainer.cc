@@ -171,7 +171,7 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
   TrainResult r;
   double wall0 = 0, best = -std::numeric_limits<double>::infinity();
   if (fs::exists(ckpt)) {
-    TrainState ts{&stage.model(), &opt, nullptr, &rng, 0};
+    TrainState ts{&stage.model(), &opt, stage.ema_model(), &rng, 0};
     std::map<std::string, std::string> md;
     r.start_step = load_checkpoint(ckpt, ts, &md);
     if (auto it = md.find("wall_seconds"); it != md.end()) wall0 = std::stod(it->second);
@@ -192,7 +192,7 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
   const auto t_start = clock::now();
   auto wall = [&] { return wall0 + std::chrono::duration<double>(clock::now() - t_start).count(); };
   auto save_ckpt = [&](int64_t step) {
-    TrainState ts{&stage.model(), &opt, nullptr, &rng, static_cast<long>(step)};
+    TrainState ts{&stage.model(), &opt, stage.ema_model(), &rng, static_cast<long>(step)};
     char b[64], c[64];
     std::snprintf(b, sizeof b, "%.17g", wall());
     std::snprintf(c, sizeof c, "%.17g", best);
@@ -223,6 +223,7 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
     if (clip > 0) clip_grad_norm(opt.params(), clip);
     opt.step();
     ++step;
+    stage.after_step(step);
     ++window_steps;
     for (size_t i = 0; i < nl; ++i) acc[i] += losses[i];
     ++acc_n;

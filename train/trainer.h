@@ -44,6 +44,11 @@ class Stage {
   // What the weights were made from beyond the config (earlier stages' recipes, label sets),
   // recorded under "provenance" in best.safetensors' recipe.
   virtual nlohmann::ordered_json provenance() const { return nlohmann::ordered_json::object(); }
+  // A second model the run carries (self-distillation's EMA teacher): saved in and restored from the
+  // checkpoint under "ema.", so a resumed run continues it exactly.
+  virtual nn::Module* ema_model() { return nullptr; }
+  // Called after each optimizer step with the number of steps taken so far (the EMA update).
+  virtual void after_step(int64_t /*steps_done*/) {}
 };
 
 struct TrainerOptions {
