@@ -2,6 +2,8 @@
 //   selfcheck   the engine self-check (main job until the training pipeline lands)
 //   bench step  the stable training-step benchmark (JSON keys are public interface)
 //   bench pretrain-step  the stage-1 step (student, KL + hinge + latent on cells with events, AdamW)
+//   bench distill-step   the stage-2 step on real target recordings (both event branches, matching,
+//                        RANSAC, losses, backward, AdamW, EMA)
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
@@ -26,6 +28,8 @@
 #include "nn/superpoint.h"
 #include "train/optim.h"
 #include "train/pretrain_losses.h"
+#include "train/config.h"
+#include "train/distill.h"
 #include "train/pretrain_stage.h"
 #include "train/synthetic_step.h"
 
@@ -214,6 +218,121 @@ int run_pretrain_step_bench(const PretrainStepArgs& a) {
   return 0;
 }
 
+struct DistillStepArgs {
+  std::string data, init, teacher, precision = "bf16";
+  int64_t batch = 8, height = 264, width = 352;
+  int steps = 3, threads = 0;
+  bool json = false;
+};
+
+// The stage-2 step as the trainer runs it, on batches of real target recordings (`--data`): the EMA
+// teacher's forward and keypoints, the student's forward and keypoints, both MNN matchings, the
+// consistency checks, RANSAC F, the losses, backward, grad-norm clip, AdamW and the EMA update.
+// The loader's work (events, crop, warp, voxel grids; the image teacher, cached per frame) is
+// timed on its own: the trainer runs it beside the step.
+int run_distill_step_bench(const DistillStepArgs& a) {
+  apply_threads(a.threads);
+  using json = nlohmann::ordered_json;
+  json user;
+  user["batch"] = a.batch;
+  user["precision"] = a.precision;
+  user["data"]["roots"] = json::array({a.data});
+  user["data"]["crop"] = json::array({a.height, a.width});
+  user["ema"]["start_step"] = 0;  // the EMA update is part of the step from the start
+  user["validation"]["tasks"] = "(not run)";
+  const json cfg = evn::train::merge_config(evn::train::distill_config_defaults(), user, "bench distill-step");
+  nlohmann::json tprov, iprov;
+  auto teacher = evn::tools::load_superpoint_weights(a.teacher, &tprov);
+  std::unique_ptr<evn::nn::EventBranch> init;
+  std::string init_name = a.init;
+  if (init_name.empty()) {
+    try {
+      init_name = evn::tools::default_event_weights();
+    } catch (const evn::Error&) {
+      init_name = "random";  // no shipped branch yet: a random one (fewer matches, so less matching work)
+    }
+  }
+  if (init_name == "random") {
+    evn::Rng rng(1);
+    init = std::make_unique<evn::nn::EventBranch>(evn::nn::EventBranchOptions{}, rng);
+  } else {
+    init = evn::tools::load_event_branch_weights(init_name, &iprov);
+  }
+  evn::train::DistillStage st(cfg, std::move(init), std::move(teacher), json::object());
+  const evn::Precision prec = evn::effective_precision(evn::parse_precision(a.precision, "--precision"));
+  st.model().set_precision(prec);
+  st.model().train();
+  evn::train::AdamOptions ao;
+  ao.lr = 1e-4;
+  ao.weight_decay = 1e-4;
+  evn::train::Adam opt(st.model().trainable_parameters(), ao, true);
+  std::vector<std::unique_ptr<evn::train::Stage::Batch>> batches;
+  std::vector<double> loader;
+  for (int i = 0; i <= a.steps; ++i) {  // the first fills the image cache for its frames
+    const auto t0 = std::chrono::steady_clock::now();
+    batches.push_back(st.make_batch(i));
+    loader.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  }
+  double labels = 0, teacher_matches = 0;
+  auto step = [&](int i) {
+    opt.zero_grad();
+    const std::vector<double> l = st.train_step(*batches[static_cast<size_t>(i)]);
+    evn::train::clip_grad_norm(opt.params(), 1.0);
+    opt.step();
+    st.after_step(i + 1);
+    teacher_matches += l[3];
+    labels += l[7];
+  };
+  const evn::PeakResult peak = evn::measure_fma_peak(evn::num_threads(), 0.15, 3);
+  step(0);  // warm-up
+  teacher_matches = labels = 0;
+  std::vector<double> secs;
+  evn::Progress bar("bench distill-step", a.steps, "steps");
+  for (int i = 1; i <= a.steps; ++i) {
+    const auto t0 = std::chrono::steady_clock::now();
+    step(i);
+    secs.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    bar.update(i);
+  }
+  // GFLOP: the student's training convolutions, the work PyTorch's side of the comparison does too;
+  // the EMA teacher's forward is reported beside it.
+  const double med = median(secs), gf = st.student().train_flops(a.batch, a.height, a.width) / 1e9;
+  json j;
+  j["benchmark"] = "distill_step";
+  j["data"] = a.data;
+  j["init"] = init_name;
+  j["batch"] = a.batch;
+  j["height"] = a.height;
+  j["width"] = a.width;
+  j["steps"] = a.steps;
+  j["threads"] = evn::num_threads();
+  j["precision"] = evn::precision_name(prec);
+  j["seconds_per_step"] = med;
+  j["seconds_all"] = secs;
+  j["loader_seconds_per_batch"] = median(std::vector<double>(loader.begin() + 1, loader.end()));
+  j["loader_seconds_first_batch"] = loader.front();
+  j["teacher_matches_per_sample"] = teacher_matches / a.steps;
+  j["labels_per_sample"] = labels / a.steps;
+  j["gflop_per_step"] = gf;
+  j["teacher_gflop_per_step"] = st.teacher().forward_flops(a.batch, a.height, a.width) / 1e9;
+  j["gflops"] = gf / med;
+  j["peak_gflops"] = peak.gflops;
+  j["peak_gflops_bf16"] = 2 * peak.gflops;
+  j["max_rss_bytes"] = max_rss_bytes();
+  if (a.json) {
+    std::printf("%s\n", j.dump().c_str());
+  } else {
+    std::printf("distill step  batch %lld  %lldx%lld  threads %d  precision %s  init %s\n", static_cast<long long>(a.batch),
+                static_cast<long long>(a.height), static_cast<long long>(a.width), evn::num_threads(),
+                evn::precision_name(prec), init_name.c_str());
+    std::printf("  median %.3f s/step   %.1f GFLOP (student convolutions)   %.1f GFLOP/s   loader %.3f s/batch (first %.2f s)   "
+                "%.1f teacher matches, %.1f labels per sample   max RSS %.2f GB\n",
+                med, gf, gf / med, j["loader_seconds_per_batch"].get<double>(), loader.front(),
+                teacher_matches / a.steps, labels / a.steps, max_rss_bytes() / 1e9);
+  }
+  return 0;
+}
+
 int run_voxel_bench(int64_t n, int w, int h, int repeats, int threads, bool json) {
   apply_threads(threads);
   // Uniform random events, time-sorted: the same distribution bench/compare_numpy_voxel.py uses.
@@ -322,6 +441,22 @@ int main(int argc, char** argv) {
   pstep->add_option("--precision", pa.precision, "fp32 | bf16")->capture_default_str();
   pstep->add_flag("--json", pa.json, "print one JSON object");
 
+  auto* dstep = bench->add_subcommand("distill-step", "Time the stage-2 self-distillation step (both event branches, "
+                                      "matching, consistency checks, RANSAC, losses, backward, AdamW, EMA) on target recordings");
+  DistillStepArgs da;
+  dstep->add_option("--data", da.data, "target recordings (TUM-VIE or MVSEC layout), e.g. from evnexus simulate --rig tumvie")
+      ->required();
+  dstep->add_option("--init", da.init, "event branch weights (default: the shipped pretrained branch, else a random one; "
+                    "'random' forces it)");
+  dstep->add_option("--teacher", da.teacher, "SuperPoint weights (default: the shipped teacher)");
+  dstep->add_option("--batch", da.batch, "batch size")->check(CLI::Range(1, 4096))->capture_default_str();
+  dstep->add_option("--height", da.height, "crop height (multiple of 8)")->check(CLI::Range(16, 4096))->capture_default_str();
+  dstep->add_option("--width", da.width, "crop width (multiple of 8)")->check(CLI::Range(16, 4096))->capture_default_str();
+  dstep->add_option("--steps", da.steps, "timed steps (after one warm-up step)")->check(CLI::Range(1, 100000))->capture_default_str();
+  dstep->add_option("--threads", da.threads, "threads (default: all cores)");
+  dstep->add_option("--precision", da.precision, "fp32 | bf16")->capture_default_str();
+  dstep->add_flag("--json", da.json, "print one JSON object");
+
   int rc = 0;
   evn::tools::add_events_commands(app, rc);
   evn::tools::add_simulate_command(app, rc);
@@ -350,6 +485,7 @@ int main(int argc, char** argv) {
     if (*sc) return run_selfcheck(sc_steps, sc_batch, sc_size, sc_threads, sc_seed, sc_precision);
     if (*step) return run_step_bench(sa);
     if (*pstep) return run_pretrain_step_bench(pa);
+    if (*dstep) return run_distill_step_bench(da);
     if (*vb) return run_voxel_bench(vb_events, vb_w, vb_h, vb_rep, vb_threads, vb_json);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "evnexus: %s\n", e.what());
