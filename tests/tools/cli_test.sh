@@ -46,6 +46,14 @@ test "$(wc -l < "$work/pt/eval/results.csv")" -eq 5  # header + 2 calibrations x
 "$bin" eval --benchmark "$work/pt/val" --image-weights "$work/sp_init.safetensors" --baseline oracle-frame \
   --top-k 100 --out "$work/pt/oracle" > /dev/null 2>&1
 grep -q "oracle upper bound" "$work/pt/oracle/summary.json"
+# Stage-2 self-distillation from that branch on the TUM-VIE-like recordings (--data), two steps.
+"$bin" train distill --run "$work/sd/run" --quiet --data "$work/pt/val" --set teacher="$work/sp_init.safetensors" \
+  --set init="$work/pt/run/best.safetensors" --set validation.tasks="$work/pt/val/tasks.json" --set batch=2 \
+  --set steps=2 --set 'data.crop=[64,96]' --set labels.top_k=100 --set precision=fp32 > "$work/sd.txt" 2> "$work/sd.err"
+grep -q "distill done: steps 0 -> 2" "$work/sd.txt" || { cat "$work/sd.txt" "$work/sd.err"; exit 1; }
+grep -q "event slices (20000 us) from 2 sequences" "$work/sd.err"
+head -1 "$work/sd/run/log.csv" | grep -q "teacher_matches,student_matches,kept_image,kept_event,labels,f_success,confidence,events_kept,.*val_auc20"
+test -s "$work/sd/run/best.safetensors"
 if "$bin" eval --benchmark "$work/sim" --image-weights "$work/sp_init.safetensors" --baseline oracle-frame \
   > /dev/null 2> "$work/noracle.err"; then echo "oracle-frame on a list without oracle frames must fail"; exit 1; fi
 grep -q "simulate the benchmark with --oracle-frames" "$work/noracle.err"
