@@ -35,7 +35,7 @@ namespace {
 struct TrainArgs {
   std::string stage, config, run, preview;
   std::vector<std::string> set, data;
-  bool force_new = false, quiet = false, print_config = false;
+  bool force_new = false, quiet = false, print_config = false, curves = false;
   int threads = 0;
 };
 
@@ -69,6 +69,8 @@ void redraw_curves(const std::string& dir) {
     for (size_t i = 1; i + 1 < cols.size(); ++i) {
       if (v[i].empty()) continue;
       const double y = std::atof(v[i].c_str());
+      // Matches per task are a count, not a fraction: they would flatten the AUC curves.
+      if (cols[i] == "val_matches") continue;
       if (cols[i].rfind("val_", 0) == 0) val.series[cols[i].substr(4)].push_back({hours, y});
       else if (cols[i] != "lr" && cols[i] != "samples_per_s") loss.series[cols[i]].push_back({step, y});
     }
@@ -135,6 +137,12 @@ int run(const TrainArgs& a) {
     return 0;
   }
   if (a.run.empty()) fail("train", "--run DIR is required");
+  if (a.curves) {
+    if (!fs::exists(a.run + "/log.csv")) fail("train", a.run, "/log.csv: no such file (--curves redraws a run's curves)");
+    redraw_curves(a.run);
+    std::printf("redrew %s/loss.png and %s/validation.png\n", a.run.c_str(), a.run.c_str());
+    return 0;
+  }
   std::unique_ptr<train::Stage> st;
   json run_cfg = cfg;
   if (a.stage == "magicpoint") {
@@ -253,6 +261,7 @@ void add_train_command(CLI::App& app, int& rc) {
   c->add_option("--set", a->set, "override one config key, KEY=VALUE with a dotted KEY (data.labels=DIR); repeatable");
   c->add_flag("--force-new", a->force_new, "start over on a run directory that holds another run");
   c->add_flag("--print-config", a->print_config, "print the resolved config and exit");
+  c->add_flag("--curves", a->curves, "redraw the run's loss.png and validation.png from its log.csv and exit");
   c->add_option("--preview", a->preview, "magicpoint: write a sheet of synthetic shapes with their labels to DIR and exit");
   c->add_option("--threads", a->threads, "threads (default: all cores); a run repeats bit for bit at a fixed count");
   c->add_flag("--quiet", a->quiet, "no progress bar");
