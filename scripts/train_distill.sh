@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Stage-2 self-distillation (issue 14, METHOD.md A6) of the shipped pretrained branch on the target
+# recordings of scripts/make_distill_data.sh, validated on the pretraining corpus's val-tumvie;
+# resumable: rerun the same command. Then evaluates the adapted and the pretrained branch on the
+# whole benchmark. Extra `--set KEY=VALUE` overrides go in $DISTILL_SET (e.g. the ablations:
+# DISTILL_SET="labels.confidence=none"). Usage: scripts/train_distill.sh DATA CORPUS RUN [THREADS]
+set -euo pipefail
+data="${1:?usage: scripts/train_distill.sh DATA CORPUS RUN [THREADS]}"
+corpus="${2:?usage: scripts/train_distill.sh DATA CORPUS RUN [THREADS]}"
+run="${3:?usage: scripts/train_distill.sh DATA CORPUS RUN [THREADS]}"
+threads="${4:-2}"
+bin="${EVN_BIN:-build/evnexus}"
+cd "$(dirname "$0")/.."
+sets=()
+for kv in ${DISTILL_SET:-}; do sets+=(--set "$kv"); done
+stamp() { echo "[distill] $(date -u +%FT%TZ) $*"; }
+stamp "train"
+"$bin" train distill --config configs/distill/tumvie_sim.json --run "$run" --threads "$threads" --data "$data/target" \
+  --set "validation.tasks=$corpus/val-tumvie/tasks.json" "${sets[@]}"
+stamp "eval adapted"
+"$bin" eval --benchmark "$corpus/val-tumvie" --event-weights "$run/best.safetensors" --threads "$threads" --out "$run/eval-val-tumvie"
+stamp "eval pretrained"
+"$bin" eval --benchmark "$corpus/val-tumvie" --threads "$threads" --out "$run/eval-val-tumvie-pretrained"
+stamp "done: cp $run/best.safetensors weights/event_adapted_tumvie_sim.safetensors"
