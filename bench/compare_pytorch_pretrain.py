@@ -19,35 +19,12 @@ import torch_compare as tc
 
 def torch_step_seconds(batch, size, steps, threads, density, channels_last, bf16=False):
     import torch
-    import torch.nn as nn
     import torch.nn.functional as F
     torch.set_num_threads(threads)
     torch.manual_seed(0)
 
-    def block(i, o):
-        return nn.Sequential(nn.Conv2d(i, o, 3, padding=1), nn.ReLU(inplace=True), nn.BatchNorm2d(o))
-
-    class EventBranch(nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.l1 = nn.Sequential(block(17, 64), block(64, 64))
-            self.l2 = nn.Sequential(block(64, 64), block(64, 64))
-            self.l3 = nn.Sequential(block(64, 128), block(128, 128))
-            self.l4 = nn.Sequential(block(128, 128), block(128, 128))
-            self.det = nn.Sequential(block(128, 256), nn.Conv2d(256, 65, 1), nn.BatchNorm2d(65))
-            self.des = nn.Sequential(block(128, 256), nn.Conv2d(256, 256, 1), nn.BatchNorm2d(256))
-            self.adapter = nn.Sequential(nn.Conv2d(128, 128, 3, padding=1), nn.BatchNorm2d(128), nn.ReLU(inplace=True),
-                                         nn.Conv2d(128, 128, 1), nn.BatchNorm2d(128))
-
-        def forward(self, x):
-            x = F.max_pool2d(self.l1(x), 2)
-            x = F.max_pool2d(self.l2(x), 2)
-            x = F.max_pool2d(self.l3(x), 2)
-            f = self.l4(x)
-            return self.det(f), self.des(f), self.adapter(f)
-
     B, S, Sc = batch, size, size // 8
-    m = EventBranch().train()
+    m = tc.event_branch(adapter=True).train()
     ev = (torch.rand(B, 1, S, S) < density).float()
     x = torch.cat([torch.randn(B, 16, S, S) * ev, ev], 1)
     cell = (F.max_pool2d(ev, 8) > 0).float()  # [B,1,Sc,Sc]

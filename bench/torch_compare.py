@@ -8,6 +8,40 @@ SETTINGS = {"torch_nchw_fp32": (False, False), "torch_channels_last_fp32": (True
             "torch_nchw_bf16": (False, True), "torch_channels_last_bf16": (True, True)}
 
 
+def event_branch(adapter=False):
+    """The event branch (METHOD.md A2) in PyTorch: VGG blocks Conv3x3 -> ReLU -> BN, backbone to 1/8,
+    score and descriptor heads; forward returns (logits, raw descriptors[, adapter(features)])."""
+    import torch.nn as nn
+    import torch.nn.functional as F
+
+    def block(i, o):
+        return nn.Sequential(nn.Conv2d(i, o, 3, padding=1), nn.ReLU(inplace=True), nn.BatchNorm2d(o))
+
+    class EventBranch(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.l1 = nn.Sequential(block(17, 64), block(64, 64))
+            self.l2 = nn.Sequential(block(64, 64), block(64, 64))
+            self.l3 = nn.Sequential(block(64, 128), block(128, 128))
+            self.l4 = nn.Sequential(block(128, 128), block(128, 128))
+            self.det = nn.Sequential(block(128, 256), nn.Conv2d(256, 65, 1), nn.BatchNorm2d(65))
+            self.des = nn.Sequential(block(128, 256), nn.Conv2d(256, 256, 1), nn.BatchNorm2d(256))
+            if adapter:
+                self.adapter = nn.Sequential(nn.Conv2d(128, 128, 3, padding=1), nn.BatchNorm2d(128),
+                                             nn.ReLU(inplace=True), nn.Conv2d(128, 128, 1), nn.BatchNorm2d(128))
+
+        def forward(self, x):
+            x = F.max_pool2d(self.l1(x), 2)
+            x = F.max_pool2d(self.l2(x), 2)
+            x = F.max_pool2d(self.l3(x), 2)
+            f = self.l4(x)
+            if adapter:
+                return self.det(f), self.des(f), self.adapter(f)
+            return self.det(f), self.des(f)
+
+    return EventBranch()
+
+
 def median_seconds(step, steps):
     """One warm-up call of step(), then the median wall time of `steps` calls."""
     step()

@@ -238,11 +238,9 @@ void put(Tensor& dst, int64_t n, const Tensor& src) {
   std::copy(src.data(), src.data() + per, dst.data() + n * per);
 }
 
-Tensor slot(const Tensor& x, int64_t n) {  // [C, h, w] copy of batch entry n
+Tensor slot(const Tensor& x, int64_t n) {  // [C, h, w] view of batch entry n
   const Shape& s = x.shape();
-  Tensor out({s[1], s[2], s[3]});
-  std::copy_n(x.data() + n * out.numel(), out.numel(), out.data());
-  return out;
+  return x.slice_batch(n, n + 1).reshape({s[1], s[2], s[3]});
 }
 
 }  // namespace
@@ -337,11 +335,7 @@ std::shared_ptr<const nn::Features> DistillStage::image_features(int s, int64_t 
   std::lock_guard<std::mutex> lock(cache_mutex_);
   auto it = cache_.find({s, j});
   if (it != cache_.end()) return it->second;
-  const cv::Mat g = data_->frame(s, j);
-  Tensor t({g.rows, g.cols});
-  for (int y = 0; y < g.rows; ++y)
-    for (int x = 0; x < g.cols; ++x) t[static_cast<int64_t>(y) * g.cols + x] = g.at<uint8_t>(y, x) / 255.f;
-  auto f = std::make_shared<const nn::Features>(nn::extract_superpoint(*image_fast_, t, keypoints_));
+  auto f = std::make_shared<const nn::Features>(nn::extract_superpoint(*image_fast_, grey_tensor(data_->frame(s, j)), keypoints_));
   cache_.emplace(std::make_pair(s, j), f);
   return f;
 }
@@ -393,17 +387,12 @@ std::vector<double> DistillStage::train_step(const Batch& batch) {
   const nn::EventBranchOutput out = student_->forward_all(ag::constant(b.xs));
   const Tensor& lg = out.logits.value();
   const Tensor& ds = out.descriptors.value();
-  const int64_t h = lg.shape()[2], w = lg.shape()[3], D = ds.shape()[1];
   std::vector<PseudoLabels> labels(static_cast<size_t>(B));
   std::vector<const nn::Features*> image(static_cast<size_t>(B));
   double tm = 0, sm = 0, ki = 0, ke = 0, fs = 0, conf = 0;
   for (int64_t n = 0; n < B; ++n) {
-    Tensor l1({65, h, w}), d1({D, h, w}), m({crop_h_, crop_w_});
-    std::copy_n(lg.data() + n * l1.numel(), l1.numel(), l1.data());
-    std::copy_n(ds.data() + n * d1.numel(), d1.numel(), d1.data());
-    std::copy_n(b.xs.data() + (n * C + C - 1) * m.numel(), m.numel(), m.data());
-    const Tensor mask = nn::dilate3x3(m);
-    const nn::Features se = nn::finish_features(l1, d1, Padding{}, crop_h_, crop_w_, &mask, keypoints_);
+    const Tensor mask = nn::dilate3x3(slot(b.xs, n).slice_batch(C - 1, C).reshape({crop_h_, crop_w_}));
+    const nn::Features se = nn::finish_features(slot(lg, n), slot(ds, n), Padding{}, crop_h_, crop_w_, &mask, keypoints_);
     image[static_cast<size_t>(n)] = b.image[static_cast<size_t>(n)].get();
     PseudoLabels& l = labels[static_cast<size_t>(n)];
     l = pseudo_labels(te[static_cast<size_t>(n)], se, *image[static_cast<size_t>(n)], b.H[static_cast<size_t>(n)], mask,

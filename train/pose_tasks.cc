@@ -157,6 +157,14 @@ std::vector<LoadedTask> load_plain_tasks(const std::string& path, int limit) {
   return out;
 }
 
+Tensor grey_tensor(const cv::Mat& g) {
+  if (g.empty() || g.type() != CV_8UC1) fail("grey_tensor", "expected an 8-bit grey frame, got type ", g.type(), " of ", g.cols, "x", g.rows);
+  Tensor t({g.rows, g.cols});
+  for (int y = 0; y < g.rows; ++y)
+    for (int x = 0; x < g.cols; ++x) t[static_cast<int64_t>(y) * g.cols + x] = g.at<uint8_t>(y, x) / 255.f;
+  return t;
+}
+
 PoseValidator::PoseValidator(std::string tasks_json, int limit, int top_k, events::VoxelGridOptions voxel)
     : tasks_json_(std::move(tasks_json)), limit_(limit), top_k_(top_k), voxel_(voxel) {
   if (tasks_json_.empty())
@@ -172,9 +180,7 @@ std::vector<double> PoseValidator::run(nn::EventBranch& net, nn::SuperPoint& tea
     tasks_ = load_plain_tasks(tasks_json_, limit_);
     nn::FastSuperPoint sp(teacher, teacher_precision);
     for (const LoadedTask& t : tasks_) {
-      Tensor g({t.frame.rows, t.frame.cols});
-      for (int64_t i = 0; i < g.numel(); ++i) g[i] = t.frame.data[i] / 255.f;
-      frames_.push_back(nn::extract_superpoint(sp, g, ko));
+      frames_.push_back(nn::extract_superpoint(sp, grey_tensor(t.frame), ko));
     }
   }
   net.eval();

@@ -33,6 +33,8 @@ std::array<int64_t, 3> frame_dims(const std::string& file, const std::string& da
 // A frame: a PNG/JPG path relative to root (or absolute, or root ""), or "file.hdf5#dataset" with an
 // index into [M, H, W] uint8.
 cv::Mat load_frame(const std::string& root, const std::string& spec, int64_t index);
+// An 8-bit grey frame as the networks' input: [H, W] = pixel / 255.
+Tensor grey_tensor(const cv::Mat& grey);
 
 // The task's R_frame_event and t_frame_event.
 void task_ground_truth(const nlohmann::json& task, Eigen::Matrix3d* R, Eigen::Vector3d* t);

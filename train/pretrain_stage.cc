@@ -68,13 +68,6 @@ struct PretrainBatch : Stage::Batch, PretrainTargets {
   double event_cells = 0;  // fraction of cells with events
 };
 
-Tensor frame_tensor(const cv::Mat& g) {
-  Tensor t({1, g.rows, g.cols});
-  for (int y = 0; y < g.rows; ++y)
-    for (int x = 0; x < g.cols; ++x) t[static_cast<int64_t>(y) * g.cols + x] = g.at<uint8_t>(y, x) / 255.f;
-  return t;
-}
-
 void put(Tensor& dst, int64_t n, const Tensor& src) {
   const int64_t per = dst.numel() / dst.shape()[0];
   if (src.numel() != per) fail("pretrain", "sample of ", src.numel(), " values for a slot of ", per);
@@ -165,7 +158,7 @@ std::unique_ptr<Stage::Batch> PretrainStage::make_batch(int64_t step) const {
     const Tensor x = crop_flip(events::voxel_grid(p.events, voxel_), a, crop_);
     put(b->x, n, x);
     std::copy(x.data() + (C - 1) * S * S, x.data() + C * S * S, pixel_mask.data() + n * S * S);
-    const Tensor f = crop_flip(frame_tensor(p.frame), a, crop_);
+    const Tensor f = crop_flip(grey_tensor(p.frame).reshape({1, p.frame.rows, p.frame.cols}), a, crop_);
     std::lock_guard<std::mutex> lock(teacher_mutex_);
     const nn::InferenceOutput& o = teacher_fast_->run(f);
     put(b->t_feat, n, o.features);
