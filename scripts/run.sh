@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
-# Installs what is missing, builds, and runs the main job end to end on built-in default data: the
-# engine self-check (training the event-branch stack), then a short simulated dataset from the
-# opencv-doc photographs (DAVIS-like rig: events, frames, poses, depth, task list) in build/sim-davis.
+# Installs what is missing, builds, and runs the main job end to end on built-in default data:
+# `evnexus demo` (a simulated TUM-VIE-like target domain from the built-in photographs; the shipped
+# teacher, pretrained and adapted branches; self-distillation within 20 minutes; the results table
+# in build/demo/results.md). Arguments go to the demo (e.g. --minutes 10, --data DIR).
+# `scripts/run.sh --selfcheck [ARGS]` runs the engine self-check instead (training the event-branch
+# stack on a synthetic batch: the loss falls, GFLOP/s against the measured peak).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 bash scripts/build.sh
-./build/evnexus selfcheck "$@"
-./build/evnexus simulate --rig davis --seconds 0.5 --tasks 4 --out build/sim-davis
-./build/evnexus events info build/sim-davis/seq00/seq00_data.hdf5
-echo "[run] look at build/sim-davis/previews/*.png (a frame and the events of the same instant)"
+if [ "${1:-}" = "--selfcheck" ]; then
+  shift
+  exec ./build/evnexus selfcheck "$@"
+fi
+exec ./build/evnexus demo "$@"

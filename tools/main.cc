@@ -1,5 +1,6 @@
 // evnexus: the EvNexus command line. Subcommands:
-//   selfcheck   the engine self-check (main job until the training pipeline lands)
+//   demo        the main job end to end (tools/demo_cli.h)
+//   selfcheck   the engine self-check (the engine trains: loss falls, GFLOP/s vs peak)
 //   bench step  the stable training-step benchmark (JSON keys are public interface)
 //   bench pretrain-step  the stage-1 step (student, KL + hinge + latent on cells with events, AdamW)
 //   bench distill-step   the stage-2 step on real target recordings (both event branches, matching,
@@ -18,6 +19,7 @@
 #include "core/progress.h"
 #include "events/voxel_grid.h"
 #include "tools/convergence_cli.h"
+#include "tools/demo_cli.h"
 #include "tools/eval_cli.h"
 #include "tools/events_cli.h"
 #include "tools/model_cli.h"
@@ -468,6 +470,7 @@ int main(int argc, char** argv) {
   evn::tools::add_infer_bench(bench, rc);
   evn::tools::add_convergence_bench(bench, rc);
   evn::tools::add_eval_command(app, rc);
+  evn::tools::add_demo_command(app, rc);
 
   try {
     auto* vb = bench->add_subcommand("voxel", "Time the 16-bin voxel grid (+ mask) on uniform random events");

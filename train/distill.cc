@@ -312,8 +312,9 @@ DistillStage::DistillStage(const json& c, std::unique_ptr<nn::EventBranch> init,
   eo.check();
   ema_ = std::make_unique<Ema>(*teacher_, *student_, eo);
   const json& v = c.at("validation");
-  validator_ = std::make_unique<PoseValidator>(v.at("tasks").get<std::string>(), v.at("limit").get<int>(),
-                                               v.at("top_k").get<int>(), voxel_);
+  if (!v.at("tasks").get<std::string>().empty())  // none: train without held-out figures (final.safetensors)
+    validator_ = std::make_unique<PoseValidator>(v.at("tasks").get<std::string>(), v.at("limit").get<int>(),
+                                                 v.at("top_k").get<int>(), voxel_);
   provenance_["data"] = data_->summary();
   provenance_["data"].erase("per_sequence");
   provenance_["data"]["roots"] = d.at("roots");
@@ -413,6 +414,9 @@ std::vector<double> DistillStage::train_step(const Batch& batch) {
           b.events > 0 ? b.kept_events / b.events : 0.0};
 }
 
-std::vector<double> DistillStage::validate() { return validator_->run(*student_, *image_teacher_, precision_); }
+std::vector<double> DistillStage::validate() {
+  if (!validator_) fail("distill", "no 'validation.tasks' configured: nothing to validate on");
+  return validator_->run(*student_, *image_teacher_, precision_);
+}
 
 }  // namespace evn::train

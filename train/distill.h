@@ -87,6 +87,7 @@ class DistillStage : public Stage {
   void after_step(int64_t steps_done) override { ema_->update(static_cast<long>(steps_done)); }
   std::vector<std::string> loss_names() const override;
   std::vector<std::string> validation_names() const override { return PoseValidator::names(); }
+  bool validates() const override { return validator_ != nullptr; }
   int64_t samples_per_step() const override { return batch_; }
   std::unique_ptr<Batch> make_batch(int64_t step) const override;
   std::vector<double> train_step(const Batch& b) override;

@@ -169,6 +169,8 @@ PoseValidator::PoseValidator(std::string tasks_json, int limit, int top_k, event
     : tasks_json_(std::move(tasks_json)), limit_(limit), top_k_(top_k), voxel_(voxel) {
   if (tasks_json_.empty())
     fail("config", "'validation.tasks' must name a held-out task list (evnexus simulate's tasks.json)");
+  if (!std::filesystem::is_regular_file(tasks_json_))  // now, not at the first validation hours later
+    fail("config", "'validation.tasks' = '", tasks_json_, "': no such file (a held-out task list, evnexus simulate's tasks.json)");
   if (limit_ < 0) fail("config", "'validation.limit' = ", limit_, " must be >= 0 (0: every task)");
   voxel_.check();
 }

@@ -118,13 +118,13 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
   fs::create_directories(dir);
   const DirLock lock(dir);
   const std::string cfg_path = dir + "/config.json", ckpt = dir + "/checkpoint.safetensors", log_path = dir + "/log.csv",
-                    best_path = dir + "/best.safetensors";
+                    best_path = dir + "/best.safetensors", final_path = dir + "/final.safetensors";
   for (const auto& e : fs::directory_iterator(dir)) {  // a kill mid-write leaves a temp file behind
     const std::string n = e.path().filename().string();
     if (n.size() > 1 && n[0] == '.' && n.find(".tmp.") != std::string::npos) fs::remove(e.path());
   }
   if (o.force_new)
-    for (const std::string& p : {ckpt, best_path, log_path, cfg_path}) fs::remove(p);
+    for (const std::string& p : {ckpt, best_path, final_path, log_path, cfg_path}) fs::remove(p);
   const int64_t steps = get_int(config, "steps", 1), log_every = get_int(config, "log_every", 1),
                 val_every = get_int(config, "validate_every", 1), ckpt_every = get_int(config, "checkpoint_every", 1);
   const json& oc = config.at("optimizer");
@@ -227,7 +227,7 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
     ++window_steps;
     for (size_t i = 0; i < nl; ++i) acc[i] += losses[i];
     ++acc_n;
-    const bool do_val = step % val_every == 0 || step == steps;
+    const bool do_val = stage.validates() && (step % val_every == 0 || step == steps);
     bool stop = stop_signal().load() != 0;
     std::vector<double> val(nv, std::numeric_limits<double>::quiet_NaN());
     if (do_val) {
@@ -271,6 +271,12 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
     }
   }
   if (next.valid()) next.wait();
+  if (!r.interrupted && step == steps && !fs::exists(final_path)) {  // the weights the run ends with
+    json recipe = config;
+    recipe["step"] = step;
+    recipe["provenance"] = stage.provenance();
+    stage.model().save(final_path, nn::weights_metadata(stage.architecture(), recipe));
+  }
   if (o.progress && !r.interrupted) bar.finish(note);
   r.end_step = step;
   r.best = best;

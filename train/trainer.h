@@ -41,6 +41,9 @@ class Stage {
   // Forward and backward on the batch (gradients accumulate into the model); returns the losses.
   virtual std::vector<double> train_step(const Batch& b) = 0;
   virtual std::vector<double> validate() = 0;
+  // false: no held-out set configured; the trainer never validates (no best.safetensors), and the
+  // run's result is final.safetensors.
+  virtual bool validates() const { return true; }
   // What the weights were made from beyond the config (earlier stages' recipes, label sets),
   // recorded under "provenance" in best.safetensors' recipe.
   virtual nlohmann::ordered_json provenance() const { return nlohmann::ordered_json::object(); }

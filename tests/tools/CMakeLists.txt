@@ -5,3 +5,6 @@ set_tests_properties(cli.simulate_extract_match PROPERTIES TIMEOUT 300)
 evn_add_test(train_kill_test SRCS train_kill_test.cc DEPS evn_core)
 target_compile_definitions(train_kill_test PRIVATE EVN_CLI="$<TARGET_FILE:evnexus>")
 add_dependencies(train_kill_test evnexus)
+# `evnexus demo` at a tiny size: stages, table, rerun, --data, bad input.
+add_test(NAME cli.demo COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/demo_test.sh ${PROJECT_BINARY_DIR} ${PROJECT_SOURCE_DIR})
+set_tests_properties(cli.demo PROPERTIES TIMEOUT 400)

@@ -380,12 +380,30 @@ TEST(DistillStage, PosesNeverEnterTrainingAndResumeIsExact) {
   EXPECT_GE(removed, 6);
   auto c2 = c;
   c2["data"]["roots"] = {bare};
+  c2["validation"]["tasks"] = "";  // and no held-out set: validation never touches the training state
   auto s2 = tt.stage(c2);
+  EXPECT_FALSE(s2->validates());
+  EXPECT_THROW(s2->validate(), Error);
   run_distill(*s2, c2, tt.root + "/run2");
   const auto w1 = checkpoint_tensors(tt.root + "/run1/checkpoint.safetensors");
   const auto w2 = checkpoint_tensors(tt.root + "/run2/checkpoint.safetensors");
   ASSERT_FALSE(w1.empty());
   EXPECT_EQ(w1, w2);
+  EXPECT_TRUE(fs::exists(tt.root + "/run1/best.safetensors"));
+  EXPECT_FALSE(fs::exists(tt.root + "/run2/best.safetensors")) << "no validation, no best";
+  {  // final.safetensors: the student at the last step, in both runs
+    const SafeTensors f = SafeTensors::load(tt.root + "/run2/final.safetensors");
+    size_t n = 0;
+    for (const std::string& k : f.names()) {
+      if (f.entry(k).dtype != DType::kF32) continue;
+      const Tensor t = f.get(k);
+      ASSERT_TRUE(w2.count("model." + k)) << k;
+      EXPECT_EQ(std::vector<float>(t.data(), t.data() + t.numel()), w2.at("model." + k)) << k;
+      ++n;
+    }
+    EXPECT_GT(n, 10u);
+    EXPECT_EQ(SafeTensors::load(tt.root + "/run1/final.safetensors").entry(f.names()[0]).bytes, f.entry(f.names()[0]).bytes);
+  }
   // The EMA teacher moved (start_step 1, momentum 0.5) and differs from the student.
   size_t differ = 0;
   for (const auto& [k, v] : w1)
@@ -396,6 +414,7 @@ TEST(DistillStage, PosesNeverEnterTrainingAndResumeIsExact) {
   const TrainResult a = run_distill(*s3, c, tt.root + "/run3", 1);
   EXPECT_TRUE(a.interrupted);
   EXPECT_EQ(a.end_step, 1);
+  EXPECT_FALSE(fs::exists(tt.root + "/run3/final.safetensors")) << "an interrupted run has no final weights";
   auto s4 = tt.stage(c);
   const TrainResult b = run_distill(*s4, c, tt.root + "/run3");
   EXPECT_EQ(b.start_step, 1);
@@ -427,6 +446,6 @@ TEST(DistillStage, ConfigErrorsNameTheKey) {
   expect_error("data.frame_gap", nlohmann::json::array({0, 2}), "min_gap");
   expect_error("labels.confidence", "similarity", "labels.confidence");
   expect_error("data.roots", nlohmann::json::array(), "data.roots");
-  expect_error("validation.tasks", "", "validation.tasks");
+  expect_error("validation.tasks", tt.root + "/nowhere/tasks.json", "validation.tasks");  // "" is allowed: no validation
   expect_error("model.bins", 8, "model.bins");
 }

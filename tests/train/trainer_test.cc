@@ -98,6 +98,7 @@ TEST(Trainer, StopAndResumeEndsOnTheUninterruptedBytes) {
     const TrainResult r = run_training(s, cfg, o);
     EXPECT_TRUE(r.interrupted);
     EXPECT_EQ(r.end_step, stop_at);
+    EXPECT_FALSE(fs::exists(b + "/final.safetensors")) << "an interrupted run has no final weights";
   }
   MagicPointStage s(cfg);
   TrainerOptions o;
@@ -109,6 +110,16 @@ TEST(Trainer, StopAndResumeEndsOnTheUninterruptedBytes) {
   expect_same_tensors(a + "/checkpoint.safetensors", b + "/checkpoint.safetensors", "model.");
   expect_same_tensors(a + "/checkpoint.safetensors", b + "/checkpoint.safetensors", "optim.");
   expect_same_tensors(a + "/best.safetensors", b + "/best.safetensors", "conv");
+  expect_same_tensors(a + "/final.safetensors", b + "/final.safetensors", "conv");
+  {  // final.safetensors holds the model at the last step: the checkpoint's model.* tensors
+    const SafeTensors f = SafeTensors::load(a + "/final.safetensors"), ck = SafeTensors::load(a + "/checkpoint.safetensors");
+    ASSERT_FALSE(f.names().empty());
+    for (const std::string& k : f.names()) {
+      ASSERT_TRUE(ck.has("model." + k)) << k;
+      EXPECT_EQ(f.entry(k).bytes, ck.entry("model." + k).bytes) << k;
+    }
+    EXPECT_NE(f.metadata().at("recipe").find("\"step\":8"), std::string::npos) << f.metadata().at("recipe");
+  }
   EXPECT_EQ(test::log_values(a + "/log.csv"), test::log_values(b + "/log.csv"));
   // config.json holds every default.
   EXPECT_EQ(read_json_file(a + "/config.json"), cfg);
