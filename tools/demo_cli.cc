@@ -39,14 +39,16 @@ struct DemoArgs {
   uint64_t seed = 0;
 };
 
-// Wall times of the stages on this project's reference machine (2 cores, 2026-12-17), scaled by
-// 2 / threads: they plan the run and size the self-distillation to the budget.
+// Wall times of the stages on this project's reference machine (2 cores, idle), scaled by
+// 2 / threads. They plan the run; before training, the demo rescales them by how long the stages so
+// far really took (a busy or slower machine), and sizes the self-distillation to what is left.
 struct Costs {
-  double sim_per_second = 15;    // simulate --rig tumvie: s per simulated second and calibration
-  double eval_per_task = 0.5;    // eval on 352x... TUM-VIE-like pairs, fast path
-  double eval_start = 4;         // loading the networks, the first frames
-  double step = 1.9;             // one distill step at batch 8, 264x352, bf16
-  double train_start = 20;       // indexing, the first batch, the image teacher's first frames
+  double sim_train = 8;      // simulate --rig tumvie, training photographs: s per simulated second and calibration
+  double sim_heldout = 23;   // validation photographs (finer texture: about 6x the events)
+  double eval_per_task = 0.3;
+  double eval_start = 3;     // loading the networks, the first frames
+  double step = 1.9;         // one distill step at batch 8, 264x352, bf16
+  double train_start = 20;   // indexing, the first batch, the image teacher's first frames, the final validation
 };
 
 using Clock = std::chrono::steady_clock;
@@ -58,6 +60,12 @@ std::string fmt_duration(double s) {
   } else {
     std::snprintf(b, sizeof b, "%dm%02ds", static_cast<int>(s) / 60, static_cast<int>(s) % 60);
   }
+  return b;
+}
+
+std::string fmt_number(double v) {  // 4 -> "4", 0.25 -> "0.25"
+  char b[32];
+  std::snprintf(b, sizeof b, "%g", v);
   return b;
 }
 
@@ -175,20 +183,20 @@ int run(const DemoArgs& a) {
   }
   const int heldout_tasks = 2 * a.tasks;  // TUM-VIE-like: calibrations A and B
   const double est_tasks = own ? 100 : heldout_tasks;
-  const double t_sim = own ? 0 : c.sim_per_second * scale * 2 * (a.train_seconds + a.heldout_seconds);
+  const double t_sim = own ? 0 : scale * 2 * (c.sim_train * a.train_seconds + c.sim_heldout * a.heldout_seconds);
   const double t_eval = (c.eval_start + c.eval_per_task * est_tasks) * scale;
   const bool have_shipped = !shipped("event_adapted_tumvie_sim.safetensors").empty();
   const int evals = 3 + have_shipped;
-  const double step_s = c.step * scale;
+  double step_s = c.step * scale;
   int steps = a.steps;
   if (steps == 0) {
     const double left = budget - t_sim - evals * t_eval - c.train_start * scale - 10;
     steps = std::max(10, static_cast<int>(left / step_s));
   }
-  std::printf("[demo] %s; %d threads; budget %s (--minutes)\n",
+  std::printf("[demo] %s; %d thread%s; budget %s (--minutes)\n",
               own ? ("your recordings in " + a.data + " (" + layout + " layout)").c_str()
                   : "a simulated TUM-VIE-like target domain (training and held-out parts)",
-              threads, fmt_duration(budget).c_str());
+              threads, threads == 1 ? "" : "s", fmt_duration(budget).c_str());
   std::printf("[demo] plan: %s simulating, %d evaluations of ~%s, self-distillation ~%d steps (~%s): about %s in all\n",
               fmt_duration(t_sim).c_str(), evals, fmt_duration(t_eval).c_str(), steps,
               fmt_duration(steps * step_s + c.train_start * scale).c_str(),
@@ -196,6 +204,7 @@ int run(const DemoArgs& a) {
   std::fflush(stdout);
 
   int stage = 0;
+  bool kept_any = false;  // a stage from an earlier run: its time was not measured now
   const int stages = (own ? 0 : 2) + evals + 1;
   auto header = [&](const std::string& what) {
     std::printf("\n[demo %d/%d] %s  (%s elapsed of %s)\n", ++stage, stages, what.c_str(), fmt_duration(elapsed()).c_str(),
@@ -204,11 +213,12 @@ int run(const DemoArgs& a) {
   };
   auto simulate = [&](const std::string& dir, double seconds, uint64_t seed, const char* textures, int tasks) {
     if (fs::exists(dir + "/dataset.json")) {
+      kept_any = true;
       std::printf("[demo] %s exists: kept\n", dir.c_str());
       return;
     }
     fs::remove_all(dir);
-    std::vector<std::string> args = {"simulate", "--rig", "tumvie", "--sequences", "1", "--seconds", std::to_string(seconds),
+    std::vector<std::string> args = {"simulate", "--rig", "tumvie", "--sequences", "1", "--seconds", fmt_number(seconds),
                                      "--seed", std::to_string(seed), "--textures", textures, "--tasks", std::to_string(tasks),
                                      "--out", dir};
     args.insert(args.end(), thr.begin(), thr.end());
@@ -239,6 +249,7 @@ int run(const DemoArgs& a) {
       args.insert(args.end(), thr.begin(), thr.end());
       run_child("eval " + name, args);
     } else {
+      kept_any = true;
       std::printf("[demo] %s/summary.json exists: kept\n", dir.c_str());
     }
     const json s = read_json(dir + "/summary.json");
@@ -259,8 +270,15 @@ int run(const DemoArgs& a) {
   if (fs::exists(run_dir + "/config.json")) {
     steps = read_json(run_dir + "/config.json").at("steps").get<int>();
   } else if (a.steps == 0) {
-    const double left = budget - elapsed() - t_eval - c.train_start * scale - 10;
-    const int fit = static_cast<int>(left / step_s);
+    // This machine against the reference: the stages so far, measured over planned (1 when some
+    // were kept from an earlier run).
+    const double planned = t_sim + (evals - 1) * t_eval;
+    const double pace = kept_any ? 1.0 : std::clamp(elapsed() / std::max(planned, 1.0), 0.5, 4.0);
+    const double left = budget - elapsed() - pace * (t_eval + c.train_start * scale) - 10;
+    const int fit = static_cast<int>(left / (pace * step_s));
+    std::printf("[demo] the stages so far took %s against %s planned (pace %.2f): %s left for self-distillation\n",
+                fmt_duration(elapsed()).c_str(), fmt_duration(planned).c_str(), pace, fmt_duration(std::max(0.0, left)).c_str());
+    step_s *= pace;
     if (fit < 10)
       std::printf("[demo] the budget is spent (%s left): self-distilling the minimum of 10 steps anyway\n",
                   fmt_duration(std::max(0.0, left)).c_str());

@@ -114,9 +114,14 @@ std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& path,
 std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& w, nlohmann::json* provenance) {
   {
     std::ifstream f(w, std::ios::binary);
-    char head[4] = {0, 0, 0, 0};
-    f.read(head, 4);
-    if (std::memcmp(head, "PK\x03\x04", 4) == 0 || static_cast<uint8_t>(head[0]) == 0x80)
+    // safetensors: an 8-byte header length, then the JSON header ('{'). Only without that shape are
+    // PyTorch's zip (PK) and legacy pickle (0x80, protocol 2-5) signatures told apart: a header
+    // length whose low byte is 0x80 is a valid safetensors file.
+    char head[9] = {0};
+    f.read(head, 9);
+    const bool safetensors = f.gcount() == 9 && head[8] == '{';
+    const auto b0 = static_cast<uint8_t>(head[0]), b1 = static_cast<uint8_t>(head[1]);
+    if (!safetensors && (std::memcmp(head, "PK\x03\x04", 4) == 0 || (b0 == 0x80 && b1 >= 2 && b1 <= 5)))
       fail("extract", w, ": a PyTorch checkpoint; event-branch weights are EvNexus .safetensors (from training)");
   }
   const SafeTensors st = SafeTensors::load(w);

@@ -210,4 +210,25 @@ fi
 if "$bin" extract --model event --weights "$work/sp_zip.pth" --events "$work/sim/seq00/seq00_data.hdf5" --t0 0 --t1 10 \
      --out "$work/x.safetensors" 2> "$work/err.txt"; then echo "accepted SuperPoint weights for the event branch"; exit 1; fi
 grep -q "extract" "$work/err.txt"
+# A safetensors header whose length's low byte is 0x80 (a pickle's first byte) is still safetensors:
+# pad the header JSON with spaces (the format allows it) to such a length; it loads, same features.
+/usr/bin/python3 - "$work/ev.safetensors" "$work/ev80.safetensors" <<'PY'
+import struct, sys
+b = open(sys.argv[1], "rb").read()
+n = struct.unpack("<Q", b[:8])[0]
+m = n + (0x80 - n) % 256
+assert m % 256 == 0x80 and m >= n
+open(sys.argv[2], "wb").write(struct.pack("<Q", m) + b[8:8 + n] + b" " * (m - n) + b[8 + n:])
+PY
+for w in ev ev80; do
+  "$bin" extract --model event --weights "$work/$w.safetensors" --events "$work/sim/seq00/seq00_data.hdf5" --t0 0 --t1 30000 \
+    --top-k 50 --out "$work/$w.features.safetensors" > /dev/null 2> "$work/ev80.err" || { cat "$work/ev80.err"; exit 1; }
+done
+/usr/bin/python3 - "$work/ev.features.safetensors" "$work/ev80.features.safetensors" <<'PY'
+import struct, sys
+def data(p):
+    b = open(p, "rb").read()
+    return b[8 + struct.unpack("<Q", b[:8])[0]:]
+assert data(sys.argv[1]) == data(sys.argv[2]), "the padded weights gave other features"
+PY
 echo "cli: simulate, events info, extract, match, init-weights, eval (tasks, tumvie, mvsec-rpe), export: ok"
