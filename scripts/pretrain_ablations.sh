@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The paper's pretraining-configuration table (issue 13) at a reduced budget, the same for every
-# configuration: each trains STEPS steps (default 160, half an epoch of the 10,127-pair corpus)
+# configuration: each trains STEPS steps (default 634: two epochs of the 10,127-pair corpus, where the
+# shipped model had its best validation; 160 steps left every row near AUC@20 0, indistinguishable)
 # from the same seed on the same corpus, then `evnexus eval` runs on CORPUS/val-tumvie, and a
 # markdown table of AUC@5/10/20 (both conventions) is printed and written to ROOT/ablations.md.
 # Resumable: rerun the same command. Usage: scripts/pretrain_ablations.sh CORPUS ROOT [THREADS] [STEPS]
@@ -18,7 +19,7 @@ set -euo pipefail
 corpus="${1:?usage: scripts/pretrain_ablations.sh CORPUS ROOT [THREADS] [STEPS]}"
 root="${2:?usage: scripts/pretrain_ablations.sh CORPUS ROOT [THREADS] [STEPS]}"
 threads="${3:-2}"
-steps="${4:-160}"
+steps="${4:-634}"
 bin="${EVN_BIN:-build/evnexus}"
 cd "$(dirname "$0")/.."
 declare -A sets=(

@@ -39,16 +39,16 @@ struct DemoArgs {
   uint64_t seed = 0;
 };
 
-// Wall times of the stages on this project's reference machine (2 cores, idle), scaled by
-// 2 / threads. They plan the run; before training, the demo rescales them by how long the stages so
-// far really took (a busy or slower machine), and sizes the self-distillation to what is left.
-struct Costs {
-  double sim_train = 8;      // simulate --rig tumvie, training photographs: s per simulated second and calibration
-  double sim_heldout = 23;   // validation photographs (finer texture: about 6x the events)
-  double eval_per_task = 0.3;
+// Wall times of the stages on this project's reference machine (2 cores), scaled by 2 / threads.
+// They plan the run; before training, the demo rescales them by how long the stages so far really
+// took (a busy or slower machine), and sizes the self-distillation to what is left.
+struct Costs {  // measured 2026-12-17 at 1 thread beside another one-thread job, halved
+  double sim_train = 15;     // simulate --rig tumvie, training photographs: s per simulated second and calibration
+  double sim_heldout = 31;   // validation photographs (finer texture: about 6x the events)
+  double eval_per_task = 0.5;
   double eval_start = 3;     // loading the networks, the first frames
-  double step = 1.9;         // one distill step at batch 8, 264x352, bf16
-  double train_start = 20;   // indexing, the first batch, the image teacher's first frames, the final validation
+  double step = 1.9;         // one distill step at batch 8, 264x352, bf16 (idle machine)
+  double train_start = 30;   // indexing, the first batch, the image teacher's first frames, the final validation
 };
 
 using Clock = std::chrono::steady_clock;
