@@ -241,7 +241,7 @@ int run_distill_step_bench(const DistillStepArgs& a) {
   user["data"]["roots"] = json::array({a.data});
   user["data"]["crop"] = json::array({a.height, a.width});
   user["ema"]["start_step"] = 0;  // the EMA update is part of the step from the start
-  user["validation"]["tasks"] = "(not run)";
+  user["validation"]["tasks"] = "";  // no validation
   const json cfg = evn::train::merge_config(evn::train::distill_config_defaults(), user, "bench distill-step");
   nlohmann::json tprov, iprov;
   auto teacher = evn::tools::load_superpoint_weights(a.teacher, &tprov);

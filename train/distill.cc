@@ -336,7 +336,14 @@ std::shared_ptr<const nn::Features> DistillStage::image_features(int s, int64_t 
   std::lock_guard<std::mutex> lock(cache_mutex_);
   auto it = cache_.find({s, j});
   if (it != cache_.end()) return it->second;
-  auto f = std::make_shared<const nn::Features>(nn::extract_superpoint(*image_fast_, grey_tensor(data_->frame(s, j)), keypoints_));
+  // Only the keypoints (positions, scores, descriptors) are labels; the dense maps (about 6 MB a
+  // 512x512 frame, 10 GB over a 1600-frame target domain) are dropped before caching.
+  nn::Features full = nn::extract_superpoint(*image_fast_, grey_tensor(data_->frame(s, j)), keypoints_);
+  auto kept = std::make_shared<nn::Features>();
+  kept->width = full.width;
+  kept->height = full.height;
+  kept->kp = std::move(full.kp);
+  std::shared_ptr<const nn::Features> f = kept;
   cache_.emplace(std::make_pair(s, j), f);
   return f;
 }

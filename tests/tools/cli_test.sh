@@ -53,7 +53,13 @@ grep -q "oracle upper bound" "$work/pt/oracle/summary.json"
 grep -q "distill done: steps 0 -> 2" "$work/sd.txt" || { cat "$work/sd.txt" "$work/sd.err"; exit 1; }
 grep -q "event slices (20000 us) from 2 sequences" "$work/sd.err"
 head -1 "$work/sd/run/log.csv" | grep -q "teacher_matches,student_matches,kept_image,kept_event,labels,f_success,confidence,events_kept,.*val_auc20"
-test -s "$work/sd/run/best.safetensors"
+test -s "$work/sd/run/best.safetensors" && test -s "$work/sd/run/final.safetensors"
+# The stage-2 step benchmark on the same recordings (it trains without a held-out set).
+"$bin" bench distill-step --data "$work/pt/val" --teacher "$work/sp_init.safetensors" --init "$work/pt/run/best.safetensors" \
+  --batch 2 --height 64 --width 96 --steps 1 --threads 2 --json > "$work/dstep.json" 2> "$work/dstep.err" \
+  || { cat "$work/dstep.err"; exit 1; }
+/usr/bin/python3 -c "import json,sys; j=json.load(open(sys.argv[1])); assert j['batch'] == 2, j" "$work/dstep.json" \
+  || { cat "$work/dstep.json"; exit 1; }
 if "$bin" eval --benchmark "$work/sim" --image-weights "$work/sp_init.safetensors" --baseline oracle-frame \
   > /dev/null 2> "$work/noracle.err"; then echo "oracle-frame on a list without oracle frames must fail"; exit 1; fi
 grep -q "simulate the benchmark with --oracle-frames" "$work/noracle.err"
