@@ -118,13 +118,6 @@ json read_json(const std::string& path) {
   }
 }
 
-// The shipped file weights/NAME (working directory, else the source tree), or "" when absent.
-std::string shipped(const std::string& name) {
-  for (const std::string& p : {"weights/" + name, std::string(EVN_SOURCE_DIR) + "/weights/" + name})
-    if (fs::exists(p)) return p;
-  return "";
-}
-
 // The recordings' layout under root (three levels deep, as train distill searches): "tumvie"
 // (<seq>-events_left.h5), "mvsec" (<seq>_data.hdf5), or "" when there are none. MVSEC sequence
 // names go to `mvsec_sequences`.
@@ -185,7 +178,8 @@ int run(const DemoArgs& a) {
   const double est_tasks = own ? 100 : heldout_tasks;
   const double t_sim = own ? 0 : scale * 2 * (c.sim_train * a.train_seconds + c.sim_heldout * a.heldout_seconds);
   const double t_eval = (c.eval_start + c.eval_per_task * est_tasks) * scale;
-  const bool have_shipped = !shipped("event_adapted_tumvie_sim.safetensors").empty();
+  const std::string shipped = shipped_weights("event_adapted_tumvie_sim.safetensors");
+  const bool have_shipped = !shipped.empty();
   const int evals = 3 + have_shipped;
   double step_s = c.step * scale;
   int steps = a.steps;
@@ -261,8 +255,7 @@ int run(const DemoArgs& a) {
   const std::string pretrained = default_event_weights();
   rows.push_back(evaluate("pretrained branch", out + "/eval-pretrained", {"--event-weights", pretrained}, pretrained));
   if (have_shipped) {
-    const std::string w = shipped("event_adapted_tumvie_sim.safetensors");
-    rows.push_back(evaluate("shipped adaptation", out + "/eval-shipped-adaptation", {"--event-weights", w}, w));
+    rows.push_back(evaluate("shipped adaptation", out + "/eval-shipped-adaptation", {"--event-weights", shipped}, shipped));
   }
 
   // Self-distillation, sized to what is left of the budget (a rerun keeps the run's own size).

@@ -69,18 +69,20 @@ void check_architecture(const std::string& w, const SafeTensors& st, const std::
 
 }  // namespace
 
-std::string default_superpoint_weights() {
-  for (const std::string& p : {std::string("weights/superpoint_evnexus.safetensors"),
-                              std::string(EVN_SOURCE_DIR) + "/weights/superpoint_evnexus.safetensors"})
+std::string shipped_weights(const std::string& name) {
+  for (const std::string& p : {"weights/" + name, std::string(EVN_SOURCE_DIR) + "/weights/" + name})
     if (std::filesystem::exists(p)) return p;
+  return "";
+}
+
+std::string default_superpoint_weights() {
+  if (std::string p = shipped_weights("superpoint_evnexus.safetensors"); !p.empty()) return p;
   fail("weights", "weights/superpoint_evnexus.safetensors not found (the teacher EvNexus trains: weights/README.md); "
        "pass --image-weights / --weights, e.g. the original superpoint_v1.pth");
 }
 
 std::string default_event_weights() {
-  for (const std::string& p : {std::string("weights/event_pretrained.safetensors"),
-                              std::string(EVN_SOURCE_DIR) + "/weights/event_pretrained.safetensors"})
-    if (std::filesystem::exists(p)) return p;
+  if (std::string p = shipped_weights("event_pretrained.safetensors"); !p.empty()) return p;
   fail("weights", "weights/event_pretrained.safetensors not found (the stage-1 event branch: weights/README.md); "
        "pass --event-weights W (eval) or --set init=W (train distill), or train one with evnexus train pretrain");
 }

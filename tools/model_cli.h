@@ -18,6 +18,8 @@ void add_infer_bench(CLI::App* bench, int& rc);  // `evnexus bench infer`
 // (safetensors metadata) or git_blob_id and whether it is the original superpoint_v1.pth.
 // An empty path means the shipped teacher, default_superpoint_weights().
 std::unique_ptr<nn::SuperPoint> load_superpoint_weights(const std::string& path, nlohmann::json* provenance = nullptr);
+// weights/NAME in the working directory, else in the source tree; "" when neither has it.
+std::string shipped_weights(const std::string& name);
 // weights/superpoint_evnexus.safetensors (in the working directory, else the source tree); throws
 // saying how to get it or what to pass instead.
 std::string default_superpoint_weights();
