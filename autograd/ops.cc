@@ -1,11 +1,15 @@
 #include "autograd/ops.h"
 
+#include <algorithm>
 #include <cmath>
+#include <type_traits>
 
 #include "core/activation.h"
 #include "core/bilinear.h"
 #include "core/depth_to_space.h"
 #include "core/gemm.h"
+#include "core/gemm_packed_bf16.h"
+#include "core/parallel.h"
 #include "core/normalize.h"
 #include "core/pool.h"
 #include "core/relu_batchnorm.h"
@@ -23,18 +27,24 @@ VarT<T> conv2d(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const Conv2
   std::vector<VarT<T>> in{x, w};
   if (b.defined()) in.push_back(b);
   const bool has_b = b.defined();
-  TensorT<T> xv = x.value(), wv = w.value();
-  return record<T>("conv2d", std::move(y), in, [xv, wv, p, has_b, prec](Node<T>& n) {
+  // An input in compact form (a fused block's output) is saved as that, and recomputed for grad-weight.
+  std::shared_ptr<const AffineValue> xa = x.node()->affine;
+  TensorT<T> xv = xa ? TensorT<T>() : x.value(), wv = w.value();
+  const Shape xs = x.shape();
+  return record<T>("conv2d", std::move(y), in, [xa, xv, xs, wv, p, has_b, prec](Node<T>& n) {
     Node<T>& nx = *n.parents[0];
     Node<T>& nw = *n.parents[1];
     if (nx.requires_grad)
-      accumulate_with(nx, xv.shape(), [&](TensorT<T>& g) { conv2d_backward_input(n.grad, wv, p, g, prec); });
+      accumulate_with(nx, xs, [&](TensorT<T>& g) { conv2d_backward_input(n.grad, wv, p, g, prec); });
     Node<T>* nb = has_b ? n.parents[2].get() : nullptr;
     const bool need_b = nb && nb->requires_grad;
     if (nw.requires_grad || need_b) {
       TensorT<T> dw = TensorT<T>::empty(wv.shape());
       TensorT<T> db = TensorT<T>::empty({wv.dim(0)});
-      conv2d_backward_weight(xv, n.grad, p, dw, need_b ? &db : nullptr, prec);
+      TensorT<T> xin = xv;
+      if constexpr (std::is_same_v<T, float>)
+        if (xa) xin = xa->materialize();
+      conv2d_backward_weight(xin, n.grad, p, dw, need_b ? &db : nullptr, prec);
       accumulate(nw, std::move(dw));
       if (need_b) accumulate(*nb, std::move(db));
     }
@@ -51,8 +61,10 @@ VarT<T> relu(const VarT<T>& x) {
   });
 }
 
+namespace {
+// The double path (gradchecks): x and r saved as they are.
 template <class T>
-VarT<T> conv_relu_bn_train(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const VarT<T>& gamma,
+VarT<T> conv_relu_bn_train_exact(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const VarT<T>& gamma,
                            const VarT<T>& beta, TensorT<T>* running_mean, TensorT<T>* running_var,
                            const Conv2dParams& p, const BatchNormParams& bp, Precision prec) {
   conv2d_shape("conv_relu_bn_train", x.value(), w.value(), p);
@@ -96,6 +108,211 @@ VarT<T> conv_relu_bn_train(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b,
     if (nx.requires_grad)
       accumulate_with(nx, xv.shape(), [&](TensorT<T>& g) { conv2d_backward_input(dz, wv, p, g, prec); });
   });
+}
+}  // namespace
+
+namespace {
+// Images per chunk where a batch is processed in parts: about 16 MB of fp32 scratch (one image at
+// the event branch's first level, 64 x 256 x 256).
+int64_t chunk_images(int64_t values_per_image) {
+  return std::max<int64_t>(1, (int64_t{4} << 20) / std::max<int64_t>(values_per_image, 1));
+}
+
+void bf16_to_float_images(const TensorT<uint16_t>& h, int64_t n0, int64_t n1, Tensor& out) {
+  const int64_t per = h.numel() / h.dim(0);
+  const uint16_t* src = h.data() + n0 * per;
+  float* dst = out.data();
+  parallel_for(0, (n1 - n0) * per, 1 << 16, [&](int64_t i0, int64_t i1) {
+    for (int64_t i = i0; i < i1; ++i) dst[i] = bf16_to_float(src[i]);
+  });
+}
+
+// The fused VGG block in float (optionally with the 2x2 max-pool after it), built so a training
+// step holds each activation once:
+// - the output is an AffineValue over r (fp32, or bf16 bits on the bf16 path): the next block reads
+//   r and the affine, and its input is recomputed per chunk of images when it needs it (forward
+//   conv, grad-weight); nothing keeps a second full-resolution copy;
+// - with the pool, the full-resolution BN output exists one chunk at a time, and the backward takes
+//   the pooled gradient and the argmax straight into BN's backward (no full-resolution dy);
+// - the backward drops r once BN's backward has run, and the input once grad-weight has run, and
+//   on the bf16 path writes dz as bf16 bits (what the GEMMs read anyway).
+Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, const Var& beta, Tensor* running_mean,
+                Tensor* running_var, const Conv2dParams& p, const BatchNormParams& bp, Precision prec, bool pool) {
+  const char* op = pool ? "conv_relu_bn_pool_train" : "conv_relu_bn_train";
+  const Shape xs = x.shape();
+  if (xs.size() != 4 || w.shape().size() != 4 || xs[1] != w.shape()[1])
+    fail(op, "input ", shape_str(xs), " and weight ", shape_str(w.shape()),
+         " do not match: need x [N,C,H,W] and w [M,C,KH,KW]");
+  const bool half = effective_precision(prec) == Precision::kBf16;
+  std::shared_ptr<const AffineValue> xa = x.node()->affine;
+  const bool have_value = x.node()->value.defined();
+  const Shape rs = conv2d_output_shape(xs, w.shape(), p);
+  const int64_t N = xs[0], C = xs[1], H = xs[2], W = xs[3], M = rs[1];
+  if (pool && (rs[2] < 2 || rs[3] < 2)) fail(op, "output ", shape_str(rs), " is smaller than 2x2");
+  const int64_t k = chunk_images(std::max(C * H * W, M * rs[2] * rs[3]));
+  const Tensor* bias = b.defined() ? &b.value() : nullptr;
+  Tensor r = Tensor::empty(rs);
+  if (have_value) {
+    conv2d_forward(x.node()->value, w.value(), bias, p, r, prec, /*relu=*/true);
+  } else {
+    Tensor scratch = Tensor::empty({std::min(k, N), C, H, W});
+    for (int64_t n0 = 0; n0 < N; n0 += k) {
+      const int64_t n1 = std::min(N, n0 + k);
+      Tensor xc = scratch.slice_batch(0, n1 - n0), rc = r.slice_batch(n0, n1);
+      xa->materialize(n0, n1, xc.data());
+      conv2d_forward(xc, w.value(), bias, p, rc, prec, /*relu=*/true);
+    }
+  }
+  Tensor mean = Tensor::empty({M}), invstd = Tensor::empty({M}), scale = Tensor::empty({M}), shift = Tensor::empty({M});
+  TensorT<uint16_t> rh = half ? TensorT<uint16_t>::empty(rs) : TensorT<uint16_t>();
+  Tensor no_y;
+  batchnorm2d_train_forward(r, gamma.value(), beta.value(), bp, no_y, mean, invstd, running_mean, running_var,
+                            half ? &rh : nullptr, &scale, &shift);
+  auto av = std::make_shared<AffineValue>();
+  av->shape = rs;
+  av->scale = scale;
+  av->shift = shift;
+  if (half) av->h = rh;
+  else av->f = r;
+  r = Tensor();
+  rh = TensorT<uint16_t>();
+  Tensor out;
+  TensorT<uint8_t> am;
+  if (pool) {
+    out = Tensor::empty({N, M, rs[2] / 2, rs[3] / 2});
+    am = TensorT<uint8_t>::empty(out.shape());
+    Tensor ys = Tensor::empty({std::min(k, N), M, rs[2], rs[3]});
+    for (int64_t n0 = 0; n0 < N; n0 += k) {
+      const int64_t n1 = std::min(N, n0 + k);
+      Tensor yc = ys.slice_batch(0, n1 - n0), oc = out.slice_batch(n0, n1);
+      TensorT<uint8_t> ac = am.slice_batch(n0, n1);
+      av->materialize(n0, n1, yc.data());
+      maxpool2x2_forward(yc, oc, ac);
+    }
+  }
+  std::vector<Var> in{x, w, gamma, beta};
+  const bool has_b = b.defined();
+  if (has_b) in.push_back(b);
+  // The input is saved in its compact form when it has one (shared with the block that made it). On
+  // the bf16 path another computed input (a max-pool's output) is saved as bf16 bits: the operand
+  // the GEMMs read (rounding again is exact), at half the memory. A leaf stays as the caller holds it.
+  Tensor xv;
+  if (!xa && half && !x.node()->is_leaf) {
+    auto q = std::make_shared<AffineValue>();
+    q->shape = xs;
+    q->h = TensorT<uint16_t>::empty(xs);
+    q->scale = Tensor::full({C}, 1.f);
+    q->shift = Tensor({C});
+    const float* src = x.value().data();
+    uint16_t* dst = q->h.data();
+    parallel_for(0, x.value().numel(), 1 << 16, [&](int64_t i0, int64_t i1) {
+      for (int64_t i = i0; i < i1; ++i) dst[i] = float_to_bf16(src[i]);
+    });
+    xa = std::move(q);
+  } else if (!xa) {
+    xv = x.value();
+  }
+  Tensor wv = w.value(), gv = gamma.value();
+  Var y = record<float>(op, std::move(out), in,
+                        [xa, xv, xs, wv, gv, av, am, mean, invstd, p, prec, pool, has_b, k](Node<float>& n) mutable {
+    Node<float>& nx = *n.parents[0];
+    Node<float>& nw = *n.parents[1];
+    Node<float>* nb = has_b ? n.parents[4].get() : nullptr;
+    const int64_t N = xs[0], M = gv.numel();
+    const Shape rs = av->shape;
+    Tensor dg = Tensor::empty({M}), dbeta = Tensor::empty({M}), db = Tensor::empty({M});
+    Tensor dzf;
+    TensorT<uint16_t> dzh;
+    if (pool) {
+      if (av->h.defined()) {
+        dzh = TensorT<uint16_t>::empty(rs);
+        relu_batchnorm_pool_train_backward(av->h, n.grad, am, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
+      } else {
+        dzf = Tensor::empty(rs);
+        relu_batchnorm_pool_train_backward(av->f, n.grad, am, gv, mean, invstd, dzf, dg, dbeta, nb ? &db : nullptr);
+      }
+      n.grad = Tensor();
+      am = TensorT<uint8_t>();
+    } else {
+      // n.grad is this node's own buffer (accumulate gives every node a private one): dz overwrites it.
+      if (av->h.defined()) relu_batchnorm_train_backward(av->h, n.grad, gv, mean, invstd, n.grad, dg, dbeta, nb ? &db : nullptr);
+      else relu_batchnorm_train_backward(av->f, n.grad, gv, mean, invstd, n.grad, dg, dbeta, nb ? &db : nullptr);
+      dzf = n.grad;
+    }
+    av.reset();
+    accumulate(*n.parents[2], std::move(dg));
+    accumulate(*n.parents[3], std::move(dbeta));
+    if (nb) accumulate(*nb, std::move(db));
+    const bool chunked = xa || dzh.defined();
+    Tensor dz_scratch, x_scratch;
+    auto dz_chunk = [&](int64_t n0, int64_t n1) {
+      if (dzf.defined()) return dzf.slice_batch(n0, n1);
+      if (!dz_scratch.defined()) dz_scratch = Tensor::empty({std::min(k, N), rs[1], rs[2], rs[3]});
+      Tensor t = dz_scratch.slice_batch(0, n1 - n0);
+      bf16_to_float_images(dzh, n0, n1, t);
+      return t;
+    };
+    auto x_chunk = [&](int64_t n0, int64_t n1) {
+      if (xv.defined()) return xv.slice_batch(n0, n1);
+      if (!x_scratch.defined()) x_scratch = Tensor::empty({std::min(k, N), xs[1], xs[2], xs[3]});
+      Tensor t = x_scratch.slice_batch(0, n1 - n0);
+      xa->materialize(n0, n1, t.data());
+      return t;
+    };
+    if (nw.requires_grad) {
+      Tensor dw = Tensor::empty(wv.shape());
+      if (!chunked) {
+        conv2d_backward_weight(xv, dzf, p, dw, static_cast<Tensor*>(nullptr), prec);
+      } else {
+        Tensor part = Tensor::empty(wv.shape());
+        for (int64_t n0 = 0; n0 < N; n0 += k) {  // chunks summed in order: thread-count independent
+          const int64_t n1 = std::min(N, n0 + k);
+          conv2d_backward_weight(x_chunk(n0, n1), dz_chunk(n0, n1), p, n0 ? part : dw, static_cast<Tensor*>(nullptr), prec);
+          if (n0)
+            for (int64_t i = 0; i < dw.numel(); ++i) dw[i] += part[i];
+        }
+      }
+      accumulate(nw, std::move(dw));
+    }
+    xa.reset();
+    xv = Tensor();
+    x_scratch = Tensor();
+    if (nx.requires_grad)
+      accumulate_with(nx, xs, [&](Tensor& g) {
+        if (!dzh.defined()) {
+          conv2d_backward_input(dzf, wv, p, g, prec);
+          return;
+        }
+        for (int64_t n0 = 0; n0 < N; n0 += k) {
+          const int64_t n1 = std::min(N, n0 + k);
+          Tensor gc = g.slice_batch(n0, n1);
+          conv2d_backward_input(dz_chunk(n0, n1), wv, p, gc, prec);
+        }
+      });
+  });
+  if (!pool) y.node()->affine = av;
+  return y;
+}
+}  // namespace
+
+template <class T>
+VarT<T> conv_relu_bn_train(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const VarT<T>& gamma,
+                           const VarT<T>& beta, TensorT<T>* running_mean, TensorT<T>* running_var,
+                           const Conv2dParams& p, const BatchNormParams& bp, Precision prec) {
+  if constexpr (std::is_same_v<T, float>)
+    return fused_block(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec, /*pool=*/false);
+  else
+    return conv_relu_bn_train_exact(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec);
+}
+
+template <class T>
+VarT<T> conv_relu_bn_pool_train(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const VarT<T>& gamma,
+                                const VarT<T>& beta, TensorT<T>* running_mean, TensorT<T>* running_var,
+                                const Conv2dParams& p, const BatchNormParams& bp, Precision prec) {
+  if constexpr (std::is_same_v<T, float>)
+    return fused_block(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec, /*pool=*/true);
+  else
+    return maxpool2x2(conv_relu_bn_train_exact(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec));
 }
 
 template <class T>
@@ -587,6 +804,9 @@ template <class T> VarT<T> matmul_tn(const VarT<T>& a, const VarT<T>& b) {
   template VarT<T> conv_relu_bn_train<T>(const VarT<T>&, const VarT<T>&, const VarT<T>&, const VarT<T>&,       \
                                          const VarT<T>&, TensorT<T>*, TensorT<T>*, const Conv2dParams&,         \
                                          const BatchNormParams&, Precision);                                                           \
+  template VarT<T> conv_relu_bn_pool_train<T>(const VarT<T>&, const VarT<T>&, const VarT<T>&, const VarT<T>&,  \
+                                              const VarT<T>&, TensorT<T>*, TensorT<T>*, const Conv2dParams&,    \
+                                              const BatchNormParams&, Precision);                               \
   template VarT<T> batchnorm2d<T>(const VarT<T>&, const VarT<T>&, const VarT<T>&, TensorT<T>*,        \
                                   TensorT<T>*, bool, const BatchNormParams&);                         \
   template VarT<T> maxpool2x2<T>(const VarT<T>&);                                                     \

@@ -17,12 +17,20 @@ template <class T> VarT<T> conv2d(const VarT<T>& x, const VarT<T>& w, const VarT
 template <class T> VarT<T> relu(const VarT<T>& x);  // max(0, x)
 // A VGG block in train mode, fused: batchnorm2d(relu(conv2d(x, w, b))) with batch statistics
 // (running stats updated when given), as the three ops give it. The ReLU runs in the conv's output
-// stage; saved for backward: x, w and r = relu(conv + b) only (r rounded to bf16 when prec is
-// kBf16: half the memory), never the conv output or a second copy of r (core/relu_batchnorm.h).
+// stage; each activation is held once, as r = relu(conv + b) (rounded to bf16 when prec is kBf16:
+// half the memory): the float output is a compact AffineValue over r (autograd/var.h) that the next
+// block reads in place, and an input in that form is recomputed per chunk of images where a
+// kernel needs it. On the bf16 path the BN output is computed from the rounded r.
 template <class T>
 VarT<T> conv_relu_bn_train(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const VarT<T>& gamma,
                            const VarT<T>& beta, TensorT<T>* running_mean, TensorT<T>* running_var,
                            const Conv2dParams& p, const BatchNormParams& bp, Precision prec = Precision::kFp32);
+// maxpool2x2(conv_relu_bn_train(...)) as one op: the full-resolution BN output exists only a chunk
+// of images at a time, and the backward feeds the pooled gradient straight into BN's backward.
+template <class T>
+VarT<T> conv_relu_bn_pool_train(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const VarT<T>& gamma,
+                                const VarT<T>& beta, TensorT<T>* running_mean, TensorT<T>* running_var,
+                                const Conv2dParams& p, const BatchNormParams& bp, Precision prec = Precision::kFp32);
 // Train mode uses batch statistics and updates running stats (when given); eval uses running stats.
 template <class T>
 VarT<T> batchnorm2d(const VarT<T>& x, const VarT<T>& gamma, const VarT<T>& beta,

@@ -1,6 +1,9 @@
 #include "autograd/var.h"
 
+#include <type_traits>
 #include <unordered_set>
+
+#include "core/relu_batchnorm.h"
 
 namespace evn::ag {
 
@@ -11,6 +14,25 @@ thread_local bool g_grad_enabled = true;
 bool grad_enabled() { return g_grad_enabled; }
 NoGradGuard::NoGradGuard() : prev_(g_grad_enabled) { g_grad_enabled = false; }
 NoGradGuard::~NoGradGuard() { g_grad_enabled = prev_; }
+
+Tensor AffineValue::materialize() const {
+  Tensor v = Tensor::empty(shape);
+  materialize(0, shape[0], v.data());
+  return v;
+}
+
+void AffineValue::materialize(int64_t n0, int64_t n1, float* out) const {
+  if (n0 < 0 || n1 < n0 || n1 > shape[0]) fail("autograd", "AffineValue images [", n0, ", ", n1, ") of ", shape_str(shape));
+  const int64_t C = shape[1], HW = shape_numel(shape) / (shape[0] * C);
+  if (h.defined()) affine_channels(h.data() + n0 * C * HW, n1 - n0, C, HW, scale.data(), shift.data(), out);
+  else affine_channels(f.data() + n0 * C * HW, n1 - n0, C, HW, scale.data(), shift.data(), out);
+}
+
+template <class T>
+void VarT<T>::materialize() const {
+  if constexpr (std::is_same_v<T, float>) node_->value = node_->affine->materialize();
+  else fail("autograd", "a compact (affine) value on a non-float node");
+}
 
 template <class T>
 VarT<T>::VarT(TensorT<T> value, bool requires_grad) : node_(std::make_shared<Node<T>>()) {

@@ -16,9 +16,23 @@
 
 namespace evn::ag {
 
+// A float value kept in a compact form: value[n, c, ...] = fma(r[n, c, ...], scale[c], shift[c]), r
+// in fp32 (f) or as bf16 bits (h); a fused VGG block's BatchNorm output, whose r its backward keeps
+// anyway. A node may hold only this: ops that understand it read r directly, value() recomputes the
+// tensor on first use (the forward's own bits: core/relu_batchnorm.h affine_channels).
+struct AffineValue {
+  Shape shape;                 // [N, C, H, W]
+  Tensor f;                    // r in fp32, or
+  TensorT<uint16_t> h;         // r as bf16 bits
+  Tensor scale, shift;         // [C]
+  Tensor materialize() const;  // the whole value
+  void materialize(int64_t n0, int64_t n1, float* out) const;  // images [n0, n1) into out
+};
+
 template <class T>
 struct Node {
   TensorT<T> value;
+  std::shared_ptr<const AffineValue> affine;  // float only: value may be left undefined until read
   TensorT<T> grad;            // undefined until a gradient arrives
   bool requires_grad = false;
   bool is_leaf = true;
@@ -56,9 +70,19 @@ class VarT {
   ~VarT() { release(); }
 
   bool defined() const { return node_ != nullptr; }
-  const TensorT<T>& value() const { return node_->value; }
-  TensorT<T>& value() { return node_->value; }
-  const Shape& shape() const { return node_->value.shape(); }
+  const TensorT<T>& value() const {
+    if (node_->affine && !node_->value.defined()) materialize();
+    return node_->value;
+  }
+  TensorT<T>& value() {
+    if (node_->affine && !node_->value.defined()) materialize();
+    return node_->value;
+  }
+  const Shape& shape() const {
+    return node_->value.defined() || !node_->affine ? node_->value.shape() : node_->affine->shape;
+  }
+  // The compact form, when this value has one (it may then never have been materialized).
+  const AffineValue* affine() const { return node_ ? node_->affine.get() : nullptr; }
   const TensorT<T>& grad() const { return node_->grad; }
   TensorT<T>& grad() { return node_->grad; }
   bool requires_grad() const { return node_ && node_->requires_grad; }
@@ -75,10 +99,13 @@ class VarT {
   }
   void release() {
     if (!node_) return;
-    if (node_->handles.fetch_sub(1, std::memory_order_acq_rel) == 1 && !node_->is_leaf && node_->requires_grad)
+    if (node_->handles.fetch_sub(1, std::memory_order_acq_rel) == 1 && !node_->is_leaf && node_->requires_grad) {
       node_->value = TensorT<T>();
+      node_->affine.reset();  // closures that need r keep their own reference
+    }
     node_.reset();
   }
+  void materialize() const;
   std::shared_ptr<Node<T>> node_;
 };
 

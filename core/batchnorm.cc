@@ -28,7 +28,8 @@ template <class T>
 void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, const TensorT<T>& beta,
                                const BatchNormParams& p, TensorT<T>& y, TensorT<T>& mean,
                                TensorT<T>& invstd, TensorT<T>* running_mean,
-                               TensorT<T>* running_var, TensorT<uint16_t>* x_bf16) {
+                               TensorT<T>* running_var, TensorT<uint16_t>* x_bf16, TensorT<T>* scale_out,
+                               TensorT<T>* shift_out) {
   const char* op = "batchnorm2d_train_forward";
   if (x_bf16) {
     if constexpr (!std::is_same_v<T, float>) fail(op, "a bf16 copy is for float tensors only");
@@ -39,7 +40,10 @@ void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, con
   for (auto* v : {&gamma, &beta}) check_channels(op, x, *v, "gamma/beta");
   check_channels(op, x, mean, "mean");
   check_channels(op, x, invstd, "invstd");
-  check_shape(op, "output", y, x.shape());
+  const bool write_y = y.defined();
+  if (write_y) check_shape(op, "output", y, x.shape());
+  if (scale_out) check_channels(op, x, *scale_out, "scale");
+  if (shift_out) check_channels(op, x, *shift_out, "shift");
   if (running_mean) check_channels(op, x, *running_mean, "running_mean");
   if (running_var) check_channels(op, x, *running_var, "running_var");
   const int64_t N = x.dim(0), C = x.dim(1), HW = x.dim(2) * x.dim(3), cnt = N * HW;
@@ -67,10 +71,14 @@ void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, con
       mean[c] = static_cast<T>(mu);
       invstd[c] = static_cast<T>(is);
       const T scale = static_cast<T>(gamma[c] * is), shift = static_cast<T>(beta[c] - mu * gamma[c] * is);
+      if (scale_out) (*scale_out)[c] = scale;
+      if (shift_out) (*shift_out)[c] = shift;
       for (int64_t n = 0; n < N; ++n) {
         const T* xp = x.data() + (n * C + c) * HW;
-        T* yp = y.data() + (n * C + c) * HW;
-        for (int64_t i = 0; i < HW; ++i) yp[i] = xp[i] * scale + shift;
+        if (write_y) {  // fma: the recomputation from x (affine_channels) gives the same bits
+          T* yp = y.data() + (n * C + c) * HW;
+          for (int64_t i = 0; i < HW; ++i) yp[i] = std::fma(xp[i], scale, shift);
+        }
         if constexpr (std::is_same_v<T, float>) {
           if (x_bf16) {
             uint16_t* hp = x_bf16->data() + (n * C + c) * HW;
@@ -155,7 +163,8 @@ void batchnorm2d_eval_forward(const TensorT<T>& x, const TensorT<T>& gamma, cons
   template void batchnorm2d_train_forward<T>(const TensorT<T>&, const TensorT<T>&,               \
                                              const TensorT<T>&, const BatchNormParams&,          \
                                              TensorT<T>&, TensorT<T>&, TensorT<T>&, TensorT<T>*, \
-                                             TensorT<T>*, TensorT<uint16_t>*);                   \
+                                             TensorT<T>*, TensorT<uint16_t>*, TensorT<T>*,       \
+                                             TensorT<T>*);                                       \
   template void batchnorm2d_train_backward<T>(const TensorT<T>&, const TensorT<T>&,              \
                                               const TensorT<T>&, const TensorT<T>&,              \
                                               const TensorT<T>&, TensorT<T>&, TensorT<T>&,       \

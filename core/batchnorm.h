@@ -14,11 +14,15 @@ struct BatchNormParams {
 // Train mode. Writes y and the per-channel mean and inverse std (for the backward); updates the
 // running stats when they are given (non-null). x_bf16 (float only, may be null) receives x rounded
 // to bf16 in the same pass that writes y: the bf16 training path's saved activation.
+// y = fma(x, scale[c], shift[c]) with scale = gamma * invstd, shift = beta - mean * scale; scale and
+// shift (may be null) receive that affine, so y can be recomputed bit for bit from x later. y may be
+// an undefined tensor: then only the statistics (and x_bf16, scale, shift) are written.
 template <class T>
 void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, const TensorT<T>& beta,
                                const BatchNormParams& p, TensorT<T>& y, TensorT<T>& mean,
                                TensorT<T>& invstd, TensorT<T>* running_mean,
-                               TensorT<T>* running_var, TensorT<uint16_t>* x_bf16 = nullptr);
+                               TensorT<T>* running_var, TensorT<uint16_t>* x_bf16 = nullptr,
+                               TensorT<T>* scale = nullptr, TensorT<T>* shift = nullptr);
 
 // Backward of the train-mode forward, from its output y (xhat = (y - beta) / gamma is not used:
 // we take x, mean and invstd so gamma = 0 stays exact).

@@ -4,6 +4,11 @@
 #include "core/detail/lane_sum.h"
 #include "core/parallel.h"
 
+#include <algorithm>
+#include <cmath>
+#include <type_traits>
+#include <vector>
+
 namespace evn {
 
 namespace {
@@ -59,6 +64,91 @@ void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, co
     }
   });
 }
+
+template <class T, class R, class D>
+void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g, const TensorT<uint8_t>& argmax,
+                                        const TensorT<T>& gamma, const TensorT<T>& mean, const TensorT<T>& invstd,
+                                        TensorT<D>& dz, TensorT<T>& dgamma, TensorT<T>& dbeta, TensorT<T>* dbias) {
+  const char* op = "relu_batchnorm_pool_train_backward";
+  check_ndim(op, "activation", r, 4);
+  const int64_t N = r.dim(0), C = r.dim(1), H = r.dim(2), W = r.dim(3), OH = H / 2, OW = W / 2, P = OH * OW;
+  check_shape(op, "pooled grad_output", g, {N, C, OH, OW});
+  if (argmax.shape() != g.shape())
+    fail(op, "argmax has shape ", shape_str(argmax.shape()), ", expected ", shape_str(g.shape()));
+  check_shape(op, "grad_input", dz, r.shape());
+  for (const TensorT<T>* v : {&gamma, &mean, &invstd, static_cast<const TensorT<T>*>(&dgamma),
+                              static_cast<const TensorT<T>*>(&dbeta)})
+    check_shape(op, "per-channel", *v, {C});
+  if (dbias) check_shape(op, "grad_bias", *dbias, {C});
+  const int64_t HW = H * W;
+  const double cnt = static_cast<double>(N * HW);
+  // Full-resolution index of pooled value j of a plane.
+  auto at = [OW, W](const uint8_t* ap, int64_t j) {
+    const int64_t oh = j / OW, ow = j % OW;
+    return (2 * oh + (ap[j] >> 1)) * W + 2 * ow + (ap[j] & 1);
+  };
+  parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
+    std::vector<T> dy(static_cast<size_t>(HW));
+    for (int64_t c = c0; c < c1; ++c) {
+      const double mu = mean[c], is = invstd[c];
+      double sdy = 0, sdyr = 0;
+      for (int64_t n = 0; n < N; ++n) {
+        const R* rp = r.data() + (n * C + c) * HW;
+        const T* gp = g.data() + (n * C + c) * P;
+        const uint8_t* ap = argmax.data() + (n * C + c) * P;
+        sdy += lane_sum(P, [&](int64_t j) { return static_cast<double>(gp[j]); });
+        sdyr += lane_sum(P, [&](int64_t j) { return static_cast<double>(gp[j]) * (value(rp[at(ap, j)]) - mu); });
+      }
+      sdyr *= is;
+      dbeta[c] = static_cast<T>(sdy);
+      dgamma[c] = static_cast<T>(sdyr);
+      const double k = gamma[c] * is;
+      const T a = static_cast<T>(k), b = static_cast<T>(-k * sdy / cnt), gg = static_cast<T>(-k * sdyr / cnt * is);
+      const T muT = static_cast<T>(mu);
+      double sdz = 0;
+      for (int64_t n = 0; n < N; ++n) {
+        const R* rp = r.data() + (n * C + c) * HW;
+        const T* gp = g.data() + (n * C + c) * P;
+        const uint8_t* ap = argmax.data() + (n * C + c) * P;
+        std::fill(dy.begin(), dy.end(), T(0));
+        for (int64_t j = 0; j < P; ++j) dy[static_cast<size_t>(at(ap, j))] = gp[j];
+        D* o = dz.data() + (n * C + c) * HW;
+        auto dzv = [&](int64_t i) {
+          const T rv = static_cast<T>(value(rp[i]));
+          return rv > T(0) ? a * dy[static_cast<size_t>(i)] + b + gg * (rv - muT) : T(0);
+        };
+        if (dbias) sdz += lane_sum(HW, [&](int64_t i) { return static_cast<double>(dzv(i)); });
+        for (int64_t i = 0; i < HW; ++i) {
+          if constexpr (std::is_same_v<D, uint16_t>) o[i] = float_to_bf16(static_cast<float>(dzv(i)));
+          else o[i] = dzv(i);
+        }
+      }
+      if (dbias) (*dbias)[c] = static_cast<T>(sdz);
+    }
+  });
+}
+
+template <class R>
+void affine_channels(const R* r, int64_t n_images, int64_t C, int64_t HW, const float* scale, const float* shift,
+                     float* out) {
+  parallel_for(0, n_images * C, 1, [&](int64_t p0, int64_t p1) {
+    for (int64_t p = p0; p < p1; ++p) {
+      const float sc = scale[p % C], sh = shift[p % C];
+      const R* rp = r + p * HW;
+      float* o = out + p * HW;
+      for (int64_t i = 0; i < HW; ++i) o[i] = std::fma(static_cast<float>(value(rp[i])), sc, sh);
+    }
+  });
+}
+
+template void relu_batchnorm_pool_train_backward<float, float, float>(const Tensor&, const Tensor&, const TensorT<uint8_t>&,
+    const Tensor&, const Tensor&, const Tensor&, Tensor&, Tensor&, Tensor&, Tensor*);
+template void relu_batchnorm_pool_train_backward<float, uint16_t, uint16_t>(const TensorT<uint16_t>&, const Tensor&,
+    const TensorT<uint8_t>&, const Tensor&, const Tensor&, const Tensor&, TensorT<uint16_t>&, Tensor&, Tensor&, Tensor*);
+template void relu_batchnorm_pool_train_backward<double, double, double>(const TensorD&, const TensorD&,
+    const TensorT<uint8_t>&, const TensorD&, const TensorD&, const TensorD&, TensorD&, TensorD&, TensorD&, TensorD*);
+template void affine_channels<float>(const float*, int64_t, int64_t, int64_t, const float*, const float*, float*);
+template void affine_channels<uint16_t>(const uint16_t*, int64_t, int64_t, int64_t, const float*, const float*, float*);
 
 template void relu_batchnorm_train_backward<float, float>(const Tensor&, const Tensor&, const Tensor&, const Tensor&,
                                                           const Tensor&, Tensor&, Tensor&, Tensor&, Tensor*);

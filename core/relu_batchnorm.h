@@ -17,4 +17,22 @@ void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, co
                                    const TensorT<T>& mean, const TensorT<T>& invstd, TensorT<T>& dz,
                                    TensorT<T>& dgamma, TensorT<T>& dbeta, TensorT<T>* dbias);
 
+// The same backward when a 2x2 max-pool follows the block (its forward ran on y): g is the pooled
+// gradient [N,C,H/2,W/2] and argmax the window index (core/pool.h) of each pooled value, so the
+// full-resolution dy (g at each window's maximum, 0 elsewhere) is never stored. dz is written as
+// D: float, or uint16_t for bf16 bits rounded to nearest even (what the bf16 GEMMs read anyway,
+// at half the memory). dbias sums the unrounded dz. Equals maxpool2x2_backward followed by
+// relu_batchnorm_train_backward (tested).
+template <class T, class R, class D>
+void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g, const TensorT<uint8_t>& argmax,
+                                        const TensorT<T>& gamma, const TensorT<T>& mean, const TensorT<T>& invstd,
+                                        TensorT<D>& dz, TensorT<T>& dgamma, TensorT<T>& dbeta, TensorT<T>* dbias);
+
+// out[n,c,i] = fma(r[n,c,i], scale[c], shift[c]) over n_images images of C planes of HW values, r as
+// float or as bf16 bits (uint16_t): a BatchNorm output recomputed from its saved input, bit for bit
+// what batchnorm2d_train_forward wrote (it uses the same fma).
+template <class R>
+void affine_channels(const R* r, int64_t n_images, int64_t C, int64_t HW, const float* scale, const float* shift,
+                     float* out);
+
 }  // namespace evn

@@ -1,5 +1,7 @@
 #include "core/tensor.h"
 
+#include <algorithm>
+#include <cstdint>
 #include <cstdlib>
 #include <map>
 #include <mutex>
@@ -32,6 +34,9 @@ namespace {
 // Large blocks are cached by exact size and reused: a training step allocates the same
 // activation shapes every time, and fresh mmap'd pages cost a page fault per 4 KiB (PERF.md notes
 // PyTorch spending 421 s of system time in allocation churn). Small blocks go to malloc.
+// The cache never holds memory beyond the high-water mark of live large blocks: a miss that would
+// push live + cached past it first frees cached blocks (largest first). So the cache costs no peak
+// RSS over what the workload itself needs live, and in a repeating step it settles into hits.
 class BlockCache {
  public:
   static constexpr size_t kMinBytes = size_t{256} << 10;
@@ -50,15 +55,39 @@ class BlockCache {
         void* p = it->second;
         free_.erase(it);
         cached_ -= bytes;
+        note_live(bytes);
         return p;
       }
+      ++stats_.misses;
+      // Make room under the high-water mark before taking fresh pages.
+      const size_t mark = std::max(stats_.peak_live, live_ + bytes);
+      while (!free_.empty() && live_ + cached_ + bytes > mark) {
+        auto last = std::prev(free_.end());
+        munmap(last->second, last->first);
+        cached_ -= last->first;
+        free_.erase(last);
+      }
+      note_live(bytes);
     }
-    if (bytes >= 4 * kHugeBytes) {  // rounding up costs at most a quarter
-      // 2 MiB-aligned and advised as transparent huge pages: one fault per 2 MiB instead of 512
-      // (first-touch faults dominated a one-shot 1024x1024 extraction).
-      const size_t rounded = (bytes + kHugeBytes - 1) / kHugeBytes * kHugeBytes;
-      void* p = std::aligned_alloc(kHugeBytes, rounded);
-      if (p) madvise(p, rounded, MADV_HUGEPAGE);
+    if (bytes >= kMinBytes) {
+      // Straight from mmap, so a freed block goes back to the system at once (malloc's heap kept
+      // freed mid-size blocks resident: RSS above the live peak). 2 MiB-aligned sizes of 8 MiB and
+      // more are advised as transparent huge pages: one fault per 2 MiB instead of 512 (first-touch
+      // faults dominated a one-shot 1024x1024 extraction).
+      if (bytes < 4 * kHugeBytes) {
+        void* p = mmap(nullptr, bytes, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
+        return p == MAP_FAILED ? nullptr : p;
+      }
+      // Map 2 MiB more, keep the 2 MiB-aligned part, unmap the ends.
+      char* raw = static_cast<char*>(mmap(nullptr, bytes + kHugeBytes, PROT_READ | PROT_WRITE,
+                                          MAP_PRIVATE | MAP_ANONYMOUS, -1, 0));
+      if (raw == MAP_FAILED) return nullptr;
+      const uintptr_t a = reinterpret_cast<uintptr_t>(raw);
+      char* p = reinterpret_cast<char*>((a + kHugeBytes - 1) / kHugeBytes * kHugeBytes);
+      if (p > raw) munmap(raw, static_cast<size_t>(p - raw));
+      const size_t tail = static_cast<size_t>(raw + bytes + kHugeBytes - (p + bytes));
+      if (tail) munmap(p + bytes, tail);
+      madvise(p, bytes, MADV_HUGEPAGE);
       return p;
     }
     return std::aligned_alloc(64, bytes);
@@ -66,10 +95,11 @@ class BlockCache {
   void put(void* p, size_t bytes) {
     if (bytes >= kMinBytes) {
       std::lock_guard<std::mutex> lock(mu_);
+      live_ -= bytes;
       if (bytes <= kMaxCached) {
         // Evict the smallest cached blocks first: shapes of the current workload replace old ones.
         while (cached_ + bytes > kMaxCached && !free_.empty()) {
-          std::free(free_.begin()->second);
+          munmap(free_.begin()->second, free_.begin()->first);
           cached_ -= free_.begin()->first;
           free_.erase(free_.begin());
         }
@@ -77,14 +107,33 @@ class BlockCache {
         cached_ += bytes;
         return;
       }
+      munmap(p, bytes);
+      return;
     }
     std::free(p);
   }
+  TensorMemoryStats stats() {
+    std::lock_guard<std::mutex> lock(mu_);
+    TensorMemoryStats s = stats_;
+    s.live_bytes = live_;
+    s.cached_bytes = cached_;
+    return s;
+  }
+  void reset_peak() {
+    std::lock_guard<std::mutex> lock(mu_);
+    stats_.peak_live = live_;
+    stats_.misses = 0;
+  }
 
  private:
+  void note_live(size_t bytes) {
+    live_ += bytes;
+    stats_.peak_live = std::max(stats_.peak_live, live_);
+  }
   std::mutex mu_;
   std::multimap<size_t, void*> free_;
-  size_t cached_ = 0;
+  size_t cached_ = 0, live_ = 0;
+  TensorMemoryStats stats_;
 };
 
 BlockCache& block_cache() {
@@ -95,13 +144,18 @@ BlockCache& block_cache() {
 template <class T>
 std::shared_ptr<T[]> alloc_aligned(int64_t n) {
   size_t bytes = static_cast<size_t>(n) * sizeof(T);
-  bytes = bytes >= BlockCache::kMinBytes ? (bytes + 4095) / 4096 * 4096 : (bytes + 63) / 64 * 64;
+  // Large blocks: whole pages, and whole 2 MiB huge pages from 8 MiB on (rounding costs at most a quarter).
+  if (bytes >= 4 * BlockCache::kHugeBytes) bytes = (bytes + BlockCache::kHugeBytes - 1) / BlockCache::kHugeBytes * BlockCache::kHugeBytes;
+  else bytes = bytes >= BlockCache::kMinBytes ? (bytes + 4095) / 4096 * 4096 : (bytes + 63) / 64 * 64;
   if (bytes == 0) bytes = 64;
   void* p = block_cache().get(bytes);
   if (!p) fail("tensor", "out of memory allocating ", bytes, " bytes");
   return std::shared_ptr<T[]>(static_cast<T*>(p), [bytes](T* q) { block_cache().put(q, bytes); });
 }
 }  // namespace
+
+TensorMemoryStats tensor_memory_stats() { return block_cache().stats(); }
+void reset_tensor_memory_peak() { block_cache().reset_peak(); }
 
 template <class T>
 TensorT<T>::TensorT(Shape shape) : shape_(std::move(shape)), numel_(shape_numel(shape_)) {

@@ -15,6 +15,15 @@ using Shape = std::vector<int64_t>;
 std::string shape_str(const Shape& s);        // "[2,17,8,8]"
 int64_t shape_numel(const Shape& s);
 
+// Tensor storage of 256 KiB and more (the activations) goes through a block cache; these are its
+// counters: bytes handed out now, their high-water mark (since the last reset), bytes cached
+// free, and allocations the cache could not serve.
+struct TensorMemoryStats {
+  size_t live_bytes = 0, peak_live = 0, cached_bytes = 0, misses = 0;
+};
+TensorMemoryStats tensor_memory_stats();
+void reset_tensor_memory_peak();  // peak_live = live_bytes, misses = 0
+
 template <class T>
 class TensorT {
  public:

@@ -28,6 +28,13 @@ std::shared_ptr<Sequential> head_out(int64_t in, int64_t out, Rng& rng) {  // 1x
   return s;
 }
 
+// A pair's second block and the max-pool after it run as one op in training (nn::VggBlock).
+Var pair_pooled(Sequential& s, const Var& x) {
+  auto* second = dynamic_cast<VggBlock*>(&s[1]);
+  if (!second) fail("EventBranch", "a backbone pair's second module is not a VggBlock");
+  return second->forward_pooled(s[0].forward(x));
+}
+
 struct Named : Module {  // a plain container for state_dict prefixes
   Var forward(const Var&) override { fail("EventBranch", "container module has no forward"); }
   template <class M>
@@ -61,9 +68,9 @@ EventBranchOutput EventBranch::forward_all(const Var& x) {
   if (s.size() != 4 || s[1] != opt_.in_channels || s[2] % 8 || s[3] % 8)
     fail("EventBranch", "input ", shape_str(s), " must be [N,", opt_.in_channels,
          ",H,W] with H and W multiples of 8 (pad first)");
-  Var h = ag::maxpool2x2(l1_->forward(x));
-  h = ag::maxpool2x2(l2_->forward(h));
-  h = ag::maxpool2x2(l3_->forward(h));
+  Var h = pair_pooled(*l1_, x);
+  h = pair_pooled(*l2_, h);
+  h = pair_pooled(*l3_, h);
   EventBranchOutput out;
   out.features = l4_->forward(h);
   out.logits = det2_->forward(det1_->forward(out.features));

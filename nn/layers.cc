@@ -80,13 +80,22 @@ VggBlock::VggBlock(std::shared_ptr<Conv2d> conv, std::shared_ptr<BatchNorm2d> bn
 
 Var VggBlock::forward(const Var& x) {
   if (!training()) return Sequential::forward(x);
+  return train_forward(x, false);
+}
+
+Var VggBlock::forward_pooled(const Var& x) {
+  if (!training()) return ag::maxpool2x2(Sequential::forward(x));
+  return train_forward(x, true);
+}
+
+Var VggBlock::train_forward(const Var& x, bool pool) {
   const Conv2dOptions& o = conv_->options();
   if (x.shape().size() != 4 || x.shape()[1] != o.in_channels)
     fail("Conv2d", "input ", shape_str(x.shape()), " does not have ", o.in_channels, " channels (NCHW)");
   bn_->count_batch();
-  return ag::conv_relu_bn_train(x, conv_->weight(), o.bias ? conv_->bias() : Var(), bn_->weight(), bn_->bias(),
-                                &bn_->running_mean(), &bn_->running_var(),
-                                Conv2dParams{o.stride, o.stride, o.padding, o.padding}, bn_->params(), precision());
+  auto op = pool ? ag::conv_relu_bn_pool_train<float> : ag::conv_relu_bn_train<float>;
+  return op(x, conv_->weight(), o.bias ? conv_->bias() : Var(), bn_->weight(), bn_->bias(), &bn_->running_mean(),
+            &bn_->running_var(), Conv2dParams{o.stride, o.stride, o.padding, o.padding}, bn_->params(), precision());
 }
 
 Var Sequential::forward(const Var& x) {

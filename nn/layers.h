@@ -88,8 +88,11 @@ class VggBlock : public Sequential {
  public:
   VggBlock(std::shared_ptr<Conv2d> conv, std::shared_ptr<BatchNorm2d> bn);
   Var forward(const Var& x) override;
+  // maxpool2x2(forward(x)); in train mode one fused op (ag::conv_relu_bn_pool_train).
+  Var forward_pooled(const Var& x);
 
  private:
+  Var train_forward(const Var& x, bool pool);
   std::shared_ptr<Conv2d> conv_;
   std::shared_ptr<BatchNorm2d> bn_;
 };

@@ -74,6 +74,7 @@ int run_step_bench(const StepArgs& a) {
   evn::train::SyntheticStep s(o);
   const evn::PeakResult peak = evn::measure_fma_peak(evn::num_threads(), 0.15, 3);
   s.step();  // warm-up: first-touch allocations and caches
+  evn::reset_tensor_memory_peak();
   std::vector<double> secs;
   evn::Progress bar("bench step", a.steps, "steps");
   for (int i = 0; i < a.steps; ++i) {
@@ -104,6 +105,11 @@ int run_step_bench(const StepArgs& a) {
   // The bf16 peak (VDPBF16PS) is twice the fp32 FMA peak on this CPU (PERF.md): the bound for bf16 runs.
   j["peak_gflops_bf16"] = 2 * peak.gflops;
   j["max_rss_bytes"] = max_rss_bytes();
+  // Tensor storage live at once at worst in a timed step, and the fresh allocations per step the
+  // block cache could not serve (0 once the step repeats).
+  const evn::TensorMemoryStats ms = evn::tensor_memory_stats();
+  j["peak_tensor_bytes"] = ms.peak_live;
+  j["allocation_misses_per_step"] = static_cast<double>(ms.misses) / std::max(1, a.steps);
   if (a.json) {
     std::printf("%s\n", j.dump().c_str());
   } else {

@@ -234,6 +234,79 @@ TEST(FusedConvReluBatchNorm, EqualsTheThreeOpsInValuesGradientsAndRunningStats) 
   EXPECT_TRUE(test::all_close(f.dbe, a.dbe, 1e-5, 1e-5));
 }
 
+// The pooled fused block against conv2d -> relu -> batchnorm2d -> maxpool2x2 (odd sizes), and a
+// chain of two fused blocks, whose second reads the first's compact output, against the six ops.
+TEST(FusedConvReluBatchNorm, PooledAndChainedEqualTheSeparateOps) {
+  Rng rng(17);
+  const Tensor x0 = test::random_tensor<float>({3, 4, 11, 9}, rng);
+  const Tensor w1 = test::random_tensor<float>({5, 4, 3, 3}, rng), w2 = test::random_tensor<float>({6, 5, 3, 3}, rng);
+  const Tensor b1 = test::random_tensor<float>({5}, rng), b2 = test::random_tensor<float>({6}, rng);
+  const Tensor g1 = test::random_tensor<float>({5}, rng, 0.5, 1.5), g2 = test::random_tensor<float>({6}, rng, 0.5, 1.5);
+  const Tensor be1 = test::random_tensor<float>({5}, rng), be2 = test::random_tensor<float>({6}, rng);
+  const Tensor R0 = test::random_tensor<float>({3, 6, 5, 4}, rng);
+  struct Out {
+    Tensor y, dx, dw1, dw2, db2, dg1, rm2, rv2;
+    bool compact = false;
+  };
+  auto run = [&](bool fused) {
+    Var x(x0.clone(), true), vw1(w1.clone(), true), vw2(w2.clone(), true), vb1(b1.clone(), true),
+        vb2(b2.clone(), true), vg1(g1.clone(), true), vg2(g2.clone(), true), vbe1(be1.clone(), true),
+        vbe2(be2.clone(), true);
+    Tensor rm1({5}), rv1 = Tensor::full({5}, 1.f), rm2({6}), rv2 = Tensor::full({6}, 1.f);
+    const Conv2dParams p = Conv2dParams::same3x3();
+    Out o;
+    Var y;
+    if (fused) {
+      Var h = conv_relu_bn_train(x, vw1, vb1, vg1, vbe1, &rm1, &rv1, p, BatchNormParams{});
+      o.compact = h.affine() != nullptr && !h.node()->value.defined() && h.shape() == Shape{3, 5, 11, 9};
+      y = conv_relu_bn_pool_train(h, vw2, vb2, vg2, vbe2, &rm2, &rv2, p, BatchNormParams{});
+      o.compact = o.compact && !h.node()->value.defined();  // the second block read r, not the value
+    } else {
+      Var h = batchnorm2d(relu(conv2d(x, vw1, vb1, p)), vg1, vbe1, &rm1, &rv1, true, BatchNormParams{});
+      y = maxpool2x2(batchnorm2d(relu(conv2d(h, vw2, vb2, p)), vg2, vbe2, &rm2, &rv2, true, BatchNormParams{}));
+    }
+    o.y = y.value().clone();
+    sum(mul(y, constant(R0))).backward();
+    o.dx = x.grad(), o.dw1 = vw1.grad(), o.dw2 = vw2.grad(), o.db2 = vb2.grad(), o.dg1 = vg1.grad();
+    o.rm2 = rm2, o.rv2 = rv2;
+    return o;
+  };
+  const Out a = run(false), f = run(true);
+  EXPECT_TRUE(f.compact);
+  EXPECT_TRUE(test::all_close(f.y, a.y, 0, 0));
+  EXPECT_TRUE(test::all_close(f.rm2, a.rm2, 0, 0));
+  EXPECT_TRUE(test::all_close(f.rv2, a.rv2, 0, 0));
+  for (auto [got, want] : {std::pair{f.dx, a.dx}, {f.dw1, a.dw1}, {f.dw2, a.dw2}, {f.db2, a.db2}, {f.dg1, a.dg1}})
+    EXPECT_TRUE(test::all_close(got, want, 1e-5, 1e-5));
+}
+
+// On the bf16 path a block -> block + pool chain keeps only bf16 r of each block and the pooled
+// output after the forward (the input is the caller's leaf), and frees all of it in the backward.
+TEST(FusedConvReluBatchNorm, Bf16ChainHoldsEachActivationOnceAsBf16) {
+  Rng rng(18);
+  const int64_t N = 2, C = 16, M = 16, H = 128, W = 128;
+  Var x(test::random_tensor<float>({N, C, H, W}, rng), true);
+  Var w1(test::random_tensor<float>({M, C, 3, 3}, rng, -0.2, 0.2), true), w2(test::random_tensor<float>({M, M, 3, 3}, rng, -0.2, 0.2), true);
+  Var g1(Tensor::full({M}, 1.f), true), g2(Tensor::full({M}, 1.f), true), be1(Tensor({M}), true), be2(Tensor({M}), true);
+  const Conv2dParams p = Conv2dParams::same3x3();
+  Tensor* no = nullptr;  // no running statistics
+  const size_t before = tensor_memory_stats().live_bytes;
+  Var y;
+  {
+    Var h = conv_relu_bn_train(x, w1, Var(), g1, be1, no, no, p, BatchNormParams{}, Precision::kBf16);
+    y = conv_relu_bn_pool_train(h, w2, Var(), g2, be2, no, no, p, BatchNormParams{}, Precision::kBf16);
+  }
+  const size_t r_bf16 = N * M * H * W * 2, pooled = N * M * (H / 2) * (W / 2) * 4;  // argmax (128 KiB) is below the cache's size
+  if (effective_precision(Precision::kBf16) == Precision::kBf16)
+    EXPECT_EQ(tensor_memory_stats().live_bytes - before, 2 * r_bf16 + pooled);
+  Var l = sum(y);
+  l.backward();
+  y = Var();
+  l = Var();
+  EXPECT_EQ(tensor_memory_stats().live_bytes, before + static_cast<size_t>(N * C * H * W * 4)) << "only x's gradient stays";
+  EXPECT_TRUE(x.grad().defined());
+}
+
 TEST(Tape, IntermediateValuesAreReleasedWithTheirLastHandle) {
   VarD x(R({2, 3}), true);
   VarD h = exp(x);

@@ -15,6 +15,8 @@
 #include "core/parallel.h"
 #include "core/pool.h"
 #include "core/reference/reference.h"
+#include "core/relu_batchnorm.h"
+#include "core/gemm_packed_bf16.h"
 #include "core/softmax.h"
 #include "tests/common/conv_cases.h"
 #include "tests/common/test_util.h"
@@ -26,6 +28,26 @@ using test::random_tensor;
 
 using test::ConvCase;
 using test::conv_cases;
+
+// The block cache serves a repeated size from its free list, and never keeps cached blocks beside
+// a fresh allocation past the high-water mark of live blocks (RSS stays at what is live at once).
+TEST(TensorMemory, CacheReusesSizesAndNeverExceedsTheLivePeak) {
+  const size_t base = tensor_memory_stats().live_bytes;
+  { Tensor a = Tensor::empty({1 << 20}); }  // 4 MiB, now cached
+  EXPECT_GE(tensor_memory_stats().cached_bytes, size_t{4} << 20);
+  reset_tensor_memory_peak();
+  {
+    Tensor b = Tensor::empty({(1 << 20) + 1024});  // another size: a miss
+    const TensorMemoryStats s = tensor_memory_stats();
+    EXPECT_EQ(s.misses, 1u);
+    EXPECT_EQ(s.live_bytes - base, (size_t{4} << 20) + 4096);
+    EXPECT_EQ(s.peak_live, s.live_bytes);
+    EXPECT_EQ(s.cached_bytes, 0u) << "cached blocks beside a fresh one would raise RSS past the live peak";
+  }
+  { Tensor c = Tensor::empty({(1 << 20) + 1024}); }  // the same size again: served from the cache
+  EXPECT_EQ(tensor_memory_stats().misses, 1u);
+  EXPECT_EQ(tensor_memory_stats().live_bytes, base);
+}
 
 TEST(Gemm, MatchesReferenceAllTransposes) {
   Rng rng(1);
@@ -196,6 +218,60 @@ TEST(BatchNorm, TrainAndEvalMatchReference) {
     batchnorm2d_eval_forward(x, g, b, rm, rv, p, ye);
     EXPECT_TRUE(all_close(ye, ref::batchnorm2d_eval(x, g, b, rm, rv, p.eps), 1e-5, 1e-5));
   }
+}
+
+// The pooled backward equals max-pool's backward followed by the unpooled one; its bf16 output is
+// that result rounded to nearest even. Odd sizes: the last row and column get no pooled gradient.
+TEST(ReluBatchNorm, PooledBackwardEqualsPoolThenBackward) {
+  Rng rng(31);
+  for (bool with_bias : {true, false}) {
+    const Shape s{2, 3, 7, 9}, ps{2, 3, 3, 4};
+    Tensor r = random_tensor<float>(s, rng, -0.5, 1.5);
+    for (int64_t i = 0; i < r.numel(); ++i) r[i] = std::max(r[i], 0.f);  // a ReLU output: zeros included
+    Tensor g = random_tensor<float>(ps, rng), gamma = random_tensor<float>({3}, rng, 0.5, 1.5);
+    Tensor mean = random_tensor<float>({3}, rng, 0.2, 0.6), invstd = random_tensor<float>({3}, rng, 0.8, 2);
+    Tensor y(s);
+    TensorT<uint8_t> am(ps);
+    Tensor pooled(ps);
+    maxpool2x2_forward(r, pooled, am);  // any argmax pattern will do: take r's
+    Tensor dy(s), dz(s), dg({3}), db({3}), dbias({3});
+    maxpool2x2_backward(g, am, dy);
+    relu_batchnorm_train_backward(r, dy, gamma, mean, invstd, dz, dg, db, with_bias ? &dbias : nullptr);
+    Tensor dz2(s), dg2({3}), db2({3}), dbias2({3});
+    relu_batchnorm_pool_train_backward(r, g, am, gamma, mean, invstd, dz2, dg2, db2, with_bias ? &dbias2 : nullptr);
+    EXPECT_TRUE(all_close(dz2, dz, 0, 0));  // same terms in the same order
+    EXPECT_TRUE(all_close(dg2, dg, 1e-6, 1e-6));
+    EXPECT_TRUE(all_close(db2, db, 1e-6, 1e-6));
+    if (with_bias) {
+      EXPECT_TRUE(all_close(dbias2, dbias, 1e-6, 1e-6));
+    }
+    TensorT<uint16_t> rh(s), dzh(s);
+    for (int64_t i = 0; i < r.numel(); ++i) rh[i] = float_to_bf16(r[i]);
+    Tensor dz3(s);
+    relu_batchnorm_pool_train_backward(rh, g, am, gamma, mean, invstd, dzh, dg2, db2, static_cast<Tensor*>(nullptr));
+    Tensor rr(s);
+    for (int64_t i = 0; i < r.numel(); ++i) rr[i] = bf16_to_float(rh[i]);
+    relu_batchnorm_pool_train_backward(rr, g, am, gamma, mean, invstd, dz3, dg, db, static_cast<Tensor*>(nullptr));
+    for (int64_t i = 0; i < r.numel(); ++i) ASSERT_EQ(dzh[i], float_to_bf16(dz3[i])) << "index " << i;
+  }
+}
+
+// A BatchNorm output recomputed from its input and the affine the forward reported: bit for bit.
+TEST(ReluBatchNorm, AffineRecomputesTheBatchNormOutputExactly) {
+  Rng rng(32);
+  const Shape s{3, 5, 6, 7};
+  Tensor x = random_tensor<float>(s, rng, -2, 3), g = random_tensor<float>({5}, rng), b = random_tensor<float>({5}, rng);
+  Tensor y(s), mean({5}), is({5}), scale({5}), shift({5});
+  Tensor* no = nullptr;
+  batchnorm2d_train_forward(x, g, b, BatchNormParams{}, y, mean, is, no, no, nullptr, &scale, &shift);
+  Tensor z(s);
+  affine_channels(x.data(), 3, 5, 42, scale.data(), shift.data(), z.data());
+  EXPECT_TRUE(all_close(z, y, 0, 0));
+  for (int64_t c = 0; c < 5; ++c) EXPECT_NEAR(scale[c], g[c] * is[c], 1e-6);
+  Tensor none, mean2({5}), is2({5});  // statistics only: no output written
+  batchnorm2d_train_forward(x, g, b, BatchNormParams{}, none, mean2, is2, no, no);
+  EXPECT_TRUE(all_close(mean2, mean, 0, 0));
+  EXPECT_TRUE(all_close(is2, is, 0, 0));
 }
 
 TEST(Pool, MaxPoolMatchesReferenceAndRoutesGradient) {
