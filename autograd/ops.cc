@@ -1,6 +1,7 @@
 #include "autograd/ops.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <type_traits>
 
@@ -62,7 +63,7 @@ VarT<T> relu(const VarT<T>& x) {
 }
 
 namespace {
-// The double path (gradchecks): x and r saved as they are.
+// The fast path (and double, for gradchecks): x and r saved as they are.
 template <class T>
 VarT<T> conv_relu_bn_train_exact(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const VarT<T>& gamma,
                            const VarT<T>& beta, TensorT<T>* running_mean, TensorT<T>* running_var,
@@ -295,14 +296,29 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
 }
 }  // namespace
 
+namespace {
+std::atomic<ActivationMemory> g_activation_memory{ActivationMemory::kFast};
+}
+
+void set_activation_memory(ActivationMemory m) {
+  g_activation_memory.store(m);
+  set_block_cache_bounded(m == ActivationMemory::kLean);
+}
+ActivationMemory activation_memory() { return g_activation_memory.load(); }
+ActivationMemory parse_activation_memory(const std::string& s, const char* what) {
+  if (s == "fast") return ActivationMemory::kFast;
+  if (s == "lean") return ActivationMemory::kLean;
+  fail("activation memory", what, " '", s, "' is not one of: fast, lean");
+}
+
 template <class T>
 VarT<T> conv_relu_bn_train(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const VarT<T>& gamma,
                            const VarT<T>& beta, TensorT<T>* running_mean, TensorT<T>* running_var,
                            const Conv2dParams& p, const BatchNormParams& bp, Precision prec) {
   if constexpr (std::is_same_v<T, float>)
-    return fused_block(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec, /*pool=*/false);
-  else
-    return conv_relu_bn_train_exact(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec);
+    if (activation_memory() == ActivationMemory::kLean)
+      return fused_block(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec, /*pool=*/false);
+  return conv_relu_bn_train_exact(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec);
 }
 
 template <class T>
@@ -310,9 +326,9 @@ VarT<T> conv_relu_bn_pool_train(const VarT<T>& x, const VarT<T>& w, const VarT<T
                                 const VarT<T>& beta, TensorT<T>* running_mean, TensorT<T>* running_var,
                                 const Conv2dParams& p, const BatchNormParams& bp, Precision prec) {
   if constexpr (std::is_same_v<T, float>)
-    return fused_block(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec, /*pool=*/true);
-  else
-    return maxpool2x2(conv_relu_bn_train_exact(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec));
+    if (activation_memory() == ActivationMemory::kLean)
+      return fused_block(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec, /*pool=*/true);
+  return maxpool2x2(conv_relu_bn_train_exact(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec));
 }
 
 template <class T>

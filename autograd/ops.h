@@ -1,6 +1,7 @@
 #pragma once
 // Differentiable ops over the core kernels. Each forward and its backward sit together in ops.cc.
 // Tensors are NCHW unless stated; broadcasting: equal rank, each dim equal or 1 in one operand.
+#include <string>
 #include <vector>
 
 #include "autograd/var.h"
@@ -17,10 +18,20 @@ template <class T> VarT<T> conv2d(const VarT<T>& x, const VarT<T>& w, const VarT
 template <class T> VarT<T> relu(const VarT<T>& x);  // max(0, x)
 // A VGG block in train mode, fused: batchnorm2d(relu(conv2d(x, w, b))) with batch statistics
 // (running stats updated when given), as the three ops give it. The ReLU runs in the conv's output
-// stage; each activation is held once, as r = relu(conv + b) (rounded to bf16 when prec is kBf16:
-// half the memory): the float output is a compact AffineValue over r (autograd/var.h) that the next
-// block reads in place, and an input in that form is recomputed per chunk of images where a
-// kernel needs it. On the bf16 path the BN output is computed from the rounded r.
+// stage; r = relu(conv + b) is saved (rounded to bf16 when prec is kBf16: half the memory). Lean
+// (float): each activation is held once, as r: the output is a compact AffineValue over r
+// (autograd/var.h) that the next block reads in place, and an input in that form is recomputed per
+// chunk of images where a kernel needs it; on the bf16 path the BN output comes from the rounded r.
+// How training holds activations (process-wide; default kFast):
+// kFast: the fused block saves its input x and r (bf16 on the bf16 path); quickest.
+// kLean: each activation held once (below), the block + max-pool fused, the block cache bounded at
+//        the live peak: batch 32 at 256x256 in bf16 peaks at 1.43 GB RSS instead of 3.91 GB, at
+//        ~30% more time per step (extra passes recomputing inputs, fresh pages on cache misses).
+enum class ActivationMemory { kFast, kLean };
+void set_activation_memory(ActivationMemory m);
+ActivationMemory activation_memory();
+ActivationMemory parse_activation_memory(const std::string& s, const char* what);  // "fast" | "lean"
+
 template <class T>
 VarT<T> conv_relu_bn_train(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const VarT<T>& gamma,
                            const VarT<T>& beta, TensorT<T>* running_mean, TensorT<T>* running_var,

@@ -1,6 +1,7 @@
 #include "core/tensor.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cstdint>
 #include <cstdlib>
 #include <map>
@@ -34,9 +35,11 @@ namespace {
 // Large blocks are cached by exact size and reused: a training step allocates the same
 // activation shapes every time, and fresh mmap'd pages cost a page fault per 4 KiB (PERF.md notes
 // PyTorch spending 421 s of system time in allocation churn). Small blocks go to malloc.
-// The cache never holds memory beyond the high-water mark of live large blocks: a miss that would
-// push live + cached past it first frees cached blocks (largest first). So the cache costs no peak
-// RSS over what the workload itself needs live, and in a repeating step it settles into hits.
+// Bounded (set_block_cache_bounded, the lean activation memory): the cache never holds memory beyond
+// the high-water mark of live large blocks; a miss that would push live + cached past it first frees
+// cached blocks (largest first), so the cache adds no peak RSS, paid in fresh pages on misses
+// (measured: ~90 per batch-32 step). Unbounded (default): every size is kept, no misses in a
+// repeating step.
 class BlockCache {
  public:
   static constexpr size_t kMinBytes = size_t{256} << 10;
@@ -47,6 +50,7 @@ class BlockCache {
     const char* e = std::getenv("EVN_BLOCK_CACHE_MB");
     return e ? static_cast<size_t>(std::strtoull(e, nullptr, 10)) << 20 : size_t{8} << 30;
   }();
+  std::atomic<bool> bounded{false};
   void* get(size_t bytes) {
     if (bytes >= kMinBytes) {
       std::lock_guard<std::mutex> lock(mu_);
@@ -61,7 +65,7 @@ class BlockCache {
       ++stats_.misses;
       // Make room under the high-water mark before taking fresh pages.
       const size_t mark = std::max(stats_.peak_live, live_ + bytes);
-      while (!free_.empty() && live_ + cached_ + bytes > mark) {
+      while (bounded.load(std::memory_order_relaxed) && !free_.empty() && live_ + cached_ + bytes > mark) {
         auto last = std::prev(free_.end());
         munmap(last->second, last->first);
         cached_ -= last->first;
@@ -155,6 +159,7 @@ std::shared_ptr<T[]> alloc_aligned(int64_t n) {
 }  // namespace
 
 TensorMemoryStats tensor_memory_stats() { return block_cache().stats(); }
+void set_block_cache_bounded(bool on) { block_cache().bounded.store(on, std::memory_order_relaxed); }
 void reset_tensor_memory_peak() { block_cache().reset_peak(); }
 
 template <class T>

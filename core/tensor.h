@@ -23,6 +23,9 @@ struct TensorMemoryStats {
 };
 TensorMemoryStats tensor_memory_stats();
 void reset_tensor_memory_peak();  // peak_live = live_bytes, misses = 0
+// true: the cache keeps at most the high-water mark of live blocks (no RSS above the live peak;
+// costs fresh pages on misses). false (default): it keeps every freed size.
+void set_block_cache_bounded(bool on);
 
 template <class T>
 class TensorT {

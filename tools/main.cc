@@ -33,6 +33,7 @@
 #include "train/config.h"
 #include "train/distill.h"
 #include "train/pretrain_stage.h"
+#include "autograd/ops.h"
 #include "train/synthetic_step.h"
 
 namespace {
@@ -53,6 +54,7 @@ struct StepArgs {
   int steps = 5, threads = 0;
   uint64_t seed = 0;
   std::string precision = "fp32";
+  std::string memory = "fast";
   bool json = false;
 };
 
@@ -71,6 +73,7 @@ int run_step_bench(const StepArgs& a) {
   o.width = a.width;
   o.seed = a.seed;
   o.precision = evn::effective_precision(evn::parse_precision(a.precision, "--precision"));
+  evn::ag::set_activation_memory(evn::ag::parse_activation_memory(a.memory, "--memory"));
   evn::train::SyntheticStep s(o);
   const evn::PeakResult peak = evn::measure_fma_peak(evn::num_threads(), 0.15, 3);
   s.step();  // warm-up: first-touch allocations and caches
@@ -102,6 +105,7 @@ int run_step_bench(const StepArgs& a) {
   j["isa"] = peak.isa;
   j["precision"] = evn::precision_name(o.precision);  // what ran (bf16 falls back to fp32 without the kernel)
   j["precision_requested"] = a.precision;
+  j["memory"] = a.memory;
   // The bf16 peak (VDPBF16PS) is twice the fp32 FMA peak on this CPU (PERF.md): the bound for bf16 runs.
   j["peak_gflops_bf16"] = 2 * peak.gflops;
   j["max_rss_bytes"] = max_rss_bytes();
@@ -436,6 +440,8 @@ int main(int argc, char** argv) {
   step->add_option("--threads", sa.threads, "threads (default: all cores)");
   step->add_option("--seed", sa.seed, "random seed");
   step->add_option("--precision", sa.precision, "convolution GEMM precision: fp32 | bf16 (bf16 operands, fp32 accumulation)");
+  step->add_option("--memory", sa.memory, "activation memory: fast (default) | lean (each activation held once, ~30% slower)")
+      ->capture_default_str();
   step->add_flag("--json", sa.json, "print one JSON object");
   auto* pstep = bench->add_subcommand("pretrain-step", "Time the stage-1 pretraining step (student forward, KL + hinge + "
                                       "latent losses, backward, AdamW) on synthetic targets, and the teacher per batch");

@@ -236,7 +236,16 @@ TEST(FusedConvReluBatchNorm, EqualsTheThreeOpsInValuesGradientsAndRunningStats) 
 
 // The pooled fused block against conv2d -> relu -> batchnorm2d -> maxpool2x2 (odd sizes), and a
 // chain of two fused blocks, whose second reads the first's compact output, against the six ops.
+// Sets the activation memory for a scope.
+struct MemoryMode {
+  explicit MemoryMode(ActivationMemory m) { set_activation_memory(m); }
+  ~MemoryMode() { set_activation_memory(ActivationMemory::kFast); }
+};
+
 TEST(FusedConvReluBatchNorm, PooledAndChainedEqualTheSeparateOps) {
+  for (ActivationMemory mode : {ActivationMemory::kFast, ActivationMemory::kLean}) {
+  MemoryMode guard(mode);
+  const bool lean = mode == ActivationMemory::kLean;
   Rng rng(17);
   const Tensor x0 = test::random_tensor<float>({3, 4, 11, 9}, rng);
   const Tensor w1 = test::random_tensor<float>({5, 4, 3, 3}, rng), w2 = test::random_tensor<float>({6, 5, 3, 3}, rng);
@@ -272,17 +281,19 @@ TEST(FusedConvReluBatchNorm, PooledAndChainedEqualTheSeparateOps) {
     return o;
   };
   const Out a = run(false), f = run(true);
-  EXPECT_TRUE(f.compact);
+  EXPECT_EQ(f.compact, lean) << "lean outputs a compact value, fast a plain one";
   EXPECT_TRUE(test::all_close(f.y, a.y, 0, 0));
   EXPECT_TRUE(test::all_close(f.rm2, a.rm2, 0, 0));
   EXPECT_TRUE(test::all_close(f.rv2, a.rv2, 0, 0));
   for (auto [got, want] : {std::pair{f.dx, a.dx}, {f.dw1, a.dw1}, {f.dw2, a.dw2}, {f.db2, a.db2}, {f.dg1, a.dg1}})
-    EXPECT_TRUE(test::all_close(got, want, 1e-5, 1e-5));
+    EXPECT_TRUE(test::all_close(got, want, 1e-5, 1e-5)) << (lean ? "lean" : "fast");
+  }
 }
 
 // On the bf16 path a block -> block + pool chain keeps only bf16 r of each block and the pooled
 // output after the forward (the input is the caller's leaf), and frees all of it in the backward.
-TEST(FusedConvReluBatchNorm, Bf16ChainHoldsEachActivationOnceAsBf16) {
+TEST(FusedConvReluBatchNorm, LeanBf16ChainHoldsEachActivationOnceAsBf16) {
+  MemoryMode guard(ActivationMemory::kLean);
   Rng rng(18);
   const int64_t N = 2, C = 16, M = 16, H = 128, W = 128;
   Var x(test::random_tensor<float>({N, C, H, W}, rng), true);

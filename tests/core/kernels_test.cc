@@ -29,9 +29,10 @@ using test::random_tensor;
 using test::ConvCase;
 using test::conv_cases;
 
-// The block cache serves a repeated size from its free list, and never keeps cached blocks beside
-// a fresh allocation past the high-water mark of live blocks (RSS stays at what is live at once).
-TEST(TensorMemory, CacheReusesSizesAndNeverExceedsTheLivePeak) {
+// The block cache serves a repeated size from its free list; bounded, it never keeps cached blocks
+// beside a fresh allocation past the high-water mark of live blocks (RSS stays at what is live).
+TEST(TensorMemory, CacheReusesSizesAndBoundedNeverExceedsTheLivePeak) {
+  set_block_cache_bounded(true);
   const size_t base = tensor_memory_stats().live_bytes;
   { Tensor a = Tensor::empty({1 << 20}); }  // 4 MiB, now cached
   EXPECT_GE(tensor_memory_stats().cached_bytes, size_t{4} << 20);
@@ -47,6 +48,9 @@ TEST(TensorMemory, CacheReusesSizesAndNeverExceedsTheLivePeak) {
   { Tensor c = Tensor::empty({(1 << 20) + 1024}); }  // the same size again: served from the cache
   EXPECT_EQ(tensor_memory_stats().misses, 1u);
   EXPECT_EQ(tensor_memory_stats().live_bytes, base);
+  set_block_cache_bounded(false);
+  { Tensor d = Tensor::empty({(1 << 20) + 2048}); }  // unbounded: the other size stays cached beside it
+  EXPECT_GE(tensor_memory_stats().cached_bytes, (size_t{4} << 20) * 2);
 }
 
 TEST(Gemm, MatchesReferenceAllTransposes) {

@@ -60,6 +60,15 @@ test -s "$work/sd/run/best.safetensors" && test -s "$work/sd/run/final.safetenso
   || { cat "$work/dstep.err"; exit 1; }
 /usr/bin/python3 -c "import json,sys; j=json.load(open(sys.argv[1])); assert j['batch'] == 2, j" "$work/dstep.json" \
   || { cat "$work/dstep.json"; exit 1; }
+# The train-step benchmark in lean activation memory: the mode is reported, a bad one named.
+"$bin" bench step --batch 2 --height 64 --width 64 --steps 1 --threads 2 --precision bf16 --memory lean --json \
+  > "$work/lean.json" 2> "$work/lean.err" || { cat "$work/lean.err"; exit 1; }
+/usr/bin/python3 -c "import json,sys; j=json.load(open(sys.argv[1])); assert j['memory'] == 'lean' and j['peak_tensor_bytes'] > 0, j" \
+  "$work/lean.json" || { cat "$work/lean.json"; exit 1; }
+if "$bin" bench step --batch 1 --height 64 --width 64 --steps 1 --memory small > /dev/null 2> "$work/mem.err"; then
+  echo "--memory small must fail"; exit 1
+fi
+grep -q "'small' is not one of: fast, lean" "$work/mem.err" || { cat "$work/mem.err"; exit 1; }
 if "$bin" eval --benchmark "$work/sim" --image-weights "$work/sp_init.safetensors" --baseline oracle-frame \
   > /dev/null 2> "$work/noracle.err"; then echo "oracle-frame on a list without oracle frames must fail"; exit 1; fi
 grep -q "simulate the benchmark with --oracle-frames" "$work/noracle.err"
