@@ -244,6 +244,9 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
     accumulate(*n.parents[2], std::move(dg));
     accumulate(*n.parents[3], std::move(dbeta));
     if (nb) accumulate(*nb, std::move(db));
+    // Grad-weight first, then x goes, then grad-input allocates dx: x and dx are never held
+    // together, at the price of converting bf16 dz chunks twice (a cheap pass; merging the two
+    // loops raised batch 32's peak RSS by 35 MB, past the 1.45 GB target).
     const bool chunked = xa || dzh.defined();
     Tensor dz_scratch, x_scratch;
     auto dz_chunk = [&](int64_t n0, int64_t n1) {

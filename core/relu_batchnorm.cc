@@ -17,6 +17,26 @@ inline double value(double v) { return v; }
 inline double value(uint16_t h) { return bf16_to_float(h); }
 
 using detail::lane_sum;
+
+// The ReLU + BN backward of one channel: dz = [r > 0] (a dy + b + g (r - mu)).
+template <class T>
+struct DzMap {
+  T a, b, g, mu;
+  T operator()(T rv, T d) const { return rv > T(0) ? a * d + b + g * (rv - mu) : T(0); }
+};
+
+// From channel c's sums sdy = sum(dy) and sdyr = sum(dy (r - mean)): writes dbeta, dgamma and
+// returns the channel's dz map.
+template <class T>
+DzMap<T> channel_backward(int64_t c, double sdy, double sdyr, double cnt, const TensorT<T>& gamma,
+                          const TensorT<T>& mean, const TensorT<T>& invstd, TensorT<T>& dgamma, TensorT<T>& dbeta) {
+  const double mu = mean[c], is = invstd[c];
+  sdyr *= is;
+  dbeta[c] = static_cast<T>(sdy);
+  dgamma[c] = static_cast<T>(sdyr);
+  const double k = gamma[c] * is;
+  return {static_cast<T>(k), static_cast<T>(-k * sdy / cnt), static_cast<T>(-k * sdyr / cnt * is), static_cast<T>(mu)};
+}
 }  // namespace
 
 template <class T, class R>
@@ -35,7 +55,7 @@ void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, co
   const double cnt = static_cast<double>(N * HW);
   parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
     for (int64_t c = c0; c < c1; ++c) {
-      const double mu = mean[c], is = invstd[c];
+      const double mu = mean[c];
       double sdy = 0, sdyr = 0;
       for (int64_t n = 0; n < N; ++n) {
         const R* rp = r.data() + (n * C + c) * HW;
@@ -43,21 +63,13 @@ void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, co
         sdy += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]); });
         sdyr += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]) * (value(rp[i]) - mu); });
       }
-      sdyr *= is;
-      dbeta[c] = static_cast<T>(sdy);
-      dgamma[c] = static_cast<T>(sdyr);
-      const double k = gamma[c] * is;
-      const T a = static_cast<T>(k), b = static_cast<T>(-k * sdy / cnt), g = static_cast<T>(-k * sdyr / cnt * is);
-      const T muT = static_cast<T>(mu);
+      const DzMap<T> f = channel_backward(c, sdy, sdyr, cnt, gamma, mean, invstd, dgamma, dbeta);
       double sdz = 0;
       for (int64_t n = 0; n < N; ++n) {
         const R* rp = r.data() + (n * C + c) * HW;
         const T* d = dy.data() + (n * C + c) * HW;
         T* o = dz.data() + (n * C + c) * HW;
-        for (int64_t i = 0; i < HW; ++i) {
-          const T rv = static_cast<T>(value(rp[i]));
-          o[i] = rv > T(0) ? a * d[i] + b + g * (rv - muT) : T(0);
-        }
+        for (int64_t i = 0; i < HW; ++i) o[i] = f(static_cast<T>(value(rp[i])), d[i]);
         if (dbias) sdz += lane_sum(HW, [&](int64_t i) { return static_cast<double>(o[i]); });
       }
       if (dbias) (*dbias)[c] = static_cast<T>(sdz);
@@ -90,7 +102,7 @@ void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g
   parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
     std::vector<T> dy(static_cast<size_t>(HW));
     for (int64_t c = c0; c < c1; ++c) {
-      const double mu = mean[c], is = invstd[c];
+      const double mu = mean[c];
       double sdy = 0, sdyr = 0;
       for (int64_t n = 0; n < N; ++n) {
         const R* rp = r.data() + (n * C + c) * HW;
@@ -99,12 +111,7 @@ void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g
         sdy += lane_sum(P, [&](int64_t j) { return static_cast<double>(gp[j]); });
         sdyr += lane_sum(P, [&](int64_t j) { return static_cast<double>(gp[j]) * (value(rp[at(ap, j)]) - mu); });
       }
-      sdyr *= is;
-      dbeta[c] = static_cast<T>(sdy);
-      dgamma[c] = static_cast<T>(sdyr);
-      const double k = gamma[c] * is;
-      const T a = static_cast<T>(k), b = static_cast<T>(-k * sdy / cnt), gg = static_cast<T>(-k * sdyr / cnt * is);
-      const T muT = static_cast<T>(mu);
+      const DzMap<T> f = channel_backward(c, sdy, sdyr, cnt, gamma, mean, invstd, dgamma, dbeta);
       double sdz = 0;
       for (int64_t n = 0; n < N; ++n) {
         const R* rp = r.data() + (n * C + c) * HW;
@@ -113,10 +120,7 @@ void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g
         std::fill(dy.begin(), dy.end(), T(0));
         for (int64_t j = 0; j < P; ++j) dy[static_cast<size_t>(at(ap, j))] = gp[j];
         D* o = dz.data() + (n * C + c) * HW;
-        auto dzv = [&](int64_t i) {
-          const T rv = static_cast<T>(value(rp[i]));
-          return rv > T(0) ? a * dy[static_cast<size_t>(i)] + b + gg * (rv - muT) : T(0);
-        };
+        auto dzv = [&](int64_t i) { return f(static_cast<T>(value(rp[i])), dy[static_cast<size_t>(i)]); };
         if (dbias) sdz += lane_sum(HW, [&](int64_t i) { return static_cast<double>(dzv(i)); });
         for (int64_t i = 0; i < HW; ++i) {
           if constexpr (std::is_same_v<D, uint16_t>) o[i] = float_to_bf16(static_cast<float>(dzv(i)));
