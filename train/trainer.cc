@@ -12,6 +12,7 @@
 
 #include "core/error.h"
 #include "core/file_io.h"
+#include "autograd/ops.h"
 #include "core/precision.h"
 #include "core/progress.h"
 #include "train/checkpoint.h"
@@ -30,6 +31,7 @@ json common_config_defaults(const std::string& stage) {
   j["steps"] = 1000;
   j["batch"] = 16;
   j["precision"] = "bf16";  // the convergence evidence allows it (README "Precision")
+  j["memory"] = "fast";     // activation memory (autograd/ops.h): fast, or lean (each activation once, slower)
   j["optimizer"] = {{"lr", 1e-3}, {"beta1", 0.9}, {"beta2", 0.999}, {"eps", 1e-8}, {"weight_decay", 0.0},
                     {"schedule", "cosine"}, {"warmup_steps", 0}, {"min_lr", 1e-5}};
   j["clip_grad_norm"] = 0.0;  // 0: off
@@ -49,6 +51,17 @@ void TrainerOptions::check() const {
 }
 
 namespace {
+
+// Keys added after runs were made, with the value those runs computed with: a saved config that
+// lacks one resumes as if it held that value.
+const std::vector<std::pair<const char*, const char*>> kAddedKeys = {{"memory", "fast"}};
+
+// Sets the process's activation memory for a scope (a run), then restores the previous one.
+struct ActivationMemoryScope {
+  explicit ActivationMemoryScope(ag::ActivationMemory m) : prev(ag::activation_memory()) { ag::set_activation_memory(m); }
+  ~ActivationMemoryScope() { ag::set_activation_memory(prev); }
+  ag::ActivationMemory prev;
+};
 
 // Keys that may change between sessions of one run: they do not change what is computed.
 bool resumable_change(const std::string& key) {
@@ -150,10 +163,14 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
   sched.check();
   const double clip = config.at("clip_grad_norm").get<double>();
   stage.model().set_precision(effective_precision(parse_precision(config.at("precision").get<std::string>(), "precision")));
+  const ActivationMemoryScope memory_scope(
+      ag::parse_activation_memory(config.at("memory").get<std::string>(), "config key 'memory' ="));
   stage.model().train();
 
   if (fs::exists(ckpt) && fs::exists(cfg_path)) {  // a config without a checkpoint is no run yet
-    const json saved = read_json_file(cfg_path);
+    json saved = read_json_file(cfg_path);
+    for (const auto& [key, value] : kAddedKeys)
+      if (!saved.contains(key)) saved[key] = value;
     std::string keys;
     for (const std::string& k : config_differences(saved, config))
       if (!resumable_change(k)) keys += (keys.empty() ? "" : ", ") + k;

@@ -9,6 +9,7 @@
 
 #include <opencv2/core.hpp>
 
+#include "autograd/ops.h"
 #include "core/error.h"
 #include "tests/common/train_log.h"
 #include "core/file_io.h"
@@ -72,6 +73,62 @@ TEST(TrainConfig, UnknownKeysWrongTypesAndFractionsAreErrors) {
   EXPECT_EQ(m["optimizer"]["beta1"].get<double>(), 0.9);  // defaults kept
   const auto diff = config_differences(d, m);
   EXPECT_EQ(diff, (std::vector<std::string>{"batch", "optimizer.lr"}));
+}
+
+// `memory` sets the activation memory for the run only; a run directory made before the key
+// existed resumes as "fast", and a lean config on it is refused by name; a bad value is named.
+TEST(Trainer, MemoryKeyHoldsForTheRunAndOldRunDirectoriesResume) {
+  json cfg = tiny_magicpoint();
+  cfg["steps"] = 2;
+  cfg["validate_every"] = 2;
+  const std::string dir = tmpdir("memory");
+  TrainerOptions o;
+  o.run_dir = dir;
+  o.progress = false;
+  std::vector<ag::ActivationMemory> seen;
+  o.on_log = [&](const std::string&) { seen.push_back(ag::activation_memory()); };
+  json lean = cfg;
+  lean["memory"] = "lean";
+  {
+    MagicPointStage s(lean);
+    run_training(s, lean, o);
+  }
+  ASSERT_FALSE(seen.empty());
+  for (ag::ActivationMemory m : seen) EXPECT_EQ(m, ag::ActivationMemory::kLean);
+  EXPECT_EQ(ag::activation_memory(), ag::ActivationMemory::kFast) << "the run restores the process's setting";
+  EXPECT_EQ(read_json_file(dir + "/config.json").at("memory"), "lean");
+  fs::remove_all(dir);
+  {
+    MagicPointStage s(cfg);
+    run_training(s, cfg, o);
+  }
+  json old = read_json_file(dir + "/config.json");  // as a run from before the key wrote it
+  old.erase("memory");
+  const std::string text = old.dump(2);
+  write_file_atomic(dir + "/config.json", text.data(), text.size());
+  {
+    MagicPointStage s(cfg);
+    EXPECT_EQ(run_training(s, cfg, o).end_step, 2);
+  }
+  write_file_atomic(dir + "/config.json", text.data(), text.size());
+  MagicPointStage s(lean);
+  try {
+    run_training(s, lean, o);
+    ADD_FAILURE() << "a lean config on a fast run must be refused";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("differs in: memory"), std::string::npos) << e.what();
+  }
+  json bad = cfg;
+  bad["memory"] = "tiny";
+  fs::remove_all(dir);
+  MagicPointStage s3(bad);
+  try {
+    run_training(s3, bad, o);
+    ADD_FAILURE() << "memory 'tiny' must be refused";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("'tiny' is not one of: fast, lean"), std::string::npos) << e.what();
+  }
+  fs::remove_all(dir);
 }
 
 TEST(Trainer, StopAndResumeEndsOnTheUninterruptedBytes) {
