@@ -19,3 +19,18 @@ if [ "${#missing[@]}" -gt 0 ]; then
   $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
 fi
 echo "[setup] all packages present"
+# ONNX Runtime, the inference peer (bench/compare_onnxruntime.mjs, ctest cli.onnxruntime_parity), from
+# the npm registry where npm exists. --ignore-scripts: the package's install script only fetches
+# optional GPU parts from outside the registry; the CPU library ships inside the package.
+ORT_VERSION=1.30.0
+ort_dir="${EVN_ORT_DIR:-$(cd "$(dirname "$0")/.." && pwd)/.deps/onnxruntime}"
+if command -v npm > /dev/null; then
+  if ! grep -qs "\"version\": \"$ORT_VERSION\"" "$ort_dir/node_modules/onnxruntime-node/package.json"; then
+    echo "[setup] installing onnxruntime-node $ORT_VERSION (npm) into $ort_dir"
+    mkdir -p "$ort_dir"
+    npm install --prefix "$ort_dir" --ignore-scripts --no-audit --no-fund --loglevel=error "onnxruntime-node@$ORT_VERSION" > /dev/null
+  fi
+  echo "[setup] onnxruntime-node $ORT_VERSION present"
+else
+  echo "[setup] npm missing: ONNX Runtime comparison and parity test will skip"
+fi

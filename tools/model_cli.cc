@@ -16,7 +16,9 @@
 #include <opencv2/imgproc.hpp>
 
 #include "core/error.h"
+#include "core/cpu_peak.h"
 #include "core/file_io.h"
+#include "core/npy.h"
 #include "core/parallel.h"
 #include "core/pth.h"
 #include "core/safetensors.h"
@@ -308,6 +310,16 @@ int run_match(const MatchArgs& m) {
   return 0;
 }
 
+// The network's input and outputs as the exported ONNX graph names and shapes them (batch 1).
+void save_io(const std::string& dir, const Tensor& x, const nn::InferenceOutput& out) {
+  std::filesystem::create_directories(dir);
+  auto batched = [](const Tensor& t) { return t.reshape({1, t.dim(0), t.dim(1), t.dim(2)}); };
+  npy_save(dir + "/input.npy", batched(x));
+  npy_save(dir + "/features.npy", batched(out.features));
+  npy_save(dir + "/logits.npy", batched(out.logits));
+  npy_save(dir + "/descriptors.npy", batched(out.descriptors));
+}
+
 }  // namespace
 
 void add_infer_bench(CLI::App* bench, int& rc) {
@@ -316,8 +328,8 @@ void add_infer_bench(CLI::App* bench, int& rc) {
     int64_t height = 260, width = 346;
     double density = 1.0;
     int repeats = 5, threads = 0;
-    bool dense = false, json = false;
-    std::string precision = "fp32", weights, image;
+    bool dense = false, json = false, peak = false;
+    std::string precision = "fp32", weights, image, save_io;
   };
   auto a = std::make_shared<InferArgs>();
   auto* c = bench->add_subcommand("infer", "Time the fast inference path (no tape) of either network at one size; for the "
@@ -336,6 +348,10 @@ void add_infer_bench(CLI::App* bench, int& rc) {
                                      "uniform noise)")->check(CLI::ExistingFile);
   c->add_option("--repeats", a->repeats, "timed runs (median), after one warm-up")->capture_default_str();
   c->add_option("--threads", a->threads, "threads (default: all cores)");
+  c->add_option("--save-io", a->save_io, "write the input and this run's outputs to DIR as float32 .npy in the exported "
+                                         "ONNX graph's layout: input [1, C, H, W], features, logits, descriptors "
+                                         "[1, C, H/8, W/8] (to run another runtime on the same input)");
+  c->add_flag("--peak", a->peak, "also measure the fp32 FMA peak on these threads (about 1 s) and report the share of it");
   c->add_flag("--json", a->json, "print one JSON object");
   c->callback([a, &rc] {
     set_num_threads(a->threads);
@@ -384,6 +400,7 @@ void add_infer_bench(CLI::App* bench, int& rc) {
       }
       nn::SparseStats st;
       time_it([&] { fast.run(x, !a->dense, &st); });
+      if (!a->save_io.empty()) save_io(a->save_io, x, fast.run(x, !a->dense));
       first_fraction = st.computed_fraction.empty() ? 1 : st.computed_fraction[0];
       fractions = st.computed_fraction;
       gflop = net->forward_flops(1, H, W) * 1e-9;
@@ -405,6 +422,7 @@ void add_infer_bench(CLI::App* bench, int& rc) {
         for (int64_t i = 0; i < x.numel(); ++i) x[i] = static_cast<float>(rng.uniform());
       }
       time_it([&] { fast.run(x); });
+      if (!a->save_io.empty()) save_io(a->save_io, x, fast.run(x));
       const int64_t dims[12][3] = {{1, 64, 1}, {64, 64, 1}, {64, 64, 2}, {64, 64, 2}, {64, 128, 4}, {128, 128, 4},
                                    {128, 128, 8}, {128, 128, 8}, {128, 256, 8}, {256, 65, 8}, {128, 256, 8}, {256, 256, 8}};
       for (int i = 0; i < 12; ++i) {
@@ -426,6 +444,12 @@ void add_infer_bench(CLI::App* bench, int& rc) {
                                 {"precision", precision_name(prec)}, {"precision_requested", a->precision},
                                 {"weights", a->weights.empty() ? "random (PyTorch default init, seed 1)" : a->weights},
                                 {"input", a->model == "superpoint" && !a->image.empty() ? a->image : "random"}};
+    if (a->peak) {
+      const PeakResult peak = measure_fma_peak(num_threads());
+      j["peak_gflops"] = peak.gflops;
+      j["peak_gflops_bf16"] = 2 * peak.gflops;  // VDPBF16PS: twice the fp32 FMA rate (PERF.md)
+      j["percent_of_peak"] = 100 * gflop / med / (prec == Precision::kBf16 ? 2 * peak.gflops : peak.gflops);
+    }
     if (agree)
       j["agreement_with_fp32"] = {{"keypoints_fp32", agree->ref_keypoints}, {"keypoints_bf16", agree->test_keypoints},
                                   {"share_within_1px", agree->share_within_radius},
@@ -437,6 +461,9 @@ void add_infer_bench(CLI::App* bench, int& rc) {
       std::printf("%s %lldx%lld density %.2f (%s, %s): %.4f s median, %.1f GFLOP dense, %.1f GFLOP/s effective\n",
                   a->model.c_str(), static_cast<long long>(H), static_cast<long long>(W), a->density,
                   j["mode"].get<std::string>().c_str(), precision_name(prec), med, gflop, gflop / med);
+      if (a->peak)
+        std::printf("  %.1f%% of the %s peak (%.0f GFLOP/s measured now)\n", j["percent_of_peak"].get<double>(),
+                    precision_name(prec), j["peak_gflops"].get<double>() * (prec == Precision::kBf16 ? 2 : 1));
       if (agree)
         std::printf("  bf16 vs fp32 on the same input: %.2f%% of %lld keypoints within 1 px, descriptor cosine mean %.6f min %.6f\n",
                     100 * agree->share_within_radius, static_cast<long long>(agree->ref_keypoints),

@@ -8,3 +8,6 @@ add_dependencies(train_kill_test evnexus)
 # `evnexus demo` at a tiny size: stages, table, rerun, --data, bad input.
 add_test(NAME cli.demo COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/demo_test.sh ${PROJECT_BINARY_DIR} ${PROJECT_SOURCE_DIR})
 set_tests_properties(cli.demo PROPERTIES TIMEOUT 400)
+# Both exported networks run in ONNX Runtime against our inference path (skips without node/ORT).
+add_test(NAME cli.onnxruntime_parity COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/onnxruntime_test.sh ${PROJECT_BINARY_DIR} ${PROJECT_SOURCE_DIR})
+set_tests_properties(cli.onnxruntime_parity PROPERTIES TIMEOUT 300)
