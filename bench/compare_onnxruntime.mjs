@@ -66,7 +66,8 @@ async function row(model, H, W, label, extra) {
   const x = readNpy(path.join(io, 'input.npy'));
   const feeds = { input: new ort.Tensor('float32', x.data, x.shape) };
   const s = models[model].session;
-  await s.run(feeds);  // warm-up
+  // Warm-up: ORT plans a new input shape's memory over its first two runs (they take 2.5x as long).
+  for (let w = 0; w < 3; ++w) await s.run(feeds);
   const tOrt = [], tOurs = [first.seconds];
   let j = first;
   for (let r = 0; r < a.repeats; ++r) {
