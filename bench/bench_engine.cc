@@ -4,6 +4,7 @@
 
 #include "autograd/ops.h"
 #include "core/conv2d.h"
+#include "core/conv_inference.h"
 #include "core/cpu_peak.h"
 #include "core/gemm.h"
 #include "core/parallel.h"
@@ -81,6 +82,33 @@ void BM_Conv(benchmark::State& st) {
 BENCHMARK(BM_Conv)->ArgNames({"layer", "H", "W", "mode", "bf16"})
     ->ArgsProduct({{0, 1, 2, 3, 4, 5, 6}, {256}, {256}, {0, 1, 2}, {0, 1}})
     ->ArgsProduct({{0, 1, 2, 3, 4, 5, 6}, {264}, {352}, {0, 1, 2}, {0, 1}})  // 260x346 padded to 8
+    ->Unit(benchmark::kMillisecond)->UseRealTime();
+
+// The inference convolution (core/conv_inference.h: fused epilogue, prepacked weights), direct
+// im2col + GEMM (winograd 0) against Winograd F(2x2, 3x3) (1), at SuperPoint's and the event
+// branch's 3x3 shapes; GFLOP/s count the direct convolution's FLOPs, so Winograd can pass the peak.
+void BM_InferenceConv(benchmark::State& st) {
+  const int64_t C = st.range(0), M = st.range(1), H = st.range(2), W = st.range(3);
+  Tensor x = rnd({C, H, W}, 1), w = rnd({M, C, 3, 3}, 2), b = rnd({M}, 3), y({M, H, W});
+  ConvEpilogue ep;
+  ep.relu = true;
+  InferenceConv cv(w, b, ep);
+  cv.set_winograd(st.range(4) != 0);
+  if (st.range(4) && !cv.uses_winograd()) {
+    st.SkipWithError("Winograd not available for this layer or build");
+    return;
+  }
+  for (auto _ : st) {
+    cv.forward(x.data(), H, W, y.data());
+    benchmark::DoNotOptimize(y.data());
+  }
+  report(st, cv.flops(H, W));
+}
+BENCHMARK(BM_InferenceConv)->ArgNames({"C", "M", "H", "W", "winograd"})
+    ->ArgsProduct({{64}, {64}, {480}, {640}, {0, 1}})     // SuperPoint conv1b at 480x640
+    ->ArgsProduct({{64}, {128}, {120}, {160}, {0, 1}})    // conv3a
+    ->ArgsProduct({{128}, {128}, {60}, {80}, {0, 1}})     // conv4a
+    ->ArgsProduct({{128}, {256}, {33}, {44}, {0, 1}})     // event heads at 264x352
     ->Unit(benchmark::kMillisecond)->UseRealTime();
 
 void BM_EventBranchForward(benchmark::State& st) {

@@ -3,8 +3,9 @@
 // user would otherwise ship), in one command on the same machine and thread count. Both networks are
 // exported by `evnexus export --onnx` with random weights (PyTorch default init, seed 1) and both
 // runtimes run the very same input: `evnexus bench infer --save-io` writes the one it ran. Each
-// repeat alternates ORT (one warm session) and our `bench infer --repeats 1` (after its own warm-up),
-// so noise on the shared machine hits both alike; medians of --repeats.
+// repeat alternates ORT (one warm session: a warm-up run, then the timed one) and our `bench infer
+// --repeats 1` (its warm-up run, then the timed one), so noise on the shared machine hits both
+// alike; medians of --repeats.
 // Rows: dense fp32 at every size; the event branch's sparse path at --densities (edge-like events,
 // ORT on the same input); our bf16 path (its keypoint agreement with fp32) against ORT fp32.
 // Usage: node bench/compare_onnxruntime.mjs [--sizes superpoint:480x640,...] [--threads 2] [--repeats 5]
@@ -71,6 +72,9 @@ async function row(model, H, W, label, extra) {
   const tOrt = [], tOurs = [first.seconds];
   let j = first;
   for (let r = 0; r < a.repeats; ++r) {
+    // After any pause (our process ran) ORT's next run takes ~3x as long (measured: 0.46 s against
+    // 0.16 s back to back, SuperPoint 480x640); our side also times the run after a warm-up one.
+    await s.run(feeds);
     const t0 = process.hrtime.bigint();
     await s.run(feeds);
     tOrt.push(Number(process.hrtime.bigint() - t0) * 1e-9);

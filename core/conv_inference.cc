@@ -27,6 +27,16 @@ InferenceConv::InferenceConv(const Tensor& w, const Tensor& b, ConvEpilogue ep) 
     wp_.resize(packed_a_floats(M_, C_ * k_ * k_));
     pack_a(Trans::kNo, M_, C_ * k_ * k_, w_.data(), C_ * k_ * k_, wp_.data());
   }
+  if (k_ == 3 && C_ >= kWinogradMinChannels && winograd_available()) wg_ = winograd_weights(w_.data(), M_, C_);
+}
+
+WinogradEpilogue InferenceConv::wg_epilogue() const {
+  WinogradEpilogue e;
+  e.bias = b_.data();
+  e.relu = ep_.relu;
+  e.scale = ep_.scale.empty() ? nullptr : ep_.scale.data();
+  e.shift = ep_.shift.empty() ? nullptr : ep_.shift.data();
+  return e;
 }
 
 void InferenceConv::set_precision(Precision p) {
@@ -60,6 +70,10 @@ std::vector<T>& scratch(size_t n) {
 }  // namespace
 
 void InferenceConv::forward(const float* x, int64_t H, int64_t W, float* y) const {
+  if (uses_winograd()) {
+    winograd_conv3x3(wg_, x, H, W, wg_epilogue(), y);
+    return;
+  }
   const ConvShape s{C_, H, W, k_, k_, 1, 1, k_ / 2, k_ / 2};
   const int64_t K = s.K(), P = H * W;
   int64_t tile = std::clamp<int64_t>((192 * 1024 / 4) / std::max<int64_t>(K, 1) / kPackNR * kPackNR, 2 * kPackNR, 48 * kPackNR);
@@ -155,18 +169,27 @@ void InferenceConv::forward_pixels(const float* x, int64_t H, int64_t W, const s
   });
 }
 
-std::vector<float> InferenceConv::constant_response(const std::vector<float>& c) const {
-  if (static_cast<int64_t>(c.size()) != C_) fail("InferenceConv", "constant has ", c.size(), " channels, expected ", C_);
-  // The same arithmetic as the dense path on a k x k patch of constants (a 1-pixel image would pad).
-  const int64_t n = 2 * (k_ / 2) + 1;
-  std::vector<float> x(static_cast<size_t>(C_ * n * n));
-  for (int64_t ch = 0; ch < C_; ++ch) std::fill(x.begin() + ch * n * n, x.begin() + (ch + 1) * n * n, c[static_cast<size_t>(ch)]);
-  std::vector<float> y(static_cast<size_t>(M_));
-  const std::vector<int32_t> centre = {static_cast<int32_t>((n / 2) * n + n / 2)};
-  std::vector<float> full(static_cast<size_t>(M_ * n * n));
-  forward_pixels(x.data(), n, n, centre, full.data());
-  for (int64_t m = 0; m < M_; ++m) y[static_cast<size_t>(m)] = full[static_cast<size_t>(m * n * n + centre[0])];
-  return y;
+void InferenceConv::forward_tiles(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles, float* y) const {
+  if (!uses_winograd()) fail("InferenceConv::forward_tiles", "this ", k_, "x", k_, " layer with ", C_, " inputs runs direct: use forward_pixels");
+  winograd_conv3x3_tiles(wg_, x, H, W, tiles, wg_epilogue(), y);
+}
+
+std::vector<float> InferenceConv::pattern_response(const std::vector<float>& p) const {
+  if (static_cast<int64_t>(p.size()) != 4 * C_)
+    fail("InferenceConv", "pattern has ", p.size(), " values, expected 4 per input channel (", 4 * C_, ")");
+  // The dense forward on a 6x6 patch of the pattern: the outputs at rows and columns 2..3 (one
+  // Winograd tile, or four pixels) see no padding.
+  const int64_t n = 6;
+  std::vector<float> x(static_cast<size_t>(C_ * n * n)), y(static_cast<size_t>(M_ * n * n));
+  for (int64_t c = 0; c < C_; ++c)
+    for (int64_t r = 0; r < n; ++r)
+      for (int64_t q = 0; q < n; ++q) x[static_cast<size_t>((c * n + r) * n + q)] = p[static_cast<size_t>(4 * c + 2 * (r % 2) + q % 2)];
+  forward(x.data(), n, n, y.data());
+  std::vector<float> out(static_cast<size_t>(4 * M_));
+  for (int64_t m = 0; m < M_; ++m)
+    for (int64_t r = 2; r < 4; ++r)
+      for (int64_t q = 2; q < 4; ++q) out[static_cast<size_t>(4 * m + 2 * (r % 2) + q % 2)] = y[static_cast<size_t>((m * n + r) * n + q)];
+  return out;
 }
 
 }  // namespace evn

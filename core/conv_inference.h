@@ -4,15 +4,20 @@
 // buffers, no allocation per call beyond per-thread scratch that grows once.
 //   y[m, p] = scale[m] * act(b[m] + sum_k w[m, k] col[k, p]) + shift[m]
 // Layout: one image, x [C, H, W] -> y [M, H, W] (stride 1, "same" zero padding, odd square kernel).
-// forward_pixels computes only a list of output pixels (the sparse event path): each listed pixel
-// gets exactly the value the dense forward gives it.
+// forward_pixels (direct layers) and forward_tiles (Winograd layers) compute only a list of output
+// pixels or 2x2 tiles (the sparse event path): each gets exactly the value the dense forward gives it.
 #include <cstdint>
 #include <vector>
 
 #include "core/precision.h"
 #include "core/tensor.h"
+#include "core/winograd.h"
 
 namespace evn {
+
+// Below this many input channels the transforms cost more than the multiplications they save
+// (SuperPoint's conv1a has 1, the event branch's 17: measured with bench infer).
+constexpr int64_t kWinogradMinChannels = 32;
 
 struct ConvEpilogue {
   bool relu = false;
@@ -28,10 +33,20 @@ class InferenceConv {
   // accumulation and epilogue (core/gemm_packed_bf16.h); fp32 where the kernel is not compiled in.
   void set_precision(Precision p);
   Precision precision() const { return prec_; }
+  // fp32 3x3 layers with at least kWinogradMinChannels inputs run Winograd F(2x2, 3x3)
+  // (core/winograd.h: 2.25x fewer multiplications) where the kernel is compiled in; false: the
+  // direct im2col + GEMM path for every layer (for comparisons).
+  void set_winograd(bool on) { winograd_on_ = on; }
+  bool uses_winograd() const { return winograd_on_ && prec_ == Precision::kFp32 && !wg_.packed.empty(); }
   void forward(const float* x, int64_t H, int64_t W, float* y) const;
   void forward_pixels(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& pixels, float* y) const;
-  // The output where the whole k x k input neighbourhood (inside the image) equals c[channel].
-  std::vector<float> constant_response(const std::vector<float>& c) const;
+  // Winograd layers (uses_winograd()): only the listed 2x2 output tiles (core/winograd.h's tile
+  // index), each with exactly its dense values.
+  void forward_tiles(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles, float* y) const;
+  // Away from the image border, where the input is a 2-periodic pattern (p[channel * 4 + 2 * (y % 2)
+  // + x % 2]), the output is one too, the same arithmetic as the dense forward giving it: returns
+  // q[m * 4 + 2 * (y % 2) + x % 2]. A constant input is the pattern with four equal values.
+  std::vector<float> pattern_response(const std::vector<float>& p) const;
   int64_t in_channels() const { return C_; }
   int64_t out_channels() const { return M_; }
   int64_t kernel() const { return k_; }
@@ -42,7 +57,10 @@ class InferenceConv {
   std::vector<float> w_, wp_, b_;  // w_ [M, K] row-major; wp_ packed (when the kernel is available)
   std::vector<uint32_t> wpb_;      // bf16-packed weights (precision kBf16)
   Precision prec_ = Precision::kFp32;
+  WinogradWeights wg_;  // U = G g G^T, packed (3x3 layers with enough inputs, AVX-512 builds)
+  bool winograd_on_ = true;
   ConvEpilogue ep_;
+  WinogradEpilogue wg_epilogue() const;
   void epilogue(float* y, int64_t ldy, int64_t ncols) const;  // y [M, ncols] with row stride ldy
 };
 

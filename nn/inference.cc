@@ -52,10 +52,13 @@ void maxpool(const float* x, int64_t C, int64_t H, int64_t W, float* y) {
   });
 }
 
-// The region where a layer's input may differ from its per-channel constant.
+// The region where a layer's input may differ from the 2-periodic pattern it has elsewhere:
+// pattern[c * 4 + 2 * (y % 2) + x % 2]. The input's is a constant (zero); direct layers keep a
+// constant constant, a Winograd layer's 2x2 tiles make it 2-periodic (each tile position rounds
+// its own way), and the max-pool folds it back to a constant.
 struct Region {
-  std::vector<uint8_t> dirty;  // [H * W]
-  std::vector<float> constant; // [C]
+  std::vector<uint8_t> dirty;   // [H * W]
+  std::vector<float> pattern;   // [C * 4]
   bool dense = false;
 };
 
@@ -82,6 +85,39 @@ std::vector<uint8_t> dilate1(const std::vector<uint8_t>& d, int64_t H, int64_t W
   return o;
 }
 
+// Winograd tiles whose 4x4 input patch (rows 2ty-1 .. 2ty+2, columns likewise) holds a dirty pixel,
+// or, where the pattern is not zero, reaches past the border into the zero padding.
+std::vector<int32_t> dirty_tiles(const std::vector<uint8_t>& d, int64_t H, int64_t W, bool mark_border) {
+  const int64_t TH = (H + 1) / 2, TW = (W + 1) / 2;
+  std::vector<uint8_t> rows(static_cast<size_t>(H * TW));  // per input row: any dirty column of the tile's patch
+  for (int64_t y = 0; y < H; ++y)
+    for (int64_t tx = 0; tx < TW; ++tx) {
+      uint8_t v = 0;
+      for (int64_t x = std::max<int64_t>(0, 2 * tx - 1); x <= std::min(W - 1, 2 * tx + 2); ++x) v |= d[static_cast<size_t>(y * W + x)];
+      rows[static_cast<size_t>(y * TW + tx)] = v;
+    }
+  std::vector<int32_t> tiles;
+  for (int64_t ty = 0; ty < TH; ++ty)
+    for (int64_t tx = 0; tx < TW; ++tx) {
+      uint8_t v = mark_border && (ty == 0 || tx == 0 || 2 * ty + 2 >= H || 2 * tx + 2 >= W);
+      for (int64_t y = std::max<int64_t>(0, 2 * ty - 1); !v && y <= std::min(H - 1, 2 * ty + 2); ++y) v |= rows[static_cast<size_t>(y * TW + tx)];
+      if (v) tiles.push_back(static_cast<int32_t>(ty * TW + tx));
+    }
+  return tiles;
+}
+
+void fill_pattern(const std::vector<float>& q, int64_t M, int64_t H, int64_t W, float* y) {
+  parallel_for(0, M, 4, [&](int64_t m0, int64_t m1) {
+    for (int64_t m = m0; m < m1; ++m)
+      for (int64_t r = 0; r < H; ++r) {
+        float* row = y + (m * H + r) * W;
+        const float a = q[static_cast<size_t>(4 * m + 2 * (r % 2))], b = q[static_cast<size_t>(4 * m + 2 * (r % 2) + 1)];
+        for (int64_t x = 0; x < W; x += 2) row[x] = a;
+        for (int64_t x = 1; x < W; x += 2) row[x] = b;
+      }
+  });
+}
+
 // Above this fraction of reached pixels the dense kernel is faster (measured at 264x352).
 constexpr double kSparseMaxFraction = 0.7;
 
@@ -89,22 +125,42 @@ constexpr double kSparseMaxFraction = 0.7;
 void run_conv(const InferenceConv& cv, const float* x, int64_t H, int64_t W, float* y, Region& r, double* fraction) {
   const int64_t P = H * W;
   if (!r.dense) {
-    bool nonzero_const = false;
-    for (float c : r.constant) nonzero_const |= c != 0;
-    std::vector<uint8_t> d = dilate1(r.dirty, H, W, nonzero_const);
-    std::vector<int32_t> pix;
-    for (int64_t p = 0; p < P; ++p)
-      if (d[static_cast<size_t>(p)]) pix.push_back(static_cast<int32_t>(p));
-    if (static_cast<double>(pix.size()) <= kSparseMaxFraction * static_cast<double>(P)) {
-      const std::vector<float> q = cv.constant_response(r.constant);
-      parallel_for(0, cv.out_channels(), 4, [&](int64_t m0, int64_t m1) {
-        for (int64_t m = m0; m < m1; ++m) std::fill(y + m * P, y + (m + 1) * P, q[static_cast<size_t>(m)]);
-      });
-      cv.forward_pixels(x, H, W, pix, y);
-      r.dirty = std::move(d);
-      r.constant = q;
-      if (fraction) *fraction = static_cast<double>(pix.size()) / static_cast<double>(P);
-      return;
+    bool nonzero = false;
+    for (float c : r.pattern) nonzero |= c != 0;
+    if (cv.uses_winograd()) {
+      const std::vector<int32_t> tiles = dirty_tiles(r.dirty, H, W, nonzero);
+      const double T = static_cast<double>(((H + 1) / 2) * ((W + 1) / 2)), f = static_cast<double>(tiles.size()) / T;
+      if (f <= kSparseMaxFraction) {
+        const std::vector<float> q = cv.pattern_response(r.pattern);
+        fill_pattern(q, cv.out_channels(), H, W, y);
+        cv.forward_tiles(x, H, W, tiles, y);
+        // Every output of a computed tile may differ from the pattern (a tile rounds as a whole).
+        std::fill(r.dirty.begin(), r.dirty.end(), 0);
+        const int64_t TW = (W + 1) / 2;
+        for (int32_t t : tiles)
+          for (int64_t a = 0; a < 2; ++a)
+            for (int64_t b = 0; b < 2; ++b) {
+              const int64_t oy = 2 * (t / TW) + a, ox = 2 * (t % TW) + b;
+              if (oy < H && ox < W) r.dirty[static_cast<size_t>(oy * W + ox)] = 1;
+            }
+        r.pattern = q;
+        if (fraction) *fraction = f;
+        return;
+      }
+    } else {
+      std::vector<uint8_t> d = dilate1(r.dirty, H, W, nonzero);
+      std::vector<int32_t> pix;
+      for (int64_t p = 0; p < P; ++p)
+        if (d[static_cast<size_t>(p)]) pix.push_back(static_cast<int32_t>(p));
+      if (static_cast<double>(pix.size()) <= kSparseMaxFraction * static_cast<double>(P)) {
+        const std::vector<float> q = cv.pattern_response(r.pattern);
+        fill_pattern(q, cv.out_channels(), H, W, y);
+        cv.forward_pixels(x, H, W, pix, y);
+        r.dirty = std::move(d);
+        r.pattern = q;
+        if (fraction) *fraction = static_cast<double>(pix.size()) / static_cast<double>(P);
+        return;
+      }
     }
     r.dense = true;
   }
@@ -123,6 +179,12 @@ void pool_region(Region& r, int64_t H, int64_t W) {
                                           r.dirty[static_cast<size_t>((2 * i + 1) * W + 2 * j)] |
                                           r.dirty[static_cast<size_t>((2 * i + 1) * W + 2 * j + 1)];
   r.dirty = std::move(o);
+  // Each pooled pixel covers all four positions of the pattern: the max in maxpool's order.
+  for (size_t c = 0; c < r.pattern.size(); c += 4) {
+    const float* p = &r.pattern[c];
+    const float v = std::max(std::max(p[0], p[1]), std::max(p[2], p[3]));
+    std::fill_n(&r.pattern[c], 4, v);
+  }
 }
 
 // Reused activation buffers: uninitialised block-cache storage (huge pages, no zero fill; every
@@ -163,7 +225,7 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
   ensure(a_, static_cast<size_t>(64 * H * W));
   ensure(b_, static_cast<size_t>(64 * H * W));
   Region r;
-  r.constant.assign(static_cast<size_t>(C), 0.f);
+  r.pattern.assign(static_cast<size_t>(4 * C), 0.f);
   r.dense = !sparse;
   if (sparse) {
     r.dirty.assign(static_cast<size_t>(H * W), 0);

@@ -5,11 +5,13 @@
 // no ReLU intervenes); conv + bias + ReLU run fused; weights are packed once; activation buffers
 // are allocated for the first input size and reused.
 // Sparse event path: an input pixel whose 17 channels are all zero (no event near it) feeds a
-// constant into the network, so every layer's output is a per-channel constant away from the
-// events. Each backbone layer computes only the pixels its input's non-constant region reaches
-// (3x3 dilation, plus the image border where the constant meets the zero padding) and fills the
-// rest with the constant; it switches to the dense kernel once over 70% of the pixels are reached.
-// The outputs equal the dense path's exactly (same kernel, same summation order per pixel).
+// constant into the network, so away from the events every layer's output is a fixed pattern per
+// channel: constant after a direct layer, 2-periodic after a Winograd one (each position of a 2x2
+// tile rounds its own way). Each backbone layer computes only what its input's non-pattern region
+// reaches (direct: the pixels in a 3x3 dilation; Winograd: the 2x2 tiles whose 4x4 patch touches
+// it; plus the image border where a non-zero pattern meets the zero padding) and fills the rest
+// with the pattern; it switches to the dense kernel once over 70% of the pixels (tiles) are reached.
+// The outputs equal the dense path's exactly (same kernels, same summation order per output).
 #include <vector>
 
 #include "core/conv_inference.h"

@@ -1,0 +1,49 @@
+#pragma once
+// Winograd F(2x2, 3x3) convolution for inference (Lavin and Gray, "Fast Algorithms for
+// Convolutional Neural Networks", 2016). One image x [C, H, W] -> y [M, H, W], 3x3 kernel, stride 1,
+// "same" zero padding (cross-correlation, as Conv2d). Each 2x2 output tile (rows 2ty, 2ty+1,
+// columns 2tx, 2tx+1) comes from its 4x4 input patch (rows 2ty-1 .. 2ty+2, columns likewise):
+//   Y = A^T [ U ⊙ V ] A,  U = G g G^T (per m, c: once, at load),  V = B^T d B (per c, tile),
+// so the sum over c is 16 GEMMs (one per transformed position xi = 4 i + j) of M x C x tiles:
+// 2.25x fewer multiplications than the direct convolution, for a few ulp more rounding (bounded in
+// kernels_test). Tiles are independent: any subset of tiles computed alone gives the dense
+// values bit for bit. The epilogue is the inference one: y = scale * act(sum + bias) + shift.
+#include <cstdint>
+#include <vector>
+
+namespace evn {
+
+// True when the AVX-512 kernel is compiled in; callers use the direct convolution otherwise.
+bool winograd_available();
+
+// U = G g G^T of w [M, C, 3, 3] (computed in double, rounded once), packed for the GEMM: 16
+// consecutive A panels (core/gemm_packed.h), panel xi holding U[xi] as an M x C matrix.
+struct WinogradWeights {
+  int64_t M = 0, C = 0;
+  std::vector<float> packed;
+  std::vector<float> plain;  // U [16][M][C], for the reference
+};
+WinogradWeights winograd_weights(const float* w, int64_t M, int64_t C);
+
+struct WinogradEpilogue {
+  const float* bias = nullptr;   // [M] or null
+  bool relu = false;
+  const float* scale = nullptr;  // [M] or null (1)
+  const float* shift = nullptr;  // [M] or null (0)
+};
+
+// Dense: every tile, parallel over chunks of tiles (one chunk's result does not depend on the split).
+void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const WinogradEpilogue& ep, float* y);
+
+// Only the listed tiles (t = ty * ceil(W / 2) + tx, ascending, no repeats): each listed tile gets
+// exactly its dense values; other outputs are left as they are (the sparse event path).
+void winograd_conv3x3_tiles(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles,
+                            const WinogradEpilogue& ep, float* y);
+
+// The same arithmetic written as plain scalar loops, operation for operation in the kernel's
+// order (transforms, then the sum over c as one fma chain from 0): equal to winograd_conv3x3 bit
+// for bit, and the naive statement of what it computes.
+void winograd_conv3x3_reference(const WinogradWeights& u, const float* x, int64_t H, int64_t W,
+                                const WinogradEpilogue& ep, float* y);
+
+}  // namespace evn
