@@ -69,19 +69,24 @@ std::vector<T>& scratch(size_t n) {
 }
 }  // namespace
 
-void InferenceConv::forward(const float* x, int64_t H, int64_t W, float* y) const {
+void InferenceConv::forward(const float* x, int64_t H, int64_t W, float* y) const { forward_rows(x, H, W, 0, H, y); }
+
+void InferenceConv::forward_rows(const float* x, int64_t H, int64_t W, int64_t r0, int64_t r1, float* y) const {
+  if (r0 < 0 || r1 < r0 || r1 > H) fail("InferenceConv::forward_rows", "rows [", r0, ", ", r1, ") outside [0, ", H, "]");
   if (uses_winograd()) {
-    winograd_conv3x3(wg_, x, H, W, wg_epilogue(), y);
+    if (r0 % 2 || (r1 % 2 && r1 != H))
+      fail("InferenceConv::forward_rows", "rows [", r0, ", ", r1, ") of a Winograd layer must start and end on a 2x2 tile (even rows)");
+    winograd_conv3x3_rows(wg_, x, H, W, r0 / 2, (r1 + 1) / 2, wg_epilogue(), y);
     return;
   }
   const ConvShape s{C_, H, W, k_, k_, 1, 1, k_ / 2, k_ / 2};
-  const int64_t K = s.K(), P = H * W;
+  const int64_t K = s.K(), P = H * W, pb = r0 * W, pe = r1 * W;
   int64_t tile = std::clamp<int64_t>((192 * 1024 / 4) / std::max<int64_t>(K, 1) / kPackNR * kPackNR, 2 * kPackNR, 48 * kPackNR);
-  tile = std::min(tile, P);
-  const int64_t nt = (P + tile - 1) / tile;
+  tile = std::max<int64_t>(1, std::min(tile, pe - pb));
+  const int64_t nt = (pe - pb + tile - 1) / tile;
   parallel_for(0, nt, 1, [&](int64_t t0, int64_t t1) {
     for (int64_t t = t0; t < t1; ++t) {
-      const int64_t p0 = t * tile, p1 = std::min(P, p0 + tile), n = p1 - p0;
+      const int64_t p0 = pb + t * tile, p1 = std::min(pe, p0 + tile), n = p1 - p0;
       if (!wpb_.empty()) {  // bf16: im2col fused into the packing
         auto& bp = scratch<5, uint32_t>(packed_b_bf16_words(K, n));
         if (k_ == 1) pack_b_bf16(Trans::kNo, K, n, x + p0, P, bp.data());

@@ -39,6 +39,9 @@ class InferenceConv {
   void set_winograd(bool on) { winograd_on_ = on; }
   bool uses_winograd() const { return winograd_on_ && prec_ == Precision::kFp32 && !wg_.packed.empty(); }
   void forward(const float* x, int64_t H, int64_t W, float* y) const;
+  // Output rows [r0, r1) only, each exactly as forward gives it (other rows untouched); on a
+  // Winograd layer r0 and r1 are even (or r1 = H).
+  void forward_rows(const float* x, int64_t H, int64_t W, int64_t r0, int64_t r1, float* y) const;
   void forward_pixels(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& pixels, float* y) const;
   // Winograd layers (uses_winograd()): only the listed 2x2 output tiles (core/winograd.h's tile
   // index), each with exactly its dense values.

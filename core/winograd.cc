@@ -61,6 +61,11 @@ void check_tiles(const std::vector<int32_t>& tiles, int64_t H, int64_t W) {
            ") for a ", H, "x", W, " image");
 }
 
+void check_rows(int64_t ty0, int64_t ty1, int64_t H) {
+  if (ty0 < 0 || ty1 < ty0 || ty1 > (H + 1) / 2)
+    fail("winograd_conv3x3_rows", "tile rows [", ty0, ", ", ty1, ") outside [0, ", (H + 1) / 2, ") for ", H, " rows");
+}
+
 }  // namespace
 
 void winograd_conv3x3_reference(const WinogradWeights& u, const float* x, int64_t H, int64_t W,
@@ -129,14 +134,14 @@ inline __mmask16 row_mask(int64_t start, int64_t W) {
 inline __mmask16 lanes(int64_t n) { return static_cast<__mmask16>(n >= 16 ? 0xFFFFu : (1u << n) - 1u); }
 
 // Tiles of a chunk, as runs of at most 16 consecutive tiles of one tile row: f(ty, tx, chunk
-// column, count). The chunk is tiles [t0, t0 + n) of the image, or entries [t0, t0 + n) of list.
+// column, count). The chunk is tiles [t0, t0 + n) of the image, or the n entries at list.
 template <class F>
 void for_each_group(const int32_t* list, int64_t t0, int64_t n, int64_t TW, F&& f) {
   for (int64_t q = 0; q < n;) {
-    const int64_t t = list ? list[t0 + q] : t0 + q, ty = t / TW, tx = t % TW;
+    const int64_t t = list ? list[q] : t0 + q, ty = t / TW, tx = t % TW;
     int64_t len = 1;
     if (list) {
-      while (q + len < n && len < 16 && tx + len < TW && list[t0 + q + len] == t + len) ++len;
+      while (q + len < n && len < 16 && tx + len < TW && list[q + len] == t + len) ++len;
     } else {
       len = std::min<int64_t>({16, TW - tx, n - q});
     }
@@ -238,8 +243,9 @@ std::vector<float>& scratch(size_t n) {
   return buf;
 }
 
-// Chunks of the tiles (all, or the list), parallel; a chunk's results do not depend on the split.
-void run(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const int32_t* list, int64_t T,
+// Chunks of the tiles (the T tiles from `first`, or the T entries of list), parallel; a chunk's
+// results do not depend on the split.
+void run(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const int32_t* list, int64_t first, int64_t T,
          const WinogradEpilogue& ep, float* y) {
   const int64_t M = u.M, C = u.C, TW = (W + 1) / 2;
   // Tiles per chunk: the 16 transformed inputs and 16 GEMM results of a chunk within ~1 MiB (L2),
@@ -251,12 +257,13 @@ void run(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const i
     auto& vp = scratch<0>(16 * vstride);
     auto& q = scratch<1>(static_cast<size_t>(16 * M * nt));
     for (int64_t k = k0; k < k1; ++k) {
-      const int64_t t0 = k * nt, n = std::min(nt, T - t0);
-      input_transform(x, C, H, W, TW, list, t0, n, vp.data(), static_cast<int64_t>(vstride));
+      const int64_t q0 = k * nt, n = std::min(nt, T - q0), t0 = first + q0;
+      const int32_t* l = list ? list + q0 : nullptr;
+      input_transform(x, C, H, W, TW, l, t0, n, vp.data(), static_cast<int64_t>(vstride));
       for (int xi = 0; xi < 16; ++xi)
         gemm_packed(M, n, C, u.packed.data() + xi * apanel, vp.data() + xi * vstride, q.data() + xi * M * nt, nt, nullptr,
                     false, false);
-      output_transform(q.data(), M, nt, H, W, TW, list, t0, n, ep, y);
+      output_transform(q.data(), M, nt, H, W, TW, l, t0, n, ep, y);
     }
   });
 }
@@ -265,14 +272,22 @@ void run(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const i
 
 void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const WinogradEpilogue& ep, float* y) {
   check_args("winograd_conv3x3", u, H, W);
-  run(u, x, H, W, nullptr, ((H + 1) / 2) * ((W + 1) / 2), ep, y);
+  run(u, x, H, W, nullptr, 0, ((H + 1) / 2) * ((W + 1) / 2), ep, y);
+}
+
+void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, int64_t W, int64_t ty0, int64_t ty1,
+                           const WinogradEpilogue& ep, float* y) {
+  check_args("winograd_conv3x3_rows", u, H, W);
+  check_rows(ty0, ty1, H);
+  const int64_t TW = (W + 1) / 2;
+  if (ty1 > ty0) run(u, x, H, W, nullptr, ty0 * TW, (ty1 - ty0) * TW, ep, y);
 }
 
 void winograd_conv3x3_tiles(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles,
                             const WinogradEpilogue& ep, float* y) {
   check_args("winograd_conv3x3_tiles", u, H, W);
   check_tiles(tiles, H, W);
-  if (!tiles.empty()) run(u, x, H, W, tiles.data(), static_cast<int64_t>(tiles.size()), ep, y);
+  if (!tiles.empty()) run(u, x, H, W, tiles.data(), 0, static_cast<int64_t>(tiles.size()), ep, y);
 }
 
 #else
@@ -281,6 +296,15 @@ bool winograd_available() { return false; }
 
 void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const WinogradEpilogue& ep, float* y) {
   winograd_conv3x3_reference(u, x, H, W, ep, y);
+}
+
+void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, int64_t W, int64_t ty0, int64_t ty1,
+                           const WinogradEpilogue& ep, float* y) {
+  check_args("winograd_conv3x3_rows", u, H, W);
+  check_rows(ty0, ty1, H);
+  std::vector<int32_t> tiles;
+  for (int64_t t = ty0 * ((W + 1) / 2); t < ty1 * ((W + 1) / 2); ++t) tiles.push_back(static_cast<int32_t>(t));
+  winograd_conv3x3_tiles(u, x, H, W, tiles, ep, y);
 }
 
 void winograd_conv3x3_tiles(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles,

@@ -40,6 +40,10 @@ void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64
 void winograd_conv3x3_tiles(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles,
                             const WinogradEpilogue& ep, float* y);
 
+// Only tile rows [ty0, ty1) (output rows [2 ty0, 2 ty1)), each with exactly its dense values.
+void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, int64_t W, int64_t ty0, int64_t ty1,
+                           const WinogradEpilogue& ep, float* y);
+
 // The same arithmetic written as plain scalar loops, operation for operation in the kernel's
 // order (transforms, then the sum over c as one fma chain from 0): equal to winograd_conv3x3 bit
 // for bit, and the naive statement of what it computes.

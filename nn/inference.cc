@@ -288,7 +288,9 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
   if (x.dim(0) != 1 || H % 8 || W % 8) fail("FastSuperPoint", "input ", shape_str(x.shape()), ": expected [1, H, W], multiples of 8");
   // Full resolution, banded: pooled rows [y0 / 2, y1 / 2) from conv1b rows [y0, y1), which need
   // conv1a rows [y0 - 1, y1 + 1) and so input rows [y0 - 2, y1 + 2) (clipped at the image border,
-  // where the zero padding is the true one). Rows computed next to a band cut are discarded.
+  // where the zero padding is the true one). conv1a's rows next to a band cut are discarded;
+  // conv1b computes only rows [y0, y1) (band offsets stay even: Winograd tiles line up with the
+  // whole image's).
   const int64_t C1 = backbone_[0].out_channels(), C2 = backbone_[1].out_channels();
   const int64_t band = band_rows_ > 0 ? std::min(band_rows_, H) : H;
   ensure(b_, static_cast<size_t>(C2 * (H / 2) * (W / 2)));
@@ -297,7 +299,7 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
     ensure(band1_, static_cast<size_t>(C1 * hb * W));
     ensure(band2_, static_cast<size_t>(C2 * hb * W));
     backbone_[0].forward(x.data() + i0 * W, hb, W, band1_.data());
-    backbone_[1].forward(band1_.data(), hb, W, band2_.data());
+    backbone_[1].forward_rows(band1_.data(), hb, W, y0 - i0, y1 - i0, band2_.data());
     // 2x2 max-pool of rows [y0, y1) (y0 even: band is even) into the half-resolution map.
     const int64_t w2 = W / 2, H2 = H / 2;
     parallel_for(0, C2, 1, [&](int64_t c0, int64_t c1) {

@@ -5,6 +5,7 @@
 
 #include <cmath>
 
+#include "core/conv_inference.h"
 #include "core/parallel.h"
 #include "core/reference/reference.h"
 #include "core/winograd.h"
@@ -145,6 +146,40 @@ TEST(Winograd, TileSubsetsEqualTheDenseResult) {
               ASSERT_TRUE(std::isnan(part[i])) << "an unlisted tile was written at " << i;
           }
     }
+}
+
+// InferenceConv::forward_rows (SuperPoint's bands): rows [r0, r1) alone equal the dense rows and
+// nothing else is written, on the Winograd and the direct path; odd cuts of a Winograd layer are refused.
+TEST(Winograd, InferenceConvRowRangesEqualTheDenseRows) {
+  Rng rng(9);
+  const Tensor x = random_tensor<float>({32, 22, 37}, rng), w = random_tensor<float>({24, 32, 3, 3}, rng), b = random_tensor<float>({24}, rng);
+  ConvEpilogue ep;
+  ep.relu = true;
+  for (bool wino : {true, false}) {
+    InferenceConv cv(w, b, ep);
+    cv.set_winograd(wino);
+    EXPECT_EQ(cv.uses_winograd(), wino && winograd_available());
+    Tensor dense({24, 22, 37});
+    cv.forward(x.data(), 22, 37, dense.data());
+    for (auto [r0, r1] : {std::pair<int64_t, int64_t>{0, 22}, {2, 8}, {4, 22}, {0, 2}, {10, 10}}) {
+      Tensor part = Tensor::full({24, 22, 37}, NAN);
+      cv.forward_rows(x.data(), 22, 37, r0, r1, part.data());
+      for (int64_t m = 0; m < 24; ++m)
+        for (int64_t r = 0; r < 22; ++r)
+          for (int64_t c = 0; c < 37; ++c) {
+            const int64_t i = (m * 22 + r) * 37 + c;
+            if (r >= r0 && r < r1) {
+              ASSERT_EQ(part[i], dense[i]) << wino << " rows " << r0 << ".." << r1 << " at " << i;
+            } else {
+              ASSERT_TRUE(std::isnan(part[i])) << "row " << r << " written for rows " << r0 << ".." << r1;
+            }
+          }
+    }
+    if (cv.uses_winograd()) {
+      EXPECT_THROW(cv.forward_rows(x.data(), 22, 37, 1, 4, dense.data()), Error);
+    }
+    EXPECT_THROW(cv.forward_rows(x.data(), 22, 37, 4, 23, dense.data()), Error);
+  }
 }
 
 TEST(Winograd, RejectsUnpreparedWeights) {
