@@ -5,3 +5,19 @@ evn_add_library(core
        safetensors.cc progress.cc npy.cc zip.cc pth.cc sha1.cc conv_inference.cc winograd.cc
   DEPS Eigen3::Eigen TBB::tbb nlohmann_json::nlohmann_json Threads::Threads z)
 set_source_files_properties(sha1.cc PROPERTIES COMPILE_DEFINITIONS EVN_VERSION="${PROJECT_VERSION}")
+
+# Data-parallel communication (core/dist.h): Open MPI when found (Debian libopenmpi-dev), else one
+# rank. A target of its own so MPI's headers and flags touch nothing else.
+option(EVN_MPI "Use MPI for data-parallel training when it is found" ON)
+evn_add_library(dist SRCS dist.cc DEPS evn_core)
+if(EVN_MPI)
+  find_package(MPI COMPONENTS C QUIET)
+endif()
+if(EVN_MPI AND MPI_C_FOUND)
+  target_link_libraries(evn_dist PRIVATE MPI::MPI_C)
+  target_compile_definitions(evn_dist PRIVATE EVN_HAVE_MPI)
+  message(STATUS "MPI: ${MPI_C_LIBRARIES} (data-parallel training over mpirun)")
+else()
+  message(STATUS "MPI: not used (one process; install libopenmpi-dev for mpirun)")
+endif()
+set(EVN_HAVE_MPI ${MPI_C_FOUND} PARENT_SCOPE)

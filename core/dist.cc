@@ -1,0 +1,168 @@
+#include "core/dist.h"
+
+#include <algorithm>
+#include <cstdio>
+#include <cstdlib>
+#include <limits>
+#include <vector>
+
+#include "core/error.h"
+
+#ifdef EVN_HAVE_MPI
+#define OMPI_SKIP_MPICXX 1  // the C API only: the deprecated C++ bindings need libmpi_cxx
+#define MPICH_SKIP_MPICXX 1
+#include <mpi.h>
+#endif
+
+namespace evn::dist {
+
+namespace {
+
+int g_rank = 0, g_size = 1;
+bool g_mpi = false;  // MPI_Init done by us
+CommStats g_stats;
+
+// The world size a launcher announces (Open MPI's mpirun, PMI/PMIx as srun sets them), 0: none.
+int launcher_size() {
+  for (const char* k : {"OMPI_COMM_WORLD_SIZE", "PMIX_SIZE", "PMI_SIZE"})
+    if (const char* v = std::getenv(k)) return std::atoi(v);
+  if (std::getenv("PMIX_RANK")) return -1;  // PMIx without a size variable: ask MPI
+  return 0;
+}
+
+#ifdef EVN_HAVE_MPI
+template <class T>
+MPI_Datatype mpi_type();
+template <>
+MPI_Datatype mpi_type<float>() { return MPI_FLOAT; }
+template <>
+MPI_Datatype mpi_type<double>() { return MPI_DOUBLE; }
+
+void check(int rc, const char* what) {
+  if (rc == MPI_SUCCESS) return;
+  char msg[MPI_MAX_ERROR_STRING];
+  int len = 0;
+  MPI_Error_string(rc, msg, &len);
+  fail("dist", what, " failed on rank ", g_rank, ": ", std::string(msg, static_cast<size_t>(len)));
+}
+#endif
+
+// Ring reduce-scatter, then all-gather. Chunk c = [n c / R, n (c + 1) / R) is summed starting at
+// rank c and going round: ((v_c + v_{c+1}) + v_{c+2}) + ...; its total lands on rank c - 1, and
+// the all-gather passes the totals on unchanged. 2 (R - 1) / R of the buffer sent per rank.
+template <class T>
+void ring_allreduce(T* data, size_t n) {
+  if (g_size == 1 || n == 0) return;
+#ifdef EVN_HAVE_MPI
+  const int R = g_size, r = g_rank, next = (r + 1) % R, prev = (r + R - 1) % R;
+  auto off = [&](int c) { return static_cast<size_t>(static_cast<unsigned __int128>(n) * static_cast<unsigned>(c) / static_cast<unsigned>(R)); };
+  auto len = [&](int c) { return off(c + 1) - off(c); };
+  if (len(0) + 1 > static_cast<size_t>(std::numeric_limits<int>::max()))
+    fail("dist::allreduce_sum", n, " elements over ", R, " ranks: a chunk exceeds MPI's int count");
+  std::vector<T> in(len(R - 1) + 1);
+  const MPI_Datatype dt = mpi_type<T>();
+  for (int s = 0; s < R - 1; ++s) {
+    const int cs = ((r - s) % R + R) % R, cr = ((r - s - 1) % R + R) % R;
+    check(MPI_Sendrecv(data + off(cs), static_cast<int>(len(cs)), dt, next, 0, in.data(), static_cast<int>(len(cr)), dt, prev, 0,
+                       MPI_COMM_WORLD, MPI_STATUS_IGNORE),
+          "MPI_Sendrecv (reduce-scatter)");
+    T* d = data + off(cr);
+    for (size_t i = 0; i < len(cr); ++i) d[i] = in[i] + d[i];
+    g_stats.bytes_sent += len(cs) * sizeof(T);
+    ++g_stats.messages;
+  }
+  for (int s = 0; s < R - 1; ++s) {
+    const int cs = ((r + 1 - s) % R + R) % R, cr = ((r - s) % R + R) % R;
+    check(MPI_Sendrecv(data + off(cs), static_cast<int>(len(cs)), dt, next, 1, data + off(cr), static_cast<int>(len(cr)), dt, prev,
+                       1, MPI_COMM_WORLD, MPI_STATUS_IGNORE),
+          "MPI_Sendrecv (all-gather)");
+    g_stats.bytes_sent += len(cs) * sizeof(T);
+    ++g_stats.messages;
+  }
+  ++g_stats.reductions;
+#endif
+}
+
+}  // namespace
+
+bool compiled_with_mpi() {
+#ifdef EVN_HAVE_MPI
+  return true;
+#else
+  return false;
+#endif
+}
+
+void init(int* argc, char*** argv) {
+  static bool done = false;
+  if (done) return;
+  done = true;
+  const int announced = launcher_size();
+  if (announced == 0) return;
+#ifdef EVN_HAVE_MPI
+  int provided = 0;
+  check(MPI_Init_thread(argc, argv, MPI_THREAD_FUNNELED, &provided), "MPI_Init_thread");
+  g_mpi = true;
+  MPI_Comm_rank(MPI_COMM_WORLD, &g_rank);
+  MPI_Comm_size(MPI_COMM_WORLD, &g_size);
+  std::atexit(finalize);
+#else
+  if (announced > 1)
+    fail("dist", "started by an MPI launcher with ", announced, " ranks, but this build has no MPI (install libopenmpi-dev "
+         "and rebuild): every rank would act as the only one");
+#endif
+}
+
+void finalize() {
+#ifdef EVN_HAVE_MPI
+  int fin = 0;
+  if (g_mpi && MPI_Finalized(&fin) == MPI_SUCCESS && !fin) MPI_Finalize();
+#endif
+}
+
+int rank() { return g_rank; }
+int size() { return g_size; }
+
+std::string describe() {
+  return g_size == 1 ? std::string("single process") : "rank " + std::to_string(g_rank) + " of " + std::to_string(g_size);
+}
+
+void allreduce_sum(float* data, size_t n) { ring_allreduce(data, n); }
+void allreduce_sum(double* data, size_t n) { ring_allreduce(data, n); }
+
+void broadcast(void* data, size_t bytes, int root) {
+  if (root < 0 || root >= g_size) fail("dist::broadcast", "root ", root, " outside [0, ", g_size, ")");
+  if (g_size == 1 || bytes == 0) return;
+#ifdef EVN_HAVE_MPI
+  auto* p = static_cast<char*>(data);
+  constexpr size_t kMax = size_t{1} << 30;  // MPI counts are int
+  for (size_t o = 0; o < bytes; o += kMax) {
+    const int n = static_cast<int>(std::min(kMax, bytes - o));
+    check(MPI_Bcast(p + o, n, MPI_BYTE, root, MPI_COMM_WORLD), "MPI_Bcast");
+    if (g_rank == root) g_stats.bytes_sent += static_cast<uint64_t>(n);  // the payload; MPI's tree may relay it
+    ++g_stats.messages;
+  }
+#endif
+}
+
+void barrier() {
+#ifdef EVN_HAVE_MPI
+  if (g_size > 1) check(MPI_Barrier(MPI_COMM_WORLD), "MPI_Barrier");
+#endif
+}
+
+void abort_all(int code) {
+#ifdef EVN_HAVE_MPI
+  if (g_mpi && g_size > 1) {
+    std::fflush(stdout);
+    std::fflush(stderr);
+    MPI_Abort(MPI_COMM_WORLD, code);
+  }
+#endif
+  std::exit(code);
+}
+
+CommStats comm_stats() { return g_stats; }
+void reset_comm_stats() { g_stats = {}; }
+
+}  // namespace evn::dist
