@@ -145,6 +145,33 @@ void broadcast(void* data, size_t bytes, int root) {
 #endif
 }
 
+std::vector<std::string> gather_strings(const std::string& mine, int root) {
+  if (root < 0 || root >= g_size) fail("dist::gather_strings", "root ", root, " outside [0, ", g_size, ")");
+  if (g_size == 1) return {mine};
+  std::vector<std::string> out;
+#ifdef EVN_HAVE_MPI
+  if (mine.size() > static_cast<size_t>(std::numeric_limits<int>::max()))
+    fail("dist::gather_strings", "rank ", g_rank, "'s string has ", mine.size(), " bytes, more than MPI's int count");
+  int n = static_cast<int>(mine.size());
+  std::vector<int> sizes(g_rank == root ? static_cast<size_t>(g_size) : 0), offs;
+  check(MPI_Gather(&n, 1, MPI_INT, sizes.data(), 1, MPI_INT, root, MPI_COMM_WORLD), "MPI_Gather");
+  std::vector<char> all;
+  if (g_rank == root) {
+    int64_t total = 0;
+    for (int v : sizes) offs.push_back(static_cast<int>(total)), total += v;
+    if (total > std::numeric_limits<int>::max()) fail("dist::gather_strings", total, " bytes in all: more than MPI's int count");
+    all.resize(static_cast<size_t>(total) + 1);
+  }
+  check(MPI_Gatherv(mine.data(), n, MPI_CHAR, all.data(), sizes.data(), offs.data(), MPI_CHAR, root, MPI_COMM_WORLD),
+        "MPI_Gatherv");
+  g_stats.bytes_sent += mine.size();
+  ++g_stats.messages;
+  if (g_rank == root)
+    for (int r = 0; r < g_size; ++r) out.emplace_back(all.data() + offs[static_cast<size_t>(r)], static_cast<size_t>(sizes[static_cast<size_t>(r)]));
+#endif
+  return out;
+}
+
 void barrier() {
 #ifdef EVN_HAVE_MPI
   if (g_size > 1) check(MPI_Barrier(MPI_COMM_WORLD), "MPI_Barrier");

@@ -10,6 +10,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <string>
+#include <vector>
 
 namespace evn::dist {
 
@@ -32,6 +33,8 @@ void allreduce_sum(double* data, size_t n);
 // root's bytes to every rank.
 void broadcast(void* data, size_t bytes, int root = 0);
 void barrier();
+// Every rank's string, in rank order, on root (an empty vector on the other ranks).
+std::vector<std::string> gather_strings(const std::string& mine, int root = 0);
 // Ends every rank (MPI_Abort) after an error on one: the others would wait forever.
 [[noreturn]] void abort_all(int code);
 

@@ -14,6 +14,7 @@
 #include <sys/resource.h>
 
 #include "core/cpu_peak.h"
+#include "core/dist.h"
 #include "core/parallel.h"
 #include "core/precision.h"
 #include "core/progress.h"
@@ -413,6 +414,7 @@ int run_selfcheck(int steps, int64_t batch, int64_t hw, int threads, uint64_t se
 }  // namespace
 
 int main(int argc, char** argv) {
+  evn::dist::init(&argc, &argv);  // under mpirun: this process is one rank (core/dist.h)
   CLI::App app{"EvNexus: event-camera to image feature matching on CPUs"};
   app.require_subcommand(1);
 
@@ -503,7 +505,8 @@ int main(int argc, char** argv) {
     if (*dstep) return run_distill_step_bench(da);
     if (*vb) return run_voxel_bench(vb_events, vb_w, vb_h, vb_rep, vb_threads, vb_json);
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "evnexus: %s\n", e.what());
+    std::fprintf(stderr, "evnexus: %s%s\n", evn::dist::size() > 1 ? (evn::dist::describe() + ": ").c_str() : "", e.what());
+    if (evn::dist::size() > 1) evn::dist::abort_all(2);  // the other ranks would wait for this one forever
     return 2;
   }
   return rc;

@@ -7,6 +7,7 @@
 #include <opencv2/core.hpp>
 #include <sstream>
 
+#include "core/dist.h"
 #include "core/parallel.h"
 #include "train/photos.h"
 #include "train/simulate.h"
@@ -60,6 +61,7 @@ int run(const SimArgs& a) {
     o.seconds = std::max(o.seconds, 10.5);
   }
   const train::SimulateReport r = train::simulate_dataset(o, a.out);
+  if (!dist::is_root()) return 0;  // under mpirun rank 0 reports for all
   double ev_s = 0, fr_s = 0;
   int64_t events = 0, frames = 0;
   for (const auto& s : r.sequences) {

@@ -3,4 +3,4 @@ evn_add_library(train SRCS optim.cc schedule.cc ema.cc checkpoint.cc synthetic_s
   synthetic_shapes.cc config.cc trainer.cc magicpoint.cc homographic_adaptation.cc
   homography_eval.cc superpoint_stage.cc pretrain_losses.cc pose_tasks.cc aligned_pairs.cc pretrain_stage.cc
   target_data.cc distill.cc
-  DEPS evn_nn evn_events evn_geometry opencv_core opencv_imgcodecs opencv_imgproc opencv_features2d opencv_calib3d)
+  DEPS evn_nn evn_events evn_geometry evn_dist opencv_core opencv_imgcodecs opencv_imgproc opencv_features2d opencv_calib3d)

@@ -11,6 +11,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <sstream>
 
+#include "core/dist.h"
 #include "core/error.h"
 #include "core/file_io.h"
 #include "core/progress.h"
@@ -412,22 +413,38 @@ void write_previews(const std::string& out, const std::string& dname, const Rig&
   write_file_atomic(out + "/previews/" + dname + "_events.png", buf.data(), buf.size());
 }
 
-// The relative-pose tasks of one (sequence, calibration), appended to the task list and its CSV.
-void append_tasks(const SimulateOptions& o, const Rig& rig, const RigCamera& ec, const std::string& dname,
-                  const std::string& cal, const SequenceFiles& files, const std::vector<int64_t>& frame_t,
-                  const geometry::Trajectory& traj, int64_t window, int s, size_t c, const geometry::Renderer& er,
-                  const geometry::Scene& scene, const std::string& out, nlohmann::ordered_json& tasks, std::string& csv) {
-  const std::string& event_file = files.event_file;
-  const std::string& frame_pattern = files.frame_pattern;
-  // Tasks: event window ending at frame i's time, frame j = i + offset.
-  Rng tr(sub_seed(o.seed, 4, (static_cast<uint64_t>(s) << 8) + c));
+// Frames a task's event window can end at (a full window before it, room for the frame offset after).
+std::vector<size_t> eligible_frames(const SimulateOptions& o, const std::vector<int64_t>& frame_t, int64_t window) {
   std::vector<size_t> eligible;
   const size_t min_off = o.rig == RigKind::kDavis ? 1 : 0;
   const size_t max_off = std::max(min_off, static_cast<size_t>(o.task_offset_frames));
   for (size_t k = 0; k < frame_t.size(); ++k)
     if (frame_t[k] >= window && k + max_off < frame_t.size()) eligible.push_back(k);
-  const size_t ntask = std::min(eligible.size(), static_cast<size_t>(o.tasks_per_group));
+  return eligible;
+}
+
+// Tasks per (sequence, calibration): the same for every group, so a group's first task id is
+// known without the groups before it (ranks simulate sequences apart).
+size_t tasks_in_group(const SimulateOptions& o, const std::vector<int64_t>& frame_t, int64_t window) {
+  return std::min(eligible_frames(o, frame_t, window).size(), static_cast<size_t>(o.tasks_per_group));
+}
+
+// The relative-pose tasks of one (sequence, calibration), ids from first_id, appended to the task
+// list and its CSV.
+void append_tasks(const SimulateOptions& o, const Rig& rig, const RigCamera& ec, const std::string& dname,
+                  const std::string& cal, const SequenceFiles& files, const std::vector<int64_t>& frame_t,
+                  const geometry::Trajectory& traj, int64_t window, int s, size_t c, const geometry::Renderer& er,
+                  const geometry::Scene& scene, const std::string& out, size_t first_id, nlohmann::ordered_json& tasks,
+                  std::string& csv) {
+  const std::string& event_file = files.event_file;
+  const std::string& frame_pattern = files.frame_pattern;
+  // Tasks: event window ending at frame i's time, frame j = i + offset.
+  Rng tr(sub_seed(o.seed, 4, (static_cast<uint64_t>(s) << 8) + c));
+  const std::vector<size_t> eligible = eligible_frames(o, frame_t, window);
+  const size_t min_off = o.rig == RigKind::kDavis ? 1 : 0;
+  const size_t ntask = tasks_in_group(o, frame_t, window);
   for (size_t q = 0; q < ntask; ++q) {
+    const size_t id = first_id + q;
     // Evenly spread over the sequence.
     const size_t i = eligible[ntask > 1 ? q * (eligible.size() - 1) / (ntask - 1) : eligible.size() / 2];
     // DAVIS: one sensor, so t1 != t0 (a zero offset would be the identity pose); TUM-VIE may
@@ -442,7 +459,7 @@ void append_tasks(const SimulateOptions& o, const Rig& rig, const RigCamera& ec,
       frame_file = dname + "/left_images/" + ff;
     }
     nlohmann::ordered_json tj;
-    tj["id"] = tasks.size();
+    tj["id"] = id;
     tj["sequence"] = dname;
     tj["calibration"] = cal;
     tj["event_file"] = event_file;
@@ -457,9 +474,9 @@ void append_tasks(const SimulateOptions& o, const Rig& rig, const RigCamera& ec,
     tj["t_frame_event"] = {T.p.x(), T.p.y(), T.p.z()};
     if (o.oracle_frames) {  // what a frame camera in the event camera's place would see at t0
       char of[64];
-      std::snprintf(of, sizeof of, "/oracle/%05zu.png", tasks.size());
+      std::snprintf(of, sizeof of, "/oracle/%05zu.png", id);
       const std::vector<uint8_t> img = render_frame(o, ec, er, scene, traj, frame_t[i],
-                                                    sub_seed(o.seed, 5, (static_cast<uint64_t>(s) << 32) + tasks.size()));
+                                                    sub_seed(o.seed, 5, (static_cast<uint64_t>(s) << 32) + id));
       fs::create_directories(out + "/" + dname + "/oracle");
       write_png(out + "/" + dname + of, img.data(), ec.camera.width, ec.camera.height);
       tj["oracle_frame_file"] = dname + of;
@@ -467,7 +484,7 @@ void append_tasks(const SimulateOptions& o, const Rig& rig, const RigCamera& ec,
     tasks.push_back(tj);
     char row[512];
     std::snprintf(row, sizeof row, "%zu,%s,%s,%s,%lld,%lld,%s,%zu,%lld,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g\n",
-                  tasks.size() - 1, dname.c_str(), cal.c_str(), event_file.c_str(), static_cast<long long>(frame_t[i]),
+                  id, dname.c_str(), cal.c_str(), event_file.c_str(), static_cast<long long>(frame_t[i]),
                   static_cast<long long>(window), frame_file.c_str(), j, static_cast<long long>(frame_t[j]), R(0, 0),
                   R(0, 1), R(0, 2), R(1, 0), R(1, 1), R(1, 2), R(2, 0), R(2, 1), R(2, 2), T.p.x(), T.p.y(), T.p.z());
     csv += row;
@@ -539,13 +556,19 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
   std::vector<geometry::Renderer> oracle_renderers;  // the event cameras rendering frames, supersampled as frames are
   if (o.oracle_frames)
     for (const RigCamera& e : rig.event) oracle_renderers.emplace_back(e.camera, geometry::RenderOptions{o.frame_supersample});
-  SimulateReport rep;
-  nlohmann::ordered_json tasks = nlohmann::ordered_json::array(), seqs = nlohmann::ordered_json::array();
-  std::string csv = "id,sequence,calibration,event_file,t0_us,event_window_us,frame_file,frame_index,t1_us,"
-                    "R00,R01,R02,R10,R11,R12,R20,R21,R22,tx,ty,tz\n";
-  Progress bar("simulate", static_cast<int64_t>(o.sequences) * static_cast<int64_t>(ncal) * end_us / 1000, "sim-ms");
+  // Under mpirun the sequences are dealt round the ranks (sequence s to rank s mod R; each is
+  // seeded by its index alone); every group's files are written by its rank, its records
+  // (sequence entry, tasks, CSV rows, report) gathered on rank 0, which writes the dataset files
+  // in sequence order: the same bytes as one process.
+  const int R = dist::size(), me = dist::rank();
+  const size_t per_group = tasks_in_group(o, frame_t, window);
+  nlohmann::ordered_json mine = nlohmann::ordered_json::array();
+  int64_t my_work = 0;
+  for (int s = me; s < o.sequences; s += R) my_work += static_cast<int64_t>(ncal) * end_us / 1000;
+  const bool show = o.progress && dist::is_root();
+  Progress bar("simulate", my_work, "sim-ms");
   int64_t bar_done = 0;
-  for (int s = 0; s < o.sequences; ++s) {
+  for (int s = me; s < o.sequences; s += R) {
     Rng rng(sub_seed(o.seed, 1, static_cast<uint64_t>(s)));
     const geometry::Scene scene = geometry::Scene::room(textures, o.room, rng);
     geometry::TrajectoryOptions to;
@@ -562,21 +585,15 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
       const std::string dir = out + "/" + dname;
       fs::create_directories(dir);
       const auto te0 = std::chrono::steady_clock::now();
-      SequenceReport sr;
+      events::EsimStats esim;
       const events::EventStream ev = simulate_events(
           o, ec, event_renderers[c], scene, traj, end_us, sub_seed(o.seed, 3, (static_cast<uint64_t>(s) << 8) + c),
           [&](double f) {
-            if (o.progress) bar.update(bar_done + static_cast<int64_t>(f * static_cast<double>(end_us) / 1000), dname);
+            if (show) bar.update(bar_done + static_cast<int64_t>(f * static_cast<double>(end_us) / 1000), dname);
           },
-          &sr.esim);
+          &esim);
       bar_done += end_us / 1000;
-      sr.name = dname;
-      sr.calibration = cal;
-      sr.events = static_cast<int64_t>(ev.size());
-      sr.frames = static_cast<int>(frame_t.size());
-      sr.event_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - te0).count();
-      sr.frame_seconds = c == 0 ? fr.seconds : 0;
-      rep.sequences.push_back(sr);
+      const double event_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - te0).count();
       const SequenceFiles files = o.rig == RigKind::kDavis
                                       ? write_mvsec_sequence(out, dir, dname, ec, rig, ev, fr, frame_t, traj, end_us)
                                       : write_tumvie_sequence(out, dir, dname, cal, rig, ev, fr, frame_t, traj, end_us);
@@ -584,19 +601,65 @@ SimulateReport simulate_dataset(const SimulateOptions& o, const std::string& out
       nlohmann::ordered_json sj;
       sj["name"] = dname;
       sj["calibration"] = cal;
-      sj["events"] = sr.events;
-      sj["frames"] = sr.frames;
+      sj["events"] = static_cast<int64_t>(ev.size());
+      sj["frames"] = static_cast<int>(frame_t.size());
       sj["event_file"] = files.event_file;
       sj["scene_planes"] = scene.planes.size();
       const geometry::MotionStats ms = traj.stats();
       sj["mean_speed_m_s"] = ms.mean_speed;
       sj["mean_angular_rad_s"] = ms.mean_angular;
-      seqs.push_back(sj);
+      nlohmann::ordered_json tasks = nlohmann::ordered_json::array();
+      std::string csv;
       append_tasks(o, rig, ec, dname, cal, files, frame_t, traj, window, s, c,
-                   o.oracle_frames ? oracle_renderers[c] : event_renderers[c], scene, out, tasks, csv);
+                   o.oracle_frames ? oracle_renderers[c] : event_renderers[c], scene, out,
+                   (static_cast<size_t>(s) * ncal + c) * per_group, tasks, csv);
+      nlohmann::ordered_json g;
+      g["group"] = static_cast<size_t>(s) * ncal + c;
+      g["sequence"] = sj;
+      g["tasks"] = tasks;
+      g["csv"] = csv;
+      g["report"] = {{"event_seconds", event_seconds}, {"frame_seconds", c == 0 ? fr.seconds : 0.0},
+                     {"renders", esim.renders}, {"rejected", esim.rejected}, {"at_min_step", esim.at_min_step},
+                     {"signal_events", esim.signal_events}, {"noise_events", esim.noise_events},
+                     {"hot_events", esim.hot_events}, {"refractory_dropped", esim.refractory_dropped},
+                     {"max_change_accepted", esim.max_change_accepted}};
+      mine.push_back(g);
     }
   }
-  if (o.progress) bar.finish();
+  if (show) bar.finish();
+  SimulateReport rep;
+  const std::vector<std::string> all = dist::gather_strings(mine.dump());
+  if (!dist::is_root()) return rep;  // rank 0 reports and writes the dataset files
+  std::vector<nlohmann::ordered_json> groups;
+  for (const std::string& part : all)
+    for (auto& g : nlohmann::ordered_json::parse(part)) groups.push_back(g);
+  std::sort(groups.begin(), groups.end(), [](const auto& a, const auto& b) { return a["group"].template get<size_t>() < b["group"].template get<size_t>(); });
+  nlohmann::ordered_json tasks = nlohmann::ordered_json::array(), seqs = nlohmann::ordered_json::array();
+  std::string csv = "id,sequence,calibration,event_file,t0_us,event_window_us,frame_file,frame_index,t1_us,"
+                    "R00,R01,R02,R10,R11,R12,R20,R21,R22,tx,ty,tz\n";
+  for (const auto& g : groups) {
+    const auto& sj = g["sequence"];
+    const auto& r = g["report"];
+    SequenceReport sr;
+    sr.name = sj["name"].get<std::string>();
+    sr.calibration = sj["calibration"].get<std::string>();
+    sr.events = sj["events"].get<int64_t>();
+    sr.frames = sj["frames"].get<int>();
+    sr.event_seconds = r["event_seconds"].get<double>();
+    sr.frame_seconds = r["frame_seconds"].get<double>();
+    sr.esim.renders = r["renders"].get<int64_t>();
+    sr.esim.rejected = r["rejected"].get<int64_t>();
+    sr.esim.at_min_step = r["at_min_step"].get<int64_t>();
+    sr.esim.signal_events = r["signal_events"].get<int64_t>();
+    sr.esim.noise_events = r["noise_events"].get<int64_t>();
+    sr.esim.hot_events = r["hot_events"].get<int64_t>();
+    sr.esim.refractory_dropped = r["refractory_dropped"].get<int64_t>();
+    sr.esim.max_change_accepted = r["max_change_accepted"].get<double>();
+    rep.sequences.push_back(sr);
+    seqs.push_back(sj);
+    for (const auto& t : g["tasks"]) tasks.push_back(t);
+    csv += g["csv"].get<std::string>();
+  }
   write_dataset_files(o, out, rig, fps, window, names, seqs, tasks, csv);
   rep.tasks = static_cast<int>(tasks.size());
   rep.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall0).count();

@@ -11,3 +11,8 @@ set_tests_properties(cli.demo PROPERTIES TIMEOUT 400)
 # Both exported networks run in ONNX Runtime against our inference path (skips without node/ORT).
 add_test(NAME cli.onnxruntime_parity COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/onnxruntime_test.sh ${PROJECT_BINARY_DIR} ${PROJECT_SOURCE_DIR})
 set_tests_properties(cli.onnxruntime_parity PROPERTIES TIMEOUT 300)
+# `mpirun -n R evnexus simulate`: the same bytes as one process.
+if(EVN_HAVE_MPI AND MPIEXEC_EXECUTABLE)
+  add_test(NAME dist.simulate_ranks COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/mpi_simulate_test.sh ${PROJECT_BINARY_DIR} ${MPIEXEC_EXECUTABLE})
+  set_tests_properties(dist.simulate_ranks PROPERTIES TIMEOUT 300)
+endif()
