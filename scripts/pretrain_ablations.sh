@@ -12,7 +12,7 @@
 #               simulated one: its frames are sharp), this run is the full run's bytes. The script
 #               then proves it instead of spending the budget again: it trains no-filter for
 #               CHECK_STEPS (10) steps, stops it (SIGINT, a checkpoint), and compares its log rows
-#               with full's (every loss, lr; not the timings). Equal: full's evaluation stands for
+#               with full's (every loss, lr; not the timings) where both cover the same steps. Equal: full's evaluation stands for
 #               the row (no-filter/same-as-full.txt says so). Different: it trains and evaluates
 #               no-filter in full. ABLATION_NO_SHORTCUT=1 always trains it in full.
 set -euo pipefail
@@ -50,12 +50,19 @@ for name in "${order[@]}"; do
       if /usr/bin/python3 - "$root/full/log.csv" "$run/log.csv" "$check" <<'PY'
 import csv, sys
 full, nof, check = sys.argv[1], sys.argv[2], int(sys.argv[3])
+# A log row holds the means since the previous row, and the rows come at times, not fixed steps:
+# compare only the rows that cover the same steps in both runs (same step, same previous step).
 def rows(p):
-    r = list(csv.DictReader(open(p)))
-    return {int(x["step"]): {k: v for k, v in x.items() if k not in ("samples_per_s", "wall_s")} for x in r}
+    out, prev = {}, 0
+    for x in csv.DictReader(open(p)):
+        s = int(x["step"])
+        out[s] = (prev, {k: v for k, v in x.items() if k not in ("samples_per_s", "wall_s")})
+        prev = s
+    return out
 a, b = rows(full), rows(nof)
-steps = [s for s in b if s <= check]
-sys.exit(0 if steps and all(s in a and a[s] == b[s] for s in steps) else 1)
+steps = [s for s in b if s <= check and s in a and a[s][0] == b[s][0]]
+print(f"no-filter vs full: log rows covering the same steps: {steps}", file=sys.stderr)
+sys.exit(0 if steps and all(a[s][1] == b[s][1] for s in steps) else 1)
 PY
       then
         echo "no-filter's first $check steps (log rows: every loss, lr) equal full's bit for bit: the filter dropped no frame, so the run is full's; its evaluation stands for this row" > "$run/same-as-full.txt"
