@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "core/gemm_packed_bf16.h"
+#include "core/detail/channel_pass.h"
 #include "core/detail/lane_sum.h"
 #include "core/parallel.h"
 
@@ -14,6 +15,13 @@ void BatchNormParams::check() const {
   if (!(momentum >= 0 && momentum <= 1) || !(eps > 0))
     fail("batchnorm2d", "invalid params momentum=", momentum, " eps=", eps, " (need 0<=m<=1, eps>0)");
 }
+
+namespace {
+ChannelSumReducer g_reducer = nullptr;
+}  // namespace
+
+void set_channel_sum_reducer(ChannelSumReducer reducer) { g_reducer = reducer; }
+ChannelSumReducer channel_sum_reducer() { return g_reducer; }
 
 namespace {
 using detail::lane_sum;
@@ -47,54 +55,59 @@ void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, con
   if (running_mean) check_channels(op, x, *running_mean, "running_mean");
   if (running_var) check_channels(op, x, *running_var, "running_var");
   const int64_t N = x.dim(0), C = x.dim(1), HW = x.dim(2) * x.dim(3), cnt = N * HW;
-  if (cnt < 2 && running_var)
+  if (cnt < 2 && running_var && !channel_sum_reducer())  // data-parallel: the whole batch counts
     fail(op, "expected more than 1 value per channel in training, got input ", shape_str(x.shape()));
-  parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
-    for (int64_t c = c0; c < c1; ++c) {
-      // Two passes in double: exact enough for float and stable for large means.
-      double s = 0;
-      for (int64_t n = 0; n < N; ++n) {
-        const T* xp = x.data() + (n * C + c) * HW;
-        s += lane_sum(HW, [&](int64_t i) { return static_cast<double>(xp[i]); });
-      }
-      const double mu = s / static_cast<double>(cnt);
-      double ss = 0;
-      for (int64_t n = 0; n < N; ++n) {
-        const T* xp = x.data() + (n * C + c) * HW;
-        ss += lane_sum(HW, [&](int64_t i) {
-          const double d = xp[i] - mu;
-          return d * d;
-        });
-      }
-      const double var = ss / static_cast<double>(cnt);
-      const double is = 1.0 / std::sqrt(var + p.eps);
-      mean[c] = static_cast<T>(mu);
-      invstd[c] = static_cast<T>(is);
-      const T scale = static_cast<T>(gamma[c] * is), shift = static_cast<T>(beta[c] - mu * gamma[c] * is);
-      if (scale_out) (*scale_out)[c] = scale;
-      if (shift_out) (*shift_out)[c] = shift;
-      for (int64_t n = 0; n < N; ++n) {
-        const T* xp = x.data() + (n * C + c) * HW;
-        if (write_y) {  // fma: the recomputation from x (affine_channels) gives the same bits
-          T* yp = y.data() + (n * C + c) * HW;
-          for (int64_t i = 0; i < HW; ++i) yp[i] = std::fma(xp[i], scale, shift);
+  auto plane = [&](int64_t n, int64_t c) { return x.data() + (n * C + c) * HW; };
+  // Two passes in double: exact enough for float and stable for large means.
+  detail::channel_pass2<1, 1>(
+      C, static_cast<double>(cnt),
+      [&](int64_t c, double* s) {
+        s[0] = 0;
+        for (int64_t n = 0; n < N; ++n) {
+          const T* xp = plane(n, c);
+          s[0] += lane_sum(HW, [&](int64_t i) { return static_cast<double>(xp[i]); });
         }
-        if constexpr (std::is_same_v<T, float>) {
-          if (x_bf16) {
-            uint16_t* hp = x_bf16->data() + (n * C + c) * HW;
-            for (int64_t i = 0; i < HW; ++i) hp[i] = float_to_bf16(xp[i]);
+      },
+      [&](int64_t c, const double* s, double count, double* ss) {
+        const double mu = s[0] / count;
+        ss[0] = 0;
+        for (int64_t n = 0; n < N; ++n) {
+          const T* xp = plane(n, c);
+          ss[0] += lane_sum(HW, [&](int64_t i) {
+            const double d = xp[i] - mu;
+            return d * d;
+          });
+        }
+      },
+      [&](int64_t c, const double* s, const double* ssp, double count) {
+        const double mu = s[0] / count, ss = ssp[0];
+        const double var = ss / count;
+        const double is = 1.0 / std::sqrt(var + p.eps);
+        mean[c] = static_cast<T>(mu);
+        invstd[c] = static_cast<T>(is);
+        const T scale = static_cast<T>(gamma[c] * is), shift = static_cast<T>(beta[c] - mu * gamma[c] * is);
+        if (scale_out) (*scale_out)[c] = scale;
+        if (shift_out) (*shift_out)[c] = shift;
+        for (int64_t n = 0; n < N; ++n) {
+          const T* xp = plane(n, c);
+          if (write_y) {  // fma: the recomputation from x (affine_channels) gives the same bits
+            T* yp = y.data() + (n * C + c) * HW;
+            for (int64_t i = 0; i < HW; ++i) yp[i] = std::fma(xp[i], scale, shift);
+          }
+          if constexpr (std::is_same_v<T, float>) {
+            if (x_bf16) {
+              uint16_t* hp = x_bf16->data() + (n * C + c) * HW;
+              for (int64_t i = 0; i < HW; ++i) hp[i] = float_to_bf16(xp[i]);
+            }
           }
         }
-      }
-      if (running_mean)
-        (*running_mean)[c] = static_cast<T>((1 - p.momentum) * (*running_mean)[c] + p.momentum * mu);
-      if (running_var) {
-        const double unbiased = cnt > 1 ? ss / static_cast<double>(cnt - 1) : var;
-        (*running_var)[c] =
-            static_cast<T>((1 - p.momentum) * (*running_var)[c] + p.momentum * unbiased);
-      }
-    }
-  });
+        if (running_mean)
+          (*running_mean)[c] = static_cast<T>((1 - p.momentum) * (*running_mean)[c] + p.momentum * mu);
+        if (running_var) {
+          const double unbiased = count > 1 ? ss / (count - 1) : var;
+          (*running_var)[c] = static_cast<T>((1 - p.momentum) * (*running_var)[c] + p.momentum * unbiased);
+        }
+      });
 }
 
 template <class T>
@@ -107,33 +120,34 @@ void batchnorm2d_train_backward(const TensorT<T>& x, const TensorT<T>& dy, const
   check_shape(op, "grad_input", dx, x.shape());
   for (const TensorT<T>* v : {&gamma, &mean, &invstd, static_cast<const TensorT<T>*>(&dgamma), static_cast<const TensorT<T>*>(&dbeta)}) check_channels(op, x, *v, "per-channel");
   const int64_t N = x.dim(0), C = x.dim(1), HW = x.dim(2) * x.dim(3);
-  const double cnt = static_cast<double>(N * HW);
-  parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
-    for (int64_t c = c0; c < c1; ++c) {
-      const double mu = mean[c], is = invstd[c];
-      double sdy = 0, sdyx = 0;
-      for (int64_t n = 0; n < N; ++n) {
-        const T* xp = x.data() + (n * C + c) * HW;
-        const T* d = dy.data() + (n * C + c) * HW;
-        sdy += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]); });
-        sdyx += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]) * (xp[i] - mu); });
-      }
-      sdyx *= is;
-      dbeta[c] = static_cast<T>(sdy);
-      dgamma[c] = static_cast<T>(sdyx);
-      // dx = gamma*is/cnt * (cnt*dy - sum(dy) - xhat*sum(dy*xhat))
-      const double k = gamma[c] * is;
-      const T a = static_cast<T>(k), b = static_cast<T>(-k * sdy / cnt),
-              g = static_cast<T>(-k * sdyx / cnt * is);
-      const T muT = static_cast<T>(mu);
-      for (int64_t n = 0; n < N; ++n) {
-        const T* xp = x.data() + (n * C + c) * HW;
-        const T* d = dy.data() + (n * C + c) * HW;
-        T* o = dx.data() + (n * C + c) * HW;
-        for (int64_t i = 0; i < HW; ++i) o[i] = a * d[i] + b + g * (xp[i] - muT);
-      }
-    }
-  });
+  detail::channel_pass<2>(
+      C, static_cast<double>(N * HW),
+      [&](int64_t c, double* s) {  // sum(dy), sum(dy (x - mu))
+        const double mu = mean[c];
+        s[0] = s[1] = 0;
+        for (int64_t n = 0; n < N; ++n) {
+          const T* xp = x.data() + (n * C + c) * HW;
+          const T* d = dy.data() + (n * C + c) * HW;
+          s[0] += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]); });
+          s[1] += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]) * (xp[i] - mu); });
+        }
+      },
+      [&](int64_t c, const double* local, const double* global, double cnt) {
+        const double mu = mean[c], is = invstd[c];
+        dbeta[c] = static_cast<T>(local[0]);
+        dgamma[c] = static_cast<T>(local[1] * is);
+        const double sdy = global[0], sdyx = global[1] * is;
+        // dx = gamma*is/cnt * (cnt*dy - sum(dy) - xhat*sum(dy*xhat))
+        const double k = gamma[c] * is;
+        const T a = static_cast<T>(k), b = static_cast<T>(-k * sdy / cnt), g = static_cast<T>(-k * sdyx / cnt * is);
+        const T muT = static_cast<T>(mu);
+        for (int64_t n = 0; n < N; ++n) {
+          const T* xp = x.data() + (n * C + c) * HW;
+          const T* d = dy.data() + (n * C + c) * HW;
+          T* o = dx.data() + (n * C + c) * HW;
+          for (int64_t i = 0; i < HW; ++i) o[i] = a * d[i] + b + g * (xp[i] - muT);
+        }
+      });
 }
 
 template <class T>

@@ -5,6 +5,16 @@
 
 namespace evn {
 
+// Data-parallel training (one process per rank, each with a shard of the batch) needs the whole
+// batch's statistics. When a reducer is set, the train-mode forward and backward kernels below hand
+// it their per-channel partial sums (double) and element count, and it sums them over the
+// processes in place, in a fixed order (train/ sets evn::dist's all-reduce). The per-channel
+// gradients dgamma / dbeta stay this process's share (the trainer sums gradients over the ranks).
+// Unset, the default: the batch is the process's own. Called from the thread running the kernel.
+using ChannelSumReducer = void (*)(double* sums, size_t n);
+void set_channel_sum_reducer(ChannelSumReducer reducer);  // nullptr: none
+ChannelSumReducer channel_sum_reducer();
+
 struct BatchNormParams {
   double momentum = 0.1;
   double eps = 1e-5;

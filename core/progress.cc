@@ -1,5 +1,7 @@
 #include "core/progress.h"
 
+#include <atomic>
+
 #include <unistd.h>
 
 #include <cstdio>
@@ -10,7 +12,14 @@ Progress::Progress(std::string label, int64_t total, std::string unit)
     : label_(std::move(label)), unit_(std::move(unit)), total_(total), tty_(::isatty(2) != 0),
       t0_(std::chrono::steady_clock::now()) {}
 
+namespace {
+std::atomic<bool> g_silent{false};
+}  // namespace
+
+void Progress::set_silent(bool silent) { g_silent.store(silent); }
+
 void Progress::update(int64_t done, const std::string& note) {
+  if (g_silent.load(std::memory_order_relaxed)) return;
   const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0_).count();
   const double rate = el > 0 ? static_cast<double>(done - start_) / el : 0;
   const double eta = rate > 0 ? static_cast<double>(total_ - done) / rate : 0;
@@ -33,6 +42,7 @@ void Progress::update(int64_t done, const std::string& note) {
 }
 
 void Progress::finish(const std::string& note) {
+  if (g_silent.load(std::memory_order_relaxed)) return;
   update(total_, note);
   if (tty_) std::fprintf(stderr, "\n");
 }

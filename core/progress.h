@@ -17,6 +17,8 @@ class Progress {
     t0_ = std::chrono::steady_clock::now();
   }
   void finish(const std::string& note = "");
+  // Process-wide: no bar draws at all (the ranks other than 0 of an MPI job: one bar per job).
+  static void set_silent(bool silent);
 
  private:
   std::string label_, unit_;

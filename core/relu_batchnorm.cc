@@ -1,6 +1,7 @@
 #include "core/relu_batchnorm.h"
 
 #include "core/gemm_packed_bf16.h"
+#include "core/detail/channel_pass.h"
 #include "core/detail/lane_sum.h"
 #include "core/parallel.h"
 
@@ -25,15 +26,15 @@ struct DzMap {
   T operator()(T rv, T d) const { return rv > T(0) ? a * d + b + g * (rv - mu) : T(0); }
 };
 
-// From channel c's sums sdy = sum(dy) and sdyr = sum(dy (r - mean)): writes dbeta, dgamma and
-// returns the channel's dz map.
+// From channel c's sums {sum(dy), sum(dy (r - mean))}, this process's (local) and the whole
+// batch's (global, with its count): writes dbeta, dgamma (the local share) and returns the dz map.
 template <class T>
-DzMap<T> channel_backward(int64_t c, double sdy, double sdyr, double cnt, const TensorT<T>& gamma,
+DzMap<T> channel_backward(int64_t c, const double* local, const double* global, double cnt, const TensorT<T>& gamma,
                           const TensorT<T>& mean, const TensorT<T>& invstd, TensorT<T>& dgamma, TensorT<T>& dbeta) {
   const double mu = mean[c], is = invstd[c];
-  sdyr *= is;
-  dbeta[c] = static_cast<T>(sdy);
-  dgamma[c] = static_cast<T>(sdyr);
+  dbeta[c] = static_cast<T>(local[0]);
+  dgamma[c] = static_cast<T>(local[1] * is);
+  const double sdy = global[0], sdyr = global[1] * is;
   const double k = gamma[c] * is;
   return {static_cast<T>(k), static_cast<T>(-k * sdy / cnt), static_cast<T>(-k * sdyr / cnt * is), static_cast<T>(mu)};
 }
@@ -52,29 +53,30 @@ void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, co
                               static_cast<const TensorT<T>*>(&dbeta)})
     check_shape(op, "per-channel", *v, {C});
   if (dbias) check_shape(op, "grad_bias", *dbias, {C});
-  const double cnt = static_cast<double>(N * HW);
-  parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
-    for (int64_t c = c0; c < c1; ++c) {
-      const double mu = mean[c];
-      double sdy = 0, sdyr = 0;
-      for (int64_t n = 0; n < N; ++n) {
-        const R* rp = r.data() + (n * C + c) * HW;
-        const T* d = dy.data() + (n * C + c) * HW;
-        sdy += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]); });
-        sdyr += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]) * (value(rp[i]) - mu); });
-      }
-      const DzMap<T> f = channel_backward(c, sdy, sdyr, cnt, gamma, mean, invstd, dgamma, dbeta);
-      double sdz = 0;
-      for (int64_t n = 0; n < N; ++n) {
-        const R* rp = r.data() + (n * C + c) * HW;
-        const T* d = dy.data() + (n * C + c) * HW;
-        T* o = dz.data() + (n * C + c) * HW;
-        for (int64_t i = 0; i < HW; ++i) o[i] = f(static_cast<T>(value(rp[i])), d[i]);
-        if (dbias) sdz += lane_sum(HW, [&](int64_t i) { return static_cast<double>(o[i]); });
-      }
-      if (dbias) (*dbias)[c] = static_cast<T>(sdz);
-    }
-  });
+  detail::channel_pass<2>(
+      C, static_cast<double>(N * HW),
+      [&](int64_t c, double* s) {  // sum(dy), sum(dy (r - mu))
+        const double mu = mean[c];
+        s[0] = s[1] = 0;
+        for (int64_t n = 0; n < N; ++n) {
+          const R* rp = r.data() + (n * C + c) * HW;
+          const T* d = dy.data() + (n * C + c) * HW;
+          s[0] += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]); });
+          s[1] += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]) * (value(rp[i]) - mu); });
+        }
+      },
+      [&](int64_t c, const double* local, const double* global, double cnt) {
+        const DzMap<T> f = channel_backward(c, local, global, cnt, gamma, mean, invstd, dgamma, dbeta);
+        double sdz = 0;
+        for (int64_t n = 0; n < N; ++n) {
+          const R* rp = r.data() + (n * C + c) * HW;
+          const T* d = dy.data() + (n * C + c) * HW;
+          T* o = dz.data() + (n * C + c) * HW;
+          for (int64_t i = 0; i < HW; ++i) o[i] = f(static_cast<T>(value(rp[i])), d[i]);
+          if (dbias) sdz += lane_sum(HW, [&](int64_t i) { return static_cast<double>(o[i]); });
+        }
+        if (dbias) (*dbias)[c] = static_cast<T>(sdz);
+      });
 }
 
 template <class T, class R, class D>
@@ -99,37 +101,40 @@ void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g
     const int64_t oh = j / OW, ow = j % OW;
     return (2 * oh + (ap[j] >> 1)) * W + 2 * ow + (ap[j] & 1);
   };
-  parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
-    std::vector<T> dy(static_cast<size_t>(HW));
-    for (int64_t c = c0; c < c1; ++c) {
-      const double mu = mean[c];
-      double sdy = 0, sdyr = 0;
-      for (int64_t n = 0; n < N; ++n) {
-        const R* rp = r.data() + (n * C + c) * HW;
-        const T* gp = g.data() + (n * C + c) * P;
-        const uint8_t* ap = argmax.data() + (n * C + c) * P;
-        sdy += lane_sum(P, [&](int64_t j) { return static_cast<double>(gp[j]); });
-        sdyr += lane_sum(P, [&](int64_t j) { return static_cast<double>(gp[j]) * (value(rp[at(ap, j)]) - mu); });
-      }
-      const DzMap<T> f = channel_backward(c, sdy, sdyr, cnt, gamma, mean, invstd, dgamma, dbeta);
-      double sdz = 0;
-      for (int64_t n = 0; n < N; ++n) {
-        const R* rp = r.data() + (n * C + c) * HW;
-        const T* gp = g.data() + (n * C + c) * P;
-        const uint8_t* ap = argmax.data() + (n * C + c) * P;
-        std::fill(dy.begin(), dy.end(), T(0));
-        for (int64_t j = 0; j < P; ++j) dy[static_cast<size_t>(at(ap, j))] = gp[j];
-        D* o = dz.data() + (n * C + c) * HW;
-        auto dzv = [&](int64_t i) { return f(static_cast<T>(value(rp[i])), dy[static_cast<size_t>(i)]); };
-        if (dbias) sdz += lane_sum(HW, [&](int64_t i) { return static_cast<double>(dzv(i)); });
-        for (int64_t i = 0; i < HW; ++i) {
-          if constexpr (std::is_same_v<D, uint16_t>) o[i] = float_to_bf16(static_cast<float>(dzv(i)));
-          else o[i] = dzv(i);
+  detail::channel_pass<2>(
+      C, cnt,
+      [&](int64_t c, double* s) {  // sum(dy), sum(dy (r - mu)) over the pooled values (dy is 0 elsewhere)
+        const double mu = mean[c];
+        s[0] = s[1] = 0;
+        for (int64_t n = 0; n < N; ++n) {
+          const R* rp = r.data() + (n * C + c) * HW;
+          const T* gp = g.data() + (n * C + c) * P;
+          const uint8_t* ap = argmax.data() + (n * C + c) * P;
+          s[0] += lane_sum(P, [&](int64_t j) { return static_cast<double>(gp[j]); });
+          s[1] += lane_sum(P, [&](int64_t j) { return static_cast<double>(gp[j]) * (value(rp[at(ap, j)]) - mu); });
         }
-      }
-      if (dbias) (*dbias)[c] = static_cast<T>(sdz);
-    }
-  });
+      },
+      [&](int64_t c, const double* local, const double* global, double count) {
+        thread_local std::vector<T> dy;
+        dy.resize(static_cast<size_t>(HW));
+        const DzMap<T> f = channel_backward(c, local, global, count, gamma, mean, invstd, dgamma, dbeta);
+        double sdz = 0;
+        for (int64_t n = 0; n < N; ++n) {
+          const R* rp = r.data() + (n * C + c) * HW;
+          const T* gp = g.data() + (n * C + c) * P;
+          const uint8_t* ap = argmax.data() + (n * C + c) * P;
+          std::fill(dy.begin(), dy.end(), T(0));
+          for (int64_t j = 0; j < P; ++j) dy[static_cast<size_t>(at(ap, j))] = gp[j];
+          D* o = dz.data() + (n * C + c) * HW;
+          auto dzv = [&](int64_t i) { return f(static_cast<T>(value(rp[i])), dy[static_cast<size_t>(i)]); };
+          if (dbias) sdz += lane_sum(HW, [&](int64_t i) { return static_cast<double>(dzv(i)); });
+          for (int64_t i = 0; i < HW; ++i) {
+            if constexpr (std::is_same_v<D, uint16_t>) o[i] = float_to_bf16(static_cast<float>(dzv(i)));
+            else o[i] = dzv(i);
+          }
+        }
+        if (dbias) (*dbias)[c] = static_cast<T>(sdz);
+      });
 }
 
 template <class R>

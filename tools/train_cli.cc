@@ -11,6 +11,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <sstream>
 
+#include "core/dist.h"
 #include "core/error.h"
 #include "core/file_io.h"
 #include "core/parallel.h"
@@ -187,7 +188,8 @@ int run(const TrainArgs& a) {
   const train::TrainResult r = train::run_training(stage, run_cfg, o);
   const std::string best = std::isfinite(r.best) ? "best " + stage.validation_names()[0] + " " + std::to_string(r.best)
                                                   : std::string("no validation yet");
-  std::printf("%s %s: steps %lld -> %lld, %s, %.1f s of training in all\n", a.stage.c_str(),
+  if (dist::is_root())
+    std::printf("%s %s: steps %lld -> %lld, %s, %.1f s of training in all\n", a.stage.c_str(),
               r.interrupted ? "interrupted" : "done", static_cast<long long>(r.start_step),
               static_cast<long long>(r.end_step), best.c_str(), r.wall_seconds);
   return r.interrupted ? 128 + train::stop_signal().load() : 0;

@@ -5,6 +5,7 @@
 #include <limits>
 
 #include "autograd/ops.h"
+#include "core/dist.h"
 #include "core/error.h"
 #include "events/warp.h"
 #include "geometry/fundamental.h"
@@ -318,7 +319,8 @@ DistillStage::DistillStage(const json& c, std::unique_ptr<nn::EventBranch> init,
   provenance_["data"] = data_->summary();
   provenance_["data"].erase("per_sequence");
   provenance_["data"]["roots"] = d.at("roots");
-  std::fprintf(stderr, "[distill] %zu event slices (%lld us) from %d sequences; crops %dx%d; frame gap %d..%d\n",
+  if (dist::is_root())  // one line per job, not per rank
+    std::fprintf(stderr, "[distill] %zu event slices (%lld us) from %d sequences; crops %dx%d; frame gap %d..%d\n",
                data_->size(), static_cast<long long>(to.window_us), data_->sequences(), crop_w_, crop_h_, to.min_gap,
                to.max_gap);
 }
@@ -351,11 +353,12 @@ std::shared_ptr<const nn::Features> DistillStage::image_features(int s, int64_t 
 std::unique_ptr<Stage::Batch> DistillStage::make_batch(int64_t step) const {
   auto b = std::make_unique<DistillBatch>();
   const int64_t C = voxel_.bins + 1;
-  b->xt = Tensor({batch_, C, crop_h_, crop_w_});
-  b->xs = Tensor({batch_, C, crop_h_, crop_w_});
+  const int64_t first = shard_.begin(batch_), B = shard_.size(batch_);  // this rank's samples
+  b->xt = Tensor({B, C, crop_h_, crop_w_});
+  b->xs = Tensor({B, C, crop_h_, crop_w_});
   const uint64_t N = data_->size();
-  for (int64_t n = 0; n < batch_; ++n) {
-    const uint64_t index = static_cast<uint64_t>(step * batch_ + n);
+  for (int64_t n = 0; n < B; ++n) {
+    const uint64_t index = static_cast<uint64_t>(step * batch_ + first + n);
     Rng rng(sample_seed(seed_ ^ 0x3C6EF372FE94F82BULL, index));
     const TargetSample s = data_->sample(epoch_shuffled(seed_ ^ 0xA54FF53A5F1D36F1ULL, index, N), rng);
     const events::EventStream ev = data_->events(s);
@@ -386,7 +389,7 @@ std::unique_ptr<Stage::Batch> DistillStage::make_batch(int64_t step) const {
 
 std::vector<double> DistillStage::train_step(const Batch& batch) {
   const auto& b = static_cast<const DistillBatch&>(batch);
-  const int64_t B = batch_, C = voxel_.bins + 1;
+  const int64_t B = b.xs.dim(0), C = voxel_.bins + 1;
   std::vector<nn::Features> te(static_cast<size_t>(B));
   {  // the EMA teacher on the unwarped crops, no tape
     nn::FastEventBranch tf(*teacher_, precision_);
@@ -413,6 +416,20 @@ std::vector<double> DistillStage::train_step(const Batch& batch) {
     for (double c : l.confidence) conf += c;
   }
   DistillLoss loss = distill_loss(out.logits, out.descriptors, labels, image, margin_);
+  if (!shard_.whole()) {  // one rank of R: its share of the global batch's loss; the global figures
+    const double nl = static_cast<double>(loss.labels);
+    std::vector<double> g = {tm, sm, ki, ke, fs, conf, nl, static_cast<double>(B), loss.score * nl, loss.desc * nl,
+                             b.events, b.kept_events};
+    sum_over_ranks(g);
+    const double N = g[6], Bg = g[7];
+    if (N > 0) {
+      const ag::Var mine = loss.labels > 0 ? ag::scale(loss.total, static_cast<float>(nl / N)) : ag::Var();
+      anchored_loss(mine, {out.logits, out.descriptors}).backward();  // every rank runs the backward
+    }
+    const double score = N > 0 ? g[8] / N : 0.0, desc = N > 0 ? g[9] / N : 0.0;
+    return {score + desc, score, desc, g[0] / Bg, g[1] / Bg, g[2] / Bg, g[3] / Bg, N / Bg, g[4] / Bg,
+            N > 0 ? g[5] / N : 0.0, g[10] > 0 ? g[11] / g[10] : 0.0};
+  }
   if (loss.labels > 0) loss.total.backward();
   const double Bd = static_cast<double>(B);
   return {loss.total.value()[0], loss.score, loss.desc, tm / Bd, sm / Bd, ki / Bd, ke / Bd,

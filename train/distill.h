@@ -89,6 +89,7 @@ class DistillStage : public Stage {
   std::vector<std::string> validation_names() const override { return PoseValidator::names(); }
   bool validates() const override { return validator_ != nullptr; }
   int64_t samples_per_step() const override { return batch_; }
+  bool data_parallel() const override { return true; }
   std::unique_ptr<Batch> make_batch(int64_t step) const override;
   std::vector<double> train_step(const Batch& b) override;
   std::vector<double> validate() override;

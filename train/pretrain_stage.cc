@@ -5,6 +5,7 @@
 #include <numeric>
 
 #include "autograd/ops.h"
+#include "core/dist.h"
 #include "core/error.h"
 #include "train/config.h"
 #include "train/pretrain_losses.h"
@@ -65,7 +66,8 @@ void PretrainLossOptions::check() const {
 namespace {
 
 struct PretrainBatch : Stage::Batch, PretrainTargets {
-  double event_cells = 0;  // fraction of cells with events
+  double event_cells = 0;        // fraction of cells with events
+  double cells = 0, masked = 0;  // cells in the batch (shard), and those with events
 };
 
 void put(Tensor& dst, int64_t n, const Tensor& src) {
@@ -131,7 +133,8 @@ PretrainStage::PretrainStage(const json& c, std::unique_ptr<nn::SuperPoint> teac
   provenance_["data"] = pairs_->summary();
   provenance_["data"].erase("per_sequence");
   provenance_["data"]["roots"] = d.at("roots");
-  std::fprintf(stderr, "[pretrain] %zu aligned pairs from %d sequences; the Laplacian-variance filter (%s, %.0f) "
+  if (dist::is_root())  // one line per job, not per rank
+    std::fprintf(stderr, "[pretrain] %zu aligned pairs from %d sequences; the Laplacian-variance filter (%s, %.0f) "
                "dropped %.1f%% of the frames\n", pairs_->size(), pairs_->summary().at("sequences").get<int>(),
                po.laplacian_filter ? "on" : "off", po.laplacian_threshold,
                100 * pairs_->summary().at("laplacian_dropped_fraction").get<double>());
@@ -144,14 +147,15 @@ int64_t PretrainStage::steps_per_epoch() const {
 std::unique_ptr<Stage::Batch> PretrainStage::make_batch(int64_t step) const {
   auto b = std::make_unique<PretrainBatch>();
   const int64_t S = crop_, Sc = crop_ / 8, C = voxel_.bins + 1;
-  b->x = Tensor({batch_, C, S, S});
-  Tensor pixel_mask({batch_, 1, S, S});
-  b->t_feat = Tensor({batch_, 128, Sc, Sc});
-  b->t_logits = Tensor({batch_, 65, Sc, Sc});
-  b->t_desc = Tensor({batch_, 256, Sc, Sc});
+  const int64_t first = shard_.begin(batch_), B = shard_.size(batch_);  // this rank's samples
+  b->x = Tensor({B, C, S, S});
+  Tensor pixel_mask({B, 1, S, S});
+  b->t_feat = Tensor({B, 128, Sc, Sc});
+  b->t_logits = Tensor({B, 65, Sc, Sc});
+  b->t_desc = Tensor({B, 256, Sc, Sc});
   const uint64_t N = pairs_->size();
-  for (int64_t n = 0; n < batch_; ++n) {
-    const uint64_t index = static_cast<uint64_t>(step * batch_ + n);
+  for (int64_t n = 0; n < B; ++n) {
+    const uint64_t index = static_cast<uint64_t>(step * batch_ + first + n);
     const AlignedPair p = pairs_->load(epoch_shuffled(seed_ ^ 0x6A09E667F3BCC908ULL, index, N));  // reshuffled each epoch
     Rng rng(sample_seed(seed_ ^ 0xBB67AE8584CAA73BULL, index));
     const PairAugmentation a = sample_pair_augmentation(p.frame.cols, p.frame.rows, crop_, flips_, rng);
@@ -166,32 +170,45 @@ std::unique_ptr<Stage::Batch> PretrainStage::make_batch(int64_t step) const {
     put(b->t_desc, n, o.descriptors);
   }
   b->cell_mask = event_cell_mask(pixel_mask);
-  b->event_cells = std::accumulate(b->cell_mask.data(), b->cell_mask.data() + b->cell_mask.numel(), 0.0) /
-                   static_cast<double>(b->cell_mask.numel());
+  b->masked = std::accumulate(b->cell_mask.data(), b->cell_mask.data() + b->cell_mask.numel(), 0.0);
+  b->cells = static_cast<double>(b->cell_mask.numel());
+  b->event_cells = b->masked / b->cells;
   return b;
 }
 
 PretrainLosses pretrain_objective(nn::EventBranch& net, const PretrainTargets& b, const PretrainLossOptions& o) {
-  const nn::EventBranchOutput out = net.forward_all(ag::constant(b.x));
+  PretrainLosses r;
+  r.out = net.forward_all(ag::constant(b.x));
+  const nn::EventBranchOutput& out = r.out;
   ag::Var score, desc;
+  const double cells = std::accumulate(b.cell_mask.data(), b.cell_mask.data() + b.cell_mask.numel(), 0.0);
+  r.latent_count = cells;
   if (o.objective == PretrainObjective::kKlHinge) {
     score = score_kl_loss(out.logits, b.t_logits, b.cell_mask, o.tau);
     const Tensor t_desc = ag::l2_normalize_channels(ag::constant(b.t_desc)).value();
     desc = descriptor_hinge_loss(ag::l2_normalize_channels(out.descriptors), t_desc, b.cell_mask, o.margin, o.radius);
+    r.score_count = r.desc_count = cells;
   } else {  // EI-Nexus' regression losses on the event pixels (B 3.1)
     const int64_t B = b.x.shape()[0], C = b.x.shape()[1], H = b.x.shape()[2], W = b.x.shape()[3];
     Tensor pm({B, 1, H, W});
-    for (int64_t n = 0; n < B; ++n)
+    for (int64_t n = 0; n < B; ++n) {
       std::copy(b.x.data() + ((n * C) + C - 1) * H * W, b.x.data() + (n * C + C) * H * W, pm.data() + n * H * W);
+      double px = 0;  // the MAE's per-image sample: at most max_pixels of the event pixels
+      for (int64_t i = 0; i < H * W; ++i) px += pm[n * H * W + i] > 0 ? 1 : 0;
+      r.score_count += px;
+      r.desc_count += o.max_pixels > 0 ? std::min(px, static_cast<double>(o.max_pixels)) : px;
+    }
     score = score_mse_loss(out.logits, b.t_logits, pm);
     desc = descriptor_mae_loss(out.descriptors, b.t_desc, pm, o.max_pixels);
   }
-  PretrainLosses r;
+  r.score_term = score;
+  r.desc_term = desc;
   r.total = ag::add(ag::scale(score, static_cast<float>(o.kl_weight)), ag::scale(desc, static_cast<float>(o.hinge_weight)));
   r.kl = score.value()[0];
   r.hinge = desc.value()[0];
   if (o.latent) {
     const ag::Var lat = latent_l2_loss(out.latent, b.t_feat, b.cell_mask);
+    r.latent_term = lat;
     r.latent = lat.value()[0];
     r.total = ag::add(r.total, ag::scale(lat, static_cast<float>(o.latent_weight)));
   }
@@ -201,9 +218,23 @@ PretrainLosses pretrain_objective(nn::EventBranch& net, const PretrainTargets& b
 std::vector<double> PretrainStage::train_step(const Batch& batch) {
   const auto& b = static_cast<const PretrainBatch&>(batch);
   PretrainLosses l = pretrain_objective(*net_, b, loss_);
-  const std::vector<double> out = {l.total.value()[0], l.latent, l.kl, l.hinge, b.event_cells};
-  l.total.backward();
-  return out;
+  if (shard_.whole()) {
+    const std::vector<double> out = {l.total.value()[0], l.latent, l.kl, l.hinge, b.event_cells};
+    l.total.backward();
+    return out;
+  }
+  // One rank of R: each term's share of the global batch mean, so the ranks' gradients sum to the
+  // one-process gradient; the figures are the global batch's.
+  const std::vector<double> share = mean_shares({l.latent_count, l.score_count, l.desc_count});
+  ag::Var total = ag::add(ag::scale(l.score_term, static_cast<float>(loss_.kl_weight * share[1])),
+                          ag::scale(l.desc_term, static_cast<float>(loss_.hinge_weight * share[2])));
+  if (l.latent_term.defined()) total = ag::add(total, ag::scale(l.latent_term, static_cast<float>(loss_.latent_weight * share[0])));
+  std::vector<double> fig = {share[0] * l.latent, share[1] * l.kl, share[2] * l.hinge, b.masked, b.cells};
+  sum_over_ranks(fig);
+  const double lat = loss_.latent ? fig[0] : 0.0;
+  const double tot = loss_.kl_weight * fig[1] + loss_.hinge_weight * fig[2] + (loss_.latent ? loss_.latent_weight * lat : 0.0);
+  anchored_loss(total, {l.out.logits, l.out.descriptors, l.out.latent}).backward();
+  return {tot, lat, fig[1], fig[2], fig[4] > 0 ? fig[3] / fig[4] : 0.0};
 }
 
 std::vector<double> PretrainStage::validate() {

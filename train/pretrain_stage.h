@@ -46,6 +46,12 @@ struct PretrainTargets {
 struct PretrainLosses {
   ag::Var total;
   double latent = 0, kl = 0, hinge = 0;  // kl, hinge: the score and descriptor terms, whichever objective
+  // Each term unweighted (latent undefined when off) and the count its mean divides by (masked
+  // cells, event pixels, sampled pixels): what a data-parallel rank needs for its share.
+  ag::Var latent_term, score_term, desc_term;
+  double latent_count = 0, score_count = 0, desc_count = 0;
+  // The network's outputs, for anchored_loss (train/data_parallel.h).
+  nn::EventBranchOutput out;
 };
 // The student's forward pass and the weighted stage-1 objective (backward is the caller's).
 PretrainLosses pretrain_objective(nn::EventBranch& student, const PretrainTargets& b, const PretrainLossOptions& o);
@@ -61,6 +67,7 @@ class PretrainStage : public Stage {
   std::vector<std::string> loss_names() const override;
   std::vector<std::string> validation_names() const override { return PoseValidator::names(); }
   int64_t samples_per_step() const override { return batch_; }
+  bool data_parallel() const override { return true; }
   std::unique_ptr<Batch> make_batch(int64_t step) const override;
   std::vector<double> train_step(const Batch& b) override;
   std::vector<double> validate() override;

@@ -137,13 +137,14 @@ std::vector<std::string> SuperPointStage::validation_names() const {
 std::unique_ptr<Stage::Batch> SuperPointStage::make_batch(int64_t step) const {
   const int Hc = H_ / 8, Wc = W_ / 8, P = Hc * Wc;
   auto b = std::make_unique<PairBatch>();
-  b->x1 = Tensor({batch_, 1, H_, W_});
-  b->x2 = Tensor({batch_, 1, H_, W_});
-  b->onehot1 = Tensor({batch_, 65, Hc, Wc});
-  b->onehot2 = Tensor({batch_, 65, Hc, Wc});
+  const int64_t first = shard_.begin(batch_), B = shard_.size(batch_);  // this rank's samples
+  b->x1 = Tensor({B, 1, H_, W_});
+  b->x2 = Tensor({B, 1, H_, W_});
+  b->onehot1 = Tensor({B, 65, Hc, Wc});
+  b->onehot2 = Tensor({B, 65, Hc, Wc});
   const uint64_t N = labels_.size();
-  for (int64_t n = 0; n < batch_; ++n) {
-    const uint64_t index = static_cast<uint64_t>(step * batch_ + n);
+  for (int64_t n = 0; n < B; ++n) {
+    const uint64_t index = static_cast<uint64_t>(step * batch_ + first + n);
     const uint64_t e = epoch_shuffled(seed_ ^ 0x2545F4914F6CDD1DULL, index, N);  // a fresh permutation each epoch
     Rng rng(sample_seed(seed_ ^ 0x9FB21C651E98DF25ULL, index));
     const cv::Mat& full = images_[e];
@@ -192,10 +193,14 @@ std::vector<double> SuperPointStage::train_step(const Batch& batch) {
   auto ce = [](const ag::Var& logits, const Tensor& onehot, double cells) {
     return ag::scale(ag::masked_sum(ag::log_softmax_channels(logits), onehot), static_cast<float>(-1.0 / std::max(cells, 1.0)));
   };
-  const ag::Var det = ag::add(ce(o1.logits, b.onehot1, b.cells1), ce(o2.logits, b.onehot2, b.cells2));
+  // One rank of R: each detector term's share of the global batch mean (its labelled cells); the
+  // descriptor term already divides each sample by the global batch size.
+  const std::vector<double> share = shard_.whole() ? std::vector<double>{1.0, 1.0} : mean_shares({b.cells1, b.cells2});
+  auto shared = [&](const ag::Var& v, double s) { return shard_.whole() ? v : ag::scale(v, static_cast<float>(s)); };
+  const ag::Var det = ag::add(shared(ce(o1.logits, b.onehot1, b.cells1), share[0]), shared(ce(o2.logits, b.onehot2, b.cells2), share[1]));
   const ag::Var d1 = ag::l2_normalize_channels(o1.descriptors), d2 = ag::l2_normalize_channels(o2.descriptors);
   ag::Var desc;
-  for (int64_t n = 0; n < batch_; ++n) {
+  for (int64_t n = 0; n < b.x1.dim(0); ++n) {
     const ag::Var a = ag::reshape(ag::slice(d1, 0, n, n + 1), {256, P});
     const ag::Var c = ag::reshape(ag::slice(d2, 0, n, n + 1), {256, P});
     const ag::Var dot = ag::matmul_tn(a, c);  // [P, P]: cells of image 1 x cells of image 2
@@ -207,9 +212,15 @@ std::vector<double> SuperPointStage::train_step(const Batch& batch) {
     desc = n == 0 ? l : ag::add(desc, l);
   }
   ag::Var loss = ag::add(det, ag::scale(desc, static_cast<float>(lambda_loss_)));
-  const std::vector<double> out = {loss.value()[0], det.value()[0], desc.value()[0]};
-  loss.backward();
-  return out;
+  if (shard_.whole()) {
+    const std::vector<double> out = {loss.value()[0], det.value()[0], desc.value()[0]};
+    loss.backward();
+    return out;
+  }
+  std::vector<double> fig = {det.value()[0], desc.value()[0]};
+  sum_over_ranks(fig);
+  anchored_loss(loss, {o1.logits, o1.descriptors, o2.logits, o2.descriptors}).backward();
+  return {fig[0] + lambda_loss_ * fig[1], fig[0], fig[1]};
 }
 
 std::vector<double> SuperPointStage::validate() {

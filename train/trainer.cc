@@ -8,8 +8,10 @@
 #include <fstream>
 #include <future>
 #include <limits>
+#include <optional>
 #include <sstream>
 
+#include "core/dist.h"
 #include "core/error.h"
 #include "core/file_io.h"
 #include "autograd/ops.h"
@@ -128,16 +130,31 @@ std::string fmt(double v) {
 TrainResult run_training(Stage& stage, const json& config, const TrainerOptions& o) {
   o.check();
   const std::string dir = o.run_dir;
+  const Shard shard = world_shard();
+  const bool root = shard.rank == 0, multi = shard.ranks > 1;
+  if (multi) {
+    if (!stage.data_parallel())
+      fail("train", "stage '", config.at("stage").get<std::string>(), "' does not train over MPI ranks (", dist::describe(),
+           "); run it as one process");
+    if (stage.samples_per_step() < shard.ranks)
+      fail("train", "a global batch of ", stage.samples_per_step(), " cannot be shared by ", shard.ranks,
+           " ranks: use at most ", stage.samples_per_step(), " ranks or a larger 'batch'");
+    stage.set_shard(shard);
+  }
   fs::create_directories(dir);
-  const DirLock lock(dir);
+  std::optional<DirLock> lock;  // rank 0 owns the run directory
+  if (root) lock.emplace(dir);
   const std::string cfg_path = dir + "/config.json", ckpt = dir + "/checkpoint.safetensors", log_path = dir + "/log.csv",
                     best_path = dir + "/best.safetensors", final_path = dir + "/final.safetensors";
-  for (const auto& e : fs::directory_iterator(dir)) {  // a kill mid-write leaves a temp file behind
-    const std::string n = e.path().filename().string();
-    if (n.size() > 1 && n[0] == '.' && n.find(".tmp.") != std::string::npos) fs::remove(e.path());
+  if (root) {
+    for (const auto& e : fs::directory_iterator(dir)) {  // a kill mid-write leaves a temp file behind
+      const std::string n = e.path().filename().string();
+      if (n.size() > 1 && n[0] == '.' && n.find(".tmp.") != std::string::npos) fs::remove(e.path());
+    }
+    if (o.force_new)
+      for (const std::string& p : {ckpt, best_path, final_path, log_path, cfg_path}) fs::remove(p);
   }
-  if (o.force_new)
-    for (const std::string& p : {ckpt, best_path, final_path, log_path, cfg_path}) fs::remove(p);
+  dist::barrier();
   const int64_t steps = get_int(config, "steps", 1), log_every = get_int(config, "log_every", 1),
                 val_every = get_int(config, "validate_every", 1), ckpt_every = get_int(config, "checkpoint_every", 1);
   const json& oc = config.at("optimizer");
@@ -179,7 +196,7 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
            "); pass --force-new to start over there, or choose another --run");
   }
   const std::string cfg_text = config.dump(2) + "\n";
-  write_file_atomic(cfg_path, cfg_text.data(), cfg_text.size());
+  if (root) write_file_atomic(cfg_path, cfg_text.data(), cfg_text.size());
 
   // AdamW (decoupled decay) where the stage's config asks for it; the teacher's stages train without decay.
   const bool decoupled = oc.contains("decoupled_weight_decay") && oc.at("decoupled_weight_decay").get<bool>();
@@ -193,15 +210,23 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
     r.start_step = load_checkpoint(ckpt, ts, &md);
     if (auto it = md.find("wall_seconds"); it != md.end()) wall0 = std::stod(it->second);
     if (auto it = md.find("best"); it != md.end()) best = std::stod(it->second);
-    std::fprintf(stderr, "[train] resuming %s at step %lld of %lld\n", dir.c_str(), static_cast<long long>(r.start_step),
-                 static_cast<long long>(steps));
+    if (root)
+      std::fprintf(stderr, "[train] resuming %s at step %lld of %lld\n", dir.c_str(), static_cast<long long>(r.start_step),
+                   static_cast<long long>(steps));
   }
   const std::string header = csv_header(stage);
-  {
+  std::ofstream log;
+  if (root) {
     const std::string kept = log_upto(log_path, r.start_step, header);
     write_file_atomic(log_path, kept.data(), kept.size());
+    log.open(log_path, std::ios::app);
   }
-  std::ofstream log(log_path, std::ios::app);
+  if (multi && root)
+    std::fprintf(stderr, "[train] data parallel over %d ranks: %lld samples per rank of a global batch of %lld\n",
+                 shard.ranks, static_cast<long long>(shard.size(stage.samples_per_step())),
+                 static_cast<long long>(stage.samples_per_step()));
+  dist::reset_comm_stats();
+  int64_t comm_steps = 0;
   const size_t nl = stage.loss_names().size(), nv = stage.validation_names().size();
 
   SignalScope signals;
@@ -232,7 +257,15 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
     const double lr = sched.lr(step);
     opt.set_lr(lr);
     opt.zero_grad();
-    const std::vector<double> losses = stage.train_step(*batch);
+    std::vector<double> losses;
+    {
+      const SyncBatchNormScope sync;  // BatchNorm over the global batch (no-op on one rank)
+      losses = stage.train_step(*batch);
+    }
+    if (multi) {
+      allreduce_gradients(opt.params());
+      ++comm_steps;
+    }
     if (losses.size() != nl) fail("train", "stage returned ", losses.size(), " losses, expected ", nl);
     if (!std::isfinite(losses[0]))
       fail("train", "loss is ", losses[0], " at step ", step, ": diverged (lower optimizer.lr or set clip_grad_norm); the "
@@ -248,8 +281,11 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
     bool stop = stop_signal().load() != 0;
     std::vector<double> val(nv, std::numeric_limits<double>::quiet_NaN());
     if (do_val) {
-      val = stage.validate();
-      if (val.size() != nv) fail("train", "stage returned ", val.size(), " validation figures, expected ", nv);
+      if (root) {
+        val = stage.validate();
+        if (val.size() != nv) fail("train", "stage returned ", val.size(), " validation figures, expected ", nv);
+      }
+      if (multi) dist::broadcast(val.data(), val.size() * sizeof(double));
       stage.model().train();
       r.last_validation = val;
       if (val[0] > best) {
@@ -258,10 +294,10 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
         recipe["step"] = step;
         recipe["provenance"] = stage.provenance();
         for (size_t i = 0; i < nv; ++i) recipe["figures"][stage.validation_names()[i]] = val[i];
-        stage.model().save(best_path, nn::weights_metadata(stage.architecture(), recipe));
+        if (root) stage.model().save(best_path, nn::weights_metadata(stage.architecture(), recipe));
       }
     }
-    if (step % log_every == 0 || step == steps || do_val || stop) {
+    if (root && (step % log_every == 0 || step == steps || do_val || stop)) {
       const double sec = std::chrono::duration<double>(clock::now() - t_window).count();
       std::string row = std::to_string(step);
       for (size_t i = 0; i < nl; ++i) row += "," + fmt(acc[i] / static_cast<double>(acc_n));
@@ -278,23 +314,36 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
       if (o.on_log) o.on_log(dir);
     }
     stop = stop || stop_signal().load() != 0;  // a signal during validation or logging counts now
-    if (step % ckpt_every == 0 || step == steps || stop) save_ckpt(step);
-    if (o.progress) bar.update(step, note);
+    if (multi) {  // a signal on any rank stops every rank after this step
+      std::vector<double> flag{stop ? 1.0 : 0.0};
+      sum_over_ranks(flag);
+      stop = flag[0] > 0;
+    }
+    if (root && (step % ckpt_every == 0 || step == steps || stop)) save_ckpt(step);
+    if (o.progress && root) bar.update(step, note);
     if (stop) {
       r.interrupted = true;
-      std::fprintf(stderr, "\n[train] signal %d: checkpoint written at step %lld; run the same command to resume\n",
+      if (root) std::fprintf(stderr, "\n[train] signal %d: checkpoint written at step %lld; run the same command to resume\n",
                    stop_signal().load(), static_cast<long long>(step));
       break;
     }
   }
   if (next.valid()) next.wait();
-  if (!r.interrupted && step == steps && !fs::exists(final_path)) {  // the weights the run ends with
+  if (root && multi && comm_steps > 0) {
+    const dist::CommStats cs = dist::comm_stats();
+    std::fprintf(stderr, "[train] communication per step and rank: %.3f MB in %.0f messages, %.0f reductions "
+                 "(gradients, BatchNorm statistics, loss counts and figures)\n",
+                 static_cast<double>(cs.bytes_sent) / 1e6 / static_cast<double>(comm_steps),
+                 static_cast<double>(cs.messages) / static_cast<double>(comm_steps),
+                 static_cast<double>(cs.reductions) / static_cast<double>(comm_steps));
+  }
+  if (root && !r.interrupted && step == steps && !fs::exists(final_path)) {  // the weights the run ends with
     json recipe = config;
     recipe["step"] = step;
     recipe["provenance"] = stage.provenance();
     stage.model().save(final_path, nn::weights_metadata(stage.architecture(), recipe));
   }
-  if (o.progress && !r.interrupted) bar.finish(note);
+  if (o.progress && root && !r.interrupted) bar.finish(note);
   r.end_step = step;
   r.best = best;
   r.wall_seconds = wall();

@@ -8,6 +8,12 @@
 //
 // Batches are pure functions of (config, step), so the loader builds step k + 1 on another thread
 // while step k trains, without changing a bit of the result.
+//
+// Under `mpirun -n R` (a stage with data_parallel()), every rank runs this loop on its shard of
+// each batch (train/data_parallel.h); rank 0 alone writes the run directory (which all ranks must
+// see: one machine or a shared file system) and shows progress, and validation runs on rank 0,
+// its figures sent to the others. A stop signal on any rank stops all at the same step. The
+// checkpoint does not depend on R: a run resumes with any number of ranks.
 #include <atomic>
 #include <functional>
 #include <memory>
@@ -16,6 +22,7 @@
 #include <vector>
 
 #include "core/rng.h"
+#include "train/data_parallel.h"
 #include "nn/module.h"
 #include "train/optim.h"
 
@@ -52,6 +59,16 @@ class Stage {
   virtual nn::Module* ema_model() { return nullptr; }
   // Called after each optimizer step with the number of steps taken so far (the EMA update).
   virtual void after_step(int64_t /*steps_done*/) {}
+  // Data parallel (`mpirun -n R`, train/data_parallel.h): a stage that can train a shard of each
+  // global batch says so here. The trainer sets the shard before the first batch; make_batch then
+  // builds only the shard's samples, and train_step backpropagates the rank's share of the global
+  // batch's loss and returns the global batch's figures (the same on every rank).
+  virtual bool data_parallel() const { return false; }
+  void set_shard(const Shard& s) { shard_ = s; }
+  const Shard& shard() const { return shard_; }
+
+ protected:
+  Shard shard_;
 };
 
 struct TrainerOptions {

@@ -1,4 +1,4 @@
-evn_add_test(core_test SRCS kernels_test.cc bf16_test.cc io_test.cc winograd_test.cc DEPS evn_core)
+evn_add_test(core_test SRCS kernels_test.cc bf16_test.cc io_test.cc winograd_test.cc batchnorm_sync_test.cc DEPS evn_core)
 # core/dist: one process, and (with MPI) 2 and 3 ranks under mpirun (oversubscribed on 2 cores).
 add_executable(dist_test dist_test.cc)
 target_link_libraries(dist_test PRIVATE evn_dist GTest::gtest)

@@ -16,3 +16,8 @@ if(EVN_HAVE_MPI AND MPIEXEC_EXECUTABLE)
   add_test(NAME dist.simulate_ranks COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/mpi_simulate_test.sh ${PROJECT_BINARY_DIR} ${MPIEXEC_EXECUTABLE})
   set_tests_properties(dist.simulate_ranks PROPERTIES TIMEOUT 300)
 endif()
+# `mpirun -n 2 evnexus train`: against one process, bit-identical repeat, a killed rank resumed.
+if(EVN_HAVE_MPI AND MPIEXEC_EXECUTABLE)
+  add_test(NAME dist.train_ranks COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/mpi_train_test.sh ${PROJECT_BINARY_DIR} ${MPIEXEC_EXECUTABLE} ${PROJECT_SOURCE_DIR})
+  set_tests_properties(dist.train_ranks PROPERTIES TIMEOUT 400)
+endif()
