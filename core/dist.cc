@@ -83,6 +83,60 @@ void ring_allreduce(T* data, size_t n) {
 #endif
 }
 
+// Recursive doubling for latency-bound buffers: log2 R exchanges of the whole buffer instead of the
+// ring's 2 (R - 1) messages. With p the largest power of two <= R, rank p + j first folds its
+// values into rank j (v_j + v_{p+j}); then at each level the ranks r and r ^ m (m = 1, 2, 4, ...)
+// both form (lower rank's sum) + (upper rank's sum), the same bits on both; then rank j hands the
+// total back to rank p + j. The order depends only on R.
+template <class T>
+void tree_allreduce(T* data, size_t n) {
+  if (g_size == 1 || n == 0) return;
+#ifdef EVN_HAVE_MPI
+  const int R = g_size, r = g_rank;
+  int p = 1;
+  while (p * 2 <= R) p *= 2;
+  const int extra = R - p;
+  const MPI_Datatype dt = mpi_type<T>();
+  const int cnt = static_cast<int>(n);
+  std::vector<T> in(n);
+  auto sent = [&] {
+    g_stats.bytes_sent += n * sizeof(T);
+    ++g_stats.messages;
+  };
+  if (r >= p) {  // fold in, wait for the total
+    check(MPI_Send(data, cnt, dt, r - p, 2, MPI_COMM_WORLD), "MPI_Send (tree fold)");
+    sent();
+    check(MPI_Recv(data, cnt, dt, r - p, 3, MPI_COMM_WORLD, MPI_STATUS_IGNORE), "MPI_Recv (tree unfold)");
+  } else {
+    if (r < extra) {
+      check(MPI_Recv(in.data(), cnt, dt, r + p, 2, MPI_COMM_WORLD, MPI_STATUS_IGNORE), "MPI_Recv (tree fold)");
+      for (size_t i = 0; i < n; ++i) data[i] = data[i] + in[i];
+    }
+    for (int m = 1; m < p; m *= 2) {
+      const int partner = r ^ m;
+      check(MPI_Sendrecv(data, cnt, dt, partner, 4, in.data(), cnt, dt, partner, 4, MPI_COMM_WORLD, MPI_STATUS_IGNORE),
+            "MPI_Sendrecv (tree level)");
+      sent();
+      if (r < partner)
+        for (size_t i = 0; i < n; ++i) data[i] = data[i] + in[i];
+      else
+        for (size_t i = 0; i < n; ++i) data[i] = in[i] + data[i];
+    }
+    if (r < extra) {
+      check(MPI_Send(data, cnt, dt, r + p, 3, MPI_COMM_WORLD), "MPI_Send (tree unfold)");
+      sent();
+    }
+  }
+  ++g_stats.reductions;
+#endif
+}
+
+template <class T>
+void allreduce(T* data, size_t n) {
+  if (n * sizeof(T) <= kTreeAllreduceBytes) tree_allreduce(data, n);
+  else ring_allreduce(data, n);
+}
+
 }  // namespace
 
 bool compiled_with_mpi() {
@@ -127,8 +181,8 @@ std::string describe() {
   return g_size == 1 ? std::string("single process") : "rank " + std::to_string(g_rank) + " of " + std::to_string(g_size);
 }
 
-void allreduce_sum(float* data, size_t n) { ring_allreduce(data, n); }
-void allreduce_sum(double* data, size_t n) { ring_allreduce(data, n); }
+void allreduce_sum(float* data, size_t n) { allreduce(data, n); }
+void allreduce_sum(double* data, size_t n) { allreduce(data, n); }
 
 void broadcast(void* data, size_t bytes, int root) {
   if (root < 0 || root >= g_size) fail("dist::broadcast", "root ", root, " outside [0, ", g_size, ")");

@@ -3,16 +3,20 @@
 // `srun`) over Open MPI: one process per rank, each with its own threads. Without MPI in the build,
 // or in a process not started by a launcher, the world is one rank and every call returns at once
 // (the data unchanged), so every command behaves as a plain process.
-// Reductions are deterministic: a ring reduce-scatter then all-gather written here on MPI's
-// point-to-point calls, whose summation order per element depends only on the rank count (not on
-// timing or on the library's choice of algorithm). A run with R ranks repeats bit for bit, and
-// every rank ends with the same bits.
+// Reductions are deterministic, written here on MPI's point-to-point calls so that the summation
+// order per element depends only on the rank count (not on timing or on the library's choice of
+// algorithm): a ring reduce-scatter then all-gather for large buffers (bandwidth-optimal: each
+// rank sends 2 (R - 1) / R of the buffer), recursive doubling for buffers up to
+// kTreeAllreduceBytes (latency-bound ones, BatchNorm's statistics: log2 R steps instead of
+// 2 (R - 1)). A run with R ranks repeats bit for bit, and every rank ends with the same bits.
 #include <cstddef>
 #include <cstdint>
 #include <string>
 #include <vector>
 
 namespace evn::dist {
+
+inline constexpr size_t kTreeAllreduceBytes = 16384;
 
 // Once, first thing in main: initialises MPI (funneled threads: only the main thread
 // communicates) when a launcher started this process, else nothing. Safe to call twice.

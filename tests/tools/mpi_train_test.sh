@@ -4,7 +4,8 @@
 #   - the gradients: two steps with optimizer.eps = 1 (Adam then steps lr x g / (|g| + 1), about
 #     SGD, so a wrong gradient scale shows; plain Adam steps lr x sign(g) early on and hides it).
 #     Every tensor's difference is within TOL of how far training moved it, pretrain in both memory
-#     modes and distill. The tensors a BatchNorm cancels (zero gradient in exact arithmetic: they
+#     modes and distill. (Not longer: a max-pool's argmax, a ReLU mask or the hinge's hardest
+#     negative flips on a rounding difference sooner or later, and the runs part.) The tensors a BatchNorm cancels (zero gradient in exact arithmetic: they
 #     move by rounding noise alone) are held to an absolute 1e-9;
 #   - 8 plain steps: the log's losses agree to 1e-3 (relative) at every step;
 #   - two 2-rank runs: the same weights, optimizer moments and EMA bit for bit;
