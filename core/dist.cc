@@ -51,7 +51,7 @@ void check(int rc, const char* what) {
 // rank c and going round: ((v_c + v_{c+1}) + v_{c+2}) + ...; its total lands on rank c - 1, and
 // the all-gather passes the totals on unchanged. 2 (R - 1) / R of the buffer sent per rank.
 template <class T>
-void ring_allreduce(T* data, size_t n) {
+void ring_allreduce([[maybe_unused]] T* data, size_t n) {
   if (g_size == 1 || n == 0) return;
 #ifdef EVN_HAVE_MPI
   const int R = g_size, r = g_rank, next = (r + 1) % R, prev = (r + R - 1) % R;
@@ -89,7 +89,7 @@ void ring_allreduce(T* data, size_t n) {
 // both form (lower rank's sum) + (upper rank's sum), the same bits on both; then rank j hands the
 // total back to rank p + j. The order depends only on R.
 template <class T>
-void tree_allreduce(T* data, size_t n) {
+void tree_allreduce([[maybe_unused]] T* data, size_t n) {
   if (g_size == 1 || n == 0) return;
 #ifdef EVN_HAVE_MPI
   const int R = g_size, r = g_rank;
@@ -147,7 +147,7 @@ bool compiled_with_mpi() {
 #endif
 }
 
-void init(int* argc, char*** argv) {
+void init([[maybe_unused]] int* argc, [[maybe_unused]] char*** argv) {
   static bool done = false;
   if (done) return;
   done = true;
@@ -184,7 +184,7 @@ std::string describe() {
 void allreduce_sum(float* data, size_t n) { allreduce(data, n); }
 void allreduce_sum(double* data, size_t n) { allreduce(data, n); }
 
-void broadcast(void* data, size_t bytes, int root) {
+void broadcast([[maybe_unused]] void* data, size_t bytes, int root) {
   if (root < 0 || root >= g_size) fail("dist::broadcast", "root ", root, " outside [0, ", g_size, ")");
   if (g_size == 1 || bytes == 0) return;
 #ifdef EVN_HAVE_MPI
