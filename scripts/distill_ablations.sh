@@ -47,7 +47,7 @@ args=()
 for name in "${order[@]}"; do args+=("$name=$root/$name/eval/results.csv"); done
 {
   echo "Self-distillation ablations, $steps steps each (validated every $((steps / 2))), evaluated on val-tumvie;"
-  echo "AUC@5 / 10 / 20 in %; the validation chose each checkpoint on its first 100 tasks' subset:"
+  echo "AUC@5 / 10 / 20 in %; the validation chose each checkpoint on 100 of the tasks (spread over the list):"
   echo
   /usr/bin/python3 scripts/split_auc.py --limit 100 "${args[@]}"
 } > "$root/ablations.md.tmp"
