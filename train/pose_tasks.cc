@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <opencv2/imgcodecs.hpp>
 
+#include "core/dist.h"
 #include "core/error.h"
 #include "events/readers.h"
 #include "geometry/metrics.h"
@@ -176,29 +177,35 @@ PoseValidator::PoseValidator(std::string tasks_json, int limit, int top_k, event
 }
 
 std::vector<double> PoseValidator::run(nn::EventBranch& net, nn::SuperPoint& teacher, Precision teacher_precision) {
+  // Under mpirun every rank calls this: task k runs on rank k mod R, and one all-reduce gathers the
+  // per-task results into their slots (x + 0 is exact), so every rank ends with one process's figures.
+  const size_t R = static_cast<size_t>(dist::size()), me = static_cast<size_t>(dist::rank());
   nn::KeypointOptions ko;
   ko.top_k = top_k_;
   if (tasks_.empty()) {
     tasks_ = load_plain_tasks(tasks_json_, limit_);
     nn::FastSuperPoint sp(teacher, teacher_precision);
-    for (const LoadedTask& t : tasks_) {
-      frames_.push_back(nn::extract_superpoint(sp, grey_tensor(t.frame), ko));
-    }
+    frames_.resize(tasks_.size());
+    for (size_t k = me; k < tasks_.size(); k += R) frames_[k] = nn::extract_superpoint(sp, grey_tensor(tasks_[k].frame), ko);
   }
   net.eval();
   nn::FastEventBranch eb(net, net.precision());
-  std::vector<double> errs;
-  double matches = 0;
-  for (size_t k = 0; k < tasks_.size(); ++k) {
+  const size_t n = tasks_.size();
+  std::vector<double> slots(2 * n + 1, 0.0);  // per task: error, success; then the matches' sum
+  for (size_t k = me; k < n; k += R) {
     const LoadedTask& t = tasks_[k];
     const nn::Features fe = nn::extract_events(eb, events::voxel_grid(t.events, voxel_), ko);
     const PoseOutcome r = pose_outcome(fe, frames_[k], t.event_camera, t.frame_camera, t.R, t.t);
-    errs.push_back(r.success ? r.err : NAN);
-    matches += static_cast<double>(r.matches);
+    slots[2 * k] = r.success ? r.err : 0.0;
+    slots[2 * k + 1] = r.success ? 1.0 : 0.0;
+    slots[2 * n] += static_cast<double>(r.matches);
   }
+  if (R > 1) dist::allreduce_sum(slots.data(), slots.size());
+  std::vector<double> errs(n);
+  for (size_t k = 0; k < n; ++k) errs[k] = slots[2 * k + 1] > 0 ? slots[2 * k] : NAN;
   const PoseAuc a = pose_auc_of(errs);
   return {a.einexus[2], a.einexus[0], a.einexus[1], a.superglue[0], a.superglue[1], a.superglue[2],
-          matches / static_cast<double>(std::max<size_t>(tasks_.size(), 1))};
+          slots[2 * n] / static_cast<double>(std::max<size_t>(n, 1))};
 }
 
 }  // namespace evn::train

@@ -79,7 +79,8 @@ class PoseValidator {
   // auc20 (EI-Nexus convention, the figure best.safetensors follows), auc5, auc10, the SuperGlue
   // convention's three, and the mean matches per task.
   static std::vector<std::string> names() { return {"auc20", "auc5", "auc10", "auc5_sg", "auc10_sg", "auc20_sg", "matches"}; }
-  // net runs in eval mode at its own precision (the caller restores train mode).
+  // net runs in eval mode at its own precision (the caller restores train mode). Under mpirun every
+  // rank must call it: the tasks are dealt round the ranks and the figures gathered on all.
   std::vector<double> run(nn::EventBranch& net, nn::SuperPoint& teacher, Precision teacher_precision);
 
  private:

@@ -280,12 +280,10 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
     const bool do_val = stage.validates() && (step % val_every == 0 || step == steps);
     bool stop = stop_signal().load() != 0;
     std::vector<double> val(nv, std::numeric_limits<double>::quiet_NaN());
-    if (do_val) {
-      if (root) {
-        val = stage.validate();
-        if (val.size() != nv) fail("train", "stage returned ", val.size(), " validation figures, expected ", nv);
-      }
-      if (multi) dist::broadcast(val.data(), val.size() * sizeof(double));
+    if (do_val) {  // on every rank: a stage may deal its validation round them (PoseValidator)
+      val = stage.validate();
+      if (val.size() != nv) fail("train", "stage returned ", val.size(), " validation figures, expected ", nv);
+      if (multi) dist::broadcast(val.data(), val.size() * sizeof(double));  // rank 0's figures rule
       stage.model().train();
       r.last_validation = val;
       if (val[0] > best) {

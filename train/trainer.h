@@ -11,8 +11,8 @@
 //
 // Under `mpirun -n R` (a stage with data_parallel()), every rank runs this loop on its shard of
 // each batch (train/data_parallel.h); rank 0 alone writes the run directory (which all ranks must
-// see: one machine or a shared file system) and shows progress, and validation runs on rank 0,
-// its figures sent to the others. A stop signal on any rank stops all at the same step. The
+// see: one machine or a shared file system) and shows progress. Every rank validates (the pose
+// validation deals its tasks round the ranks), and rank 0's figures are sent to the others. A stop signal on any rank stops all at the same step. The
 // checkpoint does not depend on R: a run resumes with any number of ranks.
 #include <atomic>
 #include <functional>

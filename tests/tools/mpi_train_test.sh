@@ -9,6 +9,7 @@
 #     move by rounding noise alone) are held to an absolute 1e-9;
 #   - 8 plain steps: the log's losses agree to 1e-3 (relative) at every step;
 #   - two 2-rank runs: the same weights, optimizer moments and EMA bit for bit;
+#   - the validation, dealt round the ranks, gives one process's `evnexus eval` figures;
 #   - a rank killed with SIGKILL mid-run: the job dies, and resuming it as one process finishes
 #     from the last checkpoint with the losses of the uninterrupted run.
 # Usage: mpi_train_test.sh BUILD_DIR MPIEXEC SRC_DIR
@@ -87,4 +88,18 @@ same_losses sd-one sd-two
 python3 -c "import csv,sys; r=list(csv.DictReader(open('sd-two/log.csv'))); sys.exit(0 if all(float(x['labels']) > 0 for x in r) else 'no labels: the distill check would be vacuous')"
 python3 "$cmpw" sd-one/final.safetensors sd-two/final.safetensors --base sd-w0/final.safetensors --tol $TOL \
   --noise "$noise" --noise-bound 1e-9
+# The validation deals its tasks round the ranks: its figures must be one process's `evnexus eval`
+# on the same weights (mean matches, AUCs).
+"$bin" eval --benchmark val --image-weights "$src/weights/superpoint_evnexus.safetensors" \
+  --event-weights sd-two/final.safetensors --threads 1 --plots 0 --out sd-eval > /dev/null 2>&1
+python3 - sd-two/log.csv sd-eval/summary.json <<'PY'
+import csv, json, sys
+row = list(csv.DictReader(open(sys.argv[1])))[-1]
+p = json.load(open(sys.argv[2]))["groups"]["pooled"]
+want = [p["mean_matches"]] + p["auc_einexus"] + p["auc_superglue"]
+got = [float(row[k]) for k in ("val_matches", "val_auc5", "val_auc10", "val_auc20", "val_auc5_sg", "val_auc10_sg", "val_auc20_sg")]
+ok = all(abs(g - w) <= 1e-5 * max(1.0, abs(w)) for g, w in zip(got, want))
+print(f"sharded validation {got} vs one-process eval {want}")
+sys.exit(0 if ok and want[0] > 0 else 1)
+PY
 echo "mpirun train: 2 ranks agree with one process; bit-identical repeat; resumed after a killed rank"
