@@ -151,6 +151,24 @@ TensorT<T> maxpool2x2(const TensorT<T>& x) {
   return y;
 }
 
+// The window index (2 * row + column) of each maximum, the first in window order on ties.
+template <class T>
+TensorT<uint8_t> maxpool2x2_argmax(const TensorT<T>& x) {
+  const int64_t N = x.dim(0), C = x.dim(1), H = x.dim(2), W = x.dim(3);
+  TensorT<uint8_t> a({N, C, H / 2, W / 2});
+  for (int64_t nc = 0; nc < N * C; ++nc)
+    for (int64_t oh = 0; oh < H / 2; ++oh)
+      for (int64_t ow = 0; ow < W / 2; ++ow) {
+        int64_t best = 0;
+        for (int64_t d = 1; d < 4; ++d)
+          if (x[(nc * H + 2 * oh + d / 2) * W + 2 * ow + d % 2] >
+              x[(nc * H + 2 * oh + best / 2) * W + 2 * ow + best % 2])
+            best = d;
+        a[(nc * (H / 2) + oh) * (W / 2) + ow] = static_cast<uint8_t>(best);
+      }
+  return a;
+}
+
 template <class T>
 TensorT<T> softmax_channels(const TensorT<T>& x, bool log) {
   const int64_t N = x.dim(0), C = x.dim(1), HW = x.dim(2) * x.dim(3);

@@ -1,4 +1,5 @@
 // Fast kernels against the naive references over swept shapes, adjoint identities, determinism.
+#include <cmath>
 #include <gtest/gtest.h>
 
 #include "core/activation.h"
@@ -309,6 +310,40 @@ TEST(Pool, MaxPoolMatchesReferenceAndRoutesGradient) {
   TensorT<uint8_t> ta({1, 1, 1, 1});
   maxpool2x2_forward(t, ty, ta);
   EXPECT_EQ(ta[0], 0);
+}
+
+// Wide rows run the vector body (16 windows at a time) and its scalar tail; values from {-1, 0, 1}
+// make ties common, so the first-maximum rule is checked in every lane. The backward is checked
+// element by element: the gradient at the argmax, exact zeros (+0) everywhere else.
+TEST(Pool, MaxPoolVectorBodyMatchesReferenceWithTies) {
+  Rng rng(19);
+  for (const Shape s : {Shape{2, 3, 6, 70}, Shape{1, 2, 5, 33}, Shape{1, 1, 4, 32}, Shape{1, 1, 3, 31}}) {
+    Tensor x(s);
+    for (int64_t i = 0; i < x.numel(); ++i) x[i] = static_cast<float>(static_cast<int>(rng.below(3)) - 1);
+    const Shape ys{s[0], s[1], s[2] / 2, s[3] / 2};
+    Tensor y(ys), dy = random_tensor<float>(ys, rng), dx(s);
+    TensorT<uint8_t> am(ys);
+    maxpool2x2_forward(x, y, am);
+    EXPECT_TRUE(all_close(y, ref::maxpool2x2(x), 0, 0)) << shape_str(s);
+    const TensorT<uint8_t> want = ref::maxpool2x2_argmax(x);
+    for (int64_t i = 0; i < am.numel(); ++i) ASSERT_EQ(am[i], want[i]) << shape_str(s) << " window " << i;
+    dy[0] = -0.f;  // routed as 0 + dy: +0, as accumulating into a zeroed map gives
+    for (int64_t i = 0; i < dx.numel(); ++i) dx[i] = 7.f;  // overwritten everywhere
+    maxpool2x2_backward(dy, am, dx);
+    const int64_t H = s[2], W = s[3], OH = H / 2, OW = W / 2;
+    for (int64_t nc = 0; nc < s[0] * s[1]; ++nc)
+      for (int64_t h = 0; h < H; ++h)
+        for (int64_t w = 0; w < W; ++w) {
+          float want_g = 0.f;
+          if (h / 2 < OH && w / 2 < OW) {
+            const int64_t o = (nc * OH + h / 2) * OW + w / 2;
+            if (am[o] == 2 * (h % 2) + w % 2) want_g = 0.f + dy[o];
+          }
+          const float got = dx[(nc * H + h) * W + w];
+          ASSERT_EQ(std::signbit(got), std::signbit(want_g)) << shape_str(s) << " " << nc << " " << h << " " << w;
+          ASSERT_EQ(got, want_g) << shape_str(s) << " " << nc << " " << h << " " << w;
+        }
+  }
 }
 
 TEST(Softmax, MatchesReference) {
