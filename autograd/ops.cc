@@ -63,41 +63,61 @@ VarT<T> relu(const VarT<T>& x) {
 }
 
 namespace {
-// The fast path (and double, for gradchecks): x and r saved as they are.
+// The fast path (and double, for gradchecks): x and r saved as they are. With pool, the block's
+// 2x2 max-pool comes out of BatchNorm's last pass (the full-resolution output is never stored) and
+// the backward takes the pooled gradient and the argmax straight into BatchNorm's backward.
 template <class T>
 VarT<T> conv_relu_bn_train_exact(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b, const VarT<T>& gamma,
                            const VarT<T>& beta, TensorT<T>* running_mean, TensorT<T>* running_var,
-                           const Conv2dParams& p, const BatchNormParams& bp, Precision prec) {
-  conv2d_shape("conv_relu_bn_train", x.value(), w.value(), p);
+                           const Conv2dParams& p, const BatchNormParams& bp, Precision prec, bool pool) {
+  const char* op = pool ? "conv_relu_bn_pool_train" : "conv_relu_bn_train";
+  conv2d_shape(op, x.value(), w.value(), p);
   const bool has_b = b.defined();
   TensorT<T> r = TensorT<T>::empty(conv2d_output_shape(x.shape(), w.shape(), p));
+  if (pool && (r.dim(2) < 2 || r.dim(3) < 2)) fail(op, "output ", shape_str(r.shape()), " is smaller than 2x2");
   conv2d_forward(x.value(), w.value(), has_b ? &b.value() : nullptr, p, r, prec, /*relu=*/true);
   const int64_t C = r.dim(1);
-  TensorT<T> y = TensorT<T>::empty(r.shape()), mean = TensorT<T>::empty({C}), invstd = TensorT<T>::empty({C});
+  const Shape ps{r.dim(0), C, r.dim(2) / 2, r.dim(3) / 2};
+  TensorT<T> y = pool ? TensorT<T>::empty(ps) : TensorT<T>::empty(r.shape()), mean = TensorT<T>::empty({C}),
+             invstd = TensorT<T>::empty({C});
+  TensorT<uint8_t> am = pool ? TensorT<uint8_t>::empty(ps) : TensorT<uint8_t>();
   bool half = false;
   if constexpr (std::is_same_v<T, float>) half = effective_precision(prec) == Precision::kBf16;
   TensorT<uint16_t> rh = half ? TensorT<uint16_t>::empty(r.shape()) : TensorT<uint16_t>();
-  batchnorm2d_train_forward(r, gamma.value(), beta.value(), bp, y, mean, invstd, running_mean, running_var,
-                            half ? &rh : nullptr);
+  TensorT<T> no_y;
+  batchnorm2d_train_forward(r, gamma.value(), beta.value(), bp, pool ? no_y : y, mean, invstd, running_mean,
+                            running_var, half ? &rh : nullptr, static_cast<TensorT<T>*>(nullptr),
+                            static_cast<TensorT<T>*>(nullptr), pool ? &y : nullptr, pool ? &am : nullptr);
   if (half) r = TensorT<T>();  // the bf16 copy is what backward reads
   std::vector<VarT<T>> in{x, w, gamma, beta};
   if (has_b) in.push_back(b);
   TensorT<T> xv = x.value(), wv = w.value(), gv = gamma.value();
-  return record<T>("conv_relu_bn_train", std::move(y), in,
-                   [xv, wv, gv, r, rh, mean, invstd, p, prec, has_b, half](Node<T>& n) {
+  const Shape rs = conv2d_output_shape(x.shape(), w.shape(), p);
+  return record<T>(op, std::move(y), in,
+                   [xv, wv, gv, r, rh, am, rs, mean, invstd, p, prec, has_b, half, pool](Node<T>& n) mutable {
     Node<T>& nx = *n.parents[0];
     Node<T>& nw = *n.parents[1];
     Node<T>* nb = has_b ? n.parents[4].get() : nullptr;
     const int64_t C = gv.numel();
     TensorT<T> dg = TensorT<T>::empty({C}), dbeta = TensorT<T>::empty({C}), db = TensorT<T>::empty({C});
-    // n.grad is this node's own buffer (accumulate gives every node a private one): dz overwrites it.
-    TensorT<T>& dz = n.grad;
+    // Without the pool, n.grad is this node's own buffer (accumulate gives every node a private
+    // one): dz overwrites it. With it, n.grad is the pooled gradient and dz is new.
+    TensorT<T> dz = pool ? TensorT<T>::empty(rs) : n.grad;
     if constexpr (std::is_same_v<T, float>) {
-      if (half) relu_batchnorm_train_backward(rh, n.grad, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
+      if (pool && half) relu_batchnorm_pool_train_backward(rh, n.grad, am, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
+      else if (pool) relu_batchnorm_pool_train_backward(r, n.grad, am, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
+      else if (half) relu_batchnorm_train_backward(rh, n.grad, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
       else relu_batchnorm_train_backward(r, n.grad, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
     } else {
-      relu_batchnorm_train_backward(r, n.grad, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
+      if (pool) relu_batchnorm_pool_train_backward(r, n.grad, am, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
+      else relu_batchnorm_train_backward(r, n.grad, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
     }
+    if (pool) {  // the pooled gradient, the argmax and r are used up
+      n.grad = TensorT<T>();
+      am = TensorT<uint8_t>();
+    }
+    r = TensorT<T>();
+    rh = TensorT<uint16_t>();
     accumulate(*n.parents[2], std::move(dg));
     accumulate(*n.parents[3], std::move(dbeta));
     if (nb) accumulate(*nb, std::move(db));
@@ -321,7 +341,7 @@ VarT<T> conv_relu_bn_train(const VarT<T>& x, const VarT<T>& w, const VarT<T>& b,
   if constexpr (std::is_same_v<T, float>)
     if (activation_memory() == ActivationMemory::kLean)
       return fused_block(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec, /*pool=*/false);
-  return conv_relu_bn_train_exact(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec);
+  return conv_relu_bn_train_exact(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec, /*pool=*/false);
 }
 
 template <class T>
@@ -331,7 +351,7 @@ VarT<T> conv_relu_bn_pool_train(const VarT<T>& x, const VarT<T>& w, const VarT<T
   if constexpr (std::is_same_v<T, float>)
     if (activation_memory() == ActivationMemory::kLean)
       return fused_block(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec, /*pool=*/true);
-  return maxpool2x2(conv_relu_bn_train_exact(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec));
+  return conv_relu_bn_train_exact(x, w, b, gamma, beta, running_mean, running_var, p, bp, prec, /*pool=*/true);
 }
 
 template <class T>

@@ -5,6 +5,7 @@
 #include "core/gemm_packed_bf16.h"
 #include "core/detail/channel_pass.h"
 #include "core/detail/lane_sum.h"
+#include "core/detail/pool_row.h"
 #include "core/parallel.h"
 
 #include <type_traits>
@@ -37,7 +38,7 @@ void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, con
                                const BatchNormParams& p, TensorT<T>& y, TensorT<T>& mean,
                                TensorT<T>& invstd, TensorT<T>* running_mean,
                                TensorT<T>* running_var, TensorT<uint16_t>* x_bf16, TensorT<T>* scale_out,
-                               TensorT<T>* shift_out) {
+                               TensorT<T>* shift_out, TensorT<T>* pooled, TensorT<uint8_t>* argmax) {
   const char* op = "batchnorm2d_train_forward";
   if (x_bf16) {
     if constexpr (!std::is_same_v<T, float>) fail(op, "a bf16 copy is for float tensors only");
@@ -52,6 +53,13 @@ void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, con
   if (write_y) check_shape(op, "output", y, x.shape());
   if (scale_out) check_channels(op, x, *scale_out, "scale");
   if (shift_out) check_channels(op, x, *shift_out, "shift");
+  if (!pooled != !argmax) fail(op, "pooled output and argmax go together: got only the ", pooled ? "pooled output" : "argmax");
+  if (pooled) {
+    if (x.dim(2) < 2 || x.dim(3) < 2) fail(op, "input ", shape_str(x.shape()), " is smaller than 2x2: nothing to pool");
+    const Shape ps{x.dim(0), x.dim(1), x.dim(2) / 2, x.dim(3) / 2};
+    check_shape(op, "pooled output", *pooled, ps);
+    if (argmax->shape() != ps) fail(op, "argmax has shape ", shape_str(argmax->shape()), ", expected ", shape_str(ps));
+  }
   if (running_mean) check_channels(op, x, *running_mean, "running_mean");
   if (running_var) check_channels(op, x, *running_var, "running_var");
   const int64_t N = x.dim(0), C = x.dim(1), HW = x.dim(2) * x.dim(3), cnt = N * HW;
@@ -99,6 +107,13 @@ void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, con
               uint16_t* hp = x_bf16->data() + (n * C + c) * HW;
               for (int64_t i = 0; i < HW; ++i) hp[i] = float_to_bf16(xp[i]);
             }
+          }
+          if (pooled) {  // the plane is cache-hot from the passes above
+            const int64_t H = x.dim(2), W = x.dim(3), OH = H / 2, OW = W / 2;
+            T* pp = pooled->data() + (n * C + c) * OH * OW;
+            uint8_t* ap = argmax->data() + (n * C + c) * OH * OW;
+            for (int64_t oh = 0; oh < OH; ++oh)
+              detail::pool_row<true>(xp + 2 * oh * W, xp + (2 * oh + 1) * W, OW, pp + oh * OW, ap + oh * OW, scale, shift);
           }
         }
         if (running_mean)
@@ -178,7 +193,7 @@ void batchnorm2d_eval_forward(const TensorT<T>& x, const TensorT<T>& gamma, cons
                                              const TensorT<T>&, const BatchNormParams&,          \
                                              TensorT<T>&, TensorT<T>&, TensorT<T>&, TensorT<T>*, \
                                              TensorT<T>*, TensorT<uint16_t>*, TensorT<T>*,       \
-                                             TensorT<T>*);                                       \
+                                             TensorT<T>*, TensorT<T>*, TensorT<uint8_t>*);       \
   template void batchnorm2d_train_backward<T>(const TensorT<T>&, const TensorT<T>&,              \
                                               const TensorT<T>&, const TensorT<T>&,              \
                                               const TensorT<T>&, TensorT<T>&, TensorT<T>&,       \

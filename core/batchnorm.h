@@ -27,12 +27,15 @@ struct BatchNormParams {
 // y = fma(x, scale[c], shift[c]) with scale = gamma * invstd, shift = beta - mean * scale; scale and
 // shift (may be null) receive that affine, so y can be recomputed bit for bit from x later. y may be
 // an undefined tensor: then only the statistics (and x_bf16, scale, shift) are written.
+// pooled and argmax (both or neither) receive maxpool2x2_forward of y (core/pool.h: [N,C,H/2,W/2],
+// the same bits) from the same pass, so a block followed by a pool need not store y at all.
 template <class T>
 void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, const TensorT<T>& beta,
                                const BatchNormParams& p, TensorT<T>& y, TensorT<T>& mean,
                                TensorT<T>& invstd, TensorT<T>* running_mean,
                                TensorT<T>* running_var, TensorT<uint16_t>* x_bf16 = nullptr,
-                               TensorT<T>* scale = nullptr, TensorT<T>* shift = nullptr);
+                               TensorT<T>* scale = nullptr, TensorT<T>* shift = nullptr,
+                               TensorT<T>* pooled = nullptr, TensorT<uint8_t>* argmax = nullptr);
 
 // Backward of the train-mode forward, from its output y (xhat = (y - beta) / gamma is not used:
 // we take x, mean and invstd so gamma = 0 stays exact).

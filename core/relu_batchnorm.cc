@@ -3,6 +3,7 @@
 #include "core/gemm_packed_bf16.h"
 #include "core/detail/channel_pass.h"
 #include "core/detail/lane_sum.h"
+#include "core/detail/pool_row.h"
 #include "core/parallel.h"
 
 #include <algorithm>
@@ -95,42 +96,41 @@ void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g
     check_shape(op, "per-channel", *v, {C});
   if (dbias) check_shape(op, "grad_bias", *dbias, {C});
   const int64_t HW = H * W;
-  const double cnt = static_cast<double>(N * HW);
-  // Full-resolution index of pooled value j of a plane.
-  auto at = [OW, W](const uint8_t* ap, int64_t j) {
-    const int64_t oh = j / OW, ow = j % OW;
-    return (2 * oh + (ap[j] >> 1)) * W + 2 * ow + (ap[j] & 1);
+  // Each plane's dy (g at its window's maximum, 0 elsewhere) is expanded into a cache-resident
+  // buffer, then summed and mapped exactly as relu_batchnorm_train_backward does with a stored dy:
+  // the same values in the same lanes, so the same bits.
+  auto expand = [&](int64_t n, int64_t c) {
+    thread_local std::vector<T> dy;
+    dy.resize(static_cast<size_t>(HW));
+    detail::unpool_plane(g.data() + (n * C + c) * P, argmax.data() + (n * C + c) * P, H, W, dy.data());
+    return dy.data();
   };
   detail::channel_pass<2>(
-      C, cnt,
-      [&](int64_t c, double* s) {  // sum(dy), sum(dy (r - mu)) over the pooled values (dy is 0 elsewhere)
+      C, static_cast<double>(N * HW),
+      [&](int64_t c, double* s) {  // sum(dy), sum(dy (r - mu))
         const double mu = mean[c];
         s[0] = s[1] = 0;
         for (int64_t n = 0; n < N; ++n) {
           const R* rp = r.data() + (n * C + c) * HW;
-          const T* gp = g.data() + (n * C + c) * P;
-          const uint8_t* ap = argmax.data() + (n * C + c) * P;
-          s[0] += lane_sum(P, [&](int64_t j) { return static_cast<double>(gp[j]); });
-          s[1] += lane_sum(P, [&](int64_t j) { return static_cast<double>(gp[j]) * (value(rp[at(ap, j)]) - mu); });
+          const T* d = expand(n, c);
+          s[0] += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]); });
+          s[1] += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]) * (value(rp[i]) - mu); });
         }
       },
       [&](int64_t c, const double* local, const double* global, double count) {
-        thread_local std::vector<T> dy;
-        dy.resize(static_cast<size_t>(HW));
         const DzMap<T> f = channel_backward(c, local, global, count, gamma, mean, invstd, dgamma, dbeta);
         double sdz = 0;
         for (int64_t n = 0; n < N; ++n) {
           const R* rp = r.data() + (n * C + c) * HW;
-          const T* gp = g.data() + (n * C + c) * P;
-          const uint8_t* ap = argmax.data() + (n * C + c) * P;
-          std::fill(dy.begin(), dy.end(), T(0));
-          for (int64_t j = 0; j < P; ++j) dy[static_cast<size_t>(at(ap, j))] = gp[j];
+          const T* d = expand(n, c);
           D* o = dz.data() + (n * C + c) * HW;
-          auto dzv = [&](int64_t i) { return f(static_cast<T>(value(rp[i])), dy[static_cast<size_t>(i)]); };
-          if (dbias) sdz += lane_sum(HW, [&](int64_t i) { return static_cast<double>(dzv(i)); });
-          for (int64_t i = 0; i < HW; ++i) {
-            if constexpr (std::is_same_v<D, uint16_t>) o[i] = float_to_bf16(static_cast<float>(dzv(i)));
-            else o[i] = dzv(i);
+          if constexpr (std::is_same_v<D, uint16_t>) {
+            auto dzv = [&](int64_t i) { return f(static_cast<T>(value(rp[i])), d[i]); };
+            if (dbias) sdz += lane_sum(HW, [&](int64_t i) { return static_cast<double>(dzv(i)); });
+            for (int64_t i = 0; i < HW; ++i) o[i] = float_to_bf16(static_cast<float>(dzv(i)));
+          } else {
+            for (int64_t i = 0; i < HW; ++i) o[i] = f(static_cast<T>(value(rp[i])), d[i]);
+            if (dbias) sdz += lane_sum(HW, [&](int64_t i) { return static_cast<double>(o[i]); });
           }
         }
         if (dbias) (*dbias)[c] = static_cast<T>(sdz);
@@ -154,6 +154,8 @@ template void relu_batchnorm_pool_train_backward<float, float, float>(const Tens
     const Tensor&, const Tensor&, const Tensor&, Tensor&, Tensor&, Tensor&, Tensor*);
 template void relu_batchnorm_pool_train_backward<float, uint16_t, uint16_t>(const TensorT<uint16_t>&, const Tensor&,
     const TensorT<uint8_t>&, const Tensor&, const Tensor&, const Tensor&, TensorT<uint16_t>&, Tensor&, Tensor&, Tensor*);
+template void relu_batchnorm_pool_train_backward<float, uint16_t, float>(const TensorT<uint16_t>&, const Tensor&,
+    const TensorT<uint8_t>&, const Tensor&, const Tensor&, const Tensor&, Tensor&, Tensor&, Tensor&, Tensor*);
 template void relu_batchnorm_pool_train_backward<double, double, double>(const TensorD&, const TensorD&,
     const TensorT<uint8_t>&, const TensorD&, const TensorD&, const TensorD&, TensorD&, TensorD&, TensorD&, TensorD*);
 template void affine_channels<float>(const float*, int64_t, int64_t, int64_t, const float*, const float*, float*);

@@ -21,8 +21,8 @@ void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, co
 // gradient [N,C,H/2,W/2] and argmax the window index (core/pool.h) of each pooled value, so the
 // full-resolution dy (g at each window's maximum, 0 elsewhere) is never stored. dz is written as
 // D: float, or uint16_t for bf16 bits rounded to nearest even (what the bf16 GEMMs read anyway,
-// at half the memory). dbias sums the unrounded dz. Equals maxpool2x2_backward followed by
-// relu_batchnorm_train_backward (tested).
+// at half the memory). dbias sums the unrounded dz. Gives the bits of maxpool2x2_backward followed
+// by relu_batchnorm_train_backward (tested).
 template <class T, class R, class D>
 void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g, const TensorT<uint8_t>& argmax,
                                         const TensorT<T>& gamma, const TensorT<T>& mean, const TensorT<T>& invstd,

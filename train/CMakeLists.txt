@@ -4,3 +4,5 @@ evn_add_library(train SRCS optim.cc schedule.cc ema.cc checkpoint.cc synthetic_s
   homography_eval.cc superpoint_stage.cc pretrain_losses.cc pose_tasks.cc aligned_pairs.cc pretrain_stage.cc
   target_data.cc distill.cc data_parallel.cc
   DEPS evn_nn evn_events evn_geometry evn_dist opencv_core opencv_imgcodecs opencv_imgproc opencv_features2d opencv_calib3d)
+# The optimizer loops vectorise only without errno from sqrt (nothing here reads errno).
+set_source_files_properties(optim.cc PROPERTIES COMPILE_OPTIONS -fno-math-errno)

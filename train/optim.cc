@@ -49,14 +49,30 @@ void Adam::step() {
     const float* g0 = p.grad().data();
     float* m = m_[k].data();
     float* v = v_[k].data();
-    parallel_for(0, p.value().numel(), 1 << 14, [&](int64_t a, int64_t b) {
-      for (int64_t i = a; i < b; ++i) {
-        float g = g0[i];
-        if (decoupled_) w[i] *= 1.f - lr * wd;
-        else if (wd != 0.f) g += wd * w[i];
-        m[i] = b1 * m[i] + (1.f - b1) * g;
-        v[i] = b2 * v[i] + (1.f - b2) * g * g;
-        w[i] -= step_size * m[i] / (std::sqrt(v[i]) / bc2s + eps);
+    // One loop per weight-decay form, with the constants as the lambda's own copies: read through
+    // references, every store to w, m, v might alias them and the loop would not vectorise
+    // (optim.cc builds with -fno-math-errno so that the sqrt does not block it either).
+    const int mode = decoupled_ ? 0 : wd != 0.f ? 1 : 2;
+    parallel_for(0, p.value().numel(), 1 << 14, [w, g0, m, v, mode, b1, b2, lr, wd, eps, bc2s, step_size](int64_t a, int64_t b) {
+      float* __restrict wr = w;
+      float* __restrict mr = m;
+      float* __restrict vr = v;
+      const float* __restrict gr = g0;
+      auto update = [&](int64_t i, float g) {
+        mr[i] = b1 * mr[i] + (1.f - b1) * g;
+        vr[i] = b2 * vr[i] + (1.f - b2) * g * g;
+        wr[i] -= step_size * mr[i] / (std::sqrt(vr[i]) / bc2s + eps);
+      };
+      const float keep = 1.f - lr * wd;
+      if (mode == 0) {
+        for (int64_t i = a; i < b; ++i) {
+          wr[i] *= keep;
+          update(i, gr[i]);
+        }
+      } else if (mode == 1) {
+        for (int64_t i = a; i < b; ++i) update(i, gr[i] + wd * wr[i]);
+      } else {
+        for (int64_t i = a; i < b; ++i) update(i, gr[i]);
       }
     });
   }

@@ -285,8 +285,13 @@ TEST(FusedConvReluBatchNorm, PooledAndChainedEqualTheSeparateOps) {
   EXPECT_TRUE(test::all_close(f.y, a.y, 0, 0));
   EXPECT_TRUE(test::all_close(f.rm2, a.rm2, 0, 0));
   EXPECT_TRUE(test::all_close(f.rv2, a.rv2, 0, 0));
-  for (auto [got, want] : {std::pair{f.dx, a.dx}, {f.dw1, a.dw1}, {f.dw2, a.dw2}, {f.db2, a.db2}, {f.dg1, a.dg1}})
-    EXPECT_TRUE(test::all_close(got, want, 1e-5, 1e-5)) << (lean ? "lean" : "fast");
+  // Fast: the same kernels on the same values, so the same bits (the conv bias gradient aside: the
+  // fused op sums it in double with BatchNorm's). Lean recomputes its inputs and sums its
+  // grad-weight per chunk of images.
+  const double tol = lean ? 1e-5 : 0;
+  for (auto [got, want] : {std::pair{f.dx, a.dx}, {f.dw1, a.dw1}, {f.dw2, a.dw2}, {f.dg1, a.dg1}})
+    EXPECT_TRUE(test::all_close(got, want, tol, tol)) << (lean ? "lean" : "fast");
+  EXPECT_TRUE(test::all_close(f.db2, a.db2, 1e-5, 1e-5)) << (lean ? "lean" : "fast");
   }
 }
 

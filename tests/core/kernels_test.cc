@@ -225,12 +225,14 @@ TEST(BatchNorm, TrainAndEvalMatchReference) {
   }
 }
 
-// The pooled backward equals max-pool's backward followed by the unpooled one; its bf16 output is
-// that result rounded to nearest even. Odd sizes: the last row and column get no pooled gradient.
+// The pooled backward gives the bits of max-pool's backward followed by the unpooled one; its bf16
+// output is that result rounded to nearest even. Odd sizes: the last row and column get no pooled
+// gradient; 6x70 runs the vector body of the expansion.
 TEST(ReluBatchNorm, PooledBackwardEqualsPoolThenBackward) {
   Rng rng(31);
+  for (const Shape& s : {Shape{2, 3, 7, 9}, Shape{2, 3, 6, 70}})
   for (bool with_bias : {true, false}) {
-    const Shape s{2, 3, 7, 9}, ps{2, 3, 3, 4};
+    const Shape ps{s[0], s[1], s[2] / 2, s[3] / 2};
     Tensor r = random_tensor<float>(s, rng, -0.5, 1.5);
     for (int64_t i = 0; i < r.numel(); ++i) r[i] = std::max(r[i], 0.f);  // a ReLU output: zeros included
     Tensor g = random_tensor<float>(ps, rng), gamma = random_tensor<float>({3}, rng, 0.5, 1.5);
@@ -245,10 +247,10 @@ TEST(ReluBatchNorm, PooledBackwardEqualsPoolThenBackward) {
     Tensor dz2(s), dg2({3}), db2({3}), dbias2({3});
     relu_batchnorm_pool_train_backward(r, g, am, gamma, mean, invstd, dz2, dg2, db2, with_bias ? &dbias2 : nullptr);
     EXPECT_TRUE(all_close(dz2, dz, 0, 0));  // same terms in the same order
-    EXPECT_TRUE(all_close(dg2, dg, 1e-6, 1e-6));
-    EXPECT_TRUE(all_close(db2, db, 1e-6, 1e-6));
+    EXPECT_TRUE(all_close(dg2, dg, 0, 0));
+    EXPECT_TRUE(all_close(db2, db, 0, 0));
     if (with_bias) {
-      EXPECT_TRUE(all_close(dbias2, dbias, 1e-6, 1e-6));
+      EXPECT_TRUE(all_close(dbias2, dbias, 0, 0));
     }
     TensorT<uint16_t> rh(s), dzh(s);
     for (int64_t i = 0; i < r.numel(); ++i) rh[i] = float_to_bf16(r[i]);
@@ -259,6 +261,30 @@ TEST(ReluBatchNorm, PooledBackwardEqualsPoolThenBackward) {
     relu_batchnorm_pool_train_backward(rr, g, am, gamma, mean, invstd, dz3, dg, db, static_cast<Tensor*>(nullptr));
     for (int64_t i = 0; i < r.numel(); ++i) ASSERT_EQ(dzh[i], float_to_bf16(dz3[i])) << "index " << i;
   }
+}
+
+// The forward's pooled output (no full-resolution y stored) is max-pool of the y it would write,
+// bit for bit, argmax included; sizes with a vector body and odd remainders.
+TEST(BatchNorm, PooledForwardEqualsForwardThenPool) {
+  Rng rng(37);
+  for (const Shape& s : {Shape{2, 3, 7, 9}, Shape{1, 4, 6, 70}}) {
+    const Shape ps{s[0], s[1], s[2] / 2, s[3] / 2};
+    Tensor x = random_tensor<float>(s, rng), g = random_tensor<float>({s[1]}, rng, -1.5, 1.5);
+    Tensor b = random_tensor<float>({s[1]}, rng), y(s), mean({s[1]}), is({s[1]});
+    Tensor* no = nullptr;
+    batchnorm2d_train_forward(x, g, b, BatchNormParams{}, y, mean, is, no, no);
+    Tensor want(ps), got(ps), none, mean2({s[1]}), is2({s[1]});
+    TensorT<uint8_t> want_am(ps), got_am(ps);
+    maxpool2x2_forward(y, want, want_am);
+    batchnorm2d_train_forward(x, g, b, BatchNormParams{}, none, mean2, is2, no, no, static_cast<TensorT<uint16_t>*>(nullptr), no, no, &got, &got_am);
+    EXPECT_TRUE(all_close(got, want, 0, 0)) << shape_str(s);
+    for (int64_t i = 0; i < got_am.numel(); ++i) ASSERT_EQ(got_am[i], want_am[i]) << shape_str(s) << " window " << i;
+  }
+  Tensor x({1, 1, 4, 4}), g({1}), b({1}), mean({1}), is({1}), none, pooled({1, 1, 2, 2});
+  Tensor* no = nullptr;
+  EXPECT_THROW(batchnorm2d_train_forward(x, g, b, BatchNormParams{}, none, mean, is, no, no, static_cast<TensorT<uint16_t>*>(nullptr), no, no, &pooled,
+                                         static_cast<TensorT<uint8_t>*>(nullptr)),
+               Error);
 }
 
 // A BatchNorm output recomputed from its input and the affine the forward reported: bit for bit.
@@ -317,7 +343,7 @@ TEST(Pool, MaxPoolMatchesReferenceAndRoutesGradient) {
 // element by element: the gradient at the argmax, exact zeros (+0) everywhere else.
 TEST(Pool, MaxPoolVectorBodyMatchesReferenceWithTies) {
   Rng rng(19);
-  for (const Shape s : {Shape{2, 3, 6, 70}, Shape{1, 2, 5, 33}, Shape{1, 1, 4, 32}, Shape{1, 1, 3, 31}}) {
+  for (const Shape& s : {Shape{2, 3, 6, 70}, Shape{1, 2, 5, 33}, Shape{1, 1, 4, 32}, Shape{1, 1, 3, 31}}) {
     Tensor x(s);
     for (int64_t i = 0; i < x.numel(); ++i) x[i] = static_cast<float>(static_cast<int>(rng.below(3)) - 1);
     const Shape ys{s[0], s[1], s[2] / 2, s[3] / 2};
