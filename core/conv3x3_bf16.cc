@@ -16,7 +16,18 @@ namespace evn {
 
 namespace {
 constexpr int64_t kMR = 8, kNR = 48;
-int64_t padded_width(int64_t W) { return (W + kNR - 1) / kNR * kNR + 2; }
+// The direct forward's chunk of output pixels along a row: 32 (the 8 x 32 tile) or 48 (8 x 48),
+// whichever pads the row less, 32 on a tie. On this machine (Zen 4) the 8 x 32 tile runs as dense as
+// the 8 x 48 one, so rows of 32, 64 or 256 pixels (67-89% useful columns in 48-wide chunks) and 352
+// gain 8-43% per layer (bench_engine BM_Conv); 44 keeps 48 (92% against 69%).
+int64_t chunk_width(int64_t W) {
+  const int64_t c48 = (W + 47) / 48 * 48, c32 = (W + 31) / 32 * 32;
+  return c32 <= c48 ? 32 : 48;
+}
+int64_t padded_width(int64_t W) {
+  const int64_t nr = chunk_width(W);
+  return (W + nr - 1) / nr * nr + 2;
+}
 }  // namespace
 
 std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C) {
@@ -69,10 +80,11 @@ void pack_input(const float* x, int64_t C, int64_t H, int64_t W, uint32_t* X2) {
   });
 }
 
-// 8 output channels x n (<= 48) pixels of output row oh from column ow0.
+// 8 output channels x n (<= 16 NV) pixels of output row oh from column ow0.
+template <int NV>
 inline void kernel(const uint32_t* X2, int64_t C2, int64_t Wp, const uint32_t* a, int64_t oh,
                    int64_t ow0, int64_t n, float* y, int64_t ldy, int64_t rows, const float* bias, bool relu) {
-  detail::Tile8x48 tile;
+  detail::Tile8xN<NV> tile;
   for (int t = 0; t < 9; ++t) {
     const uint32_t* b = X2 + (oh + t / 3) * C2 * Wp + ow0 + t % 3;
     for (int64_t q = 0; q < C2; ++q, a += kMR, b += Wp) tile.step(a, b);
@@ -185,13 +197,15 @@ void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<u
   TensorT<int32_t> buf = TensorT<int32_t>::empty({H + 2, C2, Wp});
   uint32_t* X2 = reinterpret_cast<uint32_t*>(buf.data());
   pack_input(x, s.C, H, W, X2);
-  const int64_t chunks = (W + kNR - 1) / kNR;
+  const int64_t nr = chunk_width(W), chunks = (W + nr - 1) / nr;
   parallel_for(0, H * chunks, 2, [&](int64_t i0, int64_t i1) {
     for (int64_t it = i0; it < i1; ++it) {
-      const int64_t oh = it / chunks, ow0 = it % chunks * kNR, n = std::min(kNR, W - ow0);
-      for (int64_t p = 0; p < panels; ++p)
-        kernel(X2, C2, Wp, wp.data() + p * 9 * C2 * kMR, oh, ow0, n, y + (p * kMR * H + oh) * W + ow0, H * W,
-               std::min(kMR, M - p * kMR), bias ? bias + p * kMR : nullptr, relu);
+      const int64_t oh = it / chunks, ow0 = it % chunks * nr, n = std::min(nr, W - ow0);
+      for (int64_t p = 0; p < panels; ++p) {
+        auto run = nr == 32 ? kernel<2> : kernel<3>;
+        run(X2, C2, Wp, wp.data() + p * 9 * C2 * kMR, oh, ow0, n, y + (p * kMR * H + oh) * W + ow0, H * W,
+            std::min(kMR, M - p * kMR), bias ? bias + p * kMR : nullptr, relu);
+      }
     }
   });
 }

@@ -1,6 +1,6 @@
 #pragma once
 // Internal to the bf16 kernels (gemm_packed_bf16.cc, conv3x3_bf16.cc): the 8 x 48 VDPBF16PS
-// register tile, its output stage, and the pair interleave and transposes of the packings.
+// register tile (and its 8 x 32 sibling), their output stage, and the pair interleave and transposes of the packings.
 // AVX512_BF16 only.
 #include <immintrin.h>
 
@@ -70,18 +70,37 @@ inline void pack_rows_transposed(const float* X, int64_t ld, int64_t rows, int64
   }
 }
 
-struct Tile8x48 {
-  __m512 acc[8][3];
-  Tile8x48() {
+// 8 rows x NV vectors of 16 fp32 accumulators (NV = 3: the 8 x 48 tile of the GEMMs; NV = 2 for
+// the direct convolution on rows of 32 or 64 pixels, where 48-wide chunks would compute a third
+// of their columns for nothing).
+template <int NV>
+struct Tile8xN {
+  static_assert(NV >= 1 && NV <= 3, "8 x 16 NV accumulators must leave registers for the operands");
+  __m512 acc[8][NV];
+  Tile8xN() {
 #pragma GCC unroll 8
     for (int r = 0; r < 8; ++r)
 #pragma GCC unroll 3
-      for (int v = 0; v < 3; ++v) acc[r][v] = _mm512_setzero_ps();
+      for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_setzero_ps();
   }
-  // acc[r] += a[r] (one pair word, broadcast) . b[0..48) (48 pair words), for the 8 rows.
-  inline void step(const uint32_t* a, const uint32_t* b) { step(a, b, b + 16, b + 32); }
-  // The same with the three 16-word vectors of b at their own addresses.
+  // acc[r] += a[r] (one pair word, broadcast) . b[0..16 NV) (pair words), for the 8 rows.
+  inline void step(const uint32_t* a, const uint32_t* b) {
+    if constexpr (NV == 3) step(a, b, b + 16, b + 32);
+    else {
+      __m512bh bv[NV];
+#pragma GCC unroll 3
+      for (int v = 0; v < NV; ++v) bv[v] = (__m512bh)_mm512_loadu_si512(b + 16 * v);
+#pragma GCC unroll 8
+      for (int r = 0; r < 8; ++r) {
+        const __m512bh ar = (__m512bh)_mm512_set1_epi32(static_cast<int>(a[r]));
+#pragma GCC unroll 3
+        for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_dpbf16_ps(acc[r][v], ar, bv[v]);
+      }
+    }
+  }
+  // The same with the three 16-word vectors of b at their own addresses (NV = 3).
   inline void step(const uint32_t* a, const uint32_t* p0, const uint32_t* p1, const uint32_t* p2) {
+    static_assert(NV == 3, "three addresses for three vectors");
     const __m512bh b0 = (__m512bh)_mm512_loadu_si512(p0), b1 = (__m512bh)_mm512_loadu_si512(p1),
                    b2 = (__m512bh)_mm512_loadu_si512(p2);
 #pragma GCC unroll 8
@@ -95,15 +114,15 @@ struct Tile8x48 {
   // c[r][0..cols) = acc (+ bias[r]) (+ c when accumulate), clamped at 0 with relu; rows < `rows`.
   inline void store(float* c, int64_t ldc, int64_t rows, int64_t cols, const float* bias, bool accumulate,
                     bool relu) const {
-    __mmask16 mask[3];
-    for (int v = 0; v < 3; ++v) mask[v] = mask_n(cols - 16 * v);
+    __mmask16 mask[NV];
+    for (int v = 0; v < NV; ++v) mask[v] = mask_n(cols - 16 * v);
 #pragma GCC unroll 8
     for (int r = 0; r < 8; ++r) {
       if (r >= rows) break;
       float* cr = c + r * ldc;
       const __m512 bv = _mm512_set1_ps(bias ? bias[r] : 0.f);
 #pragma GCC unroll 3
-      for (int v = 0; v < 3; ++v) {
+      for (int v = 0; v < NV; ++v) {
         __m512 x = _mm512_add_ps(acc[r][v], bv);
         if (accumulate) x = _mm512_add_ps(x, _mm512_maskz_loadu_ps(mask[v], cr + 16 * v));
         if (relu) x = _mm512_max_ps(x, _mm512_setzero_ps());
@@ -112,5 +131,6 @@ struct Tile8x48 {
     }
   }
 };
+using Tile8x48 = Tile8xN<3>;
 
 }  // namespace evn::detail

@@ -175,6 +175,9 @@ TEST(Conv2dBf16, ForwardAndBackwardWithinTheDerivedBound) {
   cases.push_back({2, 16, 3, 67, 13, 3, 1, 1});
   cases.push_back({1, 32, 11, 64, 8, 3, 1, 1});
   cases.push_back({2, 16, 9, 66, 70, 3, 1, 1});
+  // The direct forward's two chunk widths: 44 runs 48-pixel chunks (8 x 48 tile), 64 and 67 32-pixel
+  // ones (8 x 32), 67 with a 3-pixel tail.
+  cases.push_back({1, 24, 5, 44, 16, 3, 1, 1});
   for (const auto& c : cases) {
     if (c.H + 2 * c.P < c.K || c.W + 2 * c.P < c.K) continue;
     const Conv2dParams p{c.S, c.S, c.P, c.P};
