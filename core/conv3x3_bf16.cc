@@ -1,6 +1,8 @@
 #include "core/conv3x3_bf16.h"
 
 #include <algorithm>
+#include <array>
+#include <cmath>
 #include <cstring>
 
 #include "core/error.h"
@@ -56,13 +58,14 @@ using detail::mask_n;
 using detail::pack_rows_transposed;
 using detail::transpose16;
 
-// X2 for one image (layout in the header), Wp = padded_width(W) words per row.
-void pack_input(const float* x, int64_t C, int64_t H, int64_t W, uint32_t* X2) {
+// X2 for one image (layout in the header), Wp = padded_width(W) words per row: bordered rows
+// [y0, y1) of the H + 2 (row 0 and H + 1 the zero border), stored from X2 on.
+void pack_input(const float* x, int64_t C, int64_t H, int64_t W, int64_t y0, int64_t y1, uint32_t* X2) {
   const int64_t C2 = (C + 1) / 2, Wp = padded_width(W);
-  parallel_for(0, C2 * (H + 2), 64, [&](int64_t r0, int64_t r1) {
+  parallel_for(0, C2 * (y1 - y0), 64, [&](int64_t r0, int64_t r1) {
     for (int64_t r = r0; r < r1; ++r) {
-      const int64_t q = r % C2, yy = r / C2;
-      uint32_t* row = X2 + (yy * C2 + q) * Wp;
+      const int64_t q = r % C2, yy = y0 + r / C2;
+      uint32_t* row = X2 + ((yy - y0) * C2 + q) * Wp;
       if (yy == 0 || yy == H + 1) {
         std::memset(row, 0, static_cast<size_t>(Wp) * 4);
         continue;
@@ -186,26 +189,86 @@ void conv3x3_weight_grad_bf16(const float* x, const float* dz, int64_t N, const 
   });
 }
 
-void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
-                         const float* bias, bool relu, float* y) {
+namespace {
+// Output pixels (oh, [ow0, ow0 + n)) of one image for every panel, n <= chunk_width(W); X2 holds
+// bordered rows from y0 on. The optional per-channel affine is applied to the chunk while it is hot.
+void direct_chunk(const uint32_t* X2, int64_t y0, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
+                  const DirectEpilogue& ep, int64_t oh, int64_t ow0, int64_t n, float* y) {
+  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W), panels = (M + kMR - 1) / kMR;
+  auto run = chunk_width(W) == 32 ? kernel<2> : kernel<3>;
+  const uint32_t* X2r = X2 + (oh - y0) * C2 * Wp;  // bordered rows oh .. oh + 2: what this row reads
+  for (int64_t p = 0; p < panels; ++p) {
+    const int64_t rows = std::min(kMR, M - p * kMR);
+    float* yp = y + (p * kMR * H + oh) * W + ow0;
+    run(X2r, C2, Wp, wp.data() + p * 9 * C2 * kMR, 0, ow0, n, yp, H * W, rows, ep.bias ? ep.bias + p * kMR : nullptr,
+        ep.relu);
+    if (ep.scale)
+      for (int64_t r = 0; r < rows; ++r) {
+        const float sc = ep.scale[p * kMR + r], sh = ep.shift[p * kMR + r];
+        float* o = yp + r * H * W;
+        for (int64_t j = 0; j < n; ++j) o[j] = std::fma(sc, o[j], sh);
+      }
+  }
+}
+
+void check_weights(const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M) {
   if (!conv3x3_direct_bf16_supported(s)) fail("conv3x3_direct_bf16", "needs 3x3, stride 1, padding 1");
-  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W);
-  const int64_t panels = (M + kMR - 1) / kMR;
+  const int64_t C2 = (s.C + 1) / 2, panels = (M + kMR - 1) / kMR;
   if (wp.size() != static_cast<size_t>(panels * 9 * C2 * kMR))
     fail("conv3x3_direct_bf16", "packed weights have ", wp.size(), " words, expected ", panels * 9 * C2 * kMR);
+}
+}  // namespace
+
+void conv3x3_direct_bf16_rows(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
+                              const DirectEpilogue& ep, int64_t r0, int64_t r1, float* y) {
+  check_weights(s, wp, M);
+  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W);
+  if (r0 < 0 || r1 < r0 || r1 > H) fail("conv3x3_direct_bf16", "rows [", r0, ", ", r1, ") outside [0, ", H, "]");
+  if (r1 == r0) return;
   // The packed input lives in one block-cached buffer (TensorT storage): no page faults per call.
+  // Output rows [r0, r1) read bordered input rows [r0, r1 + 2).
+  TensorT<int32_t> buf = TensorT<int32_t>::empty({r1 - r0 + 2, C2, Wp});
+  uint32_t* X2 = reinterpret_cast<uint32_t*>(buf.data());
+  pack_input(x, s.C, H, W, r0, r1 + 2, X2);
+  const int64_t nr = chunk_width(W), chunks = (W + nr - 1) / nr;
+  parallel_for(0, (r1 - r0) * chunks, 2, [&](int64_t i0, int64_t i1) {
+    for (int64_t it = i0; it < i1; ++it) {
+      const int64_t oh = r0 + it / chunks, ow0 = it % chunks * nr;
+      direct_chunk(X2, r0, s, wp, M, ep, oh, ow0, std::min(nr, W - ow0), y);
+    }
+  });
+}
+
+void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
+                         const float* bias, bool relu, float* y) {
+  DirectEpilogue ep;
+  ep.bias = bias;
+  ep.relu = relu;
+  conv3x3_direct_bf16_rows(x, s, wp, M, ep, 0, s.H, y);
+}
+
+void conv3x3_direct_bf16_runs(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
+                              const DirectEpilogue& ep, const std::vector<int32_t>& pixels, float* y) {
+  check_weights(s, wp, M);
+  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W), nr = chunk_width(W);
+  // Runs of consecutive pixels along a row, cut into chunks of at most nr.
+  std::vector<std::array<int64_t, 3>> chunks;  // row, first column, length
+  for (size_t j = 0; j < pixels.size();) {
+    const int64_t p = pixels[j], oh = p / W, ow = p % W;
+    if (p < 0 || p >= H * W) fail("conv3x3_direct_bf16", "pixel ", p, " outside the ", H, "x", W, " map");
+    int64_t len = 1;
+    while (j + len < pixels.size() && pixels[j + len] == p + len && ow + len < W && len < nr) ++len;
+    chunks.push_back({oh, ow, len});
+    j += static_cast<size_t>(len);
+  }
+  if (chunks.empty()) return;
   TensorT<int32_t> buf = TensorT<int32_t>::empty({H + 2, C2, Wp});
   uint32_t* X2 = reinterpret_cast<uint32_t*>(buf.data());
-  pack_input(x, s.C, H, W, X2);
-  const int64_t nr = chunk_width(W), chunks = (W + nr - 1) / nr;
-  parallel_for(0, H * chunks, 2, [&](int64_t i0, int64_t i1) {
-    for (int64_t it = i0; it < i1; ++it) {
-      const int64_t oh = it / chunks, ow0 = it % chunks * nr, n = std::min(nr, W - ow0);
-      for (int64_t p = 0; p < panels; ++p) {
-        auto run = nr == 32 ? kernel<2> : kernel<3>;
-        run(X2, C2, Wp, wp.data() + p * 9 * C2 * kMR, oh, ow0, n, y + (p * kMR * H + oh) * W + ow0, H * W,
-            std::min(kMR, M - p * kMR), bias ? bias + p * kMR : nullptr, relu);
-      }
+  pack_input(x, s.C, H, W, 0, H + 2, X2);
+  parallel_for(0, static_cast<int64_t>(chunks.size()), 4, [&](int64_t i0, int64_t i1) {
+    for (int64_t i = i0; i < i1; ++i) {
+      const auto& c = chunks[static_cast<size_t>(i)];
+      direct_chunk(X2, 0, s, wp, M, ep, c[0], c[1], c[2], y);
     }
   });
 }
@@ -221,6 +284,14 @@ void conv3x3_weight_grad_bf16(const float*, const float*, int64_t, const ConvSha
 
 void conv3x3_direct_bf16(const float*, const ConvShape&, const std::vector<uint32_t>&, int64_t, const float*, bool,
                          float*) {
+  fail("conv3x3_direct_bf16", "built without AVX512_BF16 (check conv3x3_direct_bf16_supported first)");
+}
+void conv3x3_direct_bf16_rows(const float*, const ConvShape&, const std::vector<uint32_t>&, int64_t,
+                              const DirectEpilogue&, int64_t, int64_t, float*) {
+  fail("conv3x3_direct_bf16", "built without AVX512_BF16 (check conv3x3_direct_bf16_supported first)");
+}
+void conv3x3_direct_bf16_runs(const float*, const ConvShape&, const std::vector<uint32_t>&, int64_t,
+                              const DirectEpilogue&, const std::vector<int32_t>&, float*) {
   fail("conv3x3_direct_bf16", "built without AVX512_BF16 (check conv3x3_direct_bf16_supported first)");
 }
 

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 
+#include "core/conv3x3_bf16.h"
 #include "core/error.h"
 #include "core/gemm.h"
 #include "core/gemm_packed.h"
@@ -42,10 +43,23 @@ WinogradEpilogue InferenceConv::wg_epilogue() const {
 void InferenceConv::set_precision(Precision p) {
   prec_ = effective_precision(p);
   wpb_.clear();
+  wpd_.clear();
   if (prec_ == Precision::kBf16) {
     wpb_.resize(packed_a_bf16_words(M_, C_ * k_ * k_));
     pack_a_bf16(Trans::kNo, M_, C_ * k_ * k_, w_.data(), C_ * k_ * k_, wpb_.data());
+    if (k_ == 3 && conv3x3_direct_bf16_supported(ConvShape{C_, 3, 3, 3, 3, 1, 1, 1, 1}))
+      wpd_ = pack_conv3x3_weights_bf16(w_.data(), M_, C_);
   }
+}
+
+DirectEpilogue InferenceConv::direct_epilogue() const {
+  DirectEpilogue e;
+  e.bias = b_.data();
+  e.relu = ep_.relu;
+  e.scale = ep_.scale.empty() ? nullptr : ep_.scale.data();
+  e.shift = ep_.shift.empty() ? nullptr : ep_.shift.data();
+  if (!!e.scale != !!e.shift) fail("InferenceConv", "a direct bf16 layer needs both scale and shift or neither");
+  return e;
 }
 
 void InferenceConv::epilogue(float* y, int64_t ldy, int64_t n) const {
@@ -80,6 +94,10 @@ void InferenceConv::forward_rows(const float* x, int64_t H, int64_t W, int64_t r
     return;
   }
   const ConvShape s{C_, H, W, k_, k_, 1, 1, k_ / 2, k_ / 2};
+  if (!wpd_.empty()) {
+    conv3x3_direct_bf16_rows(x, s, wpd_, M_, direct_epilogue(), r0, r1, y);
+    return;
+  }
   const int64_t K = s.K(), P = H * W, pb = r0 * W, pe = r1 * W;
   int64_t tile = std::clamp<int64_t>((192 * 1024 / 4) / std::max<int64_t>(K, 1) / kPackNR * kPackNR, 2 * kPackNR, 48 * kPackNR);
   tile = std::max<int64_t>(1, std::min(tile, pe - pb));
@@ -120,6 +138,10 @@ void InferenceConv::forward_rows(const float* x, int64_t H, int64_t W, int64_t r
 }
 
 void InferenceConv::forward_pixels(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& pix, float* y) const {
+  if (!wpd_.empty()) {  // the dense kernel's own lane sums for these pixels
+    conv3x3_direct_bf16_runs(x, ConvShape{C_, H, W, 3, 3, 1, 1, 1, 1}, wpd_, M_, direct_epilogue(), pix, y);
+    return;
+  }
   const int64_t K = C_ * k_ * k_, P = H * W, r = k_ / 2, npix = static_cast<int64_t>(pix.size());
   const int64_t tile = std::min<int64_t>(std::max<int64_t>(npix, 1), 24 * kPackNR);
   const int64_t nt = (npix + tile - 1) / tile;

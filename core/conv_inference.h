@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "core/conv3x3_bf16.h"
 #include "core/precision.h"
 #include "core/tensor.h"
 #include "core/winograd.h"
@@ -31,6 +32,8 @@ class InferenceConv {
   InferenceConv(const Tensor& w, const Tensor& b, ConvEpilogue ep);
   // bf16: weights packed once as bf16 pairs, every input tile rounded to bf16 in its packing, fp32
   // accumulation and epilogue (core/gemm_packed_bf16.h); fp32 where the kernel is not compiled in.
+  // 3x3 layers run the direct kernel (core/conv3x3_bf16.h: no im2col, the dense rows and the sparse
+  // pixels through the same lane sums), 1x1 layers the bf16 GEMM.
   void set_precision(Precision p);
   Precision precision() const { return prec_; }
   // fp32 3x3 layers with at least kWinogradMinChannels inputs run Winograd F(2x2, 3x3)
@@ -59,11 +62,13 @@ class InferenceConv {
   int64_t M_ = 0, C_ = 0, k_ = 1;
   std::vector<float> w_, wp_, b_;  // w_ [M, K] row-major; wp_ packed (when the kernel is available)
   std::vector<uint32_t> wpb_;      // bf16-packed weights (precision kBf16)
+  std::vector<uint32_t> wpd_;      // the same for the direct 3x3 kernel (precision kBf16, k = 3)
   Precision prec_ = Precision::kFp32;
   WinogradWeights wg_;  // U = G g G^T, packed (3x3 layers with enough inputs, AVX-512 builds)
   bool winograd_on_ = true;
   ConvEpilogue ep_;
   WinogradEpilogue wg_epilogue() const;
+  DirectEpilogue direct_epilogue() const;
   void epilogue(float* y, int64_t ldy, int64_t ncols) const;  // y [M, ncols] with row stride ldy
 };
 

@@ -17,6 +17,7 @@
 #include <limits>
 
 #include "core/conv2d.h"
+#include "core/conv3x3_bf16.h"
 #include "core/gemm_packed_bf16.h"
 #include "core/parallel.h"
 #include "core/precision.h"
@@ -230,6 +231,48 @@ TEST(Conv2dBf16, BitIdenticalAcrossThreadCounts) {
     EXPECT_TRUE(test::all_close(a[k], b[k], 0, 0)) << "C " << C << " output " << k;
     EXPECT_TRUE(test::all_close(b[k], c[k], 0, 0)) << "C " << C << " output " << k;
   }
+  }
+}
+
+// The inference entry points of the direct kernel: a band of rows, and a list of pixels (the sparse
+// event path), give exactly the whole-image call's values there and leave the rest untouched; the
+// fused affine is the epilogue's scale * act(acc + b) + shift. Both tile widths (44: 48-pixel
+// chunks, 64: 32-pixel ones), an odd channel count (a zero half pair), M not a multiple of 8.
+TEST(Conv3x3DirectBf16, RowsAndPixelsEqualTheWholeImage) {
+  if (!bf16_packed_available()) GTEST_SKIP() << "no AVX512_BF16 kernel in this build";
+  Rng rng(36);
+  for (int64_t W : {44, 64}) {
+    const int64_t C = 17, M = 12, H = 7;
+    const ConvShape s{C, H, W, 3, 3, 1, 1, 1, 1};
+    Tensor x = test::random_tensor<float>({C, H, W}, rng), w = test::random_tensor<float>({M, C, 3, 3}, rng);
+    Tensor b = test::random_tensor<float>({M}, rng), sc = test::random_tensor<float>({M}, rng, 0.5, 1.5),
+           sh = test::random_tensor<float>({M}, rng);
+    const std::vector<uint32_t> wp = pack_conv3x3_weights_bf16(w.data(), M, C);
+    DirectEpilogue ep;
+    ep.bias = b.data();
+    ep.relu = true;
+    ep.scale = sc.data();
+    ep.shift = sh.data();
+    Tensor whole({M, H, W}), raw({M, H, W});
+    conv3x3_direct_bf16_rows(x.data(), s, wp, M, ep, 0, H, whole.data());
+    conv3x3_direct_bf16(x.data(), s, wp, M, b.data(), true, raw.data());
+    for (int64_t i = 0; i < whole.numel(); ++i)
+      ASSERT_EQ(whole[i], std::fma(sc[i / (H * W)], raw[i], sh[i / (H * W)])) << "W " << W << " at " << i;
+    Tensor band = Tensor::full({M, H, W}, 7.f);
+    conv3x3_direct_bf16_rows(x.data(), s, wp, M, ep, 2, 5, band.data());
+    std::vector<int32_t> pix;  // runs of several lengths, one longer than a chunk, and lone pixels
+    for (int32_t p = 0; p < H * W; ++p)
+      if ((p / W == 1 && p % W < 40) || p % 11 == 3 || (p / W == 6 && p % W >= W - 3)) pix.push_back(p);
+    Tensor some = Tensor::full({M, H, W}, 7.f);
+    conv3x3_direct_bf16_runs(x.data(), s, wp, M, ep, pix, some.data());
+    std::vector<bool> listed(static_cast<size_t>(H * W), false);
+    for (int32_t p : pix) listed[static_cast<size_t>(p)] = true;
+    for (int64_t m = 0; m < M; ++m)
+      for (int64_t p = 0; p < H * W; ++p) {
+        const int64_t i = m * H * W + p, row = p / W;
+        ASSERT_EQ(band[i], row >= 2 && row < 5 ? whole[i] : 7.f) << "band, W " << W << " at " << i;
+        ASSERT_EQ(some[i], listed[static_cast<size_t>(p)] ? whole[i] : 7.f) << "pixels, W " << W << " at " << i;
+      }
   }
 }
 
