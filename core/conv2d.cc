@@ -186,6 +186,16 @@ void conv2d_backward_input(const TensorT<T>& dy, const TensorT<T>& w, const Conv
   const int64_t N = dx.dim(0), M = w.dim(0), K = s.K(), P = s.P();
   check_shape("conv2d_backward_input", "grad_output", dy, {N, M, s.OH(), s.OW()});
   const int64_t HW = s.H * s.W;
+  if constexpr (std::is_same_v<T, float>) {
+    // bf16 3x3: the direct kernel with the flipped, transposed weights packed straight from w.
+    const ConvShape sb{M, s.OH(), s.OW(), 3, 3, 1, 1, 1, 1};
+    if (use_bf16<T>("conv2d_backward_input", prec) && conv3x3_direct_bf16_supported(s) && conv3x3_direct_bf16_supported(sb)) {
+      const std::vector<uint32_t> wp = pack_conv3x3_weights_bf16(w.data(), M, s.C, /*transpose_flip=*/true);
+      for (int64_t n = 0; n < N; ++n)
+        conv3x3_direct_bf16(dy.data() + n * M * P, sb, wp, s.C, nullptr, false, dx.data() + n * s.C * HW);
+      return;
+    }
+  }
   if (s.SH == 1 && s.SW == 1 && s.PH <= s.KH - 1 && s.PW <= s.KW - 1 && !is_pointwise(s)) {
     // Stride 1: dx = conv(dy, w flipped in space with in/out swapped, pad K-1-p): the fast path.
     TensorT<T> wt = TensorT<T>::empty({s.C, M, s.KH, s.KW});

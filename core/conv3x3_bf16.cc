@@ -32,16 +32,26 @@ int64_t padded_width(int64_t W) {
 }
 }  // namespace
 
-std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C) {
-  const int64_t C2 = (C + 1) / 2, panels = (M + kMR - 1) / kMR;
-  std::vector<uint32_t> p(static_cast<size_t>(panels * 9 * C2 * kMR), 0u);
-  for (int64_t m = 0; m < M; ++m)
+std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C, bool transpose_flip) {
+  // The packed convolution's outputs and inputs: (M, C), or (C, M) for the transposed one.
+  const int64_t Mp = transpose_flip ? C : M, Cp = transpose_flip ? M : C;
+  const int64_t C2 = (Cp + 1) / 2, panels = (Mp + kMR - 1) / kMR;
+  // Round every weight once (a contiguous, vectorised pass), then gather the bf16 halves.
+  std::vector<uint16_t> h(static_cast<size_t>(M * C * 9));
+  for (size_t i = 0; i < h.size(); ++i) h[i] = float_to_bf16(w[i]);
+  auto at = [&](int64_t m, int64_t c, int64_t t) -> uint32_t {  // bf16 of the packed conv's w[m][c][t]
+    if (m >= Mp || c >= Cp) return 0u;
+    return transpose_flip ? h[static_cast<size_t>((c * C + m) * 9 + 8 - t)] : h[static_cast<size_t>((m * C + c) * 9 + t)];
+  };
+  std::vector<uint32_t> p(static_cast<size_t>(panels * 9 * C2 * kMR));
+  size_t k = 0;  // written in order: [panel][tap][pair][row]
+  for (int64_t pm = 0; pm < panels; ++pm)
     for (int64_t t = 0; t < 9; ++t)
-      for (int64_t q = 0; q < C2; ++q) {
-        const float lo = w[(m * C + 2 * q) * 9 + t], hi = 2 * q + 1 < C ? w[(m * C + 2 * q + 1) * 9 + t] : 0.f;
-        p[static_cast<size_t>(((m / kMR * 9 + t) * C2 + q) * kMR + m % kMR)] =
-            static_cast<uint32_t>(float_to_bf16(lo)) | (static_cast<uint32_t>(float_to_bf16(hi)) << 16);
-      }
+      for (int64_t q = 0; q < C2; ++q)
+        for (int64_t r = 0; r < kMR; ++r, ++k) {
+          const int64_t m = pm * kMR + r;
+          p[k] = at(m, 2 * q, t) | at(m, 2 * q + 1, t) << 16;
+        }
   return p;
 }
 

@@ -17,8 +17,10 @@ namespace evn {
 // 3x3, stride 1, padding 1, and the AVX512_BF16 kernel compiled in.
 bool conv3x3_direct_bf16_supported(const ConvShape& s);
 
-// w [M, C, 3, 3] as bf16 pairs for the kernel: [M/8][tap][C/2][8], zero-padded.
-std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C);
+// w [M, C, 3, 3] as bf16 pairs for the kernel: [M/8][tap][C/2][8], zero-padded. transpose_flip:
+// the weights of the gradient-input convolution instead (C outputs, M inputs, w[m][c] flipped in
+// space: dx = conv(dy, that)), packed straight from w.
+std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C, bool transpose_flip = false);
 
 // One image: x [C, H, W] -> y [M, H, W] (row stride W), parallel over output row chunks.
 void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<uint32_t>& wpacked, int64_t M,
