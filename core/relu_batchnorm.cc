@@ -2,12 +2,15 @@
 
 #include "core/gemm_packed_bf16.h"
 #include "core/detail/channel_pass.h"
-#include "core/detail/lane_sum.h"
 #include "core/detail/pool_row.h"
 #include "core/parallel.h"
 
 #include <algorithm>
 #include <cmath>
+
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 #include <type_traits>
 #include <vector>
 
@@ -18,14 +21,103 @@ inline double value(float v) { return v; }
 inline double value(double v) { return v; }
 inline double value(uint16_t h) { return bf16_to_float(h); }
 
-using detail::lane_sum;
-
-// The ReLU + BN backward of one channel: dz = [r > 0] (a dy + b + g (r - mu)).
+// The ReLU + BN backward of one channel: dz = [r > 0] (a dy + b + g (r - mu)) (plane_dz below).
 template <class T>
 struct DzMap {
   T a, b, g, mu;
-  T operator()(T rv, T d) const { return rv > T(0) ? a * d + b + g * (rv - mu) : T(0); }
 };
+
+// One plane's backward sums and dz, in 8 double lanes (element i in lane i mod 8, each lane summed
+// in order, then the lanes in order: thread-count independent), with explicit fused multiply-adds,
+// so the AVX-512 body and the scalar tail (and the scalar build) give the same bits. The dense and
+// the pooled backward both run these, on the same values: the same bits.
+//   plane_sums: s0 += sum d, s1 += sum d (r - mu)
+//   plane_dz:   o = [r > 0] fma(g, r - mu, fma(a, d, b)) (stored as D), *sdz += sum of the unrounded o
+template <class T, class R>
+void plane_sums(const T* d, const R* r, int64_t n, double mu, double& s0, double& s1) {
+  double a0[8] = {0, 0, 0, 0, 0, 0, 0, 0}, a1[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  int64_t i = 0;
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<T, float>) {
+    __m512d v0 = _mm512_setzero_pd(), v1 = _mm512_setzero_pd();
+    const __m512d m = _mm512_set1_pd(mu);
+    for (; i + 8 <= n; i += 8) {
+      const __m512d dv = _mm512_cvtps_pd(_mm256_loadu_ps(d + i));
+      __m512d rv;
+      if constexpr (std::is_same_v<R, float>) rv = _mm512_cvtps_pd(_mm256_loadu_ps(r + i));
+      else rv = _mm512_cvtps_pd(_mm256_castsi256_ps(_mm256_slli_epi32(
+               _mm256_cvtepu16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(r + i))), 16)));
+      v0 = _mm512_add_pd(v0, dv);
+      v1 = _mm512_fmadd_pd(dv, _mm512_sub_pd(rv, m), v1);
+    }
+    _mm512_storeu_pd(a0, v0);
+    _mm512_storeu_pd(a1, v1);
+  }
+#endif
+  for (; i < n; ++i) {
+    const double dv = static_cast<double>(d[i]);
+    a0[i % 8] += dv;
+    a1[i % 8] = std::fma(dv, static_cast<double>(value(r[i])) - mu, a1[i % 8]);
+  }
+  double t0 = 0, t1 = 0;
+  for (int l = 0; l < 8; ++l) {
+    t0 += a0[l];
+    t1 += a1[l];
+  }
+  s0 += t0;
+  s1 += t1;
+}
+
+template <class T, class R, class D>
+void plane_dz(const T* d, const R* r, int64_t n, const DzMap<T>& f, D* o, double* sdz) {
+  double acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  int64_t i = 0;
+#if defined(__AVX512F__)
+  constexpr bool kVector = std::is_same_v<T, float> &&
+#if defined(__AVX512BF16__)
+                           true;
+#else
+                           !std::is_same_v<D, uint16_t>;
+#endif
+  if constexpr (kVector) {
+    __m512d va = _mm512_setzero_pd();
+    const __m512 a = _mm512_set1_ps(f.a), b = _mm512_set1_ps(f.b), g = _mm512_set1_ps(f.g), mu = _mm512_set1_ps(f.mu);
+    for (; i + 16 <= n; i += 16) {
+      const __m512 dv = _mm512_loadu_ps(d + i);
+      __m512 rv;
+      if constexpr (std::is_same_v<R, float>) rv = _mm512_loadu_ps(r + i);
+      else rv = _mm512_castsi512_ps(_mm512_slli_epi32(
+               _mm512_cvtepu16_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(r + i))), 16));
+      const __mmask16 pos = _mm512_cmp_ps_mask(rv, _mm512_setzero_ps(), _CMP_GT_OQ);
+      const __m512 v = _mm512_maskz_mov_ps(pos, _mm512_fmadd_ps(g, _mm512_sub_ps(rv, mu), _mm512_fmadd_ps(a, dv, b)));
+      if constexpr (std::is_same_v<D, uint16_t>) {
+#if defined(__AVX512BF16__)
+        _mm256_storeu_si256(reinterpret_cast<__m256i*>(o + i), (__m256i)_mm512_cvtneps_pbh(v));
+#endif
+      } else {
+        _mm512_storeu_ps(o + i, v);
+      }
+      if (sdz) {
+        va = _mm512_add_pd(va, _mm512_cvtps_pd(_mm512_castps512_ps256(v)));
+        va = _mm512_add_pd(va, _mm512_cvtps_pd(_mm256_castpd_ps(_mm512_extractf64x4_pd(_mm512_castps_pd(v), 1))));
+      }
+    }
+    _mm512_storeu_pd(acc, va);
+  }
+#endif
+  for (; i < n; ++i) {
+    const T rv = static_cast<T>(value(r[i]));
+    const T v = rv > T(0) ? std::fma(f.g, rv - f.mu, std::fma(f.a, d[i], f.b)) : T(0);
+    if constexpr (std::is_same_v<D, uint16_t>) o[i] = float_to_bf16(static_cast<float>(v));
+    else o[i] = v;
+    acc[i % 8] += static_cast<double>(v);
+  }
+  if (sdz) {
+    double t = 0;
+    for (int l = 0; l < 8; ++l) t += acc[l];
+    *sdz += t;
+  }
+}
 
 // From channel c's sums {sum(dy), sum(dy (r - mean))}, this process's (local) and the whole
 // batch's (global, with its count): writes dbeta, dgamma (the local share) and returns the dz map.
@@ -62,8 +154,7 @@ void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, co
         for (int64_t n = 0; n < N; ++n) {
           const R* rp = r.data() + (n * C + c) * HW;
           const T* d = dy.data() + (n * C + c) * HW;
-          s[0] += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]); });
-          s[1] += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]) * (value(rp[i]) - mu); });
+          plane_sums(d, rp, HW, mu, s[0], s[1]);
         }
       },
       [&](int64_t c, const double* local, const double* global, double cnt) {
@@ -73,8 +164,7 @@ void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, co
           const R* rp = r.data() + (n * C + c) * HW;
           const T* d = dy.data() + (n * C + c) * HW;
           T* o = dz.data() + (n * C + c) * HW;
-          for (int64_t i = 0; i < HW; ++i) o[i] = f(static_cast<T>(value(rp[i])), d[i]);
-          if (dbias) sdz += lane_sum(HW, [&](int64_t i) { return static_cast<double>(o[i]); });
+          plane_dz(d, rp, HW, f, o, dbias ? &sdz : nullptr);
         }
         if (dbias) (*dbias)[c] = static_cast<T>(sdz);
       });
@@ -113,8 +203,7 @@ void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g
         for (int64_t n = 0; n < N; ++n) {
           const R* rp = r.data() + (n * C + c) * HW;
           const T* d = expand(n, c);
-          s[0] += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]); });
-          s[1] += lane_sum(HW, [&](int64_t i) { return static_cast<double>(d[i]) * (value(rp[i]) - mu); });
+          plane_sums(d, rp, HW, mu, s[0], s[1]);
         }
       },
       [&](int64_t c, const double* local, const double* global, double count) {
@@ -124,14 +213,7 @@ void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g
           const R* rp = r.data() + (n * C + c) * HW;
           const T* d = expand(n, c);
           D* o = dz.data() + (n * C + c) * HW;
-          if constexpr (std::is_same_v<D, uint16_t>) {
-            auto dzv = [&](int64_t i) { return f(static_cast<T>(value(rp[i])), d[i]); };
-            if (dbias) sdz += lane_sum(HW, [&](int64_t i) { return static_cast<double>(dzv(i)); });
-            for (int64_t i = 0; i < HW; ++i) o[i] = float_to_bf16(static_cast<float>(dzv(i)));
-          } else {
-            for (int64_t i = 0; i < HW; ++i) o[i] = f(static_cast<T>(value(rp[i])), d[i]);
-            if (dbias) sdz += lane_sum(HW, [&](int64_t i) { return static_cast<double>(o[i]); });
-          }
+          plane_dz(d, rp, HW, f, o, dbias ? &sdz : nullptr);
         }
         if (dbias) (*dbias)[c] = static_cast<T>(sdz);
       });
