@@ -227,7 +227,7 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
     const float* src = x.value().data();
     uint16_t* dst = q->h.data();
     parallel_for(0, x.value().numel(), 1 << 16, [&](int64_t i0, int64_t i1) {
-      for (int64_t i = i0; i < i1; ++i) dst[i] = float_to_bf16(src[i]);
+      floats_to_bf16(src + i0, i1 - i0, dst + i0);
     });
     xa = std::move(q);
   } else if (!xa) {

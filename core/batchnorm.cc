@@ -104,8 +104,7 @@ void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, con
           }
           if constexpr (std::is_same_v<T, float>) {
             if (x_bf16) {
-              uint16_t* hp = x_bf16->data() + (n * C + c) * HW;
-              for (int64_t i = 0; i < HW; ++i) hp[i] = float_to_bf16(xp[i]);
+              floats_to_bf16(xp, HW, x_bf16->data() + (n * C + c) * HW);
             }
           }
           if (pooled) {  // the plane is cache-hot from the passes above

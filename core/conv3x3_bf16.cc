@@ -38,7 +38,7 @@ std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64
   const int64_t C2 = (Cp + 1) / 2, panels = (Mp + kMR - 1) / kMR;
   // Round every weight once (a contiguous, vectorised pass), then gather the bf16 halves.
   std::vector<uint16_t> h(static_cast<size_t>(M * C * 9));
-  for (size_t i = 0; i < h.size(); ++i) h[i] = float_to_bf16(w[i]);
+  floats_to_bf16(w, M * C * 9, h.data());
   auto at = [&](int64_t m, int64_t c, int64_t t) -> uint32_t {  // bf16 of the packed conv's w[m][c][t]
     if (m >= Mp || c >= Cp) return 0u;
     return transpose_flip ? h[static_cast<size_t>((c * C + m) * 9 + 8 - t)] : h[static_cast<size_t>((m * C + c) * 9 + t)];
@@ -136,7 +136,8 @@ void conv3x3_weight_grad_bf16(const float* x, const float* dz, int64_t N, const 
   uint32_t* XO = reinterpret_cast<uint32_t*>(xo_buf.data());
   uint32_t* DZ = reinterpret_cast<uint32_t*>(dz_buf.data());
   std::vector<Tensor> partial;
-  for (int64_t g = 0; g < G; ++g) partial.emplace_back(Shape{panels * kMR, J});
+  // Not zero-filled: each group's first row of the first image stores its tile, the rest add to it.
+  for (int64_t g = 0; g < G; ++g) partial.push_back(Tensor::empty({panels * kMR, J}));
   for (int64_t n = 0; n < N; ++n) {
     const float* xn = x + n * C * H * W;
     const float* dzn = dz + n * M * H * W;
@@ -182,7 +183,8 @@ void conv3x3_weight_grad_bf16(const float* x, const float* dz, int64_t N, const 
             const uint32_t* b1 = src[1] + (oh + kh[1]) * npE * C;
             const uint32_t* b2 = src[2] + (oh + kh[2]) * npE * C;
             for (int64_t p = 0; p < np; ++p, a += kMR, b0 += C, b1 += C, b2 += C) tile.step(a, b0, b1, b2);
-            tile.store(out + pm * kMR * J, J, std::min(kMR, M - pm * kMR), kNR, nullptr, true, false);
+            const bool first = n == 0 && oh == H * g / G;
+            tile.store(out + pm * kMR * J, J, std::min(kMR, M - pm * kMR), kNR, nullptr, !first, false);
           }
       }
     });

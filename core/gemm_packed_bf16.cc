@@ -7,6 +7,8 @@
 #include "core/error.h"
 
 #if defined(__AVX512BF16__)
+#include <immintrin.h>
+
 #include "core/detail/bf16_tile.h"
 #endif
 
@@ -17,6 +19,15 @@ inline uint32_t pair_scalar(float lo, float hi) {
   return static_cast<uint32_t>(float_to_bf16(lo)) | (static_cast<uint32_t>(float_to_bf16(hi)) << 16);
 }
 }  // namespace
+
+void floats_to_bf16(const float* x, int64_t n, uint16_t* out) {
+  int64_t i = 0;
+#if defined(__AVX512BF16__)
+  for (; i + 16 <= n; i += 16)
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(out + i), (__m256i)_mm512_cvtneps_pbh(_mm512_loadu_ps(x + i)));
+#endif
+  for (; i < n; ++i) out[i] = float_to_bf16(x[i]);
+}
 
 #if defined(__AVX512BF16__)
 

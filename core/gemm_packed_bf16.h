@@ -39,6 +39,8 @@ inline float bf16_to_float(uint16_t h) {
   return x;
 }
 inline float round_to_bf16(float x) { return bf16_to_float(float_to_bf16(x)); }
+// out[i] = float_to_bf16(x[i]) for i < n: VCVTNEPS2BF16 where compiled in (the same rounding).
+void floats_to_bf16(const float* x, int64_t n, uint16_t* out);
 
 inline size_t packed_a_bf16_words(int64_t M, int64_t K) {
   return static_cast<size_t>((M + kPackMR - 1) / kPackMR * kPackMR * ((K + 1) / 2));

@@ -61,6 +61,26 @@ TEST(Bf16, RoundingIsNearestEvenWithDenormalsFlushed) {
   }
 }
 
+// The array conversion (VCVTNEPS2BF16 in its vector body) gives the scalar rounding's bits on the
+// special values (ties, denormals, infinities, NaN, signed zeros) and random ones, body and tail.
+TEST(Bf16, ArrayConversionEqualsTheScalarRounding) {
+  const float inf = std::numeric_limits<float>::infinity(), nan = std::numeric_limits<float>::quiet_NaN();
+  std::vector<float> x = {1.f, 1.f + std::ldexp(1.f, -8), 1.f + 3 * std::ldexp(1.f, -8), -2.5f, 1e-40f, -1e-40f, 0.f,
+                          -0.f, inf, -inf, std::numeric_limits<float>::max(), nan, -nan, std::ldexp(1.f, -126)};
+  Rng rng(32);
+  while (x.size() < 16 * 5 + 7) x.push_back(static_cast<float>(rng.normal() * std::exp(rng.uniform(-30, 30))));
+  std::vector<uint16_t> got(x.size());
+  floats_to_bf16(x.data(), static_cast<int64_t>(x.size()), got.data());
+  for (size_t i = 0; i < x.size(); ++i) {
+    const uint16_t want = float_to_bf16(x[i]);
+    if (std::isnan(x[i])) {  // a quiet NaN of the same sign either way
+      EXPECT_EQ(got[i] & 0xFFC0, want & 0xFFC0) << i;
+      continue;
+    }
+    EXPECT_EQ(got[i], want) << "index " << i << " value " << x[i];
+  }
+}
+
 TEST(Bf16, PackingRoundsExactlyAsTheScalarReference) {
   // Ties, denormals, signs and random values through every packing path: the packed words must be
   // float_to_bf16 of the inputs bit for bit.
