@@ -201,10 +201,12 @@ void copy_out(Tensor& t, const float* src, int64_t C, int64_t h, int64_t w) {
 }  // namespace
 
 namespace {
-// bf16 keeps the two full-resolution layers in fp32 (Winograd where the layer has it): rounding the
-// raw input and the first map to bf16 moved 1.7% of SuperPoint's top-1024 keypoints on graf3
-// (98.3% within 1 px), with them in fp32 0.4% (99.6%), and conv1b's fp32 Winograd is as fast as
-// its bf16 GEMM was. The deeper layers, at a quarter of the pixels or fewer, run bf16.
+// bf16 keeps in fp32 what decides which keypoints win the top-k ranking: the two full-resolution
+// layers (Winograd where the layer has it) and the detector head. All in bf16, 1.7% of SuperPoint's
+// top-1024 keypoints on graf3 moved by more than 1 px (98.3% agreement) and 1.4% of the pretrained
+// event branch's (20% events, 264x352); with these in fp32 0.3% each (99.7%). conv1b's fp32
+// Winograd is as fast as its bf16 GEMM was, and the head runs at 1/8 resolution. The backbone's
+// deeper layers and the descriptor head run bf16.
 void set_backbone_precision(std::vector<InferenceConv>& backbone, Precision prec) {
   for (size_t k = 0; k < backbone.size(); ++k) backbone[k].set_precision(k < 2 ? Precision::kFp32 : prec);
 }
@@ -224,7 +226,7 @@ FastEventBranch::FastEventBranch(EventBranch& net, Precision prec) : in_channels
   des1_ = conv_relu_bn(st, "descriptor_head._desH1.0", "descriptor_head._desH1.2", eps);
   des2_ = conv_bn_folded(st, "descriptor_head._desH2.0", "descriptor_head._desH2.1", eps);
   set_backbone_precision(backbone_, prec);
-  for (auto* c : {&det1_, &det2_, &des1_, &des2_}) c->set_precision(prec);
+  for (auto* c : {&des1_, &des2_}) c->set_precision(prec);  // the detector head stays fp32 (above)
 }
 
 const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, SparseStats* stats) {
@@ -289,7 +291,7 @@ FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec) {
   da_ = InferenceConv(st.get("convDa.weight"), st.get("convDa.bias"), relu);
   db_ = InferenceConv(st.get("convDb.weight"), st.get("convDb.bias"), {});
   set_backbone_precision(backbone_, prec);
-  for (auto* c : {&pa_, &pb_, &da_, &db_}) c->set_precision(prec);
+  for (auto* c : {&da_, &db_}) c->set_precision(prec);  // the detector head stays fp32 (above)
 }
 
 const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
