@@ -3,7 +3,7 @@
 // matrix. The input is packed once per image into pairs of channels per pixel with a zero border,
 //   X2[1 + y][c/2][1 + x] = bf16(x[c even][y][x]) | bf16(x[c + 1][y][x]) << 16   (zero elsewhere;
 //   row-major over image rows, so a tile's three input rows are three contiguous blocks),
-// and the micro-kernel (8 output channels x 48 pixels of one output row, VDPBF16PS) reads each
+// and the micro-kernel (8 output channels x 32 or 48 pixels of one output row, VDPBF16PS) reads each
 // tap's operand straight from it: one pass over the input instead of nine. fp32 accumulation,
 // bias and optional ReLU in the output stage. Summation order: taps outer, channel pairs inner
 // (the im2col GEMM sums channels outer): both within the bf16 bound of core/gemm_packed_bf16.h.
