@@ -1,5 +1,7 @@
 #include "train/distill.h"
 
+#include "core/parallel.h"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -401,13 +403,20 @@ std::vector<double> DistillStage::train_step(const Batch& batch) {
   std::vector<PseudoLabels> labels(static_cast<size_t>(B));
   std::vector<const nn::Features*> image(static_cast<size_t>(B));
   double tm = 0, sm = 0, ki = 0, ke = 0, fs = 0, conf = 0;
+  for (int64_t n = 0; n < B; ++n) image[static_cast<size_t>(n)] = b.image[static_cast<size_t>(n)].get();
+  // Samples in parallel: each one's keypoints, matches and RANSAC (seeded per sample) depend on it
+  // alone, so the labels are the serial loop's at any thread count; the sums below run in order.
+  parallel_for(0, B, 1, [&](int64_t n0, int64_t n1) {
+    for (int64_t n = n0; n < n1; ++n) {
+      const Tensor mask = nn::dilate3x3(slot(b.xs, n).slice_batch(C - 1, C).reshape({crop_h_, crop_w_}));
+      const nn::Features se = nn::finish_features(slot(lg, n), slot(ds, n), Padding{}, crop_h_, crop_w_, &mask, keypoints_);
+      labels[static_cast<size_t>(n)] = pseudo_labels(te[static_cast<size_t>(n)], se, *image[static_cast<size_t>(n)],
+                                                     b.H[static_cast<size_t>(n)], mask, labels_,
+                                                     b.ransac_seed[static_cast<size_t>(n)]);
+    }
+  });
   for (int64_t n = 0; n < B; ++n) {
-    const Tensor mask = nn::dilate3x3(slot(b.xs, n).slice_batch(C - 1, C).reshape({crop_h_, crop_w_}));
-    const nn::Features se = nn::finish_features(slot(lg, n), slot(ds, n), Padding{}, crop_h_, crop_w_, &mask, keypoints_);
-    image[static_cast<size_t>(n)] = b.image[static_cast<size_t>(n)].get();
-    PseudoLabels& l = labels[static_cast<size_t>(n)];
-    l = pseudo_labels(te[static_cast<size_t>(n)], se, *image[static_cast<size_t>(n)], b.H[static_cast<size_t>(n)], mask,
-                      labels_, b.ransac_seed[static_cast<size_t>(n)]);
+    const PseudoLabels& l = labels[static_cast<size_t>(n)];
     tm += static_cast<double>(l.teacher_matches);
     sm += static_cast<double>(l.student_matches);
     ki += static_cast<double>(l.kept_image);

@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "core/error.h"
+#include "core/parallel.h"
 #include "core/safetensors.h"
 #include "events/hdf5_events.h"
 #include "geometry/fundamental.h"
@@ -349,7 +350,11 @@ TEST(DistillStage, PosesNeverEnterTrainingAndResumeIsExact) {
     const auto b1 = s1->make_batch(1), b2 = twin->make_batch(1);
     s1->model().train();
     twin->model().train();
-    const std::vector<double> l1 = s1->train_step(*b1), l2 = twin->train_step(*b2);
+    const std::vector<double> l1 = s1->train_step(*b1);
+    // The samples' labels are computed in parallel: one thread gives the same step, bit for bit.
+    set_num_threads(1);
+    const std::vector<double> l2 = twin->train_step(*b2);
+    set_num_threads(0);
     ASSERT_EQ(l1.size(), s1->loss_names().size());
     for (size_t i = 0; i < l1.size(); ++i) EXPECT_EQ(l1[i], l2[i]) << s1->loss_names()[i];
     EXPECT_GT(l1[3], 0) << "teacher matches";
