@@ -142,21 +142,30 @@ void conv3x3_weight_grad_bf16(const float* x, const float* dz, int64_t N, const 
     const float* xn = x + n * C * H * W;
     const float* dzn = dz + n * M * H * W;
     parallel_for(0, H + 2, 4, [&](int64_t y0, int64_t y1) {
-      for (int64_t yy = y0; yy < y1; ++yy)
-        for (int a = 0; a < 2; ++a) {
-          uint32_t* X2 = (a ? XO : XE) + yy * npE * C;
-          if (yy == 0 || yy == H + 1) {
-            std::memset(X2, 0, static_cast<size_t>(npE * C) * 4);
-            continue;
-          }
-          for (int64_t c0 = 0; c0 < C; c0 += 16)
-            for (int64_t i0 = 0; i0 < npE; i0 += 16) {
-              __m512i r[16];
-              for (int k = 0; k < 16; ++k) r[k] = row_pairs_window(xn + ((c0 + k) * H + yy - 1) * W, 2 * i0 - (a ? 0 : 1), W);
-              transpose16(r);
-              for (int64_t k = 0; k < std::min<int64_t>(16, npE - i0); ++k) _mm512_storeu_si512(X2 + (i0 + k) * C + c0, r[k]);
-            }
+      for (int64_t yy = y0; yy < y1; ++yy) {
+        uint32_t* xo = XO + yy * npE * C;
+        uint32_t* xe = XE + yy * npE * C;
+        if (yy == 0 || yy == H + 1) {
+          std::memset(xo, 0, static_cast<size_t>(npE * C) * 4);
+          std::memset(xe, 0, static_cast<size_t>(npE * C) * 4);
+          continue;
         }
+        for (int64_t c0 = 0; c0 < C; c0 += 16)
+          for (int64_t i0 = 0; i0 < npE; i0 += 16) {
+            __m512i r[16];
+            for (int k = 0; k < 16; ++k) r[k] = row_pairs_window(xn + ((c0 + k) * H + yy - 1) * W, 2 * i0, W);
+            transpose16(r);
+            for (int64_t k = 0; k < std::min<int64_t>(16, npE - i0); ++k) _mm512_storeu_si512(xo + (i0 + k) * C + c0, r[k]);
+          }
+        // XE from XO, the same bf16 halves one pixel over: XE[i] = (high half of XO[i - 1], low half
+        // of XO[i]), XO[-1] = 0 (the left border).
+        for (int64_t i = 0; i < npE; ++i)
+          for (int64_t c0 = 0; c0 < C; c0 += 16) {
+            const __m512i prev = i ? _mm512_loadu_si512(xo + (i - 1) * C + c0) : _mm512_setzero_si512();
+            const __m512i cur = _mm512_loadu_si512(xo + i * C + c0);
+            _mm512_storeu_si512(xe + i * C + c0, _mm512_or_si512(_mm512_srli_epi32(prev, 16), _mm512_slli_epi32(cur, 16)));
+          }
+      }
     });
     parallel_for(0, panels * H, 16, [&](int64_t r0, int64_t r1) {
       for (int64_t r = r0; r < r1; ++r) {
