@@ -88,11 +88,11 @@ VarT<T> conv_relu_bn_train_exact(const VarT<T>& x, const VarT<T>& w, const VarT<
   batchnorm2d_train_forward(r, gamma.value(), beta.value(), bp, pool ? no_y : y, mean, invstd, running_mean,
                             running_var, half ? &rh : nullptr, static_cast<TensorT<T>*>(nullptr),
                             static_cast<TensorT<T>*>(nullptr), pool ? &y : nullptr, pool ? &am : nullptr);
+  const Shape rs = r.shape();
   if (half) r = TensorT<T>();  // the bf16 copy is what backward reads
   std::vector<VarT<T>> in{x, w, gamma, beta};
   if (has_b) in.push_back(b);
   TensorT<T> xv = x.value(), wv = w.value(), gv = gamma.value();
-  const Shape rs = conv2d_output_shape(x.shape(), w.shape(), p);
   return record<T>(op, std::move(y), in,
                    [xv, wv, gv, r, rh, am, rs, mean, invstd, p, prec, has_b, half, pool](Node<T>& n) mutable {
     Node<T>& nx = *n.parents[0];

@@ -189,7 +189,7 @@ void conv2d_backward_input(const TensorT<T>& dy, const TensorT<T>& w, const Conv
   if constexpr (std::is_same_v<T, float>) {
     // bf16 3x3: the direct kernel with the flipped, transposed weights packed straight from w.
     const ConvShape sb{M, s.OH(), s.OW(), 3, 3, 1, 1, 1, 1};
-    if (use_bf16<T>("conv2d_backward_input", prec) && conv3x3_direct_bf16_supported(s) && conv3x3_direct_bf16_supported(sb)) {
+    if (use_bf16<T>("conv2d_backward_input", prec) && conv3x3_direct_bf16_supported(s)) {
       const std::vector<uint32_t> wp = pack_conv3x3_weights_bf16(w.data(), M, s.C, /*transpose_flip=*/true);
       for (int64_t n = 0; n < N; ++n)
         conv3x3_direct_bf16(dy.data() + n * M * P, sb, wp, s.C, nullptr, false, dx.data() + n * s.C * HW);

@@ -214,7 +214,7 @@ namespace {
 // Output pixels (oh, [ow0, ow0 + n)) of one image for every panel, n <= chunk_width(W); X2 holds
 // bordered rows from y0 on. The optional per-channel affine is applied to the chunk while it is hot.
 void direct_chunk(const uint32_t* X2, int64_t y0, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
-                  const DirectEpilogue& ep, int64_t oh, int64_t ow0, int64_t n, float* y) {
+                  const OutputStage& ep, int64_t oh, int64_t ow0, int64_t n, float* y) {
   const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W), panels = (M + kMR - 1) / kMR;
   auto run = chunk_width(W) == 32 ? kernel<2> : kernel<3>;
   const uint32_t* X2r = X2 + (oh - y0) * C2 * Wp;  // bordered rows oh .. oh + 2: what this row reads
@@ -223,9 +223,9 @@ void direct_chunk(const uint32_t* X2, int64_t y0, const ConvShape& s, const std:
     float* yp = y + (p * kMR * H + oh) * W + ow0;
     run(X2r, C2, Wp, wp.data() + p * 9 * C2 * kMR, 0, ow0, n, yp, H * W, rows, ep.bias ? ep.bias + p * kMR : nullptr,
         ep.relu);
-    if (ep.scale)
+    if (ep.scale || ep.shift)
       for (int64_t r = 0; r < rows; ++r) {
-        const float sc = ep.scale[p * kMR + r], sh = ep.shift[p * kMR + r];
+        const float sc = ep.scale ? ep.scale[p * kMR + r] : 1.f, sh = ep.shift ? ep.shift[p * kMR + r] : 0.f;
         float* o = yp + r * H * W;
         for (int64_t j = 0; j < n; ++j) o[j] = std::fma(sc, o[j], sh);
       }
@@ -241,7 +241,7 @@ void check_weights(const ConvShape& s, const std::vector<uint32_t>& wp, int64_t 
 }  // namespace
 
 void conv3x3_direct_bf16_rows(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
-                              const DirectEpilogue& ep, int64_t r0, int64_t r1, float* y) {
+                              const OutputStage& ep, int64_t r0, int64_t r1, float* y) {
   check_weights(s, wp, M);
   const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W);
   if (r0 < 0 || r1 < r0 || r1 > H) fail("conv3x3_direct_bf16", "rows [", r0, ", ", r1, ") outside [0, ", H, "]");
@@ -262,14 +262,14 @@ void conv3x3_direct_bf16_rows(const float* x, const ConvShape& s, const std::vec
 
 void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
                          const float* bias, bool relu, float* y) {
-  DirectEpilogue ep;
+  OutputStage ep;
   ep.bias = bias;
   ep.relu = relu;
   conv3x3_direct_bf16_rows(x, s, wp, M, ep, 0, s.H, y);
 }
 
 void conv3x3_direct_bf16_runs(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
-                              const DirectEpilogue& ep, const std::vector<int32_t>& pixels, float* y) {
+                              const OutputStage& ep, const std::vector<int32_t>& pixels, float* y) {
   check_weights(s, wp, M);
   const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W), nr = chunk_width(W);
   // Runs of consecutive pixels along a row, cut into chunks of at most nr.
@@ -308,11 +308,11 @@ void conv3x3_direct_bf16(const float*, const ConvShape&, const std::vector<uint3
   fail("conv3x3_direct_bf16", "built without AVX512_BF16 (check conv3x3_direct_bf16_supported first)");
 }
 void conv3x3_direct_bf16_rows(const float*, const ConvShape&, const std::vector<uint32_t>&, int64_t,
-                              const DirectEpilogue&, int64_t, int64_t, float*) {
+                              const OutputStage&, int64_t, int64_t, float*) {
   fail("conv3x3_direct_bf16", "built without AVX512_BF16 (check conv3x3_direct_bf16_supported first)");
 }
 void conv3x3_direct_bf16_runs(const float*, const ConvShape&, const std::vector<uint32_t>&, int64_t,
-                              const DirectEpilogue&, const std::vector<int32_t>&, float*) {
+                              const OutputStage&, const std::vector<int32_t>&, float*) {
   fail("conv3x3_direct_bf16", "built without AVX512_BF16 (check conv3x3_direct_bf16_supported first)");
 }
 

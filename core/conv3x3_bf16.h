@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "core/im2col.h"
+#include "core/output_stage.h"
 
 namespace evn {
 
@@ -26,20 +27,14 @@ std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64
 void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<uint32_t>& wpacked, int64_t M,
                          const float* bias, bool relu, float* y);
 
-// The output stage for inference: y = scale * act(acc + bias) + shift (scale, shift: null or M each).
-struct DirectEpilogue {
-  const float* bias = nullptr;
-  bool relu = false;
-  const float* scale = nullptr;
-  const float* shift = nullptr;
-};
-// Output rows [r0, r1) only (only their input rows are packed; other rows untouched).
+// With the inference output stage (core/output_stage.h) fused: output rows [r0, r1) only (only
+// their input rows are packed; other rows untouched).
 void conv3x3_direct_bf16_rows(const float* x, const ConvShape& s, const std::vector<uint32_t>& wpacked, int64_t M,
-                              const DirectEpilogue& ep, int64_t r0, int64_t r1, float* y);
+                              const OutputStage& ep, int64_t r0, int64_t r1, float* y);
 // Only the listed output pixels (ascending within a row; the sparse event path), each computed by
 // the same kernel lane sum as the dense call gives it, so with exactly its dense value.
 void conv3x3_direct_bf16_runs(const float* x, const ConvShape& s, const std::vector<uint32_t>& wpacked, int64_t M,
-                              const DirectEpilogue& ep, const std::vector<int32_t>& pixels, float* y);
+                              const OutputStage& ep, const std::vector<int32_t>& pixels, float* y);
 
 // Grad-weight of the same convolution in bf16, without an im2col matrix: dw [M, C, 3, 3] =
 // sum over images and pixels of dz[m] x shifted by the tap. The reduction runs over pixel pairs

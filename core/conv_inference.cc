@@ -31,8 +31,8 @@ InferenceConv::InferenceConv(const Tensor& w, const Tensor& b, ConvEpilogue ep) 
   if (k_ == 3 && C_ >= kWinogradMinChannels && winograd_available()) wg_ = winograd_weights(w_.data(), M_, C_);
 }
 
-WinogradEpilogue InferenceConv::wg_epilogue() const {
-  WinogradEpilogue e;
+OutputStage InferenceConv::output_stage() const {
+  OutputStage e;
   e.bias = b_.data();
   e.relu = ep_.relu;
   e.scale = ep_.scale.empty() ? nullptr : ep_.scale.data();
@@ -50,16 +50,6 @@ void InferenceConv::set_precision(Precision p) {
     if (k_ == 3 && conv3x3_direct_bf16_supported(ConvShape{C_, 3, 3, 3, 3, 1, 1, 1, 1}))
       wpd_ = pack_conv3x3_weights_bf16(w_.data(), M_, C_);
   }
-}
-
-DirectEpilogue InferenceConv::direct_epilogue() const {
-  DirectEpilogue e;
-  e.bias = b_.data();
-  e.relu = ep_.relu;
-  e.scale = ep_.scale.empty() ? nullptr : ep_.scale.data();
-  e.shift = ep_.shift.empty() ? nullptr : ep_.shift.data();
-  if (!!e.scale != !!e.shift) fail("InferenceConv", "a direct bf16 layer needs both scale and shift or neither");
-  return e;
 }
 
 void InferenceConv::epilogue(float* y, int64_t ldy, int64_t n) const {
@@ -90,12 +80,12 @@ void InferenceConv::forward_rows(const float* x, int64_t H, int64_t W, int64_t r
   if (uses_winograd()) {
     if (r0 % 2 || (r1 % 2 && r1 != H))
       fail("InferenceConv::forward_rows", "rows [", r0, ", ", r1, ") of a Winograd layer must start and end on a 2x2 tile (even rows)");
-    winograd_conv3x3_rows(wg_, x, H, W, r0 / 2, (r1 + 1) / 2, wg_epilogue(), y);
+    winograd_conv3x3_rows(wg_, x, H, W, r0 / 2, (r1 + 1) / 2, output_stage(), y);
     return;
   }
   const ConvShape s{C_, H, W, k_, k_, 1, 1, k_ / 2, k_ / 2};
   if (!wpd_.empty()) {
-    conv3x3_direct_bf16_rows(x, s, wpd_, M_, direct_epilogue(), r0, r1, y);
+    conv3x3_direct_bf16_rows(x, s, wpd_, M_, output_stage(), r0, r1, y);
     return;
   }
   const int64_t K = s.K(), P = H * W, pb = r0 * W, pe = r1 * W;
@@ -139,7 +129,7 @@ void InferenceConv::forward_rows(const float* x, int64_t H, int64_t W, int64_t r
 
 void InferenceConv::forward_pixels(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& pix, float* y) const {
   if (!wpd_.empty()) {  // the dense kernel's own lane sums for these pixels
-    conv3x3_direct_bf16_runs(x, ConvShape{C_, H, W, 3, 3, 1, 1, 1, 1}, wpd_, M_, direct_epilogue(), pix, y);
+    conv3x3_direct_bf16_runs(x, ConvShape{C_, H, W, 3, 3, 1, 1, 1, 1}, wpd_, M_, output_stage(), pix, y);
     return;
   }
   const int64_t K = C_ * k_ * k_, P = H * W, r = k_ / 2, npix = static_cast<int64_t>(pix.size());
@@ -198,7 +188,7 @@ void InferenceConv::forward_pixels(const float* x, int64_t H, int64_t W, const s
 
 void InferenceConv::forward_tiles(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles, float* y) const {
   if (!uses_winograd()) fail("InferenceConv::forward_tiles", "this ", k_, "x", k_, " layer with ", C_, " inputs runs direct: use forward_pixels");
-  winograd_conv3x3_tiles(wg_, x, H, W, tiles, wg_epilogue(), y);
+  winograd_conv3x3_tiles(wg_, x, H, W, tiles, output_stage(), y);
 }
 
 std::vector<float> InferenceConv::pattern_response(const std::vector<float>& p) const {

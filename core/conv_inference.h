@@ -67,8 +67,7 @@ class InferenceConv {
   WinogradWeights wg_;  // U = G g G^T, packed (3x3 layers with enough inputs, AVX-512 builds)
   bool winograd_on_ = true;
   ConvEpilogue ep_;
-  WinogradEpilogue wg_epilogue() const;
-  DirectEpilogue direct_epilogue() const;
+  OutputStage output_stage() const;  // ep_ and b_ as the kernels' fused output stage
   void epilogue(float* y, int64_t ldy, int64_t ncols) const;  // y [M, ncols] with row stride ldy
 };
 

@@ -46,7 +46,7 @@ void check_args(const char* who, const WinogradWeights& u, int64_t H, int64_t W)
 }
 
 // The epilogue on one value, in the kernel's operation order.
-inline float finish(float s, int64_t m, const WinogradEpilogue& ep) {
+inline float finish(float s, int64_t m, const OutputStage& ep) {
   float v = s + (ep.bias ? ep.bias[m] : 0.f);
   if (ep.relu) v = std::max(v, 0.f);
   if (ep.scale || ep.shift) v = std::fma(ep.scale ? ep.scale[m] : 1.f, v, ep.shift ? ep.shift[m] : 0.f);
@@ -69,7 +69,7 @@ void check_rows(int64_t ty0, int64_t ty1, int64_t H) {
 }  // namespace
 
 void winograd_conv3x3_reference(const WinogradWeights& u, const float* x, int64_t H, int64_t W,
-                                const WinogradEpilogue& ep, float* y) {
+                                const OutputStage& ep, float* y) {
   check_args("winograd_conv3x3_reference", u, H, W);
   const int64_t M = u.M, C = u.C, TH = (H + 1) / 2, TW = (W + 1) / 2;
   std::vector<float> V(static_cast<size_t>(16 * C));
@@ -197,7 +197,7 @@ void input_transform(const float* x, int64_t C, int64_t H, int64_t W, int64_t TW
 
 // Y = A^T q A of the chunk's GEMM results q [16][M][ldq], the epilogue, and the stores.
 void output_transform(const float* q, int64_t M, int64_t ldq, int64_t H, int64_t W, int64_t TW, const int32_t* list,
-                      int64_t t0, int64_t n, const WinogradEpilogue& ep, float* y) {
+                      int64_t t0, int64_t n, const OutputStage& ep, float* y) {
   const __m512i lo_idx = _mm512_set_epi32(23, 7, 22, 6, 21, 5, 20, 4, 19, 3, 18, 2, 17, 1, 16, 0);
   const __m512i hi_idx = _mm512_set_epi32(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8);
   const int64_t qs = M * ldq;
@@ -246,7 +246,7 @@ std::vector<float>& scratch(size_t n) {
 // Chunks of the tiles (the T tiles from `first`, or the T entries of list), parallel; a chunk's
 // results do not depend on the split.
 void run(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const int32_t* list, int64_t first, int64_t T,
-         const WinogradEpilogue& ep, float* y) {
+         const OutputStage& ep, float* y) {
   const int64_t M = u.M, C = u.C, TW = (W + 1) / 2;
   // Tiles per chunk: the 16 transformed inputs and 16 GEMM results of a chunk within ~1 MiB (L2),
   // in whole 48-column panels.
@@ -270,13 +270,13 @@ void run(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const i
 
 }  // namespace
 
-void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const WinogradEpilogue& ep, float* y) {
+void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const OutputStage& ep, float* y) {
   check_args("winograd_conv3x3", u, H, W);
   run(u, x, H, W, nullptr, 0, ((H + 1) / 2) * ((W + 1) / 2), ep, y);
 }
 
 void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, int64_t W, int64_t ty0, int64_t ty1,
-                           const WinogradEpilogue& ep, float* y) {
+                           const OutputStage& ep, float* y) {
   check_args("winograd_conv3x3_rows", u, H, W);
   check_rows(ty0, ty1, H);
   const int64_t TW = (W + 1) / 2;
@@ -284,7 +284,7 @@ void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, 
 }
 
 void winograd_conv3x3_tiles(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles,
-                            const WinogradEpilogue& ep, float* y) {
+                            const OutputStage& ep, float* y) {
   check_args("winograd_conv3x3_tiles", u, H, W);
   check_tiles(tiles, H, W);
   if (!tiles.empty()) run(u, x, H, W, tiles.data(), 0, static_cast<int64_t>(tiles.size()), ep, y);
@@ -294,12 +294,12 @@ void winograd_conv3x3_tiles(const WinogradWeights& u, const float* x, int64_t H,
 
 bool winograd_available() { return false; }
 
-void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const WinogradEpilogue& ep, float* y) {
+void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const OutputStage& ep, float* y) {
   winograd_conv3x3_reference(u, x, H, W, ep, y);
 }
 
 void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, int64_t W, int64_t ty0, int64_t ty1,
-                           const WinogradEpilogue& ep, float* y) {
+                           const OutputStage& ep, float* y) {
   check_args("winograd_conv3x3_rows", u, H, W);
   check_rows(ty0, ty1, H);
   std::vector<int32_t> tiles;
@@ -308,7 +308,7 @@ void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, 
 }
 
 void winograd_conv3x3_tiles(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles,
-                            const WinogradEpilogue& ep, float* y) {
+                            const OutputStage& ep, float* y) {
   check_args("winograd_conv3x3_tiles", u, H, W);
   check_tiles(tiles, H, W);
   std::vector<float> full(static_cast<size_t>(u.M * H * W));

@@ -11,6 +11,8 @@
 #include <cstdint>
 #include <vector>
 
+#include "core/output_stage.h"
+
 namespace evn {
 
 // True when the AVX-512 kernel is compiled in; callers use the direct convolution otherwise.
@@ -25,29 +27,23 @@ struct WinogradWeights {
 };
 WinogradWeights winograd_weights(const float* w, int64_t M, int64_t C);
 
-struct WinogradEpilogue {
-  const float* bias = nullptr;   // [M] or null
-  bool relu = false;
-  const float* scale = nullptr;  // [M] or null (1)
-  const float* shift = nullptr;  // [M] or null (0)
-};
 
 // Dense: every tile, parallel over chunks of tiles (one chunk's result does not depend on the split).
-void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const WinogradEpilogue& ep, float* y);
+void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const OutputStage& ep, float* y);
 
 // Only the listed tiles (t = ty * ceil(W / 2) + tx, ascending, no repeats): each listed tile gets
 // exactly its dense values; other outputs are left as they are (the sparse event path).
 void winograd_conv3x3_tiles(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles,
-                            const WinogradEpilogue& ep, float* y);
+                            const OutputStage& ep, float* y);
 
 // Only tile rows [ty0, ty1) (output rows [2 ty0, 2 ty1)), each with exactly its dense values.
 void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, int64_t W, int64_t ty0, int64_t ty1,
-                           const WinogradEpilogue& ep, float* y);
+                           const OutputStage& ep, float* y);
 
 // The same arithmetic written as plain scalar loops, operation for operation in the kernel's
 // order (transforms, then the sum over c as one fma chain from 0): equal to winograd_conv3x3 bit
 // for bit, and the naive statement of what it computes.
 void winograd_conv3x3_reference(const WinogradWeights& u, const float* x, int64_t H, int64_t W,
-                                const WinogradEpilogue& ep, float* y);
+                                const OutputStage& ep, float* y);
 
 }  // namespace evn

@@ -268,7 +268,7 @@ TEST(Conv3x3DirectBf16, RowsAndPixelsEqualTheWholeImage) {
     Tensor b = test::random_tensor<float>({M}, rng), sc = test::random_tensor<float>({M}, rng, 0.5, 1.5),
            sh = test::random_tensor<float>({M}, rng);
     const std::vector<uint32_t> wp = pack_conv3x3_weights_bf16(w.data(), M, C);
-    DirectEpilogue ep;
+    OutputStage ep;
     ep.bias = b.data();
     ep.relu = true;
     ep.scale = sc.data();

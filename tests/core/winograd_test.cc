@@ -30,7 +30,7 @@ TEST(Winograd, KernelEqualsItsScalarStatementBitForBit) {
       Rng rng(static_cast<uint64_t>(k.M * 131 + k.C * 7 + k.H * 3 + k.W + variant));
       const Tensor x = random_tensor<float>({k.C, k.H, k.W}, rng), w = random_tensor<float>({k.M, k.C, 3, 3}, rng, -0.3, 0.3);
       const Tensor b = random_tensor<float>({k.M}, rng), s = random_tensor<float>({k.M}, rng, 0.5, 2), t = random_tensor<float>({k.M}, rng);
-      WinogradEpilogue ep;  // variant 0: none; 1: bias + ReLU; 2: bias + ReLU + affine
+      OutputStage ep;  // variant 0: none; 1: bias + ReLU; 2: bias + ReLU + affine
       if (variant >= 1) ep.bias = b.data(), ep.relu = true;
       if (variant == 2) ep.scale = s.data(), ep.shift = t.data();
       const WinogradWeights u = winograd_weights(w.data(), k.M, k.C);
@@ -124,7 +124,7 @@ TEST(Winograd, TileSubsetsEqualTheDenseResult) {
       Rng rng(static_cast<uint64_t>(k.W * 10 + keep * 100));
       const Tensor x = random_tensor<float>({k.C, k.H, k.W}, rng), w = random_tensor<float>({k.M, k.C, 3, 3}, rng);
       const Tensor b = random_tensor<float>({k.M}, rng);
-      WinogradEpilogue ep;
+      OutputStage ep;
       ep.bias = b.data();
       ep.relu = true;
       const WinogradWeights u = winograd_weights(w.data(), k.M, k.C);
