@@ -1,1 +1,1 @@
-evn_add_library(autograd SRCS var.cc ops.cc DEPS evn_core)
+evn_add_library(autograd SRCS var.cc ops.cc profile.cc DEPS evn_core)

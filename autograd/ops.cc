@@ -5,6 +5,7 @@
 #include <cmath>
 #include <type_traits>
 
+#include "autograd/profile.h"
 #include "core/activation.h"
 #include "core/bilinear.h"
 #include "core/depth_to_space.h"
@@ -314,7 +315,10 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
         }
       });
   });
-  if (!pool) y.node()->affine = av;
+  if (!pool) {
+    y.node()->affine = av;
+    detail::profile_set_shape(y.node()->profile_row, rs);
+  }
   return y;
 }
 }  // namespace

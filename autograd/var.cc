@@ -3,6 +3,7 @@
 #include <type_traits>
 #include <unordered_set>
 
+#include "autograd/profile.h"
 #include "core/relu_batchnorm.h"
 
 namespace evn::ag {
@@ -48,6 +49,7 @@ VarT<T> record(const char* op, TensorT<T> value, const std::vector<VarT<T>>& inp
   n->value = std::move(value);
   n->op = op;
   n->is_leaf = false;
+  n->profile_row = detail::profile_forward(op, n->value.defined() ? n->value.shape() : Shape{});
   bool any = false;
   if (grad_enabled())
     for (const auto& v : inputs) any = any || v.requires_grad();
@@ -104,7 +106,13 @@ void VarT<T>::backward() {
     if (n->freed) fail("autograd", "graph through op '", n->op, "' was already freed by an earlier backward()");
     if (n->grad.defined()) {
       if (!n->backward) fail("autograd", "op '", n->op, "' has no backward");
-      n->backward(*n);
+      if (n->profile_row >= 0) {
+        const double t0 = detail::profile_now();
+        n->backward(*n);
+        detail::profile_backward(n->profile_row, detail::profile_now() - t0);
+      } else {
+        n->backward(*n);
+      }
     }
     // Free what the graph held: closures (and the tensors they captured), links, interim grads.
     n->backward = nullptr;

@@ -38,6 +38,7 @@ struct Node {
   bool is_leaf = true;
   bool freed = false;         // set once backward has consumed this node's closure
   const char* op = "leaf";
+  int32_t profile_row = -1;   // autograd/profile.h, when profiling
   std::atomic<int32_t> handles{0};  // Var objects referring to this node (not graph links)
   std::vector<std::shared_ptr<Node>> parents;
   std::function<void(Node&)> backward;  // reads this->grad, accumulates into parents

@@ -114,7 +114,8 @@ void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* 
   const bool bf16 = use_bf16<T>("conv2d_forward", prec);
   if constexpr (std::is_same_v<T, float>) {
     if (bf16 && conv3x3_direct_bf16_supported(s)) {  // the event branch's 3x3 layers: no im2col at all
-      const std::vector<uint32_t> wp = pack_conv3x3_weights_bf16(w.data(), M, s.C);
+      auto& wp = scratch<uint32_t, 5>(static_cast<size_t>(conv3x3_weights_bf16_words(M, s.C)));
+      pack_conv3x3_weights_bf16(w.data(), M, s.C, false, wp.data());
       for (int64_t n = 0; n < N; ++n)
         conv3x3_direct_bf16(x.data() + n * s.C * s.H * s.W, s, wp, M, b ? b->data() : nullptr, relu,
                             y.data() + n * M * P);
@@ -190,7 +191,8 @@ void conv2d_backward_input(const TensorT<T>& dy, const TensorT<T>& w, const Conv
     // bf16 3x3: the direct kernel with the flipped, transposed weights packed straight from w.
     const ConvShape sb{M, s.OH(), s.OW(), 3, 3, 1, 1, 1, 1};
     if (use_bf16<T>("conv2d_backward_input", prec) && conv3x3_direct_bf16_supported(s)) {
-      const std::vector<uint32_t> wp = pack_conv3x3_weights_bf16(w.data(), M, s.C, /*transpose_flip=*/true);
+      auto& wp = scratch<uint32_t, 5>(static_cast<size_t>(conv3x3_weights_bf16_words(M, s.C, true)));
+      pack_conv3x3_weights_bf16(w.data(), M, s.C, /*transpose_flip=*/true, wp.data());
       for (int64_t n = 0; n < N; ++n)
         conv3x3_direct_bf16(dy.data() + n * M * P, sb, wp, s.C, nullptr, false, dx.data() + n * s.C * HW);
       return;

@@ -32,18 +32,23 @@ int64_t padded_width(int64_t W) {
 }
 }  // namespace
 
-std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C, bool transpose_flip) {
+int64_t conv3x3_weights_bf16_words(int64_t M, int64_t C, bool transpose_flip) {
+  const int64_t Mp = transpose_flip ? C : M, Cp = transpose_flip ? M : C;
+  return (Mp + kMR - 1) / kMR * 9 * ((Cp + 1) / 2) * kMR;
+}
+
+void pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C, bool transpose_flip, uint32_t* p) {
   // The packed convolution's outputs and inputs: (M, C), or (C, M) for the transposed one.
   const int64_t Mp = transpose_flip ? C : M, Cp = transpose_flip ? M : C;
   const int64_t C2 = (Cp + 1) / 2, panels = (Mp + kMR - 1) / kMR;
   // Round every weight once (a contiguous, vectorised pass), then gather the bf16 halves.
-  std::vector<uint16_t> h(static_cast<size_t>(M * C * 9));
+  thread_local std::vector<uint16_t> h;
+  if (h.size() < static_cast<size_t>(M * C * 9)) h.resize(static_cast<size_t>(M * C * 9));
   floats_to_bf16(w, M * C * 9, h.data());
   auto at = [&](int64_t m, int64_t c, int64_t t) -> uint32_t {  // bf16 of the packed conv's w[m][c][t]
     if (m >= Mp || c >= Cp) return 0u;
     return transpose_flip ? h[static_cast<size_t>((c * C + m) * 9 + 8 - t)] : h[static_cast<size_t>((m * C + c) * 9 + t)];
   };
-  std::vector<uint32_t> p(static_cast<size_t>(panels * 9 * C2 * kMR));
   size_t k = 0;  // written in order: [panel][tap][pair][row]
   for (int64_t pm = 0; pm < panels; ++pm)
     for (int64_t t = 0; t < 9; ++t)
@@ -52,6 +57,11 @@ std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64
           const int64_t m = pm * kMR + r;
           p[k] = at(m, 2 * q, t) | at(m, 2 * q + 1, t) << 16;
         }
+}
+
+std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C, bool transpose_flip) {
+  std::vector<uint32_t> p(static_cast<size_t>(conv3x3_weights_bf16_words(M, C, transpose_flip)));
+  pack_conv3x3_weights_bf16(w, M, C, transpose_flip, p.data());
   return p;
 }
 
@@ -234,9 +244,9 @@ void direct_chunk(const uint32_t* X2, int64_t y0, const ConvShape& s, const std:
 
 void check_weights(const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M) {
   if (!conv3x3_direct_bf16_supported(s)) fail("conv3x3_direct_bf16", "needs 3x3, stride 1, padding 1");
-  const int64_t C2 = (s.C + 1) / 2, panels = (M + kMR - 1) / kMR;
-  if (wp.size() != static_cast<size_t>(panels * 9 * C2 * kMR))
-    fail("conv3x3_direct_bf16", "packed weights have ", wp.size(), " words, expected ", panels * 9 * C2 * kMR);
+  const int64_t need = conv3x3_weights_bf16_words(M, s.C);
+  if (wp.size() < static_cast<size_t>(need))
+    fail("conv3x3_direct_bf16", "packed weights have ", wp.size(), " words, expected at least ", need);
 }
 }  // namespace
 

@@ -22,6 +22,11 @@ bool conv3x3_direct_bf16_supported(const ConvShape& s);
 // the weights of the gradient-input convolution instead (C outputs, M inputs, w[m][c] flipped in
 // space: dx = conv(dy, that)), packed straight from w.
 std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C, bool transpose_flip = false);
+// The same into out (conv3x3_weights_bf16_words words, every one written): the training step packs
+// its changing weights into per-thread buffers that grow once, without fresh pages or zero-fill.
+// The kernels below accept a packed vector at least that long.
+int64_t conv3x3_weights_bf16_words(int64_t M, int64_t C, bool transpose_flip = false);
+void pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C, bool transpose_flip, uint32_t* out);
 
 // One image: x [C, H, W] -> y [M, H, W] (row stride W), parallel over output row chunks.
 void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<uint32_t>& wpacked, int64_t M,

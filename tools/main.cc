@@ -35,6 +35,7 @@
 #include "train/distill.h"
 #include "train/pretrain_stage.h"
 #include "autograd/ops.h"
+#include "autograd/profile.h"
 #include "train/synthetic_step.h"
 
 namespace {
@@ -57,6 +58,7 @@ struct StepArgs {
   std::string precision = "fp32";
   std::string memory = "fast";
   bool json = false;
+  bool profile = false;
 };
 
 // Peak resident set of this process so far (Linux reports ru_maxrss in KiB).
@@ -64,6 +66,36 @@ long long max_rss_bytes() {
   rusage u{};
   getrusage(RUSAGE_SELF, &u);
   return static_cast<long long>(u.ru_maxrss) * 1024;
+}
+
+// The ops of a step by total time (forward + backward, mean over the timed steps), and what ran
+// outside them (loss glue between ops' backward, AdamW).
+void print_op_profile(const std::vector<evn::ag::OpProfileRow>& prof, const std::vector<double>& secs) {
+  const double steps = static_cast<double>(secs.size());
+  double total = 0, in_ops = 0;
+  for (double t : secs) total += t;
+  total /= steps;
+  std::vector<size_t> order(prof.size());
+  for (size_t k = 0; k < prof.size(); ++k) {
+    order[k] = k;
+    in_ops += (prof[k].forward_s + prof[k].backward_s) / steps;
+  }
+  auto t = [&](size_t k) { return prof[k].forward_s + prof[k].backward_s; };
+  std::stable_sort(order.begin(), order.end(), [&](size_t x, size_t y) { return t(x) > t(y); });
+  std::printf("\n  per op (mean of %d steps; forward = since the previous op was recorded)\n", static_cast<int>(steps));
+  std::printf("  %4s  %-26s %-20s %10s %10s %7s\n", "#", "op", "output", "fwd ms", "bwd ms", "share");
+  double shown = 0;
+  for (size_t i = 0; i < order.size(); ++i) {
+    const size_t k = order[i];
+    const double f = prof[k].forward_s / steps, b = prof[k].backward_s / steps;
+    if (i >= 30 && f + b < 0.002 * total) break;
+    shown += f + b;
+    std::printf("  %4zu  %-26s %-20s %10.3f %10.3f %6.1f%%\n", k, prof[k].op.c_str(), evn::shape_str(prof[k].shape).c_str(), 1e3 * f,
+                1e3 * b, 100 * (f + b) / total);
+  }
+  std::printf("  %4s  %-26s %-20s %21.3f %6.1f%%\n", "", "other ops", "", 1e3 * (in_ops - shown), 100 * (in_ops - shown) / total);
+  std::printf("  %4s  %-26s %-20s %21.3f %6.1f%%\n", "", "outside ops (AdamW, ...)", "", 1e3 * (total - in_ops),
+              100 * (total - in_ops) / total);
 }
 
 int run_step_bench(const StepArgs& a) {
@@ -80,9 +112,11 @@ int run_step_bench(const StepArgs& a) {
   s.step();  // warm-up: first-touch allocations and caches
   evn::reset_tensor_memory_peak();
   std::vector<double> secs;
+  evn::ag::set_op_profiling(a.profile);
   evn::Progress bar("bench step", a.steps, "steps");
   for (int i = 0; i < a.steps; ++i) {
     auto t0 = std::chrono::steady_clock::now();
+    evn::ag::op_profile_mark();
     s.step();
     secs.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
     bar.update(i + 1);
@@ -115,6 +149,22 @@ int run_step_bench(const StepArgs& a) {
   const evn::TensorMemoryStats ms = evn::tensor_memory_stats();
   j["peak_tensor_bytes"] = ms.peak_live;
   j["allocation_misses_per_step"] = static_cast<double>(ms.misses) / std::max(1, a.steps);
+  evn::ag::set_op_profiling(false);
+  const std::vector<evn::ag::OpProfileRow> prof = evn::ag::op_profile();
+  double in_ops = 0;
+  if (a.profile) {
+    double total = 0;
+    for (double t : secs) total += t;
+    nlohmann::ordered_json rows = nlohmann::ordered_json::array();
+    for (size_t k = 0; k < prof.size(); ++k) {
+      const auto& r = prof[k];
+      in_ops += r.forward_s + r.backward_s;
+      rows.push_back({{"index", k}, {"op", r.op}, {"shape", r.shape}, {"forward_s", r.forward_s / a.steps},
+                      {"backward_s", r.backward_s / a.steps}});
+    }
+    j["profile"] = rows;  // per step: the mean over the timed steps
+    j["profile_outside_ops_s"] = (total - in_ops) / a.steps;
+  }
   if (a.json) {
     std::printf("%s\n", j.dump().c_str());
   } else {
@@ -123,6 +173,7 @@ int run_step_bench(const StepArgs& a) {
     std::printf("  precision %s   median %.4f s/step   %.1f GFLOP/step   %.1f GFLOP/s   %.1f%% of %.0f GFLOP/s fp32 peak"
                 "   max RSS %.2f GB\n", evn::precision_name(o.precision), med, gf, gf / med,
                 100.0 * gf / med / peak.gflops, peak.gflops, max_rss_bytes() / 1e9);
+    if (a.profile) print_op_profile(prof, secs);
   }
   return 0;
 }
@@ -446,6 +497,7 @@ int main(int argc, char** argv) {
   step->add_option("--memory", sa.memory, "activation memory: fast (default) | lean (each activation held once, ~30% slower)")
       ->capture_default_str();
   step->add_flag("--json", sa.json, "print one JSON object");
+  step->add_flag("--profile", sa.profile, "time every op of the step, forward and backward (a table; \"profile\" in JSON)");
   auto* pstep = bench->add_subcommand("pretrain-step", "Time the stage-1 pretraining step (student forward, KL + hinge + "
                                       "latent losses, backward, AdamW) on synthetic targets, and the teacher per batch");
   PretrainStepArgs pa;

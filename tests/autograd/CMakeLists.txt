@@ -1,1 +1,1 @@
-evn_add_test(autograd_test SRCS gradcheck_test.cc DEPS evn_autograd)
+evn_add_test(autograd_test SRCS gradcheck_test.cc profile_test.cc DEPS evn_autograd)
