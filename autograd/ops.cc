@@ -101,6 +101,30 @@ VarT<T> conv_relu_bn_train_exact(const VarT<T>& x, const VarT<T>& w, const VarT<
     Node<T>* nb = has_b ? n.parents[4].get() : nullptr;
     const int64_t C = gv.numel();
     TensorT<T> dg = TensorT<T>::empty({C}), dbeta = TensorT<T>::empty({C}), db = TensorT<T>::empty({C});
+    if constexpr (std::is_same_v<T, float>) {
+      // bf16 3x3: dz is written as bf16 bits, which both direct kernels read as they lie (each
+      // rounded fp32 dz to the same bits while packing): half the traffic, the same result.
+      if (half && conv2d_bf16_direct(xv.shape(), wv.shape(), p) &&
+          (!nw.requires_grad || conv2d_bf16_direct_weight_grad(xv.shape(), wv.shape(), p))) {
+        TensorT<uint16_t> dzh = TensorT<uint16_t>::empty(rs);
+        if (pool) relu_batchnorm_pool_train_backward(rh, n.grad, am, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
+        else relu_batchnorm_train_backward(rh, n.grad, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
+        n.grad = TensorT<T>();
+        am = TensorT<uint8_t>();
+        rh = TensorT<uint16_t>();
+        accumulate(*n.parents[2], std::move(dg));
+        accumulate(*n.parents[3], std::move(dbeta));
+        if (nb) accumulate(*nb, std::move(db));
+        if (nw.requires_grad) {
+          TensorT<T> dw = TensorT<T>::empty(wv.shape());
+          conv2d_backward_weight_bf16(Bf16Source(xv.data()), Bf16Source(dzh.data()), xv.shape(), dw);
+          accumulate(nw, std::move(dw));
+        }
+        if (nx.requires_grad)
+          accumulate_with(nx, xv.shape(), [&](TensorT<T>& g) { conv2d_backward_input_bf16(Bf16Source(dzh.data()), wv, g); });
+        return;
+      }
+    }
     // Without the pool, n.grad is this node's own buffer (accumulate gives every node a private
     // one): dz overwrites it. With it, n.grad is the pooled gradient and dz is new.
     TensorT<T> dz = pool ? TensorT<T>::empty(rs) : n.grad;
@@ -149,6 +173,12 @@ void bf16_to_float_images(const TensorT<uint16_t>& h, int64_t n0, int64_t n1, Te
   });
 }
 
+// An AffineValue as the direct bf16 kernels read it: the saved bits (or floats) through the affine.
+Bf16Source source_of(const AffineValue& a) {
+  return a.h.defined() ? Bf16Source(a.h.data(), a.scale.data(), a.shift.data())
+                       : Bf16Source(a.f.data(), a.scale.data(), a.shift.data());
+}
+
 // The fused VGG block in float (optionally with the 2x2 max-pool after it), built so a training
 // step holds each activation once:
 // - the output is an AffineValue over r (fp32, or bf16 bits on the bf16 path): the next block reads
@@ -174,8 +204,12 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
   const int64_t k = chunk_images(std::max(C * H * W, M * rs[2] * rs[3]));
   const Tensor* bias = b.defined() ? &b.value() : nullptr;
   Tensor r = Tensor::empty(rs);
+  // bf16 3x3: the direct kernels read the compact forms themselves (no fp32 copy, no chunks).
+  const bool direct = half && conv2d_bf16_direct(xs, w.shape(), p);
   if (have_value) {
     conv2d_forward(x.node()->value, w.value(), bias, p, r, prec, /*relu=*/true);
+  } else if (direct) {
+    conv2d_forward_bf16(source_of(*xa), xs, w.value(), bias, r, /*relu=*/true);
   } else {
     Tensor scratch = Tensor::empty({std::min(k, N), C, H, W});
     for (int64_t n0 = 0; n0 < N; n0 += k) {
@@ -236,7 +270,7 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
   }
   Tensor wv = w.value(), gv = gamma.value();
   Var y = record<float>(op, std::move(out), in,
-                        [xa, xv, xs, wv, gv, av, am, mean, invstd, p, prec, pool, has_b, k](Node<float>& n) mutable {
+                        [xa, xv, xs, wv, gv, av, am, mean, invstd, p, prec, pool, has_b, k, direct](Node<float>& n) mutable {
     Node<float>& nx = *n.parents[0];
     Node<float>& nw = *n.parents[1];
     Node<float>* nb = has_b ? n.parents[4].get() : nullptr;
@@ -245,6 +279,30 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
     Tensor dg = Tensor::empty({M}), dbeta = Tensor::empty({M}), db = Tensor::empty({M});
     Tensor dzf;
     TensorT<uint16_t> dzh;
+    // Both direct kernels read dz as bf16 bits (half implies r saved as bits, av->h): dz is written
+    // so whenever grad-weight runs there too.
+    const bool direct_dw = direct && conv2d_bf16_direct_weight_grad(xs, wv.shape(), p);
+    if (direct && (!nw.requires_grad || direct_dw)) {
+      dzh = TensorT<uint16_t>::empty(rs);
+      if (pool) relu_batchnorm_pool_train_backward(av->h, n.grad, am, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
+      else relu_batchnorm_train_backward(av->h, n.grad, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
+      n.grad = Tensor();
+      am = TensorT<uint8_t>();
+      av.reset();
+      accumulate(*n.parents[2], std::move(dg));
+      accumulate(*n.parents[3], std::move(dbeta));
+      if (nb) accumulate(*nb, std::move(db));
+      const Bf16Source dzs(dzh.data());
+      if (nw.requires_grad) {
+        Tensor dw = Tensor::empty(wv.shape());
+        conv2d_backward_weight_bf16(xa ? source_of(*xa) : Bf16Source(xv.data()), dzs, xs, dw);
+        accumulate(nw, std::move(dw));
+      }
+      xa.reset();
+      xv = Tensor();
+      if (nx.requires_grad) accumulate_with(nx, xs, [&](Tensor& g) { conv2d_backward_input_bf16(dzs, wv, g); });
+      return;
+    }
     if (pool) {
       if (av->h.defined()) {
         dzh = TensorT<uint16_t>::empty(rs);

@@ -328,13 +328,67 @@ void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Con
   const bool bf16 = use_bf16<T>("conv2d_backward_weight", prec);
   if constexpr (std::is_same_v<T, float>) {
     // Wide 3x3 layers: the direct kernel, no im2col (on small maps the GEMM path is faster).
-    if (bf16 && conv3x3_weight_grad_bf16_supported(s) && s.W >= 64) {
+    if (bf16 && conv2d_bf16_direct_weight_grad(x.shape(), dw.shape(), p)) {
       conv3x3_weight_grad_bf16(x.data(), dy.data(), x.dim(0), s, dw.dim(0), dw.data());
       if (db) bias_grad(dy, x.dim(0), dw.dim(0), s.P(), *db);
       return;
     }
   }
   weight_grad<T>(x.data(), s, x.dim(0), dy, dw, db, bf16);
+}
+
+namespace {
+// The direct path's geometry, or a failure naming the call and the shapes.
+ConvShape direct_shape(const char* op, const Shape& xs, const Shape& ws, const Conv2dParams& p) {
+  if (xs.size() != 4 || ws.size() != 4 || xs[1] != ws[1])
+    fail(op, "input ", shape_str(xs), " and weight ", shape_str(ws), " do not match: need x [N,C,H,W] and w [M,C,KH,KW]");
+  const ConvShape s{xs[1], xs[2], xs[3], ws[2], ws[3], p.stride_h, p.stride_w, p.pad_h, p.pad_w};
+  if (!conv3x3_direct_bf16_supported(s))
+    fail(op, "needs a 3x3 convolution with stride 1 and padding 1 and the AVX512_BF16 kernel; got weight ",
+         shape_str(ws), " stride ", p.stride_h, "x", p.stride_w, " padding ", p.pad_h, "x", p.pad_w);
+  return s;
+}
+}  // namespace
+
+bool conv2d_bf16_direct(const Shape& xs, const Shape& ws, const Conv2dParams& p) {
+  if (xs.size() != 4 || ws.size() != 4 || xs[1] != ws[1]) return false;
+  return conv3x3_direct_bf16_supported(ConvShape{xs[1], xs[2], xs[3], ws[2], ws[3], p.stride_h, p.stride_w, p.pad_h, p.pad_w});
+}
+
+bool conv2d_bf16_direct_weight_grad(const Shape& xs, const Shape& ws, const Conv2dParams& p) {
+  return conv2d_bf16_direct(xs, ws, p) &&
+         conv3x3_weight_grad_bf16_supported(ConvShape{xs[1], xs[2], xs[3], 3, 3, 1, 1, 1, 1}) && xs[3] >= 64;
+}
+
+void conv2d_forward_bf16(const Bf16Source& x, const Shape& xs, const Tensor& w, const Tensor* b, Tensor& y, bool relu) {
+  const char* op = "conv2d_forward_bf16";
+  const ConvShape s = direct_shape(op, xs, w.shape(), Conv2dParams::same3x3());
+  const int64_t N = xs[0], M = w.dim(0);
+  check_shape(op, "output", y, {N, M, s.H, s.W});
+  if (b) check_shape(op, "bias", *b, {M});
+  auto& wp = scratch<uint32_t, 5>(static_cast<size_t>(conv3x3_weights_bf16_words(M, s.C)));
+  pack_conv3x3_weights_bf16(w.data(), M, s.C, false, wp.data());
+  for (int64_t n = 0; n < N; ++n)
+    conv3x3_direct_bf16(x.offset(n * s.C * s.H * s.W), s, wp, M, b ? b->data() : nullptr, relu, y.data() + n * M * s.H * s.W);
+}
+
+void conv2d_backward_input_bf16(const Bf16Source& dy, const Tensor& w, Tensor& dx) {
+  const char* op = "conv2d_backward_input_bf16";
+  const ConvShape s = direct_shape(op, dx.shape(), w.shape(), Conv2dParams::same3x3());
+  const int64_t N = dx.dim(0), M = w.dim(0), HW = s.H * s.W;
+  const ConvShape sb{M, s.H, s.W, 3, 3, 1, 1, 1, 1};
+  auto& wp = scratch<uint32_t, 5>(static_cast<size_t>(conv3x3_weights_bf16_words(M, s.C, true)));
+  pack_conv3x3_weights_bf16(w.data(), M, s.C, /*transpose_flip=*/true, wp.data());
+  for (int64_t n = 0; n < N; ++n)
+    conv3x3_direct_bf16(dy.offset(n * M * HW), sb, wp, s.C, nullptr, false, dx.data() + n * s.C * HW);
+}
+
+void conv2d_backward_weight_bf16(const Bf16Source& x, const Bf16Source& dy, const Shape& xs, Tensor& dw) {
+  const char* op = "conv2d_backward_weight_bf16";
+  const ConvShape s = direct_shape(op, xs, dw.shape(), Conv2dParams::same3x3());
+  if (!conv2d_bf16_direct_weight_grad(xs, dw.shape(), Conv2dParams::same3x3()))
+    fail(op, "needs C % 16 == 0 and W >= 64; got input ", shape_str(xs));
+  conv3x3_weight_grad_bf16(x, dy, xs[0], s, dw.dim(0), dw.data());
 }
 
 #define EVN_INST(T)                                                                            \

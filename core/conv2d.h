@@ -2,6 +2,7 @@
 // 2-D convolution (cross-correlation, as PyTorch), NCHW:
 //   y[n,m,oh,ow] = b[m] + sum_{c,kh,kw} w[m,c,kh,kw] * x[n,c,oh*SH-PH+kh, ow*SW-PW+kw]
 // x [N,C,H,W], w [M,C,KH,KW], b [M] (optional), y [N,M,OH,OW]. All outputs are overwritten.
+#include "core/conv3x3_bf16.h"
 #include "core/im2col.h"
 #include "core/precision.h"
 #include "core/tensor.h"
@@ -37,6 +38,17 @@ void conv2d_backward_input(const TensorT<T>& dy, const TensorT<T>& w, const Conv
 template <class T>
 void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Conv2dParams& p,
                             TensorT<T>& dw, TensorT<T>* db, Precision prec = Precision::kFp32);
+
+// The bf16 direct 3x3 path (stride 1, padding 1) with operands in the forms training keeps them
+// (Bf16Source: bf16 bits, a BatchNorm affine over them), so no fp32 copy of x or dy is made; the
+// same bits as the calls above on the values the sources describe. x has shape xs [N,C,H,W];
+// conv2d_bf16_direct says whether forward and grad-input run here, conv2d_bf16_direct_weight_grad
+// whether grad-weight does (C % 16 == 0 and W >= 64: on small maps the GEMM path is faster).
+bool conv2d_bf16_direct(const Shape& xs, const Shape& ws, const Conv2dParams& p);
+bool conv2d_bf16_direct_weight_grad(const Shape& xs, const Shape& ws, const Conv2dParams& p);
+void conv2d_forward_bf16(const Bf16Source& x, const Shape& xs, const Tensor& w, const Tensor* b, Tensor& y, bool relu);
+void conv2d_backward_input_bf16(const Bf16Source& dy, const Tensor& w, Tensor& dx);  // dx's shape is xs
+void conv2d_backward_weight_bf16(const Bf16Source& x, const Bf16Source& dy, const Shape& xs, Tensor& dw);
 
 // FLOPs (2 x MACs) of one forward pass, for throughput counters.
 double conv2d_flops(const Shape& x, const Shape& w, const Conv2dParams& p);

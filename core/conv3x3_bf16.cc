@@ -4,6 +4,7 @@
 #include <array>
 #include <cmath>
 #include <cstring>
+#include <type_traits>
 
 #include "core/error.h"
 #include "core/gemm_packed_bf16.h"
@@ -78,28 +79,71 @@ using detail::mask_n;
 using detail::pack_rows_transposed;
 using detail::transpose16;
 
+// The source kinds, dispatched once per packing call (the loops then have no branches).
+enum class SrcKind { kF32, kF32Affine, kBf16, kBf16Affine };
+SrcKind kind_of(const Bf16Source& x) {
+  if (x.h) return x.scale ? SrcKind::kBf16Affine : SrcKind::kBf16;
+  return x.scale ? SrcKind::kF32Affine : SrcKind::kF32;
+}
+template <class F>
+void dispatch(const Bf16Source& x, F&& f) {
+  switch (kind_of(x)) {
+    case SrcKind::kF32: return f(std::integral_constant<SrcKind, SrcKind::kF32>{});
+    case SrcKind::kF32Affine: return f(std::integral_constant<SrcKind, SrcKind::kF32Affine>{});
+    case SrcKind::kBf16: return f(std::integral_constant<SrcKind, SrcKind::kBf16>{});
+    case SrcKind::kBf16Affine: return f(std::integral_constant<SrcKind, SrcKind::kBf16Affine>{});
+  }
+}
+
+// 16 values of plane c of x from value `at` on, lanes in m (the others zero, also through the
+// affine: the convolution's zero border stays zero). Masked lanes are never touched, so `at` may
+// point before the plane (the left border); the address is formed as an integer.
+template <SrcKind K>
+inline __m512 load16(const Bf16Source& x, int64_t c, int64_t at, __mmask16 m) {
+  __m512 v;
+  if constexpr (K == SrcKind::kBf16 || K == SrcKind::kBf16Affine) {
+    const auto* p = reinterpret_cast<const uint16_t*>(reinterpret_cast<uintptr_t>(x.h) + at * 2);
+    v = _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(_mm256_maskz_loadu_epi16(m, p)), 16));
+  } else {
+    v = _mm512_maskz_loadu_ps(m, reinterpret_cast<const float*>(reinterpret_cast<uintptr_t>(x.f) + at * 4));
+  }
+  if constexpr (K == SrcKind::kF32Affine || K == SrcKind::kBf16Affine)
+    v = _mm512_maskz_fmadd_ps(m, v, _mm512_set1_ps(x.scale[c]), _mm512_set1_ps(x.shift[c]));
+  return v;
+}
+
 // X2 for one image (layout in the header), Wp = padded_width(W) words per row: bordered rows
 // [y0, y1) of the H + 2 (row 0 and H + 1 the zero border), stored from X2 on.
-void pack_input(const float* x, int64_t C, int64_t H, int64_t W, int64_t y0, int64_t y1, uint32_t* X2) {
+void pack_input(const Bf16Source& x, int64_t C, int64_t H, int64_t W, int64_t y0, int64_t y1, uint32_t* X2) {
   const int64_t C2 = (C + 1) / 2, Wp = padded_width(W);
-  parallel_for(0, C2 * (y1 - y0), 64, [&](int64_t r0, int64_t r1) {
-    for (int64_t r = r0; r < r1; ++r) {
-      const int64_t q = r % C2, yy = y0 + r / C2;
-      uint32_t* row = X2 + ((yy - y0) * C2 + q) * Wp;
-      if (yy == 0 || yy == H + 1) {
-        std::memset(row, 0, static_cast<size_t>(Wp) * 4);
-        continue;
+  dispatch(x, [&](auto kind) {
+    constexpr SrcKind K = decltype(kind)::value;
+    parallel_for(0, C2 * (y1 - y0), 64, [&](int64_t r0, int64_t r1) {
+      for (int64_t r = r0; r < r1; ++r) {
+        const int64_t q = r % C2, yy = y0 + r / C2;
+        uint32_t* row = X2 + ((yy - y0) * C2 + q) * Wp;
+        if (yy == 0 || yy == H + 1) {
+          std::memset(row, 0, static_cast<size_t>(Wp) * 4);
+          continue;
+        }
+        const int64_t lo = (2 * q * H + yy - 1) * W;
+        const bool hi = 2 * q + 1 < C;
+        row[0] = 0;
+        for (int64_t c = 0; c < W; c += 16) {
+          const __mmask16 m = mask_n(W - c);
+          if constexpr (K == SrcKind::kBf16) {  // the bits as they are: no conversion
+            const __m512i l = _mm512_cvtepu16_epi32(_mm256_maskz_loadu_epi16(m, x.h + lo + c));
+            const __m512i h = hi ? _mm512_cvtepu16_epi32(_mm256_maskz_loadu_epi16(m, x.h + lo + H * W + c)) : _mm512_setzero_si512();
+            _mm512_mask_storeu_epi32(row + 1 + c, m, _mm512_or_si512(l, _mm512_slli_epi32(h, 16)));
+          } else {
+            const __m512 l = load16<K>(x, 2 * q, lo + c, m);
+            const __m512 h = hi ? load16<K>(x, 2 * q + 1, lo + H * W + c, m) : _mm512_setzero_ps();
+            _mm512_mask_storeu_epi32(row + 1 + c, m, interleave_pairs(l, h));
+          }
+        }
+        std::memset(row + 1 + W, 0, static_cast<size_t>(Wp - 1 - W) * 4);
       }
-      const float* lo = x + (2 * q * H + yy - 1) * W;
-      const float* hi = 2 * q + 1 < C ? lo + H * W : nullptr;
-      row[0] = 0;
-      for (int64_t c = 0; c < W; c += 16) {
-        const __mmask16 m = mask_n(W - c);
-        const __m512 l = _mm512_maskz_loadu_ps(m, lo + c), h = hi ? _mm512_maskz_loadu_ps(m, hi + c) : _mm512_setzero_ps();
-        _mm512_mask_storeu_epi32(row + 1 + c, m, interleave_pairs(l, h));
-      }
-      std::memset(row + 1 + W, 0, static_cast<size_t>(Wp - 1 - W) * 4);
-    }
+    });
   });
 }
 
@@ -120,21 +164,31 @@ inline void kernel(const uint32_t* X2, int64_t C2, int64_t Wp, const uint32_t* a
 bool conv3x3_weight_grad_bf16_supported(const ConvShape& s) { return conv3x3_direct_bf16_supported(s) && s.C % 16 == 0; }
 
 namespace {
-// 16 pair words of one image row from column col0 on: (row[col0 + 2q], row[col0 + 2q + 1]), zero
-// outside [0, W) (col0 may be -1: the left border).
-inline __m512i row_pairs_window(const float* row, int64_t col0, int64_t W) {
+// 16 pair words of row `row` (a value offset) of plane c from column col0 on: (x[col0 + 2q],
+// x[col0 + 2q + 1]), zero outside [0, W) (col0 may be -1: the left border).
+template <SrcKind K>
+inline __m512i row_pairs_window(const Bf16Source& x, int64_t c, int64_t row, int64_t col0, int64_t W) {
   const int64_t a = std::max<int64_t>(0, -col0), b = std::min<int64_t>(32, W - col0);
-  const __mmask16 lo = b > a ? static_cast<__mmask16>(mask_n(std::min<int64_t>(b, 16)) & ~mask_n(a)) : __mmask16{0};
-  const __mmask16 hi = b > 16 ? static_cast<__mmask16>(mask_n(b - 16) & ~mask_n(a - 16)) : __mmask16{0};
-  const uintptr_t base = reinterpret_cast<uintptr_t>(row) + col0 * 4;  // masked lanes are never touched
-  const __m512 l = _mm512_maskz_loadu_ps(lo, reinterpret_cast<const float*>(base));
-  const __m512 h = _mm512_maskz_loadu_ps(hi, reinterpret_cast<const float*>(base + 64));
-  return (__m512i)_mm512_cvtne2ps_pbh(h, l);
+  if constexpr (K == SrcKind::kBf16) {  // the bits as they are: one 32-lane load
+    const __mmask32 m = b > a ? static_cast<__mmask32>(((uint64_t{1} << b) - 1) & ~((uint64_t{1} << a) - 1)) : __mmask32{0};
+    return _mm512_maskz_loadu_epi16(m, reinterpret_cast<const uint16_t*>(reinterpret_cast<uintptr_t>(x.h) + (row + col0) * 2));
+  } else {
+    const __mmask16 lo = b > a ? static_cast<__mmask16>(mask_n(std::min<int64_t>(b, 16)) & ~mask_n(a)) : __mmask16{0};
+    const __mmask16 hi = b > 16 ? static_cast<__mmask16>(mask_n(b - 16) & ~mask_n(a - 16)) : __mmask16{0};
+    const __m512 l = load16<K>(x, c, row + col0, lo), h = load16<K>(x, c, row + col0 + 16, hi);
+    return (__m512i)_mm512_cvtne2ps_pbh(h, l);
+  }
 }
 }  // namespace
 
 void conv3x3_weight_grad_bf16(const float* x, const float* dz, int64_t N, const ConvShape& s, int64_t M, float* dw) {
+  conv3x3_weight_grad_bf16(Bf16Source(x), Bf16Source(dz), N, s, M, dw);
+}
+
+void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t N, const ConvShape& s, int64_t M,
+                              float* dw) {
   if (!conv3x3_weight_grad_bf16_supported(s)) fail("conv3x3_weight_grad_bf16", "needs 3x3, stride 1, padding 1, C % 16 == 0; C = ", s.C);
+  if (dz.scale) fail("conv3x3_weight_grad_bf16", "dz through an affine is not supported");
   const int64_t C = s.C, H = s.H, W = s.W, np = (W + 1) / 2, npE = np + 1, J = 9 * C;
   const int64_t panels = (M + kMR - 1) / kMR, jblocks = J / kNR, G = std::min<int64_t>(8, H);
   // Pair layouts of one image: XO[1 + y][i][c] = (x[c][y][2i], x[c][y][2i + 1]) and XE the same
@@ -149,8 +203,7 @@ void conv3x3_weight_grad_bf16(const float* x, const float* dz, int64_t N, const 
   // Not zero-filled: each group's first row of the first image stores its tile, the rest add to it.
   for (int64_t g = 0; g < G; ++g) partial.push_back(Tensor::empty({panels * kMR, J}));
   for (int64_t n = 0; n < N; ++n) {
-    const float* xn = x + n * C * H * W;
-    const float* dzn = dz + n * M * H * W;
+    const Bf16Source xn = x.offset(n * C * H * W);
     parallel_for(0, H + 2, 4, [&](int64_t y0, int64_t y1) {
       for (int64_t yy = y0; yy < y1; ++yy) {
         uint32_t* xo = XO + yy * npE * C;
@@ -160,13 +213,16 @@ void conv3x3_weight_grad_bf16(const float* x, const float* dz, int64_t N, const 
           std::memset(xe, 0, static_cast<size_t>(npE * C) * 4);
           continue;
         }
-        for (int64_t c0 = 0; c0 < C; c0 += 16)
-          for (int64_t i0 = 0; i0 < npE; i0 += 16) {
-            __m512i r[16];
-            for (int k = 0; k < 16; ++k) r[k] = row_pairs_window(xn + ((c0 + k) * H + yy - 1) * W, 2 * i0, W);
-            transpose16(r);
-            for (int64_t k = 0; k < std::min<int64_t>(16, npE - i0); ++k) _mm512_storeu_si512(xo + (i0 + k) * C + c0, r[k]);
-          }
+        dispatch(xn, [&](auto kind) {
+          constexpr SrcKind K = decltype(kind)::value;
+          for (int64_t c0 = 0; c0 < C; c0 += 16)
+            for (int64_t i0 = 0; i0 < npE; i0 += 16) {
+              __m512i r[16];
+              for (int k = 0; k < 16; ++k) r[k] = row_pairs_window<K>(xn, c0 + k, ((c0 + k) * H + yy - 1) * W, 2 * i0, W);
+              transpose16(r);
+              for (int64_t k = 0; k < std::min<int64_t>(16, npE - i0); ++k) _mm512_storeu_si512(xo + (i0 + k) * C + c0, r[k]);
+            }
+        });
         // XE from XO, the same bf16 halves one pixel over: XE[i] = (high half of XO[i - 1], low half
         // of XO[i]), XO[-1] = 0 (the left border).
         for (int64_t i = 0; i < npE; ++i)
@@ -180,7 +236,9 @@ void conv3x3_weight_grad_bf16(const float* x, const float* dz, int64_t N, const 
     parallel_for(0, panels * H, 16, [&](int64_t r0, int64_t r1) {
       for (int64_t r = r0; r < r1; ++r) {
         const int64_t pm = r / H, oh = r % H;
-        pack_rows_transposed(dzn + (pm * kMR * H + oh) * W, H * W, std::min(kMR, M - pm * kMR), W, DZ + r * np * kMR, kMR);
+        const int64_t at = n * M * H * W + (pm * kMR * H + oh) * W, rows = std::min(kMR, M - pm * kMR);
+        if (dz.h) pack_rows_transposed(dz.h + at, H * W, rows, W, DZ + r * np * kMR, kMR);
+        else pack_rows_transposed(dz.f + at, H * W, rows, W, DZ + r * np * kMR, kMR);
       }
     });
     parallel_for(0, G * jblocks, 1, [&](int64_t t0, int64_t t1) {
@@ -250,8 +308,9 @@ void check_weights(const ConvShape& s, const std::vector<uint32_t>& wp, int64_t 
 }
 }  // namespace
 
-void conv3x3_direct_bf16_rows(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
-                              const OutputStage& ep, int64_t r0, int64_t r1, float* y) {
+namespace {
+void direct_rows(const Bf16Source& x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
+                 const OutputStage& ep, int64_t r0, int64_t r1, float* y) {
   check_weights(s, wp, M);
   const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W);
   if (r0 < 0 || r1 < r0 || r1 > H) fail("conv3x3_direct_bf16", "rows [", r0, ", ", r1, ") outside [0, ", H, "]");
@@ -269,13 +328,24 @@ void conv3x3_direct_bf16_rows(const float* x, const ConvShape& s, const std::vec
     }
   });
 }
+}  // namespace
+
+void conv3x3_direct_bf16_rows(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
+                              const OutputStage& ep, int64_t r0, int64_t r1, float* y) {
+  direct_rows(Bf16Source(x), s, wp, M, ep, r0, r1, y);
+}
 
 void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
+                         const float* bias, bool relu, float* y) {
+  conv3x3_direct_bf16(Bf16Source(x), s, wp, M, bias, relu, y);
+}
+
+void conv3x3_direct_bf16(const Bf16Source& x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
                          const float* bias, bool relu, float* y) {
   OutputStage ep;
   ep.bias = bias;
   ep.relu = relu;
-  conv3x3_direct_bf16_rows(x, s, wp, M, ep, 0, s.H, y);
+  direct_rows(x, s, wp, M, ep, 0, s.H, y);
 }
 
 void conv3x3_direct_bf16_runs(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
@@ -295,7 +365,7 @@ void conv3x3_direct_bf16_runs(const float* x, const ConvShape& s, const std::vec
   if (chunks.empty()) return;
   TensorT<int32_t> buf = TensorT<int32_t>::empty({H + 2, C2, Wp});
   uint32_t* X2 = reinterpret_cast<uint32_t*>(buf.data());
-  pack_input(x, s.C, H, W, 0, H + 2, X2);
+  pack_input(Bf16Source(x), s.C, H, W, 0, H + 2, X2);
   parallel_for(0, static_cast<int64_t>(chunks.size()), 4, [&](int64_t i0, int64_t i1) {
     for (int64_t i = i0; i < i1; ++i) {
       const auto& c = chunks[static_cast<size_t>(i)];
@@ -312,9 +382,16 @@ bool conv3x3_weight_grad_bf16_supported(const ConvShape&) { return false; }
 void conv3x3_weight_grad_bf16(const float*, const float*, int64_t, const ConvShape&, int64_t, float*) {
   fail("conv3x3_weight_grad_bf16", "built without AVX512_BF16 (check conv3x3_weight_grad_bf16_supported first)");
 }
+void conv3x3_weight_grad_bf16(const Bf16Source&, const Bf16Source&, int64_t, const ConvShape&, int64_t, float*) {
+  fail("conv3x3_weight_grad_bf16", "built without AVX512_BF16 (check conv3x3_weight_grad_bf16_supported first)");
+}
 
 void conv3x3_direct_bf16(const float*, const ConvShape&, const std::vector<uint32_t>&, int64_t, const float*, bool,
                          float*) {
+  fail("conv3x3_direct_bf16", "built without AVX512_BF16 (check conv3x3_direct_bf16_supported first)");
+}
+void conv3x3_direct_bf16(const Bf16Source&, const ConvShape&, const std::vector<uint32_t>&, int64_t, const float*,
+                         bool, float*) {
   fail("conv3x3_direct_bf16", "built without AVX512_BF16 (check conv3x3_direct_bf16_supported first)");
 }
 void conv3x3_direct_bf16_rows(const float*, const ConvShape&, const std::vector<uint32_t>&, int64_t,

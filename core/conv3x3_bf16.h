@@ -15,6 +15,26 @@
 
 namespace evn {
 
+// An operand of the kernels below in the form training keeps it: [N, C, H, W] as fp32 or as bf16
+// bits, read through an optional per-channel affine v = fma(x, scale[c], shift[c]) (a BatchNorm
+// output recomputed from its saved input, bit for bit as affine_channels computes it; the zero
+// border stays zero) and rounded to bf16 once while packing: no fp32 copy is ever made.
+struct Bf16Source {
+  const float* f = nullptr;      // fp32 values, or
+  const uint16_t* h = nullptr;   // bf16 bits
+  const float* scale = nullptr;  // [C], with shift, or neither
+  const float* shift = nullptr;
+  Bf16Source() = default;
+  explicit Bf16Source(const float* x, const float* sc = nullptr, const float* sh = nullptr) : f(x), scale(sc), shift(sh) {}
+  explicit Bf16Source(const uint16_t* x, const float* sc = nullptr, const float* sh = nullptr) : h(x), scale(sc), shift(sh) {}
+  Bf16Source offset(int64_t values) const {  // the same source from value `values` on (an image)
+    Bf16Source o = *this;
+    if (f) o.f += values;
+    if (h) o.h += values;
+    return o;
+  }
+};
+
 // 3x3, stride 1, padding 1, and the AVX512_BF16 kernel compiled in.
 bool conv3x3_direct_bf16_supported(const ConvShape& s);
 
@@ -30,6 +50,8 @@ void pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C, bool transp
 
 // One image: x [C, H, W] -> y [M, H, W] (row stride W), parallel over output row chunks.
 void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<uint32_t>& wpacked, int64_t M,
+                         const float* bias, bool relu, float* y);
+void conv3x3_direct_bf16(const Bf16Source& x, const ConvShape& s, const std::vector<uint32_t>& wpacked, int64_t M,
                          const float* bias, bool relu, float* y);
 
 // With the inference output stage (core/output_stage.h) fused: output rows [r0, r1) only (only
@@ -50,5 +72,8 @@ void conv3x3_direct_bf16_runs(const float* x, const ConvShape& s, const std::vec
 // rows are split into 8 fixed groups summed in order: the same bits at any thread count.
 bool conv3x3_weight_grad_bf16_supported(const ConvShape& s);
 void conv3x3_weight_grad_bf16(const float* x, const float* dz, int64_t N, const ConvShape& s, int64_t M, float* dw);
+// x and dz in any form (dz without an affine).
+void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t N, const ConvShape& s, int64_t M,
+                              float* dw);
 
 }  // namespace evn

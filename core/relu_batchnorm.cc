@@ -133,9 +133,9 @@ DzMap<T> channel_backward(int64_t c, const double* local, const double* global, 
 }
 }  // namespace
 
-template <class T, class R>
+template <class T, class R, class D>
 void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, const TensorT<T>& gamma,
-                                   const TensorT<T>& mean, const TensorT<T>& invstd, TensorT<T>& dz,
+                                   const TensorT<T>& mean, const TensorT<T>& invstd, TensorT<D>& dz,
                                    TensorT<T>& dgamma, TensorT<T>& dbeta, TensorT<T>* dbias) {
   const char* op = "relu_batchnorm_train_backward";
   check_ndim(op, "activation", r, 4);
@@ -163,7 +163,7 @@ void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, co
         for (int64_t n = 0; n < N; ++n) {
           const R* rp = r.data() + (n * C + c) * HW;
           const T* d = dy.data() + (n * C + c) * HW;
-          T* o = dz.data() + (n * C + c) * HW;
+          D* o = dz.data() + (n * C + c) * HW;
           plane_dz(d, rp, HW, f, o, dbias ? &sdz : nullptr);
         }
         if (dbias) (*dbias)[c] = static_cast<T>(sdz);
@@ -236,6 +236,8 @@ template void relu_batchnorm_pool_train_backward<float, float, float>(const Tens
     const Tensor&, const Tensor&, const Tensor&, Tensor&, Tensor&, Tensor&, Tensor*);
 template void relu_batchnorm_pool_train_backward<float, uint16_t, uint16_t>(const TensorT<uint16_t>&, const Tensor&,
     const TensorT<uint8_t>&, const Tensor&, const Tensor&, const Tensor&, TensorT<uint16_t>&, Tensor&, Tensor&, Tensor*);
+template void relu_batchnorm_pool_train_backward<float, float, uint16_t>(const Tensor&, const Tensor&,
+    const TensorT<uint8_t>&, const Tensor&, const Tensor&, const Tensor&, TensorT<uint16_t>&, Tensor&, Tensor&, Tensor*);
 template void relu_batchnorm_pool_train_backward<float, uint16_t, float>(const TensorT<uint16_t>&, const Tensor&,
     const TensorT<uint8_t>&, const Tensor&, const Tensor&, const Tensor&, Tensor&, Tensor&, Tensor&, Tensor*);
 template void relu_batchnorm_pool_train_backward<double, double, double>(const TensorD&, const TensorD&,
@@ -243,13 +245,20 @@ template void relu_batchnorm_pool_train_backward<double, double, double>(const T
 template void affine_channels<float>(const float*, int64_t, int64_t, int64_t, const float*, const float*, float*);
 template void affine_channels<uint16_t>(const uint16_t*, int64_t, int64_t, int64_t, const float*, const float*, float*);
 
-template void relu_batchnorm_train_backward<float, float>(const Tensor&, const Tensor&, const Tensor&, const Tensor&,
-                                                          const Tensor&, Tensor&, Tensor&, Tensor&, Tensor*);
-template void relu_batchnorm_train_backward<float, uint16_t>(const TensorT<uint16_t>&, const Tensor&, const Tensor&,
-                                                             const Tensor&, const Tensor&, Tensor&, Tensor&, Tensor&,
-                                                             Tensor*);
-template void relu_batchnorm_train_backward<double, double>(const TensorD&, const TensorD&, const TensorD&,
-                                                            const TensorD&, const TensorD&, TensorD&, TensorD&,
-                                                            TensorD&, TensorD*);
+template void relu_batchnorm_train_backward<float, float, float>(const Tensor&, const Tensor&, const Tensor&,
+                                                                 const Tensor&, const Tensor&, Tensor&, Tensor&,
+                                                                 Tensor&, Tensor*);
+template void relu_batchnorm_train_backward<float, uint16_t, float>(const TensorT<uint16_t>&, const Tensor&,
+                                                                    const Tensor&, const Tensor&, const Tensor&,
+                                                                    Tensor&, Tensor&, Tensor&, Tensor*);
+template void relu_batchnorm_train_backward<float, float, uint16_t>(const Tensor&, const Tensor&, const Tensor&,
+                                                                    const Tensor&, const Tensor&, TensorT<uint16_t>&,
+                                                                    Tensor&, Tensor&, Tensor*);
+template void relu_batchnorm_train_backward<float, uint16_t, uint16_t>(const TensorT<uint16_t>&, const Tensor&,
+                                                                       const Tensor&, const Tensor&, const Tensor&,
+                                                                       TensorT<uint16_t>&, Tensor&, Tensor&, Tensor*);
+template void relu_batchnorm_train_backward<double, double, double>(const TensorD&, const TensorD&, const TensorD&,
+                                                                    const TensorD&, const TensorD&, TensorD&,
+                                                                    TensorD&, TensorD&, TensorD*);
 
 }  // namespace evn

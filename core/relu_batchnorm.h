@@ -12,9 +12,10 @@
 
 namespace evn {
 
-template <class T, class R>
+// dz as D: T, or uint16_t for bf16 bits (as below); with D = T it may alias dy.
+template <class T, class R, class D>
 void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, const TensorT<T>& gamma,
-                                   const TensorT<T>& mean, const TensorT<T>& invstd, TensorT<T>& dz,
+                                   const TensorT<T>& mean, const TensorT<T>& invstd, TensorT<D>& dz,
                                    TensorT<T>& dgamma, TensorT<T>& dbeta, TensorT<T>* dbias);
 
 // The same backward when a 2x2 max-pool follows the block (its forward ran on y): g is the pooled

@@ -111,13 +111,13 @@ int run_step_bench(const StepArgs& a) {
   const evn::PeakResult peak = evn::measure_fma_peak(evn::num_threads(), 0.15, 3);
   s.step();  // warm-up: first-touch allocations and caches
   evn::reset_tensor_memory_peak();
-  std::vector<double> secs;
+  std::vector<double> secs, losses;
   evn::ag::set_op_profiling(a.profile);
   evn::Progress bar("bench step", a.steps, "steps");
   for (int i = 0; i < a.steps; ++i) {
     auto t0 = std::chrono::steady_clock::now();
     evn::ag::op_profile_mark();
-    s.step();
+    losses.push_back(s.step());
     secs.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
     bar.update(i + 1);
   }
@@ -133,6 +133,7 @@ int run_step_bench(const StepArgs& a) {
   j["seconds_per_step"] = med;
   j["seconds_min"] = *std::min_element(secs.begin(), secs.end());
   j["seconds_all"] = secs;
+  j["losses"] = losses;  // each timed step's loss: two builds that change no bits print the same
   j["gflop_per_step"] = gf;
   j["gflops"] = gf / med;
   j["peak_gflops"] = peak.gflops;

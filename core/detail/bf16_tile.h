@@ -28,6 +28,12 @@ inline __m512i row_pairs(const float* src, int64_t n) {
   return (__m512i)_mm512_cvtne2ps_pbh(hi, lo);
 }
 
+// The same from a row of bf16 bits: the pairs are its 32-bit words as they lie.
+inline __m512i row_pairs(const uint16_t* src, int64_t n) {
+  const __mmask32 m = n >= 32 ? ~__mmask32{0} : static_cast<__mmask32>((uint64_t{1} << std::max<int64_t>(n, 0)) - 1u);
+  return _mm512_maskz_loadu_epi16(m, src);
+}
+
 // r[i] = row i of a 16 x 16 block of 32-bit words; on return r[i] = column i.
 inline void transpose16(__m512i r[16]) {
   __m512i t[16];
@@ -55,7 +61,8 @@ inline void transpose16(__m512i r[16]) {
 
 // Pairs q in [0, K2) of `rows` contiguous rows (row r at X + r * ld, K floats) written transposed:
 // P[q * width + r], for a group of min(16, width) lanes; lanes from `rows` to the group's end are zero.
-inline void pack_rows_transposed(const float* X, int64_t ld, int64_t rows, int64_t K, uint32_t* P, int64_t width) {
+template <class T>  // float, or uint16_t (bf16 bits)
+inline void pack_rows_transposed(const T* X, int64_t ld, int64_t rows, int64_t K, uint32_t* P, int64_t width) {
   const int64_t K2 = (K + 1) / 2;
   for (int64_t q0 = 0; q0 < K2; q0 += 16) {
     __m512i r[16];

@@ -22,6 +22,7 @@
 #include "core/parallel.h"
 #include "core/precision.h"
 #include "core/reference/reference.h"
+#include "core/relu_batchnorm.h"
 #include "tests/common/conv_cases.h"
 #include "tests/common/test_util.h"
 
@@ -294,6 +295,88 @@ TEST(Conv3x3DirectBf16, RowsAndPixelsEqualTheWholeImage) {
         ASSERT_EQ(some[i], listed[static_cast<size_t>(p)] ? whole[i] : 7.f) << "pixels, W " << W << " at " << i;
       }
   }
+}
+
+// The operand forms training keeps (Bf16Source): bf16 bits, and a per-channel affine over bits or
+// floats, give exactly the fp32 entry points' results on the values they describe (the affine
+// materialized with affine_channels' fma, the bits widened exactly). Odd C (a zero half pair),
+// W >= 64 and C % 16 == 0 for grad-weight, odd W, two images; shift != 0 checks the zero border
+// stays zero after the affine.
+TEST(Conv2dBf16, SourceFormsEqualTheFloatCalls) {
+  if (!bf16_packed_available()) GTEST_SKIP() << "no AVX512_BF16 kernel in this build";
+  Rng rng(37);
+  for (auto [C, W] : std::vector<std::pair<int64_t, int64_t>>{{17, 44}, {32, 67}, {16, 64}}) {
+    const int64_t N = 2, H = 9, M = 24;
+    const Shape xs{N, C, H, W};
+    Tensor xf = test::random_tensor<float>(xs, rng), w = test::random_tensor<float>({M, C, 3, 3}, rng);
+    Tensor b = test::random_tensor<float>({M}, rng), dyf = test::random_tensor<float>({N, M, H, W}, rng);
+    Tensor sc = test::random_tensor<float>({C}, rng, 0.5, 1.5), sh = test::random_tensor<float>({C}, rng, 0.2, 1.0);
+    TensorT<uint16_t> xh = TensorT<uint16_t>::empty(xs), dyh = TensorT<uint16_t>::empty(dyf.shape());
+    floats_to_bf16(xf.data(), xf.numel(), xh.data());
+    floats_to_bf16(dyf.data(), dyf.numel(), dyh.data());
+    Tensor xhf(xs), dyhf(dyf.shape()), affh(xs), afff(xs);  // the values the sources describe
+    for (int64_t i = 0; i < xhf.numel(); ++i) xhf[i] = bf16_to_float(xh[i]);
+    for (int64_t i = 0; i < dyhf.numel(); ++i) dyhf[i] = bf16_to_float(dyh[i]);
+    affine_channels(xh.data(), N, C, H * W, sc.data(), sh.data(), affh.data());
+    affine_channels(xf.data(), N, C, H * W, sc.data(), sh.data(), afff.data());
+    const Conv2dParams p = Conv2dParams::same3x3();
+    const std::string tag = "C " + std::to_string(C) + " W " + std::to_string(W);
+    struct Form {
+      Bf16Source src;
+      const Tensor* values;
+      const char* name;
+    };
+    const std::vector<Form> forms{{Bf16Source(xf.data()), &xf, "fp32"},
+                                  {Bf16Source(xh.data()), &xhf, "bf16"},
+                                  {Bf16Source(xh.data(), sc.data(), sh.data()), &affh, "bf16 affine"},
+                                  {Bf16Source(xf.data(), sc.data(), sh.data()), &afff, "fp32 affine"}};
+    for (const Form& f : forms) {
+      Tensor want(dyf.shape()), got(dyf.shape());
+      conv2d_forward(*f.values, w, &b, p, want, Precision::kBf16, /*relu=*/true);
+      conv2d_forward_bf16(f.src, xs, w, &b, got, /*relu=*/true);
+      EXPECT_TRUE(test::all_close(got, want, 0, 0)) << "forward, " << f.name << ", " << tag;
+      if (conv2d_bf16_direct_weight_grad(xs, w.shape(), p)) {
+        Tensor dww(w.shape()), dwg(w.shape());
+        conv2d_backward_weight<float>(*f.values, dyhf, p, dww, nullptr, Precision::kBf16);
+        conv2d_backward_weight_bf16(f.src, Bf16Source(dyh.data()), xs, dwg);
+        EXPECT_TRUE(test::all_close(dwg, dww, 0, 0)) << "grad-weight, " << f.name << ", " << tag;
+        conv2d_backward_weight_bf16(f.src, Bf16Source(dyf.data()), xs, dwg);  // fp32 dy rounds to the same bits
+        EXPECT_TRUE(test::all_close(dwg, dww, 0, 0)) << "grad-weight (fp32 dy), " << f.name << ", " << tag;
+      }
+    }
+    Tensor dxw(xs), dxg(xs);
+    conv2d_backward_input(dyhf, w, p, dxw, Precision::kBf16);
+    conv2d_backward_input_bf16(Bf16Source(dyh.data()), w, dxg);
+    EXPECT_TRUE(test::all_close(dxg, dxw, 0, 0)) << "grad-input, " << tag;
+  }
+  // The boundary: a shape the direct path does not take fails with the shapes named.
+  Tensor y({1, 4, 8, 8});
+  EXPECT_THROW(conv2d_forward_bf16(Bf16Source(y.data()), Shape{1, 4, 8, 8}, Tensor({4, 4, 1, 1}), nullptr, y, false),
+               std::runtime_error);
+  EXPECT_FALSE(conv2d_bf16_direct_weight_grad(Shape{1, 17, 8, 80}, Shape{4, 17, 3, 3}, Conv2dParams::same3x3()));
+  EXPECT_FALSE(conv2d_bf16_direct_weight_grad(Shape{1, 16, 8, 32}, Shape{4, 16, 3, 3}, Conv2dParams::same3x3()));
+}
+
+// relu_batchnorm_*_backward writing dz as bf16 bits gives exactly the fp32 dz rounded (and the same
+// per-channel gradients): what the direct kernels then read.
+TEST(ReluBatchNormBf16, Bf16DzIsTheFloatDzRounded) {
+  if (!bf16_packed_available()) GTEST_SKIP() << "no AVX512_BF16 kernel in this build";
+  Rng rng(38);
+  const int64_t N = 2, C = 5, H = 6, W = 37;
+  Tensor r = test::random_tensor<float>({N, C, H, W}, rng, -1, 1), dy = test::random_tensor<float>(r.shape(), rng);
+  for (int64_t i = 0; i < r.numel(); ++i) r[i] = std::max(r[i], 0.f);
+  TensorT<uint16_t> rh = TensorT<uint16_t>::empty(r.shape());
+  floats_to_bf16(r.data(), r.numel(), rh.data());
+  Tensor g = test::random_tensor<float>({C}, rng, 0.5, 1.5), mean = test::random_tensor<float>({C}, rng, 0, 0.5),
+         is = test::random_tensor<float>({C}, rng, 0.5, 2);
+  Tensor dzf(r.shape()), dg1({C}), db1({C}), dbias1({C}), dg2({C}), db2({C}), dbias2({C});
+  TensorT<uint16_t> dzh = TensorT<uint16_t>::empty(r.shape());
+  relu_batchnorm_train_backward(rh, dy, g, mean, is, dzf, dg1, db1, &dbias1);
+  relu_batchnorm_train_backward(rh, dy, g, mean, is, dzh, dg2, db2, &dbias2);
+  for (int64_t i = 0; i < dzf.numel(); ++i) ASSERT_EQ(dzh[i], float_to_bf16(dzf[i])) << "at " << i;
+  EXPECT_TRUE(test::all_close(dg1, dg2, 0, 0));
+  EXPECT_TRUE(test::all_close(db1, db2, 0, 0));
+  EXPECT_TRUE(test::all_close(dbias1, dbias2, 0, 0));
 }
 
 TEST(Precision, ParsesNamesAndRejectsDoubleBf16) {
