@@ -357,7 +357,7 @@ bool conv2d_bf16_direct(const Shape& xs, const Shape& ws, const Conv2dParams& p)
 
 bool conv2d_bf16_direct_weight_grad(const Shape& xs, const Shape& ws, const Conv2dParams& p) {
   return conv2d_bf16_direct(xs, ws, p) &&
-         conv3x3_weight_grad_bf16_supported(ConvShape{xs[1], xs[2], xs[3], 3, 3, 1, 1, 1, 1}) && xs[3] >= 64;
+         conv3x3_weight_grad_bf16_supported(ConvShape{xs[1], xs[2], xs[3], 3, 3, 1, 1, 1, 1}) && xs[3] >= 16;
 }
 
 void conv2d_forward_bf16(const Bf16Source& x, const Shape& xs, const Tensor& w, const Tensor* b, Tensor& y, bool relu) {
@@ -387,7 +387,7 @@ void conv2d_backward_weight_bf16(const Bf16Source& x, const Bf16Source& dy, cons
   const char* op = "conv2d_backward_weight_bf16";
   const ConvShape s = direct_shape(op, xs, dw.shape(), Conv2dParams::same3x3());
   if (!conv2d_bf16_direct_weight_grad(xs, dw.shape(), Conv2dParams::same3x3()))
-    fail(op, "needs C % 16 == 0 and W >= 64; got input ", shape_str(xs));
+    fail(op, "needs C % 16 == 0 and W >= 16; got input ", shape_str(xs));
   conv3x3_weight_grad_bf16(x, dy, xs[0], s, dw.dim(0), dw.data());
 }
 

@@ -190,7 +190,10 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
   if (!conv3x3_weight_grad_bf16_supported(s)) fail("conv3x3_weight_grad_bf16", "needs 3x3, stride 1, padding 1, C % 16 == 0; C = ", s.C);
   if (dz.scale) fail("conv3x3_weight_grad_bf16", "dz through an affine is not supported");
   const int64_t C = s.C, H = s.H, W = s.W, np = (W + 1) / 2, npE = np + 1, J = 9 * C;
-  const int64_t panels = (M + kMR - 1) / kMR, jblocks = J / kNR, G = std::min<int64_t>(8, H);
+  const int64_t panels = (M + kMR - 1) / kMR, jblocks = J / kNR;
+  // Row groups: fixed by the shape (so the bits do not depend on the thread count), about 2048
+  // pixels or more each, at most 8: enough tasks for the threads, few partials to sum.
+  const int64_t G = std::clamp<int64_t>(H * W / 2048, 1, std::min<int64_t>(8, H));
   // Pair layouts of one image: XO[1 + y][i][c] = (x[c][y][2i], x[c][y][2i + 1]) and XE the same
   // one pixel to the left, (x[c][y][2i - 1], x[c][y][2i]); rows 0 and H + 1 zero. Tap kw reads
   // XE at i = p (kw 0), XO at p (kw 1), XE at p + 1 (kw 2) for output pixels (2p, 2p + 1).
@@ -200,7 +203,7 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
   uint32_t* XO = reinterpret_cast<uint32_t*>(xo_buf.data());
   uint32_t* DZ = reinterpret_cast<uint32_t*>(dz_buf.data());
   std::vector<Tensor> partial;
-  // Not zero-filled: each group's first row of the first image stores its tile, the rest add to it.
+  // Not zero-filled: each group's tile of the first image is stored, the later images' add to it.
   for (int64_t g = 0; g < G; ++g) partial.push_back(Tensor::empty({panels * kMR, J}));
   for (int64_t n = 0; n < N; ++n) {
     const Bf16Source xn = x.offset(n * C * H * W);
@@ -252,17 +255,19 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
           src[v] = (kw == 1 ? XO : XE) + (kw == 2 ? 1 : 0) * C + c0;
         }
         float* out = partial[static_cast<size_t>(g)].data() + jb * kNR;
-        for (int64_t oh = H * g / G; oh < H * (g + 1) / G; ++oh)
-          for (int64_t pm = 0; pm < panels; ++pm) {
-            detail::Tile8x48 tile;
-            const uint32_t* a = DZ + (pm * H + oh) * np * kMR;
+        // The tile sums the group's rows in registers (one store per panel and image): on small
+        // maps a row is only np pair steps, too few to pay for a store and reload each.
+        for (int64_t pm = 0; pm < panels; ++pm) {
+          detail::Tile8x48 tile;
+          const uint32_t* a = DZ + (pm * H + H * g / G) * np * kMR;  // the group's rows are contiguous
+          for (int64_t oh = H * g / G; oh < H * (g + 1) / G; ++oh) {
             const uint32_t* b0 = src[0] + (oh + kh[0]) * npE * C;
             const uint32_t* b1 = src[1] + (oh + kh[1]) * npE * C;
             const uint32_t* b2 = src[2] + (oh + kh[2]) * npE * C;
             for (int64_t p = 0; p < np; ++p, a += kMR, b0 += C, b1 += C, b2 += C) tile.step(a, b0, b1, b2);
-            const bool first = n == 0 && oh == H * g / G;
-            tile.store(out + pm * kMR * J, J, std::min(kMR, M - pm * kMR), kNR, nullptr, !first, false);
           }
+          tile.store(out + pm * kMR * J, J, std::min(kMR, M - pm * kMR), kNR, nullptr, n > 0, false);
+        }
       }
     });
   }

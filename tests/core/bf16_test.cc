@@ -192,7 +192,7 @@ TEST(Conv2dBf16, ForwardAndBackwardWithinTheDerivedBound) {
   // The fp32 convolution sweep plus the event branch's 64 -> 64 shape.
   std::vector<ConvCase> cases = test::conv_cases();
   cases.push_back({1, 64, 24, 20, 64, 3, 1, 1});
-  // The direct grad-weight kernel (C a multiple of 16, width >= 64): odd widths (a half pair at
+  // The direct grad-weight kernel (C a multiple of 16, width >= 16): odd widths (a half pair at
   // each row's end), M not a multiple of 8, several images, more rows than row groups.
   cases.push_back({2, 16, 3, 67, 13, 3, 1, 1});
   cases.push_back({1, 32, 11, 64, 8, 3, 1, 1});
@@ -233,7 +233,7 @@ TEST(Conv2dBf16, ForwardAndBackwardWithinTheDerivedBound) {
 }
 
 TEST(Conv2dBf16, BitIdenticalAcrossThreadCounts) {
-  for (int64_t C : {17, 32}) {  // 32: the direct grad-weight kernel (width >= 64)
+  for (int64_t C : {17, 32}) {  // 32: the direct grad-weight kernel (width >= 16)
   Rng rng(35);
   const int64_t W = C == 32 ? 70 : 44;
   Tensor x = test::random_tensor<float>({2, C, 40, W}, rng), w = test::random_tensor<float>({64, C, 3, 3}, rng);
@@ -300,7 +300,7 @@ TEST(Conv3x3DirectBf16, RowsAndPixelsEqualTheWholeImage) {
 // The operand forms training keeps (Bf16Source): bf16 bits, and a per-channel affine over bits or
 // floats, give exactly the fp32 entry points' results on the values they describe (the affine
 // materialized with affine_channels' fma, the bits widened exactly). Odd C (a zero half pair),
-// W >= 64 and C % 16 == 0 for grad-weight, odd W, two images; shift != 0 checks the zero border
+// W >= 16 and C % 16 == 0 for grad-weight, odd W, two images; shift != 0 checks the zero border
 // stays zero after the affine.
 TEST(Conv2dBf16, SourceFormsEqualTheFloatCalls) {
   if (!bf16_packed_available()) GTEST_SKIP() << "no AVX512_BF16 kernel in this build";
@@ -354,7 +354,8 @@ TEST(Conv2dBf16, SourceFormsEqualTheFloatCalls) {
   EXPECT_THROW(conv2d_forward_bf16(Bf16Source(y.data()), Shape{1, 4, 8, 8}, Tensor({4, 4, 1, 1}), nullptr, y, false),
                std::runtime_error);
   EXPECT_FALSE(conv2d_bf16_direct_weight_grad(Shape{1, 17, 8, 80}, Shape{4, 17, 3, 3}, Conv2dParams::same3x3()));
-  EXPECT_FALSE(conv2d_bf16_direct_weight_grad(Shape{1, 16, 8, 32}, Shape{4, 16, 3, 3}, Conv2dParams::same3x3()));
+  EXPECT_FALSE(conv2d_bf16_direct_weight_grad(Shape{1, 16, 8, 12}, Shape{4, 16, 3, 3}, Conv2dParams::same3x3()));
+  EXPECT_TRUE(conv2d_bf16_direct_weight_grad(Shape{1, 16, 8, 32}, Shape{4, 16, 3, 3}, Conv2dParams::same3x3()));
 }
 
 // relu_batchnorm_*_backward writing dz as bf16 bits gives exactly the fp32 dz rounded (and the same
