@@ -37,13 +37,14 @@ namespace {
 // PyTorch spending 421 s of system time in allocation churn). Small blocks go to malloc.
 // Bounded (set_block_cache_bounded, the lean activation memory): the cache never holds memory beyond
 // the high-water mark of live large blocks; a miss that would push live + cached past it first frees
-// cached blocks (largest first), so the cache adds no peak RSS, paid in fresh pages on misses
-// (measured: ~90 per batch-32 step). Unbounded (default): every size is kept, no misses in a
+// cached blocks (largest first), so the cache adds no peak RSS, paid in fresh pages on misses; a
+// request a larger cached block can hold is served by cutting that block to size instead. Unbounded (default): every size is kept, no misses in a
 // repeating step.
 class BlockCache {
  public:
   static constexpr size_t kMinBytes = size_t{256} << 10;
   static constexpr size_t kHugeBytes = size_t{2} << 20;
+  static constexpr size_t kPage = 4096;
   // At most 8 GiB of the 24 GiB machine; EVN_BLOCK_CACHE_MB overrides (0: no cache, every block
   // goes back to malloc: the smallest footprint, paid in page faults).
   const size_t kMaxCached = [] {
@@ -61,6 +62,22 @@ class BlockCache {
         cached_ -= bytes;
         note_live(bytes);
         return p;
+      }
+      if (bounded.load(std::memory_order_relaxed)) {
+        // The smallest cached block that holds the request, cut to size (its tail goes back to the
+        // system): pages already resident instead of fresh ones to fault and zero, and no more
+        // memory than before. munmap of the block later covers the rounded-up size it has.
+        auto fit = free_.lower_bound(bytes);
+        if (fit != free_.end()) {
+          char* q = static_cast<char*>(fit->second);
+          const size_t have = fit->first, keep = (bytes + kPage - 1) / kPage * kPage;
+          free_.erase(fit);
+          cached_ -= have;
+          if (have > keep) munmap(q + keep, have - keep);
+          ++stats_.splits;
+          note_live(bytes);
+          return q;
+        }
       }
       ++stats_.misses;
       // Make room under the high-water mark before taking fresh pages.
@@ -127,6 +144,7 @@ class BlockCache {
     std::lock_guard<std::mutex> lock(mu_);
     stats_.peak_live = live_;
     stats_.misses = 0;
+    stats_.splits = 0;
   }
 
  private:

@@ -150,6 +150,7 @@ int run_step_bench(const StepArgs& a) {
   const evn::TensorMemoryStats ms = evn::tensor_memory_stats();
   j["peak_tensor_bytes"] = ms.peak_live;
   j["allocation_misses_per_step"] = static_cast<double>(ms.misses) / std::max(1, a.steps);
+  j["allocation_splits_per_step"] = static_cast<double>(ms.splits) / std::max(1, a.steps);
   evn::ag::set_op_profiling(false);
   const std::vector<evn::ag::OpProfileRow> prof = evn::ag::op_profile();
   double in_ops = 0;

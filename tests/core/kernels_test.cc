@@ -49,9 +49,19 @@ TEST(TensorMemory, CacheReusesSizesAndBoundedNeverExceedsTheLivePeak) {
   { Tensor c = Tensor::empty({(1 << 20) + 1024}); }  // the same size again: served from the cache
   EXPECT_EQ(tensor_memory_stats().misses, 1u);
   EXPECT_EQ(tensor_memory_stats().live_bytes, base);
+  {
+    // A smaller size: the cached block cut to it (resident pages, its tail returned), not a miss.
+    Tensor e = Tensor::empty({1 << 19});
+    for (int64_t i = 0; i < e.numel(); ++i) e[i] = 1.f;  // the kept part is writable
+    const TensorMemoryStats s = tensor_memory_stats();
+    EXPECT_EQ(s.misses, 1u);
+    EXPECT_EQ(s.splits, 1u);
+    EXPECT_EQ(s.cached_bytes, 0u);
+    EXPECT_EQ(s.live_bytes - base, size_t{2} << 20);
+  }
   set_block_cache_bounded(false);
   { Tensor d = Tensor::empty({(1 << 20) + 2048}); }  // unbounded: the other size stays cached beside it
-  EXPECT_GE(tensor_memory_stats().cached_bytes, (size_t{4} << 20) * 2);
+  EXPECT_GE(tensor_memory_stats().cached_bytes, (size_t{2} << 20) + (size_t{4} << 20));
 }
 
 TEST(Gemm, MatchesReferenceAllTransposes) {
