@@ -47,11 +47,14 @@ def main():
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--evnexus", default="build/evnexus")
+    ap.add_argument("--lean", action="store_true", help="also run EvNexus bf16 with --memory lean (bf16_lean)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
-    ev = {p: tc.ours([a.evnexus, "bench", "step", "--batch", str(a.batch), "--height", str(a.height), "--width",
-                      str(a.width), "--steps", str(a.steps), "--threads", str(a.threads), "--precision", p, "--json"])
-          for p in ("fp32", "bf16")}
+    step = [a.evnexus, "bench", "step", "--batch", str(a.batch), "--height", str(a.height), "--width",
+            str(a.width), "--steps", str(a.steps), "--threads", str(a.threads), "--json"]
+    ev = {p: tc.ours(step + ["--precision", p]) for p in ("fp32", "bf16")}
+    if a.lean:
+        ev["bf16_lean"] = tc.ours(step + ["--precision", "bf16", "--memory", "lean"])
     torch_res = tc.torch_settings("compare_pytorch", "torch_step_seconds",
                                   [a.batch, a.height, a.width, a.steps, a.threads])
     res = tc.results(ev, torch_res, {"batch": a.batch, "height": a.height, "width": a.width, "threads": a.threads})

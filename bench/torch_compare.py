@@ -81,7 +81,7 @@ def results(ev, torch_res, extra):
     for k, (t, rss) in torch_res.items():
         res[k + "_seconds_per_step"] = t
         res[k + "_max_rss_bytes"] = rss
-    for p in ("fp32", "bf16"):
+    for p in ev:  # fp32, bf16 and any other runs of ours (bf16_lean)
         res["evnexus_" + p + "_seconds_per_step"] = ev[p]["seconds_per_step"]
         res["evnexus_" + p + "_gflops"] = ev[p]["gflops"]
         res["evnexus_" + p + "_max_rss_bytes"] = ev[p]["max_rss_bytes"]
@@ -99,7 +99,9 @@ def print_table(title, ev, torch_res):
     for k, (t, rss) in torch_res.items():
         mark = "  <- best" if k == best_name else ""
         print(f"  {k:28s} {t:8.3f} s  {gf / t:7.1f} GFLOP/s  max RSS {rss / 1e9:5.2f} GB{mark}")
-    for p in ("fp32", "bf16"):
+    best_rss = torch_res[best_name][1]
+    for p in ev:
         e = ev[p]
         print(f"  {'evnexus ' + p:28s} {e['seconds_per_step']:8.3f} s  {e['gflops']:7.1f} GFLOP/s  max RSS "
-              f"{e['max_rss_bytes'] / 1e9:5.2f} GB  {best / e['seconds_per_step']:.2f}x best torch ({e['precision']} ran)")
+              f"{e['max_rss_bytes'] / 1e9:5.2f} GB  {best / e['seconds_per_step']:.2f}x best torch ({e['precision']} ran, "
+              f"{e['max_rss_bytes'] / best_rss:.2f}x its RSS)")
