@@ -101,35 +101,20 @@ VarT<T> conv_relu_bn_train_exact(const VarT<T>& x, const VarT<T>& w, const VarT<
     Node<T>* nb = has_b ? n.parents[4].get() : nullptr;
     const int64_t C = gv.numel();
     TensorT<T> dg = TensorT<T>::empty({C}), dbeta = TensorT<T>::empty({C}), db = TensorT<T>::empty({C});
+    // bf16 3x3: dz is written as bf16 bits, which both direct kernels read as they lie (each
+    // rounded fp32 dz to the same bits while packing): half the traffic, the same result.
+    bool dz16 = false;
+    if constexpr (std::is_same_v<T, float>)
+      dz16 = half && conv2d_bf16_direct(xv.shape(), wv.shape(), p) &&
+             (!nw.requires_grad || conv2d_bf16_direct_weight_grad(xv.shape(), wv.shape(), p));
+    TensorT<uint16_t> dzh = dz16 ? TensorT<uint16_t>::empty(rs) : TensorT<uint16_t>();
+    // An fp32 dz without the pool overwrites n.grad, this node's own buffer (accumulate gives every
+    // node a private one). With the pool, n.grad is the pooled gradient and dz is new.
+    TensorT<T> dz = dz16 ? TensorT<T>() : pool ? TensorT<T>::empty(rs) : n.grad;
     if constexpr (std::is_same_v<T, float>) {
-      // bf16 3x3: dz is written as bf16 bits, which both direct kernels read as they lie (each
-      // rounded fp32 dz to the same bits while packing): half the traffic, the same result.
-      if (half && conv2d_bf16_direct(xv.shape(), wv.shape(), p) &&
-          (!nw.requires_grad || conv2d_bf16_direct_weight_grad(xv.shape(), wv.shape(), p))) {
-        TensorT<uint16_t> dzh = TensorT<uint16_t>::empty(rs);
-        if (pool) relu_batchnorm_pool_train_backward(rh, n.grad, am, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
-        else relu_batchnorm_train_backward(rh, n.grad, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
-        n.grad = TensorT<T>();
-        am = TensorT<uint8_t>();
-        rh = TensorT<uint16_t>();
-        accumulate(*n.parents[2], std::move(dg));
-        accumulate(*n.parents[3], std::move(dbeta));
-        if (nb) accumulate(*nb, std::move(db));
-        if (nw.requires_grad) {
-          TensorT<T> dw = TensorT<T>::empty(wv.shape());
-          conv2d_backward_weight_bf16(Bf16Source(xv.data()), Bf16Source(dzh.data()), xv.shape(), dw);
-          accumulate(nw, std::move(dw));
-        }
-        if (nx.requires_grad)
-          accumulate_with(nx, xv.shape(), [&](TensorT<T>& g) { conv2d_backward_input_bf16(Bf16Source(dzh.data()), wv, g); });
-        return;
-      }
-    }
-    // Without the pool, n.grad is this node's own buffer (accumulate gives every node a private
-    // one): dz overwrites it. With it, n.grad is the pooled gradient and dz is new.
-    TensorT<T> dz = pool ? TensorT<T>::empty(rs) : n.grad;
-    if constexpr (std::is_same_v<T, float>) {
-      if (pool && half) relu_batchnorm_pool_train_backward(rh, n.grad, am, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
+      if (dz16 && pool) relu_batchnorm_pool_train_backward(rh, n.grad, am, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
+      else if (dz16) relu_batchnorm_train_backward(rh, n.grad, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
+      else if (pool && half) relu_batchnorm_pool_train_backward(rh, n.grad, am, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
       else if (pool) relu_batchnorm_pool_train_backward(r, n.grad, am, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
       else if (half) relu_batchnorm_train_backward(rh, n.grad, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
       else relu_batchnorm_train_backward(r, n.grad, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
@@ -137,10 +122,9 @@ VarT<T> conv_relu_bn_train_exact(const VarT<T>& x, const VarT<T>& w, const VarT<
       if (pool) relu_batchnorm_pool_train_backward(r, n.grad, am, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
       else relu_batchnorm_train_backward(r, n.grad, gv, mean, invstd, dz, dg, dbeta, nb ? &db : nullptr);
     }
-    if (pool) {  // the pooled gradient, the argmax and r are used up
-      n.grad = TensorT<T>();
-      am = TensorT<uint8_t>();
-    }
+    // The incoming gradient (dz keeps it where it is dz), the argmax and r are used up.
+    n.grad = TensorT<T>();
+    am = TensorT<uint8_t>();
     r = TensorT<T>();
     rh = TensorT<uint16_t>();
     accumulate(*n.parents[2], std::move(dg));
@@ -148,11 +132,17 @@ VarT<T> conv_relu_bn_train_exact(const VarT<T>& x, const VarT<T>& w, const VarT<
     if (nb) accumulate(*nb, std::move(db));
     if (nw.requires_grad) {
       TensorT<T> dw = TensorT<T>::empty(wv.shape());
-      conv2d_backward_weight(xv, dz, p, dw, static_cast<TensorT<T>*>(nullptr), prec);
+      if constexpr (std::is_same_v<T, float>)
+        if (dz16) conv2d_backward_weight_bf16(Bf16Source(xv.data()), Bf16Source(dzh.data()), xv.shape(), dw);
+      if (!dz16) conv2d_backward_weight(xv, dz, p, dw, static_cast<TensorT<T>*>(nullptr), prec);
       accumulate(nw, std::move(dw));
     }
     if (nx.requires_grad)
-      accumulate_with(nx, xv.shape(), [&](TensorT<T>& g) { conv2d_backward_input(dz, wv, p, g, prec); });
+      accumulate_with(nx, xv.shape(), [&](TensorT<T>& g) {
+        if constexpr (std::is_same_v<T, float>)
+          if (dz16) return conv2d_backward_input_bf16(Bf16Source(dzh.data()), wv, g);
+        conv2d_backward_input(dz, wv, p, g, prec);
+      });
   });
 }
 }  // namespace
@@ -282,27 +272,7 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
     // Both direct kernels read dz as bf16 bits (half implies r saved as bits, av->h): dz is written
     // so whenever grad-weight runs there too.
     const bool direct_dw = direct && conv2d_bf16_direct_weight_grad(xs, wv.shape(), p);
-    if (direct && (!nw.requires_grad || direct_dw)) {
-      dzh = TensorT<uint16_t>::empty(rs);
-      if (pool) relu_batchnorm_pool_train_backward(av->h, n.grad, am, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
-      else relu_batchnorm_train_backward(av->h, n.grad, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
-      n.grad = Tensor();
-      am = TensorT<uint8_t>();
-      av.reset();
-      accumulate(*n.parents[2], std::move(dg));
-      accumulate(*n.parents[3], std::move(dbeta));
-      if (nb) accumulate(*nb, std::move(db));
-      const Bf16Source dzs(dzh.data());
-      if (nw.requires_grad) {
-        Tensor dw = Tensor::empty(wv.shape());
-        conv2d_backward_weight_bf16(xa ? source_of(*xa) : Bf16Source(xv.data()), dzs, xs, dw);
-        accumulate(nw, std::move(dw));
-      }
-      xa.reset();
-      xv = Tensor();
-      if (nx.requires_grad) accumulate_with(nx, xs, [&](Tensor& g) { conv2d_backward_input_bf16(dzs, wv, g); });
-      return;
-    }
+    const bool dz16 = direct && (!nw.requires_grad || direct_dw);
     if (pool) {
       if (av->h.defined()) {
         dzh = TensorT<uint16_t>::empty(rs);
@@ -313,6 +283,10 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
       }
       n.grad = Tensor();
       am = TensorT<uint8_t>();
+    } else if (dz16) {
+      dzh = TensorT<uint16_t>::empty(rs);
+      relu_batchnorm_train_backward(av->h, n.grad, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
+      n.grad = Tensor();
     } else {
       // n.grad is this node's own buffer (accumulate gives every node a private one): dz overwrites it.
       if (av->h.defined()) relu_batchnorm_train_backward(av->h, n.grad, gv, mean, invstd, n.grad, dg, dbeta, nb ? &db : nullptr);
@@ -344,7 +318,9 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
     };
     if (nw.requires_grad) {
       Tensor dw = Tensor::empty(wv.shape());
-      if (!chunked) {
+      if (direct_dw) {
+        conv2d_backward_weight_bf16(xa ? source_of(*xa) : Bf16Source(xv.data()), Bf16Source(dzh.data()), xs, dw);
+      } else if (!chunked) {
         conv2d_backward_weight(xv, dzf, p, dw, static_cast<Tensor*>(nullptr), prec);
       } else {
         Tensor part = Tensor::empty(wv.shape());
@@ -362,6 +338,10 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
     x_scratch = Tensor();
     if (nx.requires_grad)
       accumulate_with(nx, xs, [&](Tensor& g) {
+        if (dz16) {
+          conv2d_backward_input_bf16(Bf16Source(dzh.data()), wv, g);
+          return;
+        }
         if (!dzh.defined()) {
           conv2d_backward_input(dzf, wv, p, g, prec);
           return;
