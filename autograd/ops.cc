@@ -173,7 +173,9 @@ Bf16Source source_of(const AffineValue& a) {
 // step holds each activation once:
 // - the output is an AffineValue over r (fp32, or bf16 bits on the bf16 path): the next block reads
 //   r and the affine, and its input is recomputed per chunk of images when it needs it (forward
-//   conv, grad-weight); nothing keeps a second full-resolution copy;
+//   conv, grad-weight); nothing keeps a second full-resolution copy; the bf16 3x3 conv writes r's
+//   bits and BatchNorm's sums from its epilogue, so no fp32 r exists at all (the statistics are
+//   E[x^2] - mean^2 in double there, two passes over fp32 r elsewhere);
 // - with the pool, the full-resolution BN output exists one chunk at a time, and the backward takes
 //   the pooled gradient and the argmax straight into BN's backward (no full-resolution dy);
 // - the backward drops r once BN's backward has run, and the input once grad-weight has run, and
@@ -193,35 +195,42 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
   if (pool && (rs[2] < 2 || rs[3] < 2)) fail(op, "output ", shape_str(rs), " is smaller than 2x2");
   const int64_t k = chunk_images(std::max(C * H * W, M * rs[2] * rs[3]));
   const Tensor* bias = b.defined() ? &b.value() : nullptr;
-  Tensor r = Tensor::empty(rs);
-  // bf16 3x3: the direct kernels read the compact forms themselves (no fp32 copy, no chunks).
+  // bf16 3x3: the direct kernels read the compact forms themselves (no fp32 copy, no chunks), and
+  // the forward's epilogue writes r as bf16 bits with BatchNorm's sums: no fp32 r at all.
   const bool direct = half && conv2d_bf16_direct(xs, w.shape(), p);
-  if (have_value) {
-    conv2d_forward(x.node()->value, w.value(), bias, p, r, prec, /*relu=*/true);
-  } else if (direct) {
-    conv2d_forward_bf16(source_of(*xa), xs, w.value(), bias, r, /*relu=*/true);
-  } else {
-    Tensor scratch = Tensor::empty({std::min(k, N), C, H, W});
-    for (int64_t n0 = 0; n0 < N; n0 += k) {
-      const int64_t n1 = std::min(N, n0 + k);
-      Tensor xc = scratch.slice_batch(0, n1 - n0), rc = r.slice_batch(n0, n1);
-      xa->materialize(n0, n1, xc.data());
-      conv2d_forward(xc, w.value(), bias, p, rc, prec, /*relu=*/true);
-    }
-  }
   Tensor mean = Tensor::empty({M}), invstd = Tensor::empty({M}), scale = Tensor::empty({M}), shift = Tensor::empty({M});
-  TensorT<uint16_t> rh = half ? TensorT<uint16_t>::empty(rs) : TensorT<uint16_t>();
-  Tensor no_y;
-  batchnorm2d_train_forward(r, gamma.value(), beta.value(), bp, no_y, mean, invstd, running_mean, running_var,
-                            half ? &rh : nullptr, &scale, &shift);
   auto av = std::make_shared<AffineValue>();
   av->shape = rs;
   av->scale = scale;
   av->shift = shift;
-  if (half) av->h = rh;
-  else av->f = r;
-  r = Tensor();
-  rh = TensorT<uint16_t>();
+  if (direct) {
+    const Bf16Source src = have_value ? Bf16Source(x.node()->value.data()) : source_of(*xa);
+    TensorT<uint16_t> rh = TensorT<uint16_t>::empty(rs);
+    std::vector<double> sums;
+    conv2d_forward_bf16_stats(src, xs, w.value(), bias, rh, sums, /*relu=*/true);
+    batchnorm2d_train_stats(sums.data(), N * rs[2] * rs[3], gamma.value(), beta.value(), bp, mean, invstd,
+                            running_mean, running_var, scale, shift);
+    av->h = rh;
+  } else {
+    Tensor r = Tensor::empty(rs);
+    if (have_value) {
+      conv2d_forward(x.node()->value, w.value(), bias, p, r, prec, /*relu=*/true);
+    } else {
+      Tensor scratch = Tensor::empty({std::min(k, N), C, H, W});
+      for (int64_t n0 = 0; n0 < N; n0 += k) {
+        const int64_t n1 = std::min(N, n0 + k);
+        Tensor xc = scratch.slice_batch(0, n1 - n0), rc = r.slice_batch(n0, n1);
+        xa->materialize(n0, n1, xc.data());
+        conv2d_forward(xc, w.value(), bias, p, rc, prec, /*relu=*/true);
+      }
+    }
+    TensorT<uint16_t> rh = half ? TensorT<uint16_t>::empty(rs) : TensorT<uint16_t>();
+    Tensor no_y;
+    batchnorm2d_train_forward(r, gamma.value(), beta.value(), bp, no_y, mean, invstd, running_mean, running_var,
+                              half ? &rh : nullptr, &scale, &shift);
+    if (half) av->h = rh;
+    else av->f = r;
+  }
   Tensor out;
   TensorT<uint8_t> am;
   if (pool) {

@@ -1,5 +1,6 @@
 #include "core/batchnorm.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "core/gemm_packed_bf16.h"
@@ -120,6 +121,37 @@ void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, con
         if (running_var) {
           const double unbiased = count > 1 ? ss / (count - 1) : var;
           (*running_var)[c] = static_cast<T>((1 - p.momentum) * (*running_var)[c] + p.momentum * unbiased);
+        }
+      });
+}
+
+void batchnorm2d_train_stats(const double* sums, int64_t count, const Tensor& gamma, const Tensor& beta,
+                             const BatchNormParams& p, Tensor& mean, Tensor& invstd, Tensor* running_mean,
+                             Tensor* running_var, Tensor& scale, Tensor& shift) {
+  const char* op = "batchnorm2d_train_stats";
+  p.check();
+  const int64_t C = gamma.numel();
+  for (const Tensor* v : {&beta, static_cast<const Tensor*>(&mean), static_cast<const Tensor*>(&invstd),
+                          static_cast<const Tensor*>(&scale), static_cast<const Tensor*>(&shift)})
+    check_shape(op, "per-channel", *v, {C});
+  if (running_mean) check_shape(op, "running_mean", *running_mean, {C});
+  if (running_var) check_shape(op, "running_var", *running_var, {C});
+  if (count < 2 && running_var && !channel_sum_reducer())
+    fail(op, "expected more than 1 value per channel in training, got ", count);
+  detail::channel_pass<2>(
+      C, static_cast<double>(count), [&](int64_t c, double* s) { s[0] = sums[2 * c], s[1] = sums[2 * c + 1]; },
+      [&](int64_t c, const double*, const double* g, double n) {
+        const double mu = g[0] / n, var = std::max(0.0, g[1] / n - mu * mu);
+        const double is = 1.0 / std::sqrt(var + p.eps);
+        mean[c] = static_cast<float>(mu);
+        invstd[c] = static_cast<float>(is);
+        // The same expressions as batchnorm2d_train_forward's affine.
+        scale[c] = static_cast<float>(gamma[c] * is);
+        shift[c] = static_cast<float>(beta[c] - mu * gamma[c] * is);
+        if (running_mean) (*running_mean)[c] = static_cast<float>((1 - p.momentum) * (*running_mean)[c] + p.momentum * mu);
+        if (running_var) {
+          const double unbiased = n > 1 ? var * n / (n - 1) : var;
+          (*running_var)[c] = static_cast<float>((1 - p.momentum) * (*running_var)[c] + p.momentum * unbiased);
         }
       });
 }

@@ -37,6 +37,15 @@ void batchnorm2d_train_forward(const TensorT<T>& x, const TensorT<T>& gamma, con
                                TensorT<T>* scale = nullptr, TensorT<T>* shift = nullptr,
                                TensorT<T>* pooled = nullptr, TensorT<uint8_t>* argmax = nullptr);
 
+// The train-mode statistics from per-channel sums [C][2] (sum, sum of squares) of the `count`
+// values per channel this process holds (the bf16 conv epilogue's, conv2d_forward_bf16_stats):
+// mean, invstd, the affine (scale, shift) and the running stats as batchnorm2d_train_forward
+// defines them, with the biased variance E[x^2] - mean^2 in double (one reduction when
+// data-parallel). float only.
+void batchnorm2d_train_stats(const double* sums, int64_t count, const Tensor& gamma, const Tensor& beta,
+                             const BatchNormParams& p, Tensor& mean, Tensor& invstd, Tensor* running_mean,
+                             Tensor* running_var, Tensor& scale, Tensor& shift);
+
 // Backward of the train-mode forward, from its output y (xhat = (y - beta) / gamma is not used:
 // we take x, mean and invstd so gamma = 0 stays exact).
 template <class T>

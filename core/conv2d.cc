@@ -372,6 +372,21 @@ void conv2d_forward_bf16(const Bf16Source& x, const Shape& xs, const Tensor& w, 
     conv3x3_direct_bf16(x.offset(n * s.C * s.H * s.W), s, wp, M, b ? b->data() : nullptr, relu, y.data() + n * M * s.H * s.W);
 }
 
+void conv2d_forward_bf16_stats(const Bf16Source& x, const Shape& xs, const Tensor& w, const Tensor* b,
+                               TensorT<uint16_t>& y16, std::vector<double>& sums, bool relu) {
+  const char* op = "conv2d_forward_bf16_stats";
+  const ConvShape s = direct_shape(op, xs, w.shape(), Conv2dParams::same3x3());
+  const int64_t N = xs[0], M = w.dim(0);
+  check_shape(op, "output", y16, {N, M, s.H, s.W});
+  if (b) check_shape(op, "bias", *b, {M});
+  auto& wp = scratch<uint32_t, 5>(static_cast<size_t>(conv3x3_weights_bf16_words(M, s.C)));
+  pack_conv3x3_weights_bf16(w.data(), M, s.C, false, wp.data());
+  sums.assign(static_cast<size_t>(2 * M), 0.0);
+  for (int64_t n = 0; n < N; ++n)
+    conv3x3_direct_bf16_stats(x.offset(n * s.C * s.H * s.W), s, wp, M, b ? b->data() : nullptr, relu,
+                              y16.data() + n * M * s.H * s.W, sums.data());
+}
+
 void conv2d_backward_input_bf16(const Bf16Source& dy, const Tensor& w, Tensor& dx) {
   const char* op = "conv2d_backward_input_bf16";
   const ConvShape s = direct_shape(op, dx.shape(), w.shape(), Conv2dParams::same3x3());

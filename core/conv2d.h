@@ -47,6 +47,11 @@ void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Con
 bool conv2d_bf16_direct(const Shape& xs, const Shape& ws, const Conv2dParams& p);
 bool conv2d_bf16_direct_weight_grad(const Shape& xs, const Shape& ws, const Conv2dParams& p);
 void conv2d_forward_bf16(const Bf16Source& x, const Shape& xs, const Tensor& w, const Tensor* b, Tensor& y, bool relu);
+// Training's forward with BatchNorm's statistics from the epilogue: y16 = the bf16 bits of
+// conv2d_forward_bf16's output, sums [M][2] = per channel the sum and the sum of squares of its fp32
+// values over the batch (conv3x3_direct_bf16_stats; images in order). No fp32 output is made.
+void conv2d_forward_bf16_stats(const Bf16Source& x, const Shape& xs, const Tensor& w, const Tensor* b,
+                               TensorT<uint16_t>& y16, std::vector<double>& sums, bool relu);
 void conv2d_backward_input_bf16(const Bf16Source& dy, const Tensor& w, Tensor& dx);  // dx's shape is xs
 void conv2d_backward_weight_bf16(const Bf16Source& x, const Bf16Source& dy, const Shape& xs, Tensor& dw);
 

@@ -148,15 +148,18 @@ void pack_input(const Bf16Source& x, int64_t C, int64_t H, int64_t W, int64_t y0
 }
 
 // 8 output channels x n (<= 16 NV) pixels of output row oh from column ow0.
+// With y16: bf16 bits there instead of fp32 at y, and the rows' sums and sums of squares at st.
 template <int NV>
 inline void kernel(const uint32_t* X2, int64_t C2, int64_t Wp, const uint32_t* a, int64_t oh,
-                   int64_t ow0, int64_t n, float* y, int64_t ldy, int64_t rows, const float* bias, bool relu) {
+                   int64_t ow0, int64_t n, float* y, int64_t ldy, int64_t rows, const float* bias, bool relu,
+                   uint16_t* y16, float* st) {
   detail::Tile8xN<NV> tile;
   for (int t = 0; t < 9; ++t) {
     const uint32_t* b = X2 + (oh + t / 3) * C2 * Wp + ow0 + t % 3;
     for (int64_t q = 0; q < C2; ++q, a += kMR, b += Wp) tile.step(a, b);
   }
-  tile.store(y, ldy, rows, n, bias, false, relu);
+  if (y16) tile.store_bf16_stats(y16, ldy, rows, n, bias, relu, st);
+  else tile.store(y, ldy, rows, n, bias, false, relu);
 }
 
 }  // namespace
@@ -286,16 +289,20 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
 namespace {
 // Output pixels (oh, [ow0, ow0 + n)) of one image for every panel, n <= chunk_width(W); X2 holds
 // bordered rows from y0 on. The optional per-channel affine is applied to the chunk while it is hot.
+// With y16 (and st [M][2]): the training epilogue instead (bf16 bits, and per channel the chunk's
+// sum and sum of squares); ep then only gives bias and relu.
 void direct_chunk(const uint32_t* X2, int64_t y0, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
-                  const OutputStage& ep, int64_t oh, int64_t ow0, int64_t n, float* y) {
+                  const OutputStage& ep, int64_t oh, int64_t ow0, int64_t n, float* y, uint16_t* y16 = nullptr,
+                  float* st = nullptr) {
   const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W), panels = (M + kMR - 1) / kMR;
   auto run = chunk_width(W) == 32 ? kernel<2> : kernel<3>;
   const uint32_t* X2r = X2 + (oh - y0) * C2 * Wp;  // bordered rows oh .. oh + 2: what this row reads
   for (int64_t p = 0; p < panels; ++p) {
-    const int64_t rows = std::min(kMR, M - p * kMR);
-    float* yp = y + (p * kMR * H + oh) * W + ow0;
+    const int64_t rows = std::min(kMR, M - p * kMR), at = (p * kMR * H + oh) * W + ow0;
+    float* yp = y16 ? nullptr : y + at;
     run(X2r, C2, Wp, wp.data() + p * 9 * C2 * kMR, 0, ow0, n, yp, H * W, rows, ep.bias ? ep.bias + p * kMR : nullptr,
-        ep.relu);
+        ep.relu, y16 ? y16 + at : nullptr, st ? st + 2 * p * kMR : nullptr);
+    if (y16) continue;
     if (ep.scale || ep.shift)
       for (int64_t r = 0; r < rows; ++r) {
         const float sc = ep.scale ? ep.scale[p * kMR + r] : 1.f, sh = ep.shift ? ep.shift[p * kMR + r] : 0.f;
@@ -353,6 +360,39 @@ void conv3x3_direct_bf16(const Bf16Source& x, const ConvShape& s, const std::vec
   direct_rows(x, s, wp, M, ep, 0, s.H, y);
 }
 
+void conv3x3_direct_bf16_stats(const Bf16Source& x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
+                               const float* bias, bool relu, uint16_t* y16, double* sums) {
+  check_weights(s, wp, M);
+  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W);
+  const int64_t nr = chunk_width(W), chunks = (W + nr - 1) / nr, items = H * chunks;
+  TensorT<int32_t> buf = TensorT<int32_t>::empty({H + 2, C2, Wp});
+  uint32_t* X2 = reinterpret_cast<uint32_t*>(buf.data());
+  pack_input(x, s.C, H, W, 0, H + 2, X2);
+  // Every (row, chunk) item writes its own [M][2] partials (each written once), summed below in
+  // item order: the same bits at any thread count.
+  Tensor part = Tensor::empty({items, M, 2});
+  OutputStage ep;
+  ep.bias = bias;
+  ep.relu = relu;
+  parallel_for(0, items, 2, [&](int64_t i0, int64_t i1) {
+    for (int64_t it = i0; it < i1; ++it) {
+      const int64_t oh = it / chunks, ow0 = it % chunks * nr;
+      direct_chunk(X2, 0, s, wp, M, ep, oh, ow0, std::min(nr, W - ow0), nullptr, y16, part.data() + it * M * 2);
+    }
+  });
+  parallel_for(0, M, 4, [&](int64_t m0, int64_t m1) {
+    for (int64_t m = m0; m < m1; ++m) {
+      double a = 0, b = 0;
+      for (int64_t it = 0; it < items; ++it) {
+        a += part[(it * M + m) * 2];
+        b += part[(it * M + m) * 2 + 1];
+      }
+      sums[2 * m] += a;
+      sums[2 * m + 1] += b;
+    }
+  });
+}
+
 void conv3x3_direct_bf16_runs(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
                               const OutputStage& ep, const std::vector<int32_t>& pixels, float* y) {
   check_weights(s, wp, M);
@@ -405,6 +445,10 @@ void conv3x3_direct_bf16_rows(const float*, const ConvShape&, const std::vector<
 }
 void conv3x3_direct_bf16_runs(const float*, const ConvShape&, const std::vector<uint32_t>&, int64_t,
                               const OutputStage&, const std::vector<int32_t>&, float*) {
+  fail("conv3x3_direct_bf16", "built without AVX512_BF16 (check conv3x3_direct_bf16_supported first)");
+}
+void conv3x3_direct_bf16_stats(const Bf16Source&, const ConvShape&, const std::vector<uint32_t>&, int64_t,
+                               const float*, bool, uint16_t*, double*) {
   fail("conv3x3_direct_bf16", "built without AVX512_BF16 (check conv3x3_direct_bf16_supported first)");
 }
 

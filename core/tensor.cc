@@ -6,6 +6,8 @@
 #include <cstdlib>
 #include <map>
 #include <mutex>
+#include <unordered_map>
+#include <vector>
 
 #include <sys/mman.h>
 #include <cstring>
@@ -36,15 +38,24 @@ namespace {
 // activation shapes every time, and fresh mmap'd pages cost a page fault per 4 KiB (PERF.md notes
 // PyTorch spending 421 s of system time in allocation churn). Small blocks go to malloc.
 // Bounded (set_block_cache_bounded, the lean activation memory): the cache never holds memory beyond
-// the high-water mark of live large blocks; a miss that would push live + cached past it first frees
-// cached blocks (largest first), so the cache adds no peak RSS, paid in fresh pages on misses; a
-// request a larger cached block can hold is served by cutting that block to size instead. Unbounded (default): every size is kept, no misses in a
-// repeating step.
+// the high-water mark of live large blocks, so it adds no peak RSS. A request no cached block fits
+// exactly is served from resident pages wherever the cache has them: by cutting a larger cached
+// block to size, else by moving the pages of cached blocks into one new mapping with mremap (no
+// copy, no zeroing); only what the cache cannot cover is fresh pages to fault and zero.
+// Huge blocks (8 MiB and more) are whole 2 MiB pages at 2 MiB-aligned addresses, and are only ever
+// cut or moved at 2 MiB boundaries, so they stay mapped by huge pages (moving a huge page to an
+// unaligned place splits it into 512 small ones: a slower step from TLB misses). Smaller requests
+// take whole 2 MiB pieces off the end of a huge block when their own class has too little.
+// Unbounded (default): every size is kept, no misses in a repeating step.
 class BlockCache {
  public:
   static constexpr size_t kMinBytes = size_t{256} << 10;
   static constexpr size_t kHugeBytes = size_t{2} << 20;
+  static constexpr size_t kHugeBlock = 4 * kHugeBytes;  // blocks from here on are huge-page blocks
   static constexpr size_t kPage = 4096;
+  // A block put together by moves is one mapping per piece; pieces are capped so the process's
+  // mapping count (vm.max_map_count, 65530 by default) stays far away however long a run goes.
+  static constexpr size_t kMaxPieces = 32;
   // At most 8 GiB of the 24 GiB machine; EVN_BLOCK_CACHE_MB overrides (0: no cache, every block
   // goes back to malloc: the smallest footprint, paid in page faults).
   const size_t kMaxCached = [] {
@@ -52,86 +63,69 @@ class BlockCache {
     return e ? static_cast<size_t>(std::strtoull(e, nullptr, 10)) << 20 : size_t{8} << 30;
   }();
   std::atomic<bool> bounded{false};
+  // bytes: a whole number of pages, and of 2 MiB pages from kHugeBlock on (alloc_aligned rounds).
   void* get(size_t bytes) {
-    if (bytes >= kMinBytes) {
-      std::lock_guard<std::mutex> lock(mu_);
-      auto it = free_.find(bytes);
-      if (it != free_.end()) {
-        void* p = it->second;
-        free_.erase(it);
-        cached_ -= bytes;
-        note_live(bytes);
-        return p;
+    if (bytes < kMinBytes) return std::aligned_alloc(64, bytes);
+    std::lock_guard<std::mutex> lock(mu_);
+    const int cls = bytes >= kHugeBlock;
+    Free& f = free_[cls];
+    auto it = f.find(bytes);
+    if (it != f.end()) return take(f, it, bytes);
+    const bool bnd = bounded.load(std::memory_order_relaxed);
+    if (bnd) {
+      // The smallest cached block of the class that holds the request, cut to size.
+      auto fit = f.lower_bound(bytes);
+      // A small request its class cannot cover even by moves takes whole 2 MiB pages from a huge block.
+      if (fit == f.end() && !cls && class_bytes(f) < bytes) fit = carve_from_huge(bytes);
+      if (fit != f.end()) {
+        ++stats_.splits;
+        return take(f, fit, bytes);
       }
-      if (bounded.load(std::memory_order_relaxed)) {
-        // The smallest cached block that holds the request, cut to size (its tail goes back to the
-        // system): pages already resident instead of fresh ones to fault and zero, and no more
-        // memory than before. munmap of the block later covers the rounded-up size it has.
-        auto fit = free_.lower_bound(bytes);
-        if (fit != free_.end()) {
-          char* q = static_cast<char*>(fit->second);
-          const size_t have = fit->first, keep = (bytes + kPage - 1) / kPage * kPage;
-          free_.erase(fit);
-          cached_ -= have;
-          if (have > keep) munmap(q + keep, have - keep);
-          ++stats_.splits;
-          note_live(bytes);
-          return q;
-        }
-      }
-      ++stats_.misses;
-      // Make room under the high-water mark before taking fresh pages.
-      const size_t mark = std::max(stats_.peak_live, live_ + bytes);
-      while (bounded.load(std::memory_order_relaxed) && !free_.empty() && live_ + cached_ + bytes > mark) {
-        auto last = std::prev(free_.end());
-        munmap(last->second, last->first);
+    }
+    ++stats_.misses;
+    char* p = map_fresh(bytes);
+    if (!p) return nullptr;
+    std::vector<size_t> pieces;
+    const size_t moved = bnd ? move_cached_into(f, p, bytes, pieces) : 0;
+    if (moved) ++stats_.moves;
+    if (moved < bytes) pieces.push_back(bytes - moved);
+    stats_.fresh_bytes += bytes - moved;
+    // Make room under the high-water mark for the fresh part, the other class first (moved pages
+    // were resident already: without fresh ones the RSS stays as it was).
+    const size_t mark = std::max(stats_.peak_live, live_ + bytes);
+    for (int c : {1 - cls, cls})
+      while (bnd && moved < bytes && !free_[c].empty() && live_ + cached_ + bytes > mark) {
+        auto last = std::prev(free_[c].end());
+        munmap(last->second.p, last->first);
         cached_ -= last->first;
-        free_.erase(last);
+        free_[c].erase(last);
       }
-      note_live(bytes);
-    }
-    if (bytes >= kMinBytes) {
-      // Straight from mmap, so a freed block goes back to the system at once (malloc's heap kept
-      // freed mid-size blocks resident: RSS above the live peak). 2 MiB-aligned sizes of 8 MiB and
-      // more are advised as transparent huge pages: one fault per 2 MiB instead of 512 (first-touch
-      // faults dominated a one-shot 1024x1024 extraction).
-      if (bytes < 4 * kHugeBytes) {
-        void* p = mmap(nullptr, bytes, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
-        return p == MAP_FAILED ? nullptr : p;
-      }
-      // Map 2 MiB more, keep the 2 MiB-aligned part, unmap the ends.
-      char* raw = static_cast<char*>(mmap(nullptr, bytes + kHugeBytes, PROT_READ | PROT_WRITE,
-                                          MAP_PRIVATE | MAP_ANONYMOUS, -1, 0));
-      if (raw == MAP_FAILED) return nullptr;
-      const uintptr_t a = reinterpret_cast<uintptr_t>(raw);
-      char* p = reinterpret_cast<char*>((a + kHugeBytes - 1) / kHugeBytes * kHugeBytes);
-      if (p > raw) munmap(raw, static_cast<size_t>(p - raw));
-      const size_t tail = static_cast<size_t>(raw + bytes + kHugeBytes - (p + bytes));
-      if (tail) munmap(p + bytes, tail);
-      madvise(p, bytes, MADV_HUGEPAGE);
-      return p;
-    }
-    return std::aligned_alloc(64, bytes);
+    if (pieces.size() > 1) live_pieces_[p] = std::move(pieces);
+    note_live(bytes);
+    return p;
   }
   void put(void* p, size_t bytes) {
-    if (bytes >= kMinBytes) {
-      std::lock_guard<std::mutex> lock(mu_);
-      live_ -= bytes;
-      if (bytes <= kMaxCached) {
-        // Evict the smallest cached blocks first: shapes of the current workload replace old ones.
-        while (cached_ + bytes > kMaxCached && !free_.empty()) {
-          munmap(free_.begin()->second, free_.begin()->first);
-          cached_ -= free_.begin()->first;
-          free_.erase(free_.begin());
-        }
-        free_.emplace(bytes, p);
-        cached_ += bytes;
-        return;
-      }
+    if (bytes < kMinBytes) return std::free(p);
+    std::lock_guard<std::mutex> lock(mu_);
+    live_ -= bytes;
+    Block b{static_cast<char*>(p), {bytes}};
+    if (auto lp = live_pieces_.find(p); lp != live_pieces_.end()) {
+      b.pieces = std::move(lp->second);
+      live_pieces_.erase(lp);
+    }
+    if (bytes > kMaxCached) {
       munmap(p, bytes);
       return;
     }
-    std::free(p);
+    // Evict the smallest cached blocks first: shapes of the current workload replace old ones.
+    for (Free& f : free_)
+      while (cached_ + bytes > kMaxCached && !f.empty()) {
+        munmap(f.begin()->second.p, f.begin()->first);
+        cached_ -= f.begin()->first;
+        f.erase(f.begin());
+      }
+    free_[bytes >= kHugeBlock].emplace(bytes, std::move(b));
+    cached_ += bytes;
   }
   TensorMemoryStats stats() {
     std::lock_guard<std::mutex> lock(mu_);
@@ -140,20 +134,151 @@ class BlockCache {
     s.cached_bytes = cached_;
     return s;
   }
+  void release() {
+    std::lock_guard<std::mutex> lock(mu_);
+    for (Free& f : free_) {
+      for (auto& [bytes, b] : f) munmap(b.p, bytes);
+      f.clear();
+    }
+    cached_ = 0;
+  }
   void reset_peak() {
     std::lock_guard<std::mutex> lock(mu_);
     stats_.peak_live = live_;
-    stats_.misses = 0;
-    stats_.splits = 0;
+    stats_.misses = stats_.splits = stats_.moves = stats_.fresh_bytes = 0;
   }
 
  private:
+  // A cached block: its address and the sizes of the separately mapped pieces it is made of, in
+  // address order (one piece unless it was put together by moves).
+  struct Block {
+    char* p;
+    std::vector<size_t> pieces;
+  };
+  using Free = std::multimap<size_t, Block>;  // by size
   void note_live(size_t bytes) {
     live_ += bytes;
     stats_.peak_live = std::max(stats_.peak_live, live_);
   }
+  static size_t class_bytes(const Free& f) {
+    size_t n = 0;
+    for (const auto& e : f) n += e.first;
+    return n;
+  }
+  // Cut a piece list at `keep` bytes: returns the pieces after it.
+  static std::vector<size_t> cut_pieces(std::vector<size_t>& pieces, size_t keep) {
+    size_t acc = 0, i = 0;
+    for (; acc < keep; ++i) acc += pieces[i];
+    std::vector<size_t> rest(pieces.begin() + static_cast<std::ptrdiff_t>(i), pieces.end());
+    if (acc > keep) rest.insert(rest.begin(), acc - keep);
+    pieces.resize(i);
+    if (acc > keep) pieces.back() -= acc - keep;
+    return rest;
+  }
+  // Hand out a cached block, cut to `bytes` if it is larger: the tail stays cached (resident pages
+  // for a later request) unless it is too small to reuse.
+  void* take(Free& f, Free::iterator it, size_t bytes) {
+    const size_t have = it->first;
+    Block b = std::move(it->second);
+    f.erase(it);
+    cached_ -= have;
+    if (have > bytes) {
+      std::vector<size_t> rest = cut_pieces(b.pieces, bytes);
+      const size_t tail = have - bytes;
+      if (tail >= kMinBytes) {
+        free_[tail >= kHugeBlock].emplace(tail, Block{b.p + bytes, std::move(rest)});
+        cached_ += tail;
+      } else {
+        munmap(b.p + bytes, tail);
+      }
+    }
+    if (b.pieces.size() > 1) live_pieces_[b.p] = std::move(b.pieces);
+    note_live(bytes);
+    return b.p;
+  }
+  // For a small request its class cannot hold: whole 2 MiB pages off the end of the largest huge
+  // cached block (the huge block keeps its alignment), as a small cached block.
+  Free::iterator carve_from_huge(size_t bytes) {
+    Free& h = free_[1];
+    if (h.empty()) return free_[0].end();
+    auto last = std::prev(h.end());
+    const size_t have = last->first, want = (bytes + kHugeBytes - 1) / kHugeBytes * kHugeBytes;
+    if (have < want) return free_[0].end();
+    Block b = std::move(last->second);
+    h.erase(last);
+    const size_t keep = have - want;
+    std::vector<size_t> rest = keep ? cut_pieces(b.pieces, keep) : std::move(b.pieces);
+    if (keep) free_[keep >= kHugeBlock].emplace(keep, Block{b.p, std::move(b.pieces)});
+    return free_[0].emplace(want, Block{b.p + keep, std::move(rest)});
+  }
+  // Fresh, untouched pages (no fault or zeroing until written). Sizes from kHugeBlock on are
+  // 2 MiB-aligned and advised as transparent huge pages: one fault per 2 MiB instead of 512
+  // (first-touch faults dominated a one-shot 1024x1024 extraction). Straight from mmap, so a freed
+  // block goes back to the system at once (malloc's heap kept freed mid-size blocks resident).
+  char* map_fresh(size_t bytes) {
+    if (bytes < kHugeBlock) {
+      void* p = mmap(nullptr, bytes, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
+      return p == MAP_FAILED ? nullptr : static_cast<char*>(p);
+    }
+    // Map 2 MiB more, keep the 2 MiB-aligned part, unmap the ends.
+    char* raw = static_cast<char*>(mmap(nullptr, bytes + kHugeBytes, PROT_READ | PROT_WRITE,
+                                        MAP_PRIVATE | MAP_ANONYMOUS, -1, 0));
+    if (raw == MAP_FAILED) return nullptr;
+    const uintptr_t a = reinterpret_cast<uintptr_t>(raw);
+    char* p = reinterpret_cast<char*>((a + kHugeBytes - 1) / kHugeBytes * kHugeBytes);
+    if (p > raw) munmap(raw, static_cast<size_t>(p - raw));
+    const size_t tail = static_cast<size_t>(raw + bytes + kHugeBytes - (p + bytes));
+    if (tail) munmap(p + bytes, tail);
+    madvise(p, bytes, MADV_HUGEPAGE);
+    return p;
+  }
+  // Move the pages of the class's cached blocks, largest first (fewest pieces), over the front of
+  // the fresh mapping p: returns how many bytes were moved and appends the moved pieces. A piece at
+  // a time (mremap moves within one mapping); what a block has left goes back to the cache. In the
+  // huge class every piece is whole 2 MiB pages, so every move lands aligned.
+  size_t move_cached_into(Free& f, char* p, size_t bytes, std::vector<size_t>& pieces) {
+    size_t filled = 0;
+    while (filled < bytes && !f.empty()) {
+      auto last = std::prev(f.end());
+      const size_t have = last->first;
+      Block b = std::move(last->second);
+      f.erase(last);
+      cached_ -= have;
+      size_t off = 0, i = 0;
+      bool failed = false;
+      while (i < b.pieces.size() && filled < bytes) {
+        if (pieces.size() == kMaxPieces) {
+          failed = true;
+          break;
+        }
+        const size_t len = std::min(b.pieces[i], bytes - filled);
+        if (mremap(b.p + off, len, len, MREMAP_MAYMOVE | MREMAP_FIXED, p + filled) == MAP_FAILED) {
+          failed = true;
+          break;
+        }
+        pieces.push_back(len);
+        filled += len;
+        off += len;
+        if (len < b.pieces[i]) b.pieces[i] -= len;
+        else ++i;
+      }
+      if (off < have) {
+        const size_t left = have - off;
+        Block rest{b.p + off, std::vector<size_t>(b.pieces.begin() + static_cast<std::ptrdiff_t>(i), b.pieces.end())};
+        if (left >= kMinBytes) {
+          free_[left >= kHugeBlock].emplace(left, std::move(rest));
+          cached_ += left;
+        } else {
+          munmap(rest.p, left);
+        }
+      }
+      if (failed) break;
+    }
+    return filled;
+  }
   std::mutex mu_;
-  std::multimap<size_t, void*> free_;
+  Free free_[2];  // [0]: kMinBytes to kHugeBlock, [1]: huge-page blocks
+  std::unordered_map<void*, std::vector<size_t>> live_pieces_;  // live blocks of more than one piece
   size_t cached_ = 0, live_ = 0;
   TensorMemoryStats stats_;
 };
@@ -179,6 +304,7 @@ std::shared_ptr<T[]> alloc_aligned(int64_t n) {
 TensorMemoryStats tensor_memory_stats() { return block_cache().stats(); }
 void set_block_cache_bounded(bool on) { block_cache().bounded.store(on, std::memory_order_relaxed); }
 void reset_tensor_memory_peak() { block_cache().reset_peak(); }
+void release_tensor_memory_cache() { block_cache().release(); }
 
 template <class T>
 TensorT<T>::TensorT(Shape shape) : shape_(std::move(shape)), numel_(shape_numel(shape_)) {

@@ -20,12 +20,16 @@ int64_t shape_numel(const Shape& s);
 // free, and allocations the cache could not serve.
 struct TensorMemoryStats {
   size_t live_bytes = 0, peak_live = 0, cached_bytes = 0, misses = 0;
-  size_t splits = 0;  // bounded cache: requests served by cutting a larger cached block to size
+  size_t splits = 0;       // bounded cache: requests served by cutting a larger cached block to size
+  size_t moves = 0;        // bounded cache: misses served (in part) by moving cached blocks' pages
+  size_t fresh_bytes = 0;  // bytes of fresh pages the misses took (what is faulted in and zeroed)
 };
 TensorMemoryStats tensor_memory_stats();
-void reset_tensor_memory_peak();  // peak_live = live_bytes, misses = splits = 0
-// true: the cache keeps at most the high-water mark of live blocks (no RSS above the live peak;
-// costs fresh pages on misses). false (default): it keeps every freed size.
+void reset_tensor_memory_peak();  // peak_live = live_bytes; misses, splits, moves, fresh_bytes = 0
+void release_tensor_memory_cache();  // every cached block back to the system (cached_bytes = 0)
+// true: the cache keeps at most the high-water mark of live blocks (no RSS above the live peak; a
+// miss is served by moving cached pages where it can, fresh pages for the rest). false (default):
+// it keeps every freed size.
 void set_block_cache_bounded(bool on);
 
 template <class T>

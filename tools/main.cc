@@ -145,12 +145,14 @@ int run_step_bench(const StepArgs& a) {
   // The bf16 peak (VDPBF16PS) is twice the fp32 FMA peak on this CPU (PERF.md): the bound for bf16 runs.
   j["peak_gflops_bf16"] = 2 * peak.gflops;
   j["max_rss_bytes"] = max_rss_bytes();
-  // Tensor storage live at once at worst in a timed step, and the fresh allocations per step the
-  // block cache could not serve (0 once the step repeats).
+  // Tensor storage live at once at worst in a timed step, and the allocations per step the block
+  // cache could not serve whole (0 once the step repeats, in fast memory) with the fresh pages they took.
   const evn::TensorMemoryStats ms = evn::tensor_memory_stats();
   j["peak_tensor_bytes"] = ms.peak_live;
   j["allocation_misses_per_step"] = static_cast<double>(ms.misses) / std::max(1, a.steps);
   j["allocation_splits_per_step"] = static_cast<double>(ms.splits) / std::max(1, a.steps);
+  j["allocation_moves_per_step"] = static_cast<double>(ms.moves) / std::max(1, a.steps);
+  j["fresh_mb_per_step"] = static_cast<double>(ms.fresh_bytes) / (1 << 20) / std::max(1, a.steps);
   evn::ag::set_op_profiling(false);
   const std::vector<evn::ag::OpProfileRow> prof = evn::ag::op_profile();
   double in_ops = 0;

@@ -137,6 +137,31 @@ struct Tile8xN {
       }
     }
   }
+  // Training's forward epilogue: v = acc (+ bias[r]), clamped at 0 with relu, stored as bf16 bits
+  // (round to nearest even, as floats_to_bf16) at c[r][0..cols); st[2 r], st[2 r + 1] = the sum and
+  // the sum of squares of the fp32 v over the cols (BatchNorm's statistics from the registers).
+  inline void store_bf16_stats(uint16_t* c, int64_t ldc, int64_t rows, int64_t cols, const float* bias, bool relu,
+                               float* st) const {
+    __mmask16 mask[NV];
+    for (int v = 0; v < NV; ++v) mask[v] = mask_n(cols - 16 * v);
+#pragma GCC unroll 8
+    for (int r = 0; r < 8; ++r) {
+      if (r >= rows) break;
+      uint16_t* cr = c + r * ldc;
+      const __m512 bv = _mm512_set1_ps(bias ? bias[r] : 0.f);
+      __m512 sum = _mm512_setzero_ps(), sq = _mm512_setzero_ps();
+#pragma GCC unroll 3
+      for (int v = 0; v < NV; ++v) {
+        __m512 x = _mm512_maskz_add_ps(mask[v], acc[r][v], bv);  // lanes past cols: 0, out of the sums
+        if (relu) x = _mm512_max_ps(x, _mm512_setzero_ps());
+        _mm256_mask_storeu_epi16(cr + 16 * v, mask[v], (__m256i)_mm512_cvtneps_pbh(x));
+        sum = _mm512_add_ps(sum, x);
+        sq = _mm512_fmadd_ps(x, x, sq);
+      }
+      st[2 * r] = _mm512_reduce_add_ps(sum);
+      st[2 * r + 1] = _mm512_reduce_add_ps(sq);
+    }
+  }
 };
 using Tile8x48 = Tile8xN<3>;
 

@@ -15,7 +15,9 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <tuple>
 
+#include "core/batchnorm.h"
 #include "core/conv2d.h"
 #include "core/conv3x3_bf16.h"
 #include "core/gemm_packed_bf16.h"
@@ -356,6 +358,53 @@ TEST(Conv2dBf16, SourceFormsEqualTheFloatCalls) {
   EXPECT_FALSE(conv2d_bf16_direct_weight_grad(Shape{1, 17, 8, 80}, Shape{4, 17, 3, 3}, Conv2dParams::same3x3()));
   EXPECT_FALSE(conv2d_bf16_direct_weight_grad(Shape{1, 16, 8, 12}, Shape{4, 16, 3, 3}, Conv2dParams::same3x3()));
   EXPECT_TRUE(conv2d_bf16_direct_weight_grad(Shape{1, 16, 8, 32}, Shape{4, 16, 3, 3}, Conv2dParams::same3x3()));
+}
+
+// The training epilogue: the bf16 bits are exactly the fp32 output rounded, and the per-channel
+// sums match double sums of that fp32 output (partials of at most 48 fp32 values: relative error
+// far below 1e-6), for odd channel counts, ragged rows and a partial 8-channel panel; BatchNorm's
+// statistics from those sums then match batchnorm2d_train_forward's two-pass ones.
+TEST(Conv2dBf16, StatsEpilogueRoundsTheOutputAndSumsItsChannels) {
+  if (!bf16_packed_available()) GTEST_SKIP() << "no AVX512_BF16 kernel in this build";
+  Rng rng(41);
+  for (auto [C, W, M] : std::vector<std::tuple<int64_t, int64_t, int64_t>>{{17, 44, 12}, {16, 64, 16}, {32, 33, 24}}) {
+    const int64_t N = 3, H = 7;
+    const Shape xs{N, C, H, W};
+    const Tensor x = test::random_tensor<float>(xs, rng), w = test::random_tensor<float>({M, C, 3, 3}, rng);
+    const Tensor b = test::random_tensor<float>({M}, rng);
+    const std::string tag = "C " + std::to_string(C) + " W " + std::to_string(W) + " M " + std::to_string(M);
+    Tensor y({N, M, H, W});
+    conv2d_forward_bf16(Bf16Source(x.data()), xs, w, &b, y, /*relu=*/true);
+    TensorT<uint16_t> want = TensorT<uint16_t>::empty(y.shape()), got = TensorT<uint16_t>::empty(y.shape());
+    floats_to_bf16(y.data(), y.numel(), want.data());
+    std::vector<double> sums;
+    conv2d_forward_bf16_stats(Bf16Source(x.data()), xs, w, &b, got, sums, /*relu=*/true);
+    EXPECT_EQ(std::memcmp(got.data(), want.data(), static_cast<size_t>(got.numel()) * 2), 0) << tag;
+    ASSERT_EQ(sums.size(), static_cast<size_t>(2 * M));
+    const int64_t HW = H * W;
+    for (int64_t m = 0; m < M; ++m) {
+      double s = 0, q = 0;
+      for (int64_t n = 0; n < N; ++n)
+        for (int64_t i = 0; i < HW; ++i) {
+          const double v = y[(n * M + m) * HW + i];
+          s += v, q += v * v;
+        }
+      EXPECT_NEAR(sums[2 * m], s, 1e-6 * q + 1e-9) << tag << " channel " << m;
+      EXPECT_NEAR(sums[2 * m + 1], q, 1e-6 * q) << tag << " channel " << m;
+    }
+    const Tensor g = test::random_tensor<float>({M}, rng, 0.5, 1.5), be = test::random_tensor<float>({M}, rng);
+    Tensor mean({M}), is({M}), sc({M}), sh({M}), rm({M}), rv = Tensor::full({M}, 1.f);
+    Tensor mean2({M}), is2({M}), sc2({M}), sh2({M}), rm2({M}), rv2 = Tensor::full({M}, 1.f), none;
+    batchnorm2d_train_forward(y, g, be, BatchNormParams{}, none, mean, is, &rm, &rv, nullptr, &sc, &sh);
+    batchnorm2d_train_stats(sums.data(), N * HW, g, be, BatchNormParams{}, mean2, is2, &rm2, &rv2, sc2, sh2);
+    for (auto [a, e] : {std::pair{&mean2, &mean}, {&is2, &is}, {&sc2, &sc}, {&sh2, &sh}, {&rm2, &rm}, {&rv2, &rv}})
+      EXPECT_TRUE(test::all_close(*a, *e, 1e-5, 1e-6)) << tag;
+  }
+  Tensor gm({4}), bm({4}), m({4}), i({4}), scale({4}), shift({4}), rv = Tensor::full({4}, 1.f);
+  const std::vector<double> one(8, 1.0);
+  EXPECT_THROW(batchnorm2d_train_stats(one.data(), 1, gm, bm, BatchNormParams{}, m, i, nullptr, &rv, scale, shift),
+               std::runtime_error)
+      << "one value per channel has no variance";
 }
 
 // relu_batchnorm_*_backward writing dz as bf16 bits gives exactly the fp32 dz rounded (and the same

@@ -30,38 +30,104 @@ using test::random_tensor;
 using test::ConvCase;
 using test::conv_cases;
 
-// The block cache serves a repeated size from its free list; bounded, it never keeps cached blocks
-// beside a fresh allocation past the high-water mark of live blocks (RSS stays at what is live).
+// The block cache serves a repeated size from its free list; bounded, it never holds cached blocks
+// beside a fresh allocation past the high-water mark of live blocks (RSS stays at what is live),
+// and serves what it can of a miss from resident pages: a larger block cut to size, or cached
+// blocks' pages moved into the new block (their contents travel with them: no copy, no zeroing).
 TEST(TensorMemory, CacheReusesSizesAndBoundedNeverExceedsTheLivePeak) {
+  release_tensor_memory_cache();
   set_block_cache_bounded(true);
   const size_t base = tensor_memory_stats().live_bytes;
-  { Tensor a = Tensor::empty({1 << 20}); }  // 4 MiB, now cached
+  {
+    Tensor a = Tensor::full({1 << 20}, 1.f);  // 4 MiB, then cached
+  }
   EXPECT_GE(tensor_memory_stats().cached_bytes, size_t{4} << 20);
   reset_tensor_memory_peak();
   {
-    Tensor b = Tensor::empty({(1 << 20) + 1024});  // another size: a miss
+    Tensor b = Tensor::empty({(1 << 20) + 1024});  // another size: a miss, the cached 4 MiB moved in
     const TensorMemoryStats s = tensor_memory_stats();
     EXPECT_EQ(s.misses, 1u);
+    EXPECT_EQ(s.moves, 1u);
+    EXPECT_EQ(s.fresh_bytes, 4096u) << "only the page the cache could not cover is fresh";
     EXPECT_EQ(s.live_bytes - base, (size_t{4} << 20) + 4096);
     EXPECT_EQ(s.peak_live, s.live_bytes);
     EXPECT_EQ(s.cached_bytes, 0u) << "cached blocks beside a fresh one would raise RSS past the live peak";
+    EXPECT_EQ(b[0], 1.f);
+    EXPECT_EQ(b[(1 << 20) - 1], 1.f) << "the moved pages keep what was written to them";
+    EXPECT_EQ(b[(1 << 20) + 1023], 0.f) << "the fresh page";
   }
   { Tensor c = Tensor::empty({(1 << 20) + 1024}); }  // the same size again: served from the cache
   EXPECT_EQ(tensor_memory_stats().misses, 1u);
   EXPECT_EQ(tensor_memory_stats().live_bytes, base);
   {
-    // A smaller size: the cached block cut to it (resident pages, its tail returned), not a miss.
+    // A smaller size: the cached block cut to it (resident pages, the tail kept cached), not a miss.
     Tensor e = Tensor::empty({1 << 19});
-    for (int64_t i = 0; i < e.numel(); ++i) e[i] = 1.f;  // the kept part is writable
+    for (int64_t i = 0; i < e.numel(); ++i) e[i] = 3.f;  // the kept part is writable
     const TensorMemoryStats s = tensor_memory_stats();
     EXPECT_EQ(s.misses, 1u);
     EXPECT_EQ(s.splits, 1u);
-    EXPECT_EQ(s.cached_bytes, 0u);
+    EXPECT_EQ(s.cached_bytes, (size_t{2} << 20) + 4096);
     EXPECT_EQ(s.live_bytes - base, size_t{2} << 20);
   }
+  {
+    // Now two cached blocks (2 MiB + 4 KiB of tail, 2 MiB of e) and a request neither holds:
+    // both move in, largest first, and only what they cannot cover is fresh.
+    reset_tensor_memory_peak();
+    Tensor f = Tensor::empty({(1 << 20) + 2048});
+    const TensorMemoryStats s = tensor_memory_stats();
+    EXPECT_EQ(s.misses, 1u);
+    EXPECT_EQ(s.moves, 1u);
+    EXPECT_EQ(s.fresh_bytes, 4096u);
+    EXPECT_EQ(s.cached_bytes, 0u);
+    EXPECT_EQ(f[(1 << 19) + 1024], 3.f) << "e's pages follow the tail's";
+    EXPECT_EQ(f[(1 << 20) + 1023], 3.f);
+    for (int64_t i = 0; i < f.numel(); ++i) f[i] = 4.f;  // every piece is writable
+  }
+  EXPECT_EQ(tensor_memory_stats().live_bytes, base);
   set_block_cache_bounded(false);
-  { Tensor d = Tensor::empty({(1 << 20) + 2048}); }  // unbounded: the other size stays cached beside it
-  EXPECT_GE(tensor_memory_stats().cached_bytes, (size_t{2} << 20) + (size_t{4} << 20));
+  { Tensor d = Tensor::empty({(1 << 20) + 4096}); }  // unbounded: the other size stays cached beside it
+  EXPECT_GE(tensor_memory_stats().cached_bytes, (size_t{4} << 20) + (size_t{4} << 20));
+}
+
+// Huge blocks (8 MiB on) are cut and moved only at 2 MiB boundaries, so they stay on huge pages;
+// a small request the small blocks cannot cover takes whole 2 MiB pages off a huge block's end.
+TEST(TensorMemory, BoundedHugeBlocksMoveWholeHugePages) {
+  release_tensor_memory_cache();
+  set_block_cache_bounded(true);
+  const size_t base = tensor_memory_stats().live_bytes;
+  constexpr int64_t kMiB = (1 << 20) / 4;  // floats per MiB
+  {
+    Tensor a = Tensor::full({16 * kMiB}, 1.f);
+    Tensor b = Tensor::full({10 * kMiB}, 2.f);
+  }
+  reset_tensor_memory_peak();
+  {
+    // 3 MiB: no small block; 4 MiB off the end of the 16 MiB block, cut to 3 MiB (1 MiB stays cached).
+    Tensor c = Tensor::empty({3 * kMiB});
+    const TensorMemoryStats s = tensor_memory_stats();
+    EXPECT_EQ(s.misses, 0u);
+    EXPECT_EQ(s.splits, 1u);
+    EXPECT_EQ(s.cached_bytes, size_t{23} << 20);
+    EXPECT_EQ(c[0], 1.f) << "the pages of a's end";
+    {
+      // 20 MiB: neither huge block (12 and 10 MiB) holds it; 12 MiB and then 8 of the 10 move in,
+      // the other 2 MiB stay cached: no fresh page.
+      Tensor d = Tensor::empty({20 * kMiB});
+      const TensorMemoryStats t = tensor_memory_stats();
+      EXPECT_EQ(t.misses, 1u);
+      EXPECT_EQ(t.moves, 1u);
+      EXPECT_EQ(t.fresh_bytes, 0u);
+      EXPECT_EQ(t.cached_bytes, size_t{3} << 20);
+      EXPECT_EQ(d[0], 1.f);
+      EXPECT_EQ(d[12 * kMiB - 1], 1.f);
+      EXPECT_EQ(d[12 * kMiB], 2.f);
+      EXPECT_EQ(d[20 * kMiB - 1], 2.f);
+      EXPECT_EQ(reinterpret_cast<uintptr_t>(d.data()) % (2 << 20), 0u);
+    }
+  }
+  EXPECT_EQ(tensor_memory_stats().live_bytes, base);
+  set_block_cache_bounded(false);
+  release_tensor_memory_cache();
 }
 
 TEST(Gemm, MatchesReferenceAllTransposes) {
