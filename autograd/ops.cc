@@ -293,9 +293,16 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
       n.grad = Tensor();
       am = TensorT<uint8_t>();
     } else if (dz16) {
+      // The incoming gradient as bf16 bits (grad16, from the next block's grad-input) or fp32.
       dzh = TensorT<uint16_t>::empty(rs);
-      relu_batchnorm_train_backward(av->h, n.grad, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
+      if (n.grad16.defined()) relu_batchnorm_train_backward(av->h, n.grad16, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
+      else relu_batchnorm_train_backward(av->h, n.grad, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
       n.grad = Tensor();
+      n.grad16 = TensorT<uint16_t>();
+    } else if (n.grad16.defined()) {
+      dzf = Tensor::empty(rs);
+      relu_batchnorm_train_backward(av->h, n.grad16, gv, mean, invstd, dzf, dg, dbeta, nb ? &db : nullptr);
+      n.grad16 = TensorT<uint16_t>();
     } else {
       // n.grad is this node's own buffer (accumulate gives every node a private one): dz overwrites it.
       if (av->h.defined()) relu_batchnorm_train_backward(av->h, n.grad, gv, mean, invstd, n.grad, dg, dbeta, nb ? &db : nullptr);
@@ -345,7 +352,12 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
     xa.reset();
     xv = Tensor();
     x_scratch = Tensor();
-    if (nx.requires_grad)
+    // A lean block's output takes its gradient as bf16 bits when this is the first to arrive: the
+    // kernel rounds it in its epilogue, and the block's BN backward reads half the bytes.
+    if (nx.requires_grad && dz16 && nx.bf16_grad_ok && !nx.grad.defined() && !nx.grad16.defined()) {
+      nx.grad16 = TensorT<uint16_t>::empty(xs);
+      conv2d_backward_input_bf16(Bf16Source(dzh.data()), wv, nx.grad16);
+    } else if (nx.requires_grad)
       accumulate_with(nx, xs, [&](Tensor& g) {
         if (dz16) {
           conv2d_backward_input_bf16(Bf16Source(dzh.data()), wv, g);
@@ -364,6 +376,7 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
   });
   if (!pool) {
     y.node()->affine = av;
+    y.node()->bf16_grad_ok = half;  // its backward reads a bf16 gradient (r is bf16 bits then)
     detail::profile_set_shape(y.node()->profile_row, rs);
   }
   return y;

@@ -4,6 +4,8 @@
 #include <unordered_set>
 
 #include "autograd/profile.h"
+#include "core/gemm_packed_bf16.h"
+#include "core/parallel.h"
 #include "core/relu_batchnorm.h"
 
 namespace evn::ag {
@@ -61,9 +63,22 @@ VarT<T> record(const char* op, TensorT<T> value, const std::vector<VarT<T>>& inp
   return VarT<T>(std::move(n));
 }
 
+void widen_bf16_grad(Node<float>& n) {
+  if (!n.grad16.defined()) return;
+  Tensor g = Tensor::empty(n.grad16.shape());
+  const uint16_t* h = n.grad16.data();
+  float* d = g.data();
+  parallel_for(0, g.numel(), 1 << 16, [&](int64_t i0, int64_t i1) {
+    for (int64_t i = i0; i < i1; ++i) d[i] = bf16_to_float(h[i]);
+  });
+  n.grad = std::move(g);
+  n.grad16 = TensorT<uint16_t>();
+}
+
 template <class T>
 void accumulate(Node<T>& parent, const TensorT<T>& g) {
   if (!parent.requires_grad) return;
+  widen_bf16_grad(parent);
   if (!parent.grad.defined()) {
     parent.grad = g.clone();
     return;
@@ -104,7 +119,7 @@ void VarT<T>::backward() {
   for (auto it = order.rbegin(); it != order.rend(); ++it) {
     Node<T>* n = it->get();
     if (n->freed) fail("autograd", "graph through op '", n->op, "' was already freed by an earlier backward()");
-    if (n->grad.defined()) {
+    if (n->grad.defined() || n->grad16.defined()) {
       if (!n->backward) fail("autograd", "op '", n->op, "' has no backward");
       if (n->profile_row >= 0) {
         const double t0 = detail::profile_now();
@@ -118,6 +133,7 @@ void VarT<T>::backward() {
     n->backward = nullptr;
     n->parents.clear();
     n->grad = TensorT<T>();
+    n->grad16 = TensorT<uint16_t>();
     n->freed = true;
   }
 }

@@ -34,6 +34,11 @@ struct Node {
   TensorT<T> value;
   std::shared_ptr<const AffineValue> affine;  // float only: value may be left undefined until read
   TensorT<T> grad;            // undefined until a gradient arrives
+  // float only: a gradient held as bf16 bits instead (grad then undefined). Only nodes whose
+  // backward reads it set bf16_grad_ok (a lean fused block), and only a bf16 grad-input kernel
+  // writes it, as the first gradient to arrive; a second one widens it into grad first.
+  TensorT<uint16_t> grad16;
+  bool bf16_grad_ok = false;
   bool requires_grad = false;
   bool is_leaf = true;
   bool freed = false;         // set once backward has consumed this node's closure
@@ -132,12 +137,16 @@ template <class T>
 VarT<T> record(const char* op, TensorT<T> value, const std::vector<VarT<T>>& inputs,
                std::function<void(Node<T>&)> backward);
 
+// A bf16 gradient (Node::grad16) widened into grad, exactly, before anything adds to it.
+void widen_bf16_grad(Node<float>& n);
+inline void widen_bf16_grad(Node<double>&) {}
 // parent.grad += g (allocating on first use). Skips parents that do not require grad.
 template <class T>
 void accumulate(Node<T>& parent, const TensorT<T>& g);
 // Takes ownership of a freshly computed g (no copy on first use); g must not be shared.
 template <class T>
 void accumulate(Node<T>& parent, TensorT<T>&& g) {
+  widen_bf16_grad(parent);
   if (parent.requires_grad && !parent.grad.defined()) parent.grad = std::move(g);
   else accumulate(parent, static_cast<const TensorT<T>&>(g));
 }
@@ -145,6 +154,7 @@ void accumulate(Node<T>& parent, TensorT<T>&& g) {
 template <class T, class F>
 void accumulate_with(Node<T>& parent, const Shape& shape, F&& compute) {
   if (!parent.requires_grad) return;
+  widen_bf16_grad(parent);
   if (!parent.grad.defined()) {
     TensorT<T> g = TensorT<T>::empty(shape);
     compute(g);

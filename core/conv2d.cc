@@ -398,6 +398,17 @@ void conv2d_backward_input_bf16(const Bf16Source& dy, const Tensor& w, Tensor& d
     conv3x3_direct_bf16(dy.offset(n * M * HW), sb, wp, s.C, nullptr, false, dx.data() + n * s.C * HW);
 }
 
+void conv2d_backward_input_bf16(const Bf16Source& dy, const Tensor& w, TensorT<uint16_t>& dx) {
+  const char* op = "conv2d_backward_input_bf16";
+  const ConvShape s = direct_shape(op, dx.shape(), w.shape(), Conv2dParams::same3x3());
+  const int64_t N = dx.dim(0), M = w.dim(0), HW = s.H * s.W;
+  const ConvShape sb{M, s.H, s.W, 3, 3, 1, 1, 1, 1};
+  auto& wp = scratch<uint32_t, 5>(static_cast<size_t>(conv3x3_weights_bf16_words(M, s.C, true)));
+  pack_conv3x3_weights_bf16(w.data(), M, s.C, /*transpose_flip=*/true, wp.data());
+  for (int64_t n = 0; n < N; ++n)
+    conv3x3_direct_bf16_stats(dy.offset(n * M * HW), sb, wp, s.C, nullptr, false, dx.data() + n * s.C * HW, nullptr);
+}
+
 void conv2d_backward_weight_bf16(const Bf16Source& x, const Bf16Source& dy, const Shape& xs, Tensor& dw) {
   const char* op = "conv2d_backward_weight_bf16";
   const ConvShape s = direct_shape(op, xs, dw.shape(), Conv2dParams::same3x3());

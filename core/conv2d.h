@@ -53,6 +53,8 @@ void conv2d_forward_bf16(const Bf16Source& x, const Shape& xs, const Tensor& w, 
 void conv2d_forward_bf16_stats(const Bf16Source& x, const Shape& xs, const Tensor& w, const Tensor* b,
                                TensorT<uint16_t>& y16, std::vector<double>& sums, bool relu);
 void conv2d_backward_input_bf16(const Bf16Source& dy, const Tensor& w, Tensor& dx);  // dx's shape is xs
+// The same with dx written as bf16 bits: dx's fp32 values above, rounded to nearest even.
+void conv2d_backward_input_bf16(const Bf16Source& dy, const Tensor& w, TensorT<uint16_t>& dx);
 void conv2d_backward_weight_bf16(const Bf16Source& x, const Bf16Source& dy, const Shape& xs, Tensor& dw);
 
 // FLOPs (2 x MACs) of one forward pass, for throughput counters.

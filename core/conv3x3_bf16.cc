@@ -370,16 +370,18 @@ void conv3x3_direct_bf16_stats(const Bf16Source& x, const ConvShape& s, const st
   pack_input(x, s.C, H, W, 0, H + 2, X2);
   // Every (row, chunk) item writes its own [M][2] partials (each written once), summed below in
   // item order: the same bits at any thread count.
-  Tensor part = Tensor::empty({items, M, 2});
+  Tensor part = sums ? Tensor::empty({items, M, 2}) : Tensor();
   OutputStage ep;
   ep.bias = bias;
   ep.relu = relu;
   parallel_for(0, items, 2, [&](int64_t i0, int64_t i1) {
     for (int64_t it = i0; it < i1; ++it) {
       const int64_t oh = it / chunks, ow0 = it % chunks * nr;
-      direct_chunk(X2, 0, s, wp, M, ep, oh, ow0, std::min(nr, W - ow0), nullptr, y16, part.data() + it * M * 2);
+      direct_chunk(X2, 0, s, wp, M, ep, oh, ow0, std::min(nr, W - ow0), nullptr, y16,
+                   sums ? part.data() + it * M * 2 : nullptr);
     }
   });
+  if (!sums) return;
   parallel_for(0, M, 4, [&](int64_t m0, int64_t m1) {
     for (int64_t m = m0; m < m1; ++m) {
       double a = 0, b = 0;

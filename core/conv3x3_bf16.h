@@ -57,7 +57,8 @@ void conv3x3_direct_bf16(const Bf16Source& x, const ConvShape& s, const std::vec
 // Training's forward: relu(conv + bias) as bf16 bits y16 [M, H, W] (the bits the fp32 output above
 // rounds to), and per channel the sum and the sum of squares of the fp32 values added to sums
 // [M][2] (partials per 1 x 32/48 chunk from the tile's registers, summed in a fixed order):
-// BatchNorm's statistics without an fp32 output to write and read back.
+// BatchNorm's statistics without an fp32 output to write and read back. sums may be null: then
+// only the bf16 output (a gradient the next op reads as bf16).
 void conv3x3_direct_bf16_stats(const Bf16Source& x, const ConvShape& s, const std::vector<uint32_t>& wpacked,
                                int64_t M, const float* bias, bool relu, uint16_t* y16, double* sums);
 

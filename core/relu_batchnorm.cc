@@ -133,41 +133,71 @@ DzMap<T> channel_backward(int64_t c, const double* local, const double* global, 
 }
 }  // namespace
 
-template <class T, class R, class D>
-void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, const TensorT<T>& gamma,
-                                   const TensorT<T>& mean, const TensorT<T>& invstd, TensorT<D>& dz,
-                                   TensorT<T>& dgamma, TensorT<T>& dbeta, TensorT<T>* dbias) {
-  const char* op = "relu_batchnorm_train_backward";
-  check_ndim(op, "activation", r, 4);
-  check_shape(op, "grad_output", dy, r.shape());
-  check_shape(op, "grad_input", dz, r.shape());
+namespace {
+// The backward's two passes over the planes, dy plane (n, c) from dy_plane(n, c): a stored dy, a
+// bf16 one widened into a cache-resident buffer, or a pooled gradient expanded there. The same
+// values in the same lanes whichever it is, so the same bits.
+template <class T, class R, class D, class DyPlane>
+void backward_planes(const TensorT<R>& r, DyPlane&& dy_plane, const TensorT<T>& gamma, const TensorT<T>& mean,
+                     const TensorT<T>& invstd, TensorT<D>& dz, TensorT<T>& dgamma, TensorT<T>& dbeta,
+                     TensorT<T>* dbias) {
   const int64_t N = r.dim(0), C = r.dim(1), HW = r.dim(2) * r.dim(3);
-  for (const TensorT<T>* v : {&gamma, &mean, &invstd, static_cast<const TensorT<T>*>(&dgamma),
-                              static_cast<const TensorT<T>*>(&dbeta)})
-    check_shape(op, "per-channel", *v, {C});
-  if (dbias) check_shape(op, "grad_bias", *dbias, {C});
   detail::channel_pass<2>(
       C, static_cast<double>(N * HW),
       [&](int64_t c, double* s) {  // sum(dy), sum(dy (r - mu))
         const double mu = mean[c];
         s[0] = s[1] = 0;
-        for (int64_t n = 0; n < N; ++n) {
-          const R* rp = r.data() + (n * C + c) * HW;
-          const T* d = dy.data() + (n * C + c) * HW;
-          plane_sums(d, rp, HW, mu, s[0], s[1]);
-        }
+        for (int64_t n = 0; n < N; ++n) plane_sums(dy_plane(n, c), r.data() + (n * C + c) * HW, HW, mu, s[0], s[1]);
       },
       [&](int64_t c, const double* local, const double* global, double cnt) {
         const DzMap<T> f = channel_backward(c, local, global, cnt, gamma, mean, invstd, dgamma, dbeta);
         double sdz = 0;
-        for (int64_t n = 0; n < N; ++n) {
-          const R* rp = r.data() + (n * C + c) * HW;
-          const T* d = dy.data() + (n * C + c) * HW;
-          D* o = dz.data() + (n * C + c) * HW;
-          plane_dz(d, rp, HW, f, o, dbias ? &sdz : nullptr);
-        }
+        for (int64_t n = 0; n < N; ++n)
+          plane_dz(dy_plane(n, c), r.data() + (n * C + c) * HW, HW, f, dz.data() + (n * C + c) * HW,
+                   dbias ? &sdz : nullptr);
         if (dbias) (*dbias)[c] = static_cast<T>(sdz);
       });
+}
+
+template <class T, class R, class D>
+void check_dense_backward(const char* op, const TensorT<R>& r, const Shape& dy, const TensorT<T>& gamma,
+                          const TensorT<T>& mean, const TensorT<T>& invstd, TensorT<D>& dz, TensorT<T>& dgamma,
+                          TensorT<T>& dbeta, TensorT<T>* dbias) {
+  check_ndim(op, "activation", r, 4);
+  if (dy != r.shape()) fail(op, "grad_output has shape ", shape_str(dy), ", expected ", shape_str(r.shape()));
+  check_shape(op, "grad_input", dz, r.shape());
+  const int64_t C = r.dim(1);
+  for (const TensorT<T>* v : {&gamma, &mean, &invstd, static_cast<const TensorT<T>*>(&dgamma),
+                              static_cast<const TensorT<T>*>(&dbeta)})
+    check_shape(op, "per-channel", *v, {C});
+  if (dbias) check_shape(op, "grad_bias", *dbias, {C});
+}
+}  // namespace
+
+template <class T, class R, class D>
+void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, const TensorT<T>& gamma,
+                                   const TensorT<T>& mean, const TensorT<T>& invstd, TensorT<D>& dz,
+                                   TensorT<T>& dgamma, TensorT<T>& dbeta, TensorT<T>* dbias) {
+  check_dense_backward("relu_batchnorm_train_backward", r, dy.shape(), gamma, mean, invstd, dz, dgamma, dbeta, dbias);
+  const int64_t C = r.dim(1), HW = r.dim(2) * r.dim(3);
+  backward_planes(r, [&](int64_t n, int64_t c) { return dy.data() + (n * C + c) * HW; }, gamma, mean, invstd, dz,
+                  dgamma, dbeta, dbias);
+}
+
+template <class R, class D>
+void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<uint16_t>& dy, const Tensor& gamma,
+                                   const Tensor& mean, const Tensor& invstd, TensorT<D>& dz, Tensor& dgamma,
+                                   Tensor& dbeta, Tensor* dbias) {
+  check_dense_backward("relu_batchnorm_train_backward", r, dy.shape(), gamma, mean, invstd, dz, dgamma, dbeta, dbias);
+  const int64_t C = r.dim(1), HW = r.dim(2) * r.dim(3);
+  auto widen = [&](int64_t n, int64_t c) {
+    thread_local std::vector<float> d;
+    d.resize(static_cast<size_t>(HW));
+    const uint16_t* h = dy.data() + (n * C + c) * HW;
+    for (int64_t i = 0; i < HW; ++i) d[static_cast<size_t>(i)] = bf16_to_float(h[i]);  // exact
+    return static_cast<const float*>(d.data());
+  };
+  backward_planes(r, widen, gamma, mean, invstd, dz, dgamma, dbeta, dbias);
 }
 
 template <class T, class R, class D>
@@ -193,30 +223,9 @@ void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g
     thread_local std::vector<T> dy;
     dy.resize(static_cast<size_t>(HW));
     detail::unpool_plane(g.data() + (n * C + c) * P, argmax.data() + (n * C + c) * P, H, W, dy.data());
-    return dy.data();
+    return static_cast<const T*>(dy.data());
   };
-  detail::channel_pass<2>(
-      C, static_cast<double>(N * HW),
-      [&](int64_t c, double* s) {  // sum(dy), sum(dy (r - mu))
-        const double mu = mean[c];
-        s[0] = s[1] = 0;
-        for (int64_t n = 0; n < N; ++n) {
-          const R* rp = r.data() + (n * C + c) * HW;
-          const T* d = expand(n, c);
-          plane_sums(d, rp, HW, mu, s[0], s[1]);
-        }
-      },
-      [&](int64_t c, const double* local, const double* global, double count) {
-        const DzMap<T> f = channel_backward(c, local, global, count, gamma, mean, invstd, dgamma, dbeta);
-        double sdz = 0;
-        for (int64_t n = 0; n < N; ++n) {
-          const R* rp = r.data() + (n * C + c) * HW;
-          const T* d = expand(n, c);
-          D* o = dz.data() + (n * C + c) * HW;
-          plane_dz(d, rp, HW, f, o, dbias ? &sdz : nullptr);
-        }
-        if (dbias) (*dbias)[c] = static_cast<T>(sdz);
-      });
+  backward_planes(r, expand, gamma, mean, invstd, dz, dgamma, dbeta, dbias);
 }
 
 template <class R>
@@ -257,6 +266,12 @@ template void relu_batchnorm_train_backward<float, float, uint16_t>(const Tensor
 template void relu_batchnorm_train_backward<float, uint16_t, uint16_t>(const TensorT<uint16_t>&, const Tensor&,
                                                                        const Tensor&, const Tensor&, const Tensor&,
                                                                        TensorT<uint16_t>&, Tensor&, Tensor&, Tensor*);
+template void relu_batchnorm_train_backward<uint16_t, uint16_t>(const TensorT<uint16_t>&, const TensorT<uint16_t>&,
+                                                                 const Tensor&, const Tensor&, const Tensor&,
+                                                                 TensorT<uint16_t>&, Tensor&, Tensor&, Tensor*);
+template void relu_batchnorm_train_backward<uint16_t, float>(const TensorT<uint16_t>&, const TensorT<uint16_t>&,
+                                                             const Tensor&, const Tensor&, const Tensor&, Tensor&,
+                                                             Tensor&, Tensor&, Tensor*);
 template void relu_batchnorm_train_backward<double, double, double>(const TensorD&, const TensorD&, const TensorD&,
                                                                     const TensorD&, const TensorD&, TensorD&,
                                                                     TensorD&, TensorD&, TensorD*);

@@ -18,6 +18,13 @@ void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<T>& dy, co
                                    const TensorT<T>& mean, const TensorT<T>& invstd, TensorT<D>& dz,
                                    TensorT<T>& dgamma, TensorT<T>& dbeta, TensorT<T>* dbias);
 
+// The same with dy as bf16 bits (a gradient the bf16 grad-input kernel wrote so): the bits of the
+// call above on dy's values.
+template <class R, class D>
+void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<uint16_t>& dy, const Tensor& gamma,
+                                   const Tensor& mean, const Tensor& invstd, TensorT<D>& dz, Tensor& dgamma,
+                                   Tensor& dbeta, Tensor* dbias);
+
 // The same backward when a 2x2 max-pool follows the block (its forward ran on y): g is the pooled
 // gradient [N,C,H/2,W/2] and argmax the window index (core/pool.h) of each pooled value, so the
 // full-resolution dy (g at each window's maximum, 0 elsewhere) is never stored. dz is written as

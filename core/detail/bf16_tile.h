@@ -139,7 +139,8 @@ struct Tile8xN {
   }
   // Training's forward epilogue: v = acc (+ bias[r]), clamped at 0 with relu, stored as bf16 bits
   // (round to nearest even, as floats_to_bf16) at c[r][0..cols); st[2 r], st[2 r + 1] = the sum and
-  // the sum of squares of the fp32 v over the cols (BatchNorm's statistics from the registers).
+  // the sum of squares of the fp32 v over the cols (BatchNorm's statistics from the registers),
+  // unless st is null.
   inline void store_bf16_stats(uint16_t* c, int64_t ldc, int64_t rows, int64_t cols, const float* bias, bool relu,
                                float* st) const {
     __mmask16 mask[NV];
@@ -158,8 +159,10 @@ struct Tile8xN {
         sum = _mm512_add_ps(sum, x);
         sq = _mm512_fmadd_ps(x, x, sq);
       }
-      st[2 * r] = _mm512_reduce_add_ps(sum);
-      st[2 * r + 1] = _mm512_reduce_add_ps(sq);
+      if (st) {
+        st[2 * r] = _mm512_reduce_add_ps(sum);
+        st[2 * r + 1] = _mm512_reduce_add_ps(sq);
+      }
     }
   }
 };

@@ -4,6 +4,8 @@
 #include <functional>
 
 #include "autograd/ops.h"
+#include "core/gemm_packed_bf16.h"
+#include "core/precision.h"
 #include "tests/common/gradcheck.h"
 #include "tests/common/test_util.h"
 
@@ -321,6 +323,67 @@ TEST(FusedConvReluBatchNorm, LeanBf16ChainHoldsEachActivationOnceAsBf16) {
   l = Var();
   EXPECT_EQ(tensor_memory_stats().live_bytes, before + static_cast<size_t>(N * C * H * W * 4)) << "only x's gradient stays";
   EXPECT_TRUE(x.grad().defined());
+}
+
+// A gradient held as bf16 bits (Node::grad16) is widened exactly before another one is added, by
+// every accumulate form, and a node holding only grad16 still runs its backward.
+TEST(Tape, Bf16GradientIsWidenedBeforeAnotherIsAdded) {
+  Node<float> n;
+  n.requires_grad = true;
+  auto bits = [] {
+    TensorT<uint16_t> h = TensorT<uint16_t>::empty({3});
+    h[0] = float_to_bf16(1.5f), h[1] = float_to_bf16(-2.25f), h[2] = float_to_bf16(0.f);
+    return h;
+  };
+  n.grad16 = bits();
+  accumulate(n, Tensor::from({3}, {0.25f, 1.f, -1.f}));
+  EXPECT_FALSE(n.grad16.defined());
+  EXPECT_TRUE(test::all_close(n.grad, Tensor::from({3}, {1.75f, -1.25f, -1.f}), 0, 0));
+  n.grad = Tensor();
+  n.grad16 = bits();
+  const Tensor g = Tensor::from({3}, {1.f, 1.f, 1.f});
+  accumulate(n, g);
+  EXPECT_TRUE(test::all_close(n.grad, Tensor::from({3}, {2.5f, -1.25f, 1.f}), 0, 0));
+  n.grad = Tensor();
+  n.grad16 = bits();
+  accumulate_with(n, Shape{3}, [](Tensor& out) { out.fill(2.f); });
+  EXPECT_TRUE(test::all_close(n.grad, Tensor::from({3}, {3.5f, -0.25f, 2.f}), 0, 0));
+}
+
+// In lean bf16 a block's output takes the next block's grad-input as bf16 bits. Against the fp32
+// chain, the lean chain's gradients are as close as the fast bf16 chain's (which keeps that
+// gradient in fp32): one more rounding is noise beside the bf16 operands; a lost or doubled
+// gradient term is not.
+TEST(FusedConvReluBatchNorm, LeanBf16GradientThroughBf16BitsIsAsCloseAsFast) {
+  if (effective_precision(Precision::kBf16) != Precision::kBf16) GTEST_SKIP() << "no AVX512_BF16 kernel in this build";
+  Rng rng(19);
+  const int64_t N = 2, C = 16, M = 16, H = 24, W = 32;
+  const Tensor x0 = test::random_tensor<float>({N, C, H, W}, rng);
+  const Tensor w10 = test::random_tensor<float>({M, C, 3, 3}, rng, -0.2, 0.2), w20 = test::random_tensor<float>({M, M, 3, 3}, rng, -0.2, 0.2);
+  const Tensor R0 = test::random_tensor<float>({N, M, H, W}, rng);
+  auto run = [&](ActivationMemory mode, Precision prec) {
+    MemoryMode guard(mode);
+    Var x(x0.clone(), true), w1(w10.clone(), true), w2(w20.clone(), true);
+    Var g1(Tensor::full({M}, 1.f), true), g2(Tensor::full({M}, 1.f), true), be1(Tensor({M}), true), be2(Tensor({M}), true);
+    Tensor* no = nullptr;
+    const Conv2dParams p = Conv2dParams::same3x3();
+    Var h = conv_relu_bn_train(x, w1, Var(), g1, be1, no, no, p, BatchNormParams{}, prec);
+    Var y = conv_relu_bn_train(h, w2, Var(), g2, be2, no, no, p, BatchNormParams{}, prec);
+    sum(mul(y, constant(R0))).backward();
+    return std::vector<Tensor>{w1.grad(), g1.grad(), be1.grad(), x.grad(), w2.grad()};
+  };
+  const std::vector<Tensor> want = run(ActivationMemory::kFast, Precision::kFp32);
+  const std::vector<Tensor> lean = run(ActivationMemory::kLean, Precision::kBf16), fast = run(ActivationMemory::kFast, Precision::kBf16);
+  auto rms_error = [](const Tensor& a, const Tensor& b) {
+    double e = 0, r = 0;
+    for (int64_t j = 0; j < a.numel(); ++j) e += (double(a[j]) - b[j]) * (double(a[j]) - b[j]), r += double(b[j]) * b[j];
+    return std::sqrt(e / r);
+  };
+  for (size_t i = 0; i < want.size(); ++i) {
+    ASSERT_TRUE(lean[i].defined()) << "gradient " << i << " never arrived";
+    const double el = rms_error(lean[i], want[i]), ef = rms_error(fast[i], want[i]);
+    EXPECT_LT(el, 2 * ef + 0.01) << "gradient " << i << ": lean " << el << ", fast " << ef;
+  }
 }
 
 TEST(Tape, IntermediateValuesAreReleasedWithTheirLastHandle) {

@@ -350,6 +350,10 @@ TEST(Conv2dBf16, SourceFormsEqualTheFloatCalls) {
     conv2d_backward_input(dyhf, w, p, dxw, Precision::kBf16);
     conv2d_backward_input_bf16(Bf16Source(dyh.data()), w, dxg);
     EXPECT_TRUE(test::all_close(dxg, dxw, 0, 0)) << "grad-input, " << tag;
+    TensorT<uint16_t> dxh = TensorT<uint16_t>::empty(xs), dxr = TensorT<uint16_t>::empty(xs);
+    conv2d_backward_input_bf16(Bf16Source(dyh.data()), w, dxh);
+    floats_to_bf16(dxw.data(), dxw.numel(), dxr.data());
+    EXPECT_EQ(std::memcmp(dxh.data(), dxr.data(), static_cast<size_t>(dxh.numel()) * 2), 0) << "bf16 grad-input, " << tag;
   }
   // The boundary: a shape the direct path does not take fails with the shapes named.
   Tensor y({1, 4, 8, 8});
@@ -427,6 +431,21 @@ TEST(ReluBatchNormBf16, Bf16DzIsTheFloatDzRounded) {
   EXPECT_TRUE(test::all_close(dg1, dg2, 0, 0));
   EXPECT_TRUE(test::all_close(db1, db2, 0, 0));
   EXPECT_TRUE(test::all_close(dbias1, dbias2, 0, 0));
+  // dy as bf16 bits (the bf16 grad-input's output): the bits of the fp32 call on dy's values.
+  TensorT<uint16_t> dyh = TensorT<uint16_t>::empty(r.shape());
+  floats_to_bf16(dy.data(), dy.numel(), dyh.data());
+  Tensor dyv(r.shape()), dzf3(r.shape()), dzf4(r.shape());
+  for (int64_t i = 0; i < dy.numel(); ++i) dyv[i] = bf16_to_float(dyh[i]);
+  TensorT<uint16_t> dzh3 = TensorT<uint16_t>::empty(r.shape()), dzh4 = TensorT<uint16_t>::empty(r.shape());
+  relu_batchnorm_train_backward(rh, dyv, g, mean, is, dzf3, dg1, db1, &dbias1);
+  relu_batchnorm_train_backward(rh, dyh, g, mean, is, dzf4, dg2, db2, &dbias2);
+  EXPECT_TRUE(test::all_close(dzf4, dzf3, 0, 0));
+  EXPECT_TRUE(test::all_close(dg1, dg2, 0, 0));
+  EXPECT_TRUE(test::all_close(db1, db2, 0, 0));
+  EXPECT_TRUE(test::all_close(dbias1, dbias2, 0, 0));
+  relu_batchnorm_train_backward(rh, dyv, g, mean, is, dzh3, dg1, db1, static_cast<Tensor*>(nullptr));
+  relu_batchnorm_train_backward(rh, dyh, g, mean, is, dzh4, dg2, db2, static_cast<Tensor*>(nullptr));
+  EXPECT_EQ(std::memcmp(dzh3.data(), dzh4.data(), static_cast<size_t>(dzh3.numel()) * 2), 0);
 }
 
 TEST(Precision, ParsesNamesAndRejectsDoubleBf16) {
