@@ -498,7 +498,7 @@ int main(int argc, char** argv) {
   step->add_option("--threads", sa.threads, "threads (default: all cores)");
   step->add_option("--seed", sa.seed, "random seed");
   step->add_option("--precision", sa.precision, "convolution GEMM precision: fp32 | bf16 (bf16 operands, fp32 accumulation)");
-  step->add_option("--memory", sa.memory, "activation memory: fast (default) | lean (each activation held once, ~30% slower)")
+  step->add_option("--memory", sa.memory, "activation memory: fast (default) | lean (each activation held once, bf16 at about fast's speed)")
       ->capture_default_str();
   step->add_flag("--json", sa.json, "print one JSON object");
   step->add_flag("--profile", sa.profile, "time every op of the step, forward and backward (a table; \"profile\" in JSON)");
