@@ -177,7 +177,8 @@ Bf16Source source_of(const AffineValue& a) {
 //   bits and BatchNorm's sums from its epilogue, so no fp32 r exists at all (the statistics are
 //   E[x^2] - mean^2 in double there, two passes over fp32 r elsewhere);
 // - with the pool, the full-resolution BN output exists one chunk at a time, and the backward takes
-//   the pooled gradient and the argmax straight into BN's backward (no full-resolution dy);
+//   the pooled gradient straight into BN's backward (no full-resolution dy), which finds each
+//   window's maximum again from r and the affine (no argmax kept);
 // - the backward drops r once BN's backward has run, and the input once grad-weight has run, and
 //   on the bf16 path writes dz as bf16 bits (what the GEMMs read anyway).
 Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, const Var& beta, Tensor* running_mean,
@@ -232,15 +233,15 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
     else av->f = r;
   }
   Tensor out;
-  TensorT<uint8_t> am;
   if (pool) {
+    // The argmax is not kept: the backward finds the window maxima again from r and the affine.
     out = Tensor::empty({N, M, rs[2] / 2, rs[3] / 2});
-    am = TensorT<uint8_t>::empty(out.shape());
+    TensorT<uint8_t> am = TensorT<uint8_t>::empty({std::min(k, N), M, rs[2] / 2, rs[3] / 2});
     Tensor ys = Tensor::empty({std::min(k, N), M, rs[2], rs[3]});
     for (int64_t n0 = 0; n0 < N; n0 += k) {
       const int64_t n1 = std::min(N, n0 + k);
       Tensor yc = ys.slice_batch(0, n1 - n0), oc = out.slice_batch(n0, n1);
-      TensorT<uint8_t> ac = am.slice_batch(n0, n1);
+      TensorT<uint8_t> ac = am.slice_batch(0, n1 - n0);
       av->materialize(n0, n1, yc.data());
       maxpool2x2_forward(yc, oc, ac);
     }
@@ -269,7 +270,7 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
   }
   Tensor wv = w.value(), gv = gamma.value();
   Var y = record<float>(op, std::move(out), in,
-                        [xa, xv, xs, wv, gv, av, am, mean, invstd, p, prec, pool, has_b, k, direct](Node<float>& n) mutable {
+                        [xa, xv, xs, wv, gv, av, mean, invstd, p, prec, pool, has_b, k, direct](Node<float>& n) mutable {
     Node<float>& nx = *n.parents[0];
     Node<float>& nw = *n.parents[1];
     Node<float>* nb = has_b ? n.parents[4].get() : nullptr;
@@ -283,15 +284,15 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
     const bool direct_dw = direct && conv2d_bf16_direct_weight_grad(xs, wv.shape(), p);
     const bool dz16 = direct && (!nw.requires_grad || direct_dw);
     if (pool) {
+      widen_bf16_grad(n);
       if (av->h.defined()) {
         dzh = TensorT<uint16_t>::empty(rs);
-        relu_batchnorm_pool_train_backward(av->h, n.grad, am, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
+        relu_batchnorm_pool_train_backward(av->h, n.grad, av->scale, av->shift, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
       } else {
         dzf = Tensor::empty(rs);
-        relu_batchnorm_pool_train_backward(av->f, n.grad, am, gv, mean, invstd, dzf, dg, dbeta, nb ? &db : nullptr);
+        relu_batchnorm_pool_train_backward(av->f, n.grad, av->scale, av->shift, gv, mean, invstd, dzf, dg, dbeta, nb ? &db : nullptr);
       }
       n.grad = Tensor();
-      am = TensorT<uint8_t>();
     } else if (dz16) {
       // The incoming gradient as bf16 bits (grad16, from the next block's grad-input) or fp32.
       dzh = TensorT<uint16_t>::empty(rs);
@@ -300,8 +301,9 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
       n.grad = Tensor();
       n.grad16 = TensorT<uint16_t>();
     } else if (n.grad16.defined()) {
-      dzf = Tensor::empty(rs);
-      relu_batchnorm_train_backward(av->h, n.grad16, gv, mean, invstd, dzf, dg, dbeta, nb ? &db : nullptr);
+      // bf16 bits in, bf16 bits out (no fp32 dz beside them): the bf16 GEMMs round dz to these bits anyway.
+      dzh = TensorT<uint16_t>::empty(rs);
+      relu_batchnorm_train_backward(av->h, n.grad16, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);
       n.grad16 = TensorT<uint16_t>();
     } else {
       // n.grad is this node's own buffer (accumulate gives every node a private one): dz overwrites it.

@@ -200,16 +200,19 @@ void relu_batchnorm_train_backward(const TensorT<R>& r, const TensorT<uint16_t>&
   backward_planes(r, widen, gamma, mean, invstd, dz, dgamma, dbeta, dbias);
 }
 
+namespace {
+// The pooled backward with the forward's argmax, or (argmax null) with each plane's window maxima
+// found again from r through the BN affine (scale, shift): the forward's values and pool_row, so
+// the forward's argmax bit for bit.
 template <class T, class R, class D>
-void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g, const TensorT<uint8_t>& argmax,
-                                        const TensorT<T>& gamma, const TensorT<T>& mean, const TensorT<T>& invstd,
-                                        TensorT<D>& dz, TensorT<T>& dgamma, TensorT<T>& dbeta, TensorT<T>* dbias) {
-  const char* op = "relu_batchnorm_pool_train_backward";
+void pool_backward(const char* op, const TensorT<R>& r, const TensorT<T>& g, const TensorT<uint8_t>* argmax,
+                   const T* scale, const T* shift, const TensorT<T>& gamma, const TensorT<T>& mean,
+                   const TensorT<T>& invstd, TensorT<D>& dz, TensorT<T>& dgamma, TensorT<T>& dbeta, TensorT<T>* dbias) {
   check_ndim(op, "activation", r, 4);
   const int64_t N = r.dim(0), C = r.dim(1), H = r.dim(2), W = r.dim(3), OH = H / 2, OW = W / 2, P = OH * OW;
   check_shape(op, "pooled grad_output", g, {N, C, OH, OW});
-  if (argmax.shape() != g.shape())
-    fail(op, "argmax has shape ", shape_str(argmax.shape()), ", expected ", shape_str(g.shape()));
+  if (argmax && argmax->shape() != g.shape())
+    fail(op, "argmax has shape ", shape_str(argmax->shape()), ", expected ", shape_str(g.shape()));
   check_shape(op, "grad_input", dz, r.shape());
   for (const TensorT<T>* v : {&gamma, &mean, &invstd, static_cast<const TensorT<T>*>(&dgamma),
                               static_cast<const TensorT<T>*>(&dbeta)})
@@ -220,12 +223,44 @@ void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g
   // buffer, then summed and mapped exactly as relu_batchnorm_train_backward does with a stored dy:
   // the same values in the same lanes, so the same bits.
   auto expand = [&](int64_t n, int64_t c) {
-    thread_local std::vector<T> dy;
+    thread_local std::vector<T> dy, y, pooled;
+    thread_local std::vector<uint8_t> am;
     dy.resize(static_cast<size_t>(HW));
-    detail::unpool_plane(g.data() + (n * C + c) * P, argmax.data() + (n * C + c) * P, H, W, dy.data());
+    const uint8_t* ap = nullptr;
+    if (argmax) {
+      ap = argmax->data() + (n * C + c) * P;
+    } else {
+      y.resize(static_cast<size_t>(HW)), pooled.resize(static_cast<size_t>(OW)), am.resize(static_cast<size_t>(P));
+      const R* rp = r.data() + (n * C + c) * HW;
+      for (int64_t i = 0; i < HW; ++i) y[static_cast<size_t>(i)] = std::fma(static_cast<T>(value(rp[i])), scale[c], shift[c]);
+      for (int64_t oh = 0; oh < OH; ++oh)
+        detail::pool_row<false>(y.data() + 2 * oh * W, y.data() + (2 * oh + 1) * W, OW, pooled.data(), am.data() + oh * OW);
+      ap = am.data();
+    }
+    detail::unpool_plane(g.data() + (n * C + c) * P, ap, H, W, dy.data());
     return static_cast<const T*>(dy.data());
   };
   backward_planes(r, expand, gamma, mean, invstd, dz, dgamma, dbeta, dbias);
+}
+}  // namespace
+
+template <class T, class R, class D>
+void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g, const TensorT<uint8_t>& argmax,
+                                        const TensorT<T>& gamma, const TensorT<T>& mean, const TensorT<T>& invstd,
+                                        TensorT<D>& dz, TensorT<T>& dgamma, TensorT<T>& dbeta, TensorT<T>* dbias) {
+  pool_backward("relu_batchnorm_pool_train_backward", r, g, &argmax, static_cast<const T*>(nullptr),
+                static_cast<const T*>(nullptr), gamma, mean, invstd, dz, dgamma, dbeta, dbias);
+}
+
+template <class R, class D>
+void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const Tensor& g, const Tensor& scale, const Tensor& shift,
+                                        const Tensor& gamma, const Tensor& mean, const Tensor& invstd, TensorT<D>& dz,
+                                        Tensor& dgamma, Tensor& dbeta, Tensor* dbias) {
+  const char* op = "relu_batchnorm_pool_train_backward";
+  check_shape(op, "scale", scale, {gamma.numel()});
+  check_shape(op, "shift", shift, {gamma.numel()});
+  pool_backward(op, r, g, static_cast<const TensorT<uint8_t>*>(nullptr), scale.data(), shift.data(), gamma, mean,
+                invstd, dz, dgamma, dbeta, dbias);
 }
 
 template <class R>
@@ -251,6 +286,13 @@ template void relu_batchnorm_pool_train_backward<float, uint16_t, float>(const T
     const TensorT<uint8_t>&, const Tensor&, const Tensor&, const Tensor&, Tensor&, Tensor&, Tensor&, Tensor*);
 template void relu_batchnorm_pool_train_backward<double, double, double>(const TensorD&, const TensorD&,
     const TensorT<uint8_t>&, const TensorD&, const TensorD&, const TensorD&, TensorD&, TensorD&, TensorD&, TensorD*);
+template void relu_batchnorm_pool_train_backward<uint16_t, uint16_t>(const TensorT<uint16_t>&, const Tensor&,
+    const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&, TensorT<uint16_t>&, Tensor&, Tensor&,
+    Tensor*);
+template void relu_batchnorm_pool_train_backward<uint16_t, float>(const TensorT<uint16_t>&, const Tensor&,
+    const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&, Tensor&, Tensor&, Tensor&, Tensor*);
+template void relu_batchnorm_pool_train_backward<float, float>(const Tensor&, const Tensor&, const Tensor&,
+    const Tensor&, const Tensor&, const Tensor&, const Tensor&, Tensor&, Tensor&, Tensor&, Tensor*);
 template void affine_channels<float>(const float*, int64_t, int64_t, int64_t, const float*, const float*, float*);
 template void affine_channels<uint16_t>(const uint16_t*, int64_t, int64_t, int64_t, const float*, const float*, float*);
 

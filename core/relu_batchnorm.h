@@ -36,6 +36,15 @@ void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const TensorT<T>& g
                                         const TensorT<T>& gamma, const TensorT<T>& mean, const TensorT<T>& invstd,
                                         TensorT<D>& dz, TensorT<T>& dgamma, TensorT<T>& dbeta, TensorT<T>* dbias);
 
+// The same without a stored argmax (lean memory: no byte per pooled value kept): each plane's
+// window maxima are found again from r through the forward's BN affine y = fma(r, scale[c],
+// shift[c]) (affine_channels' values) with the pool's own comparisons, so exactly the argmax the
+// forward's max-pool of y wrote, and the same bits.
+template <class R, class D>
+void relu_batchnorm_pool_train_backward(const TensorT<R>& r, const Tensor& g, const Tensor& scale, const Tensor& shift,
+                                        const Tensor& gamma, const Tensor& mean, const Tensor& invstd, TensorT<D>& dz,
+                                        Tensor& dgamma, Tensor& dbeta, Tensor* dbias);
+
 // out[n,c,i] = fma(r[n,c,i], scale[c], shift[c]) over n_images images of C planes of HW values, r as
 // float or as bf16 bits (uint16_t): a BatchNorm output recomputed from its saved input, bit for bit
 // what batchnorm2d_train_forward wrote (it uses the same fma).

@@ -22,6 +22,7 @@
 #include "core/conv3x3_bf16.h"
 #include "core/gemm_packed_bf16.h"
 #include "core/parallel.h"
+#include "core/pool.h"
 #include "core/precision.h"
 #include "core/reference/reference.h"
 #include "core/relu_batchnorm.h"
@@ -446,6 +447,39 @@ TEST(ReluBatchNormBf16, Bf16DzIsTheFloatDzRounded) {
   relu_batchnorm_train_backward(rh, dyv, g, mean, is, dzh3, dg1, db1, static_cast<Tensor*>(nullptr));
   relu_batchnorm_train_backward(rh, dyh, g, mean, is, dzh4, dg2, db2, static_cast<Tensor*>(nullptr));
   EXPECT_EQ(std::memcmp(dzh3.data(), dzh4.data(), static_cast<size_t>(dzh3.numel()) * 2), 0);
+}
+
+// The pooled backward that finds the window maxima again from r and the affine gives the bits of
+// the one given the forward's argmax, ties included (bf16 r has many, and a zero scale makes
+// every window a tie), for r in fp32 and as bf16 bits, odd sizes included.
+TEST(ReluBatchNormBf16, PooledBackwardRecomputesTheArgmaxExactly) {
+  Rng rng(39);
+  const int64_t N = 2, C = 4, H = 7, W = 38;
+  Tensor r = test::random_tensor<float>({N, C, H, W}, rng, -1, 1);
+  for (int64_t i = 0; i < r.numel(); ++i) r[i] = std::max(std::round(r[i] * 8) / 8, 0.f);  // many ties
+  TensorT<uint16_t> rh = TensorT<uint16_t>::empty(r.shape());
+  floats_to_bf16(r.data(), r.numel(), rh.data());
+  Tensor g = test::random_tensor<float>({C}, rng, 0.5, 1.5), mean = test::random_tensor<float>({C}, rng, 0, 0.5),
+         is = test::random_tensor<float>({C}, rng, 0.5, 2), beta = test::random_tensor<float>({C}, rng);
+  Tensor scale({C}), shift({C});
+  for (int64_t c = 0; c < C; ++c) scale[c] = c == 1 ? 0.f : (c == 2 ? -g[c] * is[c] : g[c] * is[c]), shift[c] = beta[c];
+  const Shape ps{N, C, H / 2, W / 2};
+  const Tensor gp = test::random_tensor<float>(ps, rng);
+  auto check = [&](const auto& rr, const char* form) {
+    Tensor y(r.shape()), pooled(ps);
+    affine_channels(rr.data(), N, C, H * W, scale.data(), shift.data(), y.data());
+    TensorT<uint8_t> am = TensorT<uint8_t>::empty(ps);
+    maxpool2x2_forward(y, pooled, am);
+    Tensor dz1(r.shape()), dz2(r.shape()), dg1({C}), db1({C}), dbias1({C}), dg2({C}), db2({C}), dbias2({C});
+    relu_batchnorm_pool_train_backward(rr, gp, am, g, mean, is, dz1, dg1, db1, &dbias1);
+    relu_batchnorm_pool_train_backward(rr, gp, scale, shift, g, mean, is, dz2, dg2, db2, &dbias2);
+    EXPECT_TRUE(test::all_close(dz2, dz1, 0, 0)) << form;
+    EXPECT_TRUE(test::all_close(dg2, dg1, 0, 0)) << form;
+    EXPECT_TRUE(test::all_close(db2, db1, 0, 0)) << form;
+    EXPECT_TRUE(test::all_close(dbias2, dbias1, 0, 0)) << form;
+  };
+  check(r, "fp32 r");
+  check(rh, "bf16 r");
 }
 
 TEST(Precision, ParsesNamesAndRejectsDoubleBf16) {
