@@ -24,10 +24,12 @@ Tensor score_map(const Tensor& logits) {
   check_ndim("score_map", "logits", logits, 3);
   if (logits.shape()[0] != 65) fail("score_map", "logits have ", logits.shape()[0], " channels, expected 65");
   const int64_t h = logits.shape()[1], w = logits.shape()[2];
-  Tensor x = logits.reshape({1, 65, h, w}), p({1, 65, h, w});
+  // Every value of these maps is written: uninitialised storage (a one-shot extract pays for
+  // zeroing fresh pages once, not twice).
+  Tensor x = logits.reshape({1, 65, h, w}), p = Tensor::empty({1, 65, h, w});
   softmax_channels_forward(x, p);
   const Tensor cells = p.reshape({65, h, w}).slice_batch(0, 64).reshape({1, 64, h, w});  // dustbin dropped
-  Tensor y({1, 1, 8 * h, 8 * w});
+  Tensor y = Tensor::empty({1, 1, 8 * h, 8 * w});
   depth_to_space(cells, 8, y);
   return y.reshape({8 * h, 8 * w});
 }
@@ -37,7 +39,7 @@ namespace {
 // Separable max-pool of [H, W] with window 2r + 1, stride 1, padding r (padding never wins).
 Tensor max_pool(const Tensor& x, int r) {
   const int64_t H = x.shape()[0], W = x.shape()[1];
-  Tensor tmp({H, W}), out({H, W});
+  Tensor tmp = Tensor::empty({H, W}), out = Tensor::empty({H, W});
   parallel_for(0, H, 16, [&](int64_t y0, int64_t y1) {
     for (int64_t y = y0; y < y1; ++y)
       for (int64_t c = 0; c < W; ++c) {
@@ -65,7 +67,7 @@ Tensor simple_nms(const Tensor& s, int r) {
   Tensor mp = max_pool(s, r);
   std::vector<uint8_t> maxm(static_cast<size_t>(n));
   for (int64_t i = 0; i < n; ++i) maxm[static_cast<size_t>(i)] = s[i] == mp[i];
-  Tensor mf(s.shape()), supp_scores(s.shape());
+  Tensor mf = Tensor::empty(s.shape()), supp_scores = Tensor::empty(s.shape());
   for (int round = 0; round < 2; ++round) {
     for (int64_t i = 0; i < n; ++i) mf[i] = maxm[static_cast<size_t>(i)];
     const Tensor supp = max_pool(mf, r);
@@ -74,7 +76,7 @@ Tensor simple_nms(const Tensor& s, int r) {
     for (int64_t i = 0; i < n; ++i)
       maxm[static_cast<size_t>(i)] |= (supp_scores[i] == mp2[i]) && !(supp[i] > 0);
   }
-  Tensor out(s.shape());
+  Tensor out = Tensor::empty(s.shape());
   for (int64_t i = 0; i < n; ++i) out[i] = maxm[static_cast<size_t>(i)] ? s[i] : 0.f;
   return out;
 }
@@ -167,7 +169,7 @@ namespace {
 // Unpads a [C, Hp, Wp] full-resolution map to [C, H, W].
 Tensor crop(const Tensor& x, const Padding& p, int64_t H, int64_t W) {
   const int64_t C = x.shape()[0], Wp = x.shape()[2];
-  Tensor out({C, H, W});
+  Tensor out = Tensor::empty({C, H, W});
   for (int64_t c = 0; c < C; ++c)
     for (int64_t y = 0; y < H; ++y)
       std::copy_n(x.data() + (c * x.shape()[1] + y + p.top) * Wp + p.left, W, out.data() + (c * H + y) * W);
@@ -188,7 +190,7 @@ Features finish_features(const Tensor& logits, const Tensor& raw_desc, const Pad
     for (int64_t i = 0; i < H * W; ++i) f.score_map[i] *= (*mask)[i] > 0 ? 1.f : 0.f;
   f.kp = detect(f.score_map, o);
   const int64_t D = raw_desc.shape()[0], h = raw_desc.shape()[1], w = raw_desc.shape()[2];
-  Tensor d4 = raw_desc.reshape({1, D, h, w}), y({1, D, h, w}), norm({1, 1, h, w});
+  Tensor d4 = raw_desc.reshape({1, D, h, w}), y = Tensor::empty({1, D, h, w}), norm = Tensor::empty({1, 1, h, w});
   l2_normalize_channels_forward(d4, 1e-12, y, norm);
   f.descriptor_map = y.reshape({D, h, w});
   // LightGlue samples the L2-normalised map, then normalises again.
