@@ -110,6 +110,41 @@ TEST(SyncBatchNorm, ForwardOverShardsEqualsTheWholeBatch) {
   EXPECT_FALSE(all_close(ml, mean, 1e-3, 1e-3));
 }
 
+// The statistics from the conv epilogue's sums (batchnorm2d_train_stats) over shards: one
+// reduction of the sums and the count gives the whole batch's mean, invstd, affine and running stats.
+TEST(SyncBatchNorm, StatisticsFromSumsOverShardsEqualTheWholeBatch) {
+  Rng rng(6);
+  const Shape s{5, 3, 6, 7};
+  const Tensor x = random_tensor<float>(s, rng, -1, 3), g = random_tensor<float>({3}, rng, 0.5, 1.5),
+               b = random_tensor<float>({3}, rng);
+  auto sums_of = [](const Tensor& t) {
+    const int64_t N = t.dim(0), C = t.dim(1), HW = t.dim(2) * t.dim(3);
+    std::vector<double> v(static_cast<size_t>(2 * C), 0.0);
+    for (int64_t n = 0; n < N; ++n)
+      for (int64_t c = 0; c < C; ++c)
+        for (int64_t i = 0; i < HW; ++i) {
+          const double e = t[(n * C + c) * HW + i];
+          v[static_cast<size_t>(2 * c)] += e, v[static_cast<size_t>(2 * c + 1)] += e * e;
+        }
+    return v;
+  };
+  const BatchNormParams p;
+  Tensor mean({3}), is({3}), sc({3}), sh({3}), rm = Tensor::full({3}, 0.5f), rv = Tensor::full({3}, 2.f);
+  const std::vector<double> whole = sums_of(x);
+  batchnorm2d_train_stats(whole.data(), 5 * 42, g, b, p, mean, is, &rm, &rv, sc, sh);
+  Tensor means[2], iss[2], scs[2], shs[2], rms[2], rvs[2];
+  as_two_ranks([&](int k) {
+    const Tensor xk = rows(x, kCut[k], kCut[k + 1]);
+    const std::vector<double> part = sums_of(xk);
+    means[k] = Tensor({3}), iss[k] = Tensor({3}), scs[k] = Tensor({3}), shs[k] = Tensor({3});
+    rms[k] = Tensor::full({3}, 0.5f), rvs[k] = Tensor::full({3}, 2.f);
+    batchnorm2d_train_stats(part.data(), xk.dim(0) * 42, g, b, p, means[k], iss[k], &rms[k], &rvs[k], scs[k], shs[k]);
+  });
+  for (int k = 0; k < 2; ++k)
+    for (auto [got, want] : {std::pair{&means[k], &mean}, {&iss[k], &is}, {&scs[k], &sc}, {&shs[k], &sh}, {&rms[k], &rm}, {&rvs[k], &rv}})
+      EXPECT_TRUE(all_close(*got, *want, 1e-6, 1e-7)) << "shard " << k;
+}
+
 TEST(SyncBatchNorm, BackwardsOverShardsEqualTheWholeBatch) {
   Rng rng(9);
   const Shape s{5, 3, 6, 8}, ps{5, 3, 3, 4};
