@@ -284,7 +284,6 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
     const bool direct_dw = direct && conv2d_bf16_direct_weight_grad(xs, wv.shape(), p);
     const bool dz16 = direct && (!nw.requires_grad || direct_dw);
     if (pool) {
-      widen_bf16_grad(n);
       if (av->h.defined()) {
         dzh = TensorT<uint16_t>::empty(rs);
         relu_batchnorm_pool_train_backward(av->h, n.grad, av->scale, av->shift, gv, mean, invstd, dzh, dg, dbeta, nb ? &db : nullptr);

@@ -60,6 +60,15 @@ std::vector<T>& scratch(size_t n) {
   return buf;
 }
 
+// w [M, C, 3, 3] packed for the direct bf16 kernel (transpose_flip: grad-input's weights) into
+// the per-thread buffer: the training step's changing weights, without fresh pages each call.
+const std::vector<uint32_t>& direct_weights(const TensorT<float>& w, int64_t C, bool transpose_flip) {
+  const int64_t M = w.dim(0);
+  auto& wp = scratch<uint32_t, 5>(static_cast<size_t>(conv3x3_weights_bf16_words(M, C, transpose_flip)));
+  pack_conv3x3_weights_bf16(w.data(), M, C, transpose_flip, wp.data());
+  return wp;
+}
+
 bool is_pointwise(const ConvShape& s) {
   return s.KH == 1 && s.KW == 1 && s.SH == 1 && s.SW == 1 && s.PH == 0 && s.PW == 0;
 }
@@ -114,8 +123,7 @@ void conv2d_forward(const TensorT<T>& x, const TensorT<T>& w, const TensorT<T>* 
   const bool bf16 = use_bf16<T>("conv2d_forward", prec);
   if constexpr (std::is_same_v<T, float>) {
     if (bf16 && conv3x3_direct_bf16_supported(s)) {  // the event branch's 3x3 layers: no im2col at all
-      auto& wp = scratch<uint32_t, 5>(static_cast<size_t>(conv3x3_weights_bf16_words(M, s.C)));
-      pack_conv3x3_weights_bf16(w.data(), M, s.C, false, wp.data());
+      const std::vector<uint32_t>& wp = direct_weights(w, s.C, false);
       for (int64_t n = 0; n < N; ++n)
         conv3x3_direct_bf16(x.data() + n * s.C * s.H * s.W, s, wp, M, b ? b->data() : nullptr, relu,
                             y.data() + n * M * P);
@@ -191,8 +199,7 @@ void conv2d_backward_input(const TensorT<T>& dy, const TensorT<T>& w, const Conv
     // bf16 3x3: the direct kernel with the flipped, transposed weights packed straight from w.
     const ConvShape sb{M, s.OH(), s.OW(), 3, 3, 1, 1, 1, 1};
     if (use_bf16<T>("conv2d_backward_input", prec) && conv3x3_direct_bf16_supported(s)) {
-      auto& wp = scratch<uint32_t, 5>(static_cast<size_t>(conv3x3_weights_bf16_words(M, s.C, true)));
-      pack_conv3x3_weights_bf16(w.data(), M, s.C, /*transpose_flip=*/true, wp.data());
+      const std::vector<uint32_t>& wp = direct_weights(w, s.C, /*transpose_flip=*/true);
       for (int64_t n = 0; n < N; ++n)
         conv3x3_direct_bf16(dy.data() + n * M * P, sb, wp, s.C, nullptr, false, dx.data() + n * s.C * HW);
       return;
@@ -366,8 +373,7 @@ void conv2d_forward_bf16(const Bf16Source& x, const Shape& xs, const Tensor& w, 
   const int64_t N = xs[0], M = w.dim(0);
   check_shape(op, "output", y, {N, M, s.H, s.W});
   if (b) check_shape(op, "bias", *b, {M});
-  auto& wp = scratch<uint32_t, 5>(static_cast<size_t>(conv3x3_weights_bf16_words(M, s.C)));
-  pack_conv3x3_weights_bf16(w.data(), M, s.C, false, wp.data());
+  const std::vector<uint32_t>& wp = direct_weights(w, s.C, false);
   for (int64_t n = 0; n < N; ++n)
     conv3x3_direct_bf16(x.offset(n * s.C * s.H * s.W), s, wp, M, b ? b->data() : nullptr, relu, y.data() + n * M * s.H * s.W);
 }
@@ -379,8 +385,7 @@ void conv2d_forward_bf16_stats(const Bf16Source& x, const Shape& xs, const Tenso
   const int64_t N = xs[0], M = w.dim(0);
   check_shape(op, "output", y16, {N, M, s.H, s.W});
   if (b) check_shape(op, "bias", *b, {M});
-  auto& wp = scratch<uint32_t, 5>(static_cast<size_t>(conv3x3_weights_bf16_words(M, s.C)));
-  pack_conv3x3_weights_bf16(w.data(), M, s.C, false, wp.data());
+  const std::vector<uint32_t>& wp = direct_weights(w, s.C, false);
   sums.assign(static_cast<size_t>(2 * M), 0.0);
   for (int64_t n = 0; n < N; ++n)
     conv3x3_direct_bf16_stats(x.offset(n * s.C * s.H * s.W), s, wp, M, b ? b->data() : nullptr, relu,
@@ -388,23 +393,19 @@ void conv2d_forward_bf16_stats(const Bf16Source& x, const Shape& xs, const Tenso
 }
 
 void conv2d_backward_input_bf16(const Bf16Source& dy, const Tensor& w, Tensor& dx) {
-  const char* op = "conv2d_backward_input_bf16";
-  const ConvShape s = direct_shape(op, dx.shape(), w.shape(), Conv2dParams::same3x3());
+  const ConvShape s = direct_shape("conv2d_backward_input_bf16", dx.shape(), w.shape(), Conv2dParams::same3x3());
   const int64_t N = dx.dim(0), M = w.dim(0), HW = s.H * s.W;
   const ConvShape sb{M, s.H, s.W, 3, 3, 1, 1, 1, 1};
-  auto& wp = scratch<uint32_t, 5>(static_cast<size_t>(conv3x3_weights_bf16_words(M, s.C, true)));
-  pack_conv3x3_weights_bf16(w.data(), M, s.C, /*transpose_flip=*/true, wp.data());
+  const std::vector<uint32_t>& wp = direct_weights(w, s.C, /*transpose_flip=*/true);
   for (int64_t n = 0; n < N; ++n)
     conv3x3_direct_bf16(dy.offset(n * M * HW), sb, wp, s.C, nullptr, false, dx.data() + n * s.C * HW);
 }
 
 void conv2d_backward_input_bf16(const Bf16Source& dy, const Tensor& w, TensorT<uint16_t>& dx) {
-  const char* op = "conv2d_backward_input_bf16";
-  const ConvShape s = direct_shape(op, dx.shape(), w.shape(), Conv2dParams::same3x3());
+  const ConvShape s = direct_shape("conv2d_backward_input_bf16", dx.shape(), w.shape(), Conv2dParams::same3x3());
   const int64_t N = dx.dim(0), M = w.dim(0), HW = s.H * s.W;
   const ConvShape sb{M, s.H, s.W, 3, 3, 1, 1, 1, 1};
-  auto& wp = scratch<uint32_t, 5>(static_cast<size_t>(conv3x3_weights_bf16_words(M, s.C, true)));
-  pack_conv3x3_weights_bf16(w.data(), M, s.C, /*transpose_flip=*/true, wp.data());
+  const std::vector<uint32_t>& wp = direct_weights(w, s.C, /*transpose_flip=*/true);
   for (int64_t n = 0; n < N; ++n)
     conv3x3_direct_bf16_stats(dy.offset(n * M * HW), sb, wp, s.C, nullptr, false, dx.data() + n * s.C * HW, nullptr);
 }
