@@ -4,12 +4,15 @@
 #include <atomic>
 #include <cstdint>
 #include <cstdlib>
+#include <limits>
 #include <map>
 #include <mutex>
 #include <unordered_map>
 #include <vector>
 
+#include <malloc.h>
 #include <sys/mman.h>
+#include <unistd.h>
 #include <cstring>
 #include <sstream>
 
@@ -211,12 +214,13 @@ class BlockCache {
     if (keep) free_[keep >= kHugeBlock].emplace(keep, Block{b.p, std::move(b.pieces)});
     return free_[0].emplace(want, Block{b.p + keep, std::move(rest)});
   }
-  // Fresh, untouched pages (no fault or zeroing until written). Sizes from kHugeBlock on are
+  // Fresh, untouched pages (no fault or zeroing until written). Sizes from 2 MiB on are
   // 2 MiB-aligned and advised as transparent huge pages: one fault per 2 MiB instead of 512
-  // (first-touch faults dominated a one-shot 1024x1024 extraction). Straight from mmap, so a freed
+  // (first-touch faults dominated a one-shot 1024x1024 extraction; below kHugeBlock the size is not
+  // rounded, so a tail under 2 MiB stays on small pages). Straight from mmap, so a freed
   // block goes back to the system at once (malloc's heap kept freed mid-size blocks resident).
   char* map_fresh(size_t bytes) {
-    if (bytes < kHugeBlock) {
+    if (bytes < kHugeBytes) {
       void* p = mmap(nullptr, bytes, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
       return p == MAP_FAILED ? nullptr : static_cast<char*>(p);
     }
@@ -302,6 +306,25 @@ std::shared_ptr<T[]> alloc_aligned(int64_t n) {
 }  // namespace
 
 TensorMemoryStats tensor_memory_stats() { return block_cache().stats(); }
+
+void prefer_huge_pages_for_heap(size_t reserve) {
+  static std::once_flag once;
+  std::call_once(once, [reserve] {
+    constexpr size_t kThreshold = size_t{32} << 20;  // glibc's largest M_MMAP_THRESHOLD on 64-bit
+    // Never trim (the reserve would go straight back), serve blocks below 32 MiB from the heap.
+    if (!mallopt(M_TRIM_THRESHOLD, std::numeric_limits<int>::max()) || !mallopt(M_MMAP_THRESHOLD, static_cast<int>(kThreshold)))
+      return;
+    mallopt(M_TOP_PAD, static_cast<int>(std::min<size_t>(reserve, std::numeric_limits<int>::max())));
+    const uintptr_t before = reinterpret_cast<uintptr_t>(sbrk(0));
+    void* volatile grow = std::malloc(kThreshold - 4096);  // grows the heap by the block + the top pad (volatile: not elided)
+    std::free(grow);
+    const uintptr_t after = reinterpret_cast<uintptr_t>(sbrk(0));
+    mallopt(M_TOP_PAD, 128 << 10);  // glibc's default again
+    const uintptr_t a = (before + BlockCache::kHugeBytes - 1) / BlockCache::kHugeBytes * BlockCache::kHugeBytes;
+    const uintptr_t b = after / BlockCache::kHugeBytes * BlockCache::kHugeBytes;
+    if (b > a) madvise(reinterpret_cast<void*>(a), b - a, MADV_HUGEPAGE);
+  });
+}
 void set_block_cache_bounded(bool on) { block_cache().bounded.store(on, std::memory_order_relaxed); }
 void reset_tensor_memory_peak() { block_cache().reset_peak(); }
 void release_tensor_memory_cache() { block_cache().release(); }

@@ -31,6 +31,13 @@ void release_tensor_memory_cache();  // every cached block back to the system (c
 // miss is served by moving cached pages where it can, fresh pages for the rest). false (default):
 // it keeps every freed size.
 void set_block_cache_bounded(bool on);
+// For one-shot processes (extract): the malloc heap on transparent huge pages. On this VM a fresh
+// 4 KiB page costs ~11 us to fault in, so a 5 MB weights file read, copied and packed three ways
+// took 0.1 s of faults; a huge page is one fault per 2 MiB. Grows the main arena's heap by
+// `reserve` bytes of address space once (nothing resident until touched), advises it
+// MADV_HUGEPAGE and keeps it (no trimming; blocks up to 32 MiB from the heap, not their own
+// mappings). Once per process, main thread, before the allocations it should serve.
+void prefer_huge_pages_for_heap(size_t reserve = size_t{512} << 20);
 
 template <class T>
 class TensorT {

@@ -351,23 +351,29 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
   return out_;
 }
 
-Features extract_superpoint(FastSuperPoint& net, const Tensor& gray, const KeypointOptions& o) {
+Features extract_superpoint(FastSuperPoint& net, const Tensor& gray, const KeypointOptions& o, const PhaseMark& mark) {
   check_ndim("extract_superpoint", "image", gray, 2);
   Padding p;
   const Tensor x = pad_gray(gray, &p);
   const InferenceOutput& out = net.run(x.reshape({1, x.dim(2), x.dim(3)}));
-  return finish_features(out.logits, out.descriptors, p, gray.dim(0), gray.dim(1), nullptr, o);
+  if (mark) mark("network");
+  Features f = finish_features(out.logits, out.descriptors, p, gray.dim(0), gray.dim(1), nullptr, o);
+  if (mark) mark("keypoints, descriptors");
+  return f;
 }
 
-Features extract_events(FastEventBranch& net, const Tensor& in, const KeypointOptions& o, bool sparse) {
+Features extract_events(FastEventBranch& net, const Tensor& in, const KeypointOptions& o, bool sparse, const PhaseMark& mark) {
   check_ndim("extract_events", "input", in, 3);
   const int64_t C = in.dim(0), H = in.dim(1), W = in.dim(2);
   if (C != net.in_channels()) fail("extract_events", "input has ", C, " channels, the event branch expects ", net.in_channels());
   Padding p;
   const Tensor x = pad_event_input(in, &p);
   const InferenceOutput& out = net.run(x.reshape({C, x.dim(2), x.dim(3)}), sparse);
+  if (mark) mark("network");
   const Tensor mask = dilate3x3(in.slice_batch(C - 1, C).reshape({H, W}));
-  return finish_features(out.logits, out.descriptors, p, H, W, &mask, o);
+  Features f = finish_features(out.logits, out.descriptors, p, H, W, &mask, o);
+  if (mark) mark("keypoints, descriptors");
+  return f;
 }
 
 }  // namespace evn::nn

@@ -12,6 +12,7 @@
 // it; plus the image border where a non-zero pattern meets the zero padding) and fills the rest
 // with the pattern; it switches to the dense kernel once over 70% of the pixels (tiles) are reached.
 // The outputs equal the dense path's exactly (same kernels, same summation order per output).
+#include <functional>
 #include <vector>
 
 #include "core/conv_inference.h"
@@ -65,7 +66,11 @@ class FastSuperPoint {
 };
 
 // The extractors of keypoints.h on the fast networks (same padding, post-processing, outputs).
-Features extract_superpoint(FastSuperPoint& net, const Tensor& gray, const KeypointOptions& o);
-Features extract_events(FastEventBranch& net, const Tensor& input, const KeypointOptions& o, bool sparse = true);
+// mark, when given, is called after the network ("network") and after the post-processing
+// ("keypoints, descriptors"): extract --timings' phases.
+using PhaseMark = std::function<void(const char*)>;
+Features extract_superpoint(FastSuperPoint& net, const Tensor& gray, const KeypointOptions& o, const PhaseMark& mark = {});
+Features extract_events(FastEventBranch& net, const Tensor& input, const KeypointOptions& o, bool sparse = true,
+                        const PhaseMark& mark = {});
 
 }  // namespace evn::nn

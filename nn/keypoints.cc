@@ -36,48 +36,64 @@ Tensor score_map(const Tensor& logits) {
 
 namespace {
 
-// Separable max-pool of [H, W] with window 2r + 1, stride 1, padding r (padding never wins).
-Tensor max_pool(const Tensor& x, int r) {
-  const int64_t H = x.shape()[0], W = x.shape()[1];
-  Tensor tmp = Tensor::empty({H, W}), out = Tensor::empty({H, W});
+// Separable max-pool of [H, W] with window 2r + 1, stride 1, padding r (padding never wins), into
+// out; tmp holds the row pass. Each pass runs whole rows as elementwise maxima of shifted rows (the
+// loops vectorise); max is exact, so any order gives the reference's values (scores hold no NaN).
+void max_pool(const float* x, int64_t H, int64_t W, int r, float* tmp, float* out) {
   parallel_for(0, H, 16, [&](int64_t y0, int64_t y1) {
-    for (int64_t y = y0; y < y1; ++y)
-      for (int64_t c = 0; c < W; ++c) {
-        float m = -std::numeric_limits<float>::infinity();
-        for (int64_t k = std::max<int64_t>(0, c - r); k <= std::min<int64_t>(W - 1, c + r); ++k) m = std::max(m, x[y * W + k]);
-        tmp[y * W + c] = m;
+    for (int64_t y = y0; y < y1; ++y) {
+      const float* a = x + y * W;
+      float* t = tmp + y * W;
+      for (int64_t c = 0; c < W; ++c) t[c] = a[std::max<int64_t>(0, c - r)];
+      for (int64_t k = -r + 1; k <= r; ++k) {
+        const int64_t c0 = std::max<int64_t>(0, -k), c1 = std::min<int64_t>(W, W - k);  // columns with c + k inside
+        for (int64_t c = c0; c < c1; ++c) t[c] = std::max(t[c], a[c + k]);
       }
+    }
   });
   parallel_for(0, H, 16, [&](int64_t y0, int64_t y1) {
-    for (int64_t y = y0; y < y1; ++y)
-      for (int64_t c = 0; c < W; ++c) {
-        float m = -std::numeric_limits<float>::infinity();
-        for (int64_t k = std::max<int64_t>(0, y - r); k <= std::min<int64_t>(H - 1, y + r); ++k) m = std::max(m, tmp[k * W + c]);
-        out[y * W + c] = m;
+    for (int64_t y = y0; y < y1; ++y) {
+      const int64_t j0 = std::max<int64_t>(0, y - r), j1 = std::min<int64_t>(H - 1, y + r);
+      float* o = out + y * W;
+      std::copy_n(tmp + j0 * W, W, o);
+      for (int64_t j = j0 + 1; j <= j1; ++j) {
+        const float* t = tmp + j * W;
+        for (int64_t c = 0; c < W; ++c) o[c] = std::max(o[c], t[c]);
       }
+    }
   });
-  return out;
+}
+
+// Elementwise over n values, parallel.
+template <class F>
+void each(int64_t n, F f) {
+  parallel_for(0, n, 1 << 14, [&](int64_t i0, int64_t i1) {
+    for (int64_t i = i0; i < i1; ++i) f(i);
+  });
 }
 
 }  // namespace
 
-Tensor simple_nms(const Tensor& s, int r) {
-  check_ndim("simple_nms", "scores", s, 2);
-  const int64_t n = s.numel();
-  Tensor mp = max_pool(s, r);
-  std::vector<uint8_t> maxm(static_cast<size_t>(n));
-  for (int64_t i = 0; i < n; ++i) maxm[static_cast<size_t>(i)] = s[i] == mp[i];
-  Tensor mf = Tensor::empty(s.shape()), supp_scores = Tensor::empty(s.shape());
+// LightGlue's simple_nms: the keypoints' mask (1/0, as float) grown over two suppression rounds.
+Tensor simple_nms(const Tensor& st, int r) {
+  check_ndim("simple_nms", "scores", st, 2);
+  const int64_t H = st.shape()[0], W = st.shape()[1], n = st.numel();
+  // Uninitialised storage, every value written before it is read.
+  Tensor tmp = Tensor::empty({H, W}), pool = Tensor::empty({H, W}), mask = Tensor::empty({H, W}),
+         supp = Tensor::empty({H, W}), out = Tensor::empty({H, W});
+  const float* s = st.data();
+  float *m = mask.data(), *p = pool.data(), *sp = supp.data(), *ss = out.data();  // out holds the suppressed scores until the end
+  max_pool(s, H, W, r, tmp.data(), p);
+  each(n, [&](int64_t i) { m[i] = s[i] == p[i] ? 1.f : 0.f; });
   for (int round = 0; round < 2; ++round) {
-    for (int64_t i = 0; i < n; ++i) mf[i] = maxm[static_cast<size_t>(i)];
-    const Tensor supp = max_pool(mf, r);
-    for (int64_t i = 0; i < n; ++i) supp_scores[i] = supp[i] > 0 ? 0.f : s[i];
-    const Tensor mp2 = max_pool(supp_scores, r);
-    for (int64_t i = 0; i < n; ++i)
-      maxm[static_cast<size_t>(i)] |= (supp_scores[i] == mp2[i]) && !(supp[i] > 0);
+    max_pool(m, H, W, r, tmp.data(), sp);
+    each(n, [&](int64_t i) { ss[i] = sp[i] > 0 ? 0.f : s[i]; });
+    max_pool(ss, H, W, r, tmp.data(), p);
+    each(n, [&](int64_t i) {
+      if ((ss[i] == p[i]) && !(sp[i] > 0)) m[i] = 1.f;
+    });
   }
-  Tensor out = Tensor::empty(s.shape());
-  for (int64_t i = 0; i < n; ++i) out[i] = maxm[static_cast<size_t>(i)] ? s[i] : 0.f;
+  each(n, [&](int64_t i) { ss[i] = m[i] > 0 ? s[i] : 0.f; });
   return out;
 }
 

@@ -14,6 +14,10 @@
 #include <optional>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <sstream>
+#include <ctime>
+#include <sys/resource.h>
+#include <unistd.h>
 
 #include "core/error.h"
 #include "core/cpu_peak.h"
@@ -40,8 +44,66 @@ struct ExtractArgs {
   std::string model = "superpoint", weights, image, events, out, h5;
   int64_t t0 = 0, t1 = 0;
   int top_k = 1024, threads = 0;
-  bool dense = false;
+  bool dense = false, timings = false;
   std::string precision = "fp32";
+};
+
+// Where an extraction's wall time goes, phase by phase (extract --timings). The first row, exec to
+// main (the dynamic loader, libraries' static initialisers), comes from /proc/self/stat at the
+// kernel's clock-tick resolution (10 ms).
+class PhaseTimer {
+ public:
+  PhaseTimer() : last_(Clock::now()) {
+    std::ifstream f("/proc/self/stat");
+    std::string s((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    const size_t r = s.rfind(')');  // the command name may hold spaces; fields follow its ')'
+    std::istringstream is(r == std::string::npos ? std::string() : s.substr(r + 2));
+    std::string field;
+    for (int i = 3; i <= 22 && is >> field; ++i)
+      if (i == 22) {  // starttime: clock ticks since boot
+        timespec b{};
+        clock_gettime(CLOCK_BOOTTIME, &b);
+        const double start = std::stod(field) / static_cast<double>(sysconf(_SC_CLK_TCK));
+        startup_ = std::max(0.0, static_cast<double>(b.tv_sec) + 1e-9 * static_cast<double>(b.tv_nsec) - start);
+      }
+  }
+  // Wall seconds and page faults (first touches of fresh memory: this VM's costliest memory
+  // operation, ~2.5 ms per MB of 4 KiB pages) since the previous mark.
+  void mark(const char* phase) {
+    const auto now = Clock::now();
+    const long f = minor_faults();
+    rows_.push_back({phase, std::chrono::duration<double>(now - last_).count(), f - faults_});
+    last_ = now;
+    faults_ = f;
+  }
+  void print() const {
+    double total = startup_;
+    for (const auto& r : rows_) total += r.seconds;
+    std::fprintf(stderr, "%-34s %9s %6s %12s\n", "phase", "seconds", "share", "page faults");
+    auto row = [&](const std::string& n, double t, long f) {
+      std::fprintf(stderr, "%-34s %9.3f %5.1f%% %12ld\n", n.c_str(), t, 100 * t / total, f);
+    };
+    row("exec to main (loader, static init)", startup_, startup_faults_);
+    for (const auto& r : rows_) row(r.name, r.seconds, r.faults);
+    std::fprintf(stderr, "%-34s %9.3f\n", "total", total);
+  }
+
+ private:
+  using Clock = std::chrono::steady_clock;
+  struct Row {
+    std::string name;
+    double seconds;
+    long faults;
+  };
+  static long minor_faults() {
+    rusage u{};
+    getrusage(RUSAGE_SELF, &u);
+    return u.ru_minflt;
+  }
+  Clock::time_point last_;
+  double startup_ = 0;
+  long faults_ = minor_faults(), startup_faults_ = faults_;
+  std::vector<Row> rows_;
 };
 
 }  // namespace
@@ -179,6 +241,8 @@ void write_hloc_h5(const std::string& path, const std::string& name, const nn::F
 }
 
 int run_extract(const ExtractArgs& a) {
+  PhaseTimer timer;
+  prefer_huge_pages_for_heap();  // one shot: fresh 4 KiB pages were a quarter of the wall time
   set_num_threads(a.threads);
   if (a.image.empty() == a.events.empty()) fail("extract", "give exactly one of --image or --events");
   nn::KeypointOptions ko;
@@ -199,7 +263,10 @@ int run_extract(const ExtractArgs& a) {
     auto net = load_superpoint_weights(a.weights, &prov);
     md["weights_provenance"] = prov.dump();
     nn::FastSuperPoint fast(*net, prec);  // the embedded path: same features, no tape
-    f = nn::extract_superpoint(fast, load_gray(a.image), ko);
+    timer.mark("weights (read, pack)");
+    const Tensor gray = load_gray(a.image);
+    timer.mark("image (read, decode)");
+    f = nn::extract_superpoint(fast, gray, ko, [&](const char* p) { timer.mark(p); });
     md["image"] = std::filesystem::absolute(a.image).string();
   } else if (a.model == "event") {
     if (a.events.empty()) fail("extract", "--model event needs --events FILE --t0 US --t1 US");
@@ -208,12 +275,14 @@ int run_extract(const ExtractArgs& a) {
     if (a.weights.empty()) fail("extract", "--weights is required for the event branch");
     auto net = load_event_branch_weights(a.weights, &prov);
     md["weights_provenance"] = prov.dump();
+    nn::FastEventBranch fast(*net, prec);
+    timer.mark("weights (read, pack)");
     const events::EventStream ev = events::read_event_file(a.events, a.t0, a.t1);
     events::VoxelGridOptions vo;
     vo.bins = static_cast<int>(net->options().in_channels) - 1;
     const Tensor in = events::voxel_grid(ev, vo);
-    nn::FastEventBranch fast(*net, prec);
-    f = nn::extract_events(fast, in, ko, true);
+    timer.mark("events (read, voxel grid)");
+    f = nn::extract_events(fast, in, ko, true, [&](const char* p) { timer.mark(p); });
     md["events"] = std::filesystem::absolute(a.events).string();
     md["t0_us"] = std::to_string(a.t0);
     md["t1_us"] = std::to_string(a.t1);
@@ -233,8 +302,10 @@ int run_extract(const ExtractArgs& a) {
   st.save(a.out);
   if (!a.h5.empty())
     write_hloc_h5(a.h5, std::filesystem::path(a.image.empty() ? a.events : a.image).filename().string(), f);
+  timer.mark("write");
   std::printf("%lld keypoints (%dx%d) -> %s\n", static_cast<long long>(f.kp.keypoints.shape()[0]), f.width, f.height,
               a.out.c_str());
+  if (a.timings) timer.print();
   return 0;
 }
 
@@ -549,6 +620,7 @@ void add_model_commands(CLI::App& app, int& rc) {
   e->add_option("--precision", ea->precision, "convolution precision: fp32 (default) | bf16 (bf16 operands, fp32 accumulation)")
       ->check(CLI::IsMember({"fp32", "bf16"}))->capture_default_str();
   e->add_option("--out", ea->out, "output .safetensors")->required();
+  e->add_flag("--timings", ea->timings, "print where the wall time went, phase by phase (stderr)");
   e->callback([ea, &rc] { rc = run_extract(*ea); });
 
   auto ma = std::make_shared<MatchArgs>();

@@ -1,5 +1,8 @@
 // Fast kernels against the naive references over swept shapes, adjoint identities, determinism.
 #include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <string>
 #include <gtest/gtest.h>
 
 #include "core/activation.h"
@@ -91,6 +94,32 @@ TEST(TensorMemory, CacheReusesSizesAndBoundedNeverExceedsTheLivePeak) {
 
 // Huge blocks (8 MiB on) are cut and moved only at 2 MiB boundaries, so they stay on huge pages;
 // a small request the small blocks cannot cover takes whole 2 MiB pages off a huge block's end.
+// The VmFlags line of the mapping that holds address a (/proc/self/smaps), empty if none does.
+std::string vm_flags_at(const void* a) {
+  std::ifstream f("/proc/self/smaps");
+  std::string line;
+  bool inside = false;
+  const auto p = reinterpret_cast<uintptr_t>(a);
+  while (std::getline(f, line)) {
+    uintptr_t lo = 0, hi = 0;
+    if (std::sscanf(line.c_str(), "%lx-%lx ", &lo, &hi) == 2)  // a mapping's header line
+      inside = p >= lo && p < hi;
+    if (inside && line.rfind("VmFlags:", 0) == 0) return line;
+  }
+  return "";
+}
+
+TEST(TensorMemory, MidSizeBlocksAndTheAdvisedHeapAreOnHugePages) {
+  // Fresh pages cost a fault each; from 2 MiB on a block is 2 MiB-aligned and advised huge.
+  release_tensor_memory_cache();
+  Tensor t = Tensor::empty({3 << 18});  // 3 MiB
+  EXPECT_EQ(reinterpret_cast<uintptr_t>(t.data()) % (2 << 20), 0u);
+  EXPECT_NE(vm_flags_at(t.data()).find(" hg"), std::string::npos) << vm_flags_at(t.data());
+  prefer_huge_pages_for_heap(size_t{64} << 20);
+  std::vector<float> v(size_t{5} << 20);  // 20 MiB from malloc: inside the advised heap
+  EXPECT_NE(vm_flags_at(v.data() + v.size() / 2).find(" hg"), std::string::npos) << vm_flags_at(v.data());
+}
+
 TEST(TensorMemory, BoundedHugeBlocksMoveWholeHugePages) {
   release_tensor_memory_cache();
   set_block_cache_bounded(true);

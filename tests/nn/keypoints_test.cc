@@ -27,12 +27,15 @@ TEST(Keypoints, ScoreMapChannelOrderIsPixelShuffle) {
 
 TEST(Keypoints, NmsMatchesDirectLoopsWithTies) {
   Rng rng(3);
-  for (int r : {1, 2, 4}) {
-    Tensor s({37, 53});
-    for (int64_t i = 0; i < s.numel(); ++i) s[i] = std::floor(static_cast<float>(rng.uniform()) * 6) / 6;  // many ties
-    const Tensor a = simple_nms(s, r), b = simple_nms_reference(s, r);
-    for (int64_t i = 0; i < s.numel(); ++i) ASSERT_EQ(a[i], b[i]) << "radius " << r << " index " << i;
-  }
+  // Maps narrower and shorter than the window too (every column and row a border one).
+  for (const auto& hw : std::vector<std::pair<int64_t, int64_t>>{{37, 53}, {3, 70}, {70, 2}, {1, 1}, {9, 9}, {64, 33}})
+    for (int r : {0, 1, 2, 4}) {
+      Tensor s({hw.first, hw.second});
+      for (int64_t i = 0; i < s.numel(); ++i) s[i] = std::floor(static_cast<float>(rng.uniform()) * 6) / 6;  // many ties
+      const Tensor a = simple_nms(s, r), b = simple_nms_reference(s, r);
+      for (int64_t i = 0; i < s.numel(); ++i)
+        ASSERT_EQ(a[i], b[i]) << hw.first << "x" << hw.second << " radius " << r << " index " << i;
+    }
 }
 
 TEST(Keypoints, DetectBorderTopKOrderAndThreshold) {
