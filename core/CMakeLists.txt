@@ -1,9 +1,16 @@
 find_package(nlohmann_json 3 REQUIRED)
+# Image files (core/image_io.h): the codec libraries themselves, not OpenCV's imgcodecs (GDAL and
+# ~110 more shared libraries to load in every process).
+find_package(PNG REQUIRED)
+find_package(JPEG REQUIRED)
+find_package(TIFF REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(WEBP REQUIRED IMPORTED_TARGET libwebp)
 evn_add_library(core
   SRCS tensor.cc parallel.cc cpu_peak.cc gemm.cc gemm_packed.cc gemm_packed_bf16.cc conv3x3_bf16.cc precision.cc gemm_bf16.cc im2col.cc conv2d.cc activation.cc batchnorm.cc relu_batchnorm.cc
        pool.cc softmax.cc depth_to_space.cc normalize.cc bilinear.cc pad.cc file_io.cc
-       safetensors.cc progress.cc npy.cc zip.cc pth.cc sha1.cc conv_inference.cc winograd.cc
-  DEPS Eigen3::Eigen TBB::tbb nlohmann_json::nlohmann_json Threads::Threads z)
+       safetensors.cc progress.cc npy.cc zip.cc pth.cc sha1.cc conv_inference.cc winograd.cc image_io.cc
+  DEPS Eigen3::Eigen TBB::tbb nlohmann_json::nlohmann_json Threads::Threads z PNG::PNG JPEG::JPEG TIFF::TIFF PkgConfig::WEBP)
 set_source_files_properties(sha1.cc PROPERTIES COMPILE_DEFINITIONS EVN_VERSION="${PROJECT_VERSION}")
 
 # Data-parallel communication (core/dist.h): Open MPI when found (Debian libopenmpi-dev), else one

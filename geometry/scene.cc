@@ -1,9 +1,9 @@
+#include "geometry/image_mat.h"
 #include "geometry/scene.h"
 
 #include <algorithm>
 #include <cmath>
 #include <limits>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "core/error.h"
@@ -36,8 +36,7 @@ Texture::Texture(std::string name, int width, int height, std::vector<float> lin
 }
 
 Texture Texture::load(const std::string& path, int max_side) {
-  cv::Mat g = cv::imread(path, cv::IMREAD_GRAYSCALE);
-  if (g.empty()) fail("texture", path, ": cannot read the image (missing, or not a format OpenCV decodes)");
+  cv::Mat g = read_image_mat(path, ImageRead::kGray);
   if (std::max(g.cols, g.rows) > max_side) {
     const double s = static_cast<double>(max_side) / std::max(g.cols, g.rows);
     cv::Mat r;

@@ -1,11 +1,11 @@
 find_package(CLI11 REQUIRED)
-find_package(OpenCV REQUIRED COMPONENTS core imgcodecs imgproc)
+find_package(OpenCV REQUIRED COMPONENTS core imgproc)
 # The benchmarks' task builders and data access, shared by the command line and tests/tools.
 add_library(evn_eval_data STATIC eval_data.cc)
 target_include_directories(evn_eval_data PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(evn_eval_data PUBLIC evn_train evn_events evn_geometry opencv_core opencv_imgcodecs opencv_imgproc)
+target_link_libraries(evn_eval_data PUBLIC evn_train evn_events evn_geometry opencv_core opencv_imgproc)
 add_executable(evnexus main.cc events_cli.cc simulate_cli.cc model_cli.cc eval_cli.cc convergence_cli.cc train_cli.cc homography_cli.cc demo_cli.cc plot.cc)
-target_link_libraries(evnexus PRIVATE evn_eval_data evn_train evn_events evn_geometry CLI11::CLI11 opencv_core opencv_imgcodecs opencv_imgproc)
+target_link_libraries(evnexus PRIVATE evn_eval_data evn_train evn_events evn_geometry CLI11::CLI11 opencv_core opencv_imgproc)
 # ONNX export (Debian libonnx-dev + libprotobuf-dev): optional, the command says so when absent.
 find_package(ONNX QUIET)
 find_package(Protobuf QUIET)

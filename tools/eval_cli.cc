@@ -1,3 +1,4 @@
+#include "geometry/image_mat.h"
 #include "tools/eval_cli.h"
 
 #include <cctype>
@@ -13,7 +14,6 @@
 #include <memory>
 #include <mutex>
 #include <nlohmann/json.hpp>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <tbb/parallel_pipeline.h>
 #include <tbb/task_arena.h>
@@ -157,11 +157,9 @@ Result evaluate_pair(const Pair& p, const nlohmann::json& t, Networks& nets, con
   std::snprintf(txt, sizeof txt, "task %lld  matches %lld  inliers %lld  error %.2f deg", static_cast<long long>(r.id),
                 static_cast<long long>(r.matches), static_cast<long long>(r.inliers), r.err);
   cv::putText(canvas, txt, cv::Point(8, 18), cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(255, 255, 255), 1, cv::LINE_AA);
-  std::vector<uint8_t> buf;
-  cv::imencode(".png", canvas, buf);
   char fn[64];
   std::snprintf(fn, sizeof fn, "/plots/task%05lld.png", static_cast<long long>(r.id));
-  write_file_atomic(out + fn, buf.data(), buf.size());
+  geometry::write_png(out + fn, canvas);
   return r;
 }
 
@@ -199,9 +197,7 @@ void plot_curves(const std::string& path, const std::map<std::string, std::vecto
     cv::putText(c, name, cv::Point(W - R + 10, T + 18 * (k + 1)), cv::FONT_HERSHEY_SIMPLEX, 0.45, col);
     ++k;
   }
-  std::vector<uint8_t> buf;
-  cv::imencode(".png", c, buf);
-  write_file_atomic(path, buf.data(), buf.size());
+  geometry::write_png(path, c);
 }
 
 int run_eval(const EvalArgs& a) {

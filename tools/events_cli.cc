@@ -1,3 +1,4 @@
+#include "geometry/image_mat.h"
 #include "tools/events_cli.h"
 
 #include <algorithm>
@@ -5,7 +6,6 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "core/error.h"
@@ -156,7 +156,9 @@ int render(const Args& a) {
   } else {
     fail("events render", "--kind must be latest, count or timesurface, got '", a.kind, "'");
   }
-  if (!cv::imwrite(a.out, img)) fail("events render", "cannot write ", a.out);
+  if (std::filesystem::path(a.out).extension() != ".png")
+    fail("events render", a.out, ": renders are written as PNG; give --out a .png name");
+  geometry::write_png(a.out, img);
   std::printf("wrote %s (%dx%d, %zu events, %s)\n", a.out.c_str(), e.width, e.height, e.size(), a.kind.c_str());
   return 0;
 }

@@ -1,3 +1,4 @@
+#include "geometry/image_mat.h"
 #include "tools/homography_cli.h"
 
 #include <chrono>
@@ -7,7 +8,6 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
 
 #include "core/error.h"
 #include "core/file_io.h"
@@ -102,9 +102,7 @@ int run(const Args& a) {
                     r.matches, r.inliers);
       csv += row;
       if (static_cast<int>(i) < a.plots) {
-        std::vector<uint8_t> png;
-        cv::imencode(".png", train::draw_pair_matches(pairs[i], fa, fb, r), png);
-        write_file_atomic(a.out + "/plots/" + m.name + "_" + std::to_string(i) + ".png", png.data(), png.size());
+        geometry::write_png(a.out + "/plots/" + m.name + "_" + std::to_string(i) + ".png", train::draw_pair_matches(pairs[i], fa, fb, r));
       }
       bar.update(static_cast<int64_t>(i + 1));
     }

@@ -1,3 +1,4 @@
+#include "geometry/image_mat.h"
 #include "tools/model_cli.h"
 
 #include <hdf5.h>
@@ -12,7 +13,6 @@
 #include <fstream>
 #include <memory>
 #include <optional>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <sstream>
 #include <ctime>
@@ -206,9 +206,10 @@ std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& w,
 namespace {
 
 Tensor load_gray(const std::string& path) {
-  cv::Mat g = cv::imread(path, cv::IMREAD_GRAYSCALE);
-  if (g.empty()) fail("extract", path, ": cannot read the image");
-  return gray_tensor(g);
+  const Image8 g = read_image(path, ImageRead::kGray);
+  Tensor t = Tensor::empty({g.height, g.width});
+  for (size_t i = 0; i < g.pixels.size(); ++i) t[static_cast<int64_t>(i)] = g.pixels[i] / 255.f;
+  return t;
 }
 
 // hloc features.h5: /<name>/{keypoints [N,2] f32, descriptors [D,N] f32, scores [N] f32, image_size [2] i64 (w, h)}.
@@ -313,8 +314,10 @@ int run_extract(const ExtractArgs& a) {
 cv::Mat source_picture(const SafeTensors& st, const std::string& path) {
   const auto& md = st.metadata();
   if (md.count("image")) {
-    cv::Mat g = cv::imread(md.at("image"), cv::IMREAD_COLOR);
-    if (!g.empty()) return g;
+    try {
+      return geometry::read_image_mat(md.at("image"), ImageRead::kColor);
+    } catch (const std::exception&) {  // moved or deleted since: the events' render, else a blank canvas
+    }
   }
   if (md.count("events")) {
     const events::EventStream ev =
@@ -373,9 +376,7 @@ int run_match(const MatchArgs& m) {
       cv::circle(canvas, a, 2, c, -1, cv::LINE_AA);
       cv::circle(canvas, b, 2, c, -1, cv::LINE_AA);
     }
-    std::vector<uint8_t> buf;
-    cv::imencode(".png", canvas, buf);
-    write_file_atomic(m.plot, buf.data(), buf.size());
+    geometry::write_png(m.plot, canvas);
     std::printf("plot -> %s\n", m.plot.c_str());
   }
   return 0;
@@ -485,8 +486,7 @@ void add_infer_bench(CLI::App* bench, int& rc) {
       nn::FastSuperPoint fast(*net, prec);
       Tensor x({1, H, W});
       if (!a->image.empty()) {
-        cv::Mat g = cv::imread(a->image, cv::IMREAD_GRAYSCALE), r;
-        if (g.empty()) fail("bench infer", "cannot read image ", a->image);
+        cv::Mat g = geometry::read_image_mat(a->image, ImageRead::kGray), r;
         cv::resize(g, r, cv::Size(static_cast<int>(W), static_cast<int>(H)), 0, 0, cv::INTER_AREA);
         x = gray_tensor(r).reshape({1, H, W});
       } else {

@@ -1,9 +1,9 @@
+#include "geometry/image_mat.h"
 #include "tools/plot.h"
 
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "core/error.h"
@@ -67,9 +67,7 @@ void write_line_plot(const std::string& path, const LinePlot& p) {
     cv::putText(c, name, cv::Point(W - R + 12, T + 20 * (k + 1)), cv::FONT_HERSHEY_SIMPLEX, 0.5, col, 1, cv::LINE_AA);
     ++k;
   }
-  std::vector<uint8_t> buf;
-  cv::imencode(".png", c, buf);
-  write_file_atomic(path, buf.data(), buf.size());
+  geometry::write_png(path, c);
 }
 
 }  // namespace evn::tools

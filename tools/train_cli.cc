@@ -1,3 +1,4 @@
+#include "geometry/image_mat.h"
 #include "tools/train_cli.h"
 
 #include <algorithm>
@@ -8,7 +9,6 @@
 #include <fstream>
 #include <memory>
 #include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
 #include <sstream>
 
 #include "core/dist.h"
@@ -126,13 +126,10 @@ int run(const TrainArgs& a) {
     so.blur_sigma_max = cfg["data"]["blur_sigma_max"].get<double>();
     so.noise_sigma_max = cfg["data"]["noise_sigma_max"].get<double>();
     const cv::Mat sheet = train::shapes_preview(so, cfg["seed"].get<uint64_t>(), 6);
-    std::vector<uint8_t> png;
-    cv::imencode(".png", sheet, png);
-    write_file_atomic(a.preview + "/shapes.png", png.data(), png.size());
+    geometry::write_png(a.preview + "/shapes.png", sheet);
     // The training view: augmented samples with the cell labels the loss sees.
     const cv::Mat aug = train::MagicPointStage(cfg).training_preview(24);
-    cv::imencode(".png", aug, png);
-    write_file_atomic(a.preview + "/training.png", png.data(), png.size());
+    geometry::write_png(a.preview + "/training.png", aug);
     std::printf("wrote %s/shapes.png (one row per kind, labels in red) and training.png (augmented, cell labels in "
                 "red, cells outside the warp dimmed)\n", a.preview.c_str());
     return 0;

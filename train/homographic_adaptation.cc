@@ -1,8 +1,8 @@
+#include "geometry/image_mat.h"
 #include "train/homographic_adaptation.h"
 
 #include <cstdio>
 #include <filesystem>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "core/error.h"
@@ -189,9 +189,7 @@ int64_t build_label_set(nn::SuperPoint& net, Precision prec, const std::vector<P
       for (int64_t k = 0; k < n; ++k)
         for (int c = 0; c < 3; ++c) t[3 * k + c] = kp[static_cast<size_t>(k)][c];
       npy_save(npy, t);
-      std::vector<uint8_t> buf;
-      cv::imencode(".png", jobs[i].crop.image, buf);
-      write_file_atomic(png, buf.data(), buf.size());  // last: its presence marks the entry complete
+      geometry::write_png(png, jobs[i].crop.image);  // last: its presence marks the entry complete
     }
     const Job& j = jobs[i];
     entries.push_back({{"file", std::string(name) + ".png"}, {"source", photos[j.photo].id}, {"scale", j.crop.scale},

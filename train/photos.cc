@@ -1,3 +1,4 @@
+#include "geometry/image_mat.h"
 #include "train/photos.h"
 
 #include <sys/stat.h>
@@ -8,7 +9,6 @@
 #include <filesystem>
 #include <map>
 #include <mutex>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <set>
 
@@ -267,12 +267,14 @@ cv::Mat load_working_gray(const PhotoSource& s, int max_side) {
   const std::string cached = photo_cache_directory() + "/" + safe + "-" + key.substr(0, 16) + ".png";
   std::error_code ec;
   if (fs::is_regular_file(cached, ec)) {
-    cv::Mat g = cv::imread(cached, cv::IMREAD_UNCHANGED);
-    if (!g.empty() && g.type() == CV_8UC1 && std::max(g.cols, g.rows) <= max_side) return g;
     // A damaged cache file is re-derived rather than trusted.
+    try {
+      cv::Mat g = geometry::read_image_mat(cached, ImageRead::kUnchanged);
+      if (g.type() == CV_8UC1 && std::max(g.cols, g.rows) <= max_side) return g;
+    } catch (const std::exception&) {
+    }
   }
-  cv::Mat g = cv::imread(s.file, cv::IMREAD_GRAYSCALE);
-  if (g.empty()) fail("photos", s.file, ": cannot decode the image (damaged, or not a format OpenCV reads)");
+  cv::Mat g = geometry::read_image_mat(s.file, ImageRead::kGray);
   if (std::max(g.cols, g.rows) > max_side) {
     const double sc = static_cast<double>(max_side) / std::max(g.cols, g.rows);
     cv::Mat r;
@@ -280,8 +282,8 @@ cv::Mat load_working_gray(const PhotoSource& s, int max_side) {
                0, cv::INTER_AREA);
     g = r;
   }
-  std::vector<uint8_t> png;
-  if (cv::imencode(".png", g, png)) {
+  const std::vector<uint8_t> png = geometry::encode_png(g);
+  {
     try {
       fs::create_directories(photo_cache_directory());
       write_file_atomic(cached, png.data(), png.size());

@@ -1,10 +1,10 @@
+#include "geometry/image_mat.h"
 #include "train/pose_tasks.h"
 
 #include <hdf5.h>
 
 #include <cmath>
 #include <filesystem>
-#include <opencv2/imgcodecs.hpp>
 
 #include "core/dist.h"
 #include "core/error.h"
@@ -53,9 +53,7 @@ cv::Mat load_frame(const std::string& root, const std::string& spec, int64_t ind
   const size_t hash = spec.find('#');
   if (hash == std::string::npos) {
     const std::string file = join(root, spec);
-    cv::Mat g = cv::imread(file, cv::IMREAD_GRAYSCALE);
-    if (g.empty()) fail("tasks", file, ": cannot read the frame");
-    return g;
+    return geometry::read_image_mat(file, ImageRead::kGray);
   }
   const std::string file = join(root, spec.substr(0, hash)), ds = spec.substr(hash + 1);
   H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);

@@ -8,12 +8,12 @@
 #include <fstream>
 #include <functional>
 #include <nlohmann/json.hpp>
-#include <opencv2/imgcodecs.hpp>
 #include <sstream>
 
 #include "core/dist.h"
 #include "core/error.h"
 #include "core/file_io.h"
+#include "core/image_io.h"
 #include "core/progress.h"
 #include "core/rng.h"
 #include "events/hdf5_events.h"
@@ -204,12 +204,7 @@ void write_mvsec_calibration(const std::string& dir, const std::string& seq, con
 
 void write_text(const std::string& path, const std::string& s) { write_file_atomic(path, s.data(), s.size()); }
 
-void write_png(const std::string& path, const uint8_t* img, int w, int h) {
-  cv::Mat m(h, w, CV_8UC1, const_cast<uint8_t*>(img));
-  std::vector<uint8_t> buf;
-  if (!cv::imencode(".png", m, buf)) fail("simulate", path, ": PNG encoding failed");
-  write_file_atomic(path, buf.data(), buf.size());
-}
+void write_png(const std::string& path, const uint8_t* img, int w, int h) { evn::write_png(path, img, w, h, 1); }
 
 std::array<double, 16> matrix_of(const Pose& p) {
   std::array<double, 16> m{};
@@ -407,10 +402,7 @@ void write_previews(const std::string& out, const std::string& dname, const Rig&
   write_png(out + "/previews/" + dname + "_frame.png", frames.data() + k * fpx, FW, FH);
   const events::EventStream win = ev.slice_time(frame_t[k] - window, frame_t[k]);
   const std::vector<uint8_t> bgr = events::latest_polarity_bgr(win);
-  cv::Mat m(ev.height, ev.width, CV_8UC3, const_cast<uint8_t*>(bgr.data()));
-  std::vector<uint8_t> buf;
-  cv::imencode(".png", m, buf);
-  write_file_atomic(out + "/previews/" + dname + "_events.png", buf.data(), buf.size());
+  evn::write_png(out + "/previews/" + dname + "_events.png", bgr.data(), ev.width, ev.height, 3);
 }
 
 // Frames a task's event window can end at (a full window before it, room for the frame offset after).

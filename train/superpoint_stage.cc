@@ -1,8 +1,8 @@
+#include "geometry/image_mat.h"
 #include "train/superpoint_stage.h"
 
 #include <algorithm>
 #include <numeric>
-#include <opencv2/imgcodecs.hpp>
 
 #include "autograd/ops.h"
 #include "core/error.h"
@@ -89,9 +89,7 @@ SuperPointStage::SuperPointStage(const json& c) : cfg_(c) {
   if (dir.empty()) fail("config", "'data.labels' must name a homographic-adaptation label set (evnexus homographic-adaptation)");
   labels_ = read_label_set(dir);
   for (const LabelEntry& e : labels_) {
-    cv::Mat g = cv::imread(e.image_file, cv::IMREAD_GRAYSCALE);
-    if (g.empty()) fail("labels", e.image_file, ": cannot decode");
-    images_.push_back(g);
+    images_.push_back(geometry::read_image_mat(e.image_file, ImageRead::kGray));
   }
   H_ = d.at("height").get<int>();
   W_ = d.at("width").get<int>();
