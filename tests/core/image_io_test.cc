@@ -99,9 +99,11 @@ TEST(ImageIo, JpegExifOrientationIsAppliedAsImreadDoes) {
       app.insert(app.end(), t.begin(), t.end());
       const size_t len = app.size() + 2;
       const uint8_t marker[6] = {jpg[0], jpg[1], 0xff, 0xe1, static_cast<uint8_t>(len >> 8), static_cast<uint8_t>(len & 0xff)};
-      std::vector<uint8_t> f(marker, marker + 6);  // SOI, then the APP1 marker and length
-      f.insert(f.end(), app.begin(), app.end());
-      f.insert(f.end(), jpg.begin() + 2, jpg.end());
+      std::vector<uint8_t> f;  // SOI, the APP1 marker and length, its payload, the rest of the file
+      f.reserve(6 + app.size() + jpg.size());
+      for (uint8_t b : marker) f.push_back(b);
+      for (uint8_t b : app) f.push_back(b);
+      for (size_t i = 2; i < jpg.size(); ++i) f.push_back(jpg[i]);
       const std::string what = "orientation " + std::to_string(o) + (big_endian ? " MM" : " II");
       expect_same(decode_image(f.data(), f.size(), ImageRead::kColor, what), cv::imdecode(f, cv::IMREAD_COLOR), what);
       expect_same(decode_image(f.data(), f.size(), ImageRead::kGray, what), cv::imdecode(f, cv::IMREAD_GRAYSCALE), what);
