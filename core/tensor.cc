@@ -50,6 +50,8 @@ namespace {
 // unaligned place splits it into 512 small ones: a slower step from TLB misses). Smaller requests
 // take whole 2 MiB pieces off the end of a huge block when their own class has too little.
 // Unbounded (default): every size is kept, no misses in a repeating step.
+std::atomic<bool> g_heap_on_huge_pages{false};  // set by prefer_huge_pages_for_heap
+
 class BlockCache {
  public:
   static constexpr size_t kMinBytes = size_t{256} << 10;
@@ -299,6 +301,13 @@ std::shared_ptr<T[]> alloc_aligned(int64_t n) {
   if (bytes >= 4 * BlockCache::kHugeBytes) bytes = (bytes + BlockCache::kHugeBytes - 1) / BlockCache::kHugeBytes * BlockCache::kHugeBytes;
   else bytes = bytes >= BlockCache::kMinBytes ? (bytes + 4095) / 4096 * 4096 : (bytes + 63) / 64 * 64;
   if (bytes == 0) bytes = 64;
+  // A one-shot process (prefer_huge_pages_for_heap) takes blocks under 2 MiB from its advised
+  // heap: huge pages there, where a block of its own would fault in 4 KiB at a time.
+  if (bytes < BlockCache::kHugeBytes && g_heap_on_huge_pages.load(std::memory_order_relaxed)) {
+    void* p = std::aligned_alloc(64, bytes);
+    if (!p) fail("tensor", "out of memory allocating ", bytes, " bytes");
+    return std::shared_ptr<T[]>(static_cast<T*>(p), [](T* q) { std::free(q); });
+  }
   void* p = block_cache().get(bytes);
   if (!p) fail("tensor", "out of memory allocating ", bytes, " bytes");
   return std::shared_ptr<T[]>(static_cast<T*>(p), [bytes](T* q) { block_cache().put(q, bytes); });
@@ -322,7 +331,7 @@ void prefer_huge_pages_for_heap(size_t reserve) {
     mallopt(M_TOP_PAD, 128 << 10);  // glibc's default again
     const uintptr_t a = (before + BlockCache::kHugeBytes - 1) / BlockCache::kHugeBytes * BlockCache::kHugeBytes;
     const uintptr_t b = after / BlockCache::kHugeBytes * BlockCache::kHugeBytes;
-    if (b > a) madvise(reinterpret_cast<void*>(a), b - a, MADV_HUGEPAGE);
+    if (b > a && madvise(reinterpret_cast<void*>(a), b - a, MADV_HUGEPAGE) == 0) g_heap_on_huge_pages = true;
   });
 }
 void set_block_cache_bounded(bool on) { block_cache().bounded.store(on, std::memory_order_relaxed); }

@@ -36,7 +36,8 @@ void set_block_cache_bounded(bool on);
 // took 0.1 s of faults; a huge page is one fault per 2 MiB. Grows the main arena's heap by
 // `reserve` bytes of address space once (nothing resident until touched), advises it
 // MADV_HUGEPAGE and keeps it (no trimming; blocks up to 32 MiB from the heap, not their own
-// mappings). Once per process, main thread, before the allocations it should serve.
+// mappings); tensor storage under 2 MiB then comes from the heap too. Once per process, main
+// thread, before the allocations it should serve.
 void prefer_huge_pages_for_heap(size_t reserve = size_t{512} << 20);
 
 template <class T>

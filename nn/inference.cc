@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <thread>
 
 #include "core/parallel.h"
 #include "core/safetensors.h"
@@ -279,7 +280,14 @@ void FastSuperPoint::set_band_rows(int64_t rows) {
   band_rows_ = rows;
 }
 
-FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec) {
+FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec, int64_t height, int64_t width) {
+  std::thread warm;
+  if (height > 0 && width > 0)
+    warm = std::thread([this, height, width] {
+      allocate(height, width);
+      for (Tensor* t : {&a_, &b_, &head_, &band1_, &band2_, &out_.features, &out_.logits, &out_.descriptors})
+        for (int64_t i = 0; i < t->numel(); i += 1024) (*t)[i] = 0;  // one write per 4 KiB page
+    });
   SafeTensors st;
   net.state_dict(st);
   ConvEpilogue relu;
@@ -292,6 +300,19 @@ FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec) {
   db_ = InferenceConv(st.get("convDb.weight"), st.get("convDb.bias"), {});
   set_backbone_precision(backbone_, prec);
   for (auto* c : {&da_, &db_}) c->set_precision(prec);  // the detector head stays fp32 (above)
+  if (warm.joinable()) warm.join();
+}
+
+void FastSuperPoint::allocate(int64_t H, int64_t W) {
+  const int64_t C1 = 64, C2 = 64, band = band_rows_ > 0 ? std::min(band_rows_, H) : H, hb = std::min(H, band + 4);
+  const int64_t h = H / 8, w = W / 8;
+  ensure(band1_, static_cast<size_t>(C1 * hb * W));
+  ensure(band2_, static_cast<size_t>(C2 * hb * W));
+  ensure(b_, static_cast<size_t>(std::max(C2 * (H / 2) * (W / 2), 256 * h * w)));
+  ensure(a_, static_cast<size_t>(C2 * (H / 2) * (W / 2)));
+  ensure(head_, static_cast<size_t>(256 * h * w));
+  for (auto [t, c] : {std::pair{&out_.features, int64_t{128}}, {&out_.logits, int64_t{65}}, {&out_.descriptors, int64_t{256}}})
+    if (t->shape() != Shape{c, h, w}) *t = Tensor::empty({c, h, w});
 }
 
 const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
@@ -348,6 +369,8 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
   da_.forward(a_.data(), h, w, head_.data());
   db_.forward(head_.data(), h, w, b_.data());
   copy_out(out_.descriptors, b_.data(), 256, h, w);
+  if (one_shot_)
+    for (Tensor* t : {&a_, &b_, &head_, &band1_, &band2_}) *t = Tensor();
   return out_;
 }
 

@@ -53,14 +53,22 @@ class FastEventBranch {
 // equal the unbanded network's bit for bit (every output row sees the same inputs and kernel).
 class FastSuperPoint {
  public:
-  explicit FastSuperPoint(SuperPoint& net, Precision prec = Precision::kFp32);
+  // height, width (padded input size, optional): the buffers for that size are allocated and their
+  // fresh pages faulted in on a second thread while the weights are packed, so a one-shot process
+  // does not pay the faults inside its one run.
+  explicit FastSuperPoint(SuperPoint& net, Precision prec = Precision::kFp32, int64_t height = 0, int64_t width = 0);
   const InferenceOutput& run(const Tensor& x);  // x [1, H, W] (grey / 255), multiples of 8; as above, reused buffers
   void set_band_rows(int64_t rows);  // even, >= 2; 0 = the whole image in one band (for tests)
+  // One shot (a process that runs the network once): run() hands its work buffers back to the
+  // block cache at the end (the outputs stay), so what follows reuses their resident pages.
+  void set_one_shot(bool on) { one_shot_ = on; }
 
  private:
+  void allocate(int64_t H, int64_t W);  // every buffer run() needs for [1, H, W]
   std::vector<InferenceConv> backbone_;  // conv1a .. conv4b
   InferenceConv pa_, pb_, da_, db_;
   int64_t band_rows_ = 32;
+  bool one_shot_ = false;
   Tensor a_, b_, head_, band1_, band2_;
   InferenceOutput out_;
 };

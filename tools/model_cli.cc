@@ -261,12 +261,18 @@ int run_extract(const ExtractArgs& a) {
   if (a.model == "superpoint") {
     if (a.image.empty()) fail("extract", "--model superpoint needs --image (for events use --model event)");
     nlohmann::json prov;
-    auto net = load_superpoint_weights(a.weights, &prov);
-    md["weights_provenance"] = prov.dump();
-    nn::FastSuperPoint fast(*net, prec);  // the embedded path: same features, no tape
-    timer.mark("weights (read, pack)");
     const Tensor gray = load_gray(a.image);
     timer.mark("image (read, decode)");
+    auto net = load_superpoint_weights(a.weights, &prov);
+    md["weights_provenance"] = prov.dump();
+    // The embedded path (same features, no tape), its buffers faulted in beside the packing.
+    const Padding pad = pad_to_multiple(gray.dim(0), gray.dim(1), 8);
+    nn::FastSuperPoint fast(*net, prec, gray.dim(0) + pad.top + pad.bottom, gray.dim(1) + pad.left + pad.right);
+    // The post-processing's maps then take the network's resident pages (bounded cache: cut or
+    // moved blocks), not fresh ones.
+    fast.set_one_shot(true);
+    set_block_cache_bounded(true);
+    timer.mark("weights (read, pack; buffers beside)");
     f = nn::extract_superpoint(fast, gray, ko, [&](const char* p) { timer.mark(p); });
     md["image"] = std::filesystem::absolute(a.image).string();
   } else if (a.model == "event") {
