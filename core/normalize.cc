@@ -1,5 +1,6 @@
 #include "core/normalize.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "core/parallel.h"
@@ -13,17 +14,22 @@ void l2_normalize_channels_forward(const TensorT<T>& x, double eps, TensorT<T>& 
   check_shape(op, "output", y, x.shape());
   const int64_t N = x.dim(0), C = x.dim(1), HW = x.dim(2) * x.dim(3);
   check_shape(op, "norm", norm, {N, 1, x.dim(2), x.dim(3)});
-  parallel_for(0, N, 1, [&](int64_t a, int64_t b) {
-    for (int64_t n = a; n < b; ++n) {
+  // Over (image, run of pixels): each pixel's sum runs over the channels in order whatever the
+  // split, so a batch of one (an extraction's dense map) is parallel too, with the same values.
+  constexpr int64_t kRun = 512;
+  const int64_t runs = (HW + kRun - 1) / kRun;
+  parallel_for(0, N * runs, 1, [&](int64_t a, int64_t b) {
+    for (int64_t t = a; t < b; ++t) {
+      const int64_t n = t / runs, i0 = (t % runs) * kRun, i1 = std::min(HW, i0 + kRun);
       const T* xb = x.data() + n * C * HW;
       T* yb = y.data() + n * C * HW;
       T* nb = norm.data() + n * HW;
-      for (int64_t i = 0; i < HW; ++i) nb[i] = 0;
+      for (int64_t i = i0; i < i1; ++i) nb[i] = 0;
       for (int64_t c = 0; c < C; ++c)
-        for (int64_t i = 0; i < HW; ++i) nb[i] += xb[c * HW + i] * xb[c * HW + i];
-      for (int64_t i = 0; i < HW; ++i) nb[i] = std::sqrt(nb[i]);
+        for (int64_t i = i0; i < i1; ++i) nb[i] += xb[c * HW + i] * xb[c * HW + i];
+      for (int64_t i = i0; i < i1; ++i) nb[i] = std::sqrt(nb[i]);
       for (int64_t c = 0; c < C; ++c)
-        for (int64_t i = 0; i < HW; ++i)
+        for (int64_t i = i0; i < i1; ++i)
           yb[c * HW + i] = xb[c * HW + i] / std::max(nb[i], static_cast<T>(eps));
     }
   });

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <thread>
 
 #include "core/parallel.h"
@@ -276,7 +277,7 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
 }
 
 void FastSuperPoint::set_band_rows(int64_t rows) {
-  if (rows != 0 && (rows < 2 || rows % 2)) fail("FastSuperPoint", "band rows ", rows, " must be even and >= 2 (or 0: no bands)");
+  if (rows != 0 && (rows < 4 || rows % 4)) fail("FastSuperPoint", "band rows ", rows, " must be a multiple of 4 (or 0: no bands)");
   band_rows_ = rows;
 }
 
@@ -285,7 +286,7 @@ FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec, int64_t height, 
   if (height > 0 && width > 0)
     warm = std::thread([this, height, width] {
       allocate(height, width);
-      for (Tensor* t : {&a_, &b_, &head_, &band1_, &band2_, &out_.features, &out_.logits, &out_.descriptors})
+      for (Tensor* t : {&a_, &b_, &head_, &band1_, &band2_, &win_p_, &win_a_, &win_b_, &out_.features, &out_.logits, &out_.descriptors})
         for (int64_t i = 0; i < t->numel(); i += 1024) (*t)[i] = 0;  // one write per 4 KiB page
     });
   SafeTensors st;
@@ -304,16 +305,36 @@ FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec, int64_t height, 
 }
 
 void FastSuperPoint::allocate(int64_t H, int64_t W) {
-  const int64_t C1 = 64, C2 = 64, band = band_rows_ > 0 ? std::min(band_rows_, H) : H, hb = std::min(H, band + 4);
-  const int64_t h = H / 8, w = W / 8;
-  ensure(band1_, static_cast<size_t>(C1 * hb * W));
-  ensure(band2_, static_cast<size_t>(C2 * hb * W));
-  ensure(b_, static_cast<size_t>(std::max(C2 * (H / 2) * (W / 2), 256 * h * w)));
-  ensure(a_, static_cast<size_t>(C2 * (H / 2) * (W / 2)));
+  // SuperPoint's widths (fixed by the architecture; the warm-up thread runs before backbone_ exists).
+  const int64_t band = band_rows_ > 0 ? std::min(band_rows_, H) : H, hb = std::min(H, band + 4), cap = band / 2 + 6;
+  const int64_t h = H / 8, w = W / 8, quarter = (H / 4) * (W / 4);
+  ensure(band1_, static_cast<size_t>(64 * hb * W));
+  ensure(band2_, static_cast<size_t>(64 * hb * W));
+  for (Tensor* t : {&win_p_, &win_a_, &win_b_}) ensure(*t, static_cast<size_t>(64 * cap * (W / 2)));
+  // conv3a .. conv4b ping-pong at quarter resolution (128 channels at most); b_ holds the heads' outputs too.
+  ensure(a_, static_cast<size_t>(128 * quarter));
+  ensure(b_, static_cast<size_t>(std::max(128 * quarter, 256 * h * w)));
   ensure(head_, static_cast<size_t>(256 * h * w));
   for (auto [t, c] : {std::pair{&out_.features, int64_t{128}}, {&out_.logits, int64_t{65}}, {&out_.descriptors, int64_t{256}}})
     if (t->shape() != Shape{c, h, w}) *t = Tensor::empty({c, h, w});
 }
+
+namespace {
+// 2x2 max-pool of rows [r0, r1) (even) of a [C, rows, W] buffer into rows [r0 / 2, ...) + `to` of
+// a [C, out_rows, W / 2] one (row indices relative to each buffer).
+void pool_rows(const float* x, int64_t C, int64_t rows, int64_t W, int64_t r0, int64_t r1, float* y, int64_t out_rows, int64_t to) {
+  const int64_t w2 = W / 2;
+  parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
+    for (int64_t c = c0; c < c1; ++c)
+      for (int64_t r = r0; r < r1; r += 2) {
+        const float* a = x + (c * rows + r) * W;
+        const float* b = a + W;
+        float* o = y + (c * out_rows + to + (r - r0) / 2) * w2;
+        for (int64_t j = 0; j < w2; ++j) o[j] = std::max(std::max(a[2 * j], a[2 * j + 1]), std::max(b[2 * j], b[2 * j + 1]));
+      }
+  });
+}
+}  // namespace
 
 const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
   check_ndim("FastSuperPoint", "input", x, 3);
@@ -322,35 +343,47 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
   // Full resolution, banded: pooled rows [y0 / 2, y1 / 2) from conv1b rows [y0, y1), which need
   // conv1a rows [y0 - 1, y1 + 1) and so input rows [y0 - 2, y1 + 2) (clipped at the image border,
   // where the zero padding is the true one). conv1a's rows next to a band cut are discarded;
-  // conv1b computes only rows [y0, y1) (band offsets stay even: Winograd tiles line up with the
-  // whole image's).
-  const int64_t C1 = backbone_[0].out_channels(), C2 = backbone_[1].out_channels();
-  const int64_t band = band_rows_ > 0 ? std::min(band_rows_, H) : H;
-  ensure(b_, static_cast<size_t>(C2 * (H / 2) * (W / 2)));
+  // conv1b computes only rows [y0, y1).
+  // Half resolution, a sliding window: pool1, conv2a and conv2b outputs share one window of the
+  // last `cap` half-resolution rows [q1 - cap, q1), moved down by each band's rows. conv2a computes
+  // rows up to q1 - 2 (its next row needs pool1 rows not yet there), conv2b up to two rows behind
+  // conv2a, pool2 writes their quarter-resolution rows: nothing is computed twice. Rows above the
+  // image start out zero, the padding itself. Band and window offsets stay even, so Winograd
+  // tiles line up with the whole image's: the outputs are the unbanded network's bit for bit.
+  const int64_t C2 = backbone_[1].out_channels(), C3 = backbone_[2].out_channels(), C4 = backbone_[3].out_channels();
+  const int64_t band = band_rows_ > 0 ? std::min(band_rows_, H) : H, H2 = H / 2, W2 = W / 2, H4 = H / 4, W4 = W / 4;
+  const int64_t cap = band / 2 + 6;
+  allocate(H, W);
+  int64_t a0 = 0, b0 = 0;  // the next conv2a and conv2b rows (half resolution)
   for (int64_t y0 = 0; y0 < H; y0 += band) {
     const int64_t y1 = std::min(H, y0 + band), i0 = std::max<int64_t>(0, y0 - 2), i1 = std::min(H, y1 + 2), hb = i1 - i0;
-    ensure(band1_, static_cast<size_t>(C1 * hb * W));
-    ensure(band2_, static_cast<size_t>(C2 * hb * W));
     backbone_[0].forward(x.data() + i0 * W, hb, W, band1_.data());
     backbone_[1].forward_rows(band1_.data(), hb, W, y0 - i0, y1 - i0, band2_.data());
-    // 2x2 max-pool of rows [y0, y1) (y0 even: band is even) into the half-resolution map.
-    const int64_t w2 = W / 2, H2 = H / 2;
-    parallel_for(0, C2, 1, [&](int64_t c0, int64_t c1) {
-      for (int64_t c = c0; c < c1; ++c)
-        for (int64_t y = y0; y < y1; y += 2) {
-          const float* r0 = band2_.data() + (c * hb + y - i0) * W;
-          const float* r1 = r0 + W;
-          float* o = b_.data() + (c * H2 + y / 2) * w2;
-          for (int64_t j = 0; j < w2; ++j) o[j] = std::max(std::max(r0[2 * j], r0[2 * j + 1]), std::max(r1[2 * j], r1[2 * j + 1]));
-        }
-    });
+    const int64_t q0 = y0 / 2, q1 = y1 / 2, sh = q1 - q0, base = q1 - cap;  // base: the window's first row
+    const bool last = y1 == H;
+    // Slide the windows down by this band's rows (the first band: the rows above the image are
+    // zero, conv2a's and conv2b's padding), then pool the band into the window's end.
+    for (auto [t, c] : {std::pair{&win_p_, C2}, {&win_a_, C3}, {&win_b_, C4}})
+      for (int64_t ch = 0; ch < c; ++ch) {
+        float* w0 = t->data() + ch * cap * W2;
+        if (y0 == 0) std::fill_n(w0, (cap - sh) * W2, 0.f);
+        else std::memmove(w0, w0 + sh * W2, static_cast<size_t>((cap - sh) * W2) * sizeof(float));
+      }
+    pool_rows(band2_.data(), C2, hb, W, y0 - i0, y1 - i0, win_p_.data(), cap, cap - sh);
+    const int64_t a1 = last ? H2 : std::max(a0, q1 - 2), b1 = last ? H2 : std::max(b0, a1 - 2);
+    if (a1 > a0) backbone_[2].forward_rows(win_p_.data(), cap, W2, a0 - base, a1 - base, win_a_.data());
+    if (b1 > b0) {
+      backbone_[3].forward_rows(win_a_.data(), cap, W2, b0 - base, b1 - base, win_b_.data());
+      pool_rows(win_b_.data(), C4, cap, W2, b0 - base, b1 - base, b_.data(), H4, b0 / 2);
+    }
+    a0 = a1;
+    b0 = b1;
   }
-  ensure(a_, static_cast<size_t>(C2 * (H / 2) * (W / 2)));
-  int64_t h = H / 2, w = W / 2;
+  int64_t h = H4, w = W4;
   const float* in = b_.data();
-  for (int k = 2; k < 8; ++k) {
-    if (k == 4 || k == 6) {
-      maxpool(a_.data(), backbone_[static_cast<size_t>(k - 1)].out_channels(), h, w, b_.data());
+  for (int k = 4; k < 8; ++k) {
+    if (k == 6) {
+      maxpool(a_.data(), backbone_[5].out_channels(), h, w, b_.data());
       h /= 2, w /= 2;
       in = b_.data();
     }
@@ -361,8 +394,6 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
     }
   }
   copy_out(out_.features, a_.data(), 128, h, w);
-  ensure(head_, static_cast<size_t>(256 * h * w));
-  ensure(b_, static_cast<size_t>(256 * h * w));
   pa_.forward(a_.data(), h, w, head_.data());
   pb_.forward(head_.data(), h, w, b_.data());
   copy_out(out_.logits, b_.data(), 65, h, w);
@@ -370,7 +401,7 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
   db_.forward(head_.data(), h, w, b_.data());
   copy_out(out_.descriptors, b_.data(), 256, h, w);
   if (one_shot_)
-    for (Tensor* t : {&a_, &b_, &head_, &band1_, &band2_}) *t = Tensor();
+    for (Tensor* t : {&a_, &b_, &head_, &band1_, &band2_, &win_p_, &win_a_, &win_b_}) *t = Tensor();
   return out_;
 }
 

@@ -48,9 +48,11 @@ class FastEventBranch {
 };
 
 // The two full-resolution layers (conv1a, conv1b, then the first max-pool) run in bands of
-// output rows with a 2-row halo, so no full-resolution 64-channel map is ever held: at 1024x1024
-// that is 2 x 256 MB of buffers avoided, for 4 halo rows of recomputation per band. The outputs
-// equal the unbanded network's bit for bit (every output row sees the same inputs and kernel).
+// output rows with a 2-row halo, and the two half-resolution ones (conv2a, conv2b, the second
+// max-pool) follow each band in a sliding window of rows, so no full- or half-resolution map is
+// ever held: at 1024x1024 that is 2 x 256 MB + 2 x 64 MB of buffers avoided, for 4 rows of conv1a
+// recomputed per band. The outputs equal the unbanded network's bit for bit (every output row sees
+// the same inputs and kernel).
 class FastSuperPoint {
  public:
   // height, width (padded input size, optional): the buffers for that size are allocated and their
@@ -58,7 +60,7 @@ class FastSuperPoint {
   // does not pay the faults inside its one run.
   explicit FastSuperPoint(SuperPoint& net, Precision prec = Precision::kFp32, int64_t height = 0, int64_t width = 0);
   const InferenceOutput& run(const Tensor& x);  // x [1, H, W] (grey / 255), multiples of 8; as above, reused buffers
-  void set_band_rows(int64_t rows);  // even, >= 2; 0 = the whole image in one band (for tests)
+  void set_band_rows(int64_t rows);  // a multiple of 4; 0 = the whole image in one band (for tests)
   // One shot (a process that runs the network once): run() hands its work buffers back to the
   // block cache at the end (the outputs stay), so what follows reuses their resident pages.
   void set_one_shot(bool on) { one_shot_ = on; }
@@ -70,6 +72,7 @@ class FastSuperPoint {
   int64_t band_rows_ = 32;
   bool one_shot_ = false;
   Tensor a_, b_, head_, band1_, band2_;
+  Tensor win_p_, win_a_, win_b_;  // half-resolution windows: pool1, conv2a, conv2b outputs
   InferenceOutput out_;
 };
 

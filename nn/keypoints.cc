@@ -148,9 +148,15 @@ Keypoints detect(const Tensor& s, const KeypointOptions& o) {
   for (int64_t y = o.border; y < H - o.border; ++y)
     for (int64_t x = o.border; x < W - o.border; ++x)
       if (nms[y * W + x] > o.threshold && nms[y * W + x] > 0) idx.push_back(y * W + x);
-  // Decreasing score; equal scores by raster order (stable on the raster-ordered list).
-  std::stable_sort(idx.begin(), idx.end(), [&](int64_t a, int64_t b) { return nms[a] > nms[b]; });
-  if (o.top_k > 0 && static_cast<int64_t>(idx.size()) > o.top_k) idx.resize(static_cast<size_t>(o.top_k));
+  // Decreasing score, equal scores in raster order: a total order, so the first top_k of a
+  // partial sort are the full sort's (tens of thousands of candidates, 1024 kept).
+  const auto before = [&](int64_t a, int64_t b) { return nms[a] > nms[b] || (nms[a] == nms[b] && a < b); };
+  if (o.top_k > 0 && static_cast<int64_t>(idx.size()) > o.top_k) {
+    std::partial_sort(idx.begin(), idx.begin() + o.top_k, idx.end(), before);
+    idx.resize(static_cast<size_t>(o.top_k));
+  } else {
+    std::sort(idx.begin(), idx.end(), before);
+  }
   Keypoints k;
   const int64_t n = static_cast<int64_t>(idx.size());
   k.keypoints = Tensor({n, 2});

@@ -265,6 +265,7 @@ int run_extract(const ExtractArgs& a) {
     timer.mark("image (read, decode)");
     auto net = load_superpoint_weights(a.weights, &prov);
     md["weights_provenance"] = prov.dump();
+    timer.mark("weights (read)");
     // The embedded path (same features, no tape), its buffers faulted in beside the packing.
     const Padding pad = pad_to_multiple(gray.dim(0), gray.dim(1), 8);
     nn::FastSuperPoint fast(*net, prec, gray.dim(0) + pad.top + pad.bottom, gray.dim(1) + pad.left + pad.right);
@@ -272,7 +273,7 @@ int run_extract(const ExtractArgs& a) {
     // moved blocks), not fresh ones.
     fast.set_one_shot(true);
     set_block_cache_bounded(true);
-    timer.mark("weights (read, pack; buffers beside)");
+    timer.mark("weights (pack; buffers beside)");
     f = nn::extract_superpoint(fast, gray, ko, [&](const char* p) { timer.mark(p); });
     md["image"] = std::filesystem::absolute(a.image).string();
   } else if (a.model == "event") {

@@ -160,28 +160,31 @@ TEST(FastInference, SuperPointMatchesTheTrainingPath) {
 }
 
 // Banded full-resolution layers: every band size gives the unbanded outputs bit for bit, in fp32
-// and bf16 (bands of 2 rows, a size that does not divide the height, one band for all).
+// and bf16 (bands of 4 rows, sizes that do not divide the height, one band for all), and on an
+// image whose half-resolution window is taller than the image.
 TEST(FastInference, SuperPointBandsEqualTheWholeImage) {
-  for (Precision prec : {Precision::kFp32, Precision::kBf16}) {
+  for (Precision prec : {Precision::kFp32, Precision::kBf16})
+  for (const auto& [H, W] : {std::pair<int64_t, int64_t>{40, 48}, {8, 24}}) {
     Rng rng(9);
     SuperPoint net(rng);
     FastSuperPoint fast(net, prec);
-    Tensor x({1, 40, 48});
+    Tensor x({1, H, W});
     for (int64_t i = 0; i < x.numel(); ++i) x[i] = static_cast<float>(rng.uniform());
     fast.set_band_rows(0);
     const InferenceOutput& w = fast.run(x);
     const InferenceOutput whole{w.features.clone(), w.logits.clone(), w.descriptors.clone()};
-    for (int64_t band : {2, 6, 16, 64}) {
+    for (int64_t band : {4, 12, 16, 28, 64}) {
       fast.set_band_rows(band);
       const InferenceOutput& b = fast.run(x);
       for (const auto& [p, q] : {std::pair{&whole.features, &b.features}, {&whole.logits, &b.logits},
                                  {&whole.descriptors, &b.descriptors}})
         for (int64_t i = 0; i < p->numel(); ++i)
-          ASSERT_EQ((*p)[i], (*q)[i]) << precision_name(prec) << " band " << band << " index " << i;
+          ASSERT_EQ((*p)[i], (*q)[i]) << precision_name(prec) << " " << H << "x" << W << " band " << band << " index " << i;
     }
   }
   Rng rng(1);
   SuperPoint net(rng);
   FastSuperPoint fast(net);
   EXPECT_THROW(fast.set_band_rows(3), Error);
+  EXPECT_THROW(fast.set_band_rows(6), Error);
 }
