@@ -11,12 +11,93 @@
 #ifdef EVN_HAVE_MPI
 #define OMPI_SKIP_MPICXX 1  // the C API only: the deprecated C++ bindings need libmpi_cxx
 #define MPICH_SKIP_MPICXX 1
+#include <dlfcn.h>
 #include <mpi.h>
 #endif
 
 namespace evn::dist {
 
 namespace {
+
+#ifdef EVN_HAVE_MPI
+// MPI is loaded (dlopen) only by a process an MPI launcher started: linked, its ~10 libraries
+// cost every evnexus process ~6 ms of dynamic loading (a one-shot extraction is ~0.4 s). The calls
+// below go through this table; under Open MPI the predefined handles are its objects' addresses.
+struct Api {
+  decltype(&::MPI_Init_thread) Init_thread;
+  decltype(&::MPI_Comm_rank) Comm_rank;
+  decltype(&::MPI_Comm_size) Comm_size;
+  decltype(&::MPI_Finalized) Finalized;
+  decltype(&::MPI_Finalize) Finalize;
+  decltype(&::MPI_Error_string) Error_string;
+  decltype(&::MPI_Sendrecv) Sendrecv;
+  decltype(&::MPI_Send) Send;
+  decltype(&::MPI_Recv) Recv;
+  decltype(&::MPI_Bcast) Bcast;
+  decltype(&::MPI_Gather) Gather;
+  decltype(&::MPI_Gatherv) Gatherv;
+  decltype(&::MPI_Barrier) Barrier;
+  decltype(&::MPI_Abort) Abort;
+#ifdef OPEN_MPI
+  MPI_Comm comm_world;
+  MPI_Datatype byte, chr, i32, f32, f64;
+#endif
+};
+Api g_api{};
+
+void load_mpi() {
+  void* h = dlopen(EVN_MPI_LIBRARY, RTLD_NOW | RTLD_GLOBAL);  // global: Open MPI's components need its symbols
+  if (!h) fail("dist", "started by an MPI launcher, but ", EVN_MPI_LIBRARY, " does not load: ", dlerror());
+  auto sym = [&](const char* name) {
+    void* p = dlsym(h, name);
+    if (!p) fail("dist", EVN_MPI_LIBRARY, ": no symbol ", name);
+    return p;
+  };
+#define EVN_MPI_FN(f) g_api.f = reinterpret_cast<decltype(g_api.f)>(sym("MPI_" #f))
+  EVN_MPI_FN(Init_thread); EVN_MPI_FN(Comm_rank); EVN_MPI_FN(Comm_size); EVN_MPI_FN(Finalized); EVN_MPI_FN(Finalize);
+  EVN_MPI_FN(Error_string); EVN_MPI_FN(Sendrecv); EVN_MPI_FN(Send); EVN_MPI_FN(Recv); EVN_MPI_FN(Bcast); EVN_MPI_FN(Gather);
+  EVN_MPI_FN(Gatherv); EVN_MPI_FN(Barrier); EVN_MPI_FN(Abort);
+#undef EVN_MPI_FN
+#ifdef OPEN_MPI
+  g_api.comm_world = static_cast<MPI_Comm>(sym("ompi_mpi_comm_world"));
+  g_api.byte = static_cast<MPI_Datatype>(sym("ompi_mpi_byte"));
+  g_api.chr = static_cast<MPI_Datatype>(sym("ompi_mpi_char"));
+  g_api.i32 = static_cast<MPI_Datatype>(sym("ompi_mpi_int"));
+  g_api.f32 = static_cast<MPI_Datatype>(sym("ompi_mpi_float"));
+  g_api.f64 = static_cast<MPI_Datatype>(sym("ompi_mpi_double"));
+#endif
+}
+
+// The rest of this file calls MPI by its own names.
+#define MPI_Init_thread g_api.Init_thread
+#define MPI_Comm_rank g_api.Comm_rank
+#define MPI_Comm_size g_api.Comm_size
+#define MPI_Finalized g_api.Finalized
+#define MPI_Finalize g_api.Finalize
+#define MPI_Error_string g_api.Error_string
+#define MPI_Sendrecv g_api.Sendrecv
+#define MPI_Send g_api.Send
+#define MPI_Recv g_api.Recv
+#define MPI_Bcast g_api.Bcast
+#define MPI_Gather g_api.Gather
+#define MPI_Gatherv g_api.Gatherv
+#define MPI_Barrier g_api.Barrier
+#define MPI_Abort g_api.Abort
+#ifdef OPEN_MPI
+#undef MPI_COMM_WORLD
+#undef MPI_BYTE
+#undef MPI_CHAR
+#undef MPI_INT
+#undef MPI_FLOAT
+#undef MPI_DOUBLE
+#define MPI_COMM_WORLD (g_api.comm_world)
+#define MPI_BYTE (g_api.byte)
+#define MPI_CHAR (g_api.chr)
+#define MPI_INT (g_api.i32)
+#define MPI_FLOAT (g_api.f32)
+#define MPI_DOUBLE (g_api.f64)
+#endif
+#endif
 
 int g_rank = 0, g_size = 1;
 bool g_mpi = false;  // MPI_Init done by us
@@ -154,6 +235,7 @@ void init([[maybe_unused]] int* argc, [[maybe_unused]] char*** argv) {
   const int announced = launcher_size();
   if (announced == 0) return;
 #ifdef EVN_HAVE_MPI
+  load_mpi();
   int provided = 0;
   check(MPI_Init_thread(argc, argv, MPI_THREAD_FUNNELED, &provided), "MPI_Init_thread");
   g_mpi = true;
