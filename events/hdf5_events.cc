@@ -1,6 +1,6 @@
 #include "events/hdf5_events.h"
 
-#include <hdf5.h>
+#include "events/h5_api.h"  // HDF5, loaded on first use
 #include <unistd.h>
 
 #include <algorithm>

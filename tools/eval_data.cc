@@ -1,6 +1,6 @@
 #include "tools/eval_data.h"
 
-#include <hdf5.h>
+#include "events/h5_api.h"  // HDF5, loaded on first use
 
 #include <algorithm>
 #include <array>

@@ -1,7 +1,7 @@
 #include "geometry/image_mat.h"
 #include "train/pose_tasks.h"
 
-#include <hdf5.h>
+#include "events/h5_api.h"  // HDF5, loaded on first use
 
 #include <cmath>
 #include <filesystem>
