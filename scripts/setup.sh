@@ -3,6 +3,7 @@
 set -euo pipefail
 PKGS=(build-essential cmake ninja-build pkg-config
       libeigen3-dev libtbb-dev libopencv-dev libceres-dev libbenchmark-dev libgtest-dev
+      libpng-dev libjpeg62-turbo-dev libtiff-dev libwebp-dev
       libcli11-dev nlohmann-json3-dev libyaml-cpp-dev libhdf5-dev hdf5-filter-plugin-blosc-serial liblz4-dev libzstd-dev clang libclang-rt-14-dev
       python3-numpy python3-torch opencv-doc libonnx-dev libprotobuf-dev python3-onnx libopenmpi-dev openmpi-bin
       # the photo registry (train/photos.h): photographs, renders and ground textures
