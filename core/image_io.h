@@ -20,7 +20,7 @@ struct Image8 {
 enum class ImageRead {
   kGray,       // cv::IMREAD_GRAYSCALE
   kColor,      // cv::IMREAD_COLOR: B G R
-  kUnchanged,  // cv::IMREAD_UNCHANGED for 8-bit files: the stored channels (alpha kept), no EXIF rotation
+  kUnchanged,  // cv::IMREAD_UNCHANGED for 8-bit files: the stored channels (alpha kept; BMP gives B G R), no EXIF rotation
 };
 
 // Throws naming the file and what is wrong (unreadable, unknown or unsupported format, corrupt data).
