@@ -11,8 +11,9 @@
 #ifdef EVN_HAVE_MPI
 #define OMPI_SKIP_MPICXX 1  // the C API only: the deprecated C++ bindings need libmpi_cxx
 #define MPICH_SKIP_MPICXX 1
-#include <dlfcn.h>
 #include <mpi.h>
+
+#include "core/dynlib.h"
 #endif
 
 namespace evn::dist {
@@ -46,13 +47,8 @@ struct Api {
 Api g_api{};
 
 void load_mpi() {
-  void* h = dlopen(EVN_MPI_LIBRARY, RTLD_NOW | RTLD_GLOBAL);  // global: Open MPI's components need its symbols
-  if (!h) fail("dist", "started by an MPI launcher, but ", EVN_MPI_LIBRARY, " does not load: ", dlerror());
-  auto sym = [&](const char* name) {
-    void* p = dlsym(h, name);
-    if (!p) fail("dist", EVN_MPI_LIBRARY, ": no symbol ", name);
-    return p;
-  };
+  static const DynamicLibrary lib(EVN_MPI_LIBRARY, "this process was started by an MPI launcher");
+  auto sym = [&](const char* name) { return lib.symbol(name); };
 #define EVN_MPI_FN(f) g_api.f = reinterpret_cast<decltype(g_api.f)>(sym("MPI_" #f))
   EVN_MPI_FN(Init_thread); EVN_MPI_FN(Comm_rank); EVN_MPI_FN(Comm_size); EVN_MPI_FN(Finalized); EVN_MPI_FN(Finalize);
   EVN_MPI_FN(Error_string); EVN_MPI_FN(Sendrecv); EVN_MPI_FN(Send); EVN_MPI_FN(Recv); EVN_MPI_FN(Bcast); EVN_MPI_FN(Gather);

@@ -37,6 +37,8 @@ int64_t shape_numel(const Shape& s) {
 
 namespace {
 
+std::atomic<bool> g_heap_on_huge_pages{false};  // set by prefer_huge_pages_for_heap
+
 // Large blocks are cached by exact size and reused: a training step allocates the same
 // activation shapes every time, and fresh mmap'd pages cost a page fault per 4 KiB (PERF.md notes
 // PyTorch spending 421 s of system time in allocation churn). Small blocks go to malloc.
@@ -50,8 +52,6 @@ namespace {
 // unaligned place splits it into 512 small ones: a slower step from TLB misses). Smaller requests
 // take whole 2 MiB pieces off the end of a huge block when their own class has too little.
 // Unbounded (default): every size is kept, no misses in a repeating step.
-std::atomic<bool> g_heap_on_huge_pages{false};  // set by prefer_huge_pages_for_heap
-
 class BlockCache {
  public:
   static constexpr size_t kMinBytes = size_t{256} << 10;

@@ -1,26 +1,17 @@
 #include "events/h5_api.h"
 
-#include <dlfcn.h>
-
 #include <mutex>
 
-#include "core/error.h"
+#include "core/dynlib.h"
 
 namespace evn::h5 {
 
 namespace {
 
 Api load() {
-  void* h = dlopen(EVN_HDF5_LIBRARY, RTLD_NOW | RTLD_GLOBAL);  // global: HDF5's filter plugins link against it
-  if (!h) fail("hdf5", EVN_HDF5_LIBRARY, " does not load (needed for .h5 files): ", dlerror());
-  // The global scope first: a program that also links HDF5 itself (the tests that write files)
-  // holds copy-relocated instances of the library's variables, the ones the library updates.
-  auto sym = [&](const char* name) {
-    void* p = dlsym(RTLD_DEFAULT, name);
-    if (!p) p = dlsym(h, name);
-    if (!p) fail("hdf5", EVN_HDF5_LIBRARY, ": no symbol ", name);
-    return p;
-  };
+  static const DynamicLibrary lib(EVN_HDF5_LIBRARY, "needed for .h5 files");
+  // Global scope first: the tests that write HDF5 files link the library themselves.
+  auto sym = [&](const char* name) { return lib.symbol(name, true); };
   Api a{};
 #define EVN_H5_FN(field, name) a.field = reinterpret_cast<decltype(a.field)>(sym(#name))
   EVN_H5_FN(open, H5open);

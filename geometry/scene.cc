@@ -1,4 +1,3 @@
-#include "geometry/image_mat.h"
 #include "geometry/scene.h"
 
 #include <algorithm>
@@ -8,6 +7,7 @@
 
 #include "core/error.h"
 #include "core/parallel.h"
+#include "geometry/image_mat.h"
 
 namespace evn::geometry {
 

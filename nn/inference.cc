@@ -306,7 +306,7 @@ FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec, int64_t height, 
 
 void FastSuperPoint::allocate(int64_t H, int64_t W) {
   // SuperPoint's widths (fixed by the architecture; the warm-up thread runs before backbone_ exists).
-  const int64_t band = band_rows_ > 0 ? std::min(band_rows_, H) : H, hb = std::min(H, band + 4), cap = band / 2 + 6;
+  const int64_t hb = std::min(H, band(H) + 4), cap = window_rows(band(H));
   const int64_t h = H / 8, w = W / 8, quarter = (H / 4) * (W / 4);
   ensure(band1_, static_cast<size_t>(64 * hb * W));
   ensure(band2_, static_cast<size_t>(64 * hb * W));
@@ -351,12 +351,11 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
   // image start out zero, the padding itself. Band and window offsets stay even, so Winograd
   // tiles line up with the whole image's: the outputs are the unbanded network's bit for bit.
   const int64_t C2 = backbone_[1].out_channels(), C3 = backbone_[2].out_channels(), C4 = backbone_[3].out_channels();
-  const int64_t band = band_rows_ > 0 ? std::min(band_rows_, H) : H, H2 = H / 2, W2 = W / 2, H4 = H / 4, W4 = W / 4;
-  const int64_t cap = band / 2 + 6;
+  const int64_t rows = band(H), cap = window_rows(rows), H2 = H / 2, W2 = W / 2, H4 = H / 4, W4 = W / 4;
   allocate(H, W);
   int64_t a0 = 0, b0 = 0;  // the next conv2a and conv2b rows (half resolution)
-  for (int64_t y0 = 0; y0 < H; y0 += band) {
-    const int64_t y1 = std::min(H, y0 + band), i0 = std::max<int64_t>(0, y0 - 2), i1 = std::min(H, y1 + 2), hb = i1 - i0;
+  for (int64_t y0 = 0; y0 < H; y0 += rows) {
+    const int64_t y1 = std::min(H, y0 + rows), i0 = std::max<int64_t>(0, y0 - 2), i1 = std::min(H, y1 + 2), hb = i1 - i0;
     backbone_[0].forward(x.data() + i0 * W, hb, W, band1_.data());
     backbone_[1].forward_rows(band1_.data(), hb, W, y0 - i0, y1 - i0, band2_.data());
     const int64_t q0 = y0 / 2, q1 = y1 / 2, sh = q1 - q0, base = q1 - cap;  // base: the window's first row

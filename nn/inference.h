@@ -12,6 +12,7 @@
 // it; plus the image border where a non-zero pattern meets the zero padding) and fills the rest
 // with the pattern; it switches to the dense kernel once over 70% of the pixels (tiles) are reached.
 // The outputs equal the dense path's exactly (same kernels, same summation order per output).
+#include <algorithm>
 #include <functional>
 #include <vector>
 
@@ -67,6 +68,8 @@ class FastSuperPoint {
 
  private:
   void allocate(int64_t H, int64_t W);  // every buffer run() needs for [1, H, W]
+  int64_t band(int64_t H) const { return band_rows_ > 0 ? std::min(band_rows_, H) : H; }  // full-resolution rows per band
+  static int64_t window_rows(int64_t band) { return band / 2 + 6; }  // the half-resolution window (run())
   std::vector<InferenceConv> backbone_;  // conv1a .. conv4b
   InferenceConv pa_, pb_, da_, db_;
   int64_t band_rows_ = 32;

@@ -1,4 +1,3 @@
-#include "geometry/image_mat.h"
 #include "tools/eval_cli.h"
 
 #include <cctype>
@@ -28,6 +27,7 @@
 #include "events/readers.h"
 #include "events/voxel_grid.h"
 #include "events/warp.h"
+#include "geometry/image_mat.h"
 #include "geometry/matching.h"
 #include "geometry/metrics.h"
 #include "geometry/pose.h"

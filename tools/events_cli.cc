@@ -1,4 +1,3 @@
-#include "geometry/image_mat.h"
 #include "tools/events_cli.h"
 
 #include <algorithm>
@@ -16,6 +15,7 @@
 #include "events/readers.h"
 #include "events/voxel_grid.h"
 #include "events/warp.h"
+#include "geometry/image_mat.h"
 #include "geometry/rectify.h"
 #include "tools/eval_data.h"
 

@@ -1,4 +1,3 @@
-#include "geometry/image_mat.h"
 #include "tools/homography_cli.h"
 
 #include <chrono>
@@ -14,6 +13,7 @@
 #include "core/parallel.h"
 #include "core/precision.h"
 #include "core/progress.h"
+#include "geometry/image_mat.h"
 #include "tools/model_cli.h"
 #include "train/homography_eval.h"
 

@@ -1,4 +1,3 @@
-#include "geometry/image_mat.h"
 #include "tools/model_cli.h"
 
 #include "events/h5_api.h"  // HDF5, loaded on first use
@@ -29,6 +28,7 @@
 #include "events/pseudo_image.h"
 #include "events/readers.h"
 #include "events/voxel_grid.h"
+#include "geometry/image_mat.h"
 #include "geometry/matching.h"
 #include "nn/inference.h"
 #ifdef EVN_HAVE_ONNX
@@ -109,7 +109,7 @@ class PhaseTimer {
 }  // namespace
 
 Tensor gray_tensor(const cv::Mat& g) {
-  Tensor t({g.rows, g.cols});
+  Tensor t = Tensor::empty({g.rows, g.cols});  // every value written below
   for (int y = 0; y < g.rows; ++y)
     for (int x = 0; x < g.cols; ++x) t[static_cast<int64_t>(y) * g.cols + x] = g.at<uint8_t>(y, x) / 255.f;
   return t;
@@ -206,10 +206,8 @@ std::unique_ptr<nn::EventBranch> load_event_branch_weights(const std::string& w,
 namespace {
 
 Tensor load_gray(const std::string& path) {
-  const Image8 g = read_image(path, ImageRead::kGray);
-  Tensor t = Tensor::empty({g.height, g.width});
-  for (size_t i = 0; i < g.pixels.size(); ++i) t[static_cast<int64_t>(i)] = g.pixels[i] / 255.f;
-  return t;
+  Image8 g = read_image(path, ImageRead::kGray);
+  return gray_tensor(cv::Mat(g.height, g.width, CV_8UC1, g.pixels.data()));
 }
 
 // hloc features.h5: /<name>/{keypoints [N,2] f32, descriptors [D,N] f32, scores [N] f32, image_size [2] i64 (w, h)}.

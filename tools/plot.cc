@@ -1,4 +1,3 @@
-#include "geometry/image_mat.h"
 #include "tools/plot.h"
 
 #include <algorithm>
@@ -8,6 +7,7 @@
 
 #include "core/error.h"
 #include "core/file_io.h"
+#include "geometry/image_mat.h"
 
 namespace evn::tools {
 

@@ -1,4 +1,3 @@
-#include "geometry/image_mat.h"
 #include "tools/train_cli.h"
 
 #include <algorithm>
@@ -16,6 +15,7 @@
 #include "core/file_io.h"
 #include "core/parallel.h"
 #include "core/precision.h"
+#include "geometry/image_mat.h"
 #include "tools/plot.h"
 #include "tools/model_cli.h"
 #include "train/config.h"

@@ -1,4 +1,3 @@
-#include "geometry/image_mat.h"
 #include "train/homographic_adaptation.h"
 
 #include <cstdio>
@@ -9,6 +8,7 @@
 #include "core/file_io.h"
 #include "core/npy.h"
 #include "core/progress.h"
+#include "geometry/image_mat.h"
 #include "nn/keypoints.h"
 #include "train/config.h"
 #include "train/magicpoint.h"

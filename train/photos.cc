@@ -1,4 +1,3 @@
-#include "geometry/image_mat.h"
 #include "train/photos.h"
 
 #include <sys/stat.h>
@@ -15,6 +14,7 @@
 #include "core/error.h"
 #include "core/file_io.h"
 #include "core/sha1.h"
+#include "geometry/image_mat.h"
 
 namespace evn::train {
 
@@ -283,14 +283,12 @@ cv::Mat load_working_gray(const PhotoSource& s, int max_side) {
     g = r;
   }
   const std::vector<uint8_t> png = geometry::encode_png(g);
-  {
-    try {
-      fs::create_directories(photo_cache_directory());
-      write_file_atomic(cached, png.data(), png.size());
-    } catch (const std::exception& e) {  // an unwritable cache costs time, not correctness
-      static std::once_flag once;
-      std::call_once(once, [&] { std::fprintf(stderr, "[photos] not caching (%s)\n", e.what()); });
-    }
+  try {
+    fs::create_directories(photo_cache_directory());
+    write_file_atomic(cached, png.data(), png.size());
+  } catch (const std::exception& e) {  // an unwritable cache costs time, not correctness
+    static std::once_flag once;
+    std::call_once(once, [&] { std::fprintf(stderr, "[photos] not caching (%s)\n", e.what()); });
   }
   return g;
 }

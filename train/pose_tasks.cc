@@ -1,4 +1,3 @@
-#include "geometry/image_mat.h"
 #include "train/pose_tasks.h"
 
 #include "events/h5_api.h"  // HDF5, loaded on first use
@@ -9,6 +8,7 @@
 #include "core/dist.h"
 #include "core/error.h"
 #include "events/readers.h"
+#include "geometry/image_mat.h"
 #include "geometry/metrics.h"
 #include "train/config.h"
 #include "train/simulate.h"

@@ -1,4 +1,3 @@
-#include "geometry/image_mat.h"
 #include "train/superpoint_stage.h"
 
 #include <algorithm>
@@ -6,6 +5,7 @@
 
 #include "autograd/ops.h"
 #include "core/error.h"
+#include "geometry/image_mat.h"
 #include "nn/layers.h"
 #include "core/safetensors.h"
 #include "train/config.h"
