@@ -362,9 +362,14 @@ bool conv2d_bf16_direct(const Shape& xs, const Shape& ws, const Conv2dParams& p)
   return conv3x3_direct_bf16_supported(ConvShape{xs[1], xs[2], xs[3], ws[2], ws[3], p.stride_h, p.stride_w, p.pad_h, p.pad_w});
 }
 
+// Below this a narrow input's 9 C columns fill too little of the tile's 48 (C = 1: 9 of 48), as
+// little as the GEMM path's, which then stays.
+constexpr int64_t kNarrowDirectMinChannels = 8;
+
 bool conv2d_bf16_direct_weight_grad(const Shape& xs, const Shape& ws, const Conv2dParams& p) {
   return conv2d_bf16_direct(xs, ws, p) &&
-         conv3x3_weight_grad_bf16_supported(ConvShape{xs[1], xs[2], xs[3], 3, 3, 1, 1, 1, 1}) && xs[3] >= 16;
+         conv3x3_weight_grad_bf16_supported(ConvShape{xs[1], xs[2], xs[3], 3, 3, 1, 1, 1, 1}) && xs[3] >= 16 &&
+         (xs[1] % 16 == 0 || xs[1] >= kNarrowDirectMinChannels);
 }
 
 void conv2d_forward_bf16(const Bf16Source& x, const Shape& xs, const Tensor& w, const Tensor* b, Tensor& y, bool relu) {
@@ -414,7 +419,7 @@ void conv2d_backward_weight_bf16(const Bf16Source& x, const Bf16Source& dy, cons
   const char* op = "conv2d_backward_weight_bf16";
   const ConvShape s = direct_shape(op, xs, dw.shape(), Conv2dParams::same3x3());
   if (!conv2d_bf16_direct_weight_grad(xs, dw.shape(), Conv2dParams::same3x3()))
-    fail(op, "needs C % 16 == 0 and W >= 16; got input ", shape_str(xs));
+    fail(op, "needs W >= 16 and C % 16 == 0 or C >= 8; got input ", shape_str(xs));
   conv3x3_weight_grad_bf16(x, dy, xs[0], s, dw.dim(0), dw.data());
 }
 

@@ -43,7 +43,8 @@ void conv2d_backward_weight(const TensorT<T>& x, const TensorT<T>& dy, const Con
 // (Bf16Source: bf16 bits, a BatchNorm affine over them), so no fp32 copy of x or dy is made; the
 // same bits as the calls above on the values the sources describe. x has shape xs [N,C,H,W];
 // conv2d_bf16_direct says whether forward and grad-input run here, conv2d_bf16_direct_weight_grad
-// whether grad-weight does (C % 16 == 0 and W >= 16; narrower maps keep the GEMM path).
+// whether grad-weight does (W >= 16 and C % 16 == 0 or C >= 8; narrower maps and fewer channels
+// keep the GEMM path).
 bool conv2d_bf16_direct(const Shape& xs, const Shape& ws, const Conv2dParams& p);
 bool conv2d_bf16_direct_weight_grad(const Shape& xs, const Shape& ws, const Conv2dParams& p);
 void conv2d_forward_bf16(const Bf16Source& x, const Shape& xs, const Tensor& w, const Tensor* b, Tensor& y, bool relu);

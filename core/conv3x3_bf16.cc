@@ -164,7 +164,7 @@ inline void kernel(const uint32_t* X2, int64_t C2, int64_t Wp, const uint32_t* a
 
 }  // namespace
 
-bool conv3x3_weight_grad_bf16_supported(const ConvShape& s) { return conv3x3_direct_bf16_supported(s) && s.C % 16 == 0; }
+bool conv3x3_weight_grad_bf16_supported(const ConvShape& s) { return conv3x3_direct_bf16_supported(s) && s.W >= 2; }
 
 namespace {
 // 16 pair words of row `row` (a value offset) of plane c from column col0 on: (x[col0 + 2q],
@@ -190,55 +190,76 @@ void conv3x3_weight_grad_bf16(const float* x, const float* dz, int64_t N, const 
 
 void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t N, const ConvShape& s, int64_t M,
                               float* dw) {
-  if (!conv3x3_weight_grad_bf16_supported(s)) fail("conv3x3_weight_grad_bf16", "needs 3x3, stride 1, padding 1, C % 16 == 0; C = ", s.C);
+  if (!conv3x3_weight_grad_bf16_supported(s)) fail("conv3x3_weight_grad_bf16", "needs 3x3, stride 1, padding 1 and W >= 2; got C ", s.C, " W ", s.W);
   if (dz.scale) fail("conv3x3_weight_grad_bf16", "dz through an affine is not supported");
-  const int64_t C = s.C, H = s.H, W = s.W, np = (W + 1) / 2, npE = np + 1, J = 9 * C;
-  const int64_t panels = (M + kMR - 1) / kMR, jblocks = J / kNR;
+  // Columns: the channels of whole 16-channel runs (F of them) as (tap, channel), j = t F + c, read
+  // in place from the pair layouts below (stored Cs = F rounded up past C, zero past C); the R
+  // remaining channels (C % 16: the 17-channel first layer's event mask) as j = 9 F + t R + (c - F),
+  // gathered per output pixel pair into XR (Wr = 9 R rounded up to 16 words) once per image.
+  const int64_t C = s.C, H = s.H, W = s.W, np = (W + 1) / 2, npE = np + 1, F = C / 16 * 16, R = C - F;
+  const int64_t Cs = (C + 15) / 16 * 16, Wr = (9 * R + 15) / 16 * 16, Jp = 9 * F + Wr;  // Jp: columns of a partial row
+  const int64_t panels = (M + kMR - 1) / kMR, jfull = 9 * F / kNR, jblocks = jfull + (Wr + kNR - 1) / kNR;
   // Row groups: fixed by the shape (so the bits do not depend on the thread count), about 2048
   // pixels or more each, at most 8: enough tasks for the threads, few partials to sum.
   const int64_t G = std::clamp<int64_t>(H * W / 2048, 1, std::min<int64_t>(8, H));
   // Pair layouts of one image: XO[1 + y][i][c] = (x[c][y][2i], x[c][y][2i + 1]) and XE the same
   // one pixel to the left, (x[c][y][2i - 1], x[c][y][2i]); rows 0 and H + 1 zero. Tap kw reads
   // XE at i = p (kw 0), XO at p (kw 1), XE at p + 1 (kw 2) for output pixels (2p, 2p + 1).
-  TensorT<int32_t> xe_buf = TensorT<int32_t>::empty({H + 2, npE, C}), xo_buf = TensorT<int32_t>::empty({H + 2, npE, C});
+  TensorT<int32_t> xe_buf = TensorT<int32_t>::empty({H + 2, npE, Cs}), xo_buf = TensorT<int32_t>::empty({H + 2, npE, Cs});
+  TensorT<int32_t> xr_buf = TensorT<int32_t>::empty({R ? H : 0, np, Wr});  // XR[oh][i][t R + c - F], zero padded
   TensorT<int32_t> dz_buf = TensorT<int32_t>::empty({panels, H, np, kMR});
   uint32_t* XE = reinterpret_cast<uint32_t*>(xe_buf.data());
   uint32_t* XO = reinterpret_cast<uint32_t*>(xo_buf.data());
+  uint32_t* XR = reinterpret_cast<uint32_t*>(xr_buf.data());
   uint32_t* DZ = reinterpret_cast<uint32_t*>(dz_buf.data());
   std::vector<Tensor> partial;
   // Not zero-filled: each group's tile of the first image is stored, the later images' add to it.
-  for (int64_t g = 0; g < G; ++g) partial.push_back(Tensor::empty({panels * kMR, J}));
+  for (int64_t g = 0; g < G; ++g) partial.push_back(Tensor::empty({panels * kMR, Jp}));
   for (int64_t n = 0; n < N; ++n) {
     const Bf16Source xn = x.offset(n * C * H * W);
     parallel_for(0, H + 2, 4, [&](int64_t y0, int64_t y1) {
       for (int64_t yy = y0; yy < y1; ++yy) {
-        uint32_t* xo = XO + yy * npE * C;
-        uint32_t* xe = XE + yy * npE * C;
+        uint32_t* xo = XO + yy * npE * Cs;
+        uint32_t* xe = XE + yy * npE * Cs;
         if (yy == 0 || yy == H + 1) {
-          std::memset(xo, 0, static_cast<size_t>(npE * C) * 4);
-          std::memset(xe, 0, static_cast<size_t>(npE * C) * 4);
+          std::memset(xo, 0, static_cast<size_t>(npE * Cs) * 4);
+          std::memset(xe, 0, static_cast<size_t>(npE * Cs) * 4);
           continue;
         }
         dispatch(xn, [&](auto kind) {
           constexpr SrcKind K = decltype(kind)::value;
-          for (int64_t c0 = 0; c0 < C; c0 += 16)
+          for (int64_t c0 = 0; c0 < Cs; c0 += 16)
             for (int64_t i0 = 0; i0 < npE; i0 += 16) {
               __m512i r[16];
-              for (int k = 0; k < 16; ++k) r[k] = row_pairs_window<K>(xn, c0 + k, ((c0 + k) * H + yy - 1) * W, 2 * i0, W);
+              for (int k = 0; k < 16; ++k)
+                r[k] = c0 + k < C ? row_pairs_window<K>(xn, c0 + k, ((c0 + k) * H + yy - 1) * W, 2 * i0, W) : _mm512_setzero_si512();
               transpose16(r);
-              for (int64_t k = 0; k < std::min<int64_t>(16, npE - i0); ++k) _mm512_storeu_si512(xo + (i0 + k) * C + c0, r[k]);
+              for (int64_t k = 0; k < std::min<int64_t>(16, npE - i0); ++k) _mm512_storeu_si512(xo + (i0 + k) * Cs + c0, r[k]);
             }
         });
         // XE from XO, the same bf16 halves one pixel over: XE[i] = (high half of XO[i - 1], low half
         // of XO[i]), XO[-1] = 0 (the left border).
         for (int64_t i = 0; i < npE; ++i)
-          for (int64_t c0 = 0; c0 < C; c0 += 16) {
-            const __m512i prev = i ? _mm512_loadu_si512(xo + (i - 1) * C + c0) : _mm512_setzero_si512();
-            const __m512i cur = _mm512_loadu_si512(xo + i * C + c0);
-            _mm512_storeu_si512(xe + i * C + c0, _mm512_or_si512(_mm512_srli_epi32(prev, 16), _mm512_slli_epi32(cur, 16)));
+          for (int64_t c0 = 0; c0 < Cs; c0 += 16) {
+            const __m512i prev = i ? _mm512_loadu_si512(xo + (i - 1) * Cs + c0) : _mm512_setzero_si512();
+            const __m512i cur = _mm512_loadu_si512(xo + i * Cs + c0);
+            _mm512_storeu_si512(xe + i * Cs + c0, _mm512_or_si512(_mm512_srli_epi32(prev, 16), _mm512_slli_epi32(cur, 16)));
           }
       }
     });
+    if (R)
+      parallel_for(0, H, 4, [&](int64_t r0, int64_t r1) {
+        for (int64_t oh = r0; oh < r1; ++oh) {
+          const uint32_t* src[9];
+          for (int64_t t = 0; t < 9; ++t) src[t] = (t % 3 == 1 ? XO : XE) + (oh + t / 3) * npE * Cs + (t % 3 == 2 ? Cs : 0) + F;
+          uint32_t* xr = XR + oh * np * Wr;
+          for (int64_t i = 0; i < np; ++i, xr += Wr) {
+            for (int64_t t = 0; t < 9; ++t)
+              for (int64_t c = 0; c < R; ++c) xr[t * R + c] = src[t][i * Cs + c];
+            for (int64_t j = 9 * R; j < Wr; ++j) xr[j] = 0;
+          }
+        }
+      });
     parallel_for(0, panels * H, 16, [&](int64_t r0, int64_t r1) {
       for (int64_t r = r0; r < r1; ++r) {
         const int64_t pm = r / H, oh = r % H;
@@ -249,38 +270,75 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
     });
     parallel_for(0, G * jblocks, 1, [&](int64_t t0, int64_t t1) {
       for (int64_t task = t0; task < t1; ++task) {
-        const int64_t g = task / jblocks, jb = task % jblocks;
+        const int64_t g = task / jblocks, jb = task % jblocks, g0 = H * g / G, g1 = H * (g + 1) / G;
+        float* out = partial[static_cast<size_t>(g)].data() + jb * kNR;
+        // The tiles sum the group's rows in registers (one store per panel and image): on small
+        // maps a row is only np pair steps, too few to pay for a store and reload each.
+        if (jb >= jfull) {  // the remaining channels' columns, from XR
+          const int64_t width = std::min(kNR, Jp - jb * kNR);
+          const uint32_t* xr = XR + (jb - jfull) * kNR;
+          auto rows_of = [&](int64_t pm) { return std::min(kMR, M - pm * kMR); };
+          if (width == 16) {
+            // Two panels a pass (16 accumulators): one b load would otherwise feed only 8 dot products.
+            for (int64_t pm = 0; pm < panels; pm += 2) {
+              const bool two = pm + 1 < panels;
+              detail::Tile8xN<1> ta, tb;
+              const uint32_t* a0 = DZ + (pm * H + g0) * np * kMR;
+              const uint32_t* a1 = two ? DZ + ((pm + 1) * H + g0) * np * kMR : a0;
+              const uint32_t* b = xr + g0 * np * Wr;
+              for (int64_t q = 0; q < (g1 - g0) * np; ++q, a0 += kMR, a1 += kMR, b += Wr) {
+                const __m512bh bv = (__m512bh)_mm512_loadu_si512(b);
+                ta.step_loaded(a0, bv);
+                tb.step_loaded(a1, bv);
+              }
+              ta.store(out + pm * kMR * Jp, Jp, rows_of(pm), 16, nullptr, n > 0, false);
+              if (two) tb.store(out + (pm + 1) * kMR * Jp, Jp, rows_of(pm + 1), 16, nullptr, n > 0, false);
+            }
+            continue;
+          }
+          auto pass = [&](auto nv) {
+            constexpr int NV = decltype(nv)::value;
+            for (int64_t pm = 0; pm < panels; ++pm) {
+              detail::Tile8xN<NV> tile;
+              const uint32_t* a = DZ + (pm * H + g0) * np * kMR;
+              const uint32_t* b = xr + g0 * np * Wr;
+              for (int64_t q = 0; q < (g1 - g0) * np; ++q, a += kMR, b += Wr) tile.step(a, b);
+              tile.store(out + pm * kMR * Jp, Jp, rows_of(pm), 16 * NV, nullptr, n > 0, false);
+            }
+          };
+          if (width == 48) pass(std::integral_constant<int, 3>{});
+          else pass(std::integral_constant<int, 2>{});
+          continue;
+        }
         const uint32_t* src[3];
         int64_t kh[3];
         for (int v = 0; v < 3; ++v) {
-          const int64_t j = jb * kNR + 16 * v, t = j / C, c0 = j % C, kw = t % 3;
+          const int64_t j = jb * kNR + 16 * v, t = j / F, c0 = j % F, kw = t % 3;
           kh[v] = t / 3;
-          src[v] = (kw == 1 ? XO : XE) + (kw == 2 ? 1 : 0) * C + c0;
+          src[v] = (kw == 1 ? XO : XE) + (kw == 2 ? Cs : 0) + c0;
         }
-        float* out = partial[static_cast<size_t>(g)].data() + jb * kNR;
-        // The tile sums the group's rows in registers (one store per panel and image): on small
-        // maps a row is only np pair steps, too few to pay for a store and reload each.
         for (int64_t pm = 0; pm < panels; ++pm) {
           detail::Tile8x48 tile;
-          const uint32_t* a = DZ + (pm * H + H * g / G) * np * kMR;  // the group's rows are contiguous
-          for (int64_t oh = H * g / G; oh < H * (g + 1) / G; ++oh) {
-            const uint32_t* b0 = src[0] + (oh + kh[0]) * npE * C;
-            const uint32_t* b1 = src[1] + (oh + kh[1]) * npE * C;
-            const uint32_t* b2 = src[2] + (oh + kh[2]) * npE * C;
-            for (int64_t p = 0; p < np; ++p, a += kMR, b0 += C, b1 += C, b2 += C) tile.step(a, b0, b1, b2);
+          const uint32_t* a = DZ + (pm * H + g0) * np * kMR;  // the group's rows are contiguous
+          for (int64_t oh = g0; oh < g1; ++oh) {
+            const uint32_t* b0 = src[0] + (oh + kh[0]) * npE * Cs;
+            const uint32_t* b1 = src[1] + (oh + kh[1]) * npE * Cs;
+            const uint32_t* b2 = src[2] + (oh + kh[2]) * npE * Cs;
+            for (int64_t p = 0; p < np; ++p, a += kMR, b0 += Cs, b1 += Cs, b2 += Cs) tile.step(a, b0, b1, b2);
           }
-          tile.store(out + pm * kMR * J, J, std::min(kMR, M - pm * kMR), kNR, nullptr, n > 0, false);
+          tile.store(out + pm * kMR * Jp, Jp, std::min(kMR, M - pm * kMR), kNR, nullptr, n > 0, false);
         }
       }
     });
   }
-  // dw[m][c][t] = sum of the groups' partials in group order, from the (tap, channel) columns.
+  // dw[m][c][t] = sum of the groups' partials in group order, from the columns.
   parallel_for(0, M, 4, [&](int64_t m0, int64_t m1) {
     for (int64_t m = m0; m < m1; ++m)
       for (int64_t t = 0; t < 9; ++t)
         for (int64_t c = 0; c < C; ++c) {
+          const int64_t j = c < F ? t * F + c : 9 * F + t * R + (c - F);
           float v = 0;
-          for (int64_t g = 0; g < G; ++g) v += partial[static_cast<size_t>(g)][m * J + t * C + c];
+          for (int64_t g = 0; g < G; ++g) v += partial[static_cast<size_t>(g)][m * Jp + j];
           dw[(m * C + c) * 9 + t] = v;
         }
   });

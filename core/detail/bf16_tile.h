@@ -105,6 +105,12 @@ struct Tile8xN {
       }
     }
   }
+  // One vector of b already loaded (NV = 1): tiles that share it (more rows) load it once.
+  inline void step_loaded(const uint32_t* a, __m512bh bv) {
+    static_assert(NV == 1, "one loaded vector");
+#pragma GCC unroll 8
+    for (int r = 0; r < 8; ++r) acc[r][0] = _mm512_dpbf16_ps(acc[r][0], (__m512bh)_mm512_set1_epi32(static_cast<int>(a[r])), bv);
+  }
   // The same with the three 16-word vectors of b at their own addresses (NV = 3).
   inline void step(const uint32_t* a, const uint32_t* p0, const uint32_t* p1, const uint32_t* p2) {
     static_assert(NV == 3, "three addresses for three vectors");

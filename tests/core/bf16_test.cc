@@ -195,11 +195,19 @@ TEST(Conv2dBf16, ForwardAndBackwardWithinTheDerivedBound) {
   // The fp32 convolution sweep plus the event branch's 64 -> 64 shape.
   std::vector<ConvCase> cases = test::conv_cases();
   cases.push_back({1, 64, 24, 20, 64, 3, 1, 1});
-  // The direct grad-weight kernel (C a multiple of 16, width >= 16): odd widths (a half pair at
+  // The direct grad-weight kernel (width >= 16), C a multiple of 16: odd widths (a half pair at
   // each row's end), M not a multiple of 8, several images, more rows than row groups.
   cases.push_back({2, 16, 3, 67, 13, 3, 1, 1});
   cases.push_back({1, 32, 11, 64, 8, 3, 1, 1});
   cases.push_back({2, 16, 9, 66, 70, 3, 1, 1});
+  // ...with C % 16 != 0: the remaining channels' columns gathered per pixel pair (R = 1: the
+  // event branch's 17 channels, one 16-column block of two-panel tiles; R = 4: 36 -> 48 columns,
+  // one 8 x 48 tile; R = 2: 18 -> 32; R = 8 with no whole run: C = 8), odd widths, M ragged.
+  cases.push_back({2, 17, 9, 67, 13, 3, 1, 1});
+  cases.push_back({1, 17, 12, 256, 64, 3, 1, 1});
+  cases.push_back({1, 20, 5, 40, 70, 3, 1, 1});
+  cases.push_back({2, 34, 4, 33, 8, 3, 1, 1});
+  cases.push_back({1, 8, 6, 18, 16, 3, 1, 1});
   // The direct forward's two chunk widths: 44 runs 48-pixel chunks (8 x 48 tile), 64 and 67 32-pixel
   // ones (8 x 32), 67 with a 3-pixel tail.
   cases.push_back({1, 24, 5, 44, 16, 3, 1, 1});
@@ -360,7 +368,8 @@ TEST(Conv2dBf16, SourceFormsEqualTheFloatCalls) {
   Tensor y({1, 4, 8, 8});
   EXPECT_THROW(conv2d_forward_bf16(Bf16Source(y.data()), Shape{1, 4, 8, 8}, Tensor({4, 4, 1, 1}), nullptr, y, false),
                std::runtime_error);
-  EXPECT_FALSE(conv2d_bf16_direct_weight_grad(Shape{1, 17, 8, 80}, Shape{4, 17, 3, 3}, Conv2dParams::same3x3()));
+  EXPECT_TRUE(conv2d_bf16_direct_weight_grad(Shape{1, 17, 8, 80}, Shape{4, 17, 3, 3}, Conv2dParams::same3x3()));
+  EXPECT_FALSE(conv2d_bf16_direct_weight_grad(Shape{1, 7, 8, 80}, Shape{4, 7, 3, 3}, Conv2dParams::same3x3()));
   EXPECT_FALSE(conv2d_bf16_direct_weight_grad(Shape{1, 16, 8, 12}, Shape{4, 16, 3, 3}, Conv2dParams::same3x3()));
   EXPECT_TRUE(conv2d_bf16_direct_weight_grad(Shape{1, 16, 8, 32}, Shape{4, 16, 3, 3}, Conv2dParams::same3x3()));
 }
