@@ -59,11 +59,49 @@ inline void transpose16(__m512i r[16]) {
   for (int i = 0; i < 16; ++i) r[i] = o[i];
 }
 
+// r[0..8) = 8 rows of 16 words; on return r[k] = columns 2k and 2k + 1 (8 words each): the
+// transposed 16 x 8 block as 8 consecutive vectors. Half the shuffles of transpose16 on 8 live rows.
+inline void transpose8x16(__m512i r[8]) {
+  __m512i t[8], a[4], b[4];
+  for (int i = 0; i < 4; ++i) {
+    t[2 * i] = _mm512_unpacklo_epi32(r[2 * i], r[2 * i + 1]);
+    t[2 * i + 1] = _mm512_unpackhi_epi32(r[2 * i], r[2 * i + 1]);
+  }
+  // a[e] (rows 0-3) and b[e] (rows 4-7): column 4L + e in 128-bit lane L.
+  a[0] = _mm512_unpacklo_epi64(t[0], t[2]), a[1] = _mm512_unpackhi_epi64(t[0], t[2]);
+  a[2] = _mm512_unpacklo_epi64(t[1], t[3]), a[3] = _mm512_unpackhi_epi64(t[1], t[3]);
+  b[0] = _mm512_unpacklo_epi64(t[4], t[6]), b[1] = _mm512_unpackhi_epi64(t[4], t[6]);
+  b[2] = _mm512_unpacklo_epi64(t[5], t[7]), b[3] = _mm512_unpackhi_epi64(t[5], t[7]);
+  for (int e = 0; e < 4; e += 2) {
+    // u = [a_e L0, a_e L1, b_e L0, b_e L1], v the same for lanes 2 and 3; then column 4L + e and
+    // 4L + e + 1 side by side: [a_e L, b_e L, a_e+1 L, b_e+1 L].
+    const __m512i u0 = _mm512_shuffle_i32x4(a[e], b[e], 0x44), v0 = _mm512_shuffle_i32x4(a[e], b[e], 0xEE);
+    const __m512i u1 = _mm512_shuffle_i32x4(a[e + 1], b[e + 1], 0x44), v1 = _mm512_shuffle_i32x4(a[e + 1], b[e + 1], 0xEE);
+    r[0 + e / 2] = _mm512_shuffle_i32x4(u0, u1, 0x88);
+    r[2 + e / 2] = _mm512_shuffle_i32x4(u0, u1, 0xDD);
+    r[4 + e / 2] = _mm512_shuffle_i32x4(v0, v1, 0x88);
+    r[6 + e / 2] = _mm512_shuffle_i32x4(v0, v1, 0xDD);
+  }
+}
+
 // Pairs q in [0, K2) of `rows` contiguous rows (row r at X + r * ld, K floats) written transposed:
 // P[q * width + r], for a group of min(16, width) lanes; lanes from `rows` to the group's end are zero.
 template <class T>  // float, or uint16_t (bf16 bits)
 inline void pack_rows_transposed(const T* X, int64_t ld, int64_t rows, int64_t K, uint32_t* P, int64_t width) {
   const int64_t K2 = (K + 1) / 2;
+  if (width == 8) {  // 8-lane panels (the A side): 16 pairs of 8 rows are 128 consecutive words
+    for (int64_t q0 = 0; q0 < K2; q0 += 16) {
+      __m512i r[8];
+      for (int i = 0; i < 8; ++i) r[i] = i < rows ? row_pairs(X + i * ld + 2 * q0, K - 2 * q0) : _mm512_setzero_si512();
+      transpose8x16(r);
+      const int64_t nq = std::min<int64_t>(16, K2 - q0);
+      for (int64_t k = 0; 2 * k < nq; ++k) {
+        if (2 * k + 1 < nq) _mm512_storeu_si512(P + (q0 + 2 * k) * 8, r[k]);
+        else _mm512_mask_storeu_epi32(P + (q0 + 2 * k) * 8, 0x00ff, r[k]);  // the last odd pair
+      }
+    }
+    return;
+  }
   for (int64_t q0 = 0; q0 < K2; q0 += 16) {
     __m512i r[16];
     for (int i = 0; i < 16; ++i)
