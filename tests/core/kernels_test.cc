@@ -42,57 +42,57 @@ TEST(TensorMemory, CacheReusesSizesAndBoundedNeverExceedsTheLivePeak) {
   set_block_cache_bounded(true);
   const size_t base = tensor_memory_stats().live_bytes;
   {
-    Tensor a = Tensor::full({1 << 20}, 1.f);  // 4 MiB, then cached
+    Tensor a = Tensor::full({1 << 18}, 1.f);  // 1 MiB (the small class, under 2 MiB), then cached
   }
-  EXPECT_GE(tensor_memory_stats().cached_bytes, size_t{4} << 20);
+  EXPECT_GE(tensor_memory_stats().cached_bytes, size_t{1} << 20);
   reset_tensor_memory_peak();
   {
-    Tensor b = Tensor::empty({(1 << 20) + 1024});  // another size: a miss, the cached 4 MiB moved in
+    Tensor b = Tensor::empty({(1 << 18) + 1024});  // another size: a miss, the cached 4 MiB moved in
     const TensorMemoryStats s = tensor_memory_stats();
     EXPECT_EQ(s.misses, 1u);
     EXPECT_EQ(s.moves, 1u);
     EXPECT_EQ(s.fresh_bytes, 4096u) << "only the page the cache could not cover is fresh";
-    EXPECT_EQ(s.live_bytes - base, (size_t{4} << 20) + 4096);
+    EXPECT_EQ(s.live_bytes - base, (size_t{1} << 20) + 4096);
     EXPECT_EQ(s.peak_live, s.live_bytes);
     EXPECT_EQ(s.cached_bytes, 0u) << "cached blocks beside a fresh one would raise RSS past the live peak";
     EXPECT_EQ(b[0], 1.f);
-    EXPECT_EQ(b[(1 << 20) - 1], 1.f) << "the moved pages keep what was written to them";
-    EXPECT_EQ(b[(1 << 20) + 1023], 0.f) << "the fresh page";
+    EXPECT_EQ(b[(1 << 18) - 1], 1.f) << "the moved pages keep what was written to them";
+    EXPECT_EQ(b[(1 << 18) + 1023], 0.f) << "the fresh page";
   }
-  { Tensor c = Tensor::empty({(1 << 20) + 1024}); }  // the same size again: served from the cache
+  { Tensor c = Tensor::empty({(1 << 18) + 1024}); }  // the same size again: served from the cache
   EXPECT_EQ(tensor_memory_stats().misses, 1u);
   EXPECT_EQ(tensor_memory_stats().live_bytes, base);
   {
     // A smaller size: the cached block cut to it (resident pages, the tail kept cached), not a miss.
-    Tensor e = Tensor::empty({1 << 19});
+    Tensor e = Tensor::empty({1 << 17});
     for (int64_t i = 0; i < e.numel(); ++i) e[i] = 3.f;  // the kept part is writable
     const TensorMemoryStats s = tensor_memory_stats();
     EXPECT_EQ(s.misses, 1u);
     EXPECT_EQ(s.splits, 1u);
-    EXPECT_EQ(s.cached_bytes, (size_t{2} << 20) + 4096);
-    EXPECT_EQ(s.live_bytes - base, size_t{2} << 20);
+    EXPECT_EQ(s.cached_bytes, (size_t{512} << 10) + 4096);
+    EXPECT_EQ(s.live_bytes - base, size_t{512} << 10);
   }
   {
-    // Now two cached blocks (2 MiB + 4 KiB of tail, 2 MiB of e) and a request neither holds:
+    // Now two cached blocks (512 KiB + 4 KiB of tail, 512 KiB of e) and a request neither holds:
     // both move in, largest first, and only what they cannot cover is fresh.
     reset_tensor_memory_peak();
-    Tensor f = Tensor::empty({(1 << 20) + 2048});
+    Tensor f = Tensor::empty({(1 << 18) + 2048});
     const TensorMemoryStats s = tensor_memory_stats();
     EXPECT_EQ(s.misses, 1u);
     EXPECT_EQ(s.moves, 1u);
     EXPECT_EQ(s.fresh_bytes, 4096u);
     EXPECT_EQ(s.cached_bytes, 0u);
-    EXPECT_EQ(f[(1 << 19) + 1024], 3.f) << "e's pages follow the tail's";
-    EXPECT_EQ(f[(1 << 20) + 1023], 3.f);
+    EXPECT_EQ(f[(1 << 17) + 1024], 3.f) << "e's pages follow the tail's";
+    EXPECT_EQ(f[(1 << 18) + 1023], 3.f);
     for (int64_t i = 0; i < f.numel(); ++i) f[i] = 4.f;  // every piece is writable
   }
   EXPECT_EQ(tensor_memory_stats().live_bytes, base);
   set_block_cache_bounded(false);
-  { Tensor d = Tensor::empty({(1 << 20) + 4096}); }  // unbounded: the other size stays cached beside it
-  EXPECT_GE(tensor_memory_stats().cached_bytes, (size_t{4} << 20) + (size_t{4} << 20));
+  { Tensor d = Tensor::empty({(1 << 18) + 4096}); }  // unbounded: the other size stays cached beside it
+  EXPECT_GE(tensor_memory_stats().cached_bytes, (size_t{1} << 20) + (size_t{1} << 20));
 }
 
-// Huge blocks (8 MiB on) are cut and moved only at 2 MiB boundaries, so they stay on huge pages;
+// Huge blocks (2 MiB on) are cut and moved only at 2 MiB boundaries, so they stay on huge pages;
 // a small request the small blocks cannot cover takes whole 2 MiB pages off a huge block's end.
 // The VmFlags line of the mapping that holds address a (/proc/self/smaps), empty if none does.
 std::string vm_flags_at(const void* a) {
@@ -109,17 +109,7 @@ std::string vm_flags_at(const void* a) {
   return "";
 }
 
-TEST(TensorMemory, MidSizeBlocksAndTheAdvisedHeapAreOnHugePages) {
-  // Fresh pages cost a fault each; from 2 MiB on a block is 2 MiB-aligned and advised huge.
-  release_tensor_memory_cache();
-  Tensor t = Tensor::empty({3 << 18});  // 3 MiB
-  EXPECT_EQ(reinterpret_cast<uintptr_t>(t.data()) % (2 << 20), 0u);
-  EXPECT_NE(vm_flags_at(t.data()).find(" hg"), std::string::npos) << vm_flags_at(t.data());
-  prefer_huge_pages_for_heap(size_t{64} << 20);
-  std::vector<float> v(size_t{5} << 20);  // 20 MiB from malloc: inside the advised heap
-  EXPECT_NE(vm_flags_at(v.data() + v.size() / 2).find(" hg"), std::string::npos) << vm_flags_at(v.data());
-}
-
+// Before the test below: a process that advised its heap takes blocks under 2 MiB from malloc.
 TEST(TensorMemory, BoundedHugeBlocksMoveWholeHugePages) {
   release_tensor_memory_cache();
   set_block_cache_bounded(true);
@@ -131,32 +121,44 @@ TEST(TensorMemory, BoundedHugeBlocksMoveWholeHugePages) {
   }
   reset_tensor_memory_peak();
   {
-    // 3 MiB: no small block; 4 MiB off the end of the 16 MiB block, cut to 3 MiB (1 MiB stays cached).
-    Tensor c = Tensor::empty({3 * kMiB});
+    // 1.5 MiB: no small block; 2 MiB off the end of the 16 MiB block, cut to 1.5 MiB (0.5 MiB stays cached).
+    Tensor c = Tensor::empty({3 * kMiB / 2});
     const TensorMemoryStats s = tensor_memory_stats();
     EXPECT_EQ(s.misses, 0u);
     EXPECT_EQ(s.splits, 1u);
-    EXPECT_EQ(s.cached_bytes, size_t{23} << 20);
+    EXPECT_EQ(s.cached_bytes, size_t{49} << 19);
     EXPECT_EQ(c[0], 1.f) << "the pages of a's end";
     {
-      // 20 MiB: neither huge block (12 and 10 MiB) holds it; 12 MiB and then 8 of the 10 move in,
-      // the other 2 MiB stay cached: no fresh page.
+      // 20 MiB: neither huge block (14 and 10 MiB) holds it; 14 MiB and then 6 of the 10 move in,
+      // the other 4 MiB stay cached: no fresh page.
       Tensor d = Tensor::empty({20 * kMiB});
       const TensorMemoryStats t = tensor_memory_stats();
       EXPECT_EQ(t.misses, 1u);
       EXPECT_EQ(t.moves, 1u);
       EXPECT_EQ(t.fresh_bytes, 0u);
-      EXPECT_EQ(t.cached_bytes, size_t{3} << 20);
+      EXPECT_EQ(t.cached_bytes, size_t{9} << 19);
       EXPECT_EQ(d[0], 1.f);
-      EXPECT_EQ(d[12 * kMiB - 1], 1.f);
-      EXPECT_EQ(d[12 * kMiB], 2.f);
+      EXPECT_EQ(d[14 * kMiB - 1], 1.f);
+      EXPECT_EQ(d[14 * kMiB], 2.f);
       EXPECT_EQ(d[20 * kMiB - 1], 2.f);
       EXPECT_EQ(reinterpret_cast<uintptr_t>(d.data()) % (2 << 20), 0u);
+      EXPECT_NE(vm_flags_at(d.data() + 14 * kMiB).find(" hg"), std::string::npos) << "moved pages stay huge";
     }
   }
   EXPECT_EQ(tensor_memory_stats().live_bytes, base);
   set_block_cache_bounded(false);
   release_tensor_memory_cache();
+}
+
+TEST(TensorMemory, MidSizeBlocksAndTheAdvisedHeapAreOnHugePages) {
+  // Fresh pages cost a fault each; from 2 MiB on a block is 2 MiB-aligned and advised huge.
+  release_tensor_memory_cache();
+  Tensor t = Tensor::empty({3 << 18});  // 3 MiB
+  EXPECT_EQ(reinterpret_cast<uintptr_t>(t.data()) % (2 << 20), 0u);
+  EXPECT_NE(vm_flags_at(t.data()).find(" hg"), std::string::npos) << vm_flags_at(t.data());
+  prefer_huge_pages_for_heap(size_t{64} << 20);
+  std::vector<float> v(size_t{5} << 20);  // 20 MiB from malloc: inside the advised heap
+  EXPECT_NE(vm_flags_at(v.data() + v.size() / 2).find(" hg"), std::string::npos) << vm_flags_at(v.data());
 }
 
 TEST(Gemm, MatchesReferenceAllTransposes) {
