@@ -9,6 +9,7 @@
 #include "core/activation.h"
 #include "core/bilinear.h"
 #include "core/depth_to_space.h"
+#include "core/detail/lane_sum.h"
 #include "core/gemm.h"
 #include "core/gemm_packed_bf16.h"
 #include "core/parallel.h"
@@ -716,8 +717,10 @@ template <class T> VarT<T> log(const VarT<T>& a) {
 
 // ---------------------------------------------------------------- reductions
 template <class T> VarT<T> sum(const VarT<T>& a) {
-  double s = 0;
-  for (int64_t i = 0; i < a.value().numel(); ++i) s += a.value()[i];
+  // 8 fixed double lanes, then the lanes in order: vectorised (one serial chain was 28 ms for a
+  // batch-32 descriptor map) and the same bits at any thread count.
+  const T* v = a.value().data();
+  const double s = evn::detail::lane_sum(a.value().numel(), [v](int64_t i) { return static_cast<double>(v[i]); });
   Shape xs = a.shape();
   return record<T>("sum", TensorT<T>::full({1}, static_cast<T>(s)), {a}, [xs](Node<T>& n) {
     accumulate_with(*n.parents[0], xs, [&](TensorT<T>& g) { g.fill(n.grad[0]); });
@@ -756,7 +759,22 @@ template <class T> VarT<T> sum_dim(const VarT<T>& a, int64_t dim) {
 }
 
 template <class T> VarT<T> masked_sum(const VarT<T>& a, const TensorT<T>& mask) {
-  return sum(mul(a, constant(mask)));
+  if (mask.shape() != a.shape()) return sum(mul(a, constant(mask)));  // a broadcast mask
+  // One op: sum(a * mask) without the product map, and its gradient g * mask in one pass.
+  const T* av = a.value().data();
+  const T* mv = mask.data();
+  const double s = evn::detail::lane_sum(a.value().numel(), [av, mv](int64_t i) { return static_cast<double>(av[i] * mv[i]); });
+  TensorT<T> m = mask;
+  return record<T>("masked_sum", TensorT<T>::full({1}, static_cast<T>(s)), {a}, [m](Node<T>& n) {
+    accumulate_with(*n.parents[0], m.shape(), [&](TensorT<T>& g) {
+      const T gv = n.grad[0];
+      const T* mp = m.data();
+      T* gp = g.data();
+      parallel_for(0, g.numel(), 1 << 16, [&](int64_t i0, int64_t i1) {
+        for (int64_t i = i0; i < i1; ++i) gp[i] = gv * mp[i];
+      });
+    });
+  });
 }
 
 template <class T> VarT<T> masked_mean(const VarT<T>& a, const TensorT<T>& mask) {

@@ -99,6 +99,20 @@ TEST(Gradcheck, UnaryAndReductions) {
   for (int64_t i = 0; i < mask.numel(); ++i) mask[i] = i % 3 == 0;
   EXPECT_TRUE(gradcheck([&](auto& v) { return masked_sum(v[0], mask); }, {R({2, 4, 3, 3})}));
   EXPECT_TRUE(gradcheck([&](auto& v) { return masked_mean(v[0], mask); }, {R({2, 4, 3, 3})}));
+  // A mask of a's own shape (weights, not only 0/1) takes the one-op path: the same value as the
+  // product summed, and the same gradient.
+  TensorD weights({2, 4, 3, 5});
+  for (int64_t i = 0; i < weights.numel(); ++i) weights[i] = (i % 7) * 0.25 - 0.5;
+  EXPECT_TRUE(gradcheck([&](auto& v) { return masked_sum(v[0], weights); }, {R({2, 4, 3, 5})}));
+  {
+    VarD a(TensorD::full({2, 4, 3, 5}, 1.5), true);
+    double want = 0;
+    for (int64_t i = 0; i < weights.numel(); ++i) want += 1.5 * weights[i];
+    VarD s = masked_sum(a, weights);
+    EXPECT_NEAR(s.value()[0], want, 1e-12);
+    s.backward();
+    for (int64_t i = 0; i < weights.numel(); ++i) ASSERT_EQ(a.grad()[i], weights[i]) << i;
+  }
   // masked_mean divides by the mask count broadcast over the channels: 4 channels x 6 cells.
   VarD x(TensorD::full({2, 4, 3, 3}, 3.0));
   EXPECT_DOUBLE_EQ(masked_mean(x, mask).value()[0], 3.0);
