@@ -31,6 +31,21 @@ int64_t padded_width(int64_t W) {
   const int64_t nr = chunk_width(W);
   return (W + nr - 1) / nr * nr + 2;
 }
+// The dense calls' chunks of a row: where the row is an odd number (3 or more) of 16-pixel
+// vectors, one 48-pixel chunk first and 32-pixel ones after it, so only the last vector pads (176:
+// 48 + 4 x 32 = 176, where 6 x 32 computed 192); otherwise 32-pixel chunks (or the one 48 where
+// the row is 33-48 pixels). Every pixel's sum runs in the same order in either tile: the same bits.
+int64_t lead_chunk(int64_t W) { return (W + 15) / 16 % 2 == 1 && W > 16 ? 48 : 32; }
+int64_t row_chunks(int64_t W) {
+  const int64_t lead = lead_chunk(W);
+  return W <= lead ? 1 : 1 + (W - lead + 31) / 32;
+}
+// Chunk j of a row: its first pixel and its width.
+void row_chunk(int64_t W, int64_t j, int64_t& ow0, int64_t& n) {
+  const int64_t lead = lead_chunk(W);
+  ow0 = j == 0 ? 0 : lead + (j - 1) * 32;
+  n = std::min(j == 0 ? lead : int64_t{32}, W - ow0);
+}
 }  // namespace
 
 int64_t conv3x3_weights_bf16_words(int64_t M, int64_t C, bool transpose_flip) {
@@ -361,15 +376,15 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
 }
 
 namespace {
-// Output pixels (oh, [ow0, ow0 + n)) of one image for every panel, n <= chunk_width(W); X2 holds
-// bordered rows from y0 on. The optional per-channel affine is applied to the chunk while it is hot.
+// Output pixels (oh, [ow0, ow0 + n)) of one image for every panel, n <= 48 (the 8 x 48 tile past 32
+// pixels, the 8 x 32 one up to it); X2 holds bordered rows from y0 on. The optional per-channel affine is applied to the chunk while it is hot.
 // With y16 (and st [M][2]): the training epilogue instead (bf16 bits, and per channel the chunk's
 // sum and sum of squares); ep then only gives bias and relu.
 void direct_chunk(const uint32_t* X2, int64_t y0, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
                   const OutputStage& ep, int64_t oh, int64_t ow0, int64_t n, float* y, uint16_t* y16 = nullptr,
                   float* st = nullptr) {
   const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W), panels = (M + kMR - 1) / kMR;
-  auto run = chunk_width(W) == 32 ? kernel<2> : kernel<3>;
+  auto run = n > 32 ? kernel<3> : kernel<2>;
   const uint32_t* X2r = X2 + (oh - y0) * C2 * Wp;  // bordered rows oh .. oh + 2: what this row reads
   for (int64_t p = 0; p < panels; ++p) {
     const int64_t rows = std::min(kMR, M - p * kMR), at = (p * kMR * H + oh) * W + ow0;
@@ -406,11 +421,12 @@ void direct_rows(const Bf16Source& x, const ConvShape& s, const std::vector<uint
   TensorT<int32_t> buf = TensorT<int32_t>::empty({r1 - r0 + 2, C2, Wp});
   uint32_t* X2 = reinterpret_cast<uint32_t*>(buf.data());
   pack_input(x, s.C, H, W, r0, r1 + 2, X2);
-  const int64_t nr = chunk_width(W), chunks = (W + nr - 1) / nr;
+  const int64_t chunks = row_chunks(W);
   parallel_for(0, (r1 - r0) * chunks, 2, [&](int64_t i0, int64_t i1) {
     for (int64_t it = i0; it < i1; ++it) {
-      const int64_t oh = r0 + it / chunks, ow0 = it % chunks * nr;
-      direct_chunk(X2, r0, s, wp, M, ep, oh, ow0, std::min(nr, W - ow0), y);
+      int64_t ow0, n;
+      row_chunk(W, it % chunks, ow0, n);
+      direct_chunk(X2, r0, s, wp, M, ep, r0 + it / chunks, ow0, n, y);
     }
   });
 }
@@ -438,7 +454,7 @@ void conv3x3_direct_bf16_stats(const Bf16Source& x, const ConvShape& s, const st
                                const float* bias, bool relu, uint16_t* y16, double* sums) {
   check_weights(s, wp, M);
   const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W);
-  const int64_t nr = chunk_width(W), chunks = (W + nr - 1) / nr, items = H * chunks;
+  const int64_t chunks = row_chunks(W), items = H * chunks;
   TensorT<int32_t> buf = TensorT<int32_t>::empty({H + 2, C2, Wp});
   uint32_t* X2 = reinterpret_cast<uint32_t*>(buf.data());
   pack_input(x, s.C, H, W, 0, H + 2, X2);
@@ -450,8 +466,9 @@ void conv3x3_direct_bf16_stats(const Bf16Source& x, const ConvShape& s, const st
   ep.relu = relu;
   parallel_for(0, items, 2, [&](int64_t i0, int64_t i1) {
     for (int64_t it = i0; it < i1; ++it) {
-      const int64_t oh = it / chunks, ow0 = it % chunks * nr;
-      direct_chunk(X2, 0, s, wp, M, ep, oh, ow0, std::min(nr, W - ow0), nullptr, y16,
+      int64_t ow0, n;
+      row_chunk(W, it % chunks, ow0, n);
+      direct_chunk(X2, 0, s, wp, M, ep, it / chunks, ow0, n, nullptr, y16,
                    sums ? part.data() + it * M * 2 : nullptr);
     }
   });
