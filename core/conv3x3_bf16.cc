@@ -377,7 +377,8 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
 
 namespace {
 // Output pixels (oh, [ow0, ow0 + n)) of one image for every panel, n <= 48 (the 8 x 48 tile past 32
-// pixels, the 8 x 32 one up to it); X2 holds bordered rows from y0 on. The optional per-channel affine is applied to the chunk while it is hot.
+// pixels, the 8 x 32 one up to it); X2 holds bordered rows from y0 on. The optional per-channel
+// affine is applied to the chunk while it is hot.
 // With y16 (and st [M][2]): the training epilogue instead (bf16 bits, and per channel the chunk's
 // sum and sum of squares); ep then only gives bias and relu.
 void direct_chunk(const uint32_t* X2, int64_t y0, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
