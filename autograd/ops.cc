@@ -75,23 +75,52 @@ VarT<T> conv_relu_bn_train_exact(const VarT<T>& x, const VarT<T>& w, const VarT<
   const char* op = pool ? "conv_relu_bn_pool_train" : "conv_relu_bn_train";
   conv2d_shape(op, x.value(), w.value(), p);
   const bool has_b = b.defined();
-  TensorT<T> r = TensorT<T>::empty(conv2d_output_shape(x.shape(), w.shape(), p));
-  if (pool && (r.dim(2) < 2 || r.dim(3) < 2)) fail(op, "output ", shape_str(r.shape()), " is smaller than 2x2");
-  conv2d_forward(x.value(), w.value(), has_b ? &b.value() : nullptr, p, r, prec, /*relu=*/true);
-  const int64_t C = r.dim(1);
-  const Shape ps{r.dim(0), C, r.dim(2) / 2, r.dim(3) / 2};
-  TensorT<T> y = pool ? TensorT<T>::empty(ps) : TensorT<T>::empty(r.shape()), mean = TensorT<T>::empty({C}),
+  const Shape rs = conv2d_output_shape(x.shape(), w.shape(), p);
+  if (pool && (rs[2] < 2 || rs[3] < 2)) fail(op, "output ", shape_str(rs), " is smaller than 2x2");
+  const int64_t C = rs[1];
+  const Shape ps{rs[0], C, rs[2] / 2, rs[3] / 2};
+  TensorT<T> y = pool ? TensorT<T>::empty(ps) : TensorT<T>::empty(rs), mean = TensorT<T>::empty({C}),
              invstd = TensorT<T>::empty({C});
   TensorT<uint8_t> am = pool ? TensorT<uint8_t>::empty(ps) : TensorT<uint8_t>();
   bool half = false;
   if constexpr (std::is_same_v<T, float>) half = effective_precision(prec) == Precision::kBf16;
-  TensorT<uint16_t> rh = half ? TensorT<uint16_t>::empty(r.shape()) : TensorT<uint16_t>();
-  TensorT<T> no_y;
-  batchnorm2d_train_forward(r, gamma.value(), beta.value(), bp, pool ? no_y : y, mean, invstd, running_mean,
-                            running_var, half ? &rh : nullptr, static_cast<TensorT<T>*>(nullptr),
-                            static_cast<TensorT<T>*>(nullptr), pool ? &y : nullptr, pool ? &am : nullptr);
-  const Shape rs = r.shape();
-  if (half) r = TensorT<T>();  // the bf16 copy is what backward reads
+  TensorT<uint16_t> rh = half ? TensorT<uint16_t>::empty(rs) : TensorT<uint16_t>();
+  TensorT<T> r;
+  bool from_epilogue = false;
+  if constexpr (std::is_same_v<T, float>) {
+    if (half && conv2d_bf16_direct(x.shape(), w.shape(), p)) {
+      // bf16 3x3: r's bits and BatchNorm's sums come out of the convolution's epilogue (no fp32 r,
+      // no statistics pass), and y is the BN of those bits, as the lean block computes it.
+      std::vector<double> sums;
+      conv2d_forward_bf16_stats(Bf16Source(x.value().data()), x.shape(), w.value(), has_b ? &b.value() : nullptr, rh,
+                                sums, /*relu=*/true);
+      Tensor scale = Tensor::empty({C}), shift = Tensor::empty({C});
+      batchnorm2d_train_stats(sums.data(), rs[0] * rs[2] * rs[3], gamma.value(), beta.value(), bp, mean, invstd,
+                              running_mean, running_var, scale, shift);
+      const int64_t HW = rs[2] * rs[3];
+      if (!pool) {
+        affine_channels(rh.data(), rs[0], C, HW, scale.data(), shift.data(), y.data());
+      } else {
+        Tensor one = Tensor::empty({1, C, rs[2], rs[3]});  // an image's BN output at a time
+        for (int64_t n = 0; n < rs[0]; ++n) {
+          affine_channels(rh.data() + n * C * HW, 1, C, HW, scale.data(), shift.data(), one.data());
+          Tensor yn = y.slice_batch(n, n + 1);
+          TensorT<uint8_t> an = am.slice_batch(n, n + 1);
+          maxpool2x2_forward(one, yn, an);
+        }
+      }
+      from_epilogue = true;
+    }
+  }
+  if (!from_epilogue) {
+    r = TensorT<T>::empty(rs);
+    conv2d_forward(x.value(), w.value(), has_b ? &b.value() : nullptr, p, r, prec, /*relu=*/true);
+    TensorT<T> no_y;
+    batchnorm2d_train_forward(r, gamma.value(), beta.value(), bp, pool ? no_y : y, mean, invstd, running_mean,
+                              running_var, half ? &rh : nullptr, static_cast<TensorT<T>*>(nullptr),
+                              static_cast<TensorT<T>*>(nullptr), pool ? &y : nullptr, pool ? &am : nullptr);
+    if (half) r = TensorT<T>();  // the bf16 copy is what backward reads
+  }
   std::vector<VarT<T>> in{x, w, gamma, beta};
   if (has_b) in.push_back(b);
   TensorT<T> xv = x.value(), wv = w.value(), gv = gamma.value();
