@@ -101,13 +101,7 @@ VarT<T> conv_relu_bn_train_exact(const VarT<T>& x, const VarT<T>& w, const VarT<
       if (!pool) {
         affine_channels(rh.data(), rs[0], C, HW, scale.data(), shift.data(), y.data());
       } else {
-        Tensor one = Tensor::empty({1, C, rs[2], rs[3]});  // an image's BN output at a time
-        for (int64_t n = 0; n < rs[0]; ++n) {
-          affine_channels(rh.data() + n * C * HW, 1, C, HW, scale.data(), shift.data(), one.data());
-          Tensor yn = y.slice_batch(n, n + 1);
-          TensorT<uint8_t> an = am.slice_batch(n, n + 1);
-          maxpool2x2_forward(one, yn, an);
-        }
+        affine_maxpool2x2(rh.data(), rs[0], C, rs[2], rs[3], scale.data(), shift.data(), y.data(), am.data());
       }
       from_epilogue = true;
     }
@@ -267,11 +261,18 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
     // The argmax is not kept: the backward finds the window maxima again from r and the affine.
     out = Tensor::empty({N, M, rs[2] / 2, rs[3] / 2});
     TensorT<uint8_t> am = TensorT<uint8_t>::empty({std::min(k, N), M, rs[2] / 2, rs[3] / 2});
-    Tensor ys = Tensor::empty({std::min(k, N), M, rs[2], rs[3]});
+    Tensor ys = av->h.defined() ? Tensor() : Tensor::empty({std::min(k, N), M, rs[2], rs[3]});
     for (int64_t n0 = 0; n0 < N; n0 += k) {
       const int64_t n1 = std::min(N, n0 + k);
-      Tensor yc = ys.slice_batch(0, n1 - n0), oc = out.slice_batch(n0, n1);
+      Tensor oc = out.slice_batch(n0, n1);
       TensorT<uint8_t> ac = am.slice_batch(0, n1 - n0);
+      if (av->h.defined()) {  // pooled straight from the bits: the BN output never stored
+        const int64_t HW = rs[2] * rs[3];
+        affine_maxpool2x2(av->h.data() + n0 * M * HW, n1 - n0, M, rs[2], rs[3], av->scale.data(), av->shift.data(),
+                          oc.data(), ac.data());
+        continue;
+      }
+      Tensor yc = ys.slice_batch(0, n1 - n0);
       av->materialize(n0, n1, yc.data());
       maxpool2x2_forward(yc, oc, ac);
     }

@@ -276,6 +276,33 @@ void affine_channels(const R* r, int64_t n_images, int64_t C, int64_t HW, const 
   });
 }
 
+template <class R>
+void affine_maxpool2x2(const R* r, int64_t n_images, int64_t C, int64_t H, int64_t W, const float* scale,
+                       const float* shift, float* y, uint8_t* argmax) {
+  const int64_t OH = H / 2, OW = W / 2;
+  if (OH < 1 || OW < 1) fail("affine_maxpool2x2", "planes of ", H, "x", W, " are smaller than 2x2");
+  parallel_for(0, n_images * C, 1, [&](int64_t p0, int64_t p1) {
+    std::vector<float> rows(static_cast<size_t>(2 * W));  // the window rows as floats
+    for (int64_t p = p0; p < p1; ++p) {
+      const R* rp = r + p * H * W;
+      for (int64_t oh = 0; oh < OH; ++oh) {
+        const R* src = rp + 2 * oh * W;
+        if constexpr (std::is_same_v<R, uint16_t>)
+          for (int64_t i = 0; i < 2 * W; ++i) rows[static_cast<size_t>(i)] = bf16_to_float(src[i]);
+        else
+          for (int64_t i = 0; i < 2 * W; ++i) rows[static_cast<size_t>(i)] = src[i];
+        detail::pool_row<true>(rows.data(), rows.data() + W, OW, y + (p * OH + oh) * OW, argmax + (p * OH + oh) * OW,
+                               scale[p % C], shift[p % C]);
+      }
+    }
+  });
+}
+
+template void affine_maxpool2x2<float>(const float*, int64_t, int64_t, int64_t, int64_t, const float*, const float*,
+                                       float*, uint8_t*);
+template void affine_maxpool2x2<uint16_t>(const uint16_t*, int64_t, int64_t, int64_t, int64_t, const float*,
+                                          const float*, float*, uint8_t*);
+
 template void relu_batchnorm_pool_train_backward<float, float, float>(const Tensor&, const Tensor&, const TensorT<uint8_t>&,
     const Tensor&, const Tensor&, const Tensor&, Tensor&, Tensor&, Tensor&, Tensor*);
 template void relu_batchnorm_pool_train_backward<float, uint16_t, uint16_t>(const TensorT<uint16_t>&, const Tensor&,

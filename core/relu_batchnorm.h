@@ -52,4 +52,11 @@ template <class R>
 void affine_channels(const R* r, int64_t n_images, int64_t C, int64_t HW, const float* scale, const float* shift,
                      float* out);
 
+// The 2x2 max-pool (core/pool.h: floor, argmax 2 * row + column, first maximum on ties) of that
+// affine, without storing it: y [n_images, C, H/2, W/2] and argmax get exactly what affine_channels
+// followed by maxpool2x2_forward give. Each plane's two input rows are widened in cache.
+template <class R>
+void affine_maxpool2x2(const R* r, int64_t n_images, int64_t C, int64_t H, int64_t W, const float* scale,
+                       const float* shift, float* y, uint8_t* argmax);
+
 }  // namespace evn

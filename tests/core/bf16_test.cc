@@ -458,6 +458,31 @@ TEST(ReluBatchNormBf16, Bf16DzIsTheFloatDzRounded) {
   EXPECT_EQ(std::memcmp(dzh3.data(), dzh4.data(), static_cast<size_t>(dzh3.numel()) * 2), 0);
 }
 
+// Pooling the affine straight from r (the pooled blocks' forward) gives exactly affine_channels
+// followed by maxpool2x2_forward: values and argmax, ties included (a zero scale ties every
+// window; quantised r ties many), a negative scale (the window's minimum r wins), odd H and W,
+// r as fp32 and as bf16 bits.
+TEST(ReluBatchNormBf16, AffineMaxpoolEqualsAffineThenMaxpool) {
+  Rng rng(41);
+  const int64_t N = 2, C = 4, H = 9, W = 39;
+  Tensor r = test::random_tensor<float>({N, C, H, W}, rng, -1, 1);
+  for (int64_t i = 0; i < r.numel(); ++i) r[i] = std::round(r[i] * 8) / 8;
+  TensorT<uint16_t> rh = TensorT<uint16_t>::empty(r.shape());
+  floats_to_bf16(r.data(), r.numel(), rh.data());
+  const std::vector<float> scale{1.5f, -0.75f, 0.f, 0.3f}, shift{0.1f, -0.2f, 0.5f, 0.f};
+  auto check = [&](const auto* src, const char* form) {
+    Tensor v({N, C, H, W}), want({N, C, H / 2, W / 2}), got({N, C, H / 2, W / 2});
+    TensorT<uint8_t> awant({N, C, H / 2, W / 2}), agot({N, C, H / 2, W / 2});
+    affine_channels(src, N, C, H * W, scale.data(), shift.data(), v.data());
+    maxpool2x2_forward(v, want, awant);
+    affine_maxpool2x2(src, N, C, H, W, scale.data(), shift.data(), got.data(), agot.data());
+    EXPECT_EQ(std::memcmp(got.data(), want.data(), static_cast<size_t>(got.numel()) * 4), 0) << form;
+    EXPECT_EQ(std::memcmp(agot.data(), awant.data(), static_cast<size_t>(agot.numel())), 0) << form;
+  };
+  check(r.data(), "fp32 r");
+  check(rh.data(), "bf16 r");
+}
+
 // The pooled backward that finds the window maxima again from r and the affine gives the bits of
 // the one given the forward's argmax, ties included (bf16 r has many, and a zero scale makes
 // every window a tie), for r in fp32 and as bf16 bits, odd sizes included.
