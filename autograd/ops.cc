@@ -258,23 +258,19 @@ Var fused_block(const Var& x, const Var& w, const Var& b, const Var& gamma, cons
   }
   Tensor out;
   if (pool) {
-    // The argmax is not kept: the backward finds the window maxima again from r and the affine.
+    // Pooled straight from r and the affine (the bits of materialize + max-pool): the BN output is
+    // never stored. The argmax is not kept (a chunk's scratch): the backward finds the window
+    // maxima again from r and the affine.
     out = Tensor::empty({N, M, rs[2] / 2, rs[3] / 2});
     TensorT<uint8_t> am = TensorT<uint8_t>::empty({std::min(k, N), M, rs[2] / 2, rs[3] / 2});
-    Tensor ys = av->h.defined() ? Tensor() : Tensor::empty({std::min(k, N), M, rs[2], rs[3]});
+    const int64_t HW = rs[2] * rs[3];
     for (int64_t n0 = 0; n0 < N; n0 += k) {
-      const int64_t n1 = std::min(N, n0 + k);
-      Tensor oc = out.slice_batch(n0, n1);
-      TensorT<uint8_t> ac = am.slice_batch(0, n1 - n0);
-      if (av->h.defined()) {  // pooled straight from the bits: the BN output never stored
-        const int64_t HW = rs[2] * rs[3];
-        affine_maxpool2x2(av->h.data() + n0 * M * HW, n1 - n0, M, rs[2], rs[3], av->scale.data(), av->shift.data(),
-                          oc.data(), ac.data());
-        continue;
-      }
-      Tensor yc = ys.slice_batch(0, n1 - n0);
-      av->materialize(n0, n1, yc.data());
-      maxpool2x2_forward(yc, oc, ac);
+      const int64_t n1 = std::min(N, n0 + k), at = n0 * M * HW;
+      float* oc = out.slice_batch(n0, n1).data();
+      if (av->h.defined())
+        affine_maxpool2x2(av->h.data() + at, n1 - n0, M, rs[2], rs[3], av->scale.data(), av->shift.data(), oc, am.data());
+      else
+        affine_maxpool2x2(av->f.data() + at, n1 - n0, M, rs[2], rs[3], av->scale.data(), av->shift.data(), oc, am.data());
     }
   }
   std::vector<Var> in{x, w, gamma, beta};

@@ -303,12 +303,12 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
       for (int64_t task = t0; task < t1; ++task) {
         const int64_t g = task / jblocks, jb = task % jblocks, g0 = H * g / G, g1 = H * (g + 1) / G;
         float* out = partial[static_cast<size_t>(g)].data() + jb * kNR;
+        auto rows_of = [&](int64_t pm) { return std::min(kMR, M - pm * kMR); };  // a panel's live rows
         // The tiles sum the group's rows in registers (one store per panel and image): on small
         // maps a row is only np pair steps, too few to pay for a store and reload each.
         if (jb >= jfull) {  // the remaining channels' columns, from XR
           const int64_t width = std::min(kNR, Jp - jb * kNR);
           const uint32_t* xr = XR + (jb - jfull) * kNR;
-          auto rows_of = [&](int64_t pm) { return std::min(kMR, M - pm * kMR); };
           if (width == 16) {
             // Two panels a pass (16 accumulators): one b load would otherwise feed only 8 dot products.
             for (int64_t pm = 0; pm < panels; pm += 2) {
@@ -357,7 +357,7 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
             const uint32_t* b2 = src[2] + (oh + kh[2]) * npE * Cs;
             for (int64_t p = 0; p < np; ++p, a += kMR, b0 += Cs, b1 += Cs, b2 += Cs) tile.step(a, b0, b1, b2);
           }
-          tile.store(out + pm * kMR * Jp, Jp, std::min(kMR, M - pm * kMR), kNR, nullptr, n > 0, false);
+          tile.store(out + pm * kMR * Jp, Jp, rows_of(pm), kNR, nullptr, n > 0, false);
         }
       }
     });

@@ -282,17 +282,19 @@ void affine_maxpool2x2(const R* r, int64_t n_images, int64_t C, int64_t H, int64
   const int64_t OH = H / 2, OW = W / 2;
   if (OH < 1 || OW < 1) fail("affine_maxpool2x2", "planes of ", H, "x", W, " are smaller than 2x2");
   parallel_for(0, n_images * C, 1, [&](int64_t p0, int64_t p1) {
-    std::vector<float> rows(static_cast<size_t>(2 * W));  // the window rows as floats
+    std::vector<float> rows(std::is_same_v<R, float> ? 0 : static_cast<size_t>(2 * W));  // bf16 rows widened
     for (int64_t p = p0; p < p1; ++p) {
       const R* rp = r + p * H * W;
       for (int64_t oh = 0; oh < OH; ++oh) {
-        const R* src = rp + 2 * oh * W;
-        if constexpr (std::is_same_v<R, uint16_t>)
-          for (int64_t i = 0; i < 2 * W; ++i) rows[static_cast<size_t>(i)] = bf16_to_float(src[i]);
-        else
-          for (int64_t i = 0; i < 2 * W; ++i) rows[static_cast<size_t>(i)] = src[i];
-        detail::pool_row<true>(rows.data(), rows.data() + W, OW, y + (p * OH + oh) * OW, argmax + (p * OH + oh) * OW,
-                               scale[p % C], shift[p % C]);
+        const float* src;
+        if constexpr (std::is_same_v<R, float>) {
+          src = rp + 2 * oh * W;  // pooled in place
+        } else {
+          for (int64_t i = 0; i < 2 * W; ++i) rows[static_cast<size_t>(i)] = bf16_to_float(rp[2 * oh * W + i]);
+          src = rows.data();
+        }
+        detail::pool_row<true>(src, src + W, OW, y + (p * OH + oh) * OW, argmax + (p * OH + oh) * OW, scale[p % C],
+                               shift[p % C]);
       }
     }
   });
