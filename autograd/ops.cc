@@ -200,7 +200,7 @@ Bf16Source source_of(const AffineValue& a) {
 //   conv, grad-weight); nothing keeps a second full-resolution copy; the bf16 3x3 conv writes r's
 //   bits and BatchNorm's sums from its epilogue, so no fp32 r exists at all (the statistics are
 //   E[x^2] - mean^2 in double there, two passes over fp32 r elsewhere);
-// - with the pool, the full-resolution BN output exists one chunk at a time, and the backward takes
+// - with the pool, the full-resolution BN output is never stored (pooled from r), and the backward takes
 //   the pooled gradient straight into BN's backward (no full-resolution dy), which finds each
 //   window's maximum again from r and the affine (no argmax kept);
 // - the backward drops r once BN's backward has run, and the input once grad-weight has run, and
