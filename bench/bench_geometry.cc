@@ -42,10 +42,11 @@ void BM_MatchMnn(benchmark::State& st) {
 }
 BENCHMARK(BM_MatchMnn)->ArgNames({"keypoints", "bf16"})->ArgsProduct({{1024, 4096}, {0, 1}})->Unit(benchmark::kMillisecond)->UseRealTime();
 
-std::vector<TwoViewScene> scenes(int n_matches) {
+std::vector<TwoViewScene> scenes(int n_matches, double outlier_fraction = 0.5) {
   Rng rng(7);
   std::vector<TwoViewScene> v;
-  for (int i = 0; i < 8; ++i) v.push_back(make_scene(rng, static_cast<size_t>(n_matches), 0.5, 0.5, pinhole(640, 480, 500), pinhole(640, 480, 500)));
+  for (int i = 0; i < 8; ++i)
+    v.push_back(make_scene(rng, static_cast<size_t>(n_matches), 0.5, outlier_fraction, pinhole(640, 480, 500), pinhole(640, 480, 500)));
   return v;
 }
 
@@ -70,9 +71,11 @@ void fundamental_accuracy(benchmark::State& st, const TwoViewScene& s, const Eig
   *recall += static_cast<double>(hit) / static_cast<double>(s.num_inliers);
 }
 
-// impl 0 = ours (7-point), 1 = OpenCV findFundamentalMat(FM_RANSAC, 1.0 px, 0.999)
+// impl 0 = ours (7-point), 1 = OpenCV findFundamentalMat(FM_RANSAC, 1.0 px, 0.999). inlier_pct 10
+// is the self-distillation step's case (about 20 of 200 teacher matches fit one F): every
+// estimator runs its iteration cap (ours 10,000, OpenCV's 1,000), so it times one iteration.
 void BM_FundamentalRansac(benchmark::State& st) {
-  const auto sc = scenes(static_cast<int>(st.range(0)));
+  const auto sc = scenes(static_cast<int>(st.range(0)), 1.0 - static_cast<double>(st.range(2)) / 100.0);
   const bool ours = st.range(1) == 0;
   double err = 0, recall = 0;
   size_t k = 0;
@@ -97,7 +100,10 @@ void BM_FundamentalRansac(benchmark::State& st) {
   st.counters["inlier_recall"] = recall / static_cast<double>(k);
   st.SetLabel(ours ? "evnexus" : "opencv");
 }
-BENCHMARK(BM_FundamentalRansac)->ArgNames({"matches", "impl"})->ArgsProduct({{300, 2000}, {0, 1}})
+BENCHMARK(BM_FundamentalRansac)->ArgNames({"matches", "impl", "inlier_pct"})
+    ->ArgsProduct({{300, 2000}, {0, 1}, {50}})
+    ->Args({200, 0, 10})
+    ->Args({200, 1, 10})
     ->Unit(benchmark::kMillisecond);
 
 // impl 0 = ours (B 4.1 protocol), 1 = ours + Ceres refinement, 2 = OpenCV on pixels with K

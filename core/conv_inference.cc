@@ -12,7 +12,7 @@
 
 namespace evn {
 
-InferenceConv::InferenceConv(const Tensor& w, const Tensor& b, ConvEpilogue ep) : ep_(std::move(ep)) {
+InferenceConv::InferenceConv(const Tensor& w, const Tensor& b, ConvEpilogue ep, Precision prec) : ep_(std::move(ep)) {
   check_ndim("InferenceConv", "weight", w, 4);
   M_ = w.dim(0);
   C_ = w.dim(1);
@@ -24,11 +24,7 @@ InferenceConv::InferenceConv(const Tensor& w, const Tensor& b, ConvEpilogue ep) 
     fail("InferenceConv", "epilogue scale/shift sizes ", ep_.scale.size(), "/", ep_.shift.size(), " for ", M_, " outputs");
   w_.assign(w.data(), w.data() + w.numel());
   b_ = b.numel() ? std::vector<float>(b.data(), b.data() + b.numel()) : std::vector<float>(static_cast<size_t>(M_), 0.f);
-  if (packed_gemm_available()) {
-    wp_.resize(packed_a_floats(M_, C_ * k_ * k_));
-    pack_a(Trans::kNo, M_, C_ * k_ * k_, w_.data(), C_ * k_ * k_, wp_.data());
-  }
-  if (k_ == 3 && C_ >= kWinogradMinChannels && winograd_available()) wg_ = winograd_weights(w_.data(), M_, C_);
+  set_precision(prec);
 }
 
 OutputStage InferenceConv::output_stage() const {
@@ -42,6 +38,14 @@ OutputStage InferenceConv::output_stage() const {
 
 void InferenceConv::set_precision(Precision p) {
   prec_ = effective_precision(p);
+  if (prec_ == Precision::kFp32) {  // packed on first use: a bf16 layer never reads them
+    if (wp_.empty() && packed_gemm_available()) {
+      wp_.resize(packed_a_floats(M_, C_ * k_ * k_));
+      pack_a(Trans::kNo, M_, C_ * k_ * k_, w_.data(), C_ * k_ * k_, wp_.data());
+    }
+    if (wg_.packed.empty() && k_ == 3 && C_ >= kWinogradMinChannels && winograd_available())
+      wg_ = winograd_weights(w_.data(), M_, C_);
+  }
   wpb_.clear();
   wpd_.clear();
   if (prec_ == Precision::kBf16) {

@@ -28,8 +28,8 @@ struct ConvEpilogue {
 class InferenceConv {
  public:
   InferenceConv() = default;
-  // w [M, C, k, k], b [M] (empty: no bias).
-  InferenceConv(const Tensor& w, const Tensor& b, ConvEpilogue ep);
+  // w [M, C, k, k], b [M] (empty: no bias); prec as set_precision (only its packings are made).
+  InferenceConv(const Tensor& w, const Tensor& b, ConvEpilogue ep, Precision prec = Precision::kFp32);
   // bf16: weights packed once as bf16 pairs, every input tile rounded to bf16 in its packing, fp32
   // accumulation and epilogue (core/gemm_packed_bf16.h); fp32 where the kernel is not compiled in.
   // 3x3 layers run the direct kernel (core/conv3x3_bf16.h: no im2col, the dense rows and the sparse

@@ -5,8 +5,9 @@
 //   int generate(const std::vector<int>& sample, std::vector<Model>* models) const;  // #solutions
 //   double residual(const Model& m, int i) const;       // same unit as threshold (e.g. pixels)
 //   bool refine(const std::vector<int>& inliers, Model* m) const;  // least squares on inliers
-// and optionally, for speed, a batch form the scorer uses when present:
-//   void residuals(const Model& m, int begin, int end, double* out) const;
+// and optionally, for speed, a batch form the scorer uses when present: squared residuals, +inf
+// (never NaN) where the residual is undefined, so no square root per point:
+//   void squared_residuals(const Model& m, int begin, int end, double* out) const;
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -64,16 +65,20 @@ RansacStats ransac(const Estimator& est, const RansacOptions& o, Rng& rng, typen
     int c = 0;
     for (int i0 = 0; i0 < n; i0 += kChunk) {
       const int i1 = std::min(n, i0 + kChunk);
-      if constexpr (requires { est.residuals(m, i0, i1, rbuf); }) {
-        est.residuals(m, i0, i1, rbuf);
+      if constexpr (requires { est.squared_residuals(m, i0, i1, rbuf); }) {
+        est.squared_residuals(m, i0, i1, rbuf);
+        for (int i = 0; i < i1 - i0; ++i) {
+          const double r2 = rbuf[i];
+          c += r2 <= t2;
+          cost += std::min(r2, t2);
+        }
       } else {
-        for (int i = i0; i < i1; ++i) rbuf[i - i0] = est.residual(m, i);
-      }
-      for (int i = 0; i < i1 - i0; ++i) {
-        const double r = rbuf[i];
-        const double r2 = std::isfinite(r) ? r * r : t2;
-        c += r2 <= t2;
-        cost += std::min(r2, t2);
+        for (int i = i0; i < i1; ++i) {
+          const double r = est.residual(m, i);
+          const double r2 = std::isfinite(r) ? r * r : t2;
+          c += r2 <= t2;
+          cost += std::min(r2, t2);
+        }
       }
       if (cost >= bound) return std::numeric_limits<double>::infinity();
     }

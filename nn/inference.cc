@@ -13,7 +13,8 @@ namespace evn::nn {
 namespace {
 
 // Conv (+ReLU) followed by an eval-mode BN: the BN as the fused post-ReLU affine.
-InferenceConv conv_relu_bn(const SafeTensors& st, const std::string& conv, const std::string& bn, double eps) {
+InferenceConv conv_relu_bn(const SafeTensors& st, const std::string& conv, const std::string& bn, double eps,
+                           Precision prec) {
   const Tensor g = st.get(bn + ".weight"), b = st.get(bn + ".bias"), m = st.get(bn + ".running_mean"),
                v = st.get(bn + ".running_var");
   ConvEpilogue ep;
@@ -23,11 +24,12 @@ InferenceConv conv_relu_bn(const SafeTensors& st, const std::string& conv, const
     ep.scale.push_back(static_cast<float>(s));
     ep.shift.push_back(static_cast<float>(b[c] - m[c] * s));
   }
-  return InferenceConv(st.get(conv + ".weight"), st.get(conv + ".bias"), ep);
+  return InferenceConv(st.get(conv + ".weight"), st.get(conv + ".bias"), ep, prec);
 }
 
 // 1x1 conv followed by BN, no activation: folded into the weights, W' = s W, b' = s b + t.
-InferenceConv conv_bn_folded(const SafeTensors& st, const std::string& conv, const std::string& bn, double eps) {
+InferenceConv conv_bn_folded(const SafeTensors& st, const std::string& conv, const std::string& bn, double eps,
+                             Precision prec) {
   Tensor w = st.get(conv + ".weight"), bias = st.get(conv + ".bias");
   const Tensor g = st.get(bn + ".weight"), b = st.get(bn + ".bias"), m = st.get(bn + ".running_mean"),
                v = st.get(bn + ".running_var");
@@ -37,7 +39,7 @@ InferenceConv conv_bn_folded(const SafeTensors& st, const std::string& conv, con
     for (int64_t k = 0; k < K; ++k) w[o * K + k] = static_cast<float>(w[o * K + k] * s);
     bias[o] = static_cast<float>(bias[o] * s + b[o] - m[o] * s);
   }
-  return InferenceConv(w, bias, {});
+  return InferenceConv(w, bias, {}, prec);
 }
 
 // 2x2 max-pool, stride 2, of [C, H, W].
@@ -209,26 +211,29 @@ namespace {
 // event branch's (20% events, 264x352); with these in fp32 0.3% each (99.7%). conv1b's fp32
 // Winograd is as fast as its bf16 GEMM was, and the head runs at 1/8 resolution. The backbone's
 // deeper layers and the descriptor head run bf16.
-void set_backbone_precision(std::vector<InferenceConv>& backbone, Precision prec) {
-  for (size_t k = 0; k < backbone.size(); ++k) backbone[k].set_precision(k < 2 ? Precision::kFp32 : prec);
-}
+// The first two backbone layers stay fp32 under bf16 (above).
+Precision backbone_precision(size_t k, Precision prec) { return k < 2 ? Precision::kFp32 : prec; }
 }  // namespace
 
-FastEventBranch::FastEventBranch(EventBranch& net, Precision prec) : in_channels_(net.options().in_channels) {
+FastEventBranch::FastEventBranch(EventBranch& net, Precision prec) { load(net, prec); }
+
+void FastEventBranch::load(EventBranch& net, Precision prec) {
+  in_channels_ = net.options().in_channels;
+  backbone_.clear();
   SafeTensors st;
   net.state_dict(st);
   const double eps = 1e-5;
   for (const char* l : {"l1", "l2", "l3", "l4"})
     for (int k = 0; k < 2; ++k) {
       const std::string b = std::string("backbone.") + l + "." + std::to_string(k);
-      backbone_.push_back(conv_relu_bn(st, b + ".0", b + ".2", eps));
+      backbone_.push_back(conv_relu_bn(st, b + ".0", b + ".2", eps, backbone_precision(backbone_.size(), prec)));
     }
-  det1_ = conv_relu_bn(st, "detector_head._detH1.0", "detector_head._detH1.2", eps);
-  det2_ = conv_bn_folded(st, "detector_head._detH2.0", "detector_head._detH2.1", eps);
-  des1_ = conv_relu_bn(st, "descriptor_head._desH1.0", "descriptor_head._desH1.2", eps);
-  des2_ = conv_bn_folded(st, "descriptor_head._desH2.0", "descriptor_head._desH2.1", eps);
-  set_backbone_precision(backbone_, prec);
-  for (auto* c : {&des1_, &des2_}) c->set_precision(prec);  // the detector head stays fp32 (above)
+  // Each layer packs only its own precision's weights (the fp32 ones, Winograd's above all, took
+  // 60 ms of a distillation step that reloads its EMA teacher). The detector head stays fp32 (above).
+  det1_ = conv_relu_bn(st, "detector_head._detH1.0", "detector_head._detH1.2", eps, Precision::kFp32);
+  det2_ = conv_bn_folded(st, "detector_head._detH2.0", "detector_head._detH2.1", eps, Precision::kFp32);
+  des1_ = conv_relu_bn(st, "descriptor_head._desH1.0", "descriptor_head._desH1.2", eps, prec);
+  des2_ = conv_bn_folded(st, "descriptor_head._desH2.0", "descriptor_head._desH2.1", eps, prec);
 }
 
 const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, SparseStats* stats) {
@@ -294,13 +299,12 @@ FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec, int64_t height, 
   ConvEpilogue relu;
   relu.relu = true;
   for (const char* n : {"conv1a", "conv1b", "conv2a", "conv2b", "conv3a", "conv3b", "conv4a", "conv4b"})
-    backbone_.emplace_back(st.get(std::string(n) + ".weight"), st.get(std::string(n) + ".bias"), relu);
-  pa_ = InferenceConv(st.get("convPa.weight"), st.get("convPa.bias"), relu);
+    backbone_.emplace_back(st.get(std::string(n) + ".weight"), st.get(std::string(n) + ".bias"), relu,
+                           backbone_precision(backbone_.size(), prec));
+  pa_ = InferenceConv(st.get("convPa.weight"), st.get("convPa.bias"), relu);  // the detector head stays fp32 (above)
   pb_ = InferenceConv(st.get("convPb.weight"), st.get("convPb.bias"), {});
-  da_ = InferenceConv(st.get("convDa.weight"), st.get("convDa.bias"), relu);
-  db_ = InferenceConv(st.get("convDb.weight"), st.get("convDb.bias"), {});
-  set_backbone_precision(backbone_, prec);
-  for (auto* c : {&da_, &db_}) c->set_precision(prec);  // the detector head stays fp32 (above)
+  da_ = InferenceConv(st.get("convDa.weight"), st.get("convDa.bias"), relu, prec);
+  db_ = InferenceConv(st.get("convDb.weight"), st.get("convDb.bias"), {}, prec);
   if (warm.joinable()) warm.join();
 }
 

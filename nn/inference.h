@@ -35,6 +35,9 @@ class FastEventBranch {
  public:
   // Copies the weights (eval-mode statistics); prec: the convolutions' GEMM precision.
   explicit FastEventBranch(EventBranch& net, Precision prec = Precision::kFp32);
+  // Takes net's current weights (as the constructor), keeping the activation buffers: a network whose
+  // weights change each step (an EMA teacher) reloads without faulting in fresh buffers.
+  void load(EventBranch& net, Precision prec = Precision::kFp32);
   // x [17, H, W], H and W multiples of 8 (already padded). The outputs are this object's buffers,
   // overwritten by the next run (a Tensor copy shares its storage: clone() to keep one).
   const InferenceOutput& run(const Tensor& x, bool sparse = true, SparseStats* stats = nullptr);

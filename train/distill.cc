@@ -309,6 +309,8 @@ DistillStage::DistillStage(const json& c, std::unique_ptr<nn::EventBranch> init,
   teacher_->copy_from(*student_);
   teacher_->set_precision(precision_);
   teacher_->eval();
+  teacher_fast_ = std::make_unique<nn::FastEventBranch>(*teacher_, precision_);
+  teacher_stale_ = false;
   EmaOptions eo;
   eo.momentum = c.at("ema").at("momentum").get<double>();
   eo.start_step = c.at("ema").at("start_step").get<long>();
@@ -394,8 +396,8 @@ std::vector<double> DistillStage::train_step(const Batch& batch) {
   const int64_t B = b.xs.dim(0), C = voxel_.bins + 1;
   std::vector<nn::Features> te(static_cast<size_t>(B));
   {  // the EMA teacher on the unwarped crops, no tape
-    nn::FastEventBranch tf(*teacher_, precision_);
-    for (int64_t n = 0; n < B; ++n) te[static_cast<size_t>(n)] = nn::extract_events(tf, slot(b.xt, n), keypoints_);
+    if (teacher_stale_) teacher_fast_->load(*teacher_, precision_), teacher_stale_ = false;
+    for (int64_t n = 0; n < B; ++n) te[static_cast<size_t>(n)] = nn::extract_events(*teacher_fast_, slot(b.xt, n), keypoints_);
   }
   const nn::EventBranchOutput out = student_->forward_all(ag::constant(b.xs));
   const Tensor& lg = out.logits.value();

@@ -83,8 +83,10 @@ class DistillStage : public Stage {
                std::unique_ptr<nn::SuperPoint> image_teacher, nlohmann::ordered_json provenance);
   std::string architecture() const override { return "event"; }
   nn::Module& model() override { return *student_; }
-  nn::Module* ema_model() override { return teacher_.get(); }
-  void after_step(int64_t steps_done) override { ema_->update(static_cast<long>(steps_done)); }
+  // Whoever may change the teacher's weights (the trainer's checkpoint restore, a caller of teacher())
+  // marks its fast copy stale.
+  nn::Module* ema_model() override { return teacher_stale_ = true, teacher_.get(); }
+  void after_step(int64_t steps_done) override { teacher_stale_ |= ema_->update(static_cast<long>(steps_done)); }
   std::vector<std::string> loss_names() const override;
   std::vector<std::string> validation_names() const override { return PoseValidator::names(); }
   bool validates() const override { return validator_ != nullptr; }
@@ -96,7 +98,7 @@ class DistillStage : public Stage {
   nlohmann::ordered_json provenance() const override { return provenance_; }
   const TargetSequences& data() const { return *data_; }
   nn::EventBranch& student() { return *student_; }
-  nn::EventBranch& teacher() { return *teacher_; }
+  nn::EventBranch& teacher() { return teacher_stale_ = true, *teacher_; }
   int64_t steps_per_epoch() const;
 
  private:
@@ -120,6 +122,9 @@ class DistillStage : public Stage {
   mutable std::map<std::pair<int, int64_t>, std::shared_ptr<const nn::Features>> cache_;
   std::unique_ptr<nn::EventBranch> student_, teacher_;
   std::unique_ptr<Ema> ema_;
+  // The EMA teacher as the tape-free network that runs it: reloaded (buffers kept) when stale.
+  std::unique_ptr<nn::FastEventBranch> teacher_fast_;
+  bool teacher_stale_ = true;
   std::unique_ptr<PoseValidator> validator_;
 };
 

@@ -13,8 +13,8 @@ Ema::Ema(nn::Module& teacher, nn::Module& student, EmaOptions o) : teacher_(teac
     fail("Ema", "teacher and student differ in structure");
 }
 
-void Ema::update(long step) {
-  if (step < o_.start_step) return;
+bool Ema::update(long step) {
+  if (step < o_.start_step) return false;
   auto tp = teacher_.named_parameters(), sp = student_.named_parameters();
   const float m = static_cast<float>(o_.momentum);
   for (size_t k = 0; k < tp.size(); ++k) {
@@ -27,6 +27,7 @@ void Ema::update(long step) {
   for (size_t k = 0; k < tb.size(); ++k) tb[k].second->copy_from(*sb[k].second);
   auto ti = teacher_.named_int_buffers(), si = student_.named_int_buffers();
   for (size_t k = 0; k < ti.size(); ++k) ti[k].second->copy_from(*si[k].second);
+  return true;
 }
 
 }  // namespace evn::train

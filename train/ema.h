@@ -16,8 +16,9 @@ class Ema {
  public:
   // teacher and student must have the same structure; the teacher is usually a copy of the student.
   Ema(nn::Module& teacher, nn::Module& student, EmaOptions o);
-  // Call after each optimizer step with the number of steps taken so far.
-  void update(long step);
+  // Call after each optimizer step with the number of steps taken so far; true when it changed the
+  // teacher (from start_step on).
+  bool update(long step);
   const EmaOptions& options() const { return o_; }
 
  private:

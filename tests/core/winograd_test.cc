@@ -182,6 +182,24 @@ TEST(Winograd, InferenceConvRowRangesEqualTheDenseRows) {
   }
 }
 
+// A layer built for one precision packs only that precision's weights; switching later packs the
+// other's on demand: either way each precision's output is the same bits.
+TEST(Winograd, InferenceConvPrecisionAtConstructionEqualsSwitchingLater) {
+  Rng rng(10);
+  const Tensor x = random_tensor<float>({32, 12, 20}, rng), w = random_tensor<float>({16, 32, 3, 3}, rng), b = random_tensor<float>({16}, rng);
+  ConvEpilogue ep;
+  ep.relu = true;
+  for (Precision p : {Precision::kFp32, Precision::kBf16}) {
+    InferenceConv direct(w, b, ep, p), other(w, b, ep, p == Precision::kFp32 ? Precision::kBf16 : Precision::kFp32);
+    other.set_precision(p);
+    EXPECT_EQ(other.uses_winograd(), direct.uses_winograd());
+    Tensor y0({16, 12, 20}), y1({16, 12, 20});
+    direct.forward(x.data(), 12, 20, y0.data());
+    other.forward(x.data(), 12, 20, y1.data());
+    for (int64_t i = 0; i < y0.numel(); ++i) ASSERT_EQ(y0[i], y1[i]) << precision_name(p) << " at " << i;
+  }
+}
+
 TEST(Winograd, RejectsUnpreparedWeights) {
   WinogradWeights u;
   float x = 0, y = 0;

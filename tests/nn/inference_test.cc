@@ -110,6 +110,33 @@ TEST(FastInference, Bf16IsCloseToFp32AndDistinct) {
   EXPECT_GT(rel, 1e-5);   // but not the fp32 result
 }
 
+// load() (an EMA teacher's weights each step) equals a network built from the new weights, bit for
+// bit, in both precisions and in both paths, with the buffers of a run on the old weights reused.
+TEST(FastInference, LoadEqualsAFreshNetwork) {
+  for (Precision prec : {Precision::kFp32, Precision::kBf16}) {
+    Rng rng(11);
+    EventBranch a(EventBranchOptions(), rng), b(EventBranchOptions(), rng);
+    randomise_bn(a, rng);
+    randomise_bn(b, rng);
+    a.eval();
+    b.eval();
+    const Tensor x = event_input(rng, 48, 64, 0.1);
+    FastEventBranch reloaded(a, prec);
+    const InferenceOutput before = reloaded.run(x, true);
+    const Tensor old_logits = before.logits.clone();
+    reloaded.load(b, prec);
+    FastEventBranch fresh(b, prec);
+    for (bool sparse : {false, true}) {
+      const InferenceOutput r = reloaded.run(x, sparse);
+      const Tensor rl = r.logits.clone(), rd = r.descriptors.clone();
+      const InferenceOutput& f = fresh.run(x, sparse);
+      for (int64_t i = 0; i < rl.numel(); ++i) ASSERT_EQ(rl[i], f.logits[i]) << precision_name(prec) << " logit " << i;
+      for (int64_t i = 0; i < rd.numel(); ++i) ASSERT_EQ(rd[i], f.descriptors[i]) << precision_name(prec) << " desc " << i;
+    }
+    EXPECT_GT(max_rel(old_logits, fresh.run(x, false).logits), 1e-3) << "the two weight sets must differ";
+  }
+}
+
 // No events at all on a larger sensor: every backbone layer stays sparse (only the image border,
 // where the constant meets the zero padding, is computed) and the output is filled in at the end.
 TEST(FastInference, EmptyInputStaysSparseToTheEnd) {
