@@ -19,32 +19,36 @@ namespace evn {
 
 namespace {
 constexpr int64_t kMR = 8, kNR = 48;
-// The direct forward's chunk of output pixels along a row: 32 (the 8 x 32 tile) or 48 (8 x 48),
-// whichever pads the row less, 32 on a tie. On this machine (Zen 4) the 8 x 32 tile runs as dense as
-// the 8 x 48 one, so rows of 32, 64 or 256 pixels (67-89% useful columns in 48-wide chunks) and 352
-// gain 8-43% per layer (bench_engine BM_Conv); 44 keeps 48 (92% against 69%).
-int64_t chunk_width(int64_t W) {
-  const int64_t c48 = (W + 47) / 48 * 48, c32 = (W + 31) / 32 * 32;
-  return c32 <= c48 ? 32 : 48;
+// The direct forward's chunk of output pixels along a row: 48 (the 8 x 48 tile: 8 broadcasts and 3
+// loads feed 24 dot products) or 32 (8 x 32: 16), rows split into as many 48-pixel chunks as leave
+// an even number of 16-pixel vectors to 32-pixel chunks, so no chunk pads more than the row's last
+// vector (256 = 4 x 48 + 2 x 32, 352 = 6 x 48 + 2 x 32, 176 = 3 x 48 + 32, 64 = 2 x 32). On the
+// 2026-12-23 host (Zen 5) this runs conv1b at 256x256 2% faster than 32-pixel chunks
+// (bench_engine BM_Conv layer 1, forward and grad-input). Every pixel's sum runs in the same order
+// in either tile: the same bits.
+int64_t padded_width(int64_t W) { return (W + 15) / 16 * 16 + 2; }  // room for a tile's tap offsets 0..2
+// An X2 buffer of `rows` bordered rows. A tile loads whole 16-word vectors from its chunk's first
+// pixel, so a chunk narrower than its tile (a row of at most 16 pixels, a short run of the sparse
+// path) reads up to 32 words past its row: the next row's words, in lanes the store masks off, and
+// past the last row the slack at the end.
+TensorT<int32_t> x2_buffer(int64_t rows, int64_t C2, int64_t W) {
+  return TensorT<int32_t>::empty({rows * C2 * padded_width(W) + 64});
 }
-int64_t padded_width(int64_t W) {
-  const int64_t nr = chunk_width(W);
-  return (W + nr - 1) / nr * nr + 2;
+int64_t wide_chunks(int64_t W) {  // the 48-pixel chunks of a row
+  const int64_t v = (W + 15) / 16;
+  int64_t a = v / 3;
+  while (a > 0 && (v - 3 * a) % 2) --a;
+  return a;
 }
-// The dense calls' chunks of a row: where the row is an odd number (3 or more) of 16-pixel
-// vectors, one 48-pixel chunk first and 32-pixel ones after it, so only the last vector pads (176:
-// 48 + 4 x 32 = 176, where 6 x 32 computed 192); otherwise 32-pixel chunks (or the one 48 where
-// the row is 33-48 pixels). Every pixel's sum runs in the same order in either tile: the same bits.
-int64_t lead_chunk(int64_t W) { return (W + 15) / 16 % 2 == 1 && W > 16 ? 48 : 32; }
 int64_t row_chunks(int64_t W) {
-  const int64_t lead = lead_chunk(W);
-  return W <= lead ? 1 : 1 + (W - lead + 31) / 32;
+  const int64_t v = (W + 15) / 16, a = wide_chunks(W);
+  return a + std::max<int64_t>((v - 3 * a + 1) / 2, a ? 0 : 1);
 }
 // Chunk j of a row: its first pixel and its width.
 void row_chunk(int64_t W, int64_t j, int64_t& ow0, int64_t& n) {
-  const int64_t lead = lead_chunk(W);
-  ow0 = j == 0 ? 0 : lead + (j - 1) * 32;
-  n = std::min(j == 0 ? lead : int64_t{32}, W - ow0);
+  const int64_t a = wide_chunks(W);
+  ow0 = j < a ? 48 * j : 48 * a + 32 * (j - a);
+  n = std::min(j < a ? int64_t{48} : int64_t{32}, W - ow0);
 }
 }  // namespace
 
@@ -61,18 +65,26 @@ void pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C, bool transp
   thread_local std::vector<uint16_t> h;
   if (h.size() < static_cast<size_t>(M * C * 9)) h.resize(static_cast<size_t>(M * C * 9));
   floats_to_bf16(w, M * C * 9, h.data());
-  auto at = [&](int64_t m, int64_t c, int64_t t) -> uint32_t {  // bf16 of the packed conv's w[m][c][t]
+  // The caller's rounded weights by pointer: a thread_local named in the tasks below would be each
+  // worker's own.
+  const uint16_t* hw = h.data();
+  auto at = [=](int64_t m, int64_t c, int64_t t) -> uint32_t {  // bf16 of the packed conv's w[m][c][t]
     if (m >= Mp || c >= Cp) return 0u;
-    return transpose_flip ? h[static_cast<size_t>((c * C + m) * 9 + 8 - t)] : h[static_cast<size_t>((m * C + c) * 9 + t)];
+    return transpose_flip ? hw[(c * C + m) * 9 + 8 - t] : hw[(m * C + c) * 9 + t];
   };
-  size_t k = 0;  // written in order: [panel][tap][pair][row]
-  for (int64_t pm = 0; pm < panels; ++pm)
-    for (int64_t t = 0; t < 9; ++t)
-      for (int64_t q = 0; q < C2; ++q)
-        for (int64_t r = 0; r < kMR; ++r, ++k) {
-          const int64_t m = pm * kMR + r;
-          p[k] = at(m, 2 * q, t) | at(m, 2 * q + 1, t) << 16;
-        }
+  // Panels in parallel (each writes its own words, [panel][tap][pair][row]): the training step
+  // packs every layer's weights twice a step, which at batch 1 was 1% of it on one thread.
+  parallel_for(0, panels, 1, [&](int64_t p0, int64_t p1) {
+    for (int64_t pm = p0; pm < p1; ++pm) {
+      uint32_t* k = p + pm * 9 * C2 * kMR;
+      for (int64_t t = 0; t < 9; ++t)
+        for (int64_t q = 0; q < C2; ++q)
+          for (int64_t r = 0; r < kMR; ++r, ++k) {
+            const int64_t m = pm * kMR + r;
+            *k = at(m, 2 * q, t) | at(m, 2 * q + 1, t) << 16;
+          }
+    }
+  });
 }
 
 std::vector<uint32_t> pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C, bool transpose_flip) {
@@ -363,15 +375,20 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
     });
   }
   // dw[m][c][t] = sum of the groups' partials in group order, from the columns.
+  // Groups outer, channels inner: the channels' sums run side by side in vector lanes (one chain of
+  // G dependent adds per element, as before, instead of C x 9 chains in a row).
   parallel_for(0, M, 4, [&](int64_t m0, int64_t m1) {
+    std::vector<float> v(static_cast<size_t>(C));
     for (int64_t m = m0; m < m1; ++m)
-      for (int64_t t = 0; t < 9; ++t)
-        for (int64_t c = 0; c < C; ++c) {
-          const int64_t j = c < F ? t * F + c : 9 * F + t * R + (c - F);
-          float v = 0;
-          for (int64_t g = 0; g < G; ++g) v += partial[static_cast<size_t>(g)][m * Jp + j];
-          dw[(m * C + c) * 9 + t] = v;
+      for (int64_t t = 0; t < 9; ++t) {
+        std::fill(v.begin(), v.end(), 0.f);
+        for (int64_t g = 0; g < G; ++g) {
+          const float* pg = partial[static_cast<size_t>(g)].data() + m * Jp;
+          for (int64_t c = 0; c < F; ++c) v[static_cast<size_t>(c)] += pg[t * F + c];
+          for (int64_t c = F; c < C; ++c) v[static_cast<size_t>(c)] += pg[9 * F + t * R + (c - F)];
         }
+        for (int64_t c = 0; c < C; ++c) dw[(m * C + c) * 9 + t] = v[static_cast<size_t>(c)];
+      }
   });
 }
 
@@ -414,12 +431,12 @@ namespace {
 void direct_rows(const Bf16Source& x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
                  const OutputStage& ep, int64_t r0, int64_t r1, float* y) {
   check_weights(s, wp, M);
-  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W);
+  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W;
   if (r0 < 0 || r1 < r0 || r1 > H) fail("conv3x3_direct_bf16", "rows [", r0, ", ", r1, ") outside [0, ", H, "]");
   if (r1 == r0) return;
   // The packed input lives in one block-cached buffer (TensorT storage): no page faults per call.
   // Output rows [r0, r1) read bordered input rows [r0, r1 + 2).
-  TensorT<int32_t> buf = TensorT<int32_t>::empty({r1 - r0 + 2, C2, Wp});
+  TensorT<int32_t> buf = x2_buffer(r1 - r0 + 2, C2, W);
   uint32_t* X2 = reinterpret_cast<uint32_t*>(buf.data());
   pack_input(x, s.C, H, W, r0, r1 + 2, X2);
   const int64_t chunks = row_chunks(W);
@@ -454,9 +471,9 @@ void conv3x3_direct_bf16(const Bf16Source& x, const ConvShape& s, const std::vec
 void conv3x3_direct_bf16_stats(const Bf16Source& x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
                                const float* bias, bool relu, uint16_t* y16, double* sums) {
   check_weights(s, wp, M);
-  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W);
+  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W;
   const int64_t chunks = row_chunks(W), items = H * chunks;
-  TensorT<int32_t> buf = TensorT<int32_t>::empty({H + 2, C2, Wp});
+  TensorT<int32_t> buf = x2_buffer(H + 2, C2, W);
   uint32_t* X2 = reinterpret_cast<uint32_t*>(buf.data());
   pack_input(x, s.C, H, W, 0, H + 2, X2);
   // Every (row, chunk) item writes its own [M][2] partials (each written once), summed below in
@@ -490,8 +507,8 @@ void conv3x3_direct_bf16_stats(const Bf16Source& x, const ConvShape& s, const st
 void conv3x3_direct_bf16_runs(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
                               const OutputStage& ep, const std::vector<int32_t>& pixels, float* y) {
   check_weights(s, wp, M);
-  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, Wp = padded_width(W), nr = chunk_width(W);
-  // Runs of consecutive pixels along a row, cut into chunks of at most nr.
+  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, nr = 48;
+  // Runs of consecutive pixels along a row, cut into chunks of at most 48 (the 8 x 48 tile past 32).
   std::vector<std::array<int64_t, 3>> chunks;  // row, first column, length
   for (size_t j = 0; j < pixels.size();) {
     const int64_t p = pixels[j], oh = p / W, ow = p % W;
@@ -502,7 +519,7 @@ void conv3x3_direct_bf16_runs(const float* x, const ConvShape& s, const std::vec
     j += static_cast<size_t>(len);
   }
   if (chunks.empty()) return;
-  TensorT<int32_t> buf = TensorT<int32_t>::empty({H + 2, C2, Wp});
+  TensorT<int32_t> buf = x2_buffer(H + 2, C2, W);
   uint32_t* X2 = reinterpret_cast<uint32_t*>(buf.data());
   pack_input(Bf16Source(x), s.C, H, W, 0, H + 2, X2);
   parallel_for(0, static_cast<int64_t>(chunks.size()), 4, [&](int64_t i0, int64_t i1) {
