@@ -336,6 +336,13 @@ void prefer_huge_pages_for_heap(size_t reserve) {
     if (b > a && madvise(reinterpret_cast<void*>(a), b - a, MADV_HUGEPAGE) == 0) g_heap_on_huge_pages = true;
   });
 }
+void keep_heap_resident() {
+  static std::once_flag once;
+  std::call_once(once, [] {
+    mallopt(M_TRIM_THRESHOLD, std::numeric_limits<int>::max());
+    mallopt(M_MMAP_THRESHOLD, 32 << 20);  // glibc's largest on 64-bit
+  });
+}
 void set_block_cache_bounded(bool on) { block_cache().bounded.store(on, std::memory_order_relaxed); }
 void reset_tensor_memory_peak() { block_cache().reset_peak(); }
 void release_tensor_memory_cache() { block_cache().release(); }

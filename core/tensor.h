@@ -39,6 +39,12 @@ void set_block_cache_bounded(bool on);
 // mappings); tensor storage under 2 MiB then comes from the heap too. Once per process, main
 // thread, before the allocations it should serve.
 void prefer_huge_pages_for_heap(size_t reserve = size_t{512} << 20);
+// For processes that repeat the same work (a training loop): freed heap blocks stay with the
+// process (no trimming) and blocks below 32 MiB come from the heap, not their own mappings. The
+// tensors below the block cache's 256 KiB (weight-gradient partials, statistics) then reuse
+// resident pages: at batch 1 glibc otherwise handed ~165 pages a step back and faulted them in
+// again. Once per process, before the work starts; evnexus calls it first thing.
+void keep_heap_resident();
 
 template <class T>
 class TensorT {

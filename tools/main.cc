@@ -470,6 +470,7 @@ int run_selfcheck(int steps, int64_t batch, int64_t hw, int threads, uint64_t se
 
 int main(int argc, char** argv) {
   evn::dist::init(&argc, &argv);  // under mpirun: this process is one rank (core/dist.h)
+  evn::keep_heap_resident();  // training loops reuse their small blocks' pages (core/tensor.h)
   if (!evn::dist::is_root()) evn::Progress::set_silent(true);  // rank 0 shows the job's progress
   CLI::App app{"EvNexus: event-camera to image feature matching on CPUs"};
   app.require_subcommand(1);
