@@ -195,14 +195,14 @@ void pack_input(const Bf16Source& x, int64_t C, int64_t H, int64_t W, int64_t y0
 template <int NV>
 inline void kernel(const uint32_t* X2, int64_t C2, int64_t Wp, const uint32_t* a, int64_t oh,
                    int64_t ow0, int64_t n, float* y, int64_t ldy, int64_t rows, const float* bias, bool relu,
-                   uint16_t* y16, float* st) {
+                   uint16_t* y16, float* st, const float* scale, const float* shift) {
   detail::Tile8xN<NV> tile;
   for (int t = 0; t < 9; ++t) {
     const uint32_t* b = X2 + (oh + t / 3) * C2 * Wp + ow0 + t % 3;
     for (int64_t q = 0; q < C2; ++q, a += kMR, b += Wp) tile.step(a, b);
   }
   if (y16) tile.store_bf16_stats(y16, ldy, rows, n, bias, relu, st);
-  else tile.store(y, ldy, rows, n, bias, false, relu);
+  else tile.store(y, ldy, rows, n, bias, false, relu, scale, shift);
 }
 
 }  // namespace
@@ -395,7 +395,7 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
 namespace {
 // Output pixels (oh, [ow0, ow0 + n)) of one image for every panel, n <= 48 (the 8 x 48 tile past 32
 // pixels, the 8 x 32 one up to it); X2 holds bordered rows from y0 on. The optional per-channel
-// affine is applied to the chunk while it is hot.
+// affine is applied in the tile's registers as it is stored.
 // With y16 (and st [M][2]): the training epilogue instead (bf16 bits, and per channel the chunk's
 // sum and sum of squares); ep then only gives bias and relu.
 void direct_chunk(const uint32_t* X2, int64_t y0, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
@@ -408,14 +408,8 @@ void direct_chunk(const uint32_t* X2, int64_t y0, const ConvShape& s, const std:
     const int64_t rows = std::min(kMR, M - p * kMR), at = (p * kMR * H + oh) * W + ow0;
     float* yp = y16 ? nullptr : y + at;
     run(X2r, C2, Wp, wp.data() + p * 9 * C2 * kMR, 0, ow0, n, yp, H * W, rows, ep.bias ? ep.bias + p * kMR : nullptr,
-        ep.relu, y16 ? y16 + at : nullptr, st ? st + 2 * p * kMR : nullptr);
-    if (y16) continue;
-    if (ep.scale || ep.shift)
-      for (int64_t r = 0; r < rows; ++r) {
-        const float sc = ep.scale ? ep.scale[p * kMR + r] : 1.f, sh = ep.shift ? ep.shift[p * kMR + r] : 0.f;
-        float* o = yp + r * H * W;
-        for (int64_t j = 0; j < n; ++j) o[j] = std::fma(sc, o[j], sh);
-      }
+        ep.relu, y16 ? y16 + at : nullptr, st ? st + 2 * p * kMR : nullptr,
+        !y16 && ep.scale ? ep.scale + p * kMR : nullptr, !y16 && ep.shift ? ep.shift + p * kMR : nullptr);
   }
 }
 

@@ -163,8 +163,11 @@ struct Tile8xN {
     }
   }
   // c[r][0..cols) = acc (+ bias[r]) (+ c when accumulate), clamped at 0 with relu; rows < `rows`.
+  // Then, with scale or shift, fma(v, scale[r], shift[r]) (an eval-mode BatchNorm after the ReLU,
+  // in the registers instead of a second pass over the stored tile; a missing one is 1 or 0).
   inline void store(float* c, int64_t ldc, int64_t rows, int64_t cols, const float* bias, bool accumulate,
-                    bool relu) const {
+                    bool relu, const float* scale = nullptr, const float* shift = nullptr) const {
+    const bool affine = scale || shift;
     __mmask16 mask[NV];
     for (int v = 0; v < NV; ++v) mask[v] = mask_n(cols - 16 * v);
 #pragma GCC unroll 8
@@ -177,6 +180,7 @@ struct Tile8xN {
         __m512 x = _mm512_add_ps(acc[r][v], bv);
         if (accumulate) x = _mm512_add_ps(x, _mm512_maskz_loadu_ps(mask[v], cr + 16 * v));
         if (relu) x = _mm512_max_ps(x, _mm512_setzero_ps());
+        if (affine) x = _mm512_fmadd_ps(x, _mm512_set1_ps(scale ? scale[r] : 1.f), _mm512_set1_ps(shift ? shift[r] : 0.f));
         _mm512_mask_storeu_ps(cr + 16 * v, mask[v], x);
       }
     }
