@@ -111,14 +111,15 @@ std::vector<int32_t> dirty_tiles(const std::vector<uint8_t>& d, int64_t H, int64
 }
 
 void fill_pattern(const std::vector<float>& q, int64_t M, int64_t H, int64_t W, float* y) {
+  // Each channel's even and odd rows built once, then copied row by row: contiguous vector stores
+  // (two stride-2 scalar loops per row were 12% of a 5%-density run at 264x352).
   parallel_for(0, M, 4, [&](int64_t m0, int64_t m1) {
-    for (int64_t m = m0; m < m1; ++m)
-      for (int64_t r = 0; r < H; ++r) {
-        float* row = y + (m * H + r) * W;
-        const float a = q[static_cast<size_t>(4 * m + 2 * (r % 2))], b = q[static_cast<size_t>(4 * m + 2 * (r % 2) + 1)];
-        for (int64_t x = 0; x < W; x += 2) row[x] = a;
-        for (int64_t x = 1; x < W; x += 2) row[x] = b;
-      }
+    std::vector<float> rows(static_cast<size_t>(2 * W));
+    for (int64_t m = m0; m < m1; ++m) {
+      for (int64_t e = 0; e < 2; ++e)
+        for (int64_t x = 0; x < W; ++x) rows[static_cast<size_t>(e * W + x)] = q[static_cast<size_t>(4 * m + 2 * e + x % 2)];
+      for (int64_t r = 0; r < H; ++r) std::memcpy(y + (m * H + r) * W, rows.data() + (r % 2) * W, static_cast<size_t>(W) * sizeof(float));
+    }
   });
 }
 
