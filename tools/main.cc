@@ -341,19 +341,24 @@ int run_distill_step_bench(const DistillStepArgs& a) {
     batches.push_back(st.make_batch(i));
     loader.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   }
-  double labels = 0, teacher_matches = 0;
+  double labels = 0, teacher_matches = 0, optimizer_s = 0, ema_s = 0;
   auto step = [&](int i) {
     opt.zero_grad();
     const std::vector<double> l = st.train_step(*batches[static_cast<size_t>(i)]);
+    const auto t0 = std::chrono::steady_clock::now();
     evn::train::clip_grad_norm(opt.params(), 1.0);
     opt.step();
+    const auto t1 = std::chrono::steady_clock::now();
     st.after_step(i + 1);
+    optimizer_s += std::chrono::duration<double>(t1 - t0).count();
+    ema_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
     teacher_matches += l[3];
     labels += l[7];
   };
   const evn::PeakResult peak = evn::measure_fma_peak(evn::num_threads(), 0.15, 3);
   step(0);  // warm-up
-  teacher_matches = labels = 0;
+  teacher_matches = labels = optimizer_s = ema_s = 0;
+  st.reset_phases();
   std::vector<double> secs;
   evn::Progress bar("bench distill-step", a.steps, "steps");
   for (int i = 1; i <= a.steps; ++i) {
@@ -387,6 +392,15 @@ int run_distill_step_bench(const DistillStepArgs& a) {
   j["peak_gflops"] = peak.gflops;
   j["peak_gflops_bf16"] = 2 * peak.gflops;
   j["max_rss_bytes"] = max_rss_bytes();
+  // Seconds per step by phase (means over the timed steps; their sum is the step but for the
+  // zero_grad and the timing itself).
+  const evn::train::DistillPhases& ph = st.phases();
+  const double n = static_cast<double>(std::max<int64_t>(ph.steps, 1));
+  const std::vector<std::pair<const char*, double>> phases = {
+      {"teacher", ph.teacher / n}, {"student_forward", ph.student_forward / n}, {"labels", ph.labels / n},
+      {"loss", ph.loss / n},       {"backward", ph.backward / n},               {"optimizer", optimizer_s / n},
+      {"ema", ema_s / n}};
+  for (const auto& [name, sec] : phases) j["phases"][name] = sec;
   if (a.json) {
     std::printf("%s\n", j.dump().c_str());
   } else {
@@ -397,6 +411,9 @@ int run_distill_step_bench(const DistillStepArgs& a) {
                 "%.1f teacher matches, %.1f labels per sample   max RSS %.2f GB\n",
                 med, gf, gf / med, j["loader_seconds_per_batch"].get<double>(), loader.front(),
                 teacher_matches / a.steps, labels / a.steps, max_rss_bytes() / 1e9);
+    std::printf("  phases (s/step, mean):");
+    for (const auto& [name, sec] : phases) std::printf("  %s %.3f", name, sec);
+    std::printf("\n");
   }
   return 0;
 }

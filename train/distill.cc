@@ -1,5 +1,7 @@
 #include "train/distill.h"
 
+#include <chrono>
+
 #include "core/parallel.h"
 
 #include <algorithm>
@@ -395,11 +397,20 @@ std::vector<double> DistillStage::train_step(const Batch& batch) {
   const auto& b = static_cast<const DistillBatch&>(batch);
   const int64_t B = b.xs.dim(0), C = voxel_.bins + 1;
   std::vector<nn::Features> te(static_cast<size_t>(B));
+  using clock = std::chrono::steady_clock;
+  auto lap = [t = clock::now()](double& phase) mutable {  // adds the time since the previous lap
+    const clock::time_point now = clock::now();
+    phase += std::chrono::duration<double>(now - t).count();
+    t = now;
+  };
+  ++phases_.steps;
   {  // the EMA teacher on the unwarped crops, no tape
     if (teacher_stale_) teacher_fast_->load(*teacher_, precision_), teacher_stale_ = false;
     for (int64_t n = 0; n < B; ++n) te[static_cast<size_t>(n)] = nn::extract_events(*teacher_fast_, slot(b.xt, n), keypoints_);
   }
+  lap(phases_.teacher);
   const nn::EventBranchOutput out = student_->forward_all(ag::constant(b.xs));
+  lap(phases_.student_forward);
   const Tensor& lg = out.logits.value();
   const Tensor& ds = out.descriptors.value();
   std::vector<PseudoLabels> labels(static_cast<size_t>(B));
@@ -426,7 +437,9 @@ std::vector<double> DistillStage::train_step(const Batch& batch) {
     fs += l.f_success ? 1 : 0;
     for (double c : l.confidence) conf += c;
   }
+  lap(phases_.labels);
   DistillLoss loss = distill_loss(out.logits, out.descriptors, labels, image, margin_);
+  lap(phases_.loss);
   if (!shard_.whole()) {  // one rank of R: its share of the global batch's loss; the global figures
     const double nl = static_cast<double>(loss.labels);
     std::vector<double> g = {tm, sm, ki, ke, fs, conf, nl, static_cast<double>(B), loss.score * nl, loss.desc * nl,
@@ -437,11 +450,13 @@ std::vector<double> DistillStage::train_step(const Batch& batch) {
       const ag::Var mine = loss.labels > 0 ? ag::scale(loss.total, static_cast<float>(nl / N)) : ag::Var();
       anchored_loss(mine, {out.logits, out.descriptors}).backward();  // every rank runs the backward
     }
+    lap(phases_.backward);  // with the figures' sum over the ranks
     const double score = N > 0 ? g[8] / N : 0.0, desc = N > 0 ? g[9] / N : 0.0;
     return {score + desc, score, desc, g[0] / Bg, g[1] / Bg, g[2] / Bg, g[3] / Bg, N / Bg, g[4] / Bg,
             N > 0 ? g[5] / N : 0.0, g[10] > 0 ? g[11] / g[10] : 0.0};
   }
   if (loss.labels > 0) loss.total.backward();
+  lap(phases_.backward);
   const double Bd = static_cast<double>(B);
   return {loss.total.value()[0], loss.score, loss.desc, tm / Bd, sm / Bd, ki / Bd, ke / Bd,
           static_cast<double>(loss.labels) / Bd, fs / Bd,

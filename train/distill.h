@@ -75,6 +75,15 @@ template <class T>
 DistillLossT<T> distill_loss(const ag::VarT<T>& logits, const ag::VarT<T>& raw_desc, const std::vector<PseudoLabels>& labels,
                              const std::vector<const nn::Features*>& image, double margin);
 
+// Where a self-distillation step's time goes, summed over train_step calls (seconds of wall time):
+// the EMA teacher's forward and keypoints, the student's forward, both keypoint sets with the
+// matching, checks and RANSAC, the loss, and the backward. The optimizer and the EMA update run
+// outside train_step (their caller times them: `bench distill-step`).
+struct DistillPhases {
+  double teacher = 0, student_forward = 0, labels = 0, loss = 0, backward = 0;
+  int64_t steps = 0;
+};
+
 class DistillStage : public Stage {
  public:
   // init: the pretrained event branch (student and EMA teacher start from it); image_teacher: the
@@ -100,6 +109,8 @@ class DistillStage : public Stage {
   nn::EventBranch& student() { return *student_; }
   nn::EventBranch& teacher() { return teacher_stale_ = true, *teacher_; }
   int64_t steps_per_epoch() const;
+  const DistillPhases& phases() const { return phases_; }
+  void reset_phases() { phases_ = {}; }
 
  private:
   // The frozen SuperPoint's features of frame j of sequence s, computed once (loader thread).
@@ -126,6 +137,7 @@ class DistillStage : public Stage {
   std::unique_ptr<nn::FastEventBranch> teacher_fast_;
   bool teacher_stale_ = true;
   std::unique_ptr<PoseValidator> validator_;
+  DistillPhases phases_;
 };
 
 }  // namespace evn::train

@@ -58,8 +58,16 @@ test -s "$work/sd/run/best.safetensors" && test -s "$work/sd/run/final.safetenso
 "$bin" bench distill-step --data "$work/pt/val" --teacher "$work/sp_init.safetensors" --init "$work/pt/run/best.safetensors" \
   --batch 2 --height 64 --width 96 --steps 1 --threads 2 --json > "$work/dstep.json" 2> "$work/dstep.err" \
   || { cat "$work/dstep.err"; exit 1; }
-/usr/bin/python3 -c "import json,sys; j=json.load(open(sys.argv[1])); assert j['batch'] == 2, j" "$work/dstep.json" \
-  || { cat "$work/dstep.json"; exit 1; }
+# Its phases: every one timed, the networks' ones non-zero, together no more than the one timed step.
+/usr/bin/python3 -c "
+import json, sys
+j = json.load(open(sys.argv[1])); p = j['phases']
+assert j['batch'] == 2, j
+assert list(p) == ['teacher', 'student_forward', 'labels', 'loss', 'backward', 'optimizer', 'ema'], p
+assert all(v >= 0 for v in p.values()) and min(p['teacher'], p['student_forward'], p['backward']) > 0, p
+assert sum(p.values()) <= j['seconds_all'][0] * 1.001 + 1e-4, (sum(p.values()), j['seconds_all'])
+assert sum(p.values()) >= 0.5 * j['seconds_all'][0], (sum(p.values()), j['seconds_all'])
+" "$work/dstep.json" || { cat "$work/dstep.json"; exit 1; }
 # The train-step benchmark in lean activation memory: the mode is reported, a bad one named.
 "$bin" bench step --batch 2 --height 64 --width 64 --steps 1 --threads 2 --precision bf16 --memory lean --json \
   > "$work/lean.json" 2> "$work/lean.err" || { cat "$work/lean.err"; exit 1; }
