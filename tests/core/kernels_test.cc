@@ -1,9 +1,12 @@
 // Fast kernels against the naive references over swept shapes, adjoint identities, determinism.
 #include <cmath>
 #include <cstdio>
+#include <cstring>
+#include <cstdlib>
 #include <fstream>
 #include <string>
 #include <gtest/gtest.h>
+#include <sys/resource.h>
 
 #include "core/activation.h"
 #include "core/batchnorm.h"
@@ -159,6 +162,33 @@ TEST(TensorMemory, MidSizeBlocksAndTheAdvisedHeapAreOnHugePages) {
   prefer_huge_pages_for_heap(size_t{64} << 20);
   std::vector<float> v(size_t{5} << 20);  // 20 MiB from malloc: inside the advised heap
   EXPECT_NE(vm_flags_at(v.data() + v.size() / 2).find(" hg"), std::string::npos) << vm_flags_at(v.data());
+}
+
+// Blocks under the cache's 256 KiB come from aligned_alloc. Eight of 200 KiB, allocated and freed
+// together round after round, leave glibc (by default) trimming the heap's top and faulting it in
+// again: about 220 pages a round for good, as a training step's small tensors did every step. Kept
+// resident, the heap settles within a few rounds and then faults nothing.
+TEST(TensorMemory, KeptHeapServesFreedSmallBlocksWithoutFaults) {
+  keep_heap_resident();
+  auto round = [] {
+    std::vector<void*> v;
+    for (int i = 0; i < 8; ++i) {
+      void* p = std::aligned_alloc(64, 200 << 10);  // as alloc_aligned serves a small tensor
+      ASSERT_NE(p, nullptr);
+      std::memset(p, 1, 200 << 10);
+      v.push_back(p);
+    }
+    for (void* p : v) std::free(p);
+  };
+  auto minor_faults = [] {
+    rusage u{};
+    getrusage(RUSAGE_SELF, &u);
+    return u.ru_minflt;
+  };
+  for (int r = 0; r < 8; ++r) round();  // the aligned blocks settle into place
+  const long before = minor_faults();
+  for (int r = 0; r < 10; ++r) round();
+  EXPECT_LE(minor_faults() - before, 20) << "freed small blocks went back to the kernel and faulted in again";
 }
 
 TEST(Gemm, MatchesReferenceAllTransposes) {
