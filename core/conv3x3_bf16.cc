@@ -236,11 +236,11 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
   if (!conv3x3_weight_grad_bf16_supported(s)) fail("conv3x3_weight_grad_bf16", "needs 3x3, stride 1, padding 1 and W >= 2; got C ", s.C, " W ", s.W);
   if (dz.scale) fail("conv3x3_weight_grad_bf16", "dz through an affine is not supported");
   // Columns: the channels of whole 16-channel runs (F of them) as (tap, channel), j = t F + c, read
-  // in place from the pair layouts below (stored Cs = F rounded up past C, zero past C); the R
-  // remaining channels (C % 16: the 17-channel first layer's event mask) as j = 9 F + t R + (c - F),
-  // gathered per output pixel pair into XR (Wr = 9 R rounded up to 16 words) once per image.
+  // in place from the pair layouts below (Cs = F channels a pair); the R remaining channels (C % 16:
+  // the 17-channel first layer's event mask) as j = 9 F + t R + (c - F), built per output pixel pair
+  // into XR (Wr = 9 R rounded up to 16 words) once per image, straight from x.
   const int64_t C = s.C, H = s.H, W = s.W, np = (W + 1) / 2, npE = np + 1, F = C / 16 * 16, R = C - F;
-  const int64_t Cs = (C + 15) / 16 * 16, Wr = (9 * R + 15) / 16 * 16, Jp = 9 * F + Wr;  // Jp: columns of a partial row
+  const int64_t Cs = F, Wr = (9 * R + 15) / 16 * 16, Jp = 9 * F + Wr;  // Jp: columns of a partial row
   const int64_t panels = (M + kMR - 1) / kMR, jfull = 9 * F / kNR, jblocks = jfull + (Wr + kNR - 1) / kNR;
   // Row groups: fixed by the shape (so the bits do not depend on the thread count), about 2048
   // pixels or more each, at most 8: enough tasks for the threads, few partials to sum.
@@ -291,17 +291,28 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
       }
     });
     if (R)
+      // XR[oh][i][j] for j = t R + c - F: the pair word tap t = (kh, kw) reads for output pixels
+      // (2i, 2i + 1), (x[c][oh + kh - 1][2i + kw - 1], x[c][oh + kh - 1][2i + kw]), zero outside the
+      // map. Sixteen pairs at a time: column j over them is one row_pairs_window (16 consecutive
+      // pair words), and a 16 x 16 transpose per 16 columns turns them into the pairs' rows.
       parallel_for(0, H, 4, [&](int64_t r0, int64_t r1) {
-        for (int64_t oh = r0; oh < r1; ++oh) {
-          const uint32_t* src[9];
-          for (int64_t t = 0; t < 9; ++t) src[t] = (t % 3 == 1 ? XO : XE) + (oh + t / 3) * npE * Cs + (t % 3 == 2 ? Cs : 0) + F;
-          uint32_t* xr = XR + oh * np * Wr;
-          for (int64_t i = 0; i < np; ++i, xr += Wr) {
-            for (int64_t t = 0; t < 9; ++t)
-              for (int64_t c = 0; c < R; ++c) xr[t * R + c] = src[t][i * Cs + c];
-            for (int64_t j = 9 * R; j < Wr; ++j) xr[j] = 0;
-          }
-        }
+        dispatch(xn, [&](auto kind) {
+          constexpr SrcKind K = decltype(kind)::value;
+          for (int64_t oh = r0; oh < r1; ++oh)
+            for (int64_t i0 = 0; i0 < np; i0 += 16)
+              for (int64_t j0 = 0; j0 < Wr; j0 += 16) {
+                __m512i r[16];
+                for (int k = 0; k < 16; ++k) {
+                  const int64_t j = j0 + k, t = j / R, c = F + j % R, iy = oh + t / 3 - 1;
+                  r[k] = j < 9 * R && iy >= 0 && iy < H
+                             ? row_pairs_window<K>(xn, c, (c * H + iy) * W, 2 * i0 + t % 3 - 1, W)
+                             : _mm512_setzero_si512();
+                }
+                transpose16(r);
+                uint32_t* xr = XR + (oh * np + i0) * Wr + j0;
+                for (int64_t k = 0; k < std::min<int64_t>(16, np - i0); ++k) _mm512_storeu_si512(xr + k * Wr, r[k]);
+              }
+        });
       });
     parallel_for(0, panels * H, 16, [&](int64_t r0, int64_t r1) {
       for (int64_t r = r0; r < r1; ++r) {
