@@ -271,23 +271,22 @@ void conv3x3_weight_grad_bf16(const Bf16Source& x, const Bf16Source& dz, int64_t
         }
         dispatch(xn, [&](auto kind) {
           constexpr SrcKind K = decltype(kind)::value;
-          for (int64_t c0 = 0; c0 < Cs; c0 += 16)
+          // XE beside XO from the same registers, the same bf16 halves one pixel over: XE[i] = (high
+          // half of XO[i - 1], low half of XO[i]), XO[-1] = 0 (the left border).
+          for (int64_t c0 = 0; c0 < Cs; c0 += 16) {
+            __m512i prev = _mm512_setzero_si512();
             for (int64_t i0 = 0; i0 < npE; i0 += 16) {
               __m512i r[16];
-              for (int k = 0; k < 16; ++k)
-                r[k] = c0 + k < C ? row_pairs_window<K>(xn, c0 + k, ((c0 + k) * H + yy - 1) * W, 2 * i0, W) : _mm512_setzero_si512();
+              for (int k = 0; k < 16; ++k) r[k] = row_pairs_window<K>(xn, c0 + k, ((c0 + k) * H + yy - 1) * W, 2 * i0, W);
               transpose16(r);
-              for (int64_t k = 0; k < std::min<int64_t>(16, npE - i0); ++k) _mm512_storeu_si512(xo + (i0 + k) * Cs + c0, r[k]);
+              for (int64_t k = 0; k < std::min<int64_t>(16, npE - i0); ++k) {
+                _mm512_storeu_si512(xo + (i0 + k) * Cs + c0, r[k]);
+                _mm512_storeu_si512(xe + (i0 + k) * Cs + c0, _mm512_or_si512(_mm512_srli_epi32(prev, 16), _mm512_slli_epi32(r[k], 16)));
+                prev = r[k];
+              }
             }
-        });
-        // XE from XO, the same bf16 halves one pixel over: XE[i] = (high half of XO[i - 1], low half
-        // of XO[i]), XO[-1] = 0 (the left border).
-        for (int64_t i = 0; i < npE; ++i)
-          for (int64_t c0 = 0; c0 < Cs; c0 += 16) {
-            const __m512i prev = i ? _mm512_loadu_si512(xo + (i - 1) * Cs + c0) : _mm512_setzero_si512();
-            const __m512i cur = _mm512_loadu_si512(xo + i * Cs + c0);
-            _mm512_storeu_si512(xe + i * Cs + c0, _mm512_or_si512(_mm512_srli_epi32(prev, 16), _mm512_slli_epi32(cur, 16)));
           }
+        });
       }
     });
     if (R)
