@@ -61,29 +61,52 @@ void pack_conv3x3_weights_bf16(const float* w, int64_t M, int64_t C, bool transp
   // The packed convolution's outputs and inputs: (M, C), or (C, M) for the transposed one.
   const int64_t Mp = transpose_flip ? C : M, Cp = transpose_flip ? M : C;
   const int64_t C2 = (Cp + 1) / 2, panels = (Mp + kMR - 1) / kMR;
-  // Round every weight once (a contiguous, vectorised pass), then gather the bf16 halves.
-  thread_local std::vector<uint16_t> h;
-  if (h.size() < static_cast<size_t>(M * C * 9)) h.resize(static_cast<size_t>(M * C * 9));
+  // Every weight rounded once (a contiguous, vectorised pass), then laid out tap-major,
+  // ht[t][m][c] = bf16(w[m][c][t]): a packed word's two halves (and, transposed, a panel's 8 rows)
+  // are then neighbours in ht, so the packing below reads rows instead of gathering at stride 9.
+  // Caller-owned buffers by pointer: a thread_local named in the tasks would be each worker's own.
+  thread_local std::vector<uint16_t> h, ht;
+  const size_t n = static_cast<size_t>(M * C * 9);
+  if (h.size() < n) h.resize(n), ht.resize(n);
   floats_to_bf16(w, M * C * 9, h.data());
-  // The caller's rounded weights by pointer: a thread_local named in the tasks below would be each
-  // worker's own.
   const uint16_t* hw = h.data();
-  auto at = [=](int64_t m, int64_t c, int64_t t) -> uint32_t {  // bf16 of the packed conv's w[m][c][t]
-    if (m >= Mp || c >= Cp) return 0u;
-    return transpose_flip ? hw[(c * C + m) * 9 + 8 - t] : hw[(m * C + c) * 9 + t];
-  };
-  // Panels in parallel (each writes its own words, [panel][tap][pair][row]): the training step
-  // packs every layer's weights twice a step, which at batch 1 was 1% of it on one thread.
+  uint16_t* htw = ht.data();
+  parallel_for(0, M, 8, [&](int64_t m0, int64_t m1) {
+    for (int64_t m = m0; m < m1; ++m)
+      for (int64_t c = 0; c < C; ++c)
+        for (int64_t t = 0; t < 9; ++t) htw[(t * M + m) * C + c] = hw[(m * C + c) * 9 + t];
+  });
+  // Panels in parallel, each writing its own words, [panel][tap][pair][row]: the training step
+  // packs every layer's weights twice a step.
   parallel_for(0, panels, 1, [&](int64_t p0, int64_t p1) {
-    for (int64_t pm = p0; pm < p1; ++pm) {
-      uint32_t* k = p + pm * 9 * C2 * kMR;
-      for (int64_t t = 0; t < 9; ++t)
-        for (int64_t q = 0; q < C2; ++q)
-          for (int64_t r = 0; r < kMR; ++r, ++k) {
+    for (int64_t pm = p0; pm < p1; ++pm)
+      for (int64_t t = 0; t < 9; ++t) {
+        uint32_t* k = p + (pm * 9 + t) * C2 * kMR;  // [pair][row]
+        if (!transpose_flip) {
+          // Row r: output m = pm 8 + r, its channel pairs (2q, 2q + 1) side by side in ht[t][m].
+          for (int64_t r = 0; r < kMR; ++r) {
             const int64_t m = pm * kMR + r;
-            *k = at(m, 2 * q, t) | at(m, 2 * q + 1, t) << 16;
+            if (m >= M) {
+              for (int64_t q = 0; q < C2; ++q) k[q * kMR + r] = 0u;
+              continue;
+            }
+            const uint16_t* row = htw + (t * M + m) * C;
+            for (int64_t q = 0; q < C / 2; ++q) k[q * kMR + r] = row[2 * q] | uint32_t{row[2 * q + 1]} << 16;
+            if (C % 2) k[(C2 - 1) * kMR + r] = row[C - 1];
           }
-    }
+        } else {
+          // w'[c][m][t] = w[m][c][8 - t]: pair q holds inputs m = 2q, 2q + 1, whose rows of ht[8 - t]
+          // hold the panel's 8 outputs c side by side.
+          const int64_t c0 = pm * kMR, live = std::min(kMR, C - c0);
+          for (int64_t q = 0; q < C2; ++q) {
+            const uint16_t* lo = htw + ((8 - t) * M + 2 * q) * C + c0;
+            const uint16_t* hi = 2 * q + 1 < M ? lo + C : nullptr;
+            uint32_t* o = k + q * kMR;
+            for (int64_t r = 0; r < live; ++r) o[r] = lo[r] | (hi ? uint32_t{hi[r]} << 16 : 0u);
+            for (int64_t r = live; r < kMR; ++r) o[r] = 0u;
+          }
+        }
+      }
   });
 }
 

@@ -128,6 +128,34 @@ TEST(Bf16, PackingRoundsExactlyAsTheScalarReference) {
   }
 }
 
+TEST(Bf16, Conv3x3WeightPackingIsItsDefinition) {
+  // Every word of both packings, [panel][tap][pair][row], against the layout's statement in
+  // core/conv3x3_bf16.h: the forward's w[m][c][t], the grad-input's w[c][m][8 - t] (outputs C,
+  // inputs M), halves (2q, 2q + 1), zero past the outputs and inputs. Odd and ragged sizes, and a
+  // buffer prefilled with garbage (every word must be written).
+  Rng rng(33);
+  for (auto [M, C] : std::vector<std::pair<int64_t, int64_t>>{{1, 1}, {3, 5}, {8, 16}, {13, 17}, {64, 17}, {20, 34}, {7, 8}, {16, 3}}) {
+    Tensor w = test::random_tensor<float>({M, C, 3, 3}, rng);
+    for (bool flip : {false, true}) {
+      const int64_t Mp = flip ? C : M, Cp = flip ? M : C, C2 = (Cp + 1) / 2, panels = (Mp + 7) / 8;
+      std::vector<uint32_t> got(static_cast<size_t>(conv3x3_weights_bf16_words(M, C, flip)), 0xDEADBEEFu);
+      pack_conv3x3_weights_bf16(w.data(), M, C, flip, got.data());
+      ASSERT_EQ(got.size(), static_cast<size_t>(panels * 9 * C2 * 8));
+      auto half = [&](int64_t o, int64_t i, int64_t t) -> uint32_t {  // the packed conv's w[o][i][t]
+        if (o >= Mp || i >= Cp) return 0u;
+        return float_to_bf16(flip ? w[(i * C + o) * 9 + 8 - t] : w[(o * C + i) * 9 + t]);
+      };
+      size_t k = 0;
+      for (int64_t pm = 0; pm < panels; ++pm)
+        for (int64_t t = 0; t < 9; ++t)
+          for (int64_t q = 0; q < C2; ++q)
+            for (int64_t r = 0; r < 8; ++r, ++k)
+              ASSERT_EQ(got[k], half(pm * 8 + r, 2 * q, t) | half(pm * 8 + r, 2 * q + 1, t) << 16)
+                  << "M " << M << " C " << C << " flip " << flip << " panel " << pm << " tap " << t << " pair " << q << " row " << r;
+    }
+  }
+}
+
 TEST(GemmPackedBf16, WithinTheDerivedBoundWithTailsTransposesBiasAndAccumulate) {
   Rng rng(33);
   double worst_ratio = 0;  // largest error / g_n S seen: > 1 shows the operands really were rounded
