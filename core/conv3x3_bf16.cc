@@ -534,8 +534,8 @@ void conv3x3_direct_bf16_stats(const Bf16Source& x, const ConvShape& s, const st
 void conv3x3_direct_bf16_runs(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
                               const OutputStage& ep, const std::vector<int32_t>& pixels, float* y) {
   check_weights(s, wp, M);
-  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, nr = 48;
-  // Runs of consecutive pixels along a row, cut into chunks of at most 48 (the 8 x 48 tile past 32).
+  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W, nr = kNR;
+  // Runs of consecutive pixels along a row, cut into chunks of at most kNR (the 8 x 48 tile past 32).
   std::vector<std::array<int64_t, 3>> chunks;  // row, first column, length
   for (size_t j = 0; j < pixels.size();) {
     const int64_t p = pixels[j], oh = p / W, ow = p % W;

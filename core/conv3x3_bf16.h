@@ -76,11 +76,12 @@ void conv3x3_direct_bf16_runs(const float* x, const ConvShape& s, const std::vec
 // along each output row: dz is packed once per image into pixel pairs (8 output channels a
 // panel), x into pixel pairs with the channels innermost, in the two pair alignments the taps
 // need (zero-bordered), and the 8 x 48 tile (8 output channels x 48 (tap, channel) columns) reads
-// them in place when C % 16 == 0 (the 48 columns of a tile then span whole 16-channel runs). Other
-// C (the 17-channel first layer) store C rounded up to 16 per pixel pair and gather each output
-// row's 9 C columns into a row buffer padded to whole 48-column blocks, which the tile reads; rows
-// are split into at most 8 groups fixed by the shape, each summed in the tile's registers, the
-// groups' partials then in order: the same bits at any thread count.
+// them in place for the whole 16-channel runs (the 48 columns of a tile then span whole runs). The
+// C % 16 remaining channels (the 17-channel first layer's event mask) have their 9 C % 16 (tap,
+// channel) columns built per pixel pair straight from x into their own block of whole 16-column
+// groups, which two-panel tiles read; rows are split into at most 8 groups fixed by the shape, each
+// summed in the tile's registers, the groups' partials then in order: the same bits at any thread
+// count.
 bool conv3x3_weight_grad_bf16_supported(const ConvShape& s);
 void conv3x3_weight_grad_bf16(const float* x, const float* dz, int64_t N, const ConvShape& s, int64_t M, float* dw);
 // x and dz in any form (dz without an affine).

@@ -318,16 +318,22 @@ std::shared_ptr<T[]> alloc_aligned(int64_t n) {
 
 TensorMemoryStats tensor_memory_stats() { return block_cache().stats(); }
 
+namespace {
+constexpr size_t kHeapMmapThreshold = size_t{32} << 20;  // glibc's largest M_MMAP_THRESHOLD on 64-bit
+// Never trim the heap, serve blocks below kHeapMmapThreshold from it; false where glibc refused.
+bool keep_freed_heap() {
+  return mallopt(M_TRIM_THRESHOLD, std::numeric_limits<int>::max()) &&
+         mallopt(M_MMAP_THRESHOLD, static_cast<int>(kHeapMmapThreshold));
+}
+}  // namespace
+
 void prefer_huge_pages_for_heap(size_t reserve) {
   static std::once_flag once;
   std::call_once(once, [reserve] {
-    constexpr size_t kThreshold = size_t{32} << 20;  // glibc's largest M_MMAP_THRESHOLD on 64-bit
-    // Never trim (the reserve would go straight back), serve blocks below 32 MiB from the heap.
-    if (!mallopt(M_TRIM_THRESHOLD, std::numeric_limits<int>::max()) || !mallopt(M_MMAP_THRESHOLD, static_cast<int>(kThreshold)))
-      return;
+    if (!keep_freed_heap()) return;  // (a trimmed heap would hand the reserve straight back)
     mallopt(M_TOP_PAD, static_cast<int>(std::min<size_t>(reserve, std::numeric_limits<int>::max())));
     const uintptr_t before = reinterpret_cast<uintptr_t>(sbrk(0));
-    void* volatile grow = std::malloc(kThreshold - 4096);  // grows the heap by the block + the top pad (volatile: not elided)
+    void* volatile grow = std::malloc(kHeapMmapThreshold - 4096);  // grows the heap by the block + the top pad (volatile: not elided)
     std::free(grow);
     const uintptr_t after = reinterpret_cast<uintptr_t>(sbrk(0));
     mallopt(M_TOP_PAD, 128 << 10);  // glibc's default again
@@ -338,10 +344,7 @@ void prefer_huge_pages_for_heap(size_t reserve) {
 }
 void keep_heap_resident() {
   static std::once_flag once;
-  std::call_once(once, [] {
-    mallopt(M_TRIM_THRESHOLD, std::numeric_limits<int>::max());
-    mallopt(M_MMAP_THRESHOLD, 32 << 20);  // glibc's largest on 64-bit
-  });
+  std::call_once(once, [] { keep_freed_heap(); });
 }
 void set_block_cache_bounded(bool on) { block_cache().bounded.store(on, std::memory_order_relaxed); }
 void reset_tensor_memory_peak() { block_cache().reset_peak(); }

@@ -1,10 +1,9 @@
 #include "train/distill.h"
 
-#include <chrono>
-
 #include "core/parallel.h"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <limits>
 
