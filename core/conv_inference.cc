@@ -190,9 +190,19 @@ void InferenceConv::forward_pixels(const float* x, int64_t H, int64_t W, const s
   });
 }
 
-void InferenceConv::forward_tiles(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles, float* y) const {
+void InferenceConv::forward_tiles(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles, float* y,
+                                  bool pool2) const {
   if (!uses_winograd()) fail("InferenceConv::forward_tiles", "this ", k_, "x", k_, " layer with ", C_, " inputs runs direct: use forward_pixels");
-  winograd_conv3x3_tiles(wg_, x, H, W, tiles, output_stage(), y);
+  OutputStage ep = output_stage();
+  ep.pool2 = pool2;
+  winograd_conv3x3_tiles(wg_, x, H, W, tiles, ep, y);
+}
+
+void InferenceConv::forward_pooled(const float* x, int64_t H, int64_t W, float* y) const {
+  if (!uses_winograd()) fail("InferenceConv::forward_pooled", "the fused max-pool needs a Winograd layer; this ", k_, "x", k_, " layer with ", C_, " inputs runs direct");
+  OutputStage ep = output_stage();
+  ep.pool2 = true;
+  winograd_conv3x3(wg_, x, H, W, ep, y);
 }
 
 std::vector<float> InferenceConv::pattern_response(const std::vector<float>& p) const {

@@ -48,7 +48,13 @@ class InferenceConv {
   void forward_pixels(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& pixels, float* y) const;
   // Winograd layers (uses_winograd()): only the listed 2x2 output tiles (core/winograd.h's tile
   // index), each with exactly its dense values.
-  void forward_tiles(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles, float* y) const;
+  // pool2: the 2x2 max-pool that follows fused into the output stage (OutputStage::pool2): y is
+  // [M, H/2, W/2] and each listed tile writes its pooled value (H, W even).
+  void forward_tiles(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles, float* y,
+                     bool pool2 = false) const;
+  // Winograd layers: the dense forward with that pool fused, y [M, H/2, W/2], equal bit for bit to
+  // forward followed by the 2x2 max-pool (max(max(y00, y01), max(y10, y11))).
+  void forward_pooled(const float* x, int64_t H, int64_t W, float* y) const;
   // Away from the image border, where the input is a 2-periodic pattern (p[channel * 4 + 2 * (y % 2)
   // + x % 2]), the output is one too, the same arithmetic as the dense forward giving it: returns
   // q[m * 4 + 2 * (y % 2) + x % 2]. A constant input is the pattern with four equal values.

@@ -10,6 +10,10 @@ struct OutputStage {
   bool relu = false;
   const float* scale = nullptr;  // [M] or null (1)
   const float* shift = nullptr;  // [M] or null (0)
+  // Winograd only: y is [M, H/2, W/2] (H, W even), each 2x2 output tile's max in the max-pool's
+  // order, max(max(y00, y01), max(y10, y11)): a following 2x2 max-pool fused, the full-resolution
+  // map never written.
+  bool pool2 = false;
 };
 
 }  // namespace evn

@@ -44,6 +44,12 @@ void check_args(const char* who, const WinogradWeights& u, int64_t H, int64_t W)
     fail(who, "weights not prepared (M = ", u.M, ", C = ", u.C, "): use winograd_weights()");
   if (H <= 0 || W <= 0) fail(who, "image ", H, "x", W, " must be non-empty");
 }
+void check_pool(const char* who, const OutputStage& ep, int64_t H, int64_t W) {
+  if (ep.pool2 && (H % 2 || W % 2)) fail(who, "the fused 2x2 max-pool needs an even image, got ", H, "x", W);
+}
+
+// The max-pool's order (nn's maxpool, std::max keeping the first of equals).
+inline float pool4(float y00, float y01, float y10, float y11) { return std::max(std::max(y00, y01), std::max(y10, y11)); }
 
 // The epilogue on one value, in the kernel's operation order.
 inline float finish(float s, int64_t m, const OutputStage& ep) {
@@ -71,6 +77,7 @@ void check_rows(int64_t ty0, int64_t ty1, int64_t H) {
 void winograd_conv3x3_reference(const WinogradWeights& u, const float* x, int64_t H, int64_t W,
                                 const OutputStage& ep, float* y) {
   check_args("winograd_conv3x3_reference", u, H, W);
+  check_pool("winograd_conv3x3_reference", ep, H, W);
   const int64_t M = u.M, C = u.C, TH = (H + 1) / 2, TW = (W + 1) / 2;
   std::vector<float> V(static_cast<size_t>(16 * C));
   for (int64_t ty = 0; ty < TH; ++ty)
@@ -107,13 +114,20 @@ void winograd_conv3x3_reference(const WinogradWeights& u, const float* x, int64_
           s[i][0] = q[i][0] + q[i][1] + q[i][2];
           s[i][1] = q[i][1] - q[i][2] - q[i][3];
         }
+        float o[2][2];  // [a][b]: output (2 ty + a, 2 tx + b)
         for (int b = 0; b < 2; ++b) {
-          const float o[2] = {s[0][b] + s[1][b] + s[2][b], s[1][b] - s[2][b] - s[3][b]};
-          for (int a = 0; a < 2; ++a) {
-            const int64_t oy = 2 * ty + a, ox = 2 * tx + b;
-            if (oy < H && ox < W) y[(m * H + oy) * W + ox] = finish(o[a], m, ep);
-          }
+          o[0][b] = finish(s[0][b] + s[1][b] + s[2][b], m, ep);
+          o[1][b] = finish(s[1][b] - s[2][b] - s[3][b], m, ep);
         }
+        if (ep.pool2) {
+          y[(m * TH + ty) * TW + tx] = pool4(o[0][0], o[0][1], o[1][0], o[1][1]);
+          continue;
+        }
+        for (int a = 0; a < 2; ++a)
+          for (int b = 0; b < 2; ++b) {
+            const int64_t oy = 2 * ty + a, ox = 2 * tx + b;
+            if (oy < H && ox < W) y[(m * H + oy) * W + ox] = o[a][b];
+          }
       }
     }
 }
@@ -216,6 +230,7 @@ void output_transform(const float* q, int64_t M, int64_t ldq, int64_t H, int64_t
       }
       const __m512 bias = _mm512_set1_ps(ep.bias ? ep.bias[m] : 0.f);
       const __m512 scale = _mm512_set1_ps(ep.scale ? ep.scale[m] : 1.f), shift = _mm512_set1_ps(ep.shift ? ep.shift[m] : 0.f);
+      __m512 pooled = _mm512_setzero_ps();
       for (int a = 0; a < 2; ++a) {
         const int64_t oy = 2 * ty + a;
         if (oy >= H) break;
@@ -228,10 +243,17 @@ void output_transform(const float* q, int64_t M, int64_t ldq, int64_t H, int64_t
           if (ep.scale || ep.shift) o = _mm512_fmadd_ps(scale, o, shift);
           v[b] = o;
         }
+        if (ep.pool2) {
+          // std::max(p, q) is VMAXPS(q, p): the second operand on equals (and NaN), as pool4.
+          const __m512 row_max = _mm512_max_ps(v[1], v[0]);
+          pooled = a == 0 ? row_max : _mm512_max_ps(row_max, pooled);
+          continue;
+        }
         float* row = y + (m * H + oy) * W + ox;
         _mm512_mask_storeu_ps(row, s0, _mm512_permutex2var_ps(v[0], lo_idx, v[1]));
         if (s1) _mm512_mask_storeu_ps(row + 16, s1, _mm512_permutex2var_ps(v[0], hi_idx, v[1]));
       }
+      if (ep.pool2) _mm512_mask_storeu_ps(y + (m * (H / 2) + ty) * (W / 2) + tx, in, pooled);
     }
   });
 }
@@ -272,12 +294,14 @@ void run(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const i
 
 void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const OutputStage& ep, float* y) {
   check_args("winograd_conv3x3", u, H, W);
+  check_pool("winograd_conv3x3", ep, H, W);
   run(u, x, H, W, nullptr, 0, ((H + 1) / 2) * ((W + 1) / 2), ep, y);
 }
 
 void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, int64_t W, int64_t ty0, int64_t ty1,
                            const OutputStage& ep, float* y) {
   check_args("winograd_conv3x3_rows", u, H, W);
+  check_pool("winograd_conv3x3_rows", ep, H, W);
   check_rows(ty0, ty1, H);
   const int64_t TW = (W + 1) / 2;
   if (ty1 > ty0) run(u, x, H, W, nullptr, ty0 * TW, (ty1 - ty0) * TW, ep, y);
@@ -286,6 +310,7 @@ void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, 
 void winograd_conv3x3_tiles(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles,
                             const OutputStage& ep, float* y) {
   check_args("winograd_conv3x3_tiles", u, H, W);
+  check_pool("winograd_conv3x3_tiles", ep, H, W);
   check_tiles(tiles, H, W);
   if (!tiles.empty()) run(u, x, H, W, tiles.data(), 0, static_cast<int64_t>(tiles.size()), ep, y);
 }
@@ -301,6 +326,7 @@ void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64
 void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, int64_t W, int64_t ty0, int64_t ty1,
                            const OutputStage& ep, float* y) {
   check_args("winograd_conv3x3_rows", u, H, W);
+  check_pool("winograd_conv3x3_rows", ep, H, W);
   check_rows(ty0, ty1, H);
   std::vector<int32_t> tiles;
   for (int64_t t = ty0 * ((W + 1) / 2); t < ty1 * ((W + 1) / 2); ++t) tiles.push_back(static_cast<int32_t>(t));
@@ -310,10 +336,16 @@ void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, 
 void winograd_conv3x3_tiles(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles,
                             const OutputStage& ep, float* y) {
   check_args("winograd_conv3x3_tiles", u, H, W);
+  check_pool("winograd_conv3x3_tiles", ep, H, W);
   check_tiles(tiles, H, W);
   std::vector<float> full(static_cast<size_t>(u.M * H * W));
   winograd_conv3x3_reference(u, x, H, W, ep, full.data());
   const int64_t TW = (W + 1) / 2;
+  if (ep.pool2) {  // full is [M, H/2, W/2], one value per tile
+    for (int32_t t : tiles)
+      for (int64_t m = 0; m < u.M; ++m) y[m * (H / 2) * TW + t] = full[static_cast<size_t>(m * (H / 2) * TW + t)];
+    return;
+  }
   for (int32_t t : tiles)
     for (int64_t m = 0; m < u.M; ++m)
       for (int a = 0; a < 2; ++a)

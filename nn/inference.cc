@@ -60,10 +60,14 @@ void maxpool(const float* x, int64_t C, int64_t H, int64_t W, float* y) {
 // pattern[c * 4 + 2 * (y % 2) + x % 2]. The input's is a constant (zero); direct layers keep a
 // constant constant, a Winograd layer's 2x2 tiles make it 2-periodic (each tile position rounds
 // its own way), and the max-pool folds it back to a constant.
+// A sparse layer writes its output only where it computes (dirty): the pattern is filled in
+// later, and only where a consumer reads (fill_clean), since filling whole full-resolution maps
+// was 6% of a 5%-density run, most of it never read.
 struct Region {
   std::vector<uint8_t> dirty;   // [H * W]
   std::vector<float> pattern;   // [C * 4]
-  bool dense = false;
+  bool dense = false;           // every pixel computed
+  bool complete = true;         // the map holds the pattern at its clean pixels too (the network input)
 };
 
 // 3x3 dilation, separable (rows then columns); with mark_border the outermost ring is set too.
@@ -110,47 +114,113 @@ std::vector<int32_t> dirty_tiles(const std::vector<uint8_t>& d, int64_t H, int64
   return tiles;
 }
 
-void fill_pattern(const std::vector<float>& q, int64_t M, int64_t H, int64_t W, float* y) {
-  // Each channel's even and odd rows built once, then copied row by row: contiguous vector stores
-  // (two stride-2 scalar loops per row were 12% of a 5%-density run at 264x352).
-  parallel_for(0, M, 4, [&](int64_t m0, int64_t m1) {
+// The clean pixels of a map (not dirty), restricted to need where given, as row runs.
+struct Run {
+  int32_t y, x0, n;
+};
+std::vector<Run> clean_runs(const Region& r, const std::vector<uint8_t>* need, int64_t H, int64_t W) {
+  std::vector<Run> runs;
+  for (int64_t y = 0; y < H; ++y) {
+    const uint8_t* d = r.dirty.data() + y * W;
+    const uint8_t* nd = need ? need->data() + y * W : nullptr;
+    for (int64_t x = 0; x < W;) {
+      if (d[x] || (nd && !nd[x])) {
+        ++x;
+        continue;
+      }
+      const int64_t x0 = x;
+      while (x < W && !d[x] && (!nd || nd[x])) ++x;
+      runs.push_back({static_cast<int32_t>(y), static_cast<int32_t>(x0), static_cast<int32_t>(x - x0)});
+    }
+  }
+  return runs;
+}
+
+// The pattern at the clean pixels of r in need (all of them when need is null) of the map y
+// [C, H, W]: what a consumer is about to read there. Each channel's even and odd rows are built
+// once and copied in runs (contiguous vector stores).
+void fill_clean(const Region& r, const std::vector<uint8_t>* need, int64_t H, int64_t W, float* y) {
+  if (r.complete || r.dense) return;
+  const std::vector<Run> runs = clean_runs(r, need, H, W);
+  if (runs.empty()) return;
+  const std::vector<float>& q = r.pattern;
+  parallel_for(0, static_cast<int64_t>(q.size() / 4), 4, [&](int64_t m0, int64_t m1) {
     std::vector<float> rows(static_cast<size_t>(2 * W));
     for (int64_t m = m0; m < m1; ++m) {
       for (int64_t e = 0; e < 2; ++e)
         for (int64_t x = 0; x < W; ++x) rows[static_cast<size_t>(e * W + x)] = q[static_cast<size_t>(4 * m + 2 * e + x % 2)];
-      for (int64_t r = 0; r < H; ++r) std::memcpy(y + (m * H + r) * W, rows.data() + (r % 2) * W, static_cast<size_t>(W) * sizeof(float));
+      for (const Run& u : runs)
+        std::memcpy(y + (m * H + u.y) * W + u.x0, rows.data() + (u.y % 2) * W + u.x0, static_cast<size_t>(u.n) * sizeof(float));
     }
   });
+}
+
+// What a Winograd layer's listed tiles read: the 4x4 input patch of each (rows 2ty-1 .. 2ty+2,
+// columns likewise, inside the map).
+std::vector<uint8_t> tile_patches(const std::vector<int32_t>& tiles, int64_t H, int64_t W) {
+  std::vector<uint8_t> need(static_cast<size_t>(H * W), 0);
+  const int64_t TW = (W + 1) / 2;
+  for (int32_t t : tiles) {
+    const int64_t ty = t / TW, tx = t % TW, x0 = std::max<int64_t>(0, 2 * tx - 1), x1 = std::min(W - 1, 2 * tx + 2);
+    for (int64_t y = std::max<int64_t>(0, 2 * ty - 1); y <= std::min(H - 1, 2 * ty + 2); ++y)
+      std::fill(need.begin() + y * W + x0, need.begin() + y * W + x1 + 1, 1);
+  }
+  return need;
 }
 
 // Above this fraction of reached pixels the dense kernel is faster (measured at 264x352).
 constexpr double kSparseMaxFraction = 0.7;
 
-// One backbone conv in sparse or dense mode; updates the region for the next layer.
-void run_conv(const InferenceConv& cv, const float* x, int64_t H, int64_t W, float* y, Region& r, double* fraction) {
+// Each pooled pixel covers all four positions of the pattern: the max in maxpool's order.
+void fold_pattern(std::vector<float>& pattern) {
+  for (size_t c = 0; c < pattern.size(); c += 4) {
+    const float* p = &pattern[c];
+    const float v = std::max(std::max(p[0], p[1]), std::max(p[2], p[3]));
+    std::fill_n(&pattern[c], 4, v);
+  }
+}
+
+// One backbone conv in sparse or dense mode; updates the region for the next layer. x_fill is x
+// where the conv may fill the pattern into its input first (null when x is complete: the
+// network's input). pool2: a 2x2 max-pool follows; a Winograd layer fuses it (y [M, H/2, W/2],
+// the region pooled too) and returns true, any other layer returns false and leaves it to pool().
+bool run_conv(const InferenceConv& cv, const float* x, float* x_fill, int64_t H, int64_t W, float* y, Region& r,
+              double* fraction, bool pool2) {
   const int64_t P = H * W;
+  pool2 = pool2 && cv.uses_winograd();
   if (!r.dense) {
+    if (!r.complete && !x_fill) fail("FastEventBranch", "an incomplete input map without a buffer to fill");
     bool nonzero = false;
     for (float c : r.pattern) nonzero |= c != 0;
     if (cv.uses_winograd()) {
       const std::vector<int32_t> tiles = dirty_tiles(r.dirty, H, W, nonzero);
       const double T = static_cast<double>(((H + 1) / 2) * ((W + 1) / 2)), f = static_cast<double>(tiles.size()) / T;
       if (f <= kSparseMaxFraction) {
-        const std::vector<float> q = cv.pattern_response(r.pattern);
-        fill_pattern(q, cv.out_channels(), H, W, y);
-        cv.forward_tiles(x, H, W, tiles, y);
-        // Every output of a computed tile may differ from the pattern (a tile rounds as a whole).
-        std::fill(r.dirty.begin(), r.dirty.end(), 0);
+        if (!r.complete) {
+          const std::vector<uint8_t> need = tile_patches(tiles, H, W);
+          fill_clean(r, &need, H, W, x_fill);
+        }
+        r.pattern = cv.pattern_response(r.pattern);
+        cv.forward_tiles(x, H, W, tiles, y, pool2);
+        // Every output of a computed tile may differ from the pattern (a tile rounds as a whole);
+        // pooled, each tile is one pixel (W even: tile t is pooled pixel t).
         const int64_t TW = (W + 1) / 2;
-        for (int32_t t : tiles)
-          for (int64_t a = 0; a < 2; ++a)
-            for (int64_t b = 0; b < 2; ++b) {
-              const int64_t oy = 2 * (t / TW) + a, ox = 2 * (t % TW) + b;
-              if (oy < H && ox < W) r.dirty[static_cast<size_t>(oy * W + ox)] = 1;
-            }
-        r.pattern = q;
+        if (pool2) {
+          r.dirty.assign(static_cast<size_t>(P / 4), 0);
+          for (int32_t t : tiles) r.dirty[static_cast<size_t>(t)] = 1;
+          fold_pattern(r.pattern);
+        } else {
+          std::fill(r.dirty.begin(), r.dirty.end(), 0);
+          for (int32_t t : tiles)
+            for (int64_t a = 0; a < 2; ++a)
+              for (int64_t b = 0; b < 2; ++b) {
+                const int64_t oy = 2 * (t / TW) + a, ox = 2 * (t % TW) + b;
+                if (oy < H && ox < W) r.dirty[static_cast<size_t>(oy * W + ox)] = 1;
+              }
+        }
+        r.complete = false;
         if (fraction) *fraction = f;
-        return;
+        return pool2;
       }
     } else {
       std::vector<uint8_t> d = dilate1(r.dirty, H, W, nonzero);
@@ -158,38 +228,70 @@ void run_conv(const InferenceConv& cv, const float* x, int64_t H, int64_t W, flo
       for (int64_t p = 0; p < P; ++p)
         if (d[static_cast<size_t>(p)]) pix.push_back(static_cast<int32_t>(p));
       if (static_cast<double>(pix.size()) <= kSparseMaxFraction * static_cast<double>(P)) {
+        if (!r.complete) {  // the listed pixels read their 3x3 neighbourhoods
+          const std::vector<uint8_t> need = dilate1(d, H, W, false);
+          fill_clean(r, &need, H, W, x_fill);
+        }
         const std::vector<float> q = cv.pattern_response(r.pattern);
-        fill_pattern(q, cv.out_channels(), H, W, y);
         cv.forward_pixels(x, H, W, pix, y);
         r.dirty = std::move(d);
         r.pattern = q;
+        r.complete = false;
         if (fraction) *fraction = static_cast<double>(pix.size()) / static_cast<double>(P);
-        return;
+        return false;
       }
     }
+    fill_clean(r, nullptr, H, W, x_fill);  // the dense kernel reads every pixel
     r.dense = true;
   }
-  cv.forward(x, H, W, y);
+  if (pool2) cv.forward_pooled(x, H, W, y);
+  else cv.forward(x, H, W, y);
   if (fraction) *fraction = 1.0;
+  return pool2;
 }
 
-void pool_region(Region& r, int64_t H, int64_t W) {
-  if (r.dense) return;
-  const int64_t h = H / 2, w = W / 2;
-  std::vector<uint8_t> o(static_cast<size_t>(h * w));
-  for (int64_t i = 0; i < h; ++i)
-    for (int64_t j = 0; j < w; ++j)
-      o[static_cast<size_t>(i * w + j)] = r.dirty[static_cast<size_t>(2 * i * W + 2 * j)] |
-                                          r.dirty[static_cast<size_t>(2 * i * W + 2 * j + 1)] |
-                                          r.dirty[static_cast<size_t>((2 * i + 1) * W + 2 * j)] |
-                                          r.dirty[static_cast<size_t>((2 * i + 1) * W + 2 * j + 1)];
-  r.dirty = std::move(o);
-  // Each pooled pixel covers all four positions of the pattern: the max in maxpool's order.
-  for (size_t c = 0; c < r.pattern.size(); c += 4) {
-    const float* p = &r.pattern[c];
-    const float v = std::max(std::max(p[0], p[1]), std::max(p[2], p[3]));
-    std::fill_n(&r.pattern[c], 4, v);
+// The 2x2 max-pool of x [C, H, W] in either mode into y [C, H/2, W/2], and the region after it.
+// Sparse: only the pooled pixels whose block holds a dirty pixel are computed (their blocks'
+// clean pixels filled first); every other one is the pattern's max, filled where read later.
+void pool(float* x, int64_t C, int64_t H, int64_t W, float* y, Region& r) {
+  if (r.dense) {
+    maxpool(x, C, H, W, y);
+    return;
   }
+  const int64_t h = H / 2, w = W / 2;
+  std::vector<uint8_t> o(static_cast<size_t>(h * w)), need(static_cast<size_t>(H * W), 0);
+  for (int64_t i = 0; i < h; ++i)
+    for (int64_t j = 0; j < w; ++j) {
+      const size_t a = static_cast<size_t>(2 * i * W + 2 * j), b = a + static_cast<size_t>(W);
+      const uint8_t v = r.dirty[a] | r.dirty[a + 1] | r.dirty[b] | r.dirty[b + 1];
+      o[static_cast<size_t>(i * w + j)] = v;
+      need[a] = need[a + 1] = need[b] = need[b + 1] = v;
+    }
+  fill_clean(r, &need, H, W, x);
+  std::vector<Run> runs;  // the computed pooled pixels, as row runs
+  for (int64_t i = 0; i < h; ++i)
+    for (int64_t j = 0; j < w;) {
+      if (!o[static_cast<size_t>(i * w + j)]) {
+        ++j;
+        continue;
+      }
+      const int64_t j0 = j;
+      while (j < w && o[static_cast<size_t>(i * w + j)]) ++j;
+      runs.push_back({static_cast<int32_t>(i), static_cast<int32_t>(j0), static_cast<int32_t>(j - j0)});
+    }
+  parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
+    for (int64_t c = c0; c < c1; ++c)
+      for (const Run& u : runs) {
+        const float* r0 = x + (c * H + 2 * u.y) * W;
+        const float* r1 = r0 + W;
+        float* out = y + (c * h + u.y) * w;
+        for (int64_t j = u.x0; j < u.x0 + u.n; ++j)
+          out[j] = std::max(std::max(r0[2 * j], r0[2 * j + 1]), std::max(r1[2 * j], r1[2 * j + 1]));
+      }
+  });
+  r.dirty = std::move(o);
+  r.complete = false;
+  fold_pattern(r.pattern);
 }
 
 // Reused activation buffers: uninitialised block-cache storage (huge pages, no zero fill; every
@@ -255,21 +357,25 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
   if (stats) stats->computed_fraction.assign(8, 1.0);
   int64_t h = H, w = W;
   const float* in = x.data();
+  bool pooled = false;  // the previous layer fused the max-pool that follows it
   for (int k = 0; k < 8; ++k) {
-    if (k == 2 || k == 4 || k == 6) {  // max-pool after each pair
+    if ((k == 2 || k == 4 || k == 6) && !pooled) {  // max-pool after each pair
       const int64_t Cin = backbone_[static_cast<size_t>(k - 1)].out_channels();
-      maxpool(a_.data(), Cin, h, w, b_.data());
-      pool_region(r, h, w);
-      h /= 2, w /= 2;
+      pool(a_.data(), Cin, h, w, b_.data(), r);
       in = b_.data();
     }
-    run_conv(backbone_[static_cast<size_t>(k)], in, h, w, a_.data(), r, stats ? &stats->computed_fraction[static_cast<size_t>(k)] : nullptr);
-    if (k % 2 == 0) {  // second conv of the pair reads a_: move it to b_
+    if (k == 2 || k == 4 || k == 6) h /= 2, w /= 2;
+    // The pair's second conv fuses the max-pool after it where it can (Winograd: l1.1 in both
+    // precisions, l2.1 and l3.1 in fp32): its full-resolution output is never written.
+    pooled = run_conv(backbone_[static_cast<size_t>(k)], in, k == 0 ? nullptr : b_.data(), h, w, a_.data(), r,
+                      stats ? &stats->computed_fraction[static_cast<size_t>(k)] : nullptr, k == 1 || k == 3 || k == 5);
+    if (k % 2 == 0 || pooled) {  // the next conv reads b_ (the second conv of a pair writes a_)
       std::swap(a_, b_);
       in = b_.data();
     }
   }
-  // a_ now holds l4.1's output [128, h, w].
+  // a_ now holds l4.1's output [128, h, w]: complete for the heads.
+  fill_clean(r, nullptr, h, w, a_.data());
   copy_out(out_.features, a_.data(), 128, h, w);
   ensure(head_, static_cast<size_t>(256 * h * w));
   det1_.forward(a_.data(), h, w, head_.data());

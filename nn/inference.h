@@ -9,9 +9,12 @@
 // channel: constant after a direct layer, 2-periodic after a Winograd one (each position of a 2x2
 // tile rounds its own way). Each backbone layer computes only what its input's non-pattern region
 // reaches (direct: the pixels in a 3x3 dilation; Winograd: the 2x2 tiles whose 4x4 patch touches
-// it; plus the image border where a non-zero pattern meets the zero padding) and fills the rest
-// with the pattern; it switches to the dense kernel once over 70% of the pixels (tiles) are reached.
-// The outputs equal the dense path's exactly (same kernels, same summation order per output).
+// it; plus the image border where a non-zero pattern meets the zero padding) and writes only
+// those; the pattern is filled in later, and only where the next layer reads. It switches to the
+// dense kernel once over 70% of the pixels (tiles) are reached. A Winograd layer followed by the
+// max-pool (l1.1; l2.1 and l3.1 in fp32) computes the pool in its output stage, in both paths,
+// never writing its full-resolution map. The outputs equal the dense path's exactly (same kernels,
+// same summation order per output).
 #include <algorithm>
 #include <functional>
 #include <vector>

@@ -148,6 +148,65 @@ TEST(Winograd, TileSubsetsEqualTheDenseResult) {
     }
 }
 
+// The fused 2x2 max-pool (OutputStage::pool2): the kernel, its scalar statement and a tile subset
+// each equal the unfused output pooled in the max-pool's order, bit for bit (values and signs), with
+// ReLU's ties of zeros and a negative scale after it among the cases; a tile subset writes only its
+// listed pooled pixels.
+TEST(Winograd, FusedMaxPoolEqualsTheConvThenThePool) {
+  for (const Case& k : {Case{16, 32, 22, 70}, Case{64, 64, 16, 40}, Case{13, 5, 2, 38}, Case{8, 40, 4, 34}})
+    for (int variant = 0; variant < 3; ++variant) {
+      Rng rng(static_cast<uint64_t>(k.M * 17 + k.W + variant));
+      const Tensor x = random_tensor<float>({k.C, k.H, k.W}, rng), w = random_tensor<float>({k.M, k.C, 3, 3}, rng);
+      const Tensor b = random_tensor<float>({k.M}, rng), s = random_tensor<float>({k.M}, rng, -2, 2), t = random_tensor<float>({k.M}, rng);
+      OutputStage ep;
+      if (variant >= 1) ep.bias = b.data(), ep.relu = true;
+      if (variant == 2) ep.scale = s.data();
+      if (variant == 2 && k.M % 2) ep.shift = t.data();
+      const WinogradWeights u = winograd_weights(w.data(), k.M, k.C);
+      const int64_t h = k.H / 2, wd = k.W / 2;
+      Tensor full({k.M, k.H, k.W}), want({k.M, h, wd});
+      winograd_conv3x3(u, x.data(), k.H, k.W, ep, full.data());
+      for (int64_t m = 0; m < k.M; ++m)
+        for (int64_t i = 0; i < h; ++i)
+          for (int64_t j = 0; j < wd; ++j) {
+            const float* r0 = full.data() + (m * k.H + 2 * i) * k.W + 2 * j;
+            want[(m * h + i) * wd + j] = std::max(std::max(r0[0], r0[1]), std::max(r0[k.W], r0[k.W + 1]));
+          }
+      OutputStage pooled = ep;
+      pooled.pool2 = true;
+      Tensor fast = Tensor::full({k.M, h, wd}, NAN), ref = Tensor::full({k.M, h, wd}, NAN), part = Tensor::full({k.M, h, wd}, NAN);
+      winograd_conv3x3(u, x.data(), k.H, k.W, pooled, fast.data());
+      winograd_conv3x3_reference(u, x.data(), k.H, k.W, pooled, ref.data());
+      std::vector<int32_t> tiles;
+      for (int32_t q = 0; q < h * wd; ++q)
+        if (rng.uniform() < 0.3) tiles.push_back(q);
+      winograd_conv3x3_tiles(u, x.data(), k.H, k.W, tiles, pooled, part.data());
+      int64_t zeros = 0;
+      for (int64_t i = 0; i < want.numel(); ++i) {
+        zeros += want[i] == 0;
+        ASSERT_EQ(std::signbit(fast[i]), std::signbit(want[i])) << "variant " << variant << " index " << i;
+        ASSERT_EQ(fast[i], want[i]) << "variant " << variant << " index " << i;
+        ASSERT_EQ(ref[i], want[i]) << "variant " << variant << " index " << i;
+      }
+      for (int64_t m = 0; m < k.M; ++m) {
+        std::vector<uint8_t> listed(static_cast<size_t>(h * wd), 0);
+        for (int32_t q : tiles) listed[static_cast<size_t>(q)] = 1;
+        for (int64_t q = 0; q < h * wd; ++q) {
+          const int64_t i = m * h * wd + q;
+          if (listed[static_cast<size_t>(q)]) ASSERT_EQ(part[i], want[i]) << "tile " << q;
+          else ASSERT_TRUE(std::isnan(part[i])) << "an unlisted tile was written at " << q;
+        }
+      }
+      if (variant == 1) EXPECT_GT(zeros, 0) << "ReLU ties were meant to be tested";
+    }
+  OutputStage odd;
+  odd.pool2 = true;
+  Rng rng(2);
+  const Tensor w = random_tensor<float>({8, 4, 3, 3}, rng), x = random_tensor<float>({4, 5, 6}, rng);
+  Tensor y({8, 3, 3});
+  EXPECT_THROW(winograd_conv3x3(winograd_weights(w.data(), 8, 4), x.data(), 5, 6, odd, y.data()), Error);
+}
+
 // InferenceConv::forward_rows (SuperPoint's bands): rows [r0, r1) alone equal the dense rows and
 // nothing else is written, on the Winograd and the direct path; odd cuts of a Winograd layer are refused.
 TEST(Winograd, InferenceConvRowRangesEqualTheDenseRows) {
