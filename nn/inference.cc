@@ -358,6 +358,7 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
   int64_t h = H, w = W;
   const float* in = x.data();
   bool pooled = false;  // the previous layer fused the max-pool that follows it
+  int swaps = 0;        // parity: each run starts with the same buffer as a_ (below)
   for (int k = 0; k < 8; ++k) {
     if ((k == 2 || k == 4 || k == 6) && !pooled) {  // max-pool after each pair
       const int64_t Cin = backbone_[static_cast<size_t>(k - 1)].out_channels();
@@ -371,6 +372,7 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
                       stats ? &stats->computed_fraction[static_cast<size_t>(k)] : nullptr, k == 1 || k == 3 || k == 5);
     if (k % 2 == 0 || pooled) {  // the next conv reads b_ (the second conv of a pair writes a_)
       std::swap(a_, b_);
+      swaps ^= 1;
       in = b_.data();
     }
   }
@@ -385,6 +387,10 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
   des1_.forward(a_.data(), h, w, head_.data());
   des2_.forward(head_.data(), h, w, b_.data());
   copy_out(out_.descriptors, b_.data(), des2_.out_channels(), h, w);
+  // With fused pools the buffer b_ starts as only ever holds quarter-resolution maps: keeping the
+  // roles fixed from run to run leaves its other pages untouched (a second run that swapped them
+  // faulted in 180 MB at 720x1280).
+  if (swaps) std::swap(a_, b_);
   return out_;
 }
 
