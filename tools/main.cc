@@ -98,6 +98,23 @@ void print_op_profile(const std::vector<evn::ag::OpProfileRow>& prof, const std:
               100 * (total - in_ops) / total);
 }
 
+// The per-op rows of the timed steps as JSON (per step: the mean over them) and the time outside ops.
+void add_op_profile_json(nlohmann::ordered_json& j, const std::vector<evn::ag::OpProfileRow>& prof,
+                         const std::vector<double>& secs) {
+  const double steps = static_cast<double>(secs.size());
+  double total = 0, in_ops = 0;
+  for (double t : secs) total += t;
+  nlohmann::ordered_json rows = nlohmann::ordered_json::array();
+  for (size_t k = 0; k < prof.size(); ++k) {
+    const auto& r = prof[k];
+    in_ops += r.forward_s + r.backward_s;
+    rows.push_back({{"index", k}, {"op", r.op}, {"shape", r.shape}, {"forward_s", r.forward_s / steps},
+                    {"backward_s", r.backward_s / steps}});
+  }
+  j["profile"] = rows;
+  j["profile_outside_ops_s"] = (total - in_ops) / steps;
+}
+
 int run_step_bench(const StepArgs& a) {
   apply_threads(a.threads);
   evn::train::SyntheticStepOptions o;
@@ -155,20 +172,7 @@ int run_step_bench(const StepArgs& a) {
   j["fresh_mb_per_step"] = static_cast<double>(ms.fresh_bytes) / (1 << 20) / std::max(1, a.steps);
   evn::ag::set_op_profiling(false);
   const std::vector<evn::ag::OpProfileRow> prof = evn::ag::op_profile();
-  double in_ops = 0;
-  if (a.profile) {
-    double total = 0;
-    for (double t : secs) total += t;
-    nlohmann::ordered_json rows = nlohmann::ordered_json::array();
-    for (size_t k = 0; k < prof.size(); ++k) {
-      const auto& r = prof[k];
-      in_ops += r.forward_s + r.backward_s;
-      rows.push_back({{"index", k}, {"op", r.op}, {"shape", r.shape}, {"forward_s", r.forward_s / a.steps},
-                      {"backward_s", r.backward_s / a.steps}});
-    }
-    j["profile"] = rows;  // per step: the mean over the timed steps
-    j["profile_outside_ops_s"] = (total - in_ops) / a.steps;
-  }
+  if (a.profile) add_op_profile_json(j, prof, secs);
   if (a.json) {
     std::printf("%s\n", j.dump().c_str());
   } else {
@@ -189,6 +193,7 @@ struct PretrainStepArgs {
   uint64_t seed = 0;
   std::string precision = "bf16";
   bool json = false;
+  bool profile = false;
 };
 
 // The stage-1 training step as the trainer runs it, on synthetic targets: event pixels at
@@ -239,13 +244,18 @@ int run_pretrain_step_bench(const PretrainStepArgs& a) {
   const evn::PeakResult peak = evn::measure_fma_peak(evn::num_threads(), 0.15, 3);
   step();  // warm-up
   std::vector<double> secs;
+  evn::ag::reset_op_profile();
+  evn::ag::set_op_profiling(a.profile);
   evn::Progress bar("bench pretrain-step", a.steps, "steps");
   for (int i = 0; i < a.steps; ++i) {
     const auto t0 = std::chrono::steady_clock::now();
+    evn::ag::op_profile_mark();
     step();
     secs.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
     bar.update(i + 1);
   }
+  evn::ag::set_op_profiling(false);
+  const std::vector<evn::ag::OpProfileRow> prof = evn::ag::op_profile();
   // The teacher: SuperPoint's fast forward on each of the batch's grey crops.
   evn::nn::SuperPoint sp(rng);
   sp.eval();
@@ -274,6 +284,7 @@ int run_pretrain_step_bench(const PretrainStepArgs& a) {
   j["peak_gflops"] = peak.gflops;
   j["peak_gflops_bf16"] = 2 * peak.gflops;
   j["max_rss_bytes"] = max_rss_bytes();
+  if (a.profile) add_op_profile_json(j, prof, secs);
   if (a.json) {
     std::printf("%s\n", j.dump().c_str());
   } else {
@@ -282,6 +293,7 @@ int run_pretrain_step_bench(const PretrainStepArgs& a) {
                 evn::precision_name(prec));
     std::printf("  median %.3f s/step   %.1f GFLOP (convolutions)   %.1f GFLOP/s   teacher %.3f s/batch   max RSS %.2f GB\n",
                 med, gf, gf / med, teacher, max_rss_bytes() / 1e9);
+    if (a.profile) print_op_profile(prof, secs);
   }
   return 0;
 }
@@ -531,6 +543,7 @@ int main(int argc, char** argv) {
   pstep->add_option("--seed", pa.seed, "random seed");
   pstep->add_option("--precision", pa.precision, "fp32 | bf16")->capture_default_str();
   pstep->add_flag("--json", pa.json, "print one JSON object");
+  pstep->add_flag("--profile", pa.profile, "time every op of the step, forward and backward (a table; \"profile\" in JSON)");
 
   auto* dstep = bench->add_subcommand("distill-step", "Time the stage-2 self-distillation step (both event branches, "
                                       "matching, consistency checks, RANSAC, losses, backward, AdamW, EMA) on target recordings");

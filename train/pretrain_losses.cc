@@ -3,9 +3,12 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdlib>
+#include <limits>
 #include <vector>
 
 #include "core/error.h"
+#include "core/gemm.h"
+#include "core/parallel.h"
 
 namespace evn::train {
 
@@ -84,46 +87,115 @@ VarT<T> score_kl_loss(const VarT<T>& zs, const TensorT<T>& zt, const TensorT<T>&
   return ag::add_scalar(ag::scale(ag::masked_sum(logq, w), -t2), static_cast<T>(tau * tau * plogp / n));
 }
 
+// One op, forward and backward side by side. Per image: S = d^T t [P, P] (one GEMM: every
+// pair's similarity, as the hardest-negative search needs them all), the positives on its
+// diagonal, and per masked cell the hardest negative among the masked cells beyond the radius,
+// found by vector scans of S's rows (no strided column walks). The gradient reaches only the
+// entries the loss used (two per cell at most), so the backward adds t's columns into d's
+// gradient where they are used, instead of a dense [P, P] gradient through the GEMM's adjoint.
 template <class T>
 VarT<T> descriptor_hinge_loss(const VarT<T>& ds, const TensorT<T>& dt, const TensorT<T>& m, double margin, int radius) {
   check_cells("descriptor_hinge_loss", ds.shape(), m);
   if (dt.shape() != ds.shape())
     fail("descriptor_hinge_loss", "student ", shape_str(ds.shape()), " vs teacher ", shape_str(dt.shape()));
   if (radius < 0) fail("descriptor_hinge_loss", "radius ", radius, " must be >= 0");
-  const int64_t B = ds.shape()[0], D = ds.shape()[1], Hc = ds.shape()[2], Wc = ds.shape()[3], P = Hc * Wc;
+  const Shape shape = ds.shape();
+  const int64_t B = shape[0], D = shape[1], Hc = shape[2], Wc = shape[3], P = Hc * Wc;
   const double n = mask_sum(m);
   if (n == 0) return zero_like(ds);
-  VarT<T> total;
-  bool first = true;
+  struct Term {
+    int32_t row, col;  // S[row, col] = d_row . t_col, with dL/dS = sign / n
+    T sign;
+  };
+  std::vector<std::vector<Term>> terms(static_cast<size_t>(B));
+  const TensorT<T>& dv = ds.value();
+  const T ninf = -std::numeric_limits<T>::infinity();
+  TensorT<T> S = TensorT<T>::empty({P, P});
+  std::vector<T> open(static_cast<size_t>(P)), row(static_cast<size_t>(P)), colbest(static_cast<size_t>(P));
+  std::vector<int32_t> colarg(static_cast<size_t>(P));
+  double loss = 0;
   for (int64_t b = 0; b < B; ++b) {
-    std::vector<int64_t> cells;
-    for (int64_t p = 0; p < P; ++p)
-      if (m[b * P + p] > 0) cells.push_back(p);
-    if (cells.empty()) continue;
-    TensorT<T> tb({D, P});
-    std::copy(dt.data() + b * D * P, dt.data() + (b + 1) * D * P, tb.data());
-    const VarT<T> S = ag::reshape(ag::matmul_tn(ag::reshape(ag::slice(ds, 0, b, b + 1), {D, P}), ag::constant(tb)), {1, P, P});
-    const TensorT<T>& sv = S.value();  // S[i, j] = d_i . t_j
-    std::vector<std::pair<int64_t, int64_t>> diag, neg;  // (col, row) of the entries used
-    for (int64_t i : cells) {
-      diag.push_back({i, i});
-      double best = -INFINITY;
-      std::pair<int64_t, int64_t> at{-1, -1};
-      for (int64_t j : cells) {
-        if (std::max(std::abs(i / Wc - j / Wc), std::abs(i % Wc - j % Wc)) <= radius) continue;
-        // Both directions: student i against teacher j, and teacher i against student j.
-        if (sv[i * P + j] > best) best = sv[i * P + j], at = {j, i};
-        if (sv[j * P + i] > best) best = sv[j * P + i], at = {i, j};
-      }
-      if (at.first >= 0) neg.push_back(at);
+    std::vector<int32_t> cells;
+    for (int64_t p = 0; p < P; ++p) {
+      const bool on = m[b * P + p] > 0;
+      open[static_cast<size_t>(p)] = on ? T(0) : ninf;  // added to a row: only masked cells compete
+      if (on) cells.push_back(static_cast<int32_t>(p));
     }
-    VarT<T> lb = ag::add_scalar(ag::scale(ag::sum(ag::gather_pixels(S, diag)), T(-1)), static_cast<T>(diag.size()));
-    if (!neg.empty())
-      lb = ag::add(lb, ag::sum(ag::relu(ag::add_scalar(ag::gather_pixels(S, neg), static_cast<T>(-margin)))));
-    total = first ? lb : ag::add(total, lb);
-    first = false;
+    if (cells.empty()) continue;
+    gemm(Trans::kYes, Trans::kNo, P, P, D, T(1), dv.data() + b * D * P, P, dt.data() + b * D * P, P, T(0), S.data(), P);
+    // Row r of S over masked columns, with the cells within the radius of cell c shut out.
+    auto masked_row = [&](int64_t r, int64_t c) {
+      const T* s = S.data() + r * P;
+      for (int64_t j = 0; j < P; ++j) row[static_cast<size_t>(j)] = s[j] + open[static_cast<size_t>(j)];
+      const int64_t cy = c / Wc, cx = c % Wc, x0 = std::max<int64_t>(0, cx - radius), x1 = std::min(Wc - 1, cx + radius);
+      for (int64_t y = std::max<int64_t>(0, cy - radius); y <= std::min(Hc - 1, cy + radius); ++y)
+        std::fill(row.begin() + y * Wc + x0, row.begin() + y * Wc + x1 + 1, ninf);
+    };
+    // Student i against teacher j: row i's maximum, the first j that reaches it.
+    std::vector<std::pair<T, int32_t>> rowbest(cells.size());
+    for (size_t q = 0; q < cells.size(); ++q) {
+      const int64_t i = cells[q];
+      masked_row(i, i);
+      T best = ninf;
+      for (int64_t j = 0; j < P; ++j) best = std::max(best, row[static_cast<size_t>(j)]);
+      int32_t at = -1;
+      if (best > ninf)
+        for (int64_t j = 0; j < P && at < 0; ++j)
+          if (row[static_cast<size_t>(j)] == best) at = static_cast<int32_t>(j);
+      rowbest[q] = {best, at};
+    }
+    // Teacher i against student j: column i's maximum, swept row by row (j ascending, so a strict
+    // > keeps the first j).
+    std::fill(colbest.begin(), colbest.end(), ninf);
+    std::fill(colarg.begin(), colarg.end(), -1);
+    for (int32_t j : cells) {
+      masked_row(j, j);
+      for (int64_t i = 0; i < P; ++i) {
+        const bool up = row[static_cast<size_t>(i)] > colbest[static_cast<size_t>(i)];
+        colbest[static_cast<size_t>(i)] = up ? row[static_cast<size_t>(i)] : colbest[static_cast<size_t>(i)];
+        colarg[static_cast<size_t>(i)] = up ? j : colarg[static_cast<size_t>(i)];
+      }
+    }
+    std::vector<Term>& tb = terms[static_cast<size_t>(b)];
+    for (size_t q = 0; q < cells.size(); ++q) {
+      const int32_t i = cells[q];
+      loss += 1.0 - static_cast<double>(S[int64_t{i} * P + i]);
+      tb.push_back({i, i, T(-1)});
+      // The first of the two in the order j ascending, S[i, j] before S[j, i]: the row's entry
+      // unless the column's is larger or reached at a smaller j.
+      const auto [rb, rj] = rowbest[q];
+      const T cb = colbest[static_cast<size_t>(i)];
+      const int32_t cj = colarg[static_cast<size_t>(i)];
+      if (rj < 0 && cj < 0) continue;  // no negative beyond the radius
+      const bool use_row = cj < 0 || (rj >= 0 && (rb > cb || (rb == cb && rj <= cj)));
+      const int32_t r = use_row ? i : cj, c = use_row ? rj : i;
+      const double h = static_cast<double>(S[int64_t{r} * P + c]) - margin;
+      if (h > 0) {
+        loss += h;
+        tb.push_back({r, c, T(1)});
+      }
+    }
   }
-  return ag::scale(total, static_cast<T>(1.0 / n));
+  TensorT<T> value({1});
+  value[0] = static_cast<T>(loss / n);
+  return ag::record<T>("descriptor_hinge", std::move(value), {ds}, [terms = std::move(terms), dt, shape, n](ag::Node<T>& nd) {
+    ag::Node<T>& p = *nd.parents[0];
+    if (!p.requires_grad) return;
+    ag::widen_bf16_grad(p);
+    if (!p.grad.defined()) p.grad = TensorT<T>(shape);
+    const int64_t D = shape[1], P = shape[2] * shape[3];
+    const T g = static_cast<T>(static_cast<double>(nd.grad[0]) / n);
+    T* gd = p.grad.data();
+    const T* td = dt.data();
+    // Rows (image, channel) are independent: each adds its image's terms in order.
+    parallel_for(0, shape[0] * D, 16, [&](int64_t r0, int64_t r1) {
+      for (int64_t r = r0; r < r1; ++r) {
+        T* gr = gd + r * P;
+        const T* tr = td + r * P;
+        for (const Term& u : terms[static_cast<size_t>(r / D)]) gr[u.row] += u.sign * g * tr[u.col];
+      }
+    });
+  });
 }
 
 namespace {

@@ -110,6 +110,57 @@ TEST(PretrainLosses, HingeHardestNegativeByHandAndGradcheck) {
       {rnd({2, 8, 3, 3}, 8)}));
 }
 
+// The one-op hinge against its definition written out pair by pair (every masked pair, Chebyshev
+// radius, both directions), on random maps with partial masks, radii 0-2 and a margin that leaves
+// some negatives inactive; its gradient against the same definition's, differentiated by hand
+// (d(1 - s_ii) = -t_i, d relu(s - margin) = t or d of the pair chosen); and float close to double.
+TEST(PretrainLosses, HingeEqualsItsPairwiseDefinition) {
+  const int64_t B = 3, D = 5, Hc = 6, Wc = 7, P = Hc * Wc;
+  Rng rng(21);
+  const TensorD ds = rnd({B, D, Hc, Wc}, 22), dt = rnd({B, D, Hc, Wc}, 23);
+  TensorD m({B, 1, Hc, Wc});
+  for (int64_t i = 0; i < m.numel(); ++i) m[i] = rng.uniform() < 0.7 ? 1 : 0;
+  m[2 * P / 3 + 1] = 0;
+  for (int radius : {0, 1, 2})
+    for (double margin : {0.2, 1.5}) {
+      double loss = 0, n = 0;
+      TensorD grad({B, D, Hc, Wc});
+      auto s = [&](int64_t b, int64_t i, int64_t j) {  // d_i . t_j in image b
+        double v = 0;
+        for (int64_t k = 0; k < D; ++k) v += ds[(b * D + k) * P + i] * dt[(b * D + k) * P + j];
+        return v;
+      };
+      for (int64_t b = 0; b < B; ++b)
+        for (int64_t i = 0; i < P; ++i) {
+          if (m[b * P + i] == 0) continue;
+          n += 1;
+          loss += 1 - s(b, i, i);
+          for (int64_t k = 0; k < D; ++k) grad[(b * D + k) * P + i] -= dt[(b * D + k) * P + i];
+          double best = -INFINITY;
+          int64_t r = -1, c = -1;
+          for (int64_t j = 0; j < P; ++j) {
+            if (m[b * P + j] == 0 || std::max(std::abs(i / Wc - j / Wc), std::abs(i % Wc - j % Wc)) <= radius) continue;
+            if (s(b, i, j) > best) best = s(b, i, j), r = i, c = j;
+            if (s(b, j, i) > best) best = s(b, j, i), r = j, c = i;
+          }
+          if (r >= 0 && best - margin > 0) {
+            loss += best - margin;
+            for (int64_t k = 0; k < D; ++k) grad[(b * D + k) * P + r] += dt[(b * D + k) * P + c];
+          }
+        }
+      VarD v(ds, true);
+      VarD l = descriptor_hinge_loss(v, dt, m, margin, radius);
+      EXPECT_NEAR(l.value()[0], loss / n, 1e-12) << "radius " << radius << " margin " << margin;
+      l.backward();
+      for (int64_t i = 0; i < grad.numel(); ++i)
+        ASSERT_NEAR(v.grad()[i], grad[i] / n, 1e-12) << "radius " << radius << " margin " << margin << " index " << i;
+      Tensor df({B, D, Hc, Wc}), tf({B, D, Hc, Wc}), mf({B, 1, Hc, Wc});
+      for (int64_t i = 0; i < ds.numel(); ++i) df[i] = static_cast<float>(ds[i]), tf[i] = static_cast<float>(dt[i]);
+      for (int64_t i = 0; i < m.numel(); ++i) mf[i] = static_cast<float>(m[i]);
+      EXPECT_NEAR(descriptor_hinge_loss(ag::Var(df), tf, mf, margin, radius).value()[0], loss / n, 1e-5);
+    }
+}
+
 TEST(PretrainLosses, EiNexusScoreMseByHandAndGradcheck) {
   // One cell; student logits all 0 (every score 1/65); teacher channel 10 at 100 (score ~1 at
   // pixel (2, 1) of the cell, the others ~0). All 64 pixels masked.
