@@ -4,11 +4,16 @@
 #include <cmath>
 #include <cstdlib>
 #include <limits>
+#include <type_traits>
 #include <vector>
 
 #include "core/error.h"
 #include "core/gemm.h"
 #include "core/parallel.h"
+
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 
 namespace evn::train {
 
@@ -26,6 +31,47 @@ template <class T> double mask_sum(const TensorT<T>& m) {
   double s = 0;
   for (int64_t i = 0; i < m.numel(); ++i) s += m[i];
   return s;
+}
+
+// One masked row w [n] (n a multiple of 16, shut-out entries -inf) of the hinge's similarity
+// matrix, row j: its maximum and the first column reaching it (-1 when all are shut out), and
+// the running column maxima cb (first row by strict >) updated with it. AVX-512 for float.
+template <class T>
+std::pair<T, int32_t> sweep_row(const T* w, int64_t n, int32_t j, T* cb, int32_t* ca) {
+  const T ninf = -std::numeric_limits<T>::infinity();
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<T, float>) {
+    __m512 vb = _mm512_set1_ps(ninf);
+    __m512i va = _mm512_set1_epi32(-1), idx = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    const __m512i step = _mm512_set1_epi32(16), vj = _mm512_set1_epi32(j);
+    for (int64_t i = 0; i < n; i += 16, idx = _mm512_add_epi32(idx, step)) {
+      const __m512 v = _mm512_loadu_ps(w + i);
+      const __mmask16 r = _mm512_cmp_ps_mask(v, vb, _CMP_GT_OQ);
+      vb = _mm512_mask_mov_ps(vb, r, v);
+      va = _mm512_mask_mov_epi32(va, r, idx);
+      const __m512 c = _mm512_loadu_ps(cb + i);
+      const __mmask16 u = _mm512_cmp_ps_mask(v, c, _CMP_GT_OQ);
+      _mm512_mask_storeu_ps(cb + i, u, v);
+      _mm512_mask_storeu_epi32(ca + i, u, vj);
+    }
+    alignas(64) float lb[16];
+    alignas(64) int32_t la[16];
+    _mm512_store_ps(lb, vb);
+    _mm512_store_si512(reinterpret_cast<__m512i*>(la), va);
+    float best = ninf;
+    int32_t at = -1;
+    for (int l = 0; l < 16; ++l)
+      if (la[l] >= 0 && (lb[l] > best || (lb[l] == best && la[l] < at))) best = lb[l], at = la[l];
+    return {best, at};
+  }
+#endif
+  T best = ninf;
+  int32_t at = -1;
+  for (int64_t i = 0; i < n; ++i) {
+    if (w[i] > best) best = w[i], at = static_cast<int32_t>(i);
+    if (w[i] > cb[i]) cb[i] = w[i], ca[i] = j;
+  }
+  return {best, at};
 }
 
 // A zero that keeps the graph connected (backward through it gives zero gradients).
@@ -66,22 +112,28 @@ VarT<T> score_kl_loss(const VarT<T>& zs, const TensorT<T>& zt, const TensorT<T>&
   const int64_t B = zs.shape()[0], C = zs.shape()[1], P = zs.shape()[2] * zs.shape()[3];
   const double n = std::max(1.0, mask_sum(m));
   TensorT<T> w(zs.shape());  // p_t * m / n
-  double plogp = 0;          // sum_cells m sum_c p log p: the teacher's entropy term, a constant
-  for (int64_t b = 0; b < B; ++b)
-    for (int64_t p = 0; p < P; ++p) {
-      const double mk = m[b * P + p];
-      if (mk == 0) continue;
-      double mx = -INFINITY;
-      for (int64_t c = 0; c < C; ++c) mx = std::max(mx, static_cast<double>(zt[(b * C + c) * P + p]) / tau);
-      double se = 0;
-      for (int64_t c = 0; c < C; ++c) se += std::exp(static_cast<double>(zt[(b * C + c) * P + p]) / tau - mx);
-      const double lse = mx + std::log(se);
-      for (int64_t c = 0; c < C; ++c) {
-        const double lp = static_cast<double>(zt[(b * C + c) * P + p]) / tau - lse, pr = std::exp(lp);
-        w[(b * C + c) * P + p] = static_cast<T>(pr * mk / n);
-        plogp += mk * pr * lp;
+  // sum_cells m sum_c p log p: the teacher's entropy term, a constant. Images in parallel, each
+  // its own partial, summed in image order (the same bits at any thread count).
+  std::vector<double> part(static_cast<size_t>(B), 0.0);
+  parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
+    for (int64_t b = b0; b < b1; ++b)
+      for (int64_t p = 0; p < P; ++p) {
+        const double mk = m[b * P + p];
+        if (mk == 0) continue;
+        double mx = -INFINITY;
+        for (int64_t c = 0; c < C; ++c) mx = std::max(mx, static_cast<double>(zt[(b * C + c) * P + p]) / tau);
+        double se = 0;
+        for (int64_t c = 0; c < C; ++c) se += std::exp(static_cast<double>(zt[(b * C + c) * P + p]) / tau - mx);
+        const double lse = mx + std::log(se);
+        for (int64_t c = 0; c < C; ++c) {
+          const double lp = static_cast<double>(zt[(b * C + c) * P + p]) / tau - lse, pr = std::exp(lp);
+          w[(b * C + c) * P + p] = static_cast<T>(pr * mk / n);
+          part[static_cast<size_t>(b)] += mk * pr * lp;
+        }
       }
-    }
+  });
+  double plogp = 0;
+  for (double v : part) plogp += v;
   const VarT<T> logq = ag::log_softmax_channels(tau == 1.0 ? zs : ag::scale(zs, static_cast<T>(1.0 / tau)));
   const T t2 = static_cast<T>(tau * tau);
   return ag::add_scalar(ag::scale(ag::masked_sum(logq, w), -t2), static_cast<T>(tau * tau * plogp / n));
@@ -111,8 +163,10 @@ VarT<T> descriptor_hinge_loss(const VarT<T>& ds, const TensorT<T>& dt, const Ten
   const TensorT<T>& dv = ds.value();
   const T ninf = -std::numeric_limits<T>::infinity();
   TensorT<T> S = TensorT<T>::empty({P, P});
-  std::vector<T> open(static_cast<size_t>(P)), row(static_cast<size_t>(P)), colbest(static_cast<size_t>(P));
-  std::vector<int32_t> colarg(static_cast<size_t>(P));
+  // Rows padded to Pp (16 lanes) with shut-out entries for sweep_row.
+  const int64_t Pp = (P + 15) / 16 * 16;
+  std::vector<T> open(static_cast<size_t>(Pp), ninf), row(static_cast<size_t>(Pp)), colbest(static_cast<size_t>(Pp));
+  std::vector<int32_t> colarg(static_cast<size_t>(Pp));
   double loss = 0;
   for (int64_t b = 0; b < B; ++b) {
     std::vector<int32_t> cells;
@@ -126,35 +180,25 @@ VarT<T> descriptor_hinge_loss(const VarT<T>& ds, const TensorT<T>& dt, const Ten
     // Row r of S over masked columns, with the cells within the radius of cell c shut out.
     auto masked_row = [&](int64_t r, int64_t c) {
       const T* s = S.data() + r * P;
-      for (int64_t j = 0; j < P; ++j) row[static_cast<size_t>(j)] = s[j] + open[static_cast<size_t>(j)];
+      T* w = row.data();
+      const T* o = open.data();
+      for (int64_t j = 0; j < P; ++j) w[j] = s[j] + o[j];
+      for (int64_t j = P; j < Pp; ++j) w[j] = ninf;
       const int64_t cy = c / Wc, cx = c % Wc, x0 = std::max<int64_t>(0, cx - radius), x1 = std::min(Wc - 1, cx + radius);
       for (int64_t y = std::max<int64_t>(0, cy - radius); y <= std::min(Hc - 1, cy + radius); ++y)
         std::fill(row.begin() + y * Wc + x0, row.begin() + y * Wc + x1 + 1, ninf);
     };
-    // Student i against teacher j: row i's maximum, the first j that reaches it.
-    std::vector<std::pair<T, int32_t>> rowbest(cells.size());
-    for (size_t q = 0; q < cells.size(); ++q) {
-      const int64_t i = cells[q];
-      masked_row(i, i);
-      T best = ninf;
-      for (int64_t j = 0; j < P; ++j) best = std::max(best, row[static_cast<size_t>(j)]);
-      int32_t at = -1;
-      if (best > ninf)
-        for (int64_t j = 0; j < P && at < 0; ++j)
-          if (row[static_cast<size_t>(j)] == best) at = static_cast<int32_t>(j);
-      rowbest[q] = {best, at};
-    }
-    // Teacher i against student j: column i's maximum, swept row by row (j ascending, so a strict
-    // > keeps the first j).
+    // One sweep over the masked cells' rows (their shut-out masks are the same for both
+    // directions). Student j against teacher i: row j's maximum and the first i reaching it.
+    // Teacher i against student j: column i's running maximum, rows in ascending j, so a strict
+    // > keeps the first j.
     std::fill(colbest.begin(), colbest.end(), ninf);
     std::fill(colarg.begin(), colarg.end(), -1);
-    for (int32_t j : cells) {
+    std::vector<std::pair<T, int32_t>> rowbest(cells.size());
+    for (size_t q = 0; q < cells.size(); ++q) {
+      const int32_t j = cells[q];
       masked_row(j, j);
-      for (int64_t i = 0; i < P; ++i) {
-        const bool up = row[static_cast<size_t>(i)] > colbest[static_cast<size_t>(i)];
-        colbest[static_cast<size_t>(i)] = up ? row[static_cast<size_t>(i)] : colbest[static_cast<size_t>(i)];
-        colarg[static_cast<size_t>(i)] = up ? j : colarg[static_cast<size_t>(i)];
-      }
+      rowbest[q] = sweep_row(row.data(), Pp, j, colbest.data(), colarg.data());
     }
     std::vector<Term>& tb = terms[static_cast<size_t>(b)];
     for (size_t q = 0; q < cells.size(); ++q) {

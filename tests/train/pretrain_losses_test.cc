@@ -113,7 +113,8 @@ TEST(PretrainLosses, HingeHardestNegativeByHandAndGradcheck) {
 // The one-op hinge against its definition written out pair by pair (every masked pair, Chebyshev
 // radius, both directions), on random maps with partial masks, radii 0-2 and a margin that leaves
 // some negatives inactive; its gradient against the same definition's, differentiated by hand
-// (d(1 - s_ii) = -t_i, d relu(s - margin) = t or d of the pair chosen); and float close to double.
+// (d(1 - s_ii) = -t_i, d relu(s - margin) = t_j of the pair chosen); float (the vector scans)
+// close to both.
 TEST(PretrainLosses, HingeEqualsItsPairwiseDefinition) {
   const int64_t B = 3, D = 5, Hc = 6, Wc = 7, P = Hc * Wc;
   Rng rng(21);
@@ -157,7 +158,11 @@ TEST(PretrainLosses, HingeEqualsItsPairwiseDefinition) {
       Tensor df({B, D, Hc, Wc}), tf({B, D, Hc, Wc}), mf({B, 1, Hc, Wc});
       for (int64_t i = 0; i < ds.numel(); ++i) df[i] = static_cast<float>(ds[i]), tf[i] = static_cast<float>(dt[i]);
       for (int64_t i = 0; i < m.numel(); ++i) mf[i] = static_cast<float>(m[i]);
-      EXPECT_NEAR(descriptor_hinge_loss(ag::Var(df), tf, mf, margin, radius).value()[0], loss / n, 1e-5);
+      ag::Var vf(df, true);  // float: the vector scans choose the same pairs
+      ag::Var lf = descriptor_hinge_loss(vf, tf, mf, margin, radius);
+      EXPECT_NEAR(lf.value()[0], loss / n, 1e-5);
+      lf.backward();
+      for (int64_t i = 0; i < grad.numel(); ++i) ASSERT_NEAR(vf.grad()[i], grad[i] / n, 1e-6) << "float, index " << i;
     }
 }
 
