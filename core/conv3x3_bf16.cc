@@ -164,11 +164,13 @@ inline __m512 load16(const Bf16Source& x, int64_t c, int64_t at, __mmask16 m) {
 
 // X2 for one image (layout in the header), Wp = padded_width(W) words per row: bordered rows
 // [y0, y1) of the H + 2 (row 0 and H + 1 the zero border), stored from X2 on.
-void pack_input(const Bf16Source& x, int64_t C, int64_t H, int64_t W, int64_t y0, int64_t y1, uint32_t* X2) {
+// Items [i0, i1) of the (row, channel pair) rows of X2 from bordered row y0 on; serial.
+void pack_items(const Bf16Source& x, int64_t C, int64_t H, int64_t W, int64_t y0, int64_t i0, int64_t i1, uint32_t* X2) {
   const int64_t C2 = (C + 1) / 2, Wp = padded_width(W);
   dispatch(x, [&](auto kind) {
     constexpr SrcKind K = decltype(kind)::value;
-    parallel_for(0, C2 * (y1 - y0), 64, [&](int64_t r0, int64_t r1) {
+    {
+      const int64_t r0 = i0, r1 = i1;
       for (int64_t r = r0; r < r1; ++r) {
         const int64_t q = r % C2, yy = y0 + r / C2;
         uint32_t* row = X2 + ((yy - y0) * C2 + q) * Wp;
@@ -209,7 +211,36 @@ void pack_input(const Bf16Source& x, int64_t C, int64_t H, int64_t W, int64_t y0
         }
         std::memset(row + 1 + W, 0, static_cast<size_t>(Wp - 1 - W) * 4);
       }
-    });
+    }
+  });
+}
+
+void pack_input(const Bf16Source& x, int64_t C, int64_t H, int64_t W, int64_t y0, int64_t y1, uint32_t* X2) {
+  parallel_for(0, (C + 1) / 2 * (y1 - y0), 64,
+               [&](int64_t i0, int64_t i1) { pack_items(x, C, H, W, y0, i0, i1, X2); });
+}
+
+// Output rows [r0, r1) in bands, parallel over bands: each task packs its band's bordered input
+// rows (the band and a row either side) into its own buffer, which stays in L2 while the band's
+// kernels read it, and calls chunk(X2, y0, oh, j) for every chunk j of every row oh of the band
+// (X2 holding bordered rows from y0 on). A whole-image X2 went out to memory and back: 16% of
+// conv1b's forward at 256x256. The bits do not depend on the bands: each chunk sums as before.
+template <class F>
+void banded(const Bf16Source& x, const ConvShape& s, int64_t r0, int64_t r1, F&& chunk) {
+  const int64_t row_words = (s.C + 1) / 2 * padded_width(s.W), rows = r1 - r0, chunks = row_chunks(s.W);
+  // About 512 KiB of packed rows per band, and at least 4 bands per thread where the rows allow.
+  const int64_t fit = std::clamp<int64_t>((int64_t{1} << 17) / row_words - 2, 2, 32);
+  const int64_t band = std::max<int64_t>(1, std::min(fit, rows / (4 * num_threads())));
+  parallel_for(0, (rows + band - 1) / band, 1, [&](int64_t b0, int64_t b1) {
+    thread_local std::vector<uint32_t> buf;  // grows once per thread: no fresh pages per call
+    for (int64_t b = b0; b < b1; ++b) {
+      const int64_t a = r0 + b * band, c = std::min(r1, a + band);
+      const size_t need = static_cast<size_t>((c - a + 2) * row_words + 64);  // + x2_buffer's slack
+      if (buf.size() < need) buf.resize(need);
+      pack_items(x, s.C, s.H, s.W, a, 0, (s.C + 1) / 2 * (c - a + 2), buf.data());
+      for (int64_t oh = a; oh < c; ++oh)
+        for (int64_t j = 0; j < chunks; ++j) chunk(buf.data(), a, oh, j);
+    }
   });
 }
 
@@ -458,21 +489,13 @@ namespace {
 void direct_rows(const Bf16Source& x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
                  const OutputStage& ep, int64_t r0, int64_t r1, float* y) {
   check_weights(s, wp, M);
-  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W;
+  const int64_t H = s.H, W = s.W;
   if (r0 < 0 || r1 < r0 || r1 > H) fail("conv3x3_direct_bf16", "rows [", r0, ", ", r1, ") outside [0, ", H, "]");
   if (r1 == r0) return;
-  // The packed input lives in one block-cached buffer (TensorT storage): no page faults per call.
-  // Output rows [r0, r1) read bordered input rows [r0, r1 + 2).
-  TensorT<int32_t> buf = x2_buffer(r1 - r0 + 2, C2, W);
-  uint32_t* X2 = reinterpret_cast<uint32_t*>(buf.data());
-  pack_input(x, s.C, H, W, r0, r1 + 2, X2);
-  const int64_t chunks = row_chunks(W);
-  parallel_for(0, (r1 - r0) * chunks, 2, [&](int64_t i0, int64_t i1) {
-    for (int64_t it = i0; it < i1; ++it) {
-      int64_t ow0, n;
-      row_chunk(W, it % chunks, ow0, n);
-      direct_chunk(X2, r0, s, wp, M, ep, r0 + it / chunks, ow0, n, y);
-    }
+  banded(x, s, r0, r1, [&](const uint32_t* X2, int64_t y0, int64_t oh, int64_t j) {
+    int64_t ow0, n;
+    row_chunk(W, j, ow0, n);
+    direct_chunk(X2, y0, s, wp, M, ep, oh, ow0, n, y);
   });
 }
 }  // namespace
@@ -498,24 +521,19 @@ void conv3x3_direct_bf16(const Bf16Source& x, const ConvShape& s, const std::vec
 void conv3x3_direct_bf16_stats(const Bf16Source& x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
                                const float* bias, bool relu, uint16_t* y16, double* sums) {
   check_weights(s, wp, M);
-  const int64_t C2 = (s.C + 1) / 2, H = s.H, W = s.W;
+  const int64_t H = s.H, W = s.W;
   const int64_t chunks = row_chunks(W), items = H * chunks;
-  TensorT<int32_t> buf = x2_buffer(H + 2, C2, W);
-  uint32_t* X2 = reinterpret_cast<uint32_t*>(buf.data());
-  pack_input(x, s.C, H, W, 0, H + 2, X2);
   // Every (row, chunk) item writes its own [M][2] partials (each written once), summed below in
   // item order: the same bits at any thread count.
   Tensor part = sums ? Tensor::empty({items, M, 2}) : Tensor();
   OutputStage ep;
   ep.bias = bias;
   ep.relu = relu;
-  parallel_for(0, items, 2, [&](int64_t i0, int64_t i1) {
-    for (int64_t it = i0; it < i1; ++it) {
-      int64_t ow0, n;
-      row_chunk(W, it % chunks, ow0, n);
-      direct_chunk(X2, 0, s, wp, M, ep, it / chunks, ow0, n, nullptr, y16,
-                   sums ? part.data() + it * M * 2 : nullptr);
-    }
+  banded(x, s, 0, H, [&](const uint32_t* X2, int64_t y0, int64_t oh, int64_t j) {
+    int64_t ow0, n;
+    row_chunk(W, j, ow0, n);
+    const int64_t it = oh * chunks + j;
+    direct_chunk(X2, y0, s, wp, M, ep, oh, ow0, n, nullptr, y16, sums ? part.data() + it * M * 2 : nullptr);
   });
   if (!sums) return;
   parallel_for(0, M, 4, [&](int64_t m0, int64_t m1) {
