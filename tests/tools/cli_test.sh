@@ -68,6 +68,18 @@ assert all(v >= 0 for v in p.values()) and min(p['teacher'], p['student_forward'
 assert sum(p.values()) <= j['seconds_all'][0] * 1.001 + 1e-4, (sum(p.values()), j['seconds_all'])
 assert sum(p.values()) >= 0.5 * j['seconds_all'][0], (sum(p.values()), j['seconds_all'])
 " "$work/dstep.json" || { cat "$work/dstep.json"; exit 1; }
+# The stage-1 step benchmark's op profile: the hinge is one op, the ops' times within the step's.
+"$bin" bench pretrain-step --batch 2 --size 64 --steps 2 --threads 2 --profile --json > "$work/pstep.json" 2> "$work/pstep.err" \
+  || { cat "$work/pstep.err"; exit 1; }
+/usr/bin/python3 -c "
+import json, sys
+j = json.load(open(sys.argv[1])); rows = j['profile']
+ops = [r['op'] for r in rows]
+assert ops.count('descriptor_hinge') == 1 and 'conv_relu_bn_pool_train' in ops, ops
+t = sum(r['forward_s'] + r['backward_s'] for r in rows)
+assert 0 < t <= sum(j['seconds_all']) / len(j['seconds_all']) * 1.001 + 1e-4, (t, j['seconds_all'])
+assert j['profile_outside_ops_s'] >= -1e-4, j['profile_outside_ops_s']
+" "$work/pstep.json" || { cat "$work/pstep.json"; exit 1; }
 # The train-step benchmark in lean activation memory: the mode is reported, a bad one named.
 "$bin" bench step --batch 2 --height 64 --width 64 --steps 1 --threads 2 --precision bf16 --memory lean --json \
   > "$work/lean.json" 2> "$work/lean.err" || { cat "$work/lean.err"; exit 1; }
