@@ -169,48 +169,45 @@ void pack_items(const Bf16Source& x, int64_t C, int64_t H, int64_t W, int64_t y0
   const int64_t C2 = (C + 1) / 2, Wp = padded_width(W);
   dispatch(x, [&](auto kind) {
     constexpr SrcKind K = decltype(kind)::value;
-    {
-      const int64_t r0 = i0, r1 = i1;
-      for (int64_t r = r0; r < r1; ++r) {
-        const int64_t q = r % C2, yy = y0 + r / C2;
-        uint32_t* row = X2 + ((yy - y0) * C2 + q) * Wp;
-        if (yy == 0 || yy == H + 1) {
-          std::memset(row, 0, static_cast<size_t>(Wp) * 4);
-          continue;
-        }
-        const int64_t lo = (2 * q * H + yy - 1) * W;
-        const bool hi = 2 * q + 1 < C;
-        row[0] = 0;
-        if constexpr (K == SrcKind::kBf16) {
-          // The bits as they are, 32 pixels a step: the two channels' halves interleaved by two
-          // word permutes (full stores but at the row's end).
-          const __m512i lo_idx = _mm512_set_epi16(47, 15, 46, 14, 45, 13, 44, 12, 43, 11, 42, 10, 41, 9, 40, 8, 39, 7, 38, 6,
-                                                  37, 5, 36, 4, 35, 3, 34, 2, 33, 1, 32, 0);
-          const __m512i hi_idx = _mm512_add_epi16(lo_idx, _mm512_set1_epi16(16));
-          for (int64_t c = 0; c < W; c += 32) {
-            const int64_t left = W - c;
-            const __mmask32 m = left >= 32 ? ~__mmask32{0} : static_cast<__mmask32>((uint64_t{1} << left) - 1);
-            const __m512i l = _mm512_maskz_loadu_epi16(m, x.h + lo + c);
-            const __m512i h = hi ? _mm512_maskz_loadu_epi16(m, x.h + lo + H * W + c) : _mm512_setzero_si512();
-            const __m512i a = _mm512_permutex2var_epi16(l, lo_idx, h), b = _mm512_permutex2var_epi16(l, hi_idx, h);
-            if (left >= 32) {
-              _mm512_storeu_si512(row + 1 + c, a);
-              _mm512_storeu_si512(row + 17 + c, b);
-            } else {
-              _mm512_mask_storeu_epi32(row + 1 + c, mask_n(left), a);
-              if (left > 16) _mm512_mask_storeu_epi32(row + 17 + c, mask_n(left - 16), b);
-            }
-          }
-        } else {
-          for (int64_t c = 0; c < W; c += 16) {
-            const __mmask16 m = mask_n(W - c);
-            const __m512 l = load16<K>(x, 2 * q, lo + c, m);
-            const __m512 h = hi ? load16<K>(x, 2 * q + 1, lo + H * W + c, m) : _mm512_setzero_ps();
-            _mm512_mask_storeu_epi32(row + 1 + c, m, interleave_pairs(l, h));
-          }
-        }
-        std::memset(row + 1 + W, 0, static_cast<size_t>(Wp - 1 - W) * 4);
+    for (int64_t r = i0; r < i1; ++r) {
+      const int64_t q = r % C2, yy = y0 + r / C2;
+      uint32_t* row = X2 + ((yy - y0) * C2 + q) * Wp;
+      if (yy == 0 || yy == H + 1) {
+        std::memset(row, 0, static_cast<size_t>(Wp) * 4);
+        continue;
       }
+      const int64_t lo = (2 * q * H + yy - 1) * W;
+      const bool hi = 2 * q + 1 < C;
+      row[0] = 0;
+      if constexpr (K == SrcKind::kBf16) {
+        // The bits as they are, 32 pixels a step: the two channels' halves interleaved by two
+        // word permutes (full stores but at the row's end).
+        const __m512i lo_idx = _mm512_set_epi16(47, 15, 46, 14, 45, 13, 44, 12, 43, 11, 42, 10, 41, 9, 40, 8, 39, 7, 38, 6,
+                                                37, 5, 36, 4, 35, 3, 34, 2, 33, 1, 32, 0);
+        const __m512i hi_idx = _mm512_add_epi16(lo_idx, _mm512_set1_epi16(16));
+        for (int64_t c = 0; c < W; c += 32) {
+          const int64_t left = W - c;
+          const __mmask32 m = left >= 32 ? ~__mmask32{0} : static_cast<__mmask32>((uint64_t{1} << left) - 1);
+          const __m512i l = _mm512_maskz_loadu_epi16(m, x.h + lo + c);
+          const __m512i h = hi ? _mm512_maskz_loadu_epi16(m, x.h + lo + H * W + c) : _mm512_setzero_si512();
+          const __m512i a = _mm512_permutex2var_epi16(l, lo_idx, h), b = _mm512_permutex2var_epi16(l, hi_idx, h);
+          if (left >= 32) {
+            _mm512_storeu_si512(row + 1 + c, a);
+            _mm512_storeu_si512(row + 17 + c, b);
+          } else {
+            _mm512_mask_storeu_epi32(row + 1 + c, mask_n(left), a);
+            if (left > 16) _mm512_mask_storeu_epi32(row + 17 + c, mask_n(left - 16), b);
+          }
+        }
+      } else {
+        for (int64_t c = 0; c < W; c += 16) {
+          const __mmask16 m = mask_n(W - c);
+          const __m512 l = load16<K>(x, 2 * q, lo + c, m);
+          const __m512 h = hi ? load16<K>(x, 2 * q + 1, lo + H * W + c, m) : _mm512_setzero_ps();
+          _mm512_mask_storeu_epi32(row + 1 + c, m, interleave_pairs(l, h));
+        }
+      }
+      std::memset(row + 1 + W, 0, static_cast<size_t>(Wp - 1 - W) * 4);
     }
   });
 }
