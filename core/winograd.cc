@@ -39,12 +39,10 @@ WinogradWeights winograd_weights(const float* w, int64_t M, int64_t C) {
 
 namespace {
 
-void check_args(const char* who, const WinogradWeights& u, int64_t H, int64_t W) {
+void check_args(const char* who, const WinogradWeights& u, int64_t H, int64_t W, const OutputStage& ep) {
   if (u.M <= 0 || u.C <= 0 || u.plain.size() != static_cast<size_t>(16 * u.M * u.C))
     fail(who, "weights not prepared (M = ", u.M, ", C = ", u.C, "): use winograd_weights()");
   if (H <= 0 || W <= 0) fail(who, "image ", H, "x", W, " must be non-empty");
-}
-void check_pool(const char* who, const OutputStage& ep, int64_t H, int64_t W) {
   if (ep.pool2 && (H % 2 || W % 2)) fail(who, "the fused 2x2 max-pool needs an even image, got ", H, "x", W);
 }
 
@@ -76,8 +74,7 @@ void check_rows(int64_t ty0, int64_t ty1, int64_t H) {
 
 void winograd_conv3x3_reference(const WinogradWeights& u, const float* x, int64_t H, int64_t W,
                                 const OutputStage& ep, float* y) {
-  check_args("winograd_conv3x3_reference", u, H, W);
-  check_pool("winograd_conv3x3_reference", ep, H, W);
+  check_args("winograd_conv3x3_reference", u, H, W, ep);
   const int64_t M = u.M, C = u.C, TH = (H + 1) / 2, TW = (W + 1) / 2;
   std::vector<float> V(static_cast<size_t>(16 * C));
   for (int64_t ty = 0; ty < TH; ++ty)
@@ -293,15 +290,13 @@ void run(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const i
 }  // namespace
 
 void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const OutputStage& ep, float* y) {
-  check_args("winograd_conv3x3", u, H, W);
-  check_pool("winograd_conv3x3", ep, H, W);
+  check_args("winograd_conv3x3", u, H, W, ep);
   run(u, x, H, W, nullptr, 0, ((H + 1) / 2) * ((W + 1) / 2), ep, y);
 }
 
 void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, int64_t W, int64_t ty0, int64_t ty1,
                            const OutputStage& ep, float* y) {
-  check_args("winograd_conv3x3_rows", u, H, W);
-  check_pool("winograd_conv3x3_rows", ep, H, W);
+  check_args("winograd_conv3x3_rows", u, H, W, ep);
   check_rows(ty0, ty1, H);
   const int64_t TW = (W + 1) / 2;
   if (ty1 > ty0) run(u, x, H, W, nullptr, ty0 * TW, (ty1 - ty0) * TW, ep, y);
@@ -309,8 +304,7 @@ void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, 
 
 void winograd_conv3x3_tiles(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles,
                             const OutputStage& ep, float* y) {
-  check_args("winograd_conv3x3_tiles", u, H, W);
-  check_pool("winograd_conv3x3_tiles", ep, H, W);
+  check_args("winograd_conv3x3_tiles", u, H, W, ep);
   check_tiles(tiles, H, W);
   if (!tiles.empty()) run(u, x, H, W, tiles.data(), 0, static_cast<int64_t>(tiles.size()), ep, y);
 }
@@ -325,8 +319,7 @@ void winograd_conv3x3(const WinogradWeights& u, const float* x, int64_t H, int64
 
 void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, int64_t W, int64_t ty0, int64_t ty1,
                            const OutputStage& ep, float* y) {
-  check_args("winograd_conv3x3_rows", u, H, W);
-  check_pool("winograd_conv3x3_rows", ep, H, W);
+  check_args("winograd_conv3x3_rows", u, H, W, ep);
   check_rows(ty0, ty1, H);
   std::vector<int32_t> tiles;
   for (int64_t t = ty0 * ((W + 1) / 2); t < ty1 * ((W + 1) / 2); ++t) tiles.push_back(static_cast<int32_t>(t));
@@ -335,8 +328,7 @@ void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, 
 
 void winograd_conv3x3_tiles(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles,
                             const OutputStage& ep, float* y) {
-  check_args("winograd_conv3x3_tiles", u, H, W);
-  check_pool("winograd_conv3x3_tiles", ep, H, W);
+  check_args("winograd_conv3x3_tiles", u, H, W, ep);
   check_tiles(tiles, H, W);
   std::vector<float> full(static_cast<size_t>(u.M * H * W));
   winograd_conv3x3_reference(u, x, H, W, ep, full.data());

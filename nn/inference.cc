@@ -114,25 +114,23 @@ std::vector<int32_t> dirty_tiles(const std::vector<uint8_t>& d, int64_t H, int64
   return tiles;
 }
 
-// The clean pixels of a map (not dirty), restricted to need where given, as row runs.
 struct Run {
   int32_t y, x0, n;
 };
-std::vector<Run> clean_runs(const Region& r, const std::vector<uint8_t>* need, int64_t H, int64_t W) {
+// The pixels p of an H x W map where on(p) holds, as row runs.
+template <class F>
+std::vector<Run> row_runs(int64_t H, int64_t W, F&& on) {
   std::vector<Run> runs;
-  for (int64_t y = 0; y < H; ++y) {
-    const uint8_t* d = r.dirty.data() + y * W;
-    const uint8_t* nd = need ? need->data() + y * W : nullptr;
+  for (int64_t y = 0; y < H; ++y)
     for (int64_t x = 0; x < W;) {
-      if (d[x] || (nd && !nd[x])) {
+      if (!on(y * W + x)) {
         ++x;
         continue;
       }
       const int64_t x0 = x;
-      while (x < W && !d[x] && (!nd || nd[x])) ++x;
+      while (x < W && on(y * W + x)) ++x;
       runs.push_back({static_cast<int32_t>(y), static_cast<int32_t>(x0), static_cast<int32_t>(x - x0)});
     }
-  }
   return runs;
 }
 
@@ -141,7 +139,9 @@ std::vector<Run> clean_runs(const Region& r, const std::vector<uint8_t>* need, i
 // once and copied in runs (contiguous vector stores).
 void fill_clean(const Region& r, const std::vector<uint8_t>* need, int64_t H, int64_t W, float* y) {
   if (r.complete || r.dense) return;
-  const std::vector<Run> runs = clean_runs(r, need, H, W);
+  const std::vector<Run> runs = row_runs(H, W, [&](int64_t p) {
+    return !r.dirty[static_cast<size_t>(p)] && (!need || (*need)[static_cast<size_t>(p)]);
+  });
   if (runs.empty()) return;
   const std::vector<float>& q = r.pattern;
   parallel_for(0, static_cast<int64_t>(q.size() / 4), 4, [&](int64_t m0, int64_t m1) {
@@ -268,17 +268,7 @@ void pool(float* x, int64_t C, int64_t H, int64_t W, float* y, Region& r) {
       need[a] = need[a + 1] = need[b] = need[b + 1] = v;
     }
   fill_clean(r, &need, H, W, x);
-  std::vector<Run> runs;  // the computed pooled pixels, as row runs
-  for (int64_t i = 0; i < h; ++i)
-    for (int64_t j = 0; j < w;) {
-      if (!o[static_cast<size_t>(i * w + j)]) {
-        ++j;
-        continue;
-      }
-      const int64_t j0 = j;
-      while (j < w && o[static_cast<size_t>(i * w + j)]) ++j;
-      runs.push_back({static_cast<int32_t>(i), static_cast<int32_t>(j0), static_cast<int32_t>(j - j0)});
-    }
+  const std::vector<Run> runs = row_runs(h, w, [&](int64_t p) { return o[static_cast<size_t>(p)] != 0; });  // computed
   parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
     for (int64_t c = c0; c < c1; ++c)
       for (const Run& u : runs) {

@@ -177,9 +177,9 @@ VarT<T> descriptor_hinge_loss(const VarT<T>& ds, const TensorT<T>& dt, const Ten
     }
     if (cells.empty()) continue;
     gemm(Trans::kYes, Trans::kNo, P, P, D, T(1), dv.data() + b * D * P, P, dt.data() + b * D * P, P, T(0), S.data(), P);
-    // Row r of S over masked columns, with the cells within the radius of cell c shut out.
-    auto masked_row = [&](int64_t r, int64_t c) {
-      const T* s = S.data() + r * P;
+    // Row c of S over masked columns, with the cells within the radius of cell c shut out.
+    auto masked_row = [&](int64_t c) {
+      const T* s = S.data() + c * P;
       T* w = row.data();
       const T* o = open.data();
       for (int64_t j = 0; j < P; ++j) w[j] = s[j] + o[j];
@@ -197,7 +197,7 @@ VarT<T> descriptor_hinge_loss(const VarT<T>& ds, const TensorT<T>& dt, const Ten
     std::vector<std::pair<T, int32_t>> rowbest(cells.size());
     for (size_t q = 0; q < cells.size(); ++q) {
       const int32_t j = cells[q];
-      masked_row(j, j);
+      masked_row(j);
       rowbest[q] = sweep_row(row.data(), Pp, j, colbest.data(), colarg.data());
     }
     std::vector<Term>& tb = terms[static_cast<size_t>(b)];
