@@ -3,18 +3,22 @@
 # configuration: each trains STEPS steps (default 634: two epochs of the 10,127-pair corpus, where the
 # shipped model had its best validation; 160 steps left every row near AUC@20 0, indistinguishable)
 # from the same seed on the same corpus, then `evnexus eval` runs on CORPUS/val-tumvie, and a
-# markdown table of AUC@5/10/20 (both conventions) is printed and written to ROOT/ablations.md.
-# Resumable: rerun the same command. Usage: scripts/pretrain_ablations.sh CORPUS ROOT [THREADS] [STEPS]
-#   full        KL + hinge + latent + Laplacian filter (the method)
-#   regression  EI-Nexus' regression losses (B 3.1) instead of KL + hinge, with latent and filter
-#   no-latent   KL + hinge + filter
+# markdown table in the paper's layout (Data, L_score, L_desc, L_feat; AUC@5/10/20 in both
+# conventions, the best in bold) is printed and written to ROOT/ablations.md; rows not yet trained
+# are listed as such. Resumable: rerun the same command. ROWS="full no-latent" trains a subset.
+# Usage: scripts/pretrain_ablations.sh CORPUS ROOT [THREADS] [STEPS]
+#   full           KL + hinge + latent + Laplacian filter (the method; the paper's row 4)
+#   regression     EI-Nexus' regression losses (B 3.1) instead of KL + hinge, with latent and filter
+#                  (the paper's baseline)
+#   no-latent      KL + hinge + filter (row 2)
+#   kl-regression  KL + B 3.1's descriptor MAE + latent + filter (row 1)
 #   no-filter   KL + hinge + latent, every frame. When the filter drops no frame of the corpus (the
 #               simulated one: its frames are sharp), this run is the full run's bytes. The script
 #               then proves it instead of spending the budget again: it trains no-filter for
 #               CHECK_STEPS (10) steps, stops it (SIGINT, a checkpoint), and compares its log rows
 #               with full's (every loss, lr; not the timings) where both cover the same steps. Equal: full's evaluation stands for
 #               the row (no-filter/same-as-full.txt says so). Different: it trains and evaluates
-#               no-filter in full. ABLATION_NO_SHORTCUT=1 always trains it in full.
+#               no-filter in full. ABLATION_NO_SHORTCUT=1 always trains it in full. (Row 3.)
 set -euo pipefail
 corpus="${1:?usage: scripts/pretrain_ablations.sh CORPUS ROOT [THREADS] [STEPS]}"
 root="${2:?usage: scripts/pretrain_ablations.sh CORPUS ROOT [THREADS] [STEPS]}"
@@ -27,9 +31,15 @@ declare -A sets=(
   [regression]="loss.objective=einexus-regression"
   [no-latent]="loss.latent=false"
   [no-filter]="data.laplacian.enabled=false"
+  [kl-regression]="loss.objective=kl-regression"
 )
-order=(full regression no-latent no-filter)
-for name in "${order[@]}"; do
+# Training order (kl-regression came last, 2026-12-24, so the rows begun before keep their order).
+order=(full regression no-latent no-filter kl-regression)
+read -r -a train_rows <<< "${ROWS:-${order[*]}}"
+for name in "${train_rows[@]}"; do
+  [ -n "${sets[$name]+x}" ] || { echo "ROWS: unknown row '$name' (expected: ${order[*]})" >&2; exit 2; }
+done
+for name in "${train_rows[@]}"; do
   run="$root/$name"
   extra=()
   for kv in ${sets[$name]}; do extra+=(--set "$kv"); done
@@ -81,17 +91,35 @@ PY
   [ -f "$run/eval/summary.json" ] || "$bin" eval --benchmark "$corpus/val-tumvie" --event-weights "$run/best.safetensors" \
     --threads "$threads" --plots 0 --out "$run/eval" > /dev/null
 done
-/usr/bin/python3 - "$root" "$steps" "${order[@]}" <<'PY'
+/usr/bin/python3 - "$root" "$steps" <<'PY'
 import json, os, sys
-root, steps, names = sys.argv[1], sys.argv[2], sys.argv[3:]
-rows = ["| configuration | AUC@5 | AUC@10 | AUC@20 | AUC@5 (SG) | AUC@10 (SG) | AUC@20 (SG) |",
-        "| --- | --- | --- | --- | --- | --- | --- |"]
-for n in names:
-    p = json.load(open(f"{root}/{n}/eval/summary.json"))["groups"]["pooled"]
-    ei, sg = p["auc_einexus"], p["auc_superglue"]
-    label = n + (" (the full run's bytes: the filter drops no frame here)" if os.path.exists(f"{root}/{n}/same-as-full.txt") else "")
-    rows.append(f"| {label} | " + " | ".join(f"{100 * v:.2f}" for v in ei + sg) + " |")
-table = f"Pretraining ablations, {steps} steps each, evaluated on val-tumvie (AUC in %):\n\n" + "\n".join(rows) + "\n"
-open(f"{root}/ablations.md", "w").write(table)
+root, steps = sys.argv[1], sys.argv[2]
+# The paper's table (pretraining ablations), its rows in its order: name, Data, L_score, L_desc, L_feat.
+layout = [("regression", "Baseline", "Filtered", "L_reg", "L_reg", "yes"),
+          ("kl-regression", "1", "Filtered", "L_KL", "L_reg", "yes"),
+          ("no-latent", "2", "Filtered", "L_KL", "L_hinge", "no"),
+          ("no-filter", "3", "Full", "L_KL", "L_hinge", "yes"),
+          ("full", "4", "Filtered", "L_KL", "L_hinge", "yes")]
+auc = {}
+for name, *_ in layout:
+    f = f"{root}/{name}/eval/summary.json"
+    if os.path.exists(f):
+        p = json.load(open(f))["groups"]["pooled"]
+        auc[name] = [100 * v for v in p["auc_einexus"] + p["auc_superglue"]]
+best = [max((a[i] for a in auc.values()), default=None) for i in range(6)]
+rows = ["| | Data | L_score | L_desc | L_feat | AUC@5 | AUC@10 | AUC@20 | AUC@5 (SG) | AUC@10 (SG) | AUC@20 (SG) | run |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+for name, label, data, ls, ld, lf in layout:
+    if name in auc:
+        cells = [f"**{v:.2f}**" if f"{v:.2f}" == f"{best[i]:.2f}" else f"{v:.2f}" for i, v in enumerate(auc[name])]
+    else:
+        cells = ["not yet trained"] + [""] * 5
+    note = " (the full run's bytes: the filter drops no frame here)" if os.path.exists(f"{root}/{name}/same-as-full.txt") else ""
+    rows.append(f"| {label} | {data} | {ls} | {ld} | {lf} | " + " | ".join(cells) + f" | {name}{note} |")
+table = (f"Pretraining ablations (the paper's layout), {steps} steps each, evaluated on val-tumvie "
+         "(AUC in %, EI-Nexus and SuperGlue conventions; best in bold):\n\n" + "\n".join(rows) + "\n")
+tmp = f"{root}/ablations.md.tmp"
+open(tmp, "w").write(table)
+os.replace(tmp, f"{root}/ablations.md")
 print(table)
 PY

@@ -34,8 +34,9 @@ json pretrain_config_defaults() {
                {"crop", 256},
                {"flips", true},
                {"laplacian", {{"enabled", true}, {"threshold", 100.0}}}};
-  // objective "kl-hinge" (A5) or "einexus-regression" (B 3.1: score MSE and descriptor MAE on
-  // event pixels, the ablation; kl_weight and hinge_weight then weight those two).
+  // objective "kl-hinge" (A5), "einexus-regression" (B 3.1: score MSE and descriptor MAE on event
+  // pixels, the ablation) or "kl-regression" (KL and the MAE); kl_weight weights the score term and
+  // hinge_weight the descriptor term, whichever they are.
   j["loss"] = {{"objective", "kl-hinge"}, {"latent", true}, {"latent_weight", 1.0}, {"kl_weight", 1.0},
                {"hinge_weight", 1.0},     {"tau", 1.0},     {"margin", 0.2},        {"radius", 1},
                {"max_pixels", 4096}};
@@ -46,12 +47,13 @@ json pretrain_config_defaults() {
 PretrainObjective pretrain_objective_from_name(const std::string& n) {
   if (n == "kl-hinge") return PretrainObjective::kKlHinge;
   if (n == "einexus-regression") return PretrainObjective::kEiNexusRegression;
-  fail("config", "'loss.objective' = '", n, "' (expected kl-hinge or einexus-regression)");
+  if (n == "kl-regression") return PretrainObjective::kKlRegression;
+  fail("config", "'loss.objective' = '", n, "' (expected kl-hinge, einexus-regression or kl-regression)");
 }
 
 std::vector<std::string> PretrainStage::loss_names() const {
-  if (loss_.objective == PretrainObjective::kKlHinge) return {"loss", "latent", "kl", "hinge", "event_cells"};
-  return {"loss", "latent", "score_mse", "desc_mae", "event_cells"};
+  return {"loss", "latent", uses_kl(loss_.objective) ? "kl" : "score_mse",
+          uses_hinge(loss_.objective) ? "hinge" : "desc_mae", "event_cells"};
 }
 
 void PretrainLossOptions::check() const {
@@ -183,23 +185,34 @@ PretrainLosses pretrain_objective(nn::EventBranch& net, const PretrainTargets& b
   ag::Var score, desc;
   const double cells = std::accumulate(b.cell_mask.data(), b.cell_mask.data() + b.cell_mask.numel(), 0.0);
   r.latent_count = cells;
-  if (o.objective == PretrainObjective::kKlHinge) {
-    score = score_kl_loss(out.logits, b.t_logits, b.cell_mask, o.tau);
-    const Tensor t_desc = ag::l2_normalize_channels(ag::constant(b.t_desc)).value();
-    desc = descriptor_hinge_loss(ag::l2_normalize_channels(out.descriptors), t_desc, b.cell_mask, o.margin, o.radius);
-    r.score_count = r.desc_count = cells;
-  } else {  // EI-Nexus' regression losses on the event pixels (B 3.1)
+  const bool kl = uses_kl(o.objective), hinge = uses_hinge(o.objective);
+  Tensor pm;  // B 3.1's terms are on the event pixels: the input's mask channel
+  double pixels = 0, sampled = 0;
+  if (!kl || !hinge) {
     const int64_t B = b.x.shape()[0], C = b.x.shape()[1], H = b.x.shape()[2], W = b.x.shape()[3];
-    Tensor pm({B, 1, H, W});
+    pm = Tensor({B, 1, H, W});
     for (int64_t n = 0; n < B; ++n) {
       std::copy(b.x.data() + ((n * C) + C - 1) * H * W, b.x.data() + (n * C + C) * H * W, pm.data() + n * H * W);
       double px = 0;  // the MAE's per-image sample: at most max_pixels of the event pixels
       for (int64_t i = 0; i < H * W; ++i) px += pm[n * H * W + i] > 0 ? 1 : 0;
-      r.score_count += px;
-      r.desc_count += o.max_pixels > 0 ? std::min(px, static_cast<double>(o.max_pixels)) : px;
+      pixels += px;
+      sampled += o.max_pixels > 0 ? std::min(px, static_cast<double>(o.max_pixels)) : px;
     }
+  }
+  if (kl) {
+    score = score_kl_loss(out.logits, b.t_logits, b.cell_mask, o.tau);
+    r.score_count = cells;
+  } else {
     score = score_mse_loss(out.logits, b.t_logits, pm);
+    r.score_count = pixels;
+  }
+  if (hinge) {
+    const Tensor t_desc = ag::l2_normalize_channels(ag::constant(b.t_desc)).value();
+    desc = descriptor_hinge_loss(ag::l2_normalize_channels(out.descriptors), t_desc, b.cell_mask, o.margin, o.radius);
+    r.desc_count = cells;
+  } else {
     desc = descriptor_mae_loss(out.descriptors, b.t_desc, pm, o.max_pixels);
+    r.desc_count = sampled;
   }
   r.score_term = score;
   r.desc_term = desc;

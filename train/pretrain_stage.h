@@ -22,11 +22,17 @@ namespace evn::train {
 
 nlohmann::ordered_json pretrain_config_defaults();
 
-enum class PretrainObjective { kKlHinge, kEiNexusRegression };
-PretrainObjective pretrain_objective_from_name(const std::string& name);  // "kl-hinge", "einexus-regression"
+// The score term and the descriptor term of each objective: kKlHinge the method's (A5: KL, hinge),
+// kEiNexusRegression B 3.1's (MSE, MAE), kKlRegression the KL with B 3.1's MAE (the paper's
+// pretraining-ablation row 1).
+enum class PretrainObjective { kKlHinge, kEiNexusRegression, kKlRegression };
+// "kl-hinge", "einexus-regression", "kl-regression"
+PretrainObjective pretrain_objective_from_name(const std::string& name);
+inline bool uses_kl(PretrainObjective o) { return o != PretrainObjective::kEiNexusRegression; }
+inline bool uses_hinge(PretrainObjective o) { return o == PretrainObjective::kKlHinge; }
 
-// The pretraining objectives' weights and constants (config "loss"). With kEiNexusRegression the
-// score and descriptor terms are B 3.1's MSE and MAE, weighted by kl_weight and hinge_weight.
+// The pretraining objectives' weights and constants (config "loss"). kl_weight weights the score
+// term and hinge_weight the descriptor term, whichever loss each is (MSE, MAE under B 3.1).
 struct PretrainLossOptions {
   PretrainObjective objective = PretrainObjective::kKlHinge;
   int64_t max_pixels = 4096;  // einexus-regression: event pixels per image in the descriptor MAE

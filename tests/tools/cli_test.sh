@@ -80,6 +80,35 @@ t = sum(r['forward_s'] + r['backward_s'] for r in rows)
 assert 0 < t <= sum(j['seconds_all']) / len(j['seconds_all']) * 1.001 + 1e-4, (t, j['seconds_all'])
 assert j['profile_outside_ops_s'] >= -1e-4, j['profile_outside_ops_s']
 " "$work/pstep.json" || { cat "$work/pstep.json"; exit 1; }
+# The paper's main results table (scripts/main_results.sh) over a DAVIS-like and the TUM-VIE-like
+# benchmark above, with the branches just trained: every row and benchmark in both conventions, the
+# pretrained row on val-tumvie equal to pt/eval's own run, the baselines not the branch.
+"$bin" simulate --rig davis --seconds 0.4 --tasks 1 --task-offset 1 --window-us 30000 --textures baboon.jpg,board.jpg \
+  --oracle-frames --no-depth --quiet --out "$work/mr/val-davis" > /dev/null
+ln -s "$work/pt/val" "$work/mr/val-tumvie"
+IMAGE_WEIGHTS="$work/sp_init.safetensors" PRETRAINED="$work/pt/run/best.safetensors" ADAPTED="$work/sd/run/best.safetensors" \
+  EVAL_ARGS="--top-k 100" EVN_BIN="$bin" bash "$src/scripts/main_results.sh" "$work/mr" "$work/mrout" 2 > "$work/mr.txt" 2>&1 \
+  || { cat "$work/mr.txt"; exit 1; }
+/usr/bin/python3 -c "
+import csv, json, sys
+out, direct = sys.argv[1], sys.argv[2]
+rows = list(csv.DictReader(open(out + '/main_results.csv')))
+assert len(rows) == 16, len(rows)
+assert {r['row'] for r in rows} == {'pseudo-image', 'pretrained', 'tumvie-ft', 'oracle-frame'}, rows
+p = json.load(open(direct + '/summary.json'))['groups']['pooled']
+for r in rows:
+    if r['row'] == 'pretrained' and r['benchmark'] == 'val-tumvie':
+        want = p['auc_einexus'] if r['convention'] == 'einexus' else p['auc_superglue']
+        got = [float(r[k]) for k in ('auc5', 'auc10', 'auc20')]
+        assert all(abs(g - round(100 * w, 2)) < 1e-9 for g, w in zip(got, want)), (got, want)
+        assert float(r['mean_matches']) == p['mean_matches'] > 0 and int(r['pairs']) == p['pairs'] == 4, (r, p)
+# The baselines and the branch are different methods: their match counts differ (the two branches
+# here, barely trained, may agree).
+for b in ('val-davis', 'val-tumvie'):
+    m = {r['row']: r['mean_matches'] for r in rows if r['benchmark'] == b}
+    assert len({m['pseudo-image'], m['pretrained'], m['oracle-frame']}) == 3, (b, m)
+assert 'Sensor Relation' in open(out + '/main_results.md').read()
+" "$work/mrout" "$work/pt/eval" || { cat "$work/mrout/main_results.csv"; exit 1; }
 # The train-step benchmark in lean activation memory: the mode is reported, a bad one named.
 "$bin" bench step --batch 2 --height 64 --width 64 --steps 1 --threads 2 --precision bf16 --memory lean --json \
   > "$work/lean.json" 2> "$work/lean.err" || { cat "$work/lean.err"; exit 1; }

@@ -337,3 +337,30 @@ TEST(PretrainStage, EiNexusRegressionAblationLearns) {
   }
   EXPECT_LT(last, 0.7 * first);
 }
+
+// The paper's ablation row 1 (KL score term, B 3.1's descriptor MAE) is the two objectives' terms
+// put together: on the same network and batch its score term is kl-hinge's KL and its descriptor
+// term is einexus-regression's MAE, bit for bit, and the total adds them to the latent term.
+TEST(PretrainStage, KlRegressionTakesEachTermFromItsObjective) {
+  if (!fs::is_directory(photo_directory())) GTEST_SKIP() << "photo directory " << photo_directory() << " missing";
+  const TinyCorpus corpus;
+  auto losses = [&](const std::string& objective, std::vector<std::string>* names) {
+    auto c = corpus.config();
+    c["loss"]["objective"] = objective;
+    PretrainStage stage(c, random_teacher(), {});
+    if (names) *names = stage.loss_names();
+    stage.model().train();
+    return stage.train_step(*stage.make_batch(2));
+  };
+  std::vector<std::string> names;
+  const std::vector<double> mixed = losses("kl-regression", &names);
+  EXPECT_EQ(names, (std::vector<std::string>{"loss", "latent", "kl", "desc_mae", "event_cells"}));
+  const std::vector<double> klh = losses("kl-hinge", nullptr), reg = losses("einexus-regression", nullptr);
+  EXPECT_EQ(mixed[1], klh[1]);  // the latent term
+  EXPECT_EQ(mixed[2], klh[2]);  // KL
+  EXPECT_EQ(mixed[3], reg[3]);  // MAE
+  EXPECT_NE(klh[3], reg[3]);    // the hinge and the MAE differ, so the check above picks one
+  EXPECT_NE(klh[2], reg[2]);
+  EXPECT_GT(mixed[1], 0.0);
+  EXPECT_NEAR(mixed[0], mixed[1] + mixed[2] + mixed[3], 1e-6 * mixed[0]);
+}
