@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <numeric>
 #include <vector>
 
 #include "core/error.h"
@@ -202,6 +203,42 @@ class Hdf5Reader : public EventReader {
     // Binary search within the millisecond (or the whole file).
     return first_at_or_after(lo, hi, t_us, [&](int64_t i) { return time_at(i); });
   }
+  // seek() for every time, in one pass over the timestamps when the file has no ms_to_idx.
+  std::vector<int64_t> seek_all(const std::vector<int64_t>& t_us) const {
+    std::vector<int64_t> out(t_us.size(), n_);
+    if (ms_ && ms_->n > 0) {
+      for (size_t q = 0; q < t_us.size(); ++q) out[q] = seek(t_us[q]);
+      return out;
+    }
+    std::vector<size_t> order(t_us.size());
+    std::iota(order.begin(), order.end(), size_t{0});
+    std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) { return t_us[a] < t_us[b]; });
+    constexpr int64_t kBlock = 1 << 16;  // rows per read: whole chunks of our writers' layouts
+    std::vector<double> rows;
+    std::vector<int64_t> ts;
+    size_t q = 0;
+    int64_t prev = INT64_MIN;
+    for (int64_t start = 0; start < n_ && q < order.size(); start += kBlock) {
+      const int64_t cnt = std::min(kBlock, n_ - start);
+      ts.resize(static_cast<size_t>(cnt));
+      if (mvsec_) {
+        rows.resize(static_cast<size_t>(cnt) * 4);
+        mvsec_->read(start, cnt, rows.data(), H5T_NATIVE_DOUBLE);
+        for (int64_t k = 0; k < cnt; ++k) ts[static_cast<size_t>(k)] = std::llround(rows[4 * static_cast<size_t>(k) + 2] * 1e6);
+      } else {
+        t_->read(start, cnt, ts.data(), H5T_NATIVE_INT64);
+        for (int64_t& v : ts) v += t_offset_;
+      }
+      for (int64_t k = 0; k < cnt && q < order.size(); ++k) {
+        const int64_t t = ts[static_cast<size_t>(k)];
+        if (t < prev)
+          fail("hdf5", info_.path, ": time goes backwards at event ", start + k, ": ", t, " us after ", prev, " us");
+        prev = t;
+        for (; q < order.size() && t_us[order[q]] <= t; ++q) out[order[q]] = start + k;
+      }
+    }
+    return out;
+  }
   void set_position(int64_t i) { next_ = std::clamp<int64_t>(i, 0, n_); }
   int64_t size() const { return n_; }
 
@@ -283,9 +320,8 @@ bool hdf5_blosc_available() {
 
 std::unique_ptr<EventReader> open_hdf5_events(const std::string& path) { return std::make_unique<Hdf5Reader>(path); }
 
-EventStream read_hdf5_window(const std::string& path, int64_t t0, int64_t t1) {
-  Hdf5Reader r(path);
-  const int64_t a = r.seek(t0), b = t1 == INT64_MAX ? r.size() : r.seek(t1);
+namespace {
+EventStream read_rows(Hdf5Reader& r, int64_t a, int64_t b) {
   r.set_position(a);
   EventStream out;
   out.reserve(static_cast<size_t>(std::max<int64_t>(0, b - a)));
@@ -293,6 +329,24 @@ EventStream read_hdf5_window(const std::string& path, int64_t t0, int64_t t1) {
   out.width = r.info().width;
   out.height = r.info().height;
   return out;
+}
+}  // namespace
+
+EventStream read_hdf5_window(const std::string& path, int64_t t0, int64_t t1) {
+  Hdf5Reader r(path);
+  const int64_t a = r.seek(t0), b = t1 == INT64_MAX ? r.size() : r.seek(t1);
+  return read_rows(r, a, b);
+}
+
+std::vector<int64_t> hdf5_first_events_at_or_after(const std::string& path, const std::vector<int64_t>& t_us) {
+  return Hdf5Reader(path).seek_all(t_us);
+}
+
+EventStream read_hdf5_rows(const std::string& path, int64_t begin, int64_t end) {
+  Hdf5Reader r(path);
+  if (begin < 0 || begin > end || end > r.size())
+    fail("hdf5", path, ": events [", begin, ", ", end, ") requested of ", r.size());
+  return read_rows(r, begin, end);
 }
 
 namespace {

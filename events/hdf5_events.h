@@ -18,6 +18,13 @@ namespace evn::events {
 // Seeks with ms_to_idx (or a binary search on t) to the first event with t >= t0, then reads
 // while t < t1: only the window's chunks are read.
 EventStream read_hdf5_window(const std::string& path, int64_t t0, int64_t t1);
+// For each time (us, any order), the index of the first event with t >= it (the event count when
+// none): read_hdf5_window's seek for many windows in one pass. Without ms_to_idx (the MVSEC layout)
+// a seek is a binary search whose ~20 probes each decode a compressed chunk; this pass decodes each
+// chunk up to the last time once. Times going backwards in the file throw, naming the event.
+std::vector<int64_t> hdf5_first_events_at_or_after(const std::string& path, const std::vector<int64_t>& t_us);
+// Events [begin, end) by index (0 <= begin <= end <= count, else it throws).
+EventStream read_hdf5_rows(const std::string& path, int64_t begin, int64_t end);
 
 bool hdf5_blosc_available();  // the Blosc filter plugin (32001) can be loaded
 

@@ -62,6 +62,7 @@ class AlignedPairs {
   struct Entry {
     int sequence;
     int64_t frame, t_us;
+    int64_t ev_begin = 0, ev_end = 0;  // MVSEC layout: the window's events by index, found at indexing
   };
   AlignedPairOptions o_;
   std::vector<Sequence> seqs_;

@@ -198,6 +198,60 @@ TEST(Hdf5, MvsecLayout) {
   std::filesystem::remove(p);
 }
 
+// Many seeks in one pass: for every time (in any order, before the first event, on event times,
+// between them, after the last) the index std::lower_bound gives on the timestamps, and the window
+// it bounds equal to read_hdf5_window's, on a compressed MVSEC-layout file of 3 blocks (repeated
+// timestamps straddling the block edges) and on our TUM-VIE layout (ms_to_idx); backwards time throws.
+TEST(Hdf5, FirstEventsAtOrAfterEqualLowerBoundAndTheWindowSeek) {
+  EventStream ev = synthetic(150000, 346, 260, 5);
+  for (size_t i = 0; i < ev.size(); ++i) ev.t[i] = 1000 + static_cast<int64_t>(i / 3) * 7;  // runs of 3 equal times
+  const std::string mv = tmp("seek_all_data.hdf5"), gt = tmp("seek_all_gt.hdf5"), tv = tmp("seek_all.h5");
+  MvsecFrames fr;
+  fr.width = 346;
+  fr.height = 260;
+  write_mvsec_hdf5(mv, gt, ev, fr, 1);
+  Hdf5WriteOptions wo;
+  wo.gzip_level = 1;
+  write_hdf5_events(tv, ev, wo);
+  Rng rng(3);
+  std::vector<int64_t> q = {INT64_MIN / 2, 0, 999, 1000, 1001, ev.t[65535], ev.t[65536], ev.t[131071] + 1,
+                            ev.t.back(), ev.t.back() + 1, INT64_MAX / 2};
+  for (int k = 0; k < 40; ++k) q.push_back(500 + static_cast<int64_t>(rng.below(static_cast<uint64_t>(ev.t.back()))));
+  for (const std::string& f : {mv, tv}) {
+    const std::vector<int64_t> got = hdf5_first_events_at_or_after(f, q);
+    ASSERT_EQ(got.size(), q.size());
+    for (size_t k = 0; k < q.size(); ++k) {
+      const int64_t want = std::lower_bound(ev.t.begin(), ev.t.end(), q[k]) - ev.t.begin();
+      EXPECT_EQ(got[k], want) << f << " t " << q[k];
+    }
+    for (size_t k = 0; k + 1 < q.size(); k += 2) {
+      const int64_t t0 = std::min(q[k], q[k + 1]), t1 = std::max(q[k], q[k + 1]);
+      const std::vector<int64_t> b = hdf5_first_events_at_or_after(f, {t0, t1});
+      const EventStream a = read_hdf5_rows(f, b[0], b[1]), w = read_hdf5_window(f, t0, t1);
+      ASSERT_EQ(a.size(), w.size()) << f << " [" << t0 << ", " << t1 << ")";
+      EXPECT_TRUE(a.t == w.t && a.x == w.x && a.y == w.y && a.p == w.p) << f;
+    }
+    EXPECT_THROW(read_hdf5_rows(f, 5, 4), Error);
+    EXPECT_THROW(read_hdf5_rows(f, 0, static_cast<int64_t>(ev.size()) + 1), Error);
+  }
+  // Time going backwards in an MVSEC file (our writer refuses such streams: raw rows here): the
+  // pass names the event.
+  std::swap(ev.t[70000], ev.t[70010]);
+  std::vector<double> rows;
+  for (size_t i = 0; i < ev.size(); ++i) rows.insert(rows.end(), {double(ev.x[i]), double(ev.y[i]), ev.t[i] * 1e-6, double(ev.p[i])});
+  hid_t f = H5Fcreate(mv.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT);
+  for (const char* g : {"/davis", "/davis/left"}) H5Gclose(H5Gcreate2(f, g, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT));
+  dataset(f, "/davis/left/events", H5T_NATIVE_DOUBLE, rows, false, {ev.size(), 4});
+  H5Fclose(f);
+  try {
+    hdf5_first_events_at_or_after(mv, {ev.t.back()});
+    ADD_FAILURE() << "no error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("time goes backwards at event 70001"), std::string::npos) << e.what();
+  }
+  for (const std::string& f : {mv, gt, tv}) std::filesystem::remove(f);
+}
+
 TEST(Hdf5, MissingDatasetsAndBadValuesGiveClearErrors) {
   const std::string p = tmp("bad.h5");
   hid_t f = H5Fcreate(p.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT);
