@@ -55,6 +55,9 @@ class TargetSequences {
     int ev_w = 0, ev_h = 0;
     std::vector<int64_t> frame_t;
     std::vector<std::string> images;  // TUM-VIE: the sorted image files
+    // MVSEC layout (no ms_to_idx): frame k's slice is events [window[2k], window[2k+1]), found in
+    // one pass at indexing instead of a chunk-decoding binary search per sample.
+    std::vector<int64_t> window;
   };
   struct Slice {
     int sequence;

@@ -262,6 +262,12 @@ TEST(TargetSequences, MvsecLayoutSlicesGapsAndErrors) {
   ASSERT_EQ(ev.size(), 30u);
   EXPECT_EQ(ev.t.front(), 30'000);
   EXPECT_EQ(ev.t.back(), 88'000);
+  // Every slice (its range found at indexing) holds the events the window seek reads.
+  for (int64_t k = 1; k < 6; ++k) {
+    s.event_frame = k;
+    const int64_t t = 50'000 + 40'000 * k;
+    EXPECT_EQ(data.events(s).t, events::read_hdf5_window(root + "/a_data.hdf5", t - 60'000, t).t) << "frame " << k;
+  }
   const cv::Mat f = data.frame(0, 2);
   EXPECT_EQ(f.cols, 24);
   EXPECT_EQ(f.at<uint8_t>(0, 1), (13 + 2) % 256);
