@@ -6,7 +6,8 @@
 # pretrained branch, the shipped TUM-VIE-like adaptation, and the oracle frame (the teacher on a
 # frame rendered in the event camera's place: the upper bound the paper does not have).
 # Each (row, benchmark) runs `evnexus eval` once into OUT/<benchmark>/<row>/ (skipped when its
-# summary.json exists, so a rerun resumes), then OUT/main_results.{md,csv,json} are written.
+# summary.json exists, so a rerun resumes), then OUT/main_results.{md,csv,json} are written, and
+# OUT/<benchmark>/pose_error_curves.png with every method's curve (`evnexus eval-curves`).
 # Usage: scripts/main_results.sh CORPUS OUT [THREADS]
 #   PRETRAINED=W, ADAPTED=W: other event-branch weights for those rows (default the shipped ones);
 #   IMAGE_WEIGHTS=W: another teacher (default eval's, the shipped one); EVAL_ARGS: more eval flags.
@@ -39,6 +40,11 @@ for b in val-davis val-tumvie; do
     # shellcheck disable=SC2086  # the row's arguments are words
     "$bin" eval --benchmark "$corpus/$b" ${args[$row]} "${extra[@]}" --threads "$threads" --plots 1 --out "$dir" > /dev/null
   done
+done
+for b in val-davis val-tumvie; do  # every method's pose-error curve on one picture per benchmark
+  "$bin" eval-curves --results "pseudo-image=$out/$b/pseudo-image/results.csv" --results "pretrained=$out/$b/pretrained/results.csv" \
+    --results "tumvie-ft=$out/$b/tumvie-ft/results.csv" --results "oracle-frame=$out/$b/oracle-frame/results.csv" \
+    --out "$out/$b/pose_error_curves.png" > /dev/null
 done
 /usr/bin/python3 - "$out" "$pretrained" "$adapted" <<'PY'
 import csv, json, os, sys

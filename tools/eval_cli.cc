@@ -164,7 +164,10 @@ Result evaluate_pair(const Pair& p, const nlohmann::json& t, Networks& nets, con
 }
 
 // The recall curve of pose errors up to 30 degrees, one polyline per group, as a PNG.
-void plot_curves(const std::string& path, const std::map<std::string, std::vector<double>>& groups) {
+// Cumulative pose-error curves, one per (name, errors in degrees; non-finite: a failed pose), in order;
+// "pooled" (or every line, with bold) drawn thick.
+void plot_curves(const std::string& path, const std::vector<std::pair<std::string, std::vector<double>>>& groups,
+                 bool bold = false) {
   const int W = 640, H = 420, L = 60, B = 50, T = 20, R = 160;
   cv::Mat c(H, W, CV_8UC3, cv::Scalar(255, 255, 255));
   auto px = [&](double e, double r) {
@@ -193,7 +196,7 @@ void plot_curves(const std::string& path, const std::map<std::string, std::vecto
     }
     const double last = pts.empty() ? 0 : (H - B - pts.back().y) / static_cast<double>(H - B - T);
     pts.push_back(px(30, last));
-    cv::polylines(c, pts, false, col, name == "pooled" ? 2 : 1, cv::LINE_AA);
+    cv::polylines(c, pts, false, col, bold || name == "pooled" ? 2 : 1, cv::LINE_AA);
     cv::putText(c, name, cv::Point(W - R + 10, T + 18 * (k + 1)), cv::FONT_HERSHEY_SIMPLEX, 0.45, col);
     ++k;
   }
@@ -369,13 +372,78 @@ int run_eval(const EvalArgs& a) {
     write_file_atomic(a.out + "/results.csv", csv.data(), csv.size());
     const std::string js = summary.dump(2) + "\n";
     write_file_atomic(a.out + "/summary.json", js.data(), js.size());
-    plot_curves(a.out + "/pose_error_curves.png", groups);
+    plot_curves(a.out + "/pose_error_curves.png", {groups.begin(), groups.end()});
     std::printf("wrote %s/{results.csv, summary.json, pose_error_curves.png, plots/}\n", a.out.c_str());
   }
   return 0;
 }
 
+// err_deg of every row of an eval results.csv (failures as written: inf or nan).
+std::vector<double> read_result_errors(const std::string& path) {
+  const std::vector<char> bytes = read_file(path);
+  std::stringstream in(std::string(bytes.begin(), bytes.end()));
+  std::string line;
+  if (!std::getline(in, line)) fail("eval-curves", path, ": empty (expected evnexus eval's results.csv)");
+  std::vector<std::string> head;
+  for (std::stringstream hs(line); std::getline(hs, line, ',');) head.push_back(line);
+  const auto col = std::find(head.begin(), head.end(), "err_deg");
+  if (col == head.end()) fail("eval-curves", path, ": no err_deg column in the header (expected evnexus eval's results.csv)");
+  const size_t c = static_cast<size_t>(col - head.begin());
+  std::vector<double> errs;
+  for (int64_t row = 2; std::getline(in, line); ++row) {
+    if (line.empty()) continue;
+    std::vector<std::string> cells;
+    for (std::stringstream ls(line); std::getline(ls, line, ',');) cells.push_back(line);
+    if (cells.size() != head.size())
+      fail("eval-curves", path, ": line ", row, " has ", cells.size(), " fields, the header ", head.size());
+    char* end = nullptr;
+    const double v = std::strtod(cells[c].c_str(), &end);
+    if (end == cells[c].c_str() || *end != '\0' || v < 0)
+      fail("eval-curves", path, ": line ", row, ": err_deg '", cells[c], "' is not a pose error in degrees (or inf/nan)");
+    errs.push_back(v);
+  }
+  if (errs.empty()) fail("eval-curves", path, ": no result rows");
+  return errs;
+}
+
+struct CurvesArgs {
+  std::vector<std::string> results;
+  std::string out;
+};
+
+int run_eval_curves(const CurvesArgs& a) {
+  std::vector<std::pair<std::string, std::vector<double>>> groups;
+  std::printf("%-28s %6s %7s | %6s %6s %6s | %6s %6s %6s\n", "label", "pairs", "fail", "AUC5", "AUC10", "AUC20", "sg@5",
+              "sg@10", "sg@20");
+  for (const std::string& r : a.results) {
+    const size_t eq = r.find('=');
+    if (eq == std::string::npos || eq == 0 || eq + 1 == r.size())
+      fail("eval-curves", "--results '", r, "': expected LABEL=RESULTS_CSV");
+    const std::string label = r.substr(0, eq);
+    std::vector<double> errs = read_result_errors(r.substr(eq + 1));
+    const auto ei = geometry::pose_auc(errs, {5, 10, 20}, true), sg = geometry::pose_auc(errs, {5, 10, 20}, false);
+    const auto fails = std::count_if(errs.begin(), errs.end(), [](double e) { return !std::isfinite(e); });
+    std::printf("%-28s %6zu %7lld | %6.2f %6.2f %6.2f | %6.2f %6.2f %6.2f\n", label.c_str(), errs.size(),
+                static_cast<long long>(fails), 100 * ei[0], 100 * ei[1], 100 * ei[2], 100 * sg[0], 100 * sg[1], 100 * sg[2]);
+    char legend[96];
+    std::snprintf(legend, sizeof legend, "%s %.2f", label.c_str(), 100 * ei[2]);
+    groups.emplace_back(legend, std::move(errs));
+  }
+  plot_curves(a.out, groups, true);
+  std::printf("wrote %s (legend: label and AUC@20 in %%, EI-Nexus convention)\n", a.out.c_str());
+  return 0;
+}
+
 }  // namespace
+
+void add_eval_curves_command(CLI::App& app, int& rc) {
+  auto a = std::make_shared<CurvesArgs>();
+  auto* c = app.add_subcommand("eval-curves", "Pose-error curves of several evaluations on one PNG (one line per "
+                                              "results.csv of evnexus eval, pooled), with their AUC@5/10/20 as a table");
+  c->add_option("--results", a->results, "LABEL=RESULTS_CSV, once per line drawn, in legend order")->required();
+  c->add_option("--out", a->out, "the PNG to write")->required();
+  c->callback([a, &rc] { rc = run_eval_curves(*a); });
+}
 
 void add_eval_command(CLI::App& app, int& rc) {
   auto a = std::make_shared<EvalArgs>();

@@ -572,6 +572,7 @@ int main(int argc, char** argv) {
   evn::tools::add_infer_bench(bench, rc);
   evn::tools::add_convergence_bench(bench, rc);
   evn::tools::add_eval_command(app, rc);
+  evn::tools::add_eval_curves_command(app, rc);
   evn::tools::add_demo_command(app, rc);
 
   try {

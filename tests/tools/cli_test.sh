@@ -109,6 +109,12 @@ for b in ('val-davis', 'val-tumvie'):
     assert len({m['pseudo-image'], m['pretrained'], m['oracle-frame']}) == 3, (b, m)
 assert 'Sensor Relation' in open(out + '/main_results.md').read()
 " "$work/mrout" "$work/pt/eval" || { cat "$work/mrout/main_results.csv"; exit 1; }
+test -s "$work/mrout/val-davis/pose_error_curves.png" && test -s "$work/mrout/val-tumvie/pose_error_curves.png"
+# eval-curves names a file that is not a results.csv, and a --results without a label.
+if "$bin" eval-curves --results "x=$work/mrout/main_results.csv" --out "$work/c.png" 2> "$work/curves.err"; then exit 1; fi
+grep -q "main_results.csv: no err_deg column" "$work/curves.err" || { cat "$work/curves.err"; exit 1; }
+if "$bin" eval-curves --results "$work/pt/eval/results.csv" --out "$work/c.png" 2> "$work/curves.err"; then exit 1; fi
+grep -q "expected LABEL=RESULTS_CSV" "$work/curves.err" || { cat "$work/curves.err"; exit 1; }
 # The train-step benchmark in lean activation memory: the mode is reported, a bad one named.
 "$bin" bench step --batch 2 --height 64 --width 64 --steps 1 --threads 2 --precision bf16 --memory lean --json \
   > "$work/lean.json" 2> "$work/lean.err" || { cat "$work/lean.err"; exit 1; }
