@@ -20,6 +20,7 @@
 
 #include "core/error.h"
 #include "core/file_io.h"
+#include "tools/eval_cli.h"
 #include "tools/model_cli.h"
 
 extern char** environ;
@@ -348,8 +349,22 @@ int run(const DemoArgs& a) {
     }
     results["rows"].push_back(jr);
   }
-  std::printf("\n[demo] pictures: match plots in %s/eval-*/plots/, pose-error curves in %s/eval-*/pose_error_curves.png, "
-              "the run's curves in %s/loss.png and validation.png\n", out.c_str(), out.c_str(), run_dir.c_str());
+  // Every evaluated row's pose-error curve on one picture, in the table's order.
+  std::vector<std::pair<std::string, std::string>> curves;
+  for (size_t i : order)
+    if (!rows[i].pooled.is_null()) {
+      std::string label = rows[i].name;  // short, for the legend
+      for (const auto& [prefix, shortname] : {std::pair<const char*, const char*>{"pseudo-image", "pseudo-image"},
+                                             {"pretrained", "pretrained"}, {"adapted now", "adapted now"},
+                                             {"shipped", "shipped ft."}})
+        if (label.rfind(prefix, 0) == 0) label = shortname;
+      curves.emplace_back(label, rows[i].dir + "/results.csv");
+    }
+  write_pose_error_curves(out + "/pose_error_curves.png", curves);
+  results["pose_error_curves"] = out + "/pose_error_curves.png";
+  std::printf("\n[demo] pictures: every method's pose-error curve in %s/pose_error_curves.png, match plots in "
+              "%s/eval-*/plots/, each method's curves per sequence in %s/eval-*/pose_error_curves.png, the run's curves "
+              "in %s/loss.png and validation.png\n", out.c_str(), out.c_str(), out.c_str(), run_dir.c_str());
   const std::string js = results.dump(2) + "\n";
   write_file_atomic(out + "/results.json", js.data(), js.size());
   write_file_atomic(out + "/results.md", md.data(), md.size());

@@ -412,29 +412,39 @@ struct CurvesArgs {
 };
 
 int run_eval_curves(const CurvesArgs& a) {
-  std::vector<std::pair<std::string, std::vector<double>>> groups;
-  std::printf("%-28s %6s %7s | %6s %6s %6s | %6s %6s %6s\n", "label", "pairs", "fail", "AUC5", "AUC10", "AUC20", "sg@5",
-              "sg@10", "sg@20");
+  std::vector<std::pair<std::string, std::string>> results;
   for (const std::string& r : a.results) {
     const size_t eq = r.find('=');
     if (eq == std::string::npos || eq == 0 || eq + 1 == r.size())
       fail("eval-curves", "--results '", r, "': expected LABEL=RESULTS_CSV");
-    const std::string label = r.substr(0, eq);
-    std::vector<double> errs = read_result_errors(r.substr(eq + 1));
-    const auto ei = geometry::pose_auc(errs, {5, 10, 20}, true), sg = geometry::pose_auc(errs, {5, 10, 20}, false);
-    const auto fails = std::count_if(errs.begin(), errs.end(), [](double e) { return !std::isfinite(e); });
-    std::printf("%-28s %6zu %7lld | %6.2f %6.2f %6.2f | %6.2f %6.2f %6.2f\n", label.c_str(), errs.size(),
-                static_cast<long long>(fails), 100 * ei[0], 100 * ei[1], 100 * ei[2], 100 * sg[0], 100 * sg[1], 100 * sg[2]);
-    char legend[96];
-    std::snprintf(legend, sizeof legend, "%s %.2f", label.c_str(), 100 * ei[2]);
-    groups.emplace_back(legend, std::move(errs));
+    results.emplace_back(r.substr(0, eq), r.substr(eq + 1));
   }
-  plot_curves(a.out, groups, true);
+  write_pose_error_curves(a.out, results, true);
   std::printf("wrote %s (legend: label and AUC@20 in %%, EI-Nexus convention)\n", a.out.c_str());
   return 0;
 }
 
 }  // namespace
+
+void write_pose_error_curves(const std::string& png, const std::vector<std::pair<std::string, std::string>>& results,
+                             bool print_table) {
+  std::vector<std::pair<std::string, std::vector<double>>> groups;
+  if (print_table)
+    std::printf("%-28s %6s %7s | %6s %6s %6s | %6s %6s %6s\n", "label", "pairs", "fail", "AUC5", "AUC10", "AUC20", "sg@5",
+                "sg@10", "sg@20");
+  for (const auto& [label, csv] : results) {
+    std::vector<double> errs = read_result_errors(csv);
+    const auto ei = geometry::pose_auc(errs, {5, 10, 20}, true), sg = geometry::pose_auc(errs, {5, 10, 20}, false);
+    const auto fails = std::count_if(errs.begin(), errs.end(), [](double e) { return !std::isfinite(e); });
+    if (print_table)
+      std::printf("%-28s %6zu %7lld | %6.2f %6.2f %6.2f | %6.2f %6.2f %6.2f\n", label.c_str(), errs.size(),
+                  static_cast<long long>(fails), 100 * ei[0], 100 * ei[1], 100 * ei[2], 100 * sg[0], 100 * sg[1], 100 * sg[2]);
+    char legend[96];
+    std::snprintf(legend, sizeof legend, "%s %.2f", label.c_str(), 100 * ei[2]);
+    groups.emplace_back(legend, std::move(errs));
+  }
+  plot_curves(png, groups, true);
+}
 
 void add_eval_curves_command(CLI::App& app, int& rc) {
   auto a = std::make_shared<CurvesArgs>();

@@ -26,6 +26,8 @@ for d in eval-pseudo-image eval-pretrained eval-adapted; do
   test -s "$work/demo/$d/pose_error_curves.png" || fail "$d: no pose-error curves"
 done
 ls "$work/demo/eval-adapted/plots/"*.png > /dev/null || fail "no match plots"
+test -s "$work/demo/pose_error_curves.png" || fail "no pose-error curves of every method"
+grep -q "every method's pose-error curve in $work/demo/pose_error_curves.png" "$work/demo.txt" || fail "the curves' path is not printed"
 /usr/bin/python3 - "$work/demo" <<'PY' || fail "results.json"
 import json, sys
 r = json.load(open(sys.argv[1] + "/results.json"))
