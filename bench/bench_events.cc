@@ -9,6 +9,7 @@
 
 #include "core/parallel.h"
 #include "core/rng.h"
+#include "events/hdf5_events.h"
 #include "events/readers.h"
 #include "events/voxel_grid.h"
 
@@ -88,7 +89,38 @@ void BM_RawWindowRead(benchmark::State& st) {
   for (auto _ : st) n = read_event_file(p, t0, t1).size();
   st.counters["events"] = static_cast<double>(n);
 }
+// 100 ms windows of a compressed MVSEC-layout file (no ms_to_idx; 4.5 M events over 10 s, as a
+// simulated corpus sequence, gzip 1): mode 0 seeks each window by binary search (every probe decodes
+// a 512 KB chunk), mode 1 reads rows found beforehand by hdf5_first_events_at_or_after (the aligned
+// pairs' index: one pass for all windows, timed apart as mode 2).
+void BM_MvsecWindowRead(benchmark::State& st) {
+  static const std::string p = [] {
+    EventStream e = uniform_random_events(4'500'000, 346, 260, 4, 4);
+    const std::string f = (std::filesystem::temp_directory_path() / "evn_bench_mvsec_data.hdf5").string();
+    MvsecFrames fr;
+    fr.width = 346;
+    fr.height = 260;
+    write_mvsec_hdf5(f, f + ".gt", e, fr, 1);
+    return f;
+  }();
+  std::vector<int64_t> q;
+  for (int k = 1; k <= 40; ++k) q.insert(q.end(), {k * 200'000 - 100'000, k * 200'000});
+  const std::vector<int64_t> rows = hdf5_first_events_at_or_after(p, q);
+  size_t n = 0;
+  for (auto _ : st) {
+    n = 0;
+    if (st.range(0) == 2) {
+      benchmark::DoNotOptimize(hdf5_first_events_at_or_after(p, q));
+      continue;
+    }
+    for (size_t k = 0; k < q.size(); k += 2)
+      n += st.range(0) == 0 ? read_hdf5_window(p, q[k], q[k + 1]).size() : read_hdf5_rows(p, rows[k], rows[k + 1]).size();
+  }
+  st.counters["windows"] = st.range(0) == 2 ? 0 : static_cast<double>(q.size() / 2);
+  st.counters["events"] = static_cast<double>(n);
+}
 BENCHMARK(BM_DecodeEvt3Synthetic10M)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_MvsecWindowRead)->ArgName("mode")->Arg(0)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_RawWindowRead)->ArgName("evt")->Arg(2)->Arg(3)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 // The real EVT3 payload repeated 20 times (TIME_HIGH restarts read as 24-bit wraps): 4.4 M events.
