@@ -2,23 +2,28 @@
 # The paper's pretraining-configuration table (issue 13) at a reduced budget, the same for every
 # configuration: each trains STEPS steps (default 634: two epochs of the 10,127-pair corpus, where the
 # shipped model had its best validation; 160 steps left every row near AUC@20 0, indistinguishable)
-# from the same seed on the same corpus, then `evnexus eval` runs on CORPUS/val-tumvie, and a
-# markdown table in the paper's layout (Data, L_score, L_desc, L_feat; AUC@5/10/20 in both
-# conventions, the best in bold) is printed and written to ROOT/ablations.md; rows not yet trained
-# are listed as such. Resumable: rerun the same command. ROWS="full no-latent" trains a subset.
+# from the same seed on the same corpus, then `evnexus eval` runs on CORPUS/val-davis (the
+# DAVIS-like benchmark in the MVSEC layout: the paper's ablations are on MVSEC; into RUN/eval-davis)
+# and CORPUS/val-tumvie (into RUN/eval), and markdown tables in the paper's layout (Data, L_score,
+# L_desc, L_feat; AUC@5/10/20 per benchmark, one table per convention, the best in bold) are printed
+# and written to ROOT/ablations.md; rows not yet trained are listed as such. Resumable: rerun the
+# same command. ROWS="full no-latent" trains a subset; ABLATION_SET="batch=2 teacher=W" adds --set
+# KEY=VALUE to every row's training and EVAL_ARGS="--image-weights W" flags to every eval (the
+# same for all rows, so the budget stays equal; the test runs a tiny table this way).
 # Usage: scripts/pretrain_ablations.sh CORPUS ROOT [THREADS] [STEPS]
 #   full           KL + hinge + latent + Laplacian filter (the method; the paper's row 4)
 #   regression     EI-Nexus' regression losses (B 3.1) instead of KL + hinge, with latent and filter
 #                  (the paper's baseline)
 #   no-latent      KL + hinge + filter (row 2)
 #   kl-regression  KL + B 3.1's descriptor MAE + latent + filter (row 1)
-#   no-filter   KL + hinge + latent, every frame. When the filter drops no frame of the corpus (the
-#               simulated one: its frames are sharp), this run is the full run's bytes. The script
-#               then proves it instead of spending the budget again: it trains no-filter for
-#               CHECK_STEPS (10) steps, stops it (SIGINT, a checkpoint), and compares its log rows
-#               with full's (every loss, lr; not the timings) where both cover the same steps. Equal: full's evaluation stands for
-#               the row (no-filter/same-as-full.txt says so). Different: it trains and evaluates
-#               no-filter in full. ABLATION_NO_SHORTCUT=1 always trains it in full. (Row 3.)
+#   no-filter      KL + hinge + latent, every frame (row 3). When the filter drops no frame of the
+#                  corpus (the simulated one: its frames are sharp), this run is the full run's
+#                  bytes. The script then proves it instead of spending the budget again: it trains
+#                  no-filter for CHECK_STEPS (10) steps, stops it (SIGINT, a checkpoint), and
+#                  compares its log rows with full's (every loss, lr; not the timings) where both
+#                  cover the same steps. Equal: full's evaluations stand for the row
+#                  (no-filter/same-as-full.txt says so). Different: it trains and evaluates
+#                  no-filter in full. ABLATION_NO_SHORTCUT=1 always trains it in full.
 set -euo pipefail
 corpus="${1:?usage: scripts/pretrain_ablations.sh CORPUS ROOT [THREADS] [STEPS]}"
 root="${2:?usage: scripts/pretrain_ablations.sh CORPUS ROOT [THREADS] [STEPS]}"
@@ -39,9 +44,12 @@ read -r -a train_rows <<< "${ROWS:-${order[*]}}"
 for name in "${train_rows[@]}"; do
   [ -n "${sets[$name]+x}" ] || { echo "ROWS: unknown row '$name' (expected: ${order[*]})" >&2; exit 2; }
 done
+common=()
+for kv in ${ABLATION_SET:-}; do common+=(--set "$kv"); done
+read -r -a eval_args <<< "${EVAL_ARGS:-}"
 for name in "${train_rows[@]}"; do
   run="$root/$name"
-  extra=()
+  extra=("${common[@]}")
   for kv in ${sets[$name]}; do extra+=(--set "$kv"); done
   echo "[ablation] $(date -u +%FT%TZ) $name"
   if [ "$name" = no-filter ] && [ "${ABLATION_NO_SHORTCUT:-0}" != 1 ] && [ ! -f "$run/eval/summary.json" ]; then
@@ -80,8 +88,11 @@ PY
     fi
     if [ -f "$run/same-as-full.txt" ]; then
       cat "$run/same-as-full.txt"
-      mkdir -p "$run/eval"
-      cp "$root/full/eval/summary.json" "$run/eval/summary.json"
+      for e in eval eval-davis; do
+        [ -f "$root/full/$e/summary.json" ] || continue
+        mkdir -p "$run/$e"
+        cp "$root/full/$e/summary.json" "$run/$e/summary.json"
+      done
       continue
     fi
   fi
@@ -89,7 +100,11 @@ PY
     --set epochs=0 --set steps="$steps" --set validate_every="$steps" \
     --set "data.roots=[\"$corpus/train\"]" --set "validation.tasks=$corpus/val-tumvie/tasks.json" "${extra[@]}"
   [ -f "$run/eval/summary.json" ] || "$bin" eval --benchmark "$corpus/val-tumvie" --event-weights "$run/best.safetensors" \
-    --threads "$threads" --plots 0 --out "$run/eval" > /dev/null
+    "${eval_args[@]}" --threads "$threads" --plots 0 --out "$run/eval" > /dev/null
+  if [ -f "$corpus/val-davis/tasks.json" ] && [ ! -f "$run/eval-davis/summary.json" ]; then
+    "$bin" eval --benchmark "$corpus/val-davis" --event-weights "$run/best.safetensors" \
+      "${eval_args[@]}" --threads "$threads" --plots 0 --out "$run/eval-davis" > /dev/null
+  fi
 done
 /usr/bin/python3 - "$root" "$steps" <<'PY'
 import json, os, sys
@@ -100,24 +115,32 @@ layout = [("regression", "Baseline", "Filtered", "L_reg", "L_reg", "yes"),
           ("no-latent", "2", "Filtered", "L_KL", "L_hinge", "no"),
           ("no-filter", "3", "Full", "L_KL", "L_hinge", "yes"),
           ("full", "4", "Filtered", "L_KL", "L_hinge", "yes")]
-auc = {}
+benches = [(e, title) for e, title in (("eval-davis", "DAVIS-like (MVSEC layout)"), ("eval", "TUM-VIE-like"))
+           if any(os.path.exists(f"{root}/{n}/{e}/summary.json") for n, *_ in layout)]
+auc = {}  # (name, eval dir) -> (EI-Nexus AUC@5/10/20, SuperGlue AUC@5/10/20) in %
 for name, *_ in layout:
-    f = f"{root}/{name}/eval/summary.json"
-    if os.path.exists(f):
-        p = json.load(open(f))["groups"]["pooled"]
-        auc[name] = [100 * v for v in p["auc_einexus"] + p["auc_superglue"]]
-best = [max((a[i] for a in auc.values()), default=None) for i in range(6)]
-rows = ["| | Data | L_score | L_desc | L_feat | AUC@5 | AUC@10 | AUC@20 | AUC@5 (SG) | AUC@10 (SG) | AUC@20 (SG) | run |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-for name, label, data, ls, ld, lf in layout:
-    if name in auc:
-        cells = [f"**{v:.2f}**" if f"{v:.2f}" == f"{best[i]:.2f}" else f"{v:.2f}" for i, v in enumerate(auc[name])]
-    else:
-        cells = ["not yet trained"] + [""] * 5
-    note = " (the full run's bytes: the filter drops no frame here)" if os.path.exists(f"{root}/{name}/same-as-full.txt") else ""
-    rows.append(f"| {label} | {data} | {ls} | {ld} | {lf} | " + " | ".join(cells) + f" | {name}{note} |")
-table = (f"Pretraining ablations (the paper's layout), {steps} steps each, evaluated on val-tumvie "
-         "(AUC in %, EI-Nexus and SuperGlue conventions; best in bold):\n\n" + "\n".join(rows) + "\n")
+    for e, _ in benches:
+        f = f"{root}/{name}/{e}/summary.json"
+        if os.path.exists(f):
+            p = json.load(open(f))["groups"]["pooled"]
+            auc[name, e] = ([100 * v for v in p["auc_einexus"]], [100 * v for v in p["auc_superglue"]])
+out = []
+for c, convention in ((0, "EI-Nexus convention (failed poses dropped)"), (1, "SuperGlue convention (failed poses count as never recalled)")):
+    best = {(e, i): max(v[c][i] for (n, ee), v in auc.items() if ee == e) for e, _ in benches for i in range(3)
+            if any(ee == e for _, ee in auc)}
+    rows = ["| | Data | L_score | L_desc | L_feat | " + " | ".join(f"{t} AUC@{a}" for _, t in benches for a in (5, 10, 20)) + " | run |",
+            "| --- " * (6 + 3 * len(benches)) + "|"]
+    for name, label, data, ls, ld, lf in layout:
+        cells = []
+        for e, _ in benches:
+            if (name, e) in auc:
+                cells += [f"**{v:.2f}**" if f"{v:.2f}" == f"{best[e, i]:.2f}" else f"{v:.2f}" for i, v in enumerate(auc[name, e][c])]
+            else:
+                cells += ["not yet"] + [""] * 2
+        note = " (the full run's bytes: the filter drops no frame here)" if os.path.exists(f"{root}/{name}/same-as-full.txt") else ""
+        rows.append(f"| {label} | {data} | {ls} | {ld} | {lf} | " + " | ".join(cells) + f" | {name}{note} |")
+    out.append(f"AUC in %, {convention}; best in bold:\n\n" + "\n".join(rows) + "\n")
+table = f"Pretraining ablations (the paper's layout), {steps} steps each:\n\n" + "\n".join(out)
 tmp = f"{root}/ablations.md.tmp"
 open(tmp, "w").write(table)
 os.replace(tmp, f"{root}/ablations.md")

@@ -110,6 +110,25 @@ for b in ('val-davis', 'val-tumvie'):
 assert 'Sensor Relation' in open(out + '/main_results.md').read()
 " "$work/mrout" "$work/pt/eval" || { cat "$work/mrout/main_results.csv"; exit 1; }
 test -s "$work/mrout/val-davis/pose_error_curves.png" && test -s "$work/mrout/val-tumvie/pose_error_curves.png"
+# The pretraining ablation table (scripts/pretrain_ablations.sh) at a tiny equal budget: all five
+# rows of the paper's layout trained (each with its own objective's log columns), evaluated on both
+# benchmarks, the no-filter row proven equal to full or trained; a rerun trains nothing again.
+mkdir -p "$work/ab"
+ln -s "$work/pt/train" "$work/ab/train"; ln -s "$work/pt/val" "$work/ab/val-tumvie"; ln -s "$work/mr/val-davis" "$work/ab/val-davis"
+abl=(env ABLATION_SET="teacher=$work/sp_init.safetensors batch=2 data.crop=64 log_every=1 checkpoint_every=1 precision=fp32"
+     CHECK_STEPS=1 EVAL_ARGS="--image-weights $work/sp_init.safetensors --top-k 100" EVN_BIN="$bin"
+     bash "$src/scripts/pretrain_ablations.sh" "$work/ab" "$work/abl" 2 2)
+"${abl[@]}" > "$work/abl.txt" 2>&1 || { tail -40 "$work/abl.txt"; exit 1; }
+! grep -q "not yet" "$work/abl/ablations.md" || { cat "$work/abl/ablations.md"; exit 1; }
+for r in full regression no-latent no-filter kl-regression; do
+  test -s "$work/abl/$r/eval/summary.json" && test -s "$work/abl/$r/eval-davis/summary.json" || { echo "row $r: no evals"; exit 1; }
+  grep -q "| $r" "$work/abl/ablations.md" || { cat "$work/abl/ablations.md"; exit 1; }
+done
+head -1 "$work/abl/kl-regression/log.csv" | grep -q "^step,loss,latent,kl,desc_mae,event_cells" || { head -1 "$work/abl/kl-regression/log.csv"; exit 1; }
+head -1 "$work/abl/regression/log.csv" | grep -q "^step,loss,latent,score_mse,desc_mae,event_cells"
+test "$(grep -c "^| " "$work/abl/ablations.md")" -eq 14  # two tables: header, rule, five rows
+"${abl[@]}" > "$work/abl2.txt" 2>&1 || { tail -40 "$work/abl2.txt"; exit 1; }
+test "$(grep -c "resuming .* at step 2 of 2" "$work/abl2.txt")" -ge 4 || { cat "$work/abl2.txt"; exit 1; }
 # eval-curves names a file that is not a results.csv, and a --results without a label.
 if "$bin" eval-curves --results "x=$work/mrout/main_results.csv" --out "$work/c.png" 2> "$work/curves.err"; then exit 1; fi
 grep -q "main_results.csv: no err_deg column" "$work/curves.err" || { cat "$work/curves.err"; exit 1; }
