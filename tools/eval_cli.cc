@@ -168,7 +168,10 @@ Result evaluate_pair(const Pair& p, const nlohmann::json& t, Networks& nets, con
 // "pooled" (or every line, with bold) drawn thick.
 void plot_curves(const std::string& path, const std::vector<std::pair<std::string, std::vector<double>>>& groups,
                  bool bold = false) {
-  const int W = 640, H = 420, L = 60, B = 50, T = 20, R = 160;
+  int legend = 0;  // the legend column grows to the longest name
+  for (const auto& g : groups)
+    legend = std::max(legend, cv::getTextSize(g.first, cv::FONT_HERSHEY_SIMPLEX, 0.45, 1, nullptr).width);
+  const int R = std::max(160, legend + 20), W = 480 + R, H = 420, L = 60, B = 50, T = 20;
   cv::Mat c(H, W, CV_8UC3, cv::Scalar(255, 255, 255));
   auto px = [&](double e, double r) {
     return cv::Point(L + static_cast<int>(e / 30.0 * (W - L - R)), H - B - static_cast<int>(r * (H - B - T)));
