@@ -129,6 +129,22 @@ head -1 "$work/abl/regression/log.csv" | grep -q "^step,loss,latent,score_mse,de
 test "$(grep -c "^| " "$work/abl/ablations.md")" -eq 14  # two tables: header, rule, five rows
 "${abl[@]}" > "$work/abl2.txt" 2>&1 || { tail -40 "$work/abl2.txt"; exit 1; }
 test "$(grep -c "resuming .* at step 2 of 2" "$work/abl2.txt")" -ge 4 || { cat "$work/abl2.txt"; exit 1; }
+# scripts/compare_auc.py: a method against itself differs by 0 in every draw; one with every error
+# halved is ahead in every draw; files of different tasks are refused.
+/usr/bin/python3 -c "
+import random, sys
+rng = random.Random(1)
+errs = [rng.uniform(0, 30) for _ in range(50)]
+for name, scale, n in (('a', 1, 50), ('b', 0.5, 50), ('c', 1, 49)):
+    with open(sys.argv[1] + '/' + name + '.csv', 'w') as f:
+        f.write('id,sequence,err_deg\\n' + ''.join(f'{i},s,{scale * e:.6g}\\n' for i, e in enumerate(errs[:n])))
+" "$work"
+python3 "$src/scripts/compare_auc.py" --resamples 200 "a=$work/a.csv" "a2=$work/a.csv" > "$work/cmp0.txt"
+grep -q "^| AUC@20 | +0.00 | \[+0.00, +0.00\] | 0.0 % |" "$work/cmp0.txt" || { cat "$work/cmp0.txt"; exit 1; }
+python3 "$src/scripts/compare_auc.py" --resamples 200 "a=$work/a.csv" "b=$work/b.csv" > "$work/cmp1.txt"
+grep -q "^| AUC@20 | +[0-9.]* | \[+[0-9.]*, +[0-9.]*\] | 100.0 % |" "$work/cmp1.txt" || { cat "$work/cmp1.txt"; exit 1; }
+if python3 "$src/scripts/compare_auc.py" "a=$work/a.csv" "c=$work/c.csv" 2> "$work/cmp2.err"; then exit 1; fi
+grep -q "different tasks" "$work/cmp2.err" || { cat "$work/cmp2.err"; exit 1; }
 # eval-curves names a file that is not a results.csv, and a --results without a label.
 if "$bin" eval-curves --results "x=$work/mrout/main_results.csv" --out "$work/c.png" 2> "$work/curves.err"; then exit 1; fi
 grep -q "main_results.csv: no err_deg column" "$work/curves.err" || { cat "$work/curves.err"; exit 1; }
