@@ -342,6 +342,16 @@ std::vector<int64_t> hdf5_first_events_at_or_after(const std::string& path, cons
   return Hdf5Reader(path).seek_all(t_us);
 }
 
+std::vector<std::array<int64_t, 2>> hdf5_window_rows(const std::string& path, const std::vector<int64_t>& t_end,
+                                                     int64_t window_us) {
+  std::vector<int64_t> q;
+  for (const int64_t t : t_end) q.insert(q.end(), {t - window_us, t});
+  const std::vector<int64_t> at = hdf5_first_events_at_or_after(path, q);
+  std::vector<std::array<int64_t, 2>> out(t_end.size());
+  for (size_t k = 0; k < out.size(); ++k) out[k] = {at[2 * k], at[2 * k + 1]};
+  return out;
+}
+
 EventStream read_hdf5_rows(const std::string& path, int64_t begin, int64_t end) {
   Hdf5Reader r(path);
   if (begin < 0 || begin > end || end > r.size())

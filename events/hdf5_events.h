@@ -23,6 +23,10 @@ EventStream read_hdf5_window(const std::string& path, int64_t t0, int64_t t1);
 // a seek is a binary search whose ~20 probes each decode a compressed chunk; this pass decodes each
 // chunk up to the last time once. Times going backwards in the file throw, naming the event.
 std::vector<int64_t> hdf5_first_events_at_or_after(const std::string& path, const std::vector<int64_t>& t_us);
+// The events of each window [t - window_us, t), t in t_end, as index ranges {first, end} for
+// read_hdf5_rows: both ends from one hdf5_first_events_at_or_after pass.
+std::vector<std::array<int64_t, 2>> hdf5_window_rows(const std::string& path, const std::vector<int64_t>& t_end,
+                                                     int64_t window_us);
 // Events [begin, end) by index (0 <= begin <= end <= count, else it throws).
 EventStream read_hdf5_rows(const std::string& path, int64_t begin, int64_t end);
 

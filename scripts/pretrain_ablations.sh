@@ -47,6 +47,17 @@ done
 common=()
 for kv in ${ABLATION_SET:-}; do common+=(--set "$kv"); done
 read -r -a eval_args <<< "${EVAL_ARGS:-}"
+# One row's training at the equal budget (its own --set in extra), and one evaluation of its best checkpoint.
+train_row() {
+  "$bin" train pretrain --config configs/pretrain/event.json --run "$run" --threads "$threads" --quiet \
+    --set epochs=0 --set steps="$steps" --set validate_every="$steps" \
+    --set "data.roots=[\"$corpus/train\"]" --set "validation.tasks=$corpus/val-tumvie/tasks.json" "${extra[@]}"
+}
+evaluate() {  # BENCHMARK OUT: skipped when the benchmark is absent or OUT is done
+  [ -f "$corpus/$1/tasks.json" ] && [ ! -f "$run/$2/summary.json" ] || return 0
+  "$bin" eval --benchmark "$corpus/$1" --event-weights "$run/best.safetensors" "${eval_args[@]}" \
+    --threads "$threads" --plots 0 --out "$run/$2" > /dev/null
+}
 for name in "${train_rows[@]}"; do
   run="$root/$name"
   extra=("${common[@]}")
@@ -55,9 +66,7 @@ for name in "${train_rows[@]}"; do
   if [ "$name" = no-filter ] && [ "${ABLATION_NO_SHORTCUT:-0}" != 1 ] && [ ! -f "$run/eval/summary.json" ]; then
     check="${CHECK_STEPS:-10}"
     if [ ! -f "$run/same-as-full.txt" ] && [ ! -f "$run/best.safetensors" ]; then
-      "$bin" train pretrain --config configs/pretrain/event.json --run "$run" --threads "$threads" --quiet \
-        --set epochs=0 --set steps="$steps" --set validate_every="$steps" \
-        --set "data.roots=[\"$corpus/train\"]" --set "validation.tasks=$corpus/val-tumvie/tasks.json" "${extra[@]}" &
+      train_row &
       pid=$!
       until [ -f "$run/log.csv" ] && grep -q "^$check," "$run/log.csv"; do
         kill -0 "$pid" 2> /dev/null || break
@@ -96,15 +105,9 @@ PY
       continue
     fi
   fi
-  "$bin" train pretrain --config configs/pretrain/event.json --run "$run" --threads "$threads" --quiet \
-    --set epochs=0 --set steps="$steps" --set validate_every="$steps" \
-    --set "data.roots=[\"$corpus/train\"]" --set "validation.tasks=$corpus/val-tumvie/tasks.json" "${extra[@]}"
-  [ -f "$run/eval/summary.json" ] || "$bin" eval --benchmark "$corpus/val-tumvie" --event-weights "$run/best.safetensors" \
-    "${eval_args[@]}" --threads "$threads" --plots 0 --out "$run/eval" > /dev/null
-  if [ -f "$corpus/val-davis/tasks.json" ] && [ ! -f "$run/eval-davis/summary.json" ]; then
-    "$bin" eval --benchmark "$corpus/val-davis" --event-weights "$run/best.safetensors" \
-      "${eval_args[@]}" --threads "$threads" --plots 0 --out "$run/eval-davis" > /dev/null
-  fi
+  train_row
+  evaluate val-tumvie eval
+  evaluate val-davis eval-davis
 done
 /usr/bin/python3 - "$root" "$steps" <<'PY'
 import json, os, sys

@@ -304,10 +304,15 @@ int run(const DemoArgs& a) {
     rows.push_back(Row{"shipped adaptation", "weights/event_adapted_tumvie_sim.safetensors: not shipped in this checkout", "", json()});
 
   // The table, in the order a reader compares: baseline, pretrained, adapted now, the long run.
+  // Every evaluated row's pose-error curve goes on one picture in the same order, named by its prefix.
   std::vector<size_t> order;
+  std::vector<std::pair<std::string, std::string>> curves;  // legend, results.csv
   for (const char* n : {"pseudo-image", "pretrained", "adapted now", "shipped"})
     for (size_t i = 0; i < rows.size(); ++i)
-      if (rows[i].name.rfind(n, 0) == 0) order.push_back(i);
+      if (rows[i].name.rfind(n, 0) == 0) {
+        order.push_back(i);
+        if (!rows[i].pooled.is_null()) curves.emplace_back(n, rows[i].dir + "/results.csv");
+      }
   std::string md = "| method | AUC@5 | AUC@10 | AUC@20 | AUC@5 (SG) | AUC@10 (SG) | AUC@20 (SG) | matches | failures |\n"
                    "| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
   std::printf("\n[demo] done in %s (self-distillation %s). Relative pose on the held-out part (%s), AUC in %%:\n\n",
@@ -349,17 +354,6 @@ int run(const DemoArgs& a) {
     }
     results["rows"].push_back(jr);
   }
-  // Every evaluated row's pose-error curve on one picture, in the table's order.
-  std::vector<std::pair<std::string, std::string>> curves;
-  for (size_t i : order)
-    if (!rows[i].pooled.is_null()) {
-      std::string label = rows[i].name;  // short, for the legend
-      for (const auto& [prefix, shortname] : {std::pair<const char*, const char*>{"pseudo-image", "pseudo-image"},
-                                             {"pretrained", "pretrained"}, {"adapted now", "adapted now"},
-                                             {"shipped", "shipped ft."}})
-        if (label.rfind(prefix, 0) == 0) label = shortname;
-      curves.emplace_back(label, rows[i].dir + "/results.csv");
-    }
   write_pose_error_curves(out + "/pose_error_curves.png", curves);
   results["pose_error_curves"] = out + "/pose_error_curves.png";
   std::printf("\n[demo] pictures: every method's pose-error curve in %s/pose_error_curves.png, match plots in "

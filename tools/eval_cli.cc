@@ -163,9 +163,8 @@ Result evaluate_pair(const Pair& p, const nlohmann::json& t, Networks& nets, con
   return r;
 }
 
-// The recall curve of pose errors up to 30 degrees, one polyline per group, as a PNG.
-// Cumulative pose-error curves, one per (name, errors in degrees; non-finite: a failed pose), in order;
-// "pooled" (or every line, with bold) drawn thick.
+// The recall curves of pose errors up to 30 degrees as a PNG, one polyline per (name, errors in
+// degrees; non-finite: a failed pose), in order; "pooled" (or every line, with bold) drawn thick.
 void plot_curves(const std::string& path, const std::vector<std::pair<std::string, std::vector<double>>>& groups,
                  bool bold = false) {
   int legend = 0;  // the legend column grows to the longest name

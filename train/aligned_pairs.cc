@@ -115,12 +115,8 @@ AlignedPairs::AlignedPairs(const std::vector<std::string>& roots, const AlignedP
     }
     // MVSEC layout: every window's event range in one pass over the file, so a sample reads only
     // its own rows (a binary search per window decodes ~20 compressed chunks for ~4 of events).
-    std::vector<int64_t> bounds;
-    if (!aedat) {
-      std::vector<int64_t> queries;
-      for (const int64_t t : ts) queries.insert(queries.end(), {t - o.window_us, t});
-      bounds = events::hdf5_first_events_at_or_after(file, queries);
-    }
+    const std::vector<std::array<int64_t, 2>> rows =
+        aedat ? std::vector<std::array<int64_t, 2>>() : events::hdf5_window_rows(file, ts, o.window_us);
     int64_t kept = 0, hist = 0, blur = 0;
     for (int64_t k = 0; k < dims[s][0]; ++k) {
       if (++frames % 64 == 0 && bar) bar->update(frames);
@@ -133,12 +129,7 @@ AlignedPairs::AlignedPairs(const std::vector<std::string>& roots, const AlignedP
         ++blur;
         continue;
       }
-      Entry e{static_cast<int>(seqs_.size()), k, t};
-      if (!aedat) {
-        e.ev_begin = bounds[2 * static_cast<size_t>(k)];
-        e.ev_end = bounds[2 * static_cast<size_t>(k) + 1];
-      }
-      index_.push_back(e);
+      index_.push_back({static_cast<int>(seqs_.size()), k, t, aedat ? std::array<int64_t, 2>{} : rows[static_cast<size_t>(k)]});
       ++kept;
     }
     no_history += hist;
@@ -180,7 +171,7 @@ AlignedPair AlignedPairs::load(size_t i) const {
   p.frame_index = e.frame;
   p.t_us = e.t_us;
   p.frame = frame_of(s, e.frame);
-  p.events = s.aedat4.empty() ? events::read_hdf5_rows(s.file, e.ev_begin, e.ev_end)
+  p.events = s.aedat4.empty() ? events::read_hdf5_rows(s.file, e.rows[0], e.rows[1])
                               : events::read_event_file(s.file, e.t_us - o_.window_us, e.t_us);
   p.events.width = s.width;
   p.events.height = s.height;

@@ -8,6 +8,7 @@
 // window starts before the sequence's first event are skipped, and, with the filter on, frames whose
 // Laplacian variance is under the threshold (blurred or textureless: the teacher has nothing to teach).
 // Pixels: x right, y down, both modalities in the sensor's raw (unrectified) geometry.
+#include <array>
 #include <cstdint>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
@@ -62,7 +63,7 @@ class AlignedPairs {
   struct Entry {
     int sequence;
     int64_t frame, t_us;
-    int64_t ev_begin = 0, ev_end = 0;  // MVSEC layout: the window's events by index, found at indexing
+    std::array<int64_t, 2> rows;  // MVSEC layout: the window's events by index, found at indexing
   };
   AlignedPairOptions o_;
   std::vector<Sequence> seqs_;

@@ -108,9 +108,7 @@ TargetSequences::TargetSequences(const std::vector<std::string>& roots, const Ta
           fail("target data", s.event_file, ": ", s.frame_t.size(), " image_raw_ts for ", d[0], " frames in image_raw");
         s.ev_w = static_cast<int>(d[2]);  // DAVIS: events and frames share the pixel array
         s.ev_h = static_cast<int>(d[1]);
-        std::vector<int64_t> queries;
-        for (const int64_t t : s.frame_t) queries.insert(queries.end(), {t - o.window_us, t});
-        s.window = events::hdf5_first_events_at_or_after(s.event_file, queries);
+        s.window = events::hdf5_window_rows(s.event_file, s.frame_t, o.window_us);
       }
       for (size_t k = 1; k < s.frame_t.size(); ++k)
         if (s.frame_t[k] <= s.frame_t[k - 1])
@@ -174,9 +172,9 @@ TargetSample TargetSequences::sample(size_t i, Rng& rng) const {
 events::EventStream TargetSequences::events(const TargetSample& s) const {
   const Sequence& q = seqs_.at(static_cast<size_t>(s.sequence));
   const int64_t t = q.frame_t.at(static_cast<size_t>(s.event_frame));
-  const size_t k = static_cast<size_t>(s.event_frame);
+  const size_t f = static_cast<size_t>(s.event_frame);
   events::EventStream ev = q.window.empty() ? events::read_hdf5_window(q.event_file, t - o_.window_us, t)
-                                            : events::read_hdf5_rows(q.event_file, q.window[2 * k], q.window[2 * k + 1]);
+                                            : events::read_hdf5_rows(q.event_file, q.window[f][0], q.window[f][1]);
   ev.width = q.ev_w;
   ev.height = q.ev_h;
   for (size_t k = 0; k < ev.size(); ++k)

@@ -8,6 +8,7 @@
 // the same sequence (|j - k| in [min_gap, max_gap]): the two views are neither aligned nor simultaneous.
 // Pixels: x right, y down, each modality in its own sensor's raw geometry.
 
+#include <array>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <string>
@@ -55,9 +56,9 @@ class TargetSequences {
     int ev_w = 0, ev_h = 0;
     std::vector<int64_t> frame_t;
     std::vector<std::string> images;  // TUM-VIE: the sorted image files
-    // MVSEC layout (no ms_to_idx): frame k's slice is events [window[2k], window[2k+1]), found in
-    // one pass at indexing instead of a chunk-decoding binary search per sample.
-    std::vector<int64_t> window;
+    // MVSEC layout (no ms_to_idx): frame k's slice is events [window[k][0], window[k][1]), found
+    // in one pass at indexing instead of a chunk-decoding binary search per sample.
+    std::vector<std::array<int64_t, 2>> window;
   };
   struct Slice {
     int sequence;
