@@ -7,6 +7,9 @@
 #   ROOT/val-tumvie/            TUM-VIE-like benchmark from the validation photographs, unseen seeds,
 #                               with oracle frames (eval --baseline oracle-frame)
 #   ROOT/val-davis/             DAVIS-like (MVSEC layout, 400 ms windows) benchmark, validation photographs
+#   ROOT/val-davis-large/       the same kind, 10x the tasks (40 sequences x 25, unseen seeds, no oracle
+#                               frames): for the ablation table, whose ~2-point differences the
+#                               100-task benchmark cannot resolve (scripts/compare_auc.py --by-sequence)
 # Each part is skipped when its dataset.json exists, so a rerun resumes part by part. Several
 # workers may run at once on one ROOT (e.g. one per core, THREADS 1): each part is claimed with a
 # flock on ROOT/.../<part>.lock, a worker skips parts another holds, and waits for them at the end.
@@ -46,6 +49,9 @@ echo "[corpus] $(date -u +%FT%TZ) held-out TUM-VIE-like benchmark"
 sim "$root/val-tumvie" --rig tumvie --sequences 4 --seconds 4 --seed 9001 --textures validation --tasks 25 --oracle-frames
 echo "[corpus] $(date -u +%FT%TZ) held-out DAVIS-like benchmark (400 ms windows)"
 sim "$root/val-davis" --rig davis --sequences 4 --seconds 4 --seed 9101 --textures validation --tasks 25 --oracle-frames \
+  --window-us 400000 --task-offset 2
+echo "[corpus] $(date -u +%FT%TZ) held-out DAVIS-like benchmark, 1000 tasks"
+sim "$root/val-davis-large" --rig davis --sequences 40 --seconds 4 --seed 9201 --textures validation --tasks 25 \
   --window-us 400000 --task-offset 2
 for out in "${parts[@]}"; do  # parts other workers held: wait for them
   exec 9> "$out.lock"; flock 9; exec 9>&-

@@ -3,9 +3,11 @@
 # configuration: each trains STEPS steps (default 634: two epochs of the 10,127-pair corpus, where the
 # shipped model had its best validation; 160 steps left every row near AUC@20 0, indistinguishable)
 # from the same seed on the same corpus, then `evnexus eval` runs on CORPUS/val-davis (the
-# DAVIS-like benchmark in the MVSEC layout: the paper's ablations are on MVSEC; into RUN/eval-davis)
-# and CORPUS/val-tumvie (into RUN/eval), and markdown tables in the paper's layout (Data, L_score,
-# L_desc, L_feat; AUC@5/10/20 per benchmark, one table per convention, the best in bold) are printed
+# DAVIS-like benchmark in the MVSEC layout: the paper's ablations are on MVSEC; into RUN/eval-davis),
+# CORPUS/val-tumvie (into RUN/eval) and, where the corpus has it, CORPUS/val-davis-large (1000
+# tasks, into RUN/eval-davis-large: the one that resolves ~2-point differences), and markdown
+# tables in the paper's layout (Data, L_score, L_desc, L_feat; AUC@5/10/20 per benchmark, one
+# table per convention, the best in bold) are printed
 # and written to ROOT/ablations.md; rows not yet trained are listed as such. Resumable: rerun the
 # same command. ROWS="full no-latent" trains a subset; ABLATION_SET="batch=2 teacher=W" adds --set
 # KEY=VALUE to every row's training and EVAL_ARGS="--image-weights W" flags to every eval (the
@@ -63,7 +65,8 @@ for name in "${train_rows[@]}"; do
   extra=("${common[@]}")
   for kv in ${sets[$name]}; do extra+=(--set "$kv"); done
   echo "[ablation] $(date -u +%FT%TZ) $name"
-  if [ "$name" = no-filter ] && [ "${ABLATION_NO_SHORTCUT:-0}" != 1 ] && [ ! -f "$run/eval/summary.json" ]; then
+  # (A no-filter run trained in full has its best checkpoint and no same-as-full.txt: it skips the check.)
+  if [ "$name" = no-filter ] && [ "${ABLATION_NO_SHORTCUT:-0}" != 1 ]; then
     check="${CHECK_STEPS:-10}"
     if [ ! -f "$run/same-as-full.txt" ] && [ ! -f "$run/best.safetensors" ]; then
       train_row &
@@ -97,7 +100,7 @@ PY
     fi
     if [ -f "$run/same-as-full.txt" ]; then
       cat "$run/same-as-full.txt"
-      for e in eval eval-davis; do
+      for e in eval eval-davis eval-davis-large; do
         [ -f "$root/full/$e/summary.json" ] || continue
         mkdir -p "$run/$e"
         cp "$root/full/$e/summary.json" "$run/$e/summary.json"
@@ -108,6 +111,7 @@ PY
   train_row
   evaluate val-tumvie eval
   evaluate val-davis eval-davis
+  evaluate val-davis-large eval-davis-large
 done
 /usr/bin/python3 - "$root" "$steps" <<'PY'
 import json, os, sys
@@ -118,7 +122,8 @@ layout = [("regression", "Baseline", "Filtered", "L_reg", "L_reg", "yes"),
           ("no-latent", "2", "Filtered", "L_KL", "L_hinge", "no"),
           ("no-filter", "3", "Full", "L_KL", "L_hinge", "yes"),
           ("full", "4", "Filtered", "L_KL", "L_hinge", "yes")]
-benches = [(e, title) for e, title in (("eval-davis", "DAVIS-like (MVSEC layout)"), ("eval", "TUM-VIE-like"))
+benches = [(e, title) for e, title in (("eval-davis-large", "DAVIS-like, 1000 tasks"),
+                                       ("eval-davis", "DAVIS-like (MVSEC layout)"), ("eval", "TUM-VIE-like"))
            if any(os.path.exists(f"{root}/{n}/{e}/summary.json") for n, *_ in layout)]
 auc = {}  # (name, eval dir) -> (EI-Nexus AUC@5/10/20, SuperGlue AUC@5/10/20) in %
 for name, *_ in layout:

@@ -128,17 +128,29 @@ head -1 "$work/abl/kl-regression/log.csv" | grep -q "^step,loss,latent,kl,desc_m
 head -1 "$work/abl/regression/log.csv" | grep -q "^step,loss,latent,score_mse,desc_mae,event_cells"
 test "$(grep -c "^| " "$work/abl/ablations.md")" -eq 14  # two tables: header, rule, five rows
 "${abl[@]}" > "$work/abl2.txt" 2>&1 || { tail -40 "$work/abl2.txt"; exit 1; }
-test "$(grep -c "resuming .* at step 2 of 2" "$work/abl2.txt")" -ge 4 || { cat "$work/abl2.txt"; exit 1; }
+# Four rows resume at their end; no-filter too when it was trained in full. Proven equal to full, it
+# must not train again (a rerun once resumed its 1-step check run into a full run).
+trained=5; [ -f "$work/abl/no-filter/same-as-full.txt" ] && trained=4
+test "$(grep -c "resuming .* at step 2 of 2" "$work/abl2.txt")" -eq "$trained" || { cat "$work/abl2.txt"; exit 1; }
+if [ "$trained" = 4 ]; then ! grep -q "resuming .*/no-filter" "$work/abl2.txt" || { cat "$work/abl2.txt"; exit 1; }; fi
 # scripts/compare_auc.py: a method against itself differs by 0 in every draw; one with every error
-# halved is ahead in every draw; files of different tasks are refused.
+# halved is ahead in every draw, per task and per sequence; files of different tasks are refused,
+# and --by-sequence without a sequence column.
 /usr/bin/python3 -c "
 import random, sys
 rng = random.Random(1)
 errs = [rng.uniform(0, 30) for _ in range(50)]
 for name, scale, n in (('a', 1, 50), ('b', 0.5, 50), ('c', 1, 49)):
     with open(sys.argv[1] + '/' + name + '.csv', 'w') as f:
-        f.write('id,sequence,err_deg\\n' + ''.join(f'{i},s,{scale * e:.6g}\\n' for i, e in enumerate(errs[:n])))
+        f.write('id,sequence,err_deg\\n' + ''.join(f'{i},s{i % 5},{scale * e:.6g}\\n' for i, e in enumerate(errs[:n])))
+with open(sys.argv[1] + '/noseq.csv', 'w') as f:
+    f.write('id,err_deg\\n' + ''.join(f'{i},{e:.6g}\\n' for i, e in enumerate(errs)))
 " "$work"
+python3 "$src/scripts/compare_auc.py" --by-sequence --resamples 200 "a=$work/a.csv" "b=$work/b.csv" > "$work/cmp3.txt"
+grep -q "5 sequences resampled whole" "$work/cmp3.txt" && grep -q "^| AUC@20 | +[0-9.]* | \\[+[0-9.]*, +[0-9.]*\\] | 100.0 % |" "$work/cmp3.txt" \
+  || { cat "$work/cmp3.txt"; exit 1; }
+if python3 "$src/scripts/compare_auc.py" --by-sequence "a=$work/noseq.csv" "b=$work/noseq.csv" 2> "$work/cmp4.err"; then exit 1; fi
+grep -q "noseq.csv: --by-sequence needs a sequence column" "$work/cmp4.err" || { cat "$work/cmp4.err"; exit 1; }
 python3 "$src/scripts/compare_auc.py" --resamples 200 "a=$work/a.csv" "a2=$work/a.csv" > "$work/cmp0.txt"
 grep -q "^| AUC@20 | +0.00 | \[+0.00, +0.00\] | 0.0 % |" "$work/cmp0.txt" || { cat "$work/cmp0.txt"; exit 1; }
 python3 "$src/scripts/compare_auc.py" --resamples 200 "a=$work/a.csv" "b=$work/b.csv" > "$work/cmp1.txt"
