@@ -30,57 +30,74 @@ def auc(errs, ths, drop_failures):
     return out
 
 
-def read(item):
-    name, sep, path = item.partition("=")
-    if not sep or not name or not path:
-        sys.exit(f"compare_auc: '{item}': expected NAME=results.csv")
+def read_results(path, need_sequence=False):
+    """evnexus eval's results.csv: task id -> (err_deg, sequence); exits naming the file when it is not one."""
     try:
         rows = list(csv.DictReader(open(path)))
     except OSError as e:
         sys.exit(f"compare_auc: {path}: {e.strerror}")
     if not rows or "id" not in rows[0] or "err_deg" not in rows[0]:
         sys.exit(f"compare_auc: {path}: no id and err_deg columns (expected evnexus eval's results.csv)")
-    if by_sequence and "sequence" not in rows[0]:
+    if need_sequence and "sequence" not in rows[0]:
         sys.exit(f"compare_auc: {path}: --by-sequence needs a sequence column (expected evnexus eval's results.csv)")
-    return name, {int(r["id"]): (float(r["err_deg"]), r.get("sequence", "")) for r in rows}
+    return {int(r["id"]): (float(r["err_deg"]), r.get("sequence", "")) for r in rows}
 
 
-ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-ap.add_argument("--resamples", type=int, default=10000)
-ap.add_argument("--seed", type=int, default=0)
-ap.add_argument("--superglue", action="store_true", help="failures count as never recalled (default: dropped, EI-Nexus)")
-ap.add_argument("--by-sequence", action="store_true", help="resample whole sequences (cluster bootstrap)")
-ap.add_argument("results", nargs=2, help="A=results.csv B=results.csv")
-a = ap.parse_args()
-by_sequence = a.by_sequence
-(na, ea), (nb, eb) = read(a.results[0]), read(a.results[1])
-if set(ea) != set(eb) or any(ea[i][1] != eb[i][1] for i in ea):
-    sys.exit(f"compare_auc: the two files hold different tasks ({len(ea)} and {len(eb)} ids, "
-             f"{len(set(ea) ^ set(eb))} in one only, or one id in two sequences): not the same benchmark")
-seq = {i: s for i, (_, s) in ea.items()}
-ea, eb = {i: e for i, (e, _) in ea.items()}, {i: e for i, (e, _) in eb.items()}
-ids, ths, drop = sorted(ea), (5, 10, 20), not a.superglue
-# The units a draw resamples: single tasks, or every task of one sequence together.
-units = [[i] for i in ids]
-if by_sequence:
-    groups = {}
-    for i in ids:
-        groups.setdefault(seq[i], []).append(i)
-    units = [groups[k] for k in sorted(groups)]
-base = [y - x for x, y in zip(auc([ea[i] for i in ids], ths, drop), auc([eb[i] for i in ids], ths, drop))]
-rng = random.Random(a.seed)
-diffs = [[] for _ in ths]
-for _ in range(a.resamples):
-    draw = [i for _ in units for i in units[rng.randrange(len(units))]]
-    d = [y - x for x, y in zip(auc([ea[i] for i in draw], ths, drop), auc([eb[i] for i in draw], ths, drop))]
-    for k, v in enumerate(d):
-        diffs[k].append(v)
-unit = f"{len(units)} sequences resampled whole" if by_sequence else "tasks resampled"
-print(f"{nb} - {na}, AUC in % ({'SuperGlue' if a.superglue else 'EI-Nexus'} convention), {len(ids)} tasks, "
-      f"{a.resamples} paired bootstrap draws ({unit}, seed {a.seed}):")
-print("| threshold | difference | 95 % interval | draws with B ahead |\n| --- | --- | --- | --- |")
-for k, t in enumerate(ths):
-    s = sorted(diffs[k])
-    lo, hi = s[int(0.025 * (len(s) - 1))], s[int(math.ceil(0.975 * (len(s) - 1)))]
-    ahead = sum(1 for v in s if v > 0) / len(s)
-    print(f"| AUC@{t} | {base[k]:+.2f} | [{lo:+.2f}, {hi:+.2f}] | {100 * ahead:.1f} % |")
+def paired_bootstrap(ra, rb, resamples=10000, seed=0, drop_failures=True, by_sequence=False):
+    """B - A at AUC@5/10/20 in %: [(difference, 2.5 % quantile, 97.5 % quantile, share of draws
+    with B ahead)], and the number of units resampled (tasks, or sequences resampled whole)."""
+    if set(ra) != set(rb) or any(ra[i][1] != rb[i][1] for i in ra):
+        sys.exit(f"compare_auc: the two files hold different tasks ({len(ra)} and {len(rb)} ids, "
+                 f"{len(set(ra) ^ set(rb))} in one only, or one id in two sequences): not the same benchmark")
+    ids, ths = sorted(ra), (5, 10, 20)
+    ea, eb = {i: ra[i][0] for i in ids}, {i: rb[i][0] for i in ids}
+    # The units a draw resamples: single tasks, or every task of one sequence together.
+    units = [[i] for i in ids]
+    if by_sequence:
+        groups = {}
+        for i in ids:
+            groups.setdefault(ra[i][1], []).append(i)
+        units = [groups[k] for k in sorted(groups)]
+
+    def diff(draw):
+        return [y - x for x, y in zip(auc([ea[i] for i in draw], ths, drop_failures),
+                                      auc([eb[i] for i in draw], ths, drop_failures))]
+
+    base, rng, diffs = diff(ids), random.Random(seed), [[] for _ in ths]
+    for _ in range(resamples):
+        for k, v in enumerate(diff([i for _ in units for i in units[rng.randrange(len(units))]])):
+            diffs[k].append(v)
+    out = []
+    for k in range(len(ths)):
+        s = sorted(diffs[k])
+        lo, hi = s[int(0.025 * (len(s) - 1))], s[int(math.ceil(0.975 * (len(s) - 1)))]
+        out.append((base[k], lo, hi, sum(1 for v in s if v > 0) / len(s)))
+    return out, len(units)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--resamples", type=int, default=10000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--superglue", action="store_true", help="failures count as never recalled (default: dropped, EI-Nexus)")
+    ap.add_argument("--by-sequence", action="store_true", help="resample whole sequences (cluster bootstrap)")
+    ap.add_argument("results", nargs=2, help="A=results.csv B=results.csv")
+    a = ap.parse_args()
+    named = []
+    for item in a.results:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            sys.exit(f"compare_auc: '{item}': expected NAME=results.csv")
+        named.append((name, read_results(path, a.by_sequence)))
+    (na, ra), (nb, rb) = named
+    rows, units = paired_bootstrap(ra, rb, a.resamples, a.seed, not a.superglue, a.by_sequence)
+    unit = f"{units} sequences resampled whole" if a.by_sequence else "tasks resampled"
+    print(f"{nb} - {na}, AUC in % ({'SuperGlue' if a.superglue else 'EI-Nexus'} convention), {len(ra)} tasks, "
+          f"{a.resamples} paired bootstrap draws ({unit}, seed {a.seed}):")
+    print("| threshold | difference | 95 % interval | draws with B ahead |\n| --- | --- | --- | --- |")
+    for t, (d, lo, hi, ahead) in zip((5, 10, 20), rows):
+        print(f"| AUC@{t} | {d:+.2f} | [{lo:+.2f}, {hi:+.2f}] | {100 * ahead:.1f} % |")
+
+
+if __name__ == "__main__":
+    main()

@@ -148,6 +148,30 @@ for c, convention in ((0, "EI-Nexus convention (failed poses dropped)"), (1, "Su
         note = " (the full run's bytes: the filter drops no frame here)" if os.path.exists(f"{root}/{name}/same-as-full.txt") else ""
         rows.append(f"| {label} | {data} | {ls} | {ld} | {lf} | " + " | ".join(cells) + f" | {name}{note} |")
     out.append(f"AUC in %, {convention}; best in bold:\n\n" + "\n".join(rows) + "\n")
+# Is each row's difference from full beyond the luck of the tasks drawn? compare_auc.py's paired
+# bootstrap per benchmark (EI-Nexus convention), resampling whole sequences where there are enough
+# of them (20+: a sequence's tasks share a scene) and single tasks otherwise.
+sys.path.insert(0, "scripts")
+from compare_auc import paired_bootstrap, read_results
+sig = []
+for e, title in benches:
+    fa = f"{root}/full/{e}/results.csv"
+    if not os.path.exists(fa):
+        continue
+    ra = read_results(fa)
+    whole = len({s for _, s in ra.values()}) >= 20
+    for name, label, *_ in layout:
+        fb = f"{root}/{name}/{e}/results.csv"
+        if name == "full" or not os.path.exists(fb):
+            continue
+        rows, units = paired_bootstrap(ra, read_results(fb), 2000, 0, True, whole)
+        d, lo, hi, ahead = rows[2]
+        unit = f"{units} sequences" if whole else f"{units} tasks"
+        sig.append(f"| {title} | {label} ({name}) | {d:+.2f} | [{lo:+.2f}, {hi:+.2f}] | {100 * ahead:.1f} % | {unit} |")
+if sig:
+    out.append("Each row minus full, AUC@20 in % (EI-Nexus convention), paired bootstrap of 2000 draws "
+               "(scripts/compare_auc.py; the units drawn: single tasks, or sequences with all their tasks):\n\n| benchmark | row | difference | 95 % interval "
+               "| draws with the row ahead | units |\n| --- | --- | --- | --- | --- | --- |\n" + "\n".join(sig) + "\n")
 table = f"Pretraining ablations (the paper's layout), {steps} steps each:\n\n" + "\n".join(out)
 tmp = f"{root}/ablations.md.tmp"
 open(tmp, "w").write(table)

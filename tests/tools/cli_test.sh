@@ -126,7 +126,12 @@ for r in full regression no-latent no-filter kl-regression; do
 done
 head -1 "$work/abl/kl-regression/log.csv" | grep -q "^step,loss,latent,kl,desc_mae,event_cells" || { head -1 "$work/abl/kl-regression/log.csv"; exit 1; }
 head -1 "$work/abl/regression/log.csv" | grep -q "^step,loss,latent,score_mse,desc_mae,event_cells"
-test "$(grep -c "^| " "$work/abl/ablations.md")" -eq 14  # two tables: header, rule, five rows
+test "$(grep -c "^| Baseline | Filtered | L_reg" "$work/abl/ablations.md")" -eq 2  # one table per convention
+# ... and each row against full with its bootstrap interval, per benchmark.
+for b in "DAVIS-like (MVSEC layout)" "TUM-VIE-like"; do
+  grep -q "^| $b | 1 (kl-regression) | [-+][0-9.]* | \[[-+][0-9.]*, [-+][0-9.]*\] | " "$work/abl/ablations.md" \
+    || { cat "$work/abl/ablations.md"; exit 1; }
+done
 "${abl[@]}" > "$work/abl2.txt" 2>&1 || { tail -40 "$work/abl2.txt"; exit 1; }
 # Four rows resume at their end; no-filter too when it was trained in full. Proven equal to full, it
 # must not train again (a rerun once resumed its 1-step check run into a full run).
