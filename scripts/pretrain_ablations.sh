@@ -122,16 +122,18 @@ layout = [("regression", "Baseline", "Filtered", "L_reg", "L_reg", "yes"),
           ("no-latent", "2", "Filtered", "L_KL", "L_hinge", "no"),
           ("no-filter", "3", "Full", "L_KL", "L_hinge", "yes"),
           ("full", "4", "Filtered", "L_KL", "L_hinge", "yes")]
-benches = [(e, title) for e, title in (("eval-davis-large", "DAVIS-like, 1000 tasks"),
-                                       ("eval-davis", "DAVIS-like (MVSEC layout)"), ("eval", "TUM-VIE-like"))
+benches = [(e, title) for e, title in (("eval-davis-large", "DAVIS-like val-davis-large"),
+                                       ("eval-davis", "DAVIS-like val-davis"), ("eval", "TUM-VIE-like val-tumvie"))
            if any(os.path.exists(f"{root}/{n}/{e}/summary.json") for n, *_ in layout)]
-auc = {}  # (name, eval dir) -> (EI-Nexus AUC@5/10/20, SuperGlue AUC@5/10/20) in %
+auc, tasks = {}, {}  # (name, eval dir) -> (EI-Nexus AUC@5/10/20, SuperGlue AUC@5/10/20) in %; eval dir -> tasks
 for name, *_ in layout:
     for e, _ in benches:
         f = f"{root}/{name}/{e}/summary.json"
         if os.path.exists(f):
             p = json.load(open(f))["groups"]["pooled"]
             auc[name, e] = ([100 * v for v in p["auc_einexus"]], [100 * v for v in p["auc_superglue"]])
+            tasks[e] = p["pairs"]
+benches = [(e, f"{title} ({tasks[e]} tasks)") for e, title in benches]  # the MVSEC layout: val-davis*
 out = []
 for c, convention in ((0, "EI-Nexus convention (failed poses dropped)"), (1, "SuperGlue convention (failed poses count as never recalled)")):
     best = {(e, i): max(v[c][i] for (n, ee), v in auc.items() if ee == e) for e, _ in benches for i in range(3)

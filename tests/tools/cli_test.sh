@@ -128,8 +128,8 @@ head -1 "$work/abl/kl-regression/log.csv" | grep -q "^step,loss,latent,kl,desc_m
 head -1 "$work/abl/regression/log.csv" | grep -q "^step,loss,latent,score_mse,desc_mae,event_cells"
 test "$(grep -c "^| Baseline | Filtered | L_reg" "$work/abl/ablations.md")" -eq 2  # one table per convention
 # ... and each row against full with its bootstrap interval, per benchmark.
-for b in "DAVIS-like (MVSEC layout)" "TUM-VIE-like"; do
-  grep -q "^| $b | 1 (kl-regression) | [-+][0-9.]* | \[[-+][0-9.]*, [-+][0-9.]*\] | " "$work/abl/ablations.md" \
+for b in "DAVIS-like val-davis" "TUM-VIE-like val-tumvie"; do
+  grep -q "^| $b ([0-9]* tasks) | 1 (kl-regression) | [-+][0-9.]* | \[[-+][0-9.]*, [-+][0-9.]*\] | " "$work/abl/ablations.md" \
     || { cat "$work/abl/ablations.md"; exit 1; }
 done
 "${abl[@]}" > "$work/abl2.txt" 2>&1 || { tail -40 "$work/abl2.txt"; exit 1; }
