@@ -8,6 +8,8 @@
 # Each (row, benchmark) runs `evnexus eval` once into OUT/<benchmark>/<row>/ (skipped when its
 # summary.json exists, so a rerun resumes), then OUT/main_results.{md,csv,json} are written, and
 # OUT/<benchmark>/pose_error_curves.png with every method's curve (`evnexus eval-curves`).
+# Where the corpus has them, CORPUS/val-davis-large and CORPUS/val-tumvie-large (1000 tasks each)
+# are columns too; the oracle-frame row runs only on benchmarks simulated with oracle frames.
 # Usage: scripts/main_results.sh CORPUS OUT [THREADS]
 #   PRETRAINED=W, ADAPTED=W: other event-branch weights for those rows (default the shipped ones);
 #   IMAGE_WEIGHTS=W: another teacher (default eval's, the shipped one); EVAL_ARGS: more eval flags.
@@ -26,49 +28,62 @@ extra+=("${more[@]}")
 for b in val-davis val-tumvie; do
   [ -f "$corpus/$b/tasks.json" ] || { echo "main_results: $corpus/$b/tasks.json missing (scripts/make_pretrain_corpus.sh makes it)" >&2; exit 2; }
 done
+benches=(val-davis val-tumvie)
+for b in val-davis-large val-tumvie-large; do [ -f "$corpus/$b/tasks.json" ] && benches+=("$b"); done
+has_oracle() { grep -q '"oracle_frames": *true' "$corpus/$1/dataset.json"; }
 declare -A args=(
   [pseudo-image]="--baseline pseudo-image"
   [pretrained]="--event-weights $pretrained"
   [tumvie-ft]="--event-weights $adapted"
   [oracle-frame]="--baseline oracle-frame"
 )
-for b in val-davis val-tumvie; do
+for b in "${benches[@]}"; do
   for row in pseudo-image pretrained tumvie-ft oracle-frame; do
     dir="$out/$b/$row"
     [ -f "$dir/summary.json" ] && continue
+    [ "$row" = oracle-frame ] && ! has_oracle "$b" && continue
     echo "[main_results] $(date -u +%FT%TZ) $row on $b"
     # shellcheck disable=SC2086  # the row's arguments are words
     "$bin" eval --benchmark "$corpus/$b" ${args[$row]} "${extra[@]}" --threads "$threads" --plots 1 --out "$dir" > /dev/null
   done
 done
-for b in val-davis val-tumvie; do  # every method's pose-error curve on one picture per benchmark
-  "$bin" eval-curves --results "pseudo-image=$out/$b/pseudo-image/results.csv" --results "pretrained=$out/$b/pretrained/results.csv" \
-    --results "tumvie-ft=$out/$b/tumvie-ft/results.csv" --results "oracle-frame=$out/$b/oracle-frame/results.csv" \
-    --out "$out/$b/pose_error_curves.png" > /dev/null
+for b in "${benches[@]}"; do  # every method's pose-error curve on one picture per benchmark
+  curves=()
+  for row in pseudo-image pretrained tumvie-ft oracle-frame; do
+    [ -f "$out/$b/$row/results.csv" ] && curves+=(--results "$row=$out/$b/$row/results.csv")
+  done
+  "$bin" eval-curves "${curves[@]}" --out "$out/$b/pose_error_curves.png" > /dev/null
 done
-/usr/bin/python3 - "$out" "$pretrained" "$adapted" <<'PY'
+/usr/bin/python3 - "$out" "$pretrained" "$adapted" "${benches[@]}" <<'PY'
 import csv, json, os, sys
-out, pretrained, adapted = sys.argv[1:]
+out, pretrained, adapted, *bench_dirs = sys.argv[1:]
 # The paper's columns: Model, Modality, Data, Sensor Relation, Scheme, then AUC@5/10/20 per benchmark.
 rows = [("pseudo-image", "SuperPoint (our teacher, latest-polarity image)", "I<->I", "Label-Free", "Unconstrained", "Self-Supervised"),
         ("pretrained", "Ours (pretrain)", "E<->I", "Label-Free", "Aligned", "Distillation"),
         ("tumvie-ft", "Ours (TUM-VIE-like ft.)", "E<->I", "Label-Free", "Unconstrained", "Self-Distillation"),
         ("oracle-frame", "Oracle frame (teacher on a frame in the event camera's place; upper bound)", "I<->I", "-", "-", "-")]
-benches = [("val-davis", "DAVIS-like (MVSEC layout)"), ("val-tumvie", "TUM-VIE-like")]
+titles = {"val-davis": "DAVIS-like (MVSEC layout)", "val-tumvie": "TUM-VIE-like",
+          "val-davis-large": "DAVIS-like val-davis-large", "val-tumvie-large": "TUM-VIE-like val-tumvie-large"}
+benches = [(b, titles[b]) for b in bench_dirs]
 conv = {"einexus": "auc_einexus", "superglue": "auc_superglue"}
 table = []
 for key, model, modality, data, relation, scheme in rows:
     r = {"row": key, "model": model, "modality": modality, "data": data, "sensor_relation": relation, "scheme": scheme}
     for b, _ in benches:
-        p = json.load(open(f"{out}/{b}/{key}/summary.json"))["groups"]["pooled"]
+        f = f"{out}/{b}/{key}/summary.json"
+        if not os.path.exists(f):  # the oracle frame on a benchmark without oracle frames
+            continue
+        p = json.load(open(f))["groups"]["pooled"]
         for c, field in conv.items():
             r[f"{b}_{c}"] = [round(100 * v, 2) for v in p[field]]
         r[f"{b}_pairs"], r[f"{b}_failures"], r[f"{b}_matches"] = p["pairs"], p["failures"], p["mean_matches"]
     table.append(r)
 def best(b, c, i, rs):
-    return max(x[f"{b}_{c}"][i] for x in rs)
+    return max(x[f"{b}_{c}"][i] for x in rs if f"{b}_{c}" in x)
 learned = [x for x in table if x["row"] != "oracle-frame"]  # the bold marks the best method, not the bound
 def fmt(r, b, c):
+    if f"{b}_{c}" not in r:
+        return ["-"] * 3
     return [f"**{v:.2f}**" if r["row"] != "oracle-frame" and v == best(b, c, i, learned) else f"{v:.2f}"
             for i, v in enumerate(r[f"{b}_{c}"])]
 md = []
@@ -76,7 +91,7 @@ for c, title in (("einexus", "EI-Nexus convention (failed poses dropped)"), ("su
     md.append(f"AUC in %, {title}; best method in bold:\n")
     md.append("| Model | Modality | Data | Sensor Relation | Scheme | " +
               " | ".join(f"{n} AUC@{t}" for _, n in benches for t in (5, 10, 20)) + " |")
-    md.append("| --- " * 11 + "|")
+    md.append("| --- " * (5 + 3 * len(benches)) + "|")
     for r in table:
         md.append(f"| {r['model']} | {r['modality']} | {r['data']} | {r['sensor_relation']} | {r['scheme']} | " +
                   " | ".join(v for b, _ in benches for v in fmt(r, b, c)) + " |")
@@ -95,6 +110,8 @@ with open(f"{out}/main_results.csv.tmp", "w", newline="") as f:
     for r in table:
         for b, _ in benches:
             for c in conv:
+                if f"{b}_{c}" not in r:
+                    continue
                 w.writerow([r["row"], r["model"], r["modality"], r["data"], r["sensor_relation"], r["scheme"], b, c] + r[f"{b}_{c}"] +
                       [r[f"{b}_pairs"], r[f"{b}_failures"], r[f"{b}_matches"]])
 os.replace(f"{out}/main_results.csv.tmp", f"{out}/main_results.csv")

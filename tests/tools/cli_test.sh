@@ -82,10 +82,12 @@ assert j['profile_outside_ops_s'] >= -1e-4, j['profile_outside_ops_s']
 " "$work/pstep.json" || { cat "$work/pstep.json"; exit 1; }
 # The paper's main results table (scripts/main_results.sh) over a DAVIS-like and the TUM-VIE-like
 # benchmark above, with the branches just trained: every row and benchmark in both conventions, the
-# pretrained row on val-tumvie equal to pt/eval's own run, the baselines not the branch.
+# pretrained row on val-tumvie equal to pt/eval's own run, the baselines not the branch; a third
+# benchmark without oracle frames (as val-davis-large) gets every row but the oracle's.
 "$bin" simulate --rig davis --seconds 0.4 --tasks 1 --task-offset 1 --window-us 30000 --textures baboon.jpg,board.jpg \
   --oracle-frames --no-depth --quiet --out "$work/mr/val-davis" > /dev/null
 ln -s "$work/pt/val" "$work/mr/val-tumvie"
+ln -s "$work/sim" "$work/mr/val-davis-large"
 IMAGE_WEIGHTS="$work/sp_init.safetensors" PRETRAINED="$work/pt/run/best.safetensors" ADAPTED="$work/sd/run/best.safetensors" \
   EVAL_ARGS="--top-k 100" EVN_BIN="$bin" bash "$src/scripts/main_results.sh" "$work/mr" "$work/mrout" 2 > "$work/mr.txt" 2>&1 \
   || { cat "$work/mr.txt"; exit 1; }
@@ -93,8 +95,9 @@ IMAGE_WEIGHTS="$work/sp_init.safetensors" PRETRAINED="$work/pt/run/best.safetens
 import csv, json, sys
 out, direct = sys.argv[1], sys.argv[2]
 rows = list(csv.DictReader(open(out + '/main_results.csv')))
-assert len(rows) == 16, len(rows)
+assert len(rows) == 22, len(rows)
 assert {r['row'] for r in rows} == {'pseudo-image', 'pretrained', 'tumvie-ft', 'oracle-frame'}, rows
+assert {r['row'] for r in rows if r['benchmark'] == 'val-davis-large'} == {'pseudo-image', 'pretrained', 'tumvie-ft'}, rows
 p = json.load(open(direct + '/summary.json'))['groups']['pooled']
 for r in rows:
     if r['row'] == 'pretrained' and r['benchmark'] == 'val-tumvie':
@@ -107,9 +110,13 @@ for r in rows:
 for b in ('val-davis', 'val-tumvie'):
     m = {r['row']: r['mean_matches'] for r in rows if r['benchmark'] == b}
     assert len({m['pseudo-image'], m['pretrained'], m['oracle-frame']}) == 3, (b, m)
-assert 'Sensor Relation' in open(out + '/main_results.md').read()
+md = open(out + '/main_results.md').read()
+assert 'Sensor Relation' in md and 'DAVIS-like val-davis-large AUC@20' in md, md
+oracle = [l for l in md.splitlines() if l.startswith('| Oracle frame')]
+assert len(oracle) == 2 and all(l.endswith('| - | - | - |') for l in oracle), oracle
 " "$work/mrout" "$work/pt/eval" || { cat "$work/mrout/main_results.csv"; exit 1; }
 test -s "$work/mrout/val-davis/pose_error_curves.png" && test -s "$work/mrout/val-tumvie/pose_error_curves.png"
+test -s "$work/mrout/val-davis-large/pose_error_curves.png" && test ! -e "$work/mrout/val-davis-large/oracle-frame"
 # The pretraining ablation table (scripts/pretrain_ablations.sh) at a tiny equal budget: all five
 # rows of the paper's layout trained (each with its own objective's log columns), evaluated on both
 # benchmarks, the no-filter row proven equal to full or trained; a rerun trains nothing again.
