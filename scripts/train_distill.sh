@@ -2,7 +2,8 @@
 # Stage-2 self-distillation (issue 14, METHOD.md A6) of the shipped pretrained branch on the target
 # recordings of scripts/make_distill_data.sh, validated on the pretraining corpus's val-tumvie;
 # resumable: rerun the same command. Then evaluates the adapted and the pretrained branch on the
-# whole benchmark. Extra `--set KEY=VALUE` overrides go in $DISTILL_SET (e.g. the ablations:
+# whole benchmark, and on CORPUS/val-tumvie-large (1000 tasks) with the bootstrap interval of the
+# gain where the corpus has it. Extra `--set KEY=VALUE` overrides go in $DISTILL_SET (e.g. the ablations:
 # DISTILL_SET="labels.confidence=none"). Usage: scripts/train_distill.sh DATA CORPUS RUN [THREADS]
 set -euo pipefail
 data="${1:?usage: scripts/train_distill.sh DATA CORPUS RUN [THREADS]}"
@@ -21,4 +22,14 @@ stamp "eval adapted"
 "$bin" eval --benchmark "$corpus/val-tumvie" --event-weights "$run/best.safetensors" --threads "$threads" --out "$run/eval-val-tumvie"
 stamp "eval pretrained"
 "$bin" eval --benchmark "$corpus/val-tumvie" --threads "$threads" --out "$run/eval-val-tumvie-pretrained"
+if [ -f "$corpus/val-tumvie-large/tasks.json" ]; then  # 1000 tasks: where a gain of a few tasks stops counting
+  for w in adapted pretrained; do
+    [ -f "$run/eval-val-tumvie-large-$w/summary.json" ] && continue
+    stamp "eval $w on val-tumvie-large"
+    weights=(); [ "$w" = adapted ] && weights=(--event-weights "$run/best.safetensors")
+    "$bin" eval --benchmark "$corpus/val-tumvie-large" "${weights[@]}" --threads "$threads" --plots 0 --out "$run/eval-val-tumvie-large-$w"
+  done
+  /usr/bin/python3 scripts/compare_auc.py "pretrained=$run/eval-val-tumvie-large-pretrained/results.csv" \
+    "adapted=$run/eval-val-tumvie-large-adapted/results.csv"
+fi
 stamp "done: cp $run/best.safetensors weights/event_adapted_tumvie_sim.safetensors"
