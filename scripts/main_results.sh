@@ -30,6 +30,7 @@ for b in val-davis val-tumvie; do
 done
 benches=(val-davis val-tumvie)
 for b in val-davis-large val-tumvie-large; do [ -f "$corpus/$b/tasks.json" ] && benches+=("$b"); done
+methods=(pseudo-image pretrained tumvie-ft oracle-frame)
 has_oracle() { grep -q '"oracle_frames": *true' "$corpus/$1/dataset.json"; }
 declare -A args=(
   [pseudo-image]="--baseline pseudo-image"
@@ -38,7 +39,7 @@ declare -A args=(
   [oracle-frame]="--baseline oracle-frame"
 )
 for b in "${benches[@]}"; do
-  for row in pseudo-image pretrained tumvie-ft oracle-frame; do
+  for row in "${methods[@]}"; do
     dir="$out/$b/$row"
     [ -f "$dir/summary.json" ] && continue
     [ "$row" = oracle-frame ] && ! has_oracle "$b" && continue
@@ -49,7 +50,7 @@ for b in "${benches[@]}"; do
 done
 for b in "${benches[@]}"; do  # every method's pose-error curve on one picture per benchmark
   curves=()
-  for row in pseudo-image pretrained tumvie-ft oracle-frame; do
+  for row in "${methods[@]}"; do
     [ -f "$out/$b/$row/results.csv" ] && curves+=(--results "$row=$out/$b/$row/results.csv")
   done
   "$bin" eval-curves "${curves[@]}" --out "$out/$b/pose_error_curves.png" > /dev/null

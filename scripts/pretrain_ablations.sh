@@ -7,9 +7,8 @@
 # CORPUS/val-tumvie (into RUN/eval) and, where the corpus has it, CORPUS/val-davis-large (1000
 # tasks, into RUN/eval-davis-large: the one that resolves ~2-point differences), and markdown
 # tables in the paper's layout (Data, L_score, L_desc, L_feat; AUC@5/10/20 per benchmark, one
-# table per convention, the best in bold) are printed
-# and written to ROOT/ablations.md; rows not yet trained are listed as such. Resumable: rerun the
-# same command. ROWS="full no-latent" trains a subset; ABLATION_SET="batch=2 teacher=W" adds --set
+# table per convention, the best in bold) are printed and written to ROOT/ablations.md; rows not
+# yet trained are listed as such. Resumable: rerun the same command. ROWS="full no-latent" trains a subset; ABLATION_SET="batch=2 teacher=W" adds --set
 # KEY=VALUE to every row's training and EVAL_ARGS="--image-weights W" flags to every eval (the
 # same for all rows, so the budget stays equal; the test runs a tiny table this way).
 # Usage: scripts/pretrain_ablations.sh CORPUS ROOT [THREADS] [STEPS]
@@ -49,6 +48,8 @@ done
 common=()
 for kv in ${ABLATION_SET:-}; do common+=(--set "$kv"); done
 read -r -a eval_args <<< "${EVAL_ARGS:-}"
+# Each held-out benchmark and the run's evaluation directory for it (the table reads the same dirs).
+benchmarks=(val-tumvie:eval val-davis:eval-davis val-davis-large:eval-davis-large)
 # One row's training at the equal budget (its own --set in extra), and one evaluation of its best checkpoint.
 train_row() {
   "$bin" train pretrain --config configs/pretrain/event.json --run "$run" --threads "$threads" --quiet \
@@ -100,7 +101,8 @@ PY
     fi
     if [ -f "$run/same-as-full.txt" ]; then
       cat "$run/same-as-full.txt"
-      for e in eval eval-davis eval-davis-large; do
+      for b in "${benchmarks[@]}"; do
+        e="${b#*:}"
         [ -f "$root/full/$e/summary.json" ] || continue
         mkdir -p "$run/$e"
         cp "$root/full/$e/summary.json" "$run/$e/summary.json"
@@ -109,9 +111,7 @@ PY
     fi
   fi
   train_row
-  evaluate val-tumvie eval
-  evaluate val-davis eval-davis
-  evaluate val-davis-large eval-davis-large
+  for b in "${benchmarks[@]}"; do evaluate "${b%%:*}" "${b#*:}"; done
 done
 /usr/bin/python3 - "$root" "$steps" <<'PY'
 import json, os, sys
@@ -133,11 +133,10 @@ for name, *_ in layout:
             p = json.load(open(f))["groups"]["pooled"]
             auc[name, e] = ([100 * v for v in p["auc_einexus"]], [100 * v for v in p["auc_superglue"]])
             tasks[e] = p["pairs"]
-benches = [(e, f"{title} ({tasks[e]} tasks)") for e, title in benches]  # the MVSEC layout: val-davis*
+benches = [(e, f"{title} ({tasks[e]} tasks)") for e, title in benches]
 out = []
 for c, convention in ((0, "EI-Nexus convention (failed poses dropped)"), (1, "SuperGlue convention (failed poses count as never recalled)")):
-    best = {(e, i): max(v[c][i] for (n, ee), v in auc.items() if ee == e) for e, _ in benches for i in range(3)
-            if any(ee == e for _, ee in auc)}
+    best = {(e, i): max(v[c][i] for (n, ee), v in auc.items() if ee == e) for e, _ in benches for i in range(3)}
     rows = ["| | Data | L_score | L_desc | L_feat | " + " | ".join(f"{t} AUC@{a}" for _, t in benches for a in (5, 10, 20)) + " | run |",
             "| --- " * (6 + 3 * len(benches)) + "|"]
     for name, label, data, ls, ld, lf in layout:
