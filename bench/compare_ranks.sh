@@ -19,7 +19,7 @@ export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMPI_MCA_mpi_yi
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 per=$((T / R > 0 ? T / R : 1))
-common=(--quiet --set steps="$steps" --set log_every=1 --set validate_every="$steps" --set validation.limit=1
+common=(--quiet --set steps="$steps" --set log_every=1 --set validate_every="$steps" --set validate_initial=false --set validation.limit=1
         --set "validation.tasks=$corpus/val-tumvie/tasks.json")
 pretrain=(train pretrain --config configs/pretrain/event.json --set "data.roots=[\"$corpus/train\"]" --set epochs=0)
 distill=(train distill --config configs/distill/tumvie_sim.json --data "$data/target")

@@ -290,6 +290,7 @@ int run(const DemoArgs& a) {
                                     "--set", "checkpoint_every=25",
                                     "--set", "validation.tasks=" + val_tasks,
                                     "--set", "validation.limit=0",
+                                    "--set", "validate_initial=false",  // the pretrained row is evaluated anyway
                                     "--set", "seed=" + std::to_string(a.seed)};
   if (layout == "mvsec")  // METHOD A6's MVSEC-like recipe: 400 ms slices, EMA 0.999, crops within 346x260
     train.insert(train.end(), {"--set", "data.window_us=400000", "--set", "ema.momentum=0.999", "--set", "data.crop=[256,344]"});

@@ -53,6 +53,7 @@ json distill_config_defaults() {
                  {"nms_radius", 4}};
   j["loss"] = {{"margin", 0.2}};
   j["validation"] = {{"tasks", ""}, {"limit", 100}, {"top_k", 1024}};
+  j["validate_initial"] = true;  // the pretrained branch competes for best.safetensors: adapting must beat it
   return j;
 }
 

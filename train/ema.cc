@@ -24,7 +24,13 @@ bool Ema::update(long step) {
     for (int64_t i = 0; i < t.numel(); ++i) t[i] = m * t[i] + (1.f - m) * s[i];
   }
   auto tb = teacher_.named_buffers(), sb = student_.named_buffers();
-  for (size_t k = 0; k < tb.size(); ++k) tb[k].second->copy_from(*sb[k].second);
+  if (tb.size() != sb.size()) fail("Ema", "teacher and student differ in buffers");
+  for (size_t k = 0; k < tb.size(); ++k) {
+    Tensor& t = *tb[k].second;
+    const Tensor& s = *sb[k].second;
+    if (t.shape() != s.shape()) fail("Ema", "buffer '", tb[k].first, "' shapes differ");
+    for (int64_t i = 0; i < t.numel(); ++i) t[i] = m * t[i] + (1.f - m) * s[i];
+  }
   auto ti = teacher_.named_int_buffers(), si = student_.named_int_buffers();
   for (size_t k = 0; k < ti.size(); ++k) ti[k].second->copy_from(*si[k].second);
   return true;

@@ -1,7 +1,10 @@
 #pragma once
 // Exponential moving average of a module's parameters (the self-distillation teacher):
 //   teacher = m * teacher + (1 - m) * student, applied from `start_step` on; before that the
-//   teacher keeps its initial weights (METHOD.md A6). Buffers (BN stats) are copied each update.
+//   teacher keeps its initial weights (METHOD.md A6). Float buffers (BN running stats) are averaged
+//   the same way, so they stay consistent with the teacher's weights: copying the student's, as this
+//   did until 2026-12-24, paired ~initial weights with the student's statistics and halved the
+//   teacher's matches within 100 steps of start_step. Int buffers (BN batch counts) are copied.
 #include "nn/module.h"
 
 namespace evn::train {

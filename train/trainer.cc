@@ -39,6 +39,9 @@ json common_config_defaults(const std::string& stage) {
   j["clip_grad_norm"] = 0.0;  // 0: off
   j["checkpoint_every"] = 100;
   j["validate_every"] = 500;
+  // Also validate the initial weights before step 1, so best.safetensors is the initial model where
+  // no trained step beats it (fine-tuning stages: an adaptation must earn its place).
+  j["validate_initial"] = false;
   j["log_every"] = 10;
   return j;
 }
@@ -56,7 +59,7 @@ namespace {
 
 // Keys added after runs were made, with the value those runs computed with: a saved config that
 // lacks one resumes as if it held that value.
-const std::vector<std::pair<const char*, const char*>> kAddedKeys = {{"memory", "fast"}};
+const std::vector<std::pair<const char*, json>> kAddedKeys = {{"memory", "fast"}, {"validate_initial", false}};
 
 // Sets the process's activation memory for a scope (a run), then restores the previous one.
 struct ActivationMemoryScope {
@@ -217,7 +220,7 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
   const std::string header = csv_header(stage);
   std::ofstream log;
   if (root) {
-    const std::string kept = log_upto(log_path, r.start_step, header);
+    const std::string kept = log_upto(log_path, r.start_step == 0 ? -1 : r.start_step, header);  // fresh: all stale
     write_file_atomic(log_path, kept.data(), kept.size());
     log.open(log_path, std::ios::app);
   }
@@ -251,6 +254,28 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
   auto t_window = clock::now();
   int64_t window_steps = 0;
   std::string note;
+  if (step == 0 && stage.validates() && config.at("validate_initial").get<bool>()) {
+    std::vector<double> val = stage.validate();  // on every rank, as in the loop
+    if (val.size() != nv) fail("train", "stage returned ", val.size(), " validation figures, expected ", nv);
+    if (multi) dist::broadcast(val.data(), val.size() * sizeof(double));
+    stage.model().train();
+    r.last_validation = val;
+    best = val[0];
+    json recipe = config;
+    recipe["step"] = 0;
+    recipe["provenance"] = stage.provenance();
+    for (size_t i = 0; i < nv; ++i) recipe["figures"][stage.validation_names()[i]] = val[i];
+    if (root) {
+      stage.model().save(best_path, nn::weights_metadata(stage.architecture(), recipe));
+      std::string row = "0";  // no losses yet: empty cells, as the validation cells of other rows
+      for (size_t i = 0; i < nl + 2; ++i) row += ",";
+      for (double v : val) row += "," + fmt(v);
+      row += "," + fmt(wall()) + "\n";
+      log << row << std::flush;
+      note = "val " + stage.validation_names()[0] + " " + fmt(val[0]) + " (initial weights)";
+      if (o.on_log) o.on_log(dir);
+    }
+  }
   while (step < steps) {
     std::unique_ptr<Stage::Batch> batch = next.get();
     if (step + 1 < steps) next = std::async(std::launch::async, [&stage, s = step + 1] { return stage.make_batch(s); });

@@ -54,6 +54,34 @@ grep -q "distill done: steps 0 -> 2" "$work/sd.txt" || { cat "$work/sd.txt" "$wo
 grep -q "event slices (20000 us) from 2 sequences" "$work/sd.err"
 head -1 "$work/sd/run/log.csv" | grep -q "teacher_matches,student_matches,kept_image,kept_event,labels,f_success,confidence,events_kept,.*val_auc20"
 test -s "$work/sd/run/best.safetensors" && test -s "$work/sd/run/final.safetensors"
+# The initial weights are validated before step 1 (validate_initial): row 0, no losses, a figure.
+/usr/bin/python3 -c "
+import csv, sys
+r = list(csv.DictReader(open(sys.argv[1])))
+assert r[0]['step'] == '0' and r[0]['loss'] == '' and r[0]['val_auc20'] != '', r[0]
+assert [x['step'] for x in r].count('0') == 1, 'one step-0 row'
+" "$work/sd/run/log.csv" || { cat "$work/sd/run/log.csv"; exit 1; }
+# The stage-2 ablation table (scripts/distill_ablations.sh) at a tiny equal budget: three rows and
+# the pretrained branch evaluated on the test benchmark (val-tumvie-large where the corpus has it),
+# each row's chosen step, its differences with their intervals; a rerun trains and evaluates nothing again.
+mkdir -p "$work/dab/data" "$work/dab/corpus"
+ln -s "$work/pt/val" "$work/dab/data/target"; ln -s "$work/pt/val" "$work/dab/corpus/val-tumvie"
+ln -s "$work/pt/val" "$work/dab/corpus/val-tumvie-large"
+dab=(env ABLATION_SET="teacher=$work/sp_init.safetensors batch=2 data.crop=[64,96] labels.top_k=100 precision=fp32 log_every=1"
+     PRETRAINED="$work/pt/run/best.safetensors" EVAL_ARGS="--image-weights $work/sp_init.safetensors --top-k 100" EVN_BIN="$bin"
+     bash "$src/scripts/distill_ablations.sh" "$work/dab/data" "$work/dab/corpus" "$work/dabl" 2 2)
+"${dab[@]}" > "$work/dab.txt" 2>&1 || { tail -40 "$work/dab.txt"; exit 1; }
+md="$work/dabl/ablations.md"
+grep -q "evaluated on val-tumvie-large (4 tasks" "$md" || { cat "$md"; exit 1; }
+for r in "pretrained branch" "epipolar exp" "none (C = 1)" "descriptor similarity"; do
+  grep -q "^| [*]*$r.* | [0-2] |$\|^| $r.* | - |$" "$md" || { echo "row $r"; cat "$md"; exit 1; }
+done
+for r in "full | pretrained" "none | pretrained" "none | full" "descriptor | full"; do
+  grep -q "^| $r | [-+][0-9.]* | \[[-+][0-9.]*, [-+][0-9.]*\] | " "$md" || { echo "difference $r"; cat "$md"; exit 1; }
+done
+grep -q '"confidence": "none"' "$work/dabl/none/config.json" && grep -q '"init": "'"$work/pt/run/best.safetensors" "$work/dabl/none/config.json"
+"${dab[@]}" > "$work/dab2.txt" 2>&1 || { tail -40 "$work/dab2.txt"; exit 1; }
+test "$(grep -c "resuming .* at step 2 of 2" "$work/dab2.txt")" -eq 3 || { cat "$work/dab2.txt"; exit 1; }
 # The stage-2 step benchmark on the same recordings (it trains without a held-out set).
 "$bin" bench distill-step --data "$work/pt/val" --teacher "$work/sp_init.safetensors" --init "$work/pt/run/best.safetensors" \
   --batch 2 --height 64 --width 96 --steps 1 --threads 2 --json > "$work/dstep.json" 2> "$work/dstep.err" \

@@ -85,7 +85,7 @@ sd=(train distill --quiet --threads 1 --data val --set teacher="$src/weights/sup
 "$mpiexec" -n 2 "$bin" "${sd[@]}" "${sgd[@]}" --run sd-two > sd-two.txt
 grep -q "distill done: steps 0 -> 2" sd-two.txt
 same_losses sd-one sd-two
-python3 -c "import csv,sys; r=list(csv.DictReader(open('sd-two/log.csv'))); sys.exit(0 if all(float(x['labels']) > 0 for x in r) else 'no labels: the distill check would be vacuous')"
+python3 -c "import csv,sys; r=list(csv.DictReader(open('sd-two/log.csv'))); sys.exit(0 if all(float(x['labels']) > 0 for x in r if x['step'] != '0') else 'no labels: the distill check would be vacuous')"
 python3 "$cmpw" sd-one/final.safetensors sd-two/final.safetensors --base sd-w0/final.safetensors --tol $TOL \
   --noise "$noise" --noise-bound 1e-9
 # The validation deals its tasks round the ranks: its figures must be one process's `evnexus eval`

@@ -125,6 +125,24 @@ TEST(Ema, WarmupThenMomentum) {
   EXPECT_NEAR(teacher.weight().value()[0], 0.9 * 1.2 + 0.1 * 3, 1e-6);
 }
 
+// The BN running statistics follow the same average as the weights, not the student's values: a
+// teacher with ~initial weights and the student's statistics loses its keypoints (the bug until
+// 2026-12-24, which copied them).
+TEST(Ema, AveragesRunningStatisticsLikeTheWeights) {
+  nn::BatchNorm2d student(2), teacher(2);
+  Ema ema(teacher, student, EmaOptions{0.99, 0});
+  auto sb = student.named_buffers(), tb = teacher.named_buffers();
+  ASSERT_EQ(sb.size(), 2u);  // running_mean, running_var
+  for (auto& [name, t] : sb)
+    for (int64_t i = 0; i < t->numel(); ++i) (*t)[i] = 5.f + static_cast<float>(i);
+  std::vector<std::vector<float>> before;
+  for (auto& [name, t] : tb) before.emplace_back(t->data(), t->data() + t->numel());
+  ema.update(0);
+  for (size_t k = 0; k < tb.size(); ++k)
+    for (int64_t i = 0; i < tb[k].second->numel(); ++i)
+      EXPECT_NEAR((*tb[k].second)[i], 0.99 * before[k][i] + 0.01 * (5.0 + i), 1e-6) << tb[k].first << "[" << i << "]";
+}
+
 // A tiny training loop: conv -> BN -> loss, AdamW with cosine lr, EMA, Rng-driven inputs.
 struct Loop {
   Rng rng{5};

@@ -131,6 +131,56 @@ TEST(Trainer, MemoryKeyHoldsForTheRunAndOldRunDirectoriesResume) {
   fs::remove_all(dir);
 }
 
+// validate_initial: the initial weights are validated before step 1 (log row 0, empty loss cells),
+// and best.safetensors is whichever validated model scored highest, the initial one included.
+TEST(Trainer, ValidateInitialLogsStepZeroAndCompetesForBest) {
+  json cfg = tiny_magicpoint();
+  cfg["validate_initial"] = true;
+  const std::string dir = tmpdir("initial");
+  TrainerOptions o;
+  o.run_dir = dir;
+  o.progress = false;
+  double initial_figure = 0;
+  {
+    MagicPointStage fresh(cfg);  // the figure the step-0 validation must log
+    fresh.model().set_precision(effective_precision(parse_precision(cfg.at("precision").get<std::string>(), "precision")));
+    initial_figure = fresh.validate()[0];
+    fresh.model().save(dir + ".initial.safetensors", {});
+  }
+  {
+    MagicPointStage s(cfg);
+    run_training(s, cfg, o);
+  }
+  std::stringstream in(test::file_text(dir + "/log.csv"));
+  std::string line;
+  std::getline(in, line);
+  std::vector<std::pair<long, double>> validated;  // (step, first validation figure)
+  const size_t first_val = 3 + MagicPointStage(cfg).loss_names().size();  // step, losses, lr, samples_per_s
+  while (std::getline(in, line)) {
+    std::vector<std::string> v;
+    std::stringstream ls(line);
+    std::string c;
+    while (std::getline(ls, c, ',')) v.push_back(c);
+    ASSERT_GT(v.size(), first_val) << line;
+    if (v[0] == "0") {
+      for (size_t i = 1; i < first_val; ++i) EXPECT_TRUE(v[i].empty()) << "step 0 has no losses: " << line;
+      EXPECT_TRUE(validated.empty()) << "step 0 is the first row, once";
+    }
+    if (!v[first_val].empty()) validated.emplace_back(std::stol(v[0]), std::stod(v[first_val]));
+  }
+  ASSERT_EQ(validated.size(), 3u) << "steps 0, 4 and 8";
+  EXPECT_EQ(validated[0].first, 0);
+  EXPECT_NEAR(validated[0].second, initial_figure, 1e-5 * (1 + std::abs(initial_figure)));
+  auto best = validated.begin();  // the earliest of the highest, as the trainer's strict '>'
+  for (auto it = validated.begin(); it != validated.end(); ++it)
+    if (it->second > best->second) best = it;
+  const json recipe = json::parse(SafeTensors::load(dir + "/best.safetensors").metadata().at("recipe"));
+  EXPECT_EQ(recipe.at("step").get<long>(), best->first);
+  if (best->first == 0) expect_same_tensors(dir + "/best.safetensors", dir + ".initial.safetensors", "");
+  fs::remove_all(dir);
+  fs::remove(dir + ".initial.safetensors");
+}
+
 TEST(Trainer, StopAndResumeEndsOnTheUninterruptedBytes) {
   const json cfg = tiny_magicpoint();
   const std::string a = tmpdir("whole"), b = tmpdir("stopped");
