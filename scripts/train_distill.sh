@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Stage-2 self-distillation (issue 14, METHOD.md A6) of the shipped pretrained branch on the target
-# recordings of scripts/make_distill_data.sh, validated on the pretraining corpus's val-tumvie;
-# resumable: rerun the same command. Then evaluates the adapted and the pretrained branch on the
+# recordings of scripts/make_distill_data.sh with configs/distill/tumvie_sim.json (500 steps, the
+# shipped recipe), validated on all of the pretraining corpus's val-tumvie and on the initial
+# weights; resumable: rerun the same command. Then evaluates the adapted and the pretrained branch on the
 # whole benchmark, and on CORPUS/val-tumvie-large (1000 tasks) with the bootstrap interval of the
 # gain where the corpus has it. Extra `--set KEY=VALUE` overrides go in $DISTILL_SET (e.g. the ablations:
 # DISTILL_SET="labels.confidence=none"). Usage: scripts/train_distill.sh DATA CORPUS RUN [THREADS]
