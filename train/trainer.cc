@@ -254,19 +254,22 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
   auto t_window = clock::now();
   int64_t window_steps = 0;
   std::string note;
+  auto save_best = [&](int64_t at, const std::vector<double>& val) {  // best.safetensors, its recipe and figures
+    best = val[0];
+    json recipe = config;
+    recipe["step"] = at;
+    recipe["provenance"] = stage.provenance();
+    for (size_t i = 0; i < nv; ++i) recipe["figures"][stage.validation_names()[i]] = val[i];
+    if (root) stage.model().save(best_path, nn::weights_metadata(stage.architecture(), recipe));
+  };
   if (step == 0 && stage.validates() && config.at("validate_initial").get<bool>()) {
     std::vector<double> val = stage.validate();  // on every rank, as in the loop
     if (val.size() != nv) fail("train", "stage returned ", val.size(), " validation figures, expected ", nv);
     if (multi) dist::broadcast(val.data(), val.size() * sizeof(double));
     stage.model().train();
     r.last_validation = val;
-    best = val[0];
-    json recipe = config;
-    recipe["step"] = 0;
-    recipe["provenance"] = stage.provenance();
-    for (size_t i = 0; i < nv; ++i) recipe["figures"][stage.validation_names()[i]] = val[i];
+    save_best(0, val);
     if (root) {
-      stage.model().save(best_path, nn::weights_metadata(stage.architecture(), recipe));
       std::string row = "0";  // no losses yet: empty cells, as the validation cells of other rows
       for (size_t i = 0; i < nl + 2; ++i) row += ",";
       for (double v : val) row += "," + fmt(v);
@@ -311,14 +314,7 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
       if (multi) dist::broadcast(val.data(), val.size() * sizeof(double));  // rank 0's figures rule
       stage.model().train();
       r.last_validation = val;
-      if (val[0] > best) {
-        best = val[0];
-        json recipe = config;
-        recipe["step"] = step;
-        recipe["provenance"] = stage.provenance();
-        for (size_t i = 0; i < nv; ++i) recipe["figures"][stage.validation_names()[i]] = val[i];
-        if (root) stage.model().save(best_path, nn::weights_metadata(stage.architecture(), recipe));
-      }
+      if (val[0] > best) save_best(step, val);
     }
     if (root && (step % log_every == 0 || step == steps || do_val || stop)) {
       const double sec = std::chrono::duration<double>(clock::now() - t_window).count();
