@@ -1,5 +1,7 @@
 #include "train/ema.h"
 
+#include <string>
+
 namespace evn::train {
 
 void EmaOptions::check() const {
@@ -13,24 +15,25 @@ Ema::Ema(nn::Module& teacher, nn::Module& student, EmaOptions o) : teacher_(teac
     fail("Ema", "teacher and student differ in structure");
 }
 
+namespace {
+
+// t = m * t + (1 - m) * s; `what` names the tensor in the error ("parameter 'x'").
+void average_into(Tensor& t, const Tensor& s, float m, const std::string& what) {
+  if (t.shape() != s.shape()) fail("Ema", what, " shapes differ");
+  for (int64_t i = 0; i < t.numel(); ++i) t[i] = m * t[i] + (1.f - m) * s[i];
+}
+
+}  // namespace
+
 bool Ema::update(long step) {
   if (step < o_.start_step) return false;
-  auto tp = teacher_.named_parameters(), sp = student_.named_parameters();
   const float m = static_cast<float>(o_.momentum);
-  for (size_t k = 0; k < tp.size(); ++k) {
-    Tensor& t = tp[k].second->var.value();
-    const Tensor& s = sp[k].second->var.value();
-    if (t.shape() != s.shape()) fail("Ema", "parameter '", tp[k].first, "' shapes differ");
-    for (int64_t i = 0; i < t.numel(); ++i) t[i] = m * t[i] + (1.f - m) * s[i];
-  }
+  auto tp = teacher_.named_parameters(), sp = student_.named_parameters();
+  for (size_t k = 0; k < tp.size(); ++k)
+    average_into(tp[k].second->var.value(), sp[k].second->var.value(), m, "parameter '" + tp[k].first + "'");
   auto tb = teacher_.named_buffers(), sb = student_.named_buffers();
   if (tb.size() != sb.size()) fail("Ema", "teacher and student differ in buffers");
-  for (size_t k = 0; k < tb.size(); ++k) {
-    Tensor& t = *tb[k].second;
-    const Tensor& s = *sb[k].second;
-    if (t.shape() != s.shape()) fail("Ema", "buffer '", tb[k].first, "' shapes differ");
-    for (int64_t i = 0; i < t.numel(); ++i) t[i] = m * t[i] + (1.f - m) * s[i];
-  }
+  for (size_t k = 0; k < tb.size(); ++k) average_into(*tb[k].second, *sb[k].second, m, "buffer '" + tb[k].first + "'");
   auto ti = teacher_.named_int_buffers(), si = student_.named_int_buffers();
   for (size_t k = 0; k < ti.size(); ++k) ti[k].second->copy_from(*si[k].second);
   return true;

@@ -254,6 +254,14 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
   auto t_window = clock::now();
   int64_t window_steps = 0;
   std::string note;
+  auto validate = [&] {  // on every rank: a stage may deal its validation round them (PoseValidator)
+    std::vector<double> val = stage.validate();
+    if (val.size() != nv) fail("train", "stage returned ", val.size(), " validation figures, expected ", nv);
+    if (multi) dist::broadcast(val.data(), val.size() * sizeof(double));  // rank 0's figures rule
+    stage.model().train();
+    r.last_validation = val;
+    return val;
+  };
   auto save_best = [&](int64_t at, const std::vector<double>& val) {  // best.safetensors, its recipe and figures
     best = val[0];
     json recipe = config;
@@ -263,11 +271,7 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
     if (root) stage.model().save(best_path, nn::weights_metadata(stage.architecture(), recipe));
   };
   if (step == 0 && stage.validates() && config.at("validate_initial").get<bool>()) {
-    std::vector<double> val = stage.validate();  // on every rank, as in the loop
-    if (val.size() != nv) fail("train", "stage returned ", val.size(), " validation figures, expected ", nv);
-    if (multi) dist::broadcast(val.data(), val.size() * sizeof(double));
-    stage.model().train();
-    r.last_validation = val;
+    const std::vector<double> val = validate();
     save_best(0, val);
     if (root) {
       std::string row = "0";  // no losses yet: empty cells, as the validation cells of other rows
@@ -308,12 +312,8 @@ TrainResult run_training(Stage& stage, const json& config, const TrainerOptions&
     const bool do_val = stage.validates() && (step % val_every == 0 || step == steps);
     bool stop = stop_signal().load() != 0;
     std::vector<double> val(nv, std::numeric_limits<double>::quiet_NaN());
-    if (do_val) {  // on every rank: a stage may deal its validation round them (PoseValidator)
-      val = stage.validate();
-      if (val.size() != nv) fail("train", "stage returned ", val.size(), " validation figures, expected ", nv);
-      if (multi) dist::broadcast(val.data(), val.size() * sizeof(double));  // rank 0's figures rule
-      stage.model().train();
-      r.last_validation = val;
+    if (do_val) {
+      val = validate();
       if (val[0] > best) save_best(step, val);
     }
     if (root && (step % log_every == 0 || step == steps || do_val || stop)) {
