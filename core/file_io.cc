@@ -5,6 +5,7 @@
 #include <fcntl.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <cstring>
 #include <filesystem>
@@ -62,6 +63,30 @@ std::vector<char> read_file(const std::string& path) {
   f.seekg(0);
   if (n > 0 && !f.read(buf.data(), n)) fail("read_file", path, ": short read");
   return buf;
+}
+
+std::vector<std::string> find_files(const std::string& root, int max_depth,
+                                    const std::function<bool(const std::filesystem::path&)>& keep) {
+  namespace fs = std::filesystem;
+  if (max_depth < 0) fail("find_files", root, ": max_depth = ", max_depth, " (expected >= 0)");
+  std::vector<std::string> out;
+  std::error_code ec;
+  fs::recursive_directory_iterator it(root, fs::directory_options::follow_directory_symlink, ec), end;
+  if (ec) fail("find_files", root, ": cannot list: ", ec.message());
+  for (; it != end; it.increment(ec)) {
+    if (ec) fail("find_files", root, ": cannot list below it: ", ec.message());
+    const fs::path& p = it->path();
+    if (p.extension() == ".partial") {
+      it.disable_recursion_pending();
+      continue;
+    }
+    if (it.depth() >= max_depth) it.disable_recursion_pending();
+    std::error_code fe;
+    if (it->is_regular_file(fe) && keep(p)) out.push_back(p.string());  // a dangling link is not a file
+  }
+  if (ec) fail("find_files", root, ": cannot list below it: ", ec.message());
+  std::sort(out.begin(), out.end());
+  return out;
 }
 
 DirLock::DirLock(const std::string& dir) {

@@ -124,12 +124,16 @@ json read_json(const std::string& path) {
 // names go to `mvsec_sequences`.
 std::string detect_layout(const std::string& root, std::vector<std::string>* mvsec_sequences) {
   bool tumvie = false;
-  for (auto it = fs::recursive_directory_iterator(root); it != fs::recursive_directory_iterator(); ++it) {
-    if (it.depth() > 2) it.disable_recursion_pending();
-    const std::string n = it->path().filename().string();
-    auto ends = [&](const std::string& s) { return n.size() > s.size() && n.compare(n.size() - s.size(), s.size(), s) == 0; };
-    if (ends("-events_left.h5")) tumvie = true;
-    if (ends("_data.hdf5")) mvsec_sequences->push_back(n.substr(0, n.size() - 10));
+  auto ends = [](const std::string& n, const std::string& s) {
+    return n.size() > s.size() && n.compare(n.size() - s.size(), s.size(), s) == 0;
+  };
+  for (const std::string& f : find_files(root, 3, [&](const fs::path& p) {
+         const std::string n = p.filename().string();
+         return ends(n, "-events_left.h5") || ends(n, "_data.hdf5");
+       })) {
+    const std::string n = fs::path(f).filename().string();
+    if (ends(n, "-events_left.h5")) tumvie = true;
+    if (ends(n, "_data.hdf5")) mvsec_sequences->push_back(n.substr(0, n.size() - 10));
   }
   std::sort(mvsec_sequences->begin(), mvsec_sequences->end());
   if (tumvie) return "tumvie";

@@ -6,6 +6,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "core/error.h"
+#include "core/file_io.h"
 #include "core/progress.h"
 #include "events/aedat4_frames.h"
 #include "events/formats.h"
@@ -39,7 +40,6 @@ const char* kImages = "/davis/left/image_raw";
 bool is_aedat4(const std::string& p) { return p.size() > 7 && p.compare(p.size() - 7, 7, ".aedat4") == 0; }
 
 std::vector<std::string> find_sequences(const std::string& root) {
-  std::vector<std::string> out;
   auto is_data = [](const fs::path& p) {
     const std::string n = p.filename().string();
     return (n.size() > 10 && n.compare(n.size() - 10, 10, "_data.hdf5") == 0) ||
@@ -50,13 +50,7 @@ std::vector<std::string> find_sequences(const std::string& root) {
     return {root};
   }
   if (!fs::is_directory(root)) fail("aligned pairs", root, ": no such file or directory");
-  for (auto it = fs::recursive_directory_iterator(root); it != fs::recursive_directory_iterator(); ++it) {
-    if (it.depth() >= 3) it.disable_recursion_pending();
-    if (it->is_regular_file() && is_data(it->path()) && it->path().string().find(".partial/") == std::string::npos)
-      out.push_back(it->path().string());
-  }
-  std::sort(out.begin(), out.end());
-  return out;
+  return find_files(root, 3, is_data);
 }
 }  // namespace
 

@@ -5,6 +5,7 @@
 #include <fstream>
 
 #include "core/error.h"
+#include "core/file_io.h"
 #include "events/formats.h"
 #include "events/hdf5_events.h"
 #include "events/readers.h"
@@ -52,19 +53,14 @@ TargetSequences::TargetSequences(const std::vector<std::string>& roots, const Ta
   const std::string tum = "-events_left.h5", mv = "_data.hdf5";
   for (const std::string& root : roots) {
     if (!fs::is_directory(root)) fail("target data", root, ": no such directory");
-    std::vector<fs::path> files;
-    for (auto it = fs::recursive_directory_iterator(root); it != fs::recursive_directory_iterator(); ++it) {
-      if (it.depth() >= 3) it.disable_recursion_pending();
-      const std::string n = it->path().filename().string();
-      if (it->is_regular_file() && (ends_with(n, tum) || ends_with(n, mv)) &&
-          it->path().string().find(".partial/") == std::string::npos)
-        files.push_back(it->path());
-    }
-    std::sort(files.begin(), files.end());
+    const std::vector<std::string> files = find_files(root, 3, [&](const fs::path& p) {
+      const std::string n = p.filename().string();
+      return ends_with(n, tum) || ends_with(n, mv);
+    });
     if (files.empty())
       fail("target data", root, ": no <seq>-events_left.h5 (TUM-VIE layout) and no <seq>_data.hdf5 (MVSEC layout) within "
            "three levels; make one with evnexus simulate --rig tumvie");
-    for (const fs::path& f : files) {
+    for (const fs::path f : files) {
       Sequence s;
       s.event_file = f.string();
       s.name = fs::relative(f, root).string();

@@ -132,6 +132,51 @@ TEST(FileIo, AtomicWriteReplacesWholeFile) {
   EXPECT_THROW(write_file_atomic("/nonexistent-dir/x.bin", "x", 1), Error);
 }
 
+// A data root whose sequences are links to directories elsewhere (how one reuses recordings
+// without copying them) lists the linked files; unfinished "*.partial" parts, files deeper than
+// the bound, dangling links and files keep() rejects do not appear; the order is sorted.
+TEST(FileIo, FindFilesFollowsDirectoryLinksAndSkipsPartialParts) {
+  namespace fs = std::filesystem;
+  const fs::path base = tmp_path("find_files");
+  fs::remove_all(base);
+  const fs::path elsewhere = base / "elsewhere", root = base / "root";
+  auto touch = [](const fs::path& p) {
+    fs::create_directories(p.parent_path());
+    write_file_atomic(p.string(), "x", 1);
+  };
+  touch(elsewhere / "seq-a" / "a-events_left.h5");
+  touch(elsewhere / "seq-a" / "notes.txt");
+  touch(root / "seq-b" / "b-events_left.h5");
+  touch(root / "seq-c.partial" / "c-events_left.h5");
+  touch(root / "1" / "2" / "3" / "deep-events_left.h5");  // 3 levels below root: listed
+  touch(root / "1" / "2" / "3" / "4" / "deeper-events_left.h5");
+  fs::create_directory_symlink(elsewhere / "seq-a", root / "seq-a");
+  fs::create_symlink(base / "missing-events_left.h5", root / "dangling-events_left.h5");
+  fs::create_directory_symlink(root, root / "1" / "loop");  // a cycle: the depth bound ends it
+  auto is_events = [](const fs::path& p) {
+    const std::string n = p.filename().string();
+    return n.size() > 15 && n.compare(n.size() - 15, 15, "-events_left.h5") == 0;
+  };
+  const std::vector<std::string> got = find_files(root.string(), 3, is_events);
+  const std::vector<std::string> want = {(root / "1" / "2" / "3" / "deep-events_left.h5").string(),
+                                         (root / "1" / "loop" / "seq-a" / "a-events_left.h5").string(),
+                                         (root / "1" / "loop" / "seq-b" / "b-events_left.h5").string(),
+                                         (root / "seq-a" / "a-events_left.h5").string(),
+                                         (root / "seq-b" / "b-events_left.h5").string()};
+  EXPECT_EQ(got, want);
+  EXPECT_EQ(find_files(root.string(), 1, is_events),
+            (std::vector<std::string>{(root / "seq-a" / "a-events_left.h5").string(),
+                                      (root / "seq-b" / "b-events_left.h5").string()}));
+  EXPECT_TRUE(find_files(root.string(), 0, is_events).empty());
+  try {
+    find_files((base / "nowhere").string(), 3, is_events);
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("nowhere: cannot list"), std::string::npos) << e.what();
+  }
+  fs::remove_all(base);
+}
+
 TEST(Rng, SeededRepeatableAndStateRestores) {
   Rng a(42), b(42), c(43);
   EXPECT_EQ(a.next_u64(), b.next_u64());

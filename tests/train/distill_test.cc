@@ -272,6 +272,13 @@ TEST(TargetSequences, MvsecLayoutSlicesGapsAndErrors) {
   EXPECT_EQ(f.cols, 24);
   EXPECT_EQ(f.at<uint8_t>(0, 1), (13 + 2) % 256);
   EXPECT_THROW(data.frame(0, 6), Error);
+  // A root that links to the recordings (reused without copying them) reads the same slices.
+  const std::string linked = tmpdir("linked");
+  fs::create_directory_symlink(root, linked + "/seq");
+  const TargetSequences via_link({linked}, o);
+  ASSERT_EQ(via_link.size(), data.size());
+  EXPECT_EQ(via_link.events(s).t, data.events(s).t);
+  fs::remove_all(linked);
   const std::string empty = tmpdir("empty");
   EXPECT_THROW(TargetSequences({empty}, o), Error);
   o.max_gap = 0;
