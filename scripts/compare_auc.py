@@ -4,10 +4,11 @@ bootstrap over the tasks of two `evnexus eval` results.csv files of the same ben
 the task ids with replacement, recompute AUC@5/10/20 (in %) of both on the same draw, and report
 B - A with its 95 % interval and the share of draws where B is ahead. --by-sequence resamples whole
 sequences instead (a cluster bootstrap): the tasks of one sequence share a scene and a trajectory,
-so they are not independent draws, and the per-task interval is then too narrow.
+so they are not independent draws, and the per-task interval is then too narrow. --sequences REGEX
+keeps only the tasks whose sequence name matches REGEX in full (e.g. one half of a benchmark's scenes).
 Usage: scripts/compare_auc.py [--resamples 10000] [--seed 0] [--superglue] [--by-sequence]
-                              A=results.csv B=results.csv"""
-import argparse, csv, math, random, sys
+                              [--sequences REGEX] A=results.csv B=results.csv"""
+import argparse, csv, math, random, re, sys
 
 
 def auc(errs, ths, drop_failures):
@@ -30,7 +31,7 @@ def auc(errs, ths, drop_failures):
     return out
 
 
-def read_results(path, need_sequence=False):
+def read_results(path, need_sequence=""):
     """evnexus eval's results.csv: task id -> (err_deg, sequence); exits naming the file when it is not one."""
     try:
         rows = list(csv.DictReader(open(path)))
@@ -39,7 +40,7 @@ def read_results(path, need_sequence=False):
     if not rows or "id" not in rows[0] or "err_deg" not in rows[0]:
         sys.exit(f"compare_auc: {path}: no id and err_deg columns (expected evnexus eval's results.csv)")
     if need_sequence and "sequence" not in rows[0]:
-        sys.exit(f"compare_auc: {path}: --by-sequence needs a sequence column (expected evnexus eval's results.csv)")
+        sys.exit(f"compare_auc: {path}: {need_sequence} needs a sequence column (expected evnexus eval's results.csv)")
     return {int(r["id"]): (float(r["err_deg"]), r.get("sequence", "")) for r in rows}
 
 
@@ -81,18 +82,29 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--superglue", action="store_true", help="failures count as never recalled (default: dropped, EI-Nexus)")
     ap.add_argument("--by-sequence", action="store_true", help="resample whole sequences (cluster bootstrap)")
+    ap.add_argument("--sequences", metavar="REGEX", help="only the tasks whose sequence matches REGEX in full")
     ap.add_argument("results", nargs=2, help="A=results.csv B=results.csv")
     a = ap.parse_args()
+    try:
+        keep = re.compile(a.sequences) if a.sequences is not None else None
+    except re.error as e:
+        sys.exit(f"compare_auc: --sequences '{a.sequences}': not a regular expression ({e})")
     named = []
     for item in a.results:
         name, sep, path = item.partition("=")
         if not sep or not name or not path:
             sys.exit(f"compare_auc: '{item}': expected NAME=results.csv")
-        named.append((name, read_results(path, a.by_sequence)))
+        r = read_results(path, "--by-sequence" if a.by_sequence else "--sequences" if keep is not None else "")
+        if keep is not None:
+            r = {i: v for i, v in r.items() if keep.fullmatch(v[1])}
+            if not r:
+                sys.exit(f"compare_auc: {path}: no task's sequence matches --sequences '{a.sequences}'")
+        named.append((name, r))
     (na, ra), (nb, rb) = named
     rows, units = paired_bootstrap(ra, rb, a.resamples, a.seed, not a.superglue, a.by_sequence)
     unit = f"{units} sequences resampled whole" if a.by_sequence else "tasks resampled"
-    print(f"{nb} - {na}, AUC in % ({'SuperGlue' if a.superglue else 'EI-Nexus'} convention), {len(ra)} tasks, "
+    subset = f" of sequences matching '{a.sequences}'" if keep is not None else ""
+    print(f"{nb} - {na}, AUC in % ({'SuperGlue' if a.superglue else 'EI-Nexus'} convention), {len(ra)} tasks{subset}, "
           f"{a.resamples} paired bootstrap draws ({unit}, seed {a.seed}):")
     print("| threshold | difference | 95 % interval | draws with B ahead |\n| --- | --- | --- | --- |")
     for t, (d, lo, hi, ahead) in zip((5, 10, 20), rows):

@@ -189,6 +189,11 @@ with open(sys.argv[1] + '/noseq.csv', 'w') as f:
 python3 "$src/scripts/compare_auc.py" --by-sequence --resamples 200 "a=$work/a.csv" "b=$work/b.csv" > "$work/cmp3.txt"
 grep -q "5 sequences resampled whole" "$work/cmp3.txt" && grep -q "^| AUC@20 | +[0-9.]* | \\[+[0-9.]*, +[0-9.]*\\] | 100.0 % |" "$work/cmp3.txt" \
   || { cat "$work/cmp3.txt"; exit 1; }
+# --sequences keeps the 20 tasks of s0 and s3 (of 50, 5 sequences); a pattern matching none is refused.
+python3 "$src/scripts/compare_auc.py" --by-sequence --sequences 's[03]' --resamples 200 "a=$work/a.csv" "b=$work/b.csv" > "$work/cmp5.txt"
+grep -q "20 tasks of sequences matching 's\[03\]'.*2 sequences resampled whole" "$work/cmp5.txt" || { cat "$work/cmp5.txt"; exit 1; }
+if python3 "$src/scripts/compare_auc.py" --sequences 'q.*' "a=$work/a.csv" "b=$work/b.csv" 2> "$work/cmp6.err"; then exit 1; fi
+grep -q "a.csv: no task's sequence matches --sequences 'q.\*'" "$work/cmp6.err" || { cat "$work/cmp6.err"; exit 1; }
 if python3 "$src/scripts/compare_auc.py" --by-sequence "a=$work/noseq.csv" "b=$work/noseq.csv" 2> "$work/cmp4.err"; then exit 1; fi
 grep -q "noseq.csv: --by-sequence needs a sequence column" "$work/cmp4.err" || { cat "$work/cmp4.err"; exit 1; }
 python3 "$src/scripts/compare_auc.py" --resamples 200 "a=$work/a.csv" "a2=$work/a.csv" > "$work/cmp0.txt"
