@@ -6,8 +6,10 @@ B - A with its 95 % interval and the share of draws where B is ahead. --by-seque
 sequences instead (a cluster bootstrap): the tasks of one sequence share a scene and a trajectory,
 so they are not independent draws, and the per-task interval is then too narrow. --sequences REGEX
 keeps only the tasks whose sequence name matches REGEX in full (e.g. one half of a benchmark's scenes).
+More than one B file (replicate runs of one recipe: other seeds, other data) gives the mean of their
+differences to A, each draw resampling the same tasks for all of them.
 Usage: scripts/compare_auc.py [--resamples 10000] [--seed 0] [--superglue] [--by-sequence]
-                              [--sequences REGEX] A=results.csv B=results.csv"""
+                              [--sequences REGEX] A=results.csv B=results.csv [B2=results.csv ...]"""
 import argparse, csv, math, random, re, sys
 
 
@@ -46,12 +48,15 @@ def read_results(path, need_sequence=""):
 
 def paired_bootstrap(ra, rb, resamples=10000, seed=0, drop_failures=True, by_sequence=False):
     """B - A at AUC@5/10/20 in %: [(difference, 2.5 % quantile, 97.5 % quantile, share of draws
-    with B ahead)], and the number of units resampled (tasks, or sequences resampled whole)."""
-    if set(ra) != set(rb) or any(ra[i][1] != rb[i][1] for i in ra):
-        sys.exit(f"compare_auc: the two files hold different tasks ({len(ra)} and {len(rb)} ids, "
-                 f"{len(set(ra) ^ set(rb))} in one only, or one id in two sequences): not the same benchmark")
+    with B ahead)], and the number of units resampled (tasks, or sequences resampled whole). rb may
+    be a list of replicate runs: then B - A is the mean of their differences on each draw."""
+    runs = rb if isinstance(rb, list) else [rb]
+    for r in runs:
+        if set(ra) != set(r) or any(ra[i][1] != r[i][1] for i in ra):
+            sys.exit(f"compare_auc: the two files hold different tasks ({len(ra)} and {len(r)} ids, "
+                     f"{len(set(ra) ^ set(r))} in one only, or one id in two sequences): not the same benchmark")
     ids, ths = sorted(ra), (5, 10, 20)
-    ea, eb = {i: ra[i][0] for i in ids}, {i: rb[i][0] for i in ids}
+    ea, ebs = {i: ra[i][0] for i in ids}, [{i: r[i][0] for i in ids} for r in runs]
     # The units a draw resamples: single tasks, or every task of one sequence together.
     units = [[i] for i in ids]
     if by_sequence:
@@ -61,8 +66,9 @@ def paired_bootstrap(ra, rb, resamples=10000, seed=0, drop_failures=True, by_seq
         units = [groups[k] for k in sorted(groups)]
 
     def diff(draw):
-        return [y - x for x, y in zip(auc([ea[i] for i in draw], ths, drop_failures),
-                                      auc([eb[i] for i in draw], ths, drop_failures))]
+        a = auc([ea[i] for i in draw], ths, drop_failures)
+        b = [auc([eb[i] for i in draw], ths, drop_failures) for eb in ebs]
+        return [sum(v[k] for v in b) / len(b) - a[k] for k in range(len(ths))]
 
     base, rng, diffs = diff(ids), random.Random(seed), [[] for _ in ths]
     for _ in range(resamples):
@@ -83,7 +89,7 @@ def main():
     ap.add_argument("--superglue", action="store_true", help="failures count as never recalled (default: dropped, EI-Nexus)")
     ap.add_argument("--by-sequence", action="store_true", help="resample whole sequences (cluster bootstrap)")
     ap.add_argument("--sequences", metavar="REGEX", help="only the tasks whose sequence matches REGEX in full")
-    ap.add_argument("results", nargs=2, help="A=results.csv B=results.csv")
+    ap.add_argument("results", nargs="+", help="A=results.csv B=results.csv [B2=results.csv ...]")
     a = ap.parse_args()
     try:
         keep = re.compile(a.sequences) if a.sequences is not None else None
@@ -100,8 +106,11 @@ def main():
             if not r:
                 sys.exit(f"compare_auc: {path}: no task's sequence matches --sequences '{a.sequences}'")
         named.append((name, r))
-    (na, ra), (nb, rb) = named
-    rows, units = paired_bootstrap(ra, rb, a.resamples, a.seed, not a.superglue, a.by_sequence)
+    if len(named) < 2:
+        ap.error("expected A=results.csv and at least one B=results.csv")
+    (na, ra), rest = named[0], named[1:]
+    nb = rest[0][0] if len(rest) == 1 else f"mean of {len(rest)} runs ({', '.join(n for n, _ in rest)})"
+    rows, units = paired_bootstrap(ra, [r for _, r in rest], a.resamples, a.seed, not a.superglue, a.by_sequence)
     unit = f"{units} sequences resampled whole" if a.by_sequence else "tasks resampled"
     subset = f" of sequences matching '{a.sequences}'" if keep is not None else ""
     print(f"{nb} - {na}, AUC in % ({'SuperGlue' if a.superglue else 'EI-Nexus'} convention), {len(ra)} tasks{subset}, "

@@ -200,6 +200,11 @@ python3 "$src/scripts/compare_auc.py" --resamples 200 "a=$work/a.csv" "a2=$work/
 grep -q "^| AUC@20 | +0.00 | \[+0.00, +0.00\] | 0.0 % |" "$work/cmp0.txt" || { cat "$work/cmp0.txt"; exit 1; }
 python3 "$src/scripts/compare_auc.py" --resamples 200 "a=$work/a.csv" "b=$work/b.csv" > "$work/cmp1.txt"
 grep -q "^| AUC@20 | +[0-9.]* | \[+[0-9.]*, +[0-9.]*\] | 100.0 % |" "$work/cmp1.txt" || { cat "$work/cmp1.txt"; exit 1; }
+# Two runs of B, one of them A itself: their mean difference is half of B's alone.
+python3 "$src/scripts/compare_auc.py" --resamples 200 "a=$work/a.csv" "b=$work/b.csv" "a2=$work/a.csv" > "$work/cmp7.txt"
+grep -q "^mean of 2 runs (b, a2) - a," "$work/cmp7.txt" || { cat "$work/cmp7.txt"; exit 1; }
+d1=$(awk -F'|' '/^\| AUC@20/ {print $3}' "$work/cmp1.txt"); d7=$(awk -F'|' '/^\| AUC@20/ {print $3}' "$work/cmp7.txt")
+awk -v a="$d1" -v b="$d7" 'BEGIN { d = a / 2 - b; exit !(d < 0.01 && d > -0.01) }' || { echo "mean of runs: $d7, expected half of $d1"; exit 1; }
 if python3 "$src/scripts/compare_auc.py" "a=$work/a.csv" "c=$work/c.csv" 2> "$work/cmp2.err"; then exit 1; fi
 grep -q "different tasks" "$work/cmp2.err" || { cat "$work/cmp2.err"; exit 1; }
 # eval-curves names a file that is not a results.csv, and a --results without a label.
