@@ -60,7 +60,8 @@ TargetSequences::TargetSequences(const std::vector<std::string>& roots, const Ta
     if (files.empty())
       fail("target data", root, ": no <seq>-events_left.h5 (TUM-VIE layout) and no <seq>_data.hdf5 (MVSEC layout) within "
            "three levels; make one with evnexus simulate --rig tumvie");
-    for (const fs::path f : files) {
+    for (const std::string& file : files) {
+      const fs::path f(file);
       Sequence s;
       s.event_file = f.string();
       s.name = fs::relative(f, root).string();
