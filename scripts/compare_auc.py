@@ -7,7 +7,9 @@ sequences instead (a cluster bootstrap): the tasks of one sequence share a scene
 so they are not independent draws, and the per-task interval is then too narrow. --sequences REGEX
 keeps only the tasks whose sequence name matches REGEX in full (e.g. one half of a benchmark's scenes).
 More than one B file (replicate runs of one recipe: other seeds, other data) gives the mean of their
-differences to A, each draw resampling the same tasks for all of them.
+differences to A, each draw resampling the same tasks for all of them. NAME=x.csv+y.csv joins the
+results of several benchmarks of one kind into one pool (every name lists its benchmarks in the same
+order; a sequence is then named by its benchmark's place in the list, "1/seq00-calibA").
 Usage: scripts/compare_auc.py [--resamples 10000] [--seed 0] [--superglue] [--by-sequence]
                               [--sequences REGEX] A=results.csv B=results.csv [B2=results.csv ...]"""
 import argparse, csv, math, random, re, sys
@@ -100,20 +102,30 @@ def main():
         name, sep, path = item.partition("=")
         if not sep or not name or not path:
             sys.exit(f"compare_auc: '{item}': expected NAME=results.csv")
-        r = read_results(path, "--by-sequence" if a.by_sequence else "--sequences" if keep is not None else "")
-        if keep is not None:
-            r = {i: v for i, v in r.items() if keep.fullmatch(v[1])}
-            if not r:
-                sys.exit(f"compare_auc: {path}: no task's sequence matches --sequences '{a.sequences}'")
-        named.append((name, r))
+        parts = path.split("+")
+        if named and len(parts) != len(named[0][2]):
+            sys.exit(f"compare_auc: '{item}': {len(parts)} benchmark(s) joined, '{named[0][0]}' has "
+                     f"{len(named[0][2])}: every name needs the same benchmarks in the same order")
+        r = {}
+        for k, part in enumerate(parts):
+            rk = read_results(part, "--by-sequence" if a.by_sequence else "--sequences" if keep is not None else "")
+            if keep is not None:
+                rk = {i: v for i, v in rk.items() if keep.fullmatch(v[1])}
+                if not rk:
+                    sys.exit(f"compare_auc: {part}: no task's sequence matches --sequences '{a.sequences}'")
+            # Joined benchmarks reuse task ids and sequence names: key both by the benchmark's place.
+            r.update(rk if len(parts) == 1 else {(k, i): (e, f"{k}/{q}") for i, (e, q) in rk.items()})
+        named.append((name, r, parts))
     if len(named) < 2:
         ap.error("expected A=results.csv and at least one B=results.csv")
+    joined = f" from {len(named[0][2])} benchmarks joined" if len(named[0][2]) > 1 else ""
+    named = [(n, r) for n, r, _ in named]
     (na, ra), rest = named[0], named[1:]
     nb = rest[0][0] if len(rest) == 1 else f"mean of {len(rest)} runs ({', '.join(n for n, _ in rest)})"
     rows, units = paired_bootstrap(ra, [r for _, r in rest], a.resamples, a.seed, not a.superglue, a.by_sequence)
     unit = f"{units} sequences resampled whole" if a.by_sequence else "tasks resampled"
     subset = f" of sequences matching '{a.sequences}'" if keep is not None else ""
-    print(f"{nb} - {na}, AUC in % ({'SuperGlue' if a.superglue else 'EI-Nexus'} convention), {len(ra)} tasks{subset}, "
+    print(f"{nb} - {na}, AUC in % ({'SuperGlue' if a.superglue else 'EI-Nexus'} convention), {len(ra)} tasks{joined}{subset}, "
           f"{a.resamples} paired bootstrap draws ({unit}, seed {a.seed}):")
     print("| threshold | difference | 95 % interval | draws with B ahead |\n| --- | --- | --- | --- |")
     for t, (d, lo, hi, ahead) in zip((5, 10, 20), rows):

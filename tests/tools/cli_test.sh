@@ -205,6 +205,23 @@ python3 "$src/scripts/compare_auc.py" --resamples 200 "a=$work/a.csv" "b=$work/b
 grep -q "^mean of 2 runs (b, a2) - a," "$work/cmp7.txt" || { cat "$work/cmp7.txt"; exit 1; }
 d1=$(awk -F'|' '/^\| AUC@20/ {print $3}' "$work/cmp1.txt"); d7=$(awk -F'|' '/^\| AUC@20/ {print $3}' "$work/cmp7.txt")
 awk -v a="$d1" -v b="$d7" 'BEGIN { d = a / 2 - b; exit !(d < 0.01 && d > -0.01) }' || { echo "mean of runs: $d7, expected half of $d1"; exit 1; }
+# Two benchmarks joined (a+a against a+b, which reuse ids and sequence names) are one pool of 100
+# tasks and 10 sequences: the same difference as one file holding both (aa.csv against ab.csv).
+/usr/bin/python3 -c "
+import sys
+rows = [l.split(',') for l in open(sys.argv[1] + '/a.csv').read().split()[1:]]
+half = [l.split(',') for l in open(sys.argv[1] + '/b.csv').read().split()[1:]]
+for name, first, second in (('aa', rows, rows), ('ab', rows, half)):
+    with open(sys.argv[1] + '/' + name + '.csv', 'w') as f:
+        f.write('id,sequence,err_deg\n' + ''.join(f'{k * 50 + int(i)},{k}{q},{e}\n' for k, part in enumerate((first, second)) for i, q, e in part))
+" "$work"
+python3 "$src/scripts/compare_auc.py" --by-sequence --resamples 200 "a=$work/a.csv+$work/a.csv" "b=$work/a.csv+$work/b.csv" > "$work/cmp8.txt"
+python3 "$src/scripts/compare_auc.py" --by-sequence --resamples 200 "a=$work/aa.csv" "b=$work/ab.csv" > "$work/cmp9.txt"
+grep -q "100 tasks from 2 benchmarks joined.*10 sequences resampled whole" "$work/cmp8.txt" || { cat "$work/cmp8.txt"; exit 1; }
+test "$(awk -F'|' '/^\| AUC@/ {print $3}' "$work/cmp8.txt")" = "$(awk -F'|' '/^\| AUC@/ {print $3}' "$work/cmp9.txt")" \
+  || { cat "$work/cmp8.txt" "$work/cmp9.txt"; exit 1; }
+if python3 "$src/scripts/compare_auc.py" "a=$work/a.csv+$work/b.csv" "b=$work/b.csv" 2> "$work/cmp10.err"; then exit 1; fi
+grep -q "1 benchmark(s) joined, 'a' has 2" "$work/cmp10.err" || { cat "$work/cmp10.err"; exit 1; }
 if python3 "$src/scripts/compare_auc.py" "a=$work/a.csv" "c=$work/c.csv" 2> "$work/cmp2.err"; then exit 1; fi
 grep -q "different tasks" "$work/cmp2.err" || { cat "$work/cmp2.err"; exit 1; }
 # eval-curves names a file that is not a results.csv, and a --results without a label.
