@@ -48,6 +48,14 @@ def read_results(path, need_sequence=""):
     return {int(r["id"]): (float(r["err_deg"]), r.get("sequence", "")) for r in rows}
 
 
+def join_results(parts):
+    """Several benchmarks' read_results as one pool: they reuse task ids and sequence names, so a
+    task is keyed (k, id) and its sequence named "k/sequence" by the benchmark's place k."""
+    if len(parts) == 1:
+        return parts[0]
+    return {(k, i): (e, f"{k}/{q}") for k, r in enumerate(parts) for i, (e, q) in r.items()}
+
+
 def paired_bootstrap(ra, rb, resamples=10000, seed=0, drop_failures=True, by_sequence=False):
     """B - A at AUC@5/10/20 in %: [(difference, 2.5 % quantile, 97.5 % quantile, share of draws
     with B ahead)], and the number of units resampled (tasks, or sequences resampled whole). rb may
@@ -106,16 +114,15 @@ def main():
         if named and len(parts) != len(named[0][2]):
             sys.exit(f"compare_auc: '{item}': {len(parts)} benchmark(s) joined, '{named[0][0]}' has "
                      f"{len(named[0][2])}: every name needs the same benchmarks in the same order")
-        r = {}
-        for k, part in enumerate(parts):
+        rs = []
+        for part in parts:
             rk = read_results(part, "--by-sequence" if a.by_sequence else "--sequences" if keep is not None else "")
             if keep is not None:
                 rk = {i: v for i, v in rk.items() if keep.fullmatch(v[1])}
                 if not rk:
                     sys.exit(f"compare_auc: {part}: no task's sequence matches --sequences '{a.sequences}'")
-            # Joined benchmarks reuse task ids and sequence names: key both by the benchmark's place.
-            r.update(rk if len(parts) == 1 else {(k, i): (e, f"{k}/{q}") for i, (e, q) in rk.items()})
-        named.append((name, r, parts))
+            rs.append(rk)
+        named.append((name, join_results(rs), parts))
     if len(named) < 2:
         ap.error("expected A=results.csv and at least one B=results.csv")
     joined = f" from {len(named[0][2])} benchmarks joined" if len(named[0][2]) > 1 else ""

@@ -5,7 +5,8 @@
 # from the same seed on the same corpus, then `evnexus eval` runs on CORPUS/val-davis (the
 # DAVIS-like benchmark in the MVSEC layout: the paper's ablations are on MVSEC; into RUN/eval-davis),
 # CORPUS/val-tumvie (into RUN/eval) and, where the corpus has it, CORPUS/val-davis-large (1000
-# tasks, into RUN/eval-davis-large: the one that resolves ~2-point differences), and markdown
+# tasks, into RUN/eval-davis-large: the one that resolves ~2-point differences) and CORPUS/val-davis-xl
+# (1000 more, into RUN/eval-davis-xl; the tables add the two joined, 2000 tasks), and markdown
 # tables in the paper's layout (Data, L_score, L_desc, L_feat; AUC@5/10/20 per benchmark, one
 # table per convention, the best in bold) are printed and written to ROOT/ablations.md; rows not
 # yet trained are listed as such. Resumable: rerun the same command. ROWS="full no-latent" trains a subset; ABLATION_SET="batch=2 teacher=W" adds --set
@@ -49,7 +50,7 @@ common=()
 for kv in ${ABLATION_SET:-}; do common+=(--set "$kv"); done
 read -r -a eval_args <<< "${EVAL_ARGS:-}"
 # Each held-out benchmark and the run's evaluation directory for it (the table reads the same dirs).
-benchmarks=(val-tumvie:eval val-davis:eval-davis val-davis-large:eval-davis-large)
+benchmarks=(val-tumvie:eval val-davis:eval-davis val-davis-large:eval-davis-large val-davis-xl:eval-davis-xl)
 # One row's training at the equal budget (its own --set in extra), and one evaluation of its best checkpoint.
 train_row() {
   "$bin" train pretrain --config configs/pretrain/event.json --run "$run" --threads "$threads" --quiet \
@@ -122,12 +123,33 @@ layout = [("regression", "Baseline", "Filtered", "L_reg", "L_reg", "yes"),
           ("no-latent", "2", "Filtered", "L_KL", "L_hinge", "no"),
           ("no-filter", "3", "Full", "L_KL", "L_hinge", "yes"),
           ("full", "4", "Filtered", "L_KL", "L_hinge", "yes")]
-benches = [(e, title) for e, title in (("eval-davis-large", "DAVIS-like val-davis-large"),
+sys.path.insert(0, "scripts")
+from compare_auc import auc as pose_auc, join_results, paired_bootstrap, read_results
+# A benchmark is one eval dir, or several joined into one pool ("eval-davis-large+eval-davis-xl":
+# the same kind of benchmark, 2000 tasks; its AUC from the joined results.csv files).
+benches = [(e, title) for e, title in (("eval-davis-large+eval-davis-xl", "DAVIS-like val-davis-large + val-davis-xl"),
+                                       ("eval-davis-large", "DAVIS-like val-davis-large"), ("eval-davis-xl", "DAVIS-like val-davis-xl"),
                                        ("eval-davis", "DAVIS-like val-davis"), ("eval", "TUM-VIE-like val-tumvie"))
-           if any(os.path.exists(f"{root}/{n}/{e}/summary.json") for n, *_ in layout)]
+           if any(all(os.path.exists(f"{root}/{n}/{d}/summary.json") for d in e.split("+")) for n, *_ in layout)]
+
+def results_of(name, e):
+    """The row's results.csv on benchmark e (joined where e names several); a no-filter row proven
+    to be full's bytes has only full's summaries, so it reads full's results."""
+    if os.path.exists(f"{root}/{name}/same-as-full.txt"):
+        name = "full"
+    files = [f"{root}/{name}/{d}/results.csv" for d in e.split("+")]
+    return join_results([read_results(f) for f in files]) if all(os.path.exists(f) for f in files) else None
+
 auc, tasks = {}, {}  # (name, eval dir) -> (EI-Nexus AUC@5/10/20, SuperGlue AUC@5/10/20) in %; eval dir -> tasks
 for name, *_ in layout:
     for e, _ in benches:
+        if "+" in e:
+            r = results_of(name, e)
+            if r:
+                errs = [v for v, _ in r.values()]
+                auc[name, e] = (pose_auc(errs, (5, 10, 20), True), pose_auc(errs, (5, 10, 20), False))
+                tasks[e] = len(errs)
+            continue
         f = f"{root}/{name}/{e}/summary.json"
         if os.path.exists(f):
             p = json.load(open(f))["groups"]["pooled"]
@@ -152,20 +174,17 @@ for c, convention in ((0, "EI-Nexus convention (failed poses dropped)"), (1, "Su
 # Is each row's difference from full beyond the luck of the tasks drawn? compare_auc.py's paired
 # bootstrap per benchmark (EI-Nexus convention), resampling whole sequences where there are enough
 # of them (20+: a sequence's tasks share a scene) and single tasks otherwise.
-sys.path.insert(0, "scripts")
-from compare_auc import paired_bootstrap, read_results
 sig = []
 for e, title in benches:
-    fa = f"{root}/full/{e}/results.csv"
-    if not os.path.exists(fa):
+    ra = results_of("full", e)
+    if not ra:
         continue
-    ra = read_results(fa)
     whole = len({s for _, s in ra.values()}) >= 20
     for name, label, *_ in layout:
-        fb = f"{root}/{name}/{e}/results.csv"
-        if name == "full" or not os.path.exists(fb):
+        rb = results_of(name, e)
+        if name == "full" or not rb or os.path.exists(f"{root}/{name}/same-as-full.txt"):
             continue
-        rows, units = paired_bootstrap(ra, read_results(fb), 2000, 0, True, whole)
+        rows, units = paired_bootstrap(ra, rb, 2000, 0, True, whole)
         d, lo, hi, ahead = rows[2]
         unit = f"{units} sequences" if whole else f"{units} tasks"
         sig.append(f"| {title} | {label} ({name}) | {d:+.2f} | [{lo:+.2f}, {hi:+.2f}] | {100 * ahead:.1f} % | {unit} |")
