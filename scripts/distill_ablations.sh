@@ -4,7 +4,7 @@
 # 1 and every STEPS/2, so a row that never beats the pretrained branch keeps it) from the pretrained
 # branch with the same seed on the same target data. Then `evnexus eval` runs each row's best
 # checkpoint, and the pretrained branch, on the test benchmark: CORPUS/val-tumvie-large (1000 tasks,
-# never seen by a validation) where the corpus has it, joined with CORPUS/val-tumvie-xl (1000 more)
+# never seen by a validation) where the corpus has it, joined with CORPUS/val-tumvie-xl (500 more)
 # where that exists too, else CORPUS/val-tumvie. A markdown table
 # (AUC@5/10/20 in %, both conventions, each row's chosen step) and each row's AUC@20 minus the
 # pretrained branch's and minus full's with their paired-bootstrap intervals (scripts/compare_auc.py;

@@ -14,8 +14,9 @@
 #                               (compare_auc.py NAME=large.csv+xl.csv), 2000 tasks from 80 sequences
 #   ROOT/val-tumvie-large/      TUM-VIE-like, 20 sequences x 2 calibrations x 25 tasks (1000, unseen
 #                               seeds, no oracle frames): the adaptation's gain at that size
-#   ROOT/val-tumvie-xl/         the same kind again (seeds from 9601): joined with val-tumvie-large
-#                               (compare_auc.py NAME=large.csv+xl.csv), 2000 tasks from 40 scenes (80 camera streams)
+#   ROOT/val-tumvie-xl/         10 more such sequences (500 tasks, seeds from 9601): joined with
+#                               val-tumvie-large (compare_auc.py NAME=large.csv+xl.csv), 1500 tasks
+#                               from 30 scenes, 60 camera streams
 # Each part is skipped when its dataset.json exists, so a rerun resumes part by part. Several
 # workers may run at once on one ROOT (e.g. one per core, THREADS 1): each part is claimed with a
 # flock on ROOT/.../<part>.lock, a worker skips parts another holds, and waits for them at the end.
@@ -65,7 +66,7 @@ sim "$root/val-davis-xl" --rig davis --sequences 40 --seconds 4 --seed 9301 --te
 echo "[corpus] $(date -u +%FT%TZ) held-out TUM-VIE-like benchmark, 1000 tasks"
 sim "$root/val-tumvie-large" --rig tumvie --sequences 20 --seconds 4 --seed 9401 --textures validation --tasks 25
 echo "[corpus] $(date -u +%FT%TZ) held-out TUM-VIE-like benchmark, 1000 more tasks"
-sim "$root/val-tumvie-xl" --rig tumvie --sequences 20 --seconds 4 --seed 9601 --textures validation --tasks 25
+sim "$root/val-tumvie-xl" --rig tumvie --sequences 10 --seconds 4 --seed 9601 --textures validation --tasks 25
 for out in "${parts[@]}"; do  # parts other workers held: wait for them
   exec 9> "$out.lock"; flock 9; exec 9>&-
   [ -f "$out/dataset.json" ] || { echo "[corpus] $out missing: rerun this script"; exit 1; }
