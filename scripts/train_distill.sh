@@ -3,8 +3,8 @@
 # recordings of scripts/make_distill_data.sh with configs/distill/tumvie_sim.json (500 steps, the
 # shipped recipe), validated on all of the pretraining corpus's val-tumvie and on the initial
 # weights; resumable: rerun the same command. Then evaluates the adapted and the pretrained branch on the
-# whole benchmark, and on CORPUS/val-tumvie-large (1000 tasks) with the bootstrap interval of the
-# gain where the corpus has it. Extra `--set KEY=VALUE` overrides go in $DISTILL_SET (e.g. the ablations:
+# whole benchmark, and on CORPUS/val-tumvie-large (1000 tasks; joined with CORPUS/val-tumvie-xl where
+# that exists) with the bootstrap interval of the gain where the corpus has it. Extra `--set KEY=VALUE` overrides go in $DISTILL_SET (e.g. the ablations:
 # DISTILL_SET="labels.confidence=none"). Usage: scripts/train_distill.sh DATA CORPUS RUN [THREADS]
 set -euo pipefail
 data="${1:?usage: scripts/train_distill.sh DATA CORPUS RUN [THREADS]}"
@@ -23,14 +23,23 @@ stamp "eval adapted"
 "$bin" eval --benchmark "$corpus/val-tumvie" --event-weights "$run/best.safetensors" --threads "$threads" --out "$run/eval-val-tumvie"
 stamp "eval pretrained"
 "$bin" eval --benchmark "$corpus/val-tumvie" --threads "$threads" --out "$run/eval-val-tumvie-pretrained"
-if [ -f "$corpus/val-tumvie-large/tasks.json" ]; then  # 1000 tasks: where a gain of a few tasks stops counting
-  for w in adapted pretrained; do
-    [ -f "$run/eval-val-tumvie-large-$w/summary.json" ] && continue
-    stamp "eval $w on val-tumvie-large"
-    weights=(); [ "$w" = adapted ] && weights=(--event-weights "$run/best.safetensors")
-    "$bin" eval --benchmark "$corpus/val-tumvie-large" "${weights[@]}" --threads "$threads" --plots 0 --out "$run/eval-val-tumvie-large-$w"
+# The test: val-tumvie-large (1000 tasks, where a gain of a few tasks stops counting), joined with
+# val-tumvie-xl (500 more) where the corpus has it; the gain's interval resamples camera streams whole.
+tests=()
+for b in val-tumvie-large val-tumvie-xl; do [ -f "$corpus/$b/tasks.json" ] && tests+=("$b"); done
+if [ "${#tests[@]}" -gt 0 ]; then
+  pool=()
+  for w in pretrained adapted; do
+    files=()
+    for b in "${tests[@]}"; do
+      files+=("$run/eval-$b-$w/results.csv")
+      [ -f "$run/eval-$b-$w/summary.json" ] && continue
+      stamp "eval $w on $b"
+      weights=(); [ "$w" = adapted ] && weights=(--event-weights "$run/best.safetensors")
+      "$bin" eval --benchmark "$corpus/$b" "${weights[@]}" --threads "$threads" --plots 0 --out "$run/eval-$b-$w"
+    done
+    pool+=("$w=$(IFS=+; echo "${files[*]}")")
   done
-  /usr/bin/python3 scripts/compare_auc.py "pretrained=$run/eval-val-tumvie-large-pretrained/results.csv" \
-    "adapted=$run/eval-val-tumvie-large-adapted/results.csv"
+  /usr/bin/python3 scripts/compare_auc.py --by-sequence "${pool[@]}"
 fi
 stamp "done: cp $run/best.safetensors weights/event_adapted_tumvie_sim.safetensors"
