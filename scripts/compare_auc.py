@@ -105,15 +105,16 @@ def main():
         keep = re.compile(a.sequences) if a.sequences is not None else None
     except re.error as e:
         sys.exit(f"compare_auc: --sequences '{a.sequences}': not a regular expression ({e})")
-    named = []
+    named, n_parts = [], 0
     for item in a.results:
         name, sep, path = item.partition("=")
         if not sep or not name or not path:
             sys.exit(f"compare_auc: '{item}': expected NAME=results.csv")
         parts = path.split("+")
-        if named and len(parts) != len(named[0][2]):
+        if named and len(parts) != n_parts:
             sys.exit(f"compare_auc: '{item}': {len(parts)} benchmark(s) joined, '{named[0][0]}' has "
-                     f"{len(named[0][2])}: every name needs the same benchmarks in the same order")
+                     f"{n_parts}: every name needs the same benchmarks in the same order")
+        n_parts = len(parts)
         rs = []
         for part in parts:
             rk = read_results(part, "--by-sequence" if a.by_sequence else "--sequences" if keep is not None else "")
@@ -122,11 +123,10 @@ def main():
                 if not rk:
                     sys.exit(f"compare_auc: {part}: no task's sequence matches --sequences '{a.sequences}'")
             rs.append(rk)
-        named.append((name, join_results(rs), parts))
+        named.append((name, join_results(rs)))
     if len(named) < 2:
         ap.error("expected A=results.csv and at least one B=results.csv")
-    joined = f" from {len(named[0][2])} benchmarks joined" if len(named[0][2]) > 1 else ""
-    named = [(n, r) for n, r, _ in named]
+    joined = f" from {n_parts} benchmarks joined" if n_parts > 1 else ""
     (na, ra), rest = named[0], named[1:]
     nb = rest[0][0] if len(rest) == 1 else f"mean of {len(rest)} runs ({', '.join(n for n, _ in rest)})"
     rows, units = paired_bootstrap(ra, [r for _, r in rest], a.resamples, a.seed, not a.superglue, a.by_sequence)

@@ -73,7 +73,7 @@ for name in "${order[@]}"; do
 done
 echo "[ablation] $(date -u +%FT%TZ) table"
 /usr/bin/python3 - "$root" "$steps" "$(IFS=,; echo "${test_benches[*]}")" "${order[@]}" <<'PY'
-import json, math, os, struct, sys
+import functools, json, math, os, struct, sys
 root, steps, benches, rows = sys.argv[1], sys.argv[2], sys.argv[3].split(","), sys.argv[4:]
 sys.path.insert(0, "scripts")
 from compare_auc import auc, join_results, paired_bootstrap, read_results
@@ -87,6 +87,7 @@ def chosen_step(name):
         n = struct.unpack("<Q", f.read(8))[0]
         return json.loads(json.loads(f.read(n))["__metadata__"]["recipe"])["step"]
 
+@functools.cache  # the pretrained and full rows are the base of every difference
 def results(name):
     """The row's tasks on every test benchmark, joined into one pool (compare_auc.py's join)."""
     return join_results([read_results(f"{root}/{name}/eval-{b}/results.csv") for b in benches])

@@ -181,8 +181,10 @@ for e, title in benches:
         continue
     whole = len({s for _, s in ra.values()}) >= 20
     for name, label, *_ in layout:
+        if name == "full" or os.path.exists(f"{root}/{name}/same-as-full.txt"):
+            continue
         rb = results_of(name, e)
-        if name == "full" or not rb or os.path.exists(f"{root}/{name}/same-as-full.txt"):
+        if not rb:
             continue
         rows, units = paired_bootstrap(ra, rb, 2000, 0, True, whole)
         d, lo, hi, ahead = rows[2]
