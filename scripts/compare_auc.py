@@ -7,11 +7,13 @@ sequences instead (a cluster bootstrap): the tasks of one sequence share a scene
 so they are not independent draws, and the per-task interval is then too narrow. --sequences REGEX
 keeps only the tasks whose sequence name matches REGEX in full (e.g. one half of a benchmark's scenes).
 More than one B file (replicate runs of one recipe: other seeds, other data) gives the mean of their
-differences to A, each draw resampling the same tasks for all of them. NAME=x.csv+y.csv joins the
+differences to A, each draw resampling the same tasks for all of them; --a-runs K takes the first K
+names as replicate runs of A, and the difference is then the mean of B's runs minus the mean of A's
+(two recipes with several seeds each). NAME=x.csv+y.csv joins the
 results of several benchmarks of one kind into one pool (every name lists its benchmarks in the same
 order; a sequence is then named by its benchmark's place in the list, "1/seq00-calibA").
-Usage: scripts/compare_auc.py [--resamples 10000] [--seed 0] [--superglue] [--by-sequence]
-                              [--sequences REGEX] A=results.csv B=results.csv [B2=results.csv ...]"""
+Usage: scripts/compare_auc.py [--resamples 10000] [--seed 0] [--superglue] [--by-sequence] [--a-runs 1]
+                              [--sequences REGEX] A=results.csv [A2=...] B=results.csv [B2=results.csv ...]"""
 import argparse, csv, math, random, re, sys
 
 
@@ -58,15 +60,18 @@ def join_results(parts):
 
 def paired_bootstrap(ra, rb, resamples=10000, seed=0, drop_failures=True, by_sequence=False):
     """B - A at AUC@5/10/20 in %: [(difference, 2.5 % quantile, 97.5 % quantile, share of draws
-    with B ahead)], and the number of units resampled (tasks, or sequences resampled whole). rb may
-    be a list of replicate runs: then B - A is the mean of their differences on each draw."""
+    with B ahead)], and the number of units resampled (tasks, or sequences resampled whole). ra and
+    rb may be lists of replicate runs: then B - A is the mean of B's AUCs minus the mean of A's on
+    each draw."""
     runs = rb if isinstance(rb, list) else [rb]
-    for r in runs:
+    a_runs = ra if isinstance(ra, list) else [ra]
+    ra = a_runs[0]
+    for r in a_runs[1:] + runs:
         if set(ra) != set(r) or any(ra[i][1] != r[i][1] for i in ra):
             sys.exit(f"compare_auc: the two files hold different tasks ({len(ra)} and {len(r)} ids, "
                      f"{len(set(ra) ^ set(r))} in one only, or one id in two sequences): not the same benchmark")
     ids, ths = sorted(ra), (5, 10, 20)
-    ea, ebs = {i: ra[i][0] for i in ids}, [{i: r[i][0] for i in ids} for r in runs]
+    eas, ebs = [{i: r[i][0] for i in ids} for r in a_runs], [{i: r[i][0] for i in ids} for r in runs]
     # The units a draw resamples: single tasks, or every task of one sequence together.
     units = [[i] for i in ids]
     if by_sequence:
@@ -76,9 +81,9 @@ def paired_bootstrap(ra, rb, resamples=10000, seed=0, drop_failures=True, by_seq
         units = [groups[k] for k in sorted(groups)]
 
     def diff(draw):
-        a = auc([ea[i] for i in draw], ths, drop_failures)
+        a = [auc([ea[i] for i in draw], ths, drop_failures) for ea in eas]
         b = [auc([eb[i] for i in draw], ths, drop_failures) for eb in ebs]
-        return [sum(v[k] for v in b) / len(b) - a[k] for k in range(len(ths))]
+        return [sum(v[k] for v in b) / len(b) - sum(v[k] for v in a) / len(a) for k in range(len(ths))]
 
     base, rng, diffs = diff(ids), random.Random(seed), [[] for _ in ths]
     for _ in range(resamples):
@@ -99,7 +104,8 @@ def main():
     ap.add_argument("--superglue", action="store_true", help="failures count as never recalled (default: dropped, EI-Nexus)")
     ap.add_argument("--by-sequence", action="store_true", help="resample whole sequences (cluster bootstrap)")
     ap.add_argument("--sequences", metavar="REGEX", help="only the tasks whose sequence matches REGEX in full")
-    ap.add_argument("results", nargs="+", help="A=results.csv B=results.csv [B2=results.csv ...]")
+    ap.add_argument("--a-runs", type=int, default=1, metavar="K", help="the first K names are replicate runs of A (default 1)")
+    ap.add_argument("results", nargs="+", help="A=results.csv [A2=...] B=results.csv [B2=results.csv ...]")
     a = ap.parse_args()
     try:
         keep = re.compile(a.sequences) if a.sequences is not None else None
@@ -124,12 +130,14 @@ def main():
                     sys.exit(f"compare_auc: {part}: no task's sequence matches --sequences '{a.sequences}'")
             rs.append(rk)
         named.append((name, join_results(rs)))
-    if len(named) < 2:
-        ap.error("expected A=results.csv and at least one B=results.csv")
+    if a.a_runs < 1 or len(named) < a.a_runs + 1:
+        ap.error(f"--a-runs {a.a_runs}: expected at least 1 run of A and then at least one B=results.csv "
+                 f"({len(named)} named)")
     joined = f" from {n_parts} benchmarks joined" if n_parts > 1 else ""
-    (na, ra), rest = named[0], named[1:]
-    nb = rest[0][0] if len(rest) == 1 else f"mean of {len(rest)} runs ({', '.join(n for n, _ in rest)})"
-    rows, units = paired_bootstrap(ra, [r for _, r in rest], a.resamples, a.seed, not a.superglue, a.by_sequence)
+    first, rest = named[:a.a_runs], named[a.a_runs:]
+    runs_of = lambda g: g[0][0] if len(g) == 1 else f"mean of {len(g)} runs ({', '.join(n for n, _ in g)})"
+    na, nb, ra = runs_of(first), runs_of(rest), first[0][1]
+    rows, units = paired_bootstrap([r for _, r in first], [r for _, r in rest], a.resamples, a.seed, not a.superglue, a.by_sequence)
     unit = f"{units} sequences resampled whole" if a.by_sequence else "tasks resampled"
     subset = f" of sequences matching '{a.sequences}'" if keep is not None else ""
     print(f"{nb} - {na}, AUC in % ({'SuperGlue' if a.superglue else 'EI-Nexus'} convention), {len(ra)} tasks{joined}{subset}, "

@@ -205,6 +205,14 @@ python3 "$src/scripts/compare_auc.py" --resamples 200 "a=$work/a.csv" "b=$work/b
 grep -q "^mean of 2 runs (b, a2) - a," "$work/cmp7.txt" || { cat "$work/cmp7.txt"; exit 1; }
 d1=$(awk -F'|' '/^\| AUC@20/ {print $3}' "$work/cmp1.txt"); d7=$(awk -F'|' '/^\| AUC@20/ {print $3}' "$work/cmp7.txt")
 awk -v a="$d1" -v b="$d7" 'BEGIN { d = a / 2 - b; exit !(d < 0.01 && d > -0.01) }' || { echo "mean of runs: $d7, expected half of $d1"; exit 1; }
+# Two runs of A (a and b) against b: mean(B) - mean(A) is again half of B - A, on every draw alike;
+# --a-runs that leaves no B is refused.
+python3 "$src/scripts/compare_auc.py" --resamples 200 --a-runs 2 "a=$work/a.csv" "a2=$work/b.csv" "b=$work/b.csv" > "$work/cmp11.txt"
+grep -q "^b - mean of 2 runs (a, a2)," "$work/cmp11.txt" || { cat "$work/cmp11.txt"; exit 1; }
+d11=$(awk -F'|' '/^\| AUC@20/ {print $3}' "$work/cmp11.txt")
+awk -v a="$d1" -v b="$d11" 'BEGIN { d = a / 2 - b; exit !(d < 0.01 && d > -0.01) }' || { echo "mean of A's runs: $d11, expected half of $d1"; exit 1; }
+if python3 "$src/scripts/compare_auc.py" --a-runs 2 "a=$work/a.csv" "b=$work/b.csv" 2> "$work/cmp12.err"; then exit 1; fi
+grep -q "a-runs 2: expected at least 1 run of A and then at least one B" "$work/cmp12.err" || { cat "$work/cmp12.err"; exit 1; }
 # Two benchmarks joined (a+a against a+b, which reuse ids and sequence names) are one pool of 100
 # tasks and 10 sequences: the same difference as one file holding both (aa.csv against ab.csv).
 /usr/bin/python3 -c "
