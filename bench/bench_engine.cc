@@ -5,6 +5,7 @@
 #include "autograd/ops.h"
 #include "core/conv2d.h"
 #include "core/conv_inference.h"
+#include "core/winograd.h"
 #include "core/cpu_peak.h"
 #include "core/gemm.h"
 #include "core/parallel.h"
@@ -109,6 +110,25 @@ BENCHMARK(BM_InferenceConv)->ArgNames({"C", "M", "H", "W", "winograd"})
     ->ArgsProduct({{64}, {128}, {120}, {160}, {0, 1}})    // conv3a
     ->ArgsProduct({{128}, {128}, {60}, {80}, {0, 1}})     // conv4a
     ->ArgsProduct({{128}, {256}, {33}, {44}, {0, 1}})     // event heads at 264x352
+    ->Unit(benchmark::kMillisecond)->UseRealTime();
+
+// Winograd F(4x4, 3x3) (core/winograd.h: 4x fewer multiplications, more rounding), the bf16
+// inference path's fp32 full-resolution layers; the same shapes and FLOP count as above.
+void BM_Winograd4Conv(benchmark::State& st) {
+  const int64_t C = st.range(0), M = st.range(1), H = st.range(2), W = st.range(3);
+  Tensor x = rnd({C, H, W}, 1), w = rnd({M, C, 3, 3}, 2), b = rnd({M}, 3), y({M, H, W});
+  const Winograd4Weights u = winograd4_weights(w.data(), M, C);
+  OutputStage ep;
+  ep.bias = b.data();
+  ep.relu = true;
+  for (auto _ : st) {
+    winograd4_conv3x3_rows(u, x.data(), H, W, 0, H, ep, y.data());
+    benchmark::DoNotOptimize(y.data());
+  }
+  report(st, 2.0 * M * C * 9 * H * W);
+}
+BENCHMARK(BM_Winograd4Conv)->ArgNames({"C", "M", "H", "W"})
+    ->Args({64, 64, 480, 640})->Args({64, 64, 32, 640})->Args({64, 128, 120, 160})->Args({128, 128, 60, 80})
     ->Unit(benchmark::kMillisecond)->UseRealTime();
 
 void BM_EventBranchForward(benchmark::State& st) {

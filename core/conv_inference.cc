@@ -56,6 +56,11 @@ void InferenceConv::set_precision(Precision p) {
   }
 }
 
+void InferenceConv::set_winograd4(bool on) {
+  winograd4_on_ = on;
+  if (on && wg4_.packed.empty() && !wg_.packed.empty()) wg4_ = winograd4_weights(w_.data(), M_, C_);
+}
+
 void InferenceConv::epilogue(float* y, int64_t ldy, int64_t n) const {
   for (int64_t m = 0; m < M_; ++m) {
     float* __restrict r = y + m * ldy;
@@ -81,6 +86,10 @@ void InferenceConv::forward(const float* x, int64_t H, int64_t W, float* y) cons
 
 void InferenceConv::forward_rows(const float* x, int64_t H, int64_t W, int64_t r0, int64_t r1, float* y) const {
   if (r0 < 0 || r1 < r0 || r1 > H) fail("InferenceConv::forward_rows", "rows [", r0, ", ", r1, ") outside [0, ", H, "]");
+  if (uses_winograd4()) {
+    winograd4_conv3x3_rows(wg4_, x, H, W, r0, r1, output_stage(), y);
+    return;
+  }
   if (uses_winograd()) {
     if (r0 % 2 || (r1 % 2 && r1 != H))
       fail("InferenceConv::forward_rows", "rows [", r0, ", ", r1, ") of a Winograd layer must start and end on a 2x2 tile (even rows)");
@@ -193,21 +202,28 @@ void InferenceConv::forward_pixels(const float* x, int64_t H, int64_t W, const s
 void InferenceConv::forward_tiles(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& tiles, float* y,
                                   bool pool2) const {
   if (!uses_winograd()) fail("InferenceConv::forward_tiles", "this ", k_, "x", k_, " layer with ", C_, " inputs runs direct: use forward_pixels");
+  if (uses_winograd4()) fail("InferenceConv::forward_tiles", "this layer runs F(4x4, 3x3), which has no 2x2 tiles: set_winograd4(false)");
   OutputStage ep = output_stage();
   ep.pool2 = pool2;
   winograd_conv3x3_tiles(wg_, x, H, W, tiles, ep, y);
 }
 
-void InferenceConv::forward_pooled(const float* x, int64_t H, int64_t W, float* y) const {
+void InferenceConv::forward_pooled(const float* x, int64_t H, int64_t W, float* y) const { forward_rows_pooled(x, H, W, 0, H, y); }
+
+void InferenceConv::forward_rows_pooled(const float* x, int64_t H, int64_t W, int64_t r0, int64_t r1, float* y) const {
   if (!uses_winograd()) fail("InferenceConv::forward_pooled", "the fused max-pool needs a Winograd layer; this ", k_, "x", k_, " layer with ", C_, " inputs runs direct");
+  if (r0 < 0 || r1 < r0 || r1 > H || r0 % 2 || r1 % 2)
+    fail("InferenceConv::forward_rows_pooled", "rows [", r0, ", ", r1, ") must be even and inside [0, ", H, "]");
   OutputStage ep = output_stage();
   ep.pool2 = true;
-  winograd_conv3x3(wg_, x, H, W, ep, y);
+  if (uses_winograd4()) winograd4_conv3x3_rows(wg4_, x, H, W, r0, r1, ep, y);
+  else winograd_conv3x3_rows(wg_, x, H, W, r0 / 2, r1 / 2, ep, y);
 }
 
 std::vector<float> InferenceConv::pattern_response(const std::vector<float>& p) const {
   if (static_cast<int64_t>(p.size()) != 4 * C_)
     fail("InferenceConv", "pattern has ", p.size(), " values, expected 4 per input channel (", 4 * C_, ")");
+  if (uses_winograd4()) fail("InferenceConv::pattern_response", "an F(4x4, 3x3) layer's response is 4-periodic: set_winograd4(false)");
   // The dense forward on a 6x6 patch of the pattern: the outputs at rows and columns 2..3 (one
   // Winograd tile, or four pixels) see no padding.
   const int64_t n = 6;

@@ -41,9 +41,16 @@ class InferenceConv {
   // direct im2col + GEMM path for every layer (for comparisons).
   void set_winograd(bool on) { winograd_on_ = on; }
   bool uses_winograd() const { return winograd_on_ && prec_ == Precision::kFp32 && !wg_.packed.empty(); }
+  // Such a layer may run Winograd F(4x4, 3x3) instead (core/winograd.h: 4x fewer multiplications,
+  // about 15x F(2x2)'s rounding error, still 2 orders below bf16's): forward and forward_rows only,
+  // rows anchored at r0 (any r0: a band cut from a larger image equals that image's rows where r0
+  // falls on its multiples of 4); forward_tiles is refused. The bf16 networks'
+  // fp32 full-resolution layers use it; the fp32 networks keep F(2x2) (their outputs' 2e-5 contract).
+  void set_winograd4(bool on);
+  bool uses_winograd4() const { return winograd4_on_ && uses_winograd() && !wg4_.packed.empty(); }
   void forward(const float* x, int64_t H, int64_t W, float* y) const;
   // Output rows [r0, r1) only, each exactly as forward gives it (other rows untouched); on a
-  // Winograd layer r0 and r1 are even (or r1 = H).
+  // Winograd layer r0 and r1 are even (or r1 = H); on an F(4x4) one see set_winograd4.
   void forward_rows(const float* x, int64_t H, int64_t W, int64_t r0, int64_t r1, float* y) const;
   void forward_pixels(const float* x, int64_t H, int64_t W, const std::vector<int32_t>& pixels, float* y) const;
   // Winograd layers (uses_winograd()): only the listed 2x2 output tiles (core/winograd.h's tile
@@ -55,6 +62,9 @@ class InferenceConv {
   // Winograd layers: the dense forward with that pool fused, y [M, H/2, W/2], equal bit for bit to
   // forward followed by the 2x2 max-pool (max(max(y00, y01), max(y10, y11))).
   void forward_pooled(const float* x, int64_t H, int64_t W, float* y) const;
+  // Winograd layers (F(2x2) or F(4x4)): pooled rows [r0/2, r1/2) of y [M, H/2, W/2] only (r0, r1,
+  // H, W even), each equal to forward_rows' rows [r0, r1) followed by the max-pool.
+  void forward_rows_pooled(const float* x, int64_t H, int64_t W, int64_t r0, int64_t r1, float* y) const;
   // Away from the image border, where the input is a 2-periodic pattern (p[channel * 4 + 2 * (y % 2)
   // + x % 2]), the output is one too, the same arithmetic as the dense forward giving it: returns
   // q[m * 4 + 2 * (y % 2) + x % 2]. A constant input is the pattern with four equal values.
@@ -71,7 +81,8 @@ class InferenceConv {
   std::vector<uint32_t> wpd_;      // the same for the direct 3x3 kernel (precision kBf16, k = 3)
   Precision prec_ = Precision::kFp32;
   WinogradWeights wg_;  // U = G g G^T, packed (3x3 layers with enough inputs, AVX-512 builds)
-  bool winograd_on_ = true;
+  Winograd4Weights wg4_;  // the F(4x4, 3x3) form, made by set_winograd4(true)
+  bool winograd_on_ = true, winograd4_on_ = false;
   ConvEpilogue ep_;
   OutputStage output_stage() const;  // ep_ and b_ as the kernels' fused output stage
   void epilogue(float* y, int64_t ldy, int64_t ncols) const;  // y [M, ncols] with row stride ldy

@@ -46,4 +46,27 @@ void winograd_conv3x3_rows(const WinogradWeights& u, const float* x, int64_t H, 
 void winograd_conv3x3_reference(const WinogradWeights& u, const float* x, int64_t H, int64_t W,
                                 const OutputStage& ep, float* y);
 
+// Winograd F(4x4, 3x3), the same convolution with 4x4 output tiles from 6x6 input patches:
+//   Y = A^T [ U ⊙ V ] A with Lavin and Gray's points (0, +-1, +-2, inf), 36 GEMMs of M x C x tiles,
+// 4x fewer multiplications than the direct convolution (F(2x2) 2.25x) and fewer transformed values
+// per output, for more rounding (the transforms' constants reach 8; bounded in winograd_test):
+// the dense path where no tile list is needed. Tiles are anchored at row r0 and column 0: tile
+// (k, tx) gives output rows r0 + 4k .. r0 + 4k + 3 and columns 4tx .. 4tx + 3, so a band of rows cut
+// from a larger image gives that image's values wherever its r0 falls on that image's tile rows.
+struct Winograd4Weights {
+  int64_t M = 0, C = 0;
+  std::vector<float> packed;  // 36 consecutive A panels, panel xi = 6 i + j holding U[xi] (M x C)
+  std::vector<float> plain;   // U [36][M][C], for the reference
+};
+Winograd4Weights winograd4_weights(const float* w, int64_t M, int64_t C);
+
+// Output rows [r0, r1) of y [M, H, W] (0 <= r0 <= r1 <= H; other rows untouched), parallel over
+// chunks of tiles (the split does not change a bit). ep.pool2: y is [M, H/2, W/2] and gets pooled
+// rows [r0/2, r1/2) in the max-pool's order (H, W, r0, r1 even), the full-resolution map never written.
+void winograd4_conv3x3_rows(const Winograd4Weights& u, const float* x, int64_t H, int64_t W, int64_t r0, int64_t r1,
+                            const OutputStage& ep, float* y);
+// Scalar loops in the kernel's operation order: equal to winograd4_conv3x3_rows bit for bit.
+void winograd4_conv3x3_rows_reference(const Winograd4Weights& u, const float* x, int64_t H, int64_t W, int64_t r0,
+                                      int64_t r1, const OutputStage& ep, float* y);
+
 }  // namespace evn

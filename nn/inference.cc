@@ -404,6 +404,9 @@ FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec, int64_t height, 
   for (const char* n : {"conv1a", "conv1b", "conv2a", "conv2b", "conv3a", "conv3b", "conv4a", "conv4b"})
     backbone_.emplace_back(st.get(std::string(n) + ".weight"), st.get(std::string(n) + ".bias"), relu,
                            backbone_precision(backbone_.size(), prec));
+  // Under bf16 conv1b's fp32 Winograd runs F(4x4, 3x3): its rounding stays two orders below the
+  // bf16 layers' after it, for 1.2-1.3x on 43% of the FLOPs (core/winograd.h).
+  if (backbone_[2].precision() == Precision::kBf16) backbone_[1].set_winograd4(true);
   pa_ = InferenceConv(st.get("convPa.weight"), st.get("convPa.bias"), relu);  // the detector head stays fp32 (above)
   pb_ = InferenceConv(st.get("convPb.weight"), st.get("convPb.bias"), {});
   da_ = InferenceConv(st.get("convDa.weight"), st.get("convDa.bias"), relu, prec);
@@ -416,7 +419,7 @@ void FastSuperPoint::allocate(int64_t H, int64_t W) {
   const int64_t hb = std::min(H, band(H) + 4), cap = window_rows(band(H));
   const int64_t h = H / 8, w = W / 8, quarter = (H / 4) * (W / 4);
   ensure(band1_, static_cast<size_t>(64 * hb * W));
-  ensure(band2_, static_cast<size_t>(64 * hb * W));
+  ensure(band2_, static_cast<size_t>(64 * (hb / 2) * (W / 2)));  // conv1b pooled in its output stage
   for (Tensor* t : {&win_p_, &win_a_, &win_b_}) ensure(*t, static_cast<size_t>(64 * cap * (W / 2)));
   // conv3a .. conv4b ping-pong at quarter resolution (128 channels at most); b_ holds the heads' outputs too.
   ensure(a_, static_cast<size_t>(128 * quarter));
@@ -464,7 +467,7 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
   for (int64_t y0 = 0; y0 < H; y0 += rows) {
     const int64_t y1 = std::min(H, y0 + rows), i0 = std::max<int64_t>(0, y0 - 2), i1 = std::min(H, y1 + 2), hb = i1 - i0;
     backbone_[0].forward(x.data() + i0 * W, hb, W, band1_.data());
-    backbone_[1].forward_rows(band1_.data(), hb, W, y0 - i0, y1 - i0, band2_.data());
+    backbone_[1].forward_rows_pooled(band1_.data(), hb, W, y0 - i0, y1 - i0, band2_.data());  // [C2, hb / 2, W / 2]
     const int64_t q0 = y0 / 2, q1 = y1 / 2, sh = q1 - q0, base = q1 - cap;  // base: the window's first row
     const bool last = y1 == H;
     // Slide the windows down by this band's rows (the first band: the rows above the image are
@@ -475,7 +478,9 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
         if (y0 == 0) std::fill_n(w0, (cap - sh) * W2, 0.f);
         else std::memmove(w0, w0 + sh * W2, static_cast<size_t>((cap - sh) * W2) * sizeof(float));
       }
-    pool_rows(band2_.data(), C2, hb, W, y0 - i0, y1 - i0, win_p_.data(), cap, cap - sh);
+    for (int64_t ch = 0; ch < C2; ++ch)  // the band's pooled rows into the window's end
+      std::memcpy(win_p_.data() + (ch * cap + cap - sh) * W2, band2_.data() + (ch * (hb / 2) + (y0 - i0) / 2) * W2,
+                  static_cast<size_t>(sh * W2) * sizeof(float));
     const int64_t a1 = last ? H2 : std::max(a0, q1 - 2), b1 = last ? H2 : std::max(b0, a1 - 2);
     if (a1 > a0) backbone_[2].forward_rows(win_p_.data(), cap, W2, a0 - base, a1 - base, win_a_.data());
     if (b1 > b0) {
