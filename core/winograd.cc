@@ -445,15 +445,6 @@ void input_transform4(const float* x, int64_t C, int64_t H, int64_t W, int64_t r
     const int64_t p = j / kPackNR, o = j % kPackNR, first = std::min<int64_t>(L, kPackNR - o);
     const __mmask16 keep0 = lanes(first), keep1 = static_cast<__mmask16>(lanes(L) & ~keep0);
     for (int64_t c = 0; c < C; ++c) {
-      // The next channel's six rows (5 cache lines each) are another plane: the hardware
-      // prefetchers do not follow the jump, and its loads would wait on L3 (perf: 42% of the time).
-      if (c + 1 < C)
-        for (int r = 0; r < 6; ++r) {
-          const int64_t iy = r0 + 4 * ty - 1 + r;
-          if (iy < 0 || iy >= H) continue;
-          const char* next = reinterpret_cast<const char*>(x + ((c + 1) * H + iy) * W + std::max<int64_t>(c0, 0));
-          for (int q = 0; q < 5; ++q) _mm_prefetch(next + 64 * q, _MM_HINT_T0);
-        }
       __m512 t[6][6];
       for (int r = 0; r < 6; ++r) {
         const int64_t iy = r0 + 4 * ty - 1 + r;
