@@ -103,6 +103,30 @@ void InferenceConv::forward_rows(const float* x, int64_t H, int64_t W, int64_t r
   }
   const int64_t K = s.K(), P = H * W, pb = r0 * W, pe = r1 * W;
   int64_t tile = std::clamp<int64_t>((192 * 1024 / 4) / std::max<int64_t>(K, 1) / kPackNR * kPackNR, 2 * kPackNR, 48 * kPackNR);
+  if (wp_.empty() && wpb_.empty()) {
+    // No packed kernel (a build without AVX-512): Eigen's result for a column depends on the
+    // GEMM's shape, so every call computes the same whole tiles, anchored at pixel 0, into a
+    // scratch block and keeps the requested pixels: a row range gets the dense values bit for bit.
+    const int64_t first = pb / tile, last = pe > pb ? (pe - 1) / tile + 1 : first;
+    parallel_for(first, last, 1, [&](int64_t t0, int64_t t1) {
+      for (int64_t t = t0; t < t1; ++t) {
+        const int64_t q0 = t * tile, q1 = std::min(P, q0 + tile), n = q1 - q0;
+        auto& c = scratch<0>(static_cast<size_t>(K * n));
+        auto& out = scratch<6>(static_cast<size_t>(M_ * n));
+        if (k_ == 1) {
+          for (int64_t k = 0; k < K; ++k) std::copy(x + k * P + q0, x + k * P + q1, c.data() + k * n);
+        } else {
+          im2col(x, s, q0, q1, c.data(), n);
+        }
+        for (int64_t m = 0; m < M_; ++m) std::fill(out.data() + m * n, out.data() + (m + 1) * n, b_[static_cast<size_t>(m)]);
+        gemm_serial(Trans::kNo, Trans::kNo, M_, n, K, 1.f, w_.data(), K, c.data(), n, 1.f, out.data(), n);
+        const int64_t a = std::max(q0, pb), b = std::min(q1, pe);
+        for (int64_t m = 0; m < M_; ++m) std::copy(out.data() + m * n + (a - q0), out.data() + m * n + (b - q0), y + m * P + a);
+        epilogue(y + a, P, b - a);
+      }
+    });
+    return;
+  }
   tile = std::max<int64_t>(1, std::min(tile, pe - pb));
   const int64_t nt = (pe - pb + tile - 1) / tile;
   parallel_for(0, nt, 1, [&](int64_t t0, int64_t t1) {
@@ -127,14 +151,9 @@ void InferenceConv::forward_rows(const float* x, int64_t H, int64_t W, int64_t r
         col = c.data();
         ldc = n;
       }
-      if (!wp_.empty()) {
-        auto& bp = scratch<1>(packed_b_floats(K, n));
-        pack_b(Trans::kNo, K, n, col, ldc, bp.data());
-        gemm_packed(M_, n, K, wp_.data(), bp.data(), y + p0, P, b_.data(), false);
-      } else {
-        for (int64_t m = 0; m < M_; ++m) std::fill(y + m * P + p0, y + m * P + p1, b_[static_cast<size_t>(m)]);
-        gemm_serial(Trans::kNo, Trans::kNo, M_, n, K, 1.f, w_.data(), K, col, ldc, 1.f, y + p0, P);
-      }
+      auto& bp = scratch<1>(packed_b_floats(K, n));
+      pack_b(Trans::kNo, K, n, col, ldc, bp.data());
+      gemm_packed(M_, n, K, wp_.data(), bp.data(), y + p0, P, b_.data(), false);
       epilogue(y + p0, P, n);
     }
   });
