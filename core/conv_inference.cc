@@ -230,7 +230,7 @@ void InferenceConv::forward_tiles(const float* x, int64_t H, int64_t W, const st
 void InferenceConv::forward_pooled(const float* x, int64_t H, int64_t W, float* y) const { forward_rows_pooled(x, H, W, 0, H, y); }
 
 void InferenceConv::forward_rows_pooled(const float* x, int64_t H, int64_t W, int64_t r0, int64_t r1, float* y) const {
-  if (!uses_winograd()) fail("InferenceConv::forward_pooled", "the fused max-pool needs a Winograd layer; this ", k_, "x", k_, " layer with ", C_, " inputs runs direct");
+  if (!uses_winograd()) fail("InferenceConv::forward_rows_pooled", "the fused max-pool needs a Winograd layer; this ", k_, "x", k_, " layer with ", C_, " inputs runs direct");
   if (r0 < 0 || r1 < r0 || r1 > H || r0 % 2 || r1 % 2)
     fail("InferenceConv::forward_rows_pooled", "rows [", r0, ", ", r1, ") must be even and inside [0, ", H, "]");
   OutputStage ep = output_stage();

@@ -13,27 +13,39 @@
 
 namespace evn {
 
-WinogradWeights winograd_weights(const float* w, int64_t M, int64_t C) {
-  if (M <= 0 || C <= 0) fail("winograd_weights", "M = ", M, " and C = ", C, " must be positive");
-  static const double G[4][3] = {{1, 0, 0}, {0.5, 0.5, 0.5}, {0.5, -0.5, 0.5}, {0, 0, 1}};
-  WinogradWeights u;
-  u.M = M;
-  u.C = C;
-  u.plain.resize(static_cast<size_t>(16 * M * C));
+namespace {
+
+// U = G g G^T for every (m, c) with an n x 3 G (n = 4: F(2x2), n = 6: F(4x4)), in double and rounded
+// once, into plain [n * n][M][C], and packed as n * n consecutive A panels for the GEMM.
+template <int n>
+void transform_weights(const double (&G)[n][3], const float* w, int64_t M, int64_t C, const char* who,
+                       std::vector<float>& plain, std::vector<float>& packed) {
+  if (M <= 0 || C <= 0) fail(who, "M = ", M, " and C = ", C, " must be positive");
+  plain.resize(static_cast<size_t>(n * n * M * C));
   for (int64_t m = 0; m < M; ++m)
     for (int64_t c = 0; c < C; ++c) {
       const float* g = w + (m * C + c) * 9;
-      double gg[4][3];  // G g
-      for (int i = 0; i < 4; ++i)
+      double gg[n][3];  // G g
+      for (int i = 0; i < n; ++i)
         for (int b = 0; b < 3; ++b) gg[i][b] = G[i][0] * g[b] + G[i][1] * g[3 + b] + G[i][2] * g[6 + b];
-      for (int i = 0; i < 4; ++i)
-        for (int j = 0; j < 4; ++j)
-          u.plain[static_cast<size_t>(((4 * i + j) * M + m) * C + c)] =
+      for (int i = 0; i < n; ++i)
+        for (int j = 0; j < n; ++j)
+          plain[static_cast<size_t>(((n * i + j) * M + m) * C + c)] =
               static_cast<float>(gg[i][0] * G[j][0] + gg[i][1] * G[j][1] + gg[i][2] * G[j][2]);
     }
   const size_t panel = packed_a_floats(M, C);
-  u.packed.resize(16 * panel);
-  for (int xi = 0; xi < 16; ++xi) pack_a(Trans::kNo, M, C, u.plain.data() + xi * M * C, C, u.packed.data() + xi * panel);
+  packed.resize(n * n * panel);
+  for (int xi = 0; xi < n * n; ++xi) pack_a(Trans::kNo, M, C, plain.data() + xi * M * C, C, packed.data() + xi * panel);
+}
+
+}  // namespace
+
+WinogradWeights winograd_weights(const float* w, int64_t M, int64_t C) {
+  static const double G[4][3] = {{1, 0, 0}, {0.5, 0.5, 0.5}, {0.5, -0.5, 0.5}, {0, 0, 1}};
+  WinogradWeights u;
+  transform_weights(G, w, M, C, "winograd_weights", u.plain, u.packed);
+  u.M = M;
+  u.C = C;
   return u;
 }
 
@@ -129,29 +141,13 @@ void winograd_conv3x3_reference(const WinogradWeights& u, const float* x, int64_
     }
 }
 
-
 Winograd4Weights winograd4_weights(const float* w, int64_t M, int64_t C) {
-  if (M <= 0 || C <= 0) fail("winograd4_weights", "M = ", M, " and C = ", C, " must be positive");
   static const double G[6][3] = {{0.25, 0, 0},           {-1.0 / 6, -1.0 / 6, -1.0 / 6}, {-1.0 / 6, 1.0 / 6, -1.0 / 6},
                                  {1.0 / 24, 1.0 / 12, 1.0 / 6}, {1.0 / 24, -1.0 / 12, 1.0 / 6}, {0, 0, 1}};
   Winograd4Weights u;
+  transform_weights(G, w, M, C, "winograd4_weights", u.plain, u.packed);
   u.M = M;
   u.C = C;
-  u.plain.resize(static_cast<size_t>(36 * M * C));
-  for (int64_t m = 0; m < M; ++m)
-    for (int64_t c = 0; c < C; ++c) {
-      const float* g = w + (m * C + c) * 9;
-      double gg[6][3];  // G g
-      for (int i = 0; i < 6; ++i)
-        for (int b = 0; b < 3; ++b) gg[i][b] = G[i][0] * g[b] + G[i][1] * g[3 + b] + G[i][2] * g[6 + b];
-      for (int i = 0; i < 6; ++i)
-        for (int j = 0; j < 6; ++j)
-          u.plain[static_cast<size_t>(((6 * i + j) * M + m) * C + c)] =
-              static_cast<float>(gg[i][0] * G[j][0] + gg[i][1] * G[j][1] + gg[i][2] * G[j][2]);
-    }
-  const size_t panel = packed_a_floats(M, C);
-  u.packed.resize(36 * panel);
-  for (int xi = 0; xi < 36; ++xi) pack_a(Trans::kNo, M, C, u.plain.data() + xi * M * C, C, u.packed.data() + xi * panel);
   return u;
 }
 
@@ -415,7 +411,6 @@ void run(const WinogradWeights& u, const float* x, int64_t H, int64_t W, const i
   });
 }
 
-
 struct VecOps {
   static __m512 add(__m512 a, __m512 b) { return _mm512_add_ps(a, b); }
   static __m512 sub(__m512 a, __m512 b) { return _mm512_sub_ps(a, b); }
@@ -635,7 +630,6 @@ void winograd_conv3x3_tiles(const WinogradWeights& u, const float* x, int64_t H,
           if (oy < H && ox < W) y[(m * H + oy) * W + ox] = full[static_cast<size_t>((m * H + oy) * W + ox)];
         }
 }
-
 
 void winograd4_conv3x3_rows(const Winograd4Weights& u, const float* x, int64_t H, int64_t W, int64_t r0, int64_t r1,
                             const OutputStage& ep, float* y) {
