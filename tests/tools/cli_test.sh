@@ -38,6 +38,24 @@ test -s "$work/pt/val/seq00-calibA/oracle/00000.png"
   > "$work/pt.txt" 2> "$work/pt.err"
 grep -q "pretrain done: steps 0 -> " "$work/pt.txt" || { cat "$work/pt.txt" "$work/pt.err"; exit 1; }
 grep -q "aligned pairs from 1 sequences" "$work/pt.err"
+# scripts/event_coverage.py: a single event pixel's shares by hand, then the corpus run's ordering.
+/usr/bin/python3 -c "
+import sys; sys.path.insert(0, sys.argv[1])
+import numpy as np, event_coverage as ec
+m = np.zeros((256, 256), bool); m[128, 128] = True
+e, d3, d5 = ec.coverage(m)
+assert (e, d3, d5) == (1 / 65536, 9 / 65536, (25 + 1020) / 65536), (e, d3, d5)
+m[0, 0] = True  # a corner event: its dilations are cut by the image, and it lies on the border
+assert ec.coverage(m)[1:] == (13 / 65536, (25 + 1020 + 4) / 65536), ec.coverage(m)
+" "$src/scripts"
+/usr/bin/python3 "$src/scripts/event_coverage.py" "$work/pt/train" --per-sequence 3 --evnexus "$bin" --json "$work/cov.json" \
+  > "$work/cov.txt"
+/usr/bin/python3 -c "
+import json, sys; t = json.load(open(sys.argv[1]))['all']
+assert t['crops'] == 3 and 0 < t['events'] <= t['dilated3'] <= t['dilated5_border'] <= 1, t
+" "$work/cov.json" || { cat "$work/cov.txt"; exit 1; }
+if /usr/bin/python3 "$src/scripts/event_coverage.py" "$work/pt/train" --crop 512 --evnexus "$bin" 2> "$work/cov.err"; then exit 1; fi
+grep -q "smaller than --crop 512" "$work/cov.err"
 test -s "$work/pt/run/best.safetensors" && test -s "$work/pt/run/validation.png" && test -s "$work/pt/run/loss.png"
 head -1 "$work/pt/run/log.csv" | grep -q "latent,kl,hinge,event_cells,.*val_auc20"
 "$bin" eval --benchmark "$work/pt/val" --image-weights "$work/sp_init.safetensors" \
