@@ -250,6 +250,31 @@ if python3 "$src/scripts/compare_auc.py" "a=$work/a.csv+$work/b.csv" "b=$work/b.
 grep -q "1 benchmark(s) joined, 'a' has 2" "$work/cmp10.err" || { cat "$work/cmp10.err"; exit 1; }
 if python3 "$src/scripts/compare_auc.py" "a=$work/a.csv" "c=$work/c.csv" 2> "$work/cmp2.err"; then exit 1; fi
 grep -q "different tasks" "$work/cmp2.err" || { cat "$work/cmp2.err"; exit 1; }
+# scripts/ablation_seeds.py on a DIR in weights/pretrain_ablations' layout, two benchmarks each:
+# full's seed 1 is seed 0's bytes (its luck row is exactly 0), regression's errors are halved (ahead
+# in every draw, its mean AUC the one compare_auc computes for b+b), kl-regression lacks a benchmark
+# (listed as pending), no-filter is full's bytes; a DIR without full is refused.
+for run in full full-seed1 regression kl-regression; do mkdir -p "$work/seeds/$run/e1" "$work/seeds/$run/e2"; done
+for run in full full-seed1; do cp "$work/a.csv" "$work/seeds/$run/e1/results.csv"; cp "$work/a.csv" "$work/seeds/$run/e2/results.csv"; done
+cp "$work/b.csv" "$work/seeds/regression/e1/results.csv"; cp "$work/b.csv" "$work/seeds/regression/e2/results.csv"
+cp "$work/a.csv" "$work/seeds/kl-regression/e1/results.csv"
+mkdir -p "$work/seeds/no-filter"; echo proven > "$work/seeds/no-filter/same-as-full.txt"
+python3 "$src/scripts/ablation_seeds.py" "$work/seeds" --benchmarks e1+e2 --resamples 100 --out "$work/seeds.md" > "$work/seeds.txt"
+cmp "$work/seeds.txt" "$work/seeds.md"
+want=$(/usr/bin/python3 -c "
+import sys; sys.path.insert(0, sys.argv[1])
+from compare_auc import auc, join_results, read_results
+r = join_results([read_results(sys.argv[2])] * 2)
+print(' | '.join(f'{v:.2f}' for v in auc([e for e, _ in r.values()], (5, 10, 20), True)))" "$src/scripts" "$work/b.csv")
+grep -q "^| Baseline | regression | 1 | seed 0: .* | $want |$" "$work/seeds.txt" \
+  && grep -q "^| 4 | full | 2 | " "$work/seeds.txt" && grep -q "^| 3 | no-filter | | the full run's bytes" "$work/seeds.txt" \
+  && grep -q "^| Baseline (regression) | 1 / 2 | +.* | +.* | +[0-9.]* \[+[0-9.]*, +[0-9.]*\] | 100.0 % |$" "$work/seeds.txt" \
+  && grep -q "^| full | 1 - 0 | +0.00 \[+0.00, +0.00\] | +0.00 \[+0.00, +0.00\] | +0.00 \[+0.00, +0.00\] |$" "$work/seeds.txt" \
+  && grep -q "^Not in the tables .*: kl-regression.$" "$work/seeds.txt" && grep -q "(100 tasks)" "$work/seeds.txt" \
+  || { cat "$work/seeds.txt"; exit 1; }
+rm -r "$work/seeds/full" "$work/seeds/full-seed1"
+if python3 "$src/scripts/ablation_seeds.py" "$work/seeds" --benchmarks e1+e2 2> "$work/seeds.err"; then exit 1; fi
+grep -q "no 'full' run directory" "$work/seeds.err" || { cat "$work/seeds.err"; exit 1; }
 # eval-curves names a file that is not a results.csv, and a --results without a label.
 if "$bin" eval-curves --results "x=$work/mrout/main_results.csv" --out "$work/c.png" 2> "$work/curves.err"; then exit 1; fi
 grep -q "main_results.csv: no err_deg column" "$work/curves.err" || { cat "$work/curves.err"; exit 1; }
