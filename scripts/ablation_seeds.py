@@ -73,11 +73,13 @@ def main():
         ap.error(f"--benchmarks '{a.benchmarks}': expected EVAL[+EVAL...]")
     runs = find_runs(a.dir)
     drop = not a.superglue
+    # A no-filter run proven to be full's bytes stands for no row of its own.
+    proven = os.path.exists(os.path.join(runs.get("no-filter", {}).get(0, ""), "same-as-full.txt"))
     results, pending = {}, []  # (row, seed) -> joined results; runs not evaluated on every benchmark
     for row, seeds in runs.items():
+        if row == "no-filter" and proven:
+            continue
         for s, d in seeds.items():
-            if row == "no-filter" and os.path.exists(os.path.join(d, "same-as-full.txt")):
-                continue
             r = pool(d, benchmarks)
             if r is None:
                 pending.append(os.path.basename(d))
@@ -87,7 +89,7 @@ def main():
         sys.exit(f"ablation_seeds: {a.dir}: no full run has results.csv in every one of {', '.join(benchmarks)}")
     ref = next(r for (row, _), r in results.items() if row == "full")
     whole = len({q for _, q in ref.values()}) >= 20
-    seeds_of = lambda row: sorted(s for rr, s in results if rr == row)
+    seeds = {row: sorted(s for rr, s in results if rr == row) for row, _ in LAYOUT}
     conv = "SuperGlue convention (failed poses count as never recalled)" if a.superglue else "EI-Nexus convention (failed poses dropped)"
     title = " + ".join(benchmarks)
     out = [f"Stage-1 ablations over training seeds, on {title} ({len(ref)} tasks), AUC in %, {conv}:\n",
@@ -95,10 +97,10 @@ def main():
            "| --- | --- | --- | --- | --- | --- | --- |"]
     means = {}
     for row, label in LAYOUT:
-        if row == "no-filter" and row in runs and os.path.exists(os.path.join(runs[row].get(0, ""), "same-as-full.txt")):
+        if row == "no-filter" and proven:
             out.append(f"| {label} | no-filter | | the full run's bytes (same-as-full.txt): its rows are full's | | | |")
             continue
-        ss = seeds_of(row)
+        ss = seeds[row]
         if not ss:
             if row in runs:
                 out.append(f"| {label} | {row} | | not evaluated yet | | | |")
@@ -111,16 +113,15 @@ def main():
     out += ["", f"Each row minus full, both the mean over their seeds; paired bootstrap, {a.resamples} draws ({unit}, seed {a.seed}):\n",
             "| row | seeds (row / full) | AUC@5 | AUC@10 | AUC@20 | draws with the row ahead at AUC@20 |",
             "| --- | --- | --- | --- | --- | --- |"]
-    full_runs = [results["full", s] for s in seeds_of("full")]
+    full_runs = [results["full", s] for s in seeds["full"]]
     for row, label in LAYOUT:
         if row == "full" or row not in means:
             continue
-        rs, _ = paired_bootstrap(full_runs, [results[row, s] for s in seeds_of(row)], a.resamples, a.seed, drop, whole)
-        out.append(f"| {label} ({row}) | {len(seeds_of(row))} / {len(full_runs)} | " + " | ".join(interval(*r[:3]) for r in rs)
+        rs, _ = paired_bootstrap(full_runs, [results[row, s] for s in seeds[row]], a.resamples, a.seed, drop, whole)
+        out.append(f"| {label} ({row}) | {len(seeds[row])} / {len(full_runs)} | " + " | ".join(interval(*r[:3]) for r in rs)
                    + f" | {100 * rs[2][3]:.1f} % |")
     spread = []
-    for row, label in LAYOUT:
-        ss = seeds_of(row)
+    for row, ss in seeds.items():
         for s in ss[1:]:
             rs, _ = paired_bootstrap(results[row, ss[0]], results[row, s], a.resamples, a.seed, drop, whole)
             spread.append(f"| {row} | {s} - {ss[0]} | " + " | ".join(interval(*r[:3]) for r in rs) + " |")
