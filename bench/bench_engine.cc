@@ -6,6 +6,7 @@
 #include "core/conv2d.h"
 #include "core/conv_inference.h"
 #include "core/winograd.h"
+#include "core/winograd_c16.h"
 #include "core/cpu_peak.h"
 #include "core/gemm.h"
 #include "core/parallel.h"
@@ -129,6 +130,48 @@ void BM_Winograd4Conv(benchmark::State& st) {
 }
 BENCHMARK(BM_Winograd4Conv)->ArgNames({"C", "M", "H", "W"})
     ->Args({64, 64, 480, 640})->Args({64, 64, 32, 640})->Args({64, 128, 120, 160})->Args({128, 128, 60, 80})
+    ->Unit(benchmark::kMillisecond)->UseRealTime();
+
+// The bf16 3x3 convolution two ways, per image with weights packed beforehand: the direct kernel on
+// NCHW (core/conv3x3_bf16.h, what training and bf16 inference run; algo 0) against Winograd F(2x2)
+// in bf16 on the channel-blocked c16 layout (core/winograd_c16.h; algo 1: c16 in and out; algo 2: NCHW
+// in and out, packed to c16 and back inside the kernel), at the event branch's
+// shapes (training at 256x256: conv1b, conv2, conv3a/b, conv4, heads' 3x3). GFLOP/s count the direct
+// FLOPs; report them against twice the fp32 peak (the VDPBF16PS rate).
+void BM_Conv3x3Bf16(benchmark::State& st) {
+  const int64_t C = st.range(0), M = st.range(1), H = st.range(2), W = st.range(3);
+  Tensor x = rnd({C, H, W}, 1), w = rnd({M, C, 3, 3}, 2), b = rnd({M}, 3), y({M, H, W});
+  const ConvShape s{C, H, W, 3, 3, 1, 1, 1, 1};
+  if (st.range(4) == 0) {
+    if (!conv3x3_direct_bf16_supported(s)) return st.SkipWithError("direct bf16 kernel not available");
+    const std::vector<uint32_t> wp = pack_conv3x3_weights_bf16(w.data(), M, C);
+    for (auto _ : st) {
+      conv3x3_direct_bf16(x.data(), s, wp, M, b.data(), true, y.data());
+      benchmark::DoNotOptimize(y.data());
+    }
+  } else {
+    if (!winograd_c16_available()) return st.SkipWithError("built without AVX512_BF16");
+    const WinogradC16Weights u = winograd_c16_weights(w.data(), M, C);
+    Tensor x16({C / 16, H, W, 16});
+    nchw_to_c16(x.data(), C, H, W, x16.data());
+    OutputStage ep;
+    ep.bias = b.data();
+    ep.relu = true;
+    for (auto _ : st) {
+      if (st.range(4) == 1) winograd_c16_conv3x3(u, x16.data(), H, W, b.data(), true, y.data());
+      else winograd_c16_conv3x3_nchw(u, x.data(), H, W, ep, y.data());
+      benchmark::DoNotOptimize(y.data());
+    }
+  }
+  report(st, 2.0 * M * C * 9 * H * W);
+}
+BENCHMARK(BM_Conv3x3Bf16)->ArgNames({"C", "M", "H", "W", "algo"})
+    ->ArgsProduct({{64}, {64}, {256}, {256}, {0, 1, 2}})
+    ->ArgsProduct({{64}, {64}, {128}, {128}, {0, 1, 2}})
+    ->ArgsProduct({{64}, {128}, {64}, {64}, {0, 1, 2}})
+    ->ArgsProduct({{128}, {128}, {64}, {64}, {0, 1, 2}})
+    ->ArgsProduct({{128}, {128}, {32}, {32}, {0, 1, 2}})
+    ->ArgsProduct({{128}, {256}, {32}, {32}, {0, 1, 2}})
     ->Unit(benchmark::kMillisecond)->UseRealTime();
 
 void BM_EventBranchForward(benchmark::State& st) {

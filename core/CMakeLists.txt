@@ -9,7 +9,7 @@ pkg_check_modules(WEBP REQUIRED IMPORTED_TARGET libwebp)
 evn_add_library(core
   SRCS tensor.cc parallel.cc cpu_peak.cc gemm.cc gemm_packed.cc gemm_packed_bf16.cc conv3x3_bf16.cc precision.cc gemm_bf16.cc im2col.cc conv2d.cc activation.cc batchnorm.cc relu_batchnorm.cc
        pool.cc softmax.cc depth_to_space.cc normalize.cc bilinear.cc pad.cc file_io.cc
-       safetensors.cc progress.cc npy.cc zip.cc pth.cc sha1.cc conv_inference.cc winograd.cc image_io.cc dynlib.cc
+       safetensors.cc progress.cc npy.cc zip.cc pth.cc sha1.cc conv_inference.cc winograd.cc winograd_c16.cc image_io.cc dynlib.cc
   DEPS Eigen3::Eigen TBB::tbb nlohmann_json::nlohmann_json Threads::Threads z ${CMAKE_DL_LIBS} PNG::PNG JPEG::JPEG TIFF::TIFF PkgConfig::WEBP)
 set_source_files_properties(sha1.cc PROPERTIES COMPILE_DEFINITIONS EVN_VERSION="${PROJECT_VERSION}")
 
