@@ -48,11 +48,14 @@ void InferenceConv::set_precision(Precision p) {
   }
   wpb_.clear();
   wpd_.clear();
+  wc16_ = WinogradC16Weights();
   if (prec_ == Precision::kBf16) {
     wpb_.resize(packed_a_bf16_words(M_, C_ * k_ * k_));
     pack_a_bf16(Trans::kNo, M_, C_ * k_ * k_, w_.data(), C_ * k_ * k_, wpb_.data());
     if (k_ == 3 && conv3x3_direct_bf16_supported(ConvShape{C_, 3, 3, 3, 3, 1, 1, 1, 1}))
       wpd_ = pack_conv3x3_weights_bf16(w_.data(), M_, C_);
+    if (k_ == 3 && C_ >= kWinogradMinChannels && C_ % 16 == 0 && M_ % 16 == 0 && winograd_c16_available())
+      wc16_ = winograd_c16_weights(w_.data(), M_, C_);
   }
 }
 
@@ -93,7 +96,8 @@ void InferenceConv::forward_rows(const float* x, int64_t H, int64_t W, int64_t r
   if (uses_winograd()) {
     if (r0 % 2 || (r1 % 2 && r1 != H))
       fail("InferenceConv::forward_rows", "rows [", r0, ", ", r1, ") of a Winograd layer must start and end on a 2x2 tile (even rows)");
-    winograd_conv3x3_rows(wg_, x, H, W, r0 / 2, (r1 + 1) / 2, output_stage(), y);
+    if (prec_ == Precision::kBf16) winograd_c16_conv3x3_nchw_rows(wc16_, x, H, W, r0 / 2, (r1 + 1) / 2, output_stage(), y);
+    else winograd_conv3x3_rows(wg_, x, H, W, r0 / 2, (r1 + 1) / 2, output_stage(), y);
     return;
   }
   const ConvShape s{C_, H, W, k_, k_, 1, 1, k_ / 2, k_ / 2};
@@ -224,7 +228,8 @@ void InferenceConv::forward_tiles(const float* x, int64_t H, int64_t W, const st
   if (uses_winograd4()) fail("InferenceConv::forward_tiles", "this layer runs F(4x4, 3x3), which has no 2x2 tiles: set_winograd4(false)");
   OutputStage ep = output_stage();
   ep.pool2 = pool2;
-  winograd_conv3x3_tiles(wg_, x, H, W, tiles, ep, y);
+  if (prec_ == Precision::kBf16) winograd_c16_conv3x3_nchw_tiles(wc16_, x, H, W, tiles, ep, y);
+  else winograd_conv3x3_tiles(wg_, x, H, W, tiles, ep, y);
 }
 
 void InferenceConv::forward_pooled(const float* x, int64_t H, int64_t W, float* y) const { forward_rows_pooled(x, H, W, 0, H, y); }
@@ -236,6 +241,7 @@ void InferenceConv::forward_rows_pooled(const float* x, int64_t H, int64_t W, in
   OutputStage ep = output_stage();
   ep.pool2 = true;
   if (uses_winograd4()) winograd4_conv3x3_rows(wg4_, x, H, W, r0, r1, ep, y);
+  else if (prec_ == Precision::kBf16) winograd_c16_conv3x3_nchw_rows(wc16_, x, H, W, r0 / 2, r1 / 2, ep, y);
   else winograd_conv3x3_rows(wg_, x, H, W, r0 / 2, r1 / 2, ep, y);
 }
 

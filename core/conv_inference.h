@@ -13,6 +13,7 @@
 #include "core/precision.h"
 #include "core/tensor.h"
 #include "core/winograd.h"
+#include "core/winograd_c16.h"
 
 namespace evn {
 
@@ -36,18 +37,23 @@ class InferenceConv {
   // pixels through the same lane sums), 1x1 layers the bf16 GEMM.
   void set_precision(Precision p);
   Precision precision() const { return prec_; }
-  // fp32 3x3 layers with at least kWinogradMinChannels inputs run Winograd F(2x2, 3x3)
-  // (core/winograd.h: 2.25x fewer multiplications) where the kernel is compiled in; false: the
-  // direct im2col + GEMM path for every layer (for comparisons).
+  // 3x3 layers with at least kWinogradMinChannels inputs run Winograd F(2x2, 3x3) where the kernel
+  // is compiled in (2.25x fewer multiplications): fp32 ones core/winograd.h's, bf16 ones with
+  // inputs and outputs in multiples of 16 core/winograd_c16.h's (U and V rounded to bf16, 1.2-1.4x
+  // the direct bf16 kernel). false: the direct path for every layer (for comparisons).
   void set_winograd(bool on) { winograd_on_ = on; }
-  bool uses_winograd() const { return winograd_on_ && prec_ == Precision::kFp32 && !wg_.packed.empty(); }
+  bool uses_winograd() const {
+    return winograd_on_ && (prec_ == Precision::kFp32 ? !wg_.packed.empty() : !wc16_.words.empty());
+  }
   // Such a layer may run Winograd F(4x4, 3x3) instead (core/winograd.h: 4x fewer multiplications,
   // about 15x F(2x2)'s rounding error, still 2 orders below bf16's): forward and forward_rows only,
   // rows anchored at r0 (any r0: a band cut from a larger image equals that image's rows where r0
   // falls on its multiples of 4); forward_tiles is refused. The bf16 networks'
   // fp32 full-resolution layers use it; the fp32 networks keep F(2x2) (their outputs' 2e-5 contract).
   void set_winograd4(bool on);
-  bool uses_winograd4() const { return winograd4_on_ && uses_winograd() && !wg4_.packed.empty(); }
+  bool uses_winograd4() const {
+    return winograd4_on_ && prec_ == Precision::kFp32 && uses_winograd() && !wg4_.packed.empty();
+  }
   void forward(const float* x, int64_t H, int64_t W, float* y) const;
   // Output rows [r0, r1) only, each exactly as forward gives it (other rows untouched); on a
   // Winograd layer r0 and r1 are even (or r1 = H); on an F(4x4) one see set_winograd4.
@@ -82,6 +88,7 @@ class InferenceConv {
   Precision prec_ = Precision::kFp32;
   WinogradWeights wg_;  // U = G g G^T, packed (3x3 layers with enough inputs, AVX-512 builds)
   Winograd4Weights wg4_;  // the F(4x4, 3x3) form, made by set_winograd4(true)
+  WinogradC16Weights wc16_;  // the bf16 F(2x2) form (precision kBf16, 3x3, C and M multiples of 16)
   bool winograd_on_ = true, winograd4_on_ = false;
   ConvEpilogue ep_;
   OutputStage output_stage() const;  // ep_ and b_ as the kernels' fused output stage

@@ -76,6 +76,9 @@ namespace {
 
 // Tiles per register block of the GEMM: 6 tiles x 4 vectors of 16 outputs = 24 accumulators.
 constexpr int kNT = 6;
+// The NCHW form: tiles per chunk (a multiple of the register block and of 8, so a chunk's output
+// columns are whole 16-pixel vectors) and output channels per pass over a chunk's V.
+constexpr int64_t kNchwTiles = 24, kNchwM = 64;
 
 int64_t chunk_tiles(int64_t C, int64_t M, int64_t TW) {
   // A chunk's transformed inputs (16 nt C bf16) and products (16 nt M fp32) within ~64 KiB, near L1
@@ -178,10 +181,6 @@ void output_transform(const float* pb, int64_t M, int64_t H, int64_t W, int64_t 
   }
 }
 
-// The NCHW form: tiles per chunk (a multiple of the register block and of 8, so a chunk's output
-// columns are whole 16-pixel vectors) and output channels per pass over a chunk's V.
-constexpr int64_t kNchwTiles = 24, kNchwM = 64;
-
 // The chunk's input patch rows 2ty-1 .. 2ty+2, columns 2tx0-1 .. 2tx0-1 + cols, from NCHW x into
 // c16 form band[(cb * 4 + i) * cols_padded + col][16] (zero outside the image): one 16 x 16
 // transpose per 16 channels x 16 pixels.
@@ -234,10 +233,11 @@ void band_transform(const float* band, int64_t C, int64_t cp, int64_t n, int64_t
 }
 
 // Output channels [m0, m0 + mn) of the chunk's tiles: Y = A^T P A from pb[(xi * nt + t) * kNchwM + m
-// - m0], the output stage, then per 16 channels and 16 output pixels one transpose into NCHW rows.
+// - m0], the output stage, then per 16 channels and 16 output pixels one transpose into NCHW rows
+// (ep.pool2: each tile's max in the max-pool's order into row ty of y [M, H/2, W/2]).
 void nchw_output(const float* pb, int64_t m0, int64_t mn, int64_t H, int64_t W, int64_t ty, int64_t tx0, int64_t n,
                  int64_t nt, const OutputStage& ep, float* y) {
-  alignas(64) float stage[2][2 * kNchwTiles][16];  // [output row][column][channel lane]
+  alignas(64) float stage[2][2 * kNchwTiles][16];  // [output row][column][channel lane]; pooled: [0][tile]
   for (int64_t mb = 0; mb < mn / 16; ++mb) {
     const int64_t mc = m0 + 16 * mb;
     const __m512 b = ep.bias ? _mm512_loadu_ps(ep.bias + mc) : _mm512_setzero_ps();
@@ -252,14 +252,30 @@ void nchw_output(const float* pb, int64_t m0, int64_t mn, int64_t H, int64_t W, 
         s[0][j] = _mm512_add_ps(_mm512_add_ps(p[0][j], p[1][j]), p[2][j]);
         s[1][j] = _mm512_sub_ps(_mm512_sub_ps(p[1][j], p[2][j]), p[3][j]);
       }
+      __m512 yv[2][2];
       for (int a = 0; a < 2; ++a) {
-        __m512 yv[2] = {_mm512_add_ps(_mm512_add_ps(_mm512_add_ps(s[a][0], s[a][1]), s[a][2]), b),
-                        _mm512_add_ps(_mm512_sub_ps(_mm512_sub_ps(s[a][1], s[a][2]), s[a][3]), b)};
+        yv[a][0] = _mm512_add_ps(_mm512_add_ps(_mm512_add_ps(s[a][0], s[a][1]), s[a][2]), b);
+        yv[a][1] = _mm512_add_ps(_mm512_sub_ps(_mm512_sub_ps(s[a][1], s[a][2]), s[a][3]), b);
         for (int e = 0; e < 2; ++e) {
-          if (ep.relu) yv[e] = _mm512_max_ps(yv[e], _mm512_setzero_ps());
-          _mm512_store_ps(stage[a][2 * t + e], _mm512_fmadd_ps(yv[e], sc, sh));
+          if (ep.relu) yv[a][e] = _mm512_max_ps(yv[a][e], _mm512_setzero_ps());
+          yv[a][e] = _mm512_fmadd_ps(yv[a][e], sc, sh);
+          if (!ep.pool2) _mm512_store_ps(stage[a][2 * t + e], yv[a][e]);
         }
       }
+      if (ep.pool2)
+        _mm512_store_ps(stage[0][t], _mm512_max_ps(_mm512_max_ps(yv[0][0], yv[0][1]), _mm512_max_ps(yv[1][0], yv[1][1])));
+    }
+    if (ep.pool2) {  // pooled row ty, columns tx0 .. tx0 + n
+      const int64_t h2 = H / 2, w2 = W / 2;
+      for (int64_t g = 0; g < n; g += 16) {
+        __m512i v[16];
+        for (int q = 0; q < 16; ++q) v[q] = _mm512_load_si512(stage[0][std::min<int64_t>(g + q, 2 * kNchwTiles - 1)]);
+        detail::transpose16(v);
+        const __mmask16 m = detail::mask_n(n - g);
+        for (int l = 0; l < 16; ++l)
+          _mm512_mask_storeu_ps(y + ((mc + l) * h2 + ty) * w2 + tx0 + g, m, _mm512_castsi512_ps(v[l]));
+      }
+      continue;
     }
     const int64_t ox0 = 2 * tx0;
     for (int a = 0; a < 2; ++a) {
@@ -333,42 +349,87 @@ void winograd_c16_conv3x3(const WinogradC16Weights& u, const float* x16, int64_t
 #endif
 }
 
-void winograd_c16_conv3x3_nchw(const WinogradC16Weights& u, const float* x, int64_t H, int64_t W, const OutputStage& ep,
-                               float* y) {
-  EVN_CHECK(H > 0 && W > 0, "winograd_c16_conv3x3_nchw", "image is ", H, "x", W);
-  EVN_CHECK(u.M % 16 == 0 && u.C % 16 == 0 && static_cast<int64_t>(u.words.size()) == 8 * u.C * u.M,
-            "winograd_c16_conv3x3_nchw", "weights of ", u.M, " x ", u.C, " with ", u.words.size(),
-            " words: not from winograd_c16_weights");
-  EVN_CHECK(!ep.pool2, "winograd_c16_conv3x3_nchw", "the fused max-pool is not implemented here");
+namespace {
+
+// A run of n <= kNchwTiles consecutive tiles of tile row ty from column tile tx0.
+struct Chunk {
+  int64_t ty, tx0, n;
+};
+
+void check_nchw(const char* op, const WinogradC16Weights& u, int64_t H, int64_t W, const OutputStage& ep) {
+  EVN_CHECK(H > 0 && W > 0, op, "image is ", H, "x", W);
+  EVN_CHECK(u.M % 16 == 0 && u.C % 16 == 0 && static_cast<int64_t>(u.words.size()) == 8 * u.C * u.M, op, "weights of ",
+            u.M, " x ", u.C, " with ", u.words.size(), " words: not from winograd_c16_weights");
+  EVN_CHECK(!ep.pool2 || (H % 2 == 0 && W % 2 == 0), op, "the fused max-pool needs an even size, got ", H, "x", W);
+}
+
+void run_chunks(const WinogradC16Weights& u, const float* x, int64_t H, int64_t W, const OutputStage& ep,
+                const std::vector<Chunk>& chunks, float* y) {
 #if defined(__AVX512BF16__)
-  const int64_t C = u.C, M = u.M, TW = (W + 1) / 2, TH = (H + 1) / 2, nt = kNchwTiles;
+  const int64_t C = u.C, M = u.M, nt = kNchwTiles;
   const int64_t cp = 2 * nt + 2 + 14;  // a chunk's 2 nt + 2 patch columns, packed in whole groups of 16
-  parallel_for(0, TH, 1, [&](int64_t ty0, int64_t ty1) {
+  parallel_for(0, static_cast<int64_t>(chunks.size()), 1, [&](int64_t k0, int64_t k1) {
     const int64_t band_floats = C / 16 * 4 * cp * 16;  // then the products: one buffer, grown once
     float* band = scratch<float>(static_cast<size_t>(band_floats + 16 * nt * kNchwM)).data();
     float* pb = band + band_floats;
     uint16_t* vb = scratch<uint16_t>(static_cast<size_t>(16 * nt * C)).data();
-    for (int64_t ty = ty0; ty < ty1; ++ty)
-      for (int64_t tx0 = 0; tx0 < TW; tx0 += nt) {
-        const int64_t n = std::min(nt, TW - tx0), np = (n + kNT - 1) / kNT * kNT;
-        pack_band(x, C, H, W, ty, tx0, 2 * n + 2, cp, band);
-        band_transform(band, C, cp, n, nt, vb);
-        for (int64_t m0 = 0; m0 < M; m0 += kNchwM) {
-          const int64_t mn = std::min(kNchwM, M - m0);
-          switch (mn / 16) {
-            case 4: gemm_range<4>(vb, C, u, m0, np, nt, kNchwM, pb); break;
-            case 3: gemm_range<3>(vb, C, u, m0, np, nt, kNchwM, pb); break;
-            case 2: gemm_range<2>(vb, C, u, m0, np, nt, kNchwM, pb); break;
-            default: gemm_range<1>(vb, C, u, m0, np, nt, kNchwM, pb); break;
-          }
-          nchw_output(pb, m0, mn, H, W, ty, tx0, n, nt, ep, y);
+    for (int64_t k = k0; k < k1; ++k) {
+      const Chunk& c = chunks[static_cast<size_t>(k)];
+      const int64_t np = (c.n + kNT - 1) / kNT * kNT;
+      pack_band(x, C, H, W, c.ty, c.tx0, 2 * c.n + 2, cp, band);
+      band_transform(band, C, cp, c.n, nt, vb);
+      for (int64_t m0 = 0; m0 < M; m0 += kNchwM) {
+        const int64_t mn = std::min(kNchwM, M - m0);
+        switch (mn / 16) {
+          case 4: gemm_range<4>(vb, C, u, m0, np, nt, kNchwM, pb); break;
+          case 3: gemm_range<3>(vb, C, u, m0, np, nt, kNchwM, pb); break;
+          case 2: gemm_range<2>(vb, C, u, m0, np, nt, kNchwM, pb); break;
+          default: gemm_range<1>(vb, C, u, m0, np, nt, kNchwM, pb); break;
         }
+        nchw_output(pb, m0, mn, H, W, c.ty, c.tx0, c.n, nt, ep, y);
       }
+    }
   });
 #else
-  (void)x, (void)ep, (void)y;
+  (void)u, (void)x, (void)H, (void)W, (void)ep, (void)chunks, (void)y;
   fail("winograd_c16_conv3x3_nchw", "built without AVX512_BF16 (configure with -DEVN_NATIVE=ON on a CPU that has it)");
 #endif
+}
+
+}  // namespace
+
+void winograd_c16_conv3x3_nchw_rows(const WinogradC16Weights& u, const float* x, int64_t H, int64_t W, int64_t ty0,
+                                    int64_t ty1, const OutputStage& ep, float* y) {
+  check_nchw("winograd_c16_conv3x3_nchw_rows", u, H, W, ep);
+  const int64_t TH = (H + 1) / 2, TW = (W + 1) / 2;
+  EVN_CHECK(ty0 >= 0 && ty0 <= ty1 && ty1 <= TH, "winograd_c16_conv3x3_nchw_rows", "tile rows [", ty0, ", ", ty1,
+            ") outside [0, ", TH, "]");
+  std::vector<Chunk> chunks;
+  for (int64_t ty = ty0; ty < ty1; ++ty)
+    for (int64_t tx0 = 0; tx0 < TW; tx0 += kNchwTiles) chunks.push_back({ty, tx0, std::min(kNchwTiles, TW - tx0)});
+  run_chunks(u, x, H, W, ep, chunks, y);
+}
+
+void winograd_c16_conv3x3_nchw(const WinogradC16Weights& u, const float* x, int64_t H, int64_t W, const OutputStage& ep,
+                               float* y) {
+  winograd_c16_conv3x3_nchw_rows(u, x, H, W, 0, (H + 1) / 2, ep, y);
+}
+
+void winograd_c16_conv3x3_nchw_tiles(const WinogradC16Weights& u, const float* x, int64_t H, int64_t W,
+                                     const std::vector<int32_t>& tiles, const OutputStage& ep, float* y) {
+  check_nchw("winograd_c16_conv3x3_nchw_tiles", u, H, W, ep);
+  const int64_t TH = (H + 1) / 2, TW = (W + 1) / 2;
+  std::vector<Chunk> chunks;
+  for (size_t i = 0; i < tiles.size(); ++i) {
+    const int64_t t = tiles[i];
+    EVN_CHECK(t >= 0 && t < TH * TW && (i == 0 || t > tiles[i - 1]), "winograd_c16_conv3x3_nchw_tiles", "tile ", t,
+              " at ", i, ": tiles must be ascending in [0, ", TH * TW, ")");
+    const int64_t ty = t / TW, tx = t % TW;
+    Chunk* last = chunks.empty() ? nullptr : &chunks.back();
+    if (last && last->ty == ty && last->tx0 + last->n == tx && last->n < kNchwTiles) ++last->n;
+    else chunks.push_back({ty, tx, 1});
+  }
+  run_chunks(u, x, H, W, ep, chunks, y);
 }
 
 }  // namespace evn

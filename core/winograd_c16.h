@@ -43,11 +43,18 @@ void winograd_c16_conv3x3(const WinogradC16Weights& u, const float* x16, int64_t
                           bool relu, float* y16);
 
 // The same convolution on NCHW tensors x [C, H, W] -> y [M, H, W], with the inference output stage
-// (core/output_stage.h; no pool2): each chunk of 24 tiles packs its input rows into c16 form (a 16 x 16
-// transpose per 16 channels x 16 pixels) and writes its output rows back through the same
-// transposes, so the network's layout does not change. Same arithmetic as winograd_c16_conv3x3 (the
-// same bits when the output stage is bias + ReLU only).
+// (core/output_stage.h; pool2: y [M, H/2, W/2], each tile's max, H and W even): each run of up to 24
+// tiles of a tile row packs its input rows into c16 form (a 16 x 16 transpose per 16 channels x 16
+// pixels) and writes its output rows back through the same transposes, so the network's layout does
+// not change. Same arithmetic as winograd_c16_conv3x3 (the same bits when the output stage is bias
+// + ReLU only), and every tile computed alone: the rows and tile forms give the dense values exactly.
 void winograd_c16_conv3x3_nchw(const WinogradC16Weights& u, const float* x, int64_t H, int64_t W, const OutputStage& ep,
                                float* y);
+// Tile rows [ty0, ty1) only (output rows [2 ty0, 2 ty1), or pooled rows [ty0, ty1)).
+void winograd_c16_conv3x3_nchw_rows(const WinogradC16Weights& u, const float* x, int64_t H, int64_t W, int64_t ty0,
+                                    int64_t ty1, const OutputStage& ep, float* y);
+// Only the listed tiles (t = ty * ceil(W / 2) + tx, ascending): the sparse event path.
+void winograd_c16_conv3x3_nchw_tiles(const WinogradC16Weights& u, const float* x, int64_t H, int64_t W,
+                                     const std::vector<int32_t>& tiles, const OutputStage& ep, float* y);
 
 }  // namespace evn

@@ -303,7 +303,8 @@ namespace {
 // top-1024 keypoints on graf3 moved by more than 1 px (98.3% agreement) and 1.4% of the pretrained
 // event branch's (20% events, 264x352); with these in fp32 0.3% each (99.7%). conv1b's fp32
 // Winograd is as fast as its bf16 GEMM was, and the head runs at 1/8 resolution. The backbone's
-// deeper layers and the descriptor head run bf16.
+// deeper layers and the descriptor head run bf16 (SuperPoint's 3x3 ones on bf16 Winograd F(2x2),
+// core/winograd_c16.h; the event branch's on the direct kernel, see FastEventBranch::load).
 // The first two backbone layers stay fp32 under bf16 (above).
 Precision backbone_precision(size_t k, Precision prec) { return k < 2 ? Precision::kFp32 : prec; }
 }  // namespace
@@ -327,6 +328,12 @@ void FastEventBranch::load(EventBranch& net, Precision prec) {
   det2_ = conv_bn_folded(st, "detector_head._detH2.0", "detector_head._detH2.1", eps, Precision::kFp32);
   des1_ = conv_relu_bn(st, "descriptor_head._desH1.0", "descriptor_head._desH1.2", eps, prec);
   des2_ = conv_bn_folded(st, "descriptor_head._desH2.0", "descriptor_head._desH2.1", eps, prec);
+  // The bf16 layers keep the direct kernel here, not bf16 Winograd (core/winograd_c16.h) as
+  // SuperPoint's do: with it the pretrained branch's keypoint agreement with fp32 fell 0.15-0.35
+  // points (means over 11 edge-like densities: 264x352 99.19 -> 98.86%, 480x640 99.17 -> 98.94%,
+  // 720x1280 99.20 -> 99.06%), for 8-10% less time; SuperPoint's stayed at 99.5-99.8%.
+  for (InferenceConv* l : {&backbone_[2], &backbone_[3], &backbone_[4], &backbone_[5], &backbone_[6], &backbone_[7], &des1_})
+    if (l->precision() == Precision::kBf16) l->set_winograd(false);
 }
 
 const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, SparseStats* stats) {
@@ -356,8 +363,8 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
       in = b_.data();
     }
     if (k == 2 || k == 4 || k == 6) h /= 2, w /= 2;
-    // The pair's second conv fuses the max-pool after it where it can (Winograd: l1.1 in both
-    // precisions, l2.1 and l3.1 in fp32): its full-resolution output is never written.
+    // The pair's second conv fuses the max-pool after it where it can (Winograd: l1.1, l2.1 and
+    // l3.1, in both precisions): its full-resolution output is never written.
     pooled = run_conv(backbone_[static_cast<size_t>(k)], in, k == 0 ? nullptr : b_.data(), h, w, a_.data(), r,
                       stats ? &stats->computed_fraction[static_cast<size_t>(k)] : nullptr, k == 1 || k == 3 || k == 5);
     if (k % 2 == 0 || pooled) {  // the next conv reads b_ (the second conv of a pair writes a_)

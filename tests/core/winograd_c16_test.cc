@@ -9,6 +9,7 @@
 #include <cmath>
 #include <string>
 
+#include "core/conv_inference.h"
 #include "core/gemm_packed_bf16.h"
 #include "core/parallel.h"
 #include "core/winograd_c16.h"
@@ -202,6 +203,96 @@ TEST(WinogradC16, NchwFormEqualsTheC16FormBitForBit) {
           ASSERT_EQ(y[i], want) << "channel " << m << " pixel " << p;
         }
     }
+}
+
+// Row ranges and tile lists (runs split across chunks, single tiles, the last column) give the
+// dense values bit for bit and leave every other output alone; the fused pool equals the dense
+// output pooled in the max-pool's order.
+TEST(WinogradC16, RowsTilesAndPoolEqualTheDenseForm) {
+  if (!winograd_c16_available()) GTEST_SKIP() << "built without AVX512_BF16";
+  const int64_t M = 48, C = 32, H = 10, W = 70, TW = 35;
+  Rng rng(21);
+  const Tensor x = random_tensor<float>({C, H, W}, rng), w = random_tensor<float>({M, C, 3, 3}, rng, -0.3, 0.3);
+  const Tensor b = random_tensor<float>({M}, rng), sc = random_tensor<float>({M}, rng, -2, 2), sh = random_tensor<float>({M}, rng);
+  const WinogradC16Weights u = winograd_c16_weights(w.data(), M, C);
+  OutputStage ep;
+  ep.bias = b.data();
+  ep.relu = true;
+  ep.scale = sc.data();  // negative scales too: the pool then sees the affine's order
+  ep.shift = sh.data();
+  Tensor dense({M, H, W});
+  winograd_c16_conv3x3_nchw(u, x.data(), H, W, ep, dense.data());
+  Tensor rows = Tensor::full({M, H, W}, NAN);
+  winograd_c16_conv3x3_nchw_rows(u, x.data(), H, W, 1, 3, ep, rows.data());
+  std::vector<int32_t> tiles;
+  for (int32_t t : {0, 1, 2, 40, 41}) tiles.push_back(t);
+  for (int32_t t = 70; t < 70 + 30; ++t) tiles.push_back(t);  // a run longer than one chunk (24)
+  tiles.push_back(4 * TW + TW - 1);                              // the last column
+  Tensor some = Tensor::full({M, H, W}, NAN);
+  winograd_c16_conv3x3_nchw_tiles(u, x.data(), H, W, tiles, ep, some.data());
+  std::vector<uint8_t> listed(static_cast<size_t>(H * W), 0);
+  for (int32_t t : tiles)
+    for (int a = 0; a < 2; ++a)
+      for (int e = 0; e < 2; ++e) listed[static_cast<size_t>((2 * (t / TW) + a) * W + 2 * (t % TW) + e)] = 1;
+  for (int64_t m = 0; m < M; ++m)
+    for (int64_t p = 0; p < H * W; ++p) {
+      const int64_t i = m * H * W + p, r = p / W;
+      if (r >= 2 && r < 6) ASSERT_EQ(rows[i], dense[i]) << "rows: channel " << m << " pixel " << p;
+      else ASSERT_TRUE(std::isnan(rows[i])) << "rows: pixel " << p << " outside the range written";
+      if (listed[static_cast<size_t>(p)]) ASSERT_EQ(some[i], dense[i]) << "tiles: channel " << m << " pixel " << p;
+      else ASSERT_TRUE(std::isnan(some[i])) << "tiles: pixel " << p << " not listed but written";
+    }
+  OutputStage pool = ep;
+  pool.pool2 = true;
+  Tensor pooled({M, H / 2, W / 2});
+  winograd_c16_conv3x3_nchw(u, x.data(), H, W, pool, pooled.data());
+  for (int64_t m = 0; m < M; ++m)
+    for (int64_t r = 0; r < H / 2; ++r)
+      for (int64_t c = 0; c < W / 2; ++c) {
+        const float* d = dense.data() + (m * H + 2 * r) * W + 2 * c;
+        ASSERT_EQ(pooled[(m * (H / 2) + r) * (W / 2) + c], std::max(std::max(d[0], d[1]), std::max(d[W], d[W + 1])))
+            << "pooled channel " << m << " at " << r << ", " << c;
+      }
+  EXPECT_THROW(winograd_c16_conv3x3_nchw_tiles(u, x.data(), H, W, {3, 2}, ep, some.data()), std::exception);
+  EXPECT_THROW(winograd_c16_conv3x3_nchw(u, x.data(), 9, W, pool, pooled.data()), std::exception);
+}
+
+// A bf16 InferenceConv with 16-multiple channels runs this kernel (rows, tiles and the fused pool
+// through it too); set_winograd(false) gives the direct bf16 kernel's bits instead.
+TEST(WinogradC16, Bf16InferenceConvRunsItAndCanOptOut) {
+  if (!winograd_c16_available()) GTEST_SKIP() << "built without AVX512_BF16";
+  const int64_t M = 32, C = 48, H = 12, W = 18;
+  Rng rng(30);
+  const Tensor x = random_tensor<float>({C, H, W}, rng), w = random_tensor<float>({M, C, 3, 3}, rng, -0.3, 0.3);
+  const Tensor b = random_tensor<float>({M}, rng);
+  ConvEpilogue ep;
+  ep.relu = true;
+  for (int64_t m = 0; m < M; ++m) ep.scale.push_back(static_cast<float>(rng.uniform(0.5, 2))), ep.shift.push_back(0.1f);
+  InferenceConv cv(w, b, ep, Precision::kBf16);
+  ASSERT_TRUE(cv.uses_winograd());
+  OutputStage os;
+  os.bias = b.data();
+  os.relu = true;
+  os.scale = ep.scale.data();
+  os.shift = ep.shift.data();
+  Tensor got({M, H, W}), want({M, H, W});
+  cv.forward(x.data(), H, W, got.data());
+  winograd_c16_conv3x3_nchw(winograd_c16_weights(w.data(), M, C), x.data(), H, W, os, want.data());
+  for (int64_t i = 0; i < got.numel(); ++i) ASSERT_EQ(got[i], want[i]) << i;
+  Tensor pooled({M, H / 2, W / 2}), tiles = Tensor::full({M, H, W}, NAN);
+  cv.forward_pooled(x.data(), H, W, pooled.data());
+  cv.forward_tiles(x.data(), H, W, {5, 6, 30}, tiles.data());
+  for (int64_t m = 0; m < M; ++m) {
+    EXPECT_EQ(tiles[(m * H + 1) * W + 11], want[(m * H + 1) * W + 11]);  // tile 5 (9 a row): rows 0-1, columns 10-11
+    const float* d = want.data() + (m * H + 2) * W + 4;                   // pooled (1, 2): rows 2-3, columns 4-5
+    EXPECT_EQ(pooled[(m * (H / 2) + 1) * (W / 2) + 2], std::max(std::max(d[0], d[1]), std::max(d[W], d[W + 1])));
+  }
+  cv.set_winograd(false);
+  EXPECT_FALSE(cv.uses_winograd());
+  cv.forward(x.data(), H, W, got.data());
+  conv3x3_direct_bf16_rows(x.data(), ConvShape{C, H, W, 3, 3, 1, 1, 1, 1}, pack_conv3x3_weights_bf16(w.data(), M, C), M, os,
+                           0, H, want.data());
+  for (int64_t i = 0; i < got.numel(); ++i) ASSERT_EQ(got[i], want[i]) << "direct, at " << i;
 }
 
 TEST(WinogradC16, TransposedFlippedWeightsGiveTheGradientInput) {
