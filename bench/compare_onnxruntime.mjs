@@ -8,8 +8,12 @@
 // alike; medians of --repeats.
 // Rows: dense fp32 at every size; the event branch's sparse path at --densities (edge-like events,
 // ORT on the same input); our bf16 path (its keypoint agreement with fp32) against ORT fp32.
+// --weights shipped: both runtimes run the shipped networks instead (weights/superpoint_evnexus,
+// weights/event_pretrained) and SuperPoint a photograph (--image, default OpenCV's graf3, resized to
+// each size), so the bf16 rows' agreement is the one a deployment sees; the speed is the same.
 // Usage: node bench/compare_onnxruntime.mjs [--sizes superpoint:480x640,...] [--threads 2] [--repeats 5]
-//        [--densities 0.05] [--no-bf16] [--evnexus build/evnexus] [--json OUT.json] [--csv OUT.csv]
+//        [--densities 0.05] [--no-bf16] [--weights random|shipped] [--image PHOTO] [--evnexus build/evnexus]
+//        [--json OUT.json] [--csv OUT.csv]
 import { execFileSync } from 'node:child_process';
 import fs from 'node:fs';
 import os from 'node:os';
@@ -17,7 +21,8 @@ import path from 'node:path';
 import { loadOrt, median, openSession, readNpy, repoRoot } from './onnxruntime.mjs';
 
 const defaults = 'superpoint:480x640,superpoint:1024x1024,event:264x352,event:480x640,event:720x1280';
-const a = { sizes: defaults, threads: 2, repeats: 5, densities: '0.05', bf16: true,
+const a = { sizes: defaults, threads: 2, repeats: 5, densities: '0.05', bf16: true, weights: 'random',
+            image: '/usr/share/doc/opencv-doc/examples/data/graf3.png',
             evnexus: path.join(repoRoot, 'build', 'evnexus'), json: '', csv: '' };
 const argv = process.argv.slice(2);
 for (let i = 0; i < argv.length; ++i) {
@@ -28,13 +33,22 @@ for (let i = 0; i < argv.length; ++i) {
   else if (k === '--repeats') a.repeats = Number(need());
   else if (k === '--densities') a.densities = need();
   else if (k === '--no-bf16') a.bf16 = false;
+  else if (k === '--weights') a.weights = need();
+  else if (k === '--image') a.image = need();
   else if (k === '--evnexus') a.evnexus = need();
   else if (k === '--json') a.json = need();
   else if (k === '--csv') a.csv = need();
-  else if (k === '-h' || k === '--help') { console.log(fs.readFileSync(new URL(import.meta.url), 'utf8').split('\n').slice(1, 12).join('\n')); process.exit(0); }
+  else if (k === '-h' || k === '--help') { console.log(fs.readFileSync(new URL(import.meta.url), 'utf8').split('\n').slice(1, 16).join('\n')); process.exit(0); }
   else throw new Error(`unknown option ${k} (see --help)`);
 }
 if (!(a.threads >= 1) || !(a.repeats >= 1)) throw new Error(`--threads ${a.threads} and --repeats ${a.repeats} must be >= 1`);
+if (a.weights !== 'random' && a.weights !== 'shipped') throw new Error(`--weights '${a.weights}': expected random or shipped`);
+const shipped = { event: path.join(repoRoot, 'weights', 'event_pretrained.safetensors'),
+                  superpoint: path.join(repoRoot, 'weights', 'superpoint_evnexus.safetensors') };
+if (a.weights === 'shipped') {
+  for (const f of [...Object.values(shipped), a.image])
+    if (!fs.existsSync(f)) throw new Error(`--weights shipped needs ${f}, which is missing (--image names another photograph)`);
+}
 const { ort, version, why } = loadOrt();
 if (!ort) { console.log(`ONNX Runtime is not installed, nothing to compare: ${why}`); process.exit(0); }
 if (!fs.existsSync(a.evnexus)) throw new Error(`${a.evnexus} not found: build first (cmake --build build --target evnexus)`);
@@ -48,8 +62,8 @@ const peak = JSON.parse(evn('bench', 'infer', '--model', 'event', '--height', '1
 
 const models = {};
 for (const m of ['event', 'superpoint']) {
-  const w = path.join(work, `${m}.safetensors`), o = path.join(work, `${m}.onnx`);
-  evn('init-weights', '--model', m, '--seed', '1', '--out', w);
+  const w = a.weights === 'shipped' ? shipped[m] : path.join(work, `${m}.safetensors`), o = path.join(work, `${m}.onnx`);
+  if (a.weights === 'random') evn('init-weights', '--model', m, '--seed', '1', '--out', w);
   try { evn('export', '--model', m, '--weights', w, '--onnx', o); }
   catch (e) { console.log(`evnexus cannot export ONNX (${String(e.stderr).trim()}): nothing to compare`); process.exit(0); }
   models[m] = { weights: w, session: await openSession(ort, o, a.threads) };
@@ -57,6 +71,7 @@ for (const m of ['event', 'superpoint']) {
 
 const rows = [];
 async function row(model, H, W, label, extra) {
+  if (model === 'superpoint' && a.weights === 'shipped') extra = [...extra, '--image', a.image];
   const io = path.join(work, `io-${model}-${H}x${W}-${label}`);
   const ours = () => JSON.parse(evn('bench', 'infer', '--model', model, '--height', String(H), '--width', String(W),
                                     '--weights', models[model].weights, '--threads', String(a.threads), '--repeats', '1',
@@ -94,7 +109,8 @@ async function row(model, H, W, label, extra) {
 }
 
 console.log(`ONNX Runtime ${version} (onnxruntime-node, CPU) vs ${a.evnexus}, ${a.threads} threads, medians of ${a.repeats}, ` +
-            `fp32 peak ${peak.toFixed(0)} GFLOP/s measured now (bf16 peak twice that)`);
+            `fp32 peak ${peak.toFixed(0)} GFLOP/s measured now (bf16 peak twice that), ` +
+            (a.weights === 'shipped' ? `shipped weights, SuperPoint on ${path.basename(a.image)}` : 'random weights'));
 for (const item of a.sizes.split(',')) {
   const m = /^(event|superpoint):(\d+)x(\d+)$/.exec(item.trim());
   if (!m) throw new Error(`--sizes: '${item}' is not MODEL:HxW with MODEL event or superpoint`);
@@ -106,7 +122,8 @@ for (const item of a.sizes.split(',')) {
   if (a.bf16) await row(model, H, W, 'dense bf16', ['--precision', 'bf16', ...(model === 'event' ? ['--dense'] : [])]);
 }
 if (a.json) fs.writeFileSync(a.json, JSON.stringify({ onnxruntime: version, threads: a.threads, repeats: a.repeats,
-                                                      peak_gflops: peak, rows }, null, 1));
+                                                      peak_gflops: peak, weights: a.weights,
+                                                      image: a.weights === 'shipped' ? a.image : null, rows }, null, 1));
 if (a.csv) {
   const keys = ['model', 'size', 'setting', 'ort_s', 'evnexus_s', 'ratio', 'gflop', 'ort_percent_of_fp32_peak',
                 'evnexus_percent_of_peak', 'evnexus_precision', 'agreement_with_fp32'];

@@ -3,7 +3,8 @@
 # (npm onnxruntime-node, installed by scripts/setup.sh where npm exists) on the input our own
 # inference path ran (`bench infer --save-io`), outputs compared by tests/tools/check_onnxruntime.mjs.
 # Random and shipped weights; the event branch dense and sparse (the sparse path must equal the dense
-# one, so ORT must agree with both); SuperPoint over several bands. Skips with a message where node,
+# one, so ORT must agree with both); SuperPoint over several bands. Then bench/compare_onnxruntime.mjs
+# --weights shipped at tiny sizes (its JSON checked). Skips with a message where node,
 # onnxruntime-node or the build's ONNX support is absent. Usage: onnxruntime_test.sh BUILD_DIR SRC_DIR
 set -euo pipefail
 bin="$1/evnexus"
@@ -41,3 +42,22 @@ for w in superpoint_evnexus event_pretrained; do
 done
 test "$(grep -c '^ok' "$work/log.txt")" -ge 12
 ! grep -q "^FAIL" "$work/log.txt"
+# The speed comparison on the shipped networks (tiny sizes, one repeat): every row timed on both
+# sides, the bf16 rows with their agreement, and the JSON saying which weights ran.
+photo="${EVN_PHOTO_DIR:-/usr/share/doc/opencv-doc/examples/data}/graf3.png"
+if [ -f "$src/weights/superpoint_evnexus.safetensors" ] && [ -f "$src/weights/event_pretrained.safetensors" ] && [ -f "$photo" ]; then
+  node "$src/bench/compare_onnxruntime.mjs" --evnexus "$bin" --weights shipped --image "$photo" --repeats 1 \
+    --sizes superpoint:64x80,event:64x96 --densities 0.05 --json "$work/cmp.json" > "$work/cmp.txt"
+  node -e '
+    const j = JSON.parse(require("fs").readFileSync(process.argv[1], "utf8"));
+    const bad = m => { console.error(m); process.exit(1); };
+    if (j.weights !== "shipped" || !j.image) bad(`weights ${j.weights}, image ${j.image}`);
+    if (j.rows.length !== 5) bad(`${j.rows.length} rows, expected 5`);
+    for (const r of j.rows) {
+      if (!(r.ort_s > 0 && r.evnexus_s > 0 && r.ratio > 0)) bad(`row ${r.model} ${r.setting}: ${JSON.stringify(r)}`);
+      const bf16 = r.setting.includes("bf16");
+      if (bf16 !== (r.agreement_with_fp32 !== undefined)) bad(`row ${r.model} ${r.setting}: agreement ${r.agreement_with_fp32}`);
+      if (bf16 && !(r.agreement_with_fp32 > 0.5 && r.agreement_with_fp32 <= 1)) bad(`agreement ${r.agreement_with_fp32}`);
+    }
+    console.log("ok compare_onnxruntime --weights shipped: " + j.rows.length + " rows");' "$work/cmp.json"
+fi
