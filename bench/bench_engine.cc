@@ -113,8 +113,8 @@ BENCHMARK(BM_InferenceConv)->ArgNames({"C", "M", "H", "W", "winograd"})
     ->ArgsProduct({{128}, {256}, {33}, {44}, {0, 1}})     // event heads at 264x352
     ->Unit(benchmark::kMillisecond)->UseRealTime();
 
-// Winograd F(4x4, 3x3) (core/winograd.h: 4x fewer multiplications, more rounding), the bf16
-// inference path's fp32 full-resolution layers; the same shapes and FLOP count as above.
+// Winograd F(4x4, 3x3) (core/winograd.h: 4x fewer multiplications, more rounding; the bf16 SuperPoint's
+// conv1b until it moved to bf16 Winograd, 2026-12-25); the same shapes and FLOP count as above.
 void BM_Winograd4Conv(benchmark::State& st) {
   const int64_t C = st.range(0), M = st.range(1), H = st.range(2), W = st.range(3);
   Tensor x = rnd({C, H, W}, 1), w = rnd({M, C, 3, 3}, 2), b = rnd({M}, 3), y({M, H, W});

@@ -305,7 +305,8 @@ namespace {
 // Winograd is as fast as its bf16 GEMM was, and the head runs at 1/8 resolution. The backbone's
 // deeper layers and the descriptor head run bf16 (SuperPoint's 3x3 ones on bf16 Winograd F(2x2),
 // core/winograd_c16.h; the event branch's on the direct kernel, see FastEventBranch::load).
-// The first two backbone layers stay fp32 under bf16 (above).
+// The event branch's first two backbone layers stay fp32 under bf16 (above); SuperPoint's conv1b
+// has since moved to bf16 Winograd (FastSuperPoint's constructor).
 Precision backbone_precision(size_t k, Precision prec) { return k < 2 ? Precision::kFp32 : prec; }
 }  // namespace
 
@@ -408,12 +409,14 @@ FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec, int64_t height, 
   net.state_dict(st);
   ConvEpilogue relu;
   relu.relu = true;
+  // Under bf16 only conv1a (one input channel: the photograph itself) stays fp32 here. conv1b runs
+  // bf16 Winograd F(2x2) on the c16 layout (core/winograd_c16.h) like the deeper layers: 1.06-1.12x
+  // the fp32 F(4x4, 3x3) it had (graf3, 1024x1024 and 480x640, three alternating pairs), and the
+  // top-1024 keypoints of graf1 / graf3 / building / leuvenA / home still agree with fp32's at
+  // 99.5 / 99.1 / 99.1 / 99.9 / 99.3 % (480x640) and 99.8 / 99.6 / 99.0 / 99.5 / 99.5 % (1024x1024).
   for (const char* n : {"conv1a", "conv1b", "conv2a", "conv2b", "conv3a", "conv3b", "conv4a", "conv4b"})
     backbone_.emplace_back(st.get(std::string(n) + ".weight"), st.get(std::string(n) + ".bias"), relu,
-                           backbone_precision(backbone_.size(), prec));
-  // Under bf16 conv1b's fp32 Winograd runs F(4x4, 3x3): its rounding stays two orders below the
-  // bf16 layers' after it, for 1.2-1.3x on 43% of the FLOPs (core/winograd.h).
-  if (backbone_[2].precision() == Precision::kBf16) backbone_[1].set_winograd4(true);
+                           backbone_.empty() ? Precision::kFp32 : prec);
   pa_ = InferenceConv(st.get("convPa.weight"), st.get("convPa.bias"), relu);  // the detector head stays fp32 (above)
   pb_ = InferenceConv(st.get("convPb.weight"), st.get("convPb.bias"), {});
   da_ = InferenceConv(st.get("convDa.weight"), st.get("convDa.bias"), relu, prec);
