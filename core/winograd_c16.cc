@@ -269,7 +269,8 @@ void nchw_output(const float* pb, int64_t m0, int64_t mn, int64_t H, int64_t W, 
       const int64_t h2 = H / 2, w2 = W / 2;
       for (int64_t g = 0; g < n; g += 16) {
         __m512i v[16];
-        for (int q = 0; q < 16; ++q) v[q] = _mm512_load_si512(stage[0][std::min<int64_t>(g + q, 2 * kNchwTiles - 1)]);
+        // Past the chunk's tiles: zeros, in lanes the masked stores drop (stage holds nothing there).
+        for (int q = 0; q < 16; ++q) v[q] = g + q < n ? _mm512_load_si512(stage[0][g + q]) : _mm512_setzero_si512();
         detail::transpose16(v);
         const __mmask16 m = detail::mask_n(n - g);
         for (int l = 0; l < 16; ++l)
@@ -283,7 +284,7 @@ void nchw_output(const float* pb, int64_t m0, int64_t mn, int64_t H, int64_t W, 
       if (oy >= H) break;
       for (int64_t g = 0; g < 2 * n; g += 16) {
         __m512i v[16];
-        for (int q = 0; q < 16; ++q) v[q] = _mm512_load_si512(stage[a][std::min<int64_t>(g + q, 2 * kNchwTiles - 1)]);
+        for (int q = 0; q < 16; ++q) v[q] = g + q < 2 * n ? _mm512_load_si512(stage[a][g + q]) : _mm512_setzero_si512();
         detail::transpose16(v);
         const __mmask16 m = detail::mask_n(std::min<int64_t>(2 * n - g, W - ox0 - g));
         for (int l = 0; l < 16; ++l)
