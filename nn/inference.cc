@@ -364,8 +364,8 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
       in = b_.data();
     }
     if (k == 2 || k == 4 || k == 6) h /= 2, w /= 2;
-    // The pair's second conv fuses the max-pool after it where it can (Winograd: l1.1, l2.1 and
-    // l3.1, in both precisions): its full-resolution output is never written.
+    // The pair's second conv fuses the max-pool after it where it can (Winograd: l1.1 in both
+    // precisions, l2.1 and l3.1 in fp32): its full-resolution output is never written.
     pooled = run_conv(backbone_[static_cast<size_t>(k)], in, k == 0 ? nullptr : b_.data(), h, w, a_.data(), r,
                       stats ? &stats->computed_fraction[static_cast<size_t>(k)] : nullptr, k == 1 || k == 3 || k == 5);
     if (k % 2 == 0 || pooled) {  // the next conv reads b_ (the second conv of a pair writes a_)

@@ -12,7 +12,7 @@
 // it; plus the image border where a non-zero pattern meets the zero padding) and writes only
 // those; the pattern is filled in later, and only where the next layer reads. It switches to the
 // dense kernel once over 70% of the pixels (tiles) are reached. A Winograd layer followed by the
-// max-pool (l1.1, l2.1, l3.1) computes the pool in its output stage, in both paths,
+// max-pool (l1.1; l2.1 and l3.1 in fp32) computes the pool in its output stage, in both paths,
 // never writing its full-resolution map. The outputs equal the dense path's exactly (same kernels,
 // same summation order per output).
 #include <algorithm>
