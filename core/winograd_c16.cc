@@ -96,6 +96,24 @@ std::vector<T>& scratch(size_t n) {
 
 #if defined(__AVX512BF16__)
 
+// V = B^T d B of one tile's 4x4 patch (16 channels a vector), rounded to bf16: position xi = 4 i + j
+// to dst[xi * stride] (both input transforms below).
+inline void store_v(const __m512 d[4][4], uint16_t* dst, int64_t stride) {
+  __m512 s[4][4];  // d B: columns combined
+  for (int i = 0; i < 4; ++i) {
+    s[i][0] = _mm512_sub_ps(d[i][0], d[i][2]);
+    s[i][1] = _mm512_add_ps(d[i][1], d[i][2]);
+    s[i][2] = _mm512_sub_ps(d[i][2], d[i][1]);
+    s[i][3] = _mm512_sub_ps(d[i][1], d[i][3]);
+  }
+  for (int j = 0; j < 4; ++j) {  // B^T (d B): rows combined
+    const __m512 v[4] = {_mm512_sub_ps(s[0][j], s[2][j]), _mm512_add_ps(s[1][j], s[2][j]),
+                         _mm512_sub_ps(s[2][j], s[1][j]), _mm512_sub_ps(s[1][j], s[3][j])};
+    for (int i = 0; i < 4; ++i)
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(dst + (4 * i + j) * stride), (__m256i)_mm512_cvtneps_pbh(v[i]));
+  }
+}
+
 // V = B^T d B for the tiles [tx0, tx0 + n) of tile row ty, every channel block, as bf16 into
 // vb[(xi * nt + t) * C + c].
 void input_transform(const float* x16, int64_t C, int64_t H, int64_t W, int64_t ty, int64_t tx0, int64_t n, int64_t nt,
@@ -114,20 +132,7 @@ void input_transform(const float* x16, int64_t C, int64_t H, int64_t W, int64_t 
       for (int i = 0; i < 4; ++i)
         for (int j = 0; j < 4; ++j)
           d[i][j] = rows[i] && (inside || (c0 + j >= 0 && c0 + j < W)) ? _mm512_loadu_ps(rows[i] + (c0 + j) * 16) : zero;
-      __m512 s[4][4];  // d B: columns combined
-      for (int i = 0; i < 4; ++i) {
-        s[i][0] = _mm512_sub_ps(d[i][0], d[i][2]);
-        s[i][1] = _mm512_add_ps(d[i][1], d[i][2]);
-        s[i][2] = _mm512_sub_ps(d[i][2], d[i][1]);
-        s[i][3] = _mm512_sub_ps(d[i][1], d[i][3]);
-      }
-      for (int j = 0; j < 4; ++j) {  // B^T (d B): rows combined
-        const __m512 v[4] = {_mm512_sub_ps(s[0][j], s[2][j]), _mm512_add_ps(s[1][j], s[2][j]),
-                             _mm512_sub_ps(s[2][j], s[1][j]), _mm512_sub_ps(s[1][j], s[3][j])};
-        for (int i = 0; i < 4; ++i)
-          _mm256_storeu_si256(reinterpret_cast<__m256i*>(vb + ((4 * i + j) * nt + t) * C + cb * 16),
-                              (__m256i)_mm512_cvtneps_pbh(v[i]));
-      }
+      store_v(d, vb + t * C + cb * 16, nt * C);
     }
   }
 }
@@ -215,20 +220,7 @@ void band_transform(const float* band, int64_t C, int64_t cp, int64_t n, int64_t
       __m512 d[4][4];
       for (int i = 0; i < 4; ++i)
         for (int j = 0; j < 4; ++j) d[i][j] = _mm512_loadu_ps(band + ((cb * 4 + i) * cp + 2 * t + j) * 16);
-      __m512 s[4][4];
-      for (int i = 0; i < 4; ++i) {
-        s[i][0] = _mm512_sub_ps(d[i][0], d[i][2]);
-        s[i][1] = _mm512_add_ps(d[i][1], d[i][2]);
-        s[i][2] = _mm512_sub_ps(d[i][2], d[i][1]);
-        s[i][3] = _mm512_sub_ps(d[i][1], d[i][3]);
-      }
-      for (int j = 0; j < 4; ++j) {
-        const __m512 v[4] = {_mm512_sub_ps(s[0][j], s[2][j]), _mm512_add_ps(s[1][j], s[2][j]),
-                             _mm512_sub_ps(s[2][j], s[1][j]), _mm512_sub_ps(s[1][j], s[3][j])};
-        for (int i = 0; i < 4; ++i)
-          _mm256_storeu_si256(reinterpret_cast<__m256i*>(vb + ((4 * i + j) * nt + t) * C + cb * 16),
-                              (__m256i)_mm512_cvtneps_pbh(v[i]));
-      }
+      store_v(d, vb + t * C + cb * 16, nt * C);
     }
 }
 
