@@ -184,8 +184,9 @@ void fold_pattern(std::vector<float>& pattern) {
 // where the conv may fill the pattern into its input first (null when x is complete: the
 // network's input). pool2: a 2x2 max-pool follows; a Winograd layer fuses it (y [M, H/2, W/2],
 // the region pooled too) and returns true, any other layer returns false and leaves it to pool().
+// dense_cv (optional, the same layer on another Winograd form): what the dense kernel runs.
 bool run_conv(const InferenceConv& cv, const float* x, float* x_fill, int64_t H, int64_t W, float* y, Region& r,
-              double* fraction, bool pool2) {
+              double* fraction, bool pool2, const InferenceConv* dense_cv = nullptr) {
   const int64_t P = H * W;
   pool2 = pool2 && cv.uses_winograd();
   if (!r.dense) {
@@ -244,8 +245,9 @@ bool run_conv(const InferenceConv& cv, const float* x, float* x_fill, int64_t H,
     fill_clean(r, nullptr, H, W, x_fill);  // the dense kernel reads every pixel
     r.dense = true;
   }
-  if (pool2) cv.forward_pooled(x, H, W, y);
-  else cv.forward(x, H, W, y);
+  const InferenceConv& d = dense_cv ? *dense_cv : cv;
+  if (pool2) d.forward_pooled(x, H, W, y);
+  else d.forward(x, H, W, y);
   if (fraction) *fraction = 1.0;
   return pool2;
 }
@@ -335,7 +337,18 @@ void FastEventBranch::load(EventBranch& net, Precision prec) {
   // 720x1280 99.20 -> 99.06%), for 8-10% less time; SuperPoint's stayed at 99.5-99.8%.
   for (InferenceConv* l : {&backbone_[2], &backbone_[3], &backbone_[4], &backbone_[5], &backbone_[6], &backbone_[7], &des1_})
     if (l->precision() == Precision::kBf16) l->set_winograd(false);
+  // Under bf16 the dense kernel runs l1.1 (fp32, 36% of the FLOPs) on F(4x4, 3x3): 1.26x F(2x2) at
+  // 480x640, and its rounding (about 1e-4 of the magnitudes, core/winograd.h) is two orders below
+  // the bf16 layers after it. The sparse path keeps F(2x2)'s 2x2 tiles (F(4x4) has no tile list),
+  // so under bf16 it equals the dense path with set_dense_winograd4(false) bit for bit.
+  l1b_f4_ = InferenceConv();
+  if (effective_precision(prec) == Precision::kBf16 && backbone_[1].uses_winograd()) {
+    l1b_f4_ = backbone_[1];
+    l1b_f4_.set_winograd4(true);
+  }
 }
+
+void FastEventBranch::set_dense_winograd4(bool on) { dense_f4_ = on; }
 
 const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, SparseStats* stats) {
   check_ndim("FastEventBranch", "input", x, 3);
@@ -366,8 +379,9 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
     if (k == 2 || k == 4 || k == 6) h /= 2, w /= 2;
     // The pair's second conv fuses the max-pool after it where it can (Winograd: l1.1 in both
     // precisions, l2.1 and l3.1 in fp32): its full-resolution output is never written.
+    const InferenceConv* dense_cv = k == 1 && dense_f4_ && l1b_f4_.uses_winograd4() ? &l1b_f4_ : nullptr;
     pooled = run_conv(backbone_[static_cast<size_t>(k)], in, k == 0 ? nullptr : b_.data(), h, w, a_.data(), r,
-                      stats ? &stats->computed_fraction[static_cast<size_t>(k)] : nullptr, k == 1 || k == 3 || k == 5);
+                      stats ? &stats->computed_fraction[static_cast<size_t>(k)] : nullptr, k == 1 || k == 3 || k == 5, dense_cv);
     if (k % 2 == 0 || pooled) {  // the next conv reads b_ (the second conv of a pair writes a_)
       std::swap(a_, b_);
       swaps ^= 1;

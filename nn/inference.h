@@ -45,10 +45,16 @@ class FastEventBranch {
   // overwritten by the next run (a Tensor copy shares its storage: clone() to keep one).
   const InferenceOutput& run(const Tensor& x, bool sparse = true, SparseStats* stats = nullptr);
   int64_t in_channels() const { return in_channels_; }
+  // bf16 only: the dense kernel runs l1.1 on Winograd F(4x4, 3x3) (default on; load()); off, on
+  // F(2x2) like the sparse path, which then equals it bit for bit. No effect in fp32.
+  void set_dense_winograd4(bool on);
+  bool dense_winograd4() const { return dense_f4_ && l1b_f4_.uses_winograd4(); }
 
  private:
   int64_t in_channels_;
   std::vector<InferenceConv> backbone_;  // l1.0 l1.1 | l2.0 l2.1 | l3.0 l3.1 | l4.0 l4.1
+  InferenceConv l1b_f4_;                 // l1.1 on F(4x4) for the dense bf16 path (empty in fp32)
+  bool dense_f4_ = true;
   InferenceConv det1_, det2_, des1_, des2_;
   Tensor a_, b_, head_;  // reused buffers (block cache: no zero fill, no page faults after the first run)
   InferenceOutput out_;

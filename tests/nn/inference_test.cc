@@ -67,7 +67,8 @@ TEST(FastInference, SparseEventPathEqualsDenseExactly) {
   randomise_bn(net, rng);
   net.eval();
   FastEventBranch fast(net, prec);  // bf16: the sparse path packs the same words, so it is exact too
-  for (double density : {0.0, 0.002, 0.05, 0.2}) {
+  fast.set_dense_winograd4(false);  // bf16: the sparse path's F(2x2) for l1.1 (the dense default is F(4x4))
+  for (double density : {0.0, 0.002, 0.05, 0.2, 0.5}) {
     // Clustered events (a blob) and scattered ones.
     Tensor x = event_input(rng, 64, 96, density);
     const InferenceOutput& d = fast.run(x, false);
@@ -108,6 +109,38 @@ TEST(FastInference, Bf16IsCloseToFp32AndDistinct) {
   const double rel = std::sqrt(num / den);
   EXPECT_LT(rel, 0.05);   // a few 2^-8 roundings per layer, growing with depth
   EXPECT_GT(rel, 1e-5);   // but not the fp32 result
+}
+
+// Under bf16 the dense path runs l1.1 on F(4x4, 3x3): it really runs (the outputs differ from
+// F(2x2)'s), and its rounding stays far below bf16's (the distance to F(2x2) is a small part of the
+// distance to fp32). fp32 never uses it.
+TEST(FastInference, Bf16DenseLayer1bOnWinograd4) {
+  if (effective_precision(Precision::kBf16) != Precision::kBf16) GTEST_SKIP() << "no AVX512_BF16 kernel in this build";
+  Rng rng(21);
+  EventBranch net(EventBranchOptions(), rng);
+  randomise_bn(net, rng);
+  net.eval();
+  FastEventBranch f32(net), b16(net, Precision::kBf16);
+  EXPECT_FALSE(f32.dense_winograd4());
+  ASSERT_TRUE(b16.dense_winograd4());
+  const Tensor x = event_input(rng, 64, 96, 0.5);
+  const Tensor ref = f32.run(x, false).logits.clone(), f4 = b16.run(x, false).logits.clone();
+  b16.set_dense_winograd4(false);
+  EXPECT_FALSE(b16.dense_winograd4());
+  const Tensor f2 = b16.run(x, false).logits.clone();
+  double d42 = 0, d2r = 0;
+  int64_t differ = 0;
+  for (int64_t i = 0; i < ref.numel(); ++i) {
+    d42 += (f4[i] - f2[i]) * (f4[i] - f2[i]);
+    d2r += (f2[i] - ref[i]) * (f2[i] - ref[i]);
+    differ += f4[i] != f2[i];
+  }
+  EXPECT_GT(differ, 0);
+  EXPECT_LT(std::sqrt(d42), 0.25 * std::sqrt(d2r)) << "F(4x4) against F(2x2) " << std::sqrt(d42) << ", bf16 against fp32 " << std::sqrt(d2r);
+  // Turned back on, the same bits as before.
+  b16.set_dense_winograd4(true);
+  const Tensor again = b16.run(x, false).logits;
+  for (int64_t i = 0; i < ref.numel(); ++i) ASSERT_EQ(again[i], f4[i]) << i;
 }
 
 // load() (an EMA teacher's weights each step) equals a network built from the new weights, bit for
