@@ -49,14 +49,21 @@ class FastEventBranch {
   // F(2x2) like the sparse path, which then equals it bit for bit. No effect in fp32.
   void set_dense_winograd4(bool on);
   bool dense_winograd4() const { return dense_f4_ && l1b_f4_.uses_winograd4(); }
+  // The dense path runs l1.0, l1.1 and its pool in bands of `rows` full-resolution rows (a multiple
+  // of 4; 0 = the whole map at once) on maps of at least min_pixels (H x W): no full-resolution map
+  // is held, and the outputs equal the unbanded ones bit for bit. Default 64 rows from 2^19 pixels.
+  void set_band_rows(int64_t rows, int64_t min_pixels = 0);
 
  private:
+  void dense_front(const Tensor& x, float* y);  // x [C, H, W] -> l1.1's pooled output y [64, H/2, W/2]
   int64_t in_channels_;
   std::vector<InferenceConv> backbone_;  // l1.0 l1.1 | l2.0 l2.1 | l3.0 l3.1 | l4.0 l4.1
   InferenceConv l1b_f4_;                 // l1.1 on F(4x4) for the dense bf16 path (empty in fp32)
   bool dense_f4_ = true;
   InferenceConv det1_, det2_, des1_, des2_;
+  int64_t band_rows_ = 64, band_min_pixels_ = int64_t{1} << 19;
   Tensor a_, b_, head_;  // reused buffers (block cache: no zero fill, no page faults after the first run)
+  Tensor band_in_, band1_, band2_;  // the dense path's bands: input rows, l1.0 rows, pooled l1.1 rows
   InferenceOutput out_;
 };
 

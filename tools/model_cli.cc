@@ -387,6 +387,17 @@ int run_match(const MatchArgs& m) {
   return 0;
 }
 
+// bench infer --perturb: every conv weight (the 4-d parameters) times (1 + eps u), u uniform in
+// [-1, 1], from a fixed seed: a perturbation of known size to set bf16's agreement against.
+void perturb_conv_weights(nn::Module& m, double eps) {
+  Rng rng(7);
+  for (auto& [name, prm] : m.named_parameters()) {
+    Tensor& v = prm->var.value();
+    if (v.ndim() != 4) continue;
+    for (int64_t i = 0; i < v.numel(); ++i) v[i] = static_cast<float>(v[i] * (1 + eps * rng.uniform(-1, 1)));
+  }
+}
+
 // The network's input and outputs as the exported ONNX graph names and shapes them (batch 1).
 void save_io(const std::string& dir, const Tensor& x, const nn::InferenceOutput& out) {
   std::filesystem::create_directories(dir);
@@ -406,6 +417,7 @@ void add_infer_bench(CLI::App* bench, int& rc) {
     double density = 1.0;
     int repeats = 5, threads = 0;
     bool dense = false, json = false, peak = false;
+    double perturb = 0;
     std::string precision = "fp32", weights, image, save_io;
   };
   auto a = std::make_shared<InferArgs>();
@@ -428,6 +440,10 @@ void add_infer_bench(CLI::App* bench, int& rc) {
   c->add_option("--save-io", a->save_io, "write the input and this run's outputs to DIR as float32 .npy in the exported "
                                          "ONNX graph's layout: input [1, C, H, W], features, logits, descriptors "
                                          "[1, C, H/8, W/8] (to run another runtime on the same input)");
+  c->add_option("--perturb", a->perturb, "also report the agreement of fp32 with fp32 on a copy of the weights, each conv "
+                                         "weight times (1 + EPS u), u uniform in [-1, 1] (seed 7): how far the agreement "
+                                         "measure moves under a rounding of known size (bf16 rounds each operand by up to "
+                                         "2^-9, 0.2%)")->check(CLI::Range(0.0, 0.5));
   c->add_flag("--peak", a->peak, "also measure the fp32 FMA peak on these threads (about 1 s) and report the share of it");
   c->add_flag("--json", a->json, "print one JSON object");
   c->callback([a, &rc] {
@@ -447,7 +463,7 @@ void add_infer_bench(CLI::App* bench, int& rc) {
       }
     };
     nn::KeypointOptions ko;  // the extractors' defaults: top 1024
-    std::optional<nn::FeatureAgreement> agree;
+    std::optional<nn::FeatureAgreement> agree, perturbed;
     if (a->model == "event") {
       std::unique_ptr<nn::EventBranch> net = a->weights.empty()
                                                  ? std::make_unique<nn::EventBranch>(nn::EventBranchOptions(), rng)
@@ -485,6 +501,15 @@ void add_infer_bench(CLI::App* bench, int& rc) {
         nn::FastEventBranch ref(*net, Precision::kFp32);
         agree = nn::feature_agreement(nn::extract_events(ref, x, ko, !a->dense), nn::extract_events(fast, x, ko, !a->dense));
       }
+      if (a->perturb > 0) {
+        Rng unused(0);
+        nn::EventBranch moved(net->options(), unused);
+        moved.copy_from(*net);
+        perturb_conv_weights(moved, a->perturb);
+        moved.eval();
+        nn::FastEventBranch ref(*net, Precision::kFp32), other(moved, Precision::kFp32);
+        perturbed = nn::feature_agreement(nn::extract_events(ref, x, ko, !a->dense), nn::extract_events(other, x, ko, !a->dense));
+      }
     } else {
       std::unique_ptr<nn::SuperPoint> net = a->weights.empty() ? std::make_unique<nn::SuperPoint>(rng)
                                                                : load_superpoint_weights(a->weights);
@@ -510,6 +535,16 @@ void add_infer_bench(CLI::App* bench, int& rc) {
         const Tensor g = x.reshape({H, W});
         agree = nn::feature_agreement(nn::extract_superpoint(ref, g, ko), nn::extract_superpoint(fast, g, ko));
       }
+      if (a->perturb > 0) {
+        Rng unused(0);
+        nn::SuperPoint moved(unused);
+        moved.copy_from(*net);
+        perturb_conv_weights(moved, a->perturb);
+        moved.eval();
+        nn::FastSuperPoint ref(*net, Precision::kFp32), other(moved, Precision::kFp32);
+        const Tensor g = x.reshape({H, W});
+        perturbed = nn::feature_agreement(nn::extract_superpoint(ref, g, ko), nn::extract_superpoint(other, g, ko));
+      }
     }
     std::sort(secs.begin(), secs.end());
     const double med = secs[secs.size() / 2];
@@ -531,6 +566,12 @@ void add_infer_bench(CLI::App* bench, int& rc) {
                                   {"share_within_1px", agree->share_within_radius},
                                   {"descriptor_cosine_mean", agree->descriptor_cosine_mean},
                                   {"descriptor_cosine_min", agree->descriptor_cosine_min}};
+    if (perturbed)
+      j["agreement_under_perturbation"] = {{"eps", a->perturb}, {"keypoints_fp32", perturbed->ref_keypoints},
+                                           {"keypoints_perturbed", perturbed->test_keypoints},
+                                           {"share_within_1px", perturbed->share_within_radius},
+                                           {"descriptor_cosine_mean", perturbed->descriptor_cosine_mean},
+                                           {"descriptor_cosine_min", perturbed->descriptor_cosine_min}};
     if (a->json) {
       std::printf("%s\n", j.dump().c_str());
     } else {
@@ -544,6 +585,11 @@ void add_infer_bench(CLI::App* bench, int& rc) {
         std::printf("  bf16 vs fp32 on the same input: %.2f%% of %lld keypoints within 1 px, descriptor cosine mean %.6f min %.6f\n",
                     100 * agree->share_within_radius, static_cast<long long>(agree->ref_keypoints),
                     agree->descriptor_cosine_mean, agree->descriptor_cosine_min);
+      if (perturbed)
+        std::printf("  fp32 vs fp32 on conv weights perturbed by +-%g (relative): %.2f%% of %lld keypoints within 1 px, "
+                    "descriptor cosine mean %.6f min %.6f\n", a->perturb, 100 * perturbed->share_within_radius,
+                    static_cast<long long>(perturbed->ref_keypoints), perturbed->descriptor_cosine_mean,
+                    perturbed->descriptor_cosine_min);
     }
     rc = 0;
   });

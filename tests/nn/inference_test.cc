@@ -68,6 +68,7 @@ TEST(FastInference, SparseEventPathEqualsDenseExactly) {
   net.eval();
   FastEventBranch fast(net, prec);  // bf16: the sparse path packs the same words, so it is exact too
   fast.set_dense_winograd4(false);  // bf16: the sparse path's F(2x2) for l1.1 (the dense default is F(4x4))
+  fast.set_band_rows(16);           // the dense path in bands, as on large maps
   for (double density : {0.0, 0.002, 0.05, 0.2, 0.5}) {
     // Clustered events (a blob) and scattered ones.
     Tensor x = event_input(rng, 64, 96, density);
@@ -141,6 +142,40 @@ TEST(FastInference, Bf16DenseLayer1bOnWinograd4) {
   b16.set_dense_winograd4(true);
   const Tensor again = b16.run(x, false).logits;
   for (int64_t i = 0; i < ref.numel(); ++i) ASSERT_EQ(again[i], f4[i]) << i;
+}
+
+// The dense path's bands (l1.0, l1.1 and its pool a band of rows at a time) equal the whole map
+// bit for bit: both precisions, both Winograd forms of l1.1 under bf16, bands that do not divide
+// the height, a band taller than the map.
+TEST(FastInference, EventBranchBandsEqualTheWholeMap) {
+  for (Precision prec : {Precision::kFp32, Precision::kBf16}) {
+    Rng rng(23);
+    EventBranch net(EventBranchOptions(), rng);
+    randomise_bn(net, rng);
+    net.eval();
+    FastEventBranch fast(net, prec);
+    const Tensor x = event_input(rng, 56, 80, 0.6);
+    for (bool f4 : {true, false}) {
+      fast.set_dense_winograd4(f4);
+      fast.set_band_rows(0);
+      const InferenceOutput& w = fast.run(x, false);
+      const InferenceOutput whole{w.features.clone(), w.logits.clone(), w.descriptors.clone()};
+      for (int64_t rows : {4, 12, 16, 64}) {
+        fast.set_band_rows(rows);
+        const InferenceOutput& b = fast.run(x, false);
+        for (const auto& [u, v] : {std::pair{&whole.features, &b.features}, {&whole.logits, &b.logits},
+                                   {&whole.descriptors, &b.descriptors}}) {
+          ASSERT_EQ(u->shape(), v->shape());
+          for (int64_t i = 0; i < u->numel(); ++i)
+            ASSERT_EQ((*u)[i], (*v)[i]) << precision_name(prec) << " F(4x4) " << f4 << " rows " << rows << " index " << i;
+        }
+      }
+    }
+  }
+  EventBranch net(EventBranchOptions(), *std::make_unique<Rng>(1));
+  FastEventBranch fast(net);
+  EXPECT_THROW(fast.set_band_rows(6), std::exception);
+  EXPECT_THROW(fast.set_band_rows(-4), std::exception);
 }
 
 // load() (an EMA teacher's weights each step) equals a network built from the new weights, bit for

@@ -126,6 +126,27 @@ t = sum(r['forward_s'] + r['backward_s'] for r in rows)
 assert 0 < t <= sum(j['seconds_all']) / len(j['seconds_all']) * 1.001 + 1e-4, (t, j['seconds_all'])
 assert j['profile_outside_ops_s'] >= -1e-4, j['profile_outside_ops_s']
 " "$work/pstep.json" || { cat "$work/pstep.json"; exit 1; }
+# bench infer --perturb: fp32 against fp32 on perturbed weights; a perturbation below fp32's ulp
+# moves nothing, a 30% one moves the descriptors (and the event branch's keypoints); no key without it.
+for m in event superpoint; do
+  for e in 1e-7 0.3; do
+    "$bin" bench infer --model $m --height 64 --width 96 --repeats 1 --threads 2 --perturb $e --json > "$work/perturb_${m}_$e.json"
+  done
+  "$bin" bench infer --model $m --height 64 --width 96 --repeats 1 --threads 2 --json > "$work/perturb_${m}_none.json"
+done
+/usr/bin/python3 -c "
+import json, sys
+w = sys.argv[1]
+for m in ('event', 'superpoint'):
+    lo = json.load(open(f'{w}/perturb_{m}_1e-7.json'))['agreement_under_perturbation']
+    hi = json.load(open(f'{w}/perturb_{m}_0.3.json'))['agreement_under_perturbation']
+    assert lo['eps'] == 1e-7 and hi['eps'] == 0.3, (lo, hi)
+    assert lo['share_within_1px'] == 1.0 and lo['descriptor_cosine_min'] > 0.99999, lo
+    assert hi['descriptor_cosine_mean'] < 0.99995, hi
+    assert 'agreement_under_perturbation' not in json.load(open(f'{w}/perturb_{m}_none.json')), m
+hi = json.load(open(f'{w}/perturb_event_0.3.json'))['agreement_under_perturbation']
+assert hi['share_within_1px'] < 0.99, hi
+" "$work" || exit 1
 # The paper's main results table (scripts/main_results.sh) over a DAVIS-like and the TUM-VIE-like
 # benchmark above, with the branches just trained: every row and benchmark in both conventions, the
 # pretrained row on val-tumvie equal to pt/eval's own run, the baselines not the branch; a third
