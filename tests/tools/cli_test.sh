@@ -147,6 +147,18 @@ for m in ('event', 'superpoint'):
 hi = json.load(open(f'{w}/perturb_event_0.3.json'))['agreement_under_perturbation']
 assert hi['share_within_1px'] < 0.99, hi
 " "$work" || exit 1
+# scripts/agreement_sweep.py over the same kind of runs: one row per setting, its figures the runs'.
+/usr/bin/python3 "$src/scripts/agreement_sweep.py" --evnexus "$bin" --weights '' --sizes 64x96 --densities 0.2,1 \
+  --perturb 0.3 --json "$work/sweep.json" > "$work/sweep.md" 2> "$work/sweep.err" || { cat "$work/sweep.err"; exit 1; }
+/usr/bin/python3 -c "
+import json, sys
+rows = [l for l in open(sys.argv[1]) if l.startswith('| ')]
+assert len(rows) == 4 and rows[2].startswith('| bf16 |') and rows[3].startswith('| fp32, weights +-30 % |'), rows
+rec = json.load(open(sys.argv[2]))['records']
+assert [r['density'] for r in rec] == [0.2, 1.0], rec
+v = [r['perturb_0.3'] for r in rec]
+assert f'{100 * sum(v) / 2:.2f} % ({100 * min(v):.2f} .. {100 * max(v):.2f})' in rows[3], (v, rows[3])
+" "$work/sweep.md" "$work/sweep.json" || { cat "$work/sweep.md"; exit 1; }
 # The paper's main results table (scripts/main_results.sh) over a DAVIS-like and the TUM-VIE-like
 # benchmark above, with the branches just trained: every row and benchmark in both conventions, the
 # pretrained row on val-tumvie equal to pt/eval's own run, the baselines not the branch; a third
