@@ -111,6 +111,7 @@ BENCHMARK(BM_InferenceConv)->ArgNames({"C", "M", "H", "W", "winograd"})
     ->ArgsProduct({{64}, {128}, {120}, {160}, {0, 1}})    // conv3a
     ->ArgsProduct({{128}, {128}, {60}, {80}, {0, 1}})     // conv4a
     ->ArgsProduct({{128}, {256}, {33}, {44}, {0, 1}})     // event heads at 264x352
+    ->ArgsProduct({{17}, {64}, {480}, {640}, {0, 1}})     // event conv1a at 480x640
     ->Unit(benchmark::kMillisecond)->UseRealTime();
 
 // Winograd F(4x4, 3x3) (core/winograd.h: 4x fewer multiplications, more rounding; the bf16 SuperPoint's
@@ -130,6 +131,7 @@ void BM_Winograd4Conv(benchmark::State& st) {
 }
 BENCHMARK(BM_Winograd4Conv)->ArgNames({"C", "M", "H", "W"})
     ->Args({64, 64, 480, 640})->Args({64, 64, 32, 640})->Args({64, 128, 120, 160})->Args({128, 128, 60, 80})
+    ->Args({17, 64, 480, 640})  // event conv1a
     ->Unit(benchmark::kMillisecond)->UseRealTime();
 
 // The bf16 3x3 convolution two ways, per image with weights packed beforehand: the direct kernel on

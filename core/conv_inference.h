@@ -18,8 +18,9 @@
 namespace evn {
 
 // Below this many input channels the transforms cost more than the multiplications they save
-// (SuperPoint's conv1a has 1, the event branch's 17: measured with bench infer).
-constexpr int64_t kWinogradMinChannels = 32;
+// (SuperPoint's conv1a has 1). The event branch's conv1a has 17: F(2x2) 13.8 against 20.0 ms
+// direct at 480x640 (BM_InferenceConv, 2026-12-25; at 32 until then).
+constexpr int64_t kWinogradMinChannels = 16;
 
 struct ConvEpilogue {
   bool relu = false;

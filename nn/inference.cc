@@ -337,15 +337,23 @@ void FastEventBranch::load(EventBranch& net, Precision prec) {
   // 720x1280 99.20 -> 99.06%), for 8-10% less time; SuperPoint's stayed at 99.5-99.8%.
   for (InferenceConv* l : {&backbone_[2], &backbone_[3], &backbone_[4], &backbone_[5], &backbone_[6], &backbone_[7], &des1_})
     if (l->precision() == Precision::kBf16) l->set_winograd(false);
-  // Under bf16 the dense kernel runs l1.1 (fp32, 36% of the FLOPs) on F(4x4, 3x3): 1.26x F(2x2) at
-  // 480x640, and its rounding (about 1e-4 of the magnitudes, core/winograd.h) is two orders below
-  // the bf16 layers after it. The sparse path keeps F(2x2)'s 2x2 tiles (F(4x4) has no tile list),
-  // so under bf16 it equals the dense path with set_dense_winograd4(false) bit for bit.
-  l1b_f4_ = InferenceConv();
-  if (effective_precision(prec) == Precision::kBf16 && backbone_[1].uses_winograd()) {
-    l1b_f4_ = backbone_[1];
-    l1b_f4_.set_winograd4(true);
+  // Under bf16 the dense kernel runs l1.0 and l1.1 (fp32, 10% and 36% of the FLOPs) on F(4x4, 3x3):
+  // 1.3x and 1.26x F(2x2) at 480x640, and its rounding (about 1e-4 of the magnitudes,
+  // core/winograd.h) is two orders below the bf16 layers after it. The sparse path keeps F(2x2)'s
+  // 2x2 tiles (F(4x4) has no tile list), so under bf16 it equals the dense path with
+  // set_dense_winograd4(false) bit for bit.
+  for (auto [f4, k] : {std::pair{&l1a_f4_, 0}, {&l1b_f4_, 1}}) {
+    *f4 = InferenceConv();
+    if (effective_precision(prec) == Precision::kBf16 && backbone_[static_cast<size_t>(k)].uses_winograd()) {
+      *f4 = backbone_[static_cast<size_t>(k)];
+      f4->set_winograd4(true);
+    }
   }
+}
+
+const InferenceConv& FastEventBranch::dense_layer(int k) const {
+  const InferenceConv& f4 = k == 0 ? l1a_f4_ : l1b_f4_;
+  return dense_f4_ && f4.uses_winograd4() ? f4 : backbone_[static_cast<size_t>(k)];
 }
 
 void FastEventBranch::set_dense_winograd4(bool on) { dense_f4_ = on; }
@@ -357,23 +365,26 @@ void FastEventBranch::set_band_rows(int64_t rows, int64_t min_pixels) {
   band_min_pixels_ = min_pixels;
 }
 
-// Pooled l1.1 rows [y0 / 2, y1 / 2) from l1.1 rows [y0, y1), which read l1.0 rows [y0 - 1, y1 + 1)
-// and so input rows [y0 - 2, y1 + 2), clipped at the border, where the zero padding is the true
-// one. l1.0's rows next to a cut are wrong and never read. Bands start on multiples of 4, so
-// F(4x4)'s and F(2x2)'s tiles line up with the whole map's, and l1.0's pixels are GEMM columns
-// whatever the map's height: the outputs are the unbanded ones bit for bit.
+// Pooled l1.1 rows [y0 / 2, y1 / 2) from l1.1 rows [y0, y1), which read l1.0 rows [y0 - 1, y1 + 1).
+// l1.0 runs on input rows [y0 - 4, y1 + 4), clipped at the border (where the zero padding is the
+// true one): bands start on multiples of 4, so both layers' F(4x4) and F(2x2) tiles line up with
+// the whole map's, and the rows l1.1 reads come from tiles whose every input row is in the band
+// but the one their output rows never use (F(4x4): rows 1-3 of a tile never read its first input
+// row, row 0 never its last; F(2x2) likewise). l1.0's direct pixels are GEMM columns whatever the
+// map's height. So the outputs are the unbanded ones bit for bit; l1.0's rows next to a cut are
+// wrong and never read.
 void FastEventBranch::dense_front(const Tensor& x, float* y) {
   const int64_t C = x.dim(0), H = x.dim(1), W = x.dim(2), C1 = backbone_[0].out_channels(),
                 C2 = backbone_[1].out_channels(), rows = std::min(band_rows_, H);
-  const InferenceConv& l1b = dense_f4_ && l1b_f4_.uses_winograd4() ? l1b_f4_ : backbone_[1];
-  ensure(band_in_, static_cast<size_t>(C * (rows + 4) * W));
-  ensure(band1_, static_cast<size_t>(C1 * (rows + 4) * W));
-  ensure(band2_, static_cast<size_t>(C2 * (rows + 4) / 2 * W / 2));
+  const InferenceConv &l1a = dense_layer(0), &l1b = dense_layer(1);
+  ensure(band_in_, static_cast<size_t>(C * (rows + 8) * W));
+  ensure(band1_, static_cast<size_t>(C1 * (rows + 8) * W));
+  ensure(band2_, static_cast<size_t>(C2 * (rows + 8) / 2 * W / 2));
   for (int64_t y0 = 0; y0 < H; y0 += rows) {
-    const int64_t y1 = std::min(H, y0 + rows), i0 = std::max<int64_t>(0, y0 - 2), i1 = std::min(H, y1 + 2), hb = i1 - i0;
+    const int64_t y1 = std::min(H, y0 + rows), i0 = std::max<int64_t>(0, y0 - 4), i1 = std::min(H, y1 + 4), hb = i1 - i0;
     for (int64_t c = 0; c < C; ++c)
       std::memcpy(band_in_.data() + c * hb * W, x.data() + (c * H + i0) * W, static_cast<size_t>(hb * W) * sizeof(float));
-    backbone_[0].forward(band_in_.data(), hb, W, band1_.data());
+    l1a.forward(band_in_.data(), hb, W, band1_.data());
     l1b.forward_rows_pooled(band1_.data(), hb, W, y0 - i0, y1 - i0, band2_.data());  // [C2, hb / 2, W / 2]
     const int64_t n = (y1 - y0) / 2 * (W / 2);
     for (int64_t c = 0; c < C2; ++c)
@@ -423,7 +434,7 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
     if (k == 2 || k == 4 || k == 6) h /= 2, w /= 2;
     // The pair's second conv fuses the max-pool after it where it can (Winograd: l1.1 in both
     // precisions, l2.1 and l3.1 in fp32): its full-resolution output is never written.
-    const InferenceConv* dense_cv = k == 1 && dense_f4_ && l1b_f4_.uses_winograd4() ? &l1b_f4_ : nullptr;
+    const InferenceConv* dense_cv = k < 2 ? &dense_layer(k) : nullptr;
     pooled = run_conv(backbone_[static_cast<size_t>(k)], in, k == 0 ? nullptr : b_.data(), h, w, a_.data(), r,
                       stats ? &stats->computed_fraction[static_cast<size_t>(k)] : nullptr, k == 1 || k == 3 || k == 5, dense_cv);
     if (k % 2 == 0 || pooled) {  // the next conv reads b_ (the second conv of a pair writes a_)

@@ -45,10 +45,10 @@ class FastEventBranch {
   // overwritten by the next run (a Tensor copy shares its storage: clone() to keep one).
   const InferenceOutput& run(const Tensor& x, bool sparse = true, SparseStats* stats = nullptr);
   int64_t in_channels() const { return in_channels_; }
-  // bf16 only: the dense kernel runs l1.1 on Winograd F(4x4, 3x3) (default on; load()); off, on
-  // F(2x2) like the sparse path, which then equals it bit for bit. No effect in fp32.
+  // bf16 only: the dense kernel runs l1.0 and l1.1 on Winograd F(4x4, 3x3) (default on; load());
+  // off, on F(2x2) like the sparse path, which then equals it bit for bit. No effect in fp32.
   void set_dense_winograd4(bool on);
-  bool dense_winograd4() const { return dense_f4_ && l1b_f4_.uses_winograd4(); }
+  bool dense_winograd4() const { return dense_f4_ && l1a_f4_.uses_winograd4() && l1b_f4_.uses_winograd4(); }
   // The dense path runs l1.0, l1.1 and its pool in bands of `rows` full-resolution rows (a multiple
   // of 4; 0 = the whole map at once) on maps of at least min_pixels (H x W): no full-resolution map
   // is held, and the outputs equal the unbanded ones bit for bit. Default 64 rows from 2^19 pixels.
@@ -56,9 +56,10 @@ class FastEventBranch {
 
  private:
   void dense_front(const Tensor& x, float* y);  // x [C, H, W] -> l1.1's pooled output y [64, H/2, W/2]
+  const InferenceConv& dense_layer(int k) const;  // what the dense path runs for l1.0 (k 0) or l1.1 (1)
   int64_t in_channels_;
   std::vector<InferenceConv> backbone_;  // l1.0 l1.1 | l2.0 l2.1 | l3.0 l3.1 | l4.0 l4.1
-  InferenceConv l1b_f4_;                 // l1.1 on F(4x4) for the dense bf16 path (empty in fp32)
+  InferenceConv l1a_f4_, l1b_f4_;        // l1.0, l1.1 on F(4x4) for the dense bf16 path (empty in fp32)
   bool dense_f4_ = true;
   InferenceConv det1_, det2_, des1_, des2_;
   int64_t band_rows_ = 64, band_min_pixels_ = int64_t{1} << 19;
