@@ -112,10 +112,10 @@ TEST(FastInference, Bf16IsCloseToFp32AndDistinct) {
   EXPECT_GT(rel, 1e-5);   // but not the fp32 result
 }
 
-// Under bf16 the dense path runs l1.1 on F(4x4, 3x3): it really runs (the outputs differ from
+// Under bf16 the dense path runs l1.0 and l1.1 on F(4x4, 3x3): it really runs (the outputs differ from
 // F(2x2)'s), and its rounding stays far below bf16's (the distance to F(2x2) is a small part of the
 // distance to fp32). fp32 never uses it.
-TEST(FastInference, Bf16DenseLayer1bOnWinograd4) {
+TEST(FastInference, Bf16DenseFirstLayersOnWinograd4) {
   if (effective_precision(Precision::kBf16) != Precision::kBf16) GTEST_SKIP() << "no AVX512_BF16 kernel in this build";
   Rng rng(21);
   EventBranch net(EventBranchOptions(), rng);
