@@ -50,20 +50,20 @@ def main():
     rows = {}  # (size, setting) -> shares over the densities
     records = []
     for h, w in sizes:
+        size = f"{h}x{w}"
         for d in densities:
+            rec = {"size": size, "density": d}  # one record per input: bf16 (the same in every run) and each EPS
+            b16 = rows.setdefault((size, "bf16"), {})  # first: the table's first row
             for e in eps or [0.0]:
                 j = run(a, h, w, d, e)
-                size = f"{h}x{w}"
-                b16 = j["agreement_with_fp32"]["share_within_1px"]
-                rows.setdefault((size, "bf16"), {})[d] = b16
-                rec = {"size": size, "density": d, "bf16": b16}
+                rec["bf16"] = j["agreement_with_fp32"]["share_within_1px"]
                 if e > 0:
-                    pe = j["agreement_under_perturbation"]["share_within_1px"]
-                    rows.setdefault((size, f"fp32, weights +-{100 * e:g} %"), {})[d] = pe
-                    rec[f"perturb_{e:g}"] = pe
-                records.append(rec)
-                print(f"  {size} density {d:g}{f' eps {e:g}' if e else ''}: bf16 {100 * b16:.2f} %"
-                      + (f", perturbed {100 * rec[f'perturb_{e:g}']:.2f} %" if e else ""), file=sys.stderr)
+                    rec[f"perturb_{e:g}"] = j["agreement_under_perturbation"]["share_within_1px"]
+                    rows.setdefault((size, f"fp32, weights +-{100 * e:g} %"), {})[d] = rec[f"perturb_{e:g}"]
+            b16[d] = rec["bf16"]
+            records.append(rec)
+            print(f"  {size} density {d:g}: " + ", ".join(f"{k} {100 * v:.2f} %" for k, v in rec.items()
+                                                       if k not in ("size", "density")), file=sys.stderr)
     names = [f"{h}x{w}" for h, w in sizes]
     settings = list(dict.fromkeys(k[1] for k in rows))
     print(f"| share of fp32's top-1024 within 1 px, mean (min .. max) over {len(densities)} densities | "

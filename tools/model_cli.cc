@@ -497,18 +497,19 @@ void add_infer_bench(CLI::App* bench, int& rc) {
       first_fraction = st.computed_fraction.empty() ? 1 : st.computed_fraction[0];
       fractions = st.computed_fraction;
       gflop = net->forward_flops(1, H, W) * 1e-9;
-      if (prec == Precision::kBf16) {
+      if (prec == Precision::kBf16 || a->perturb > 0) {  // both measured against the same fp32 run
         nn::FastEventBranch ref(*net, Precision::kFp32);
-        agree = nn::feature_agreement(nn::extract_events(ref, x, ko, !a->dense), nn::extract_events(fast, x, ko, !a->dense));
-      }
-      if (a->perturb > 0) {
-        Rng unused(0);
-        nn::EventBranch moved(net->options(), unused);
-        moved.copy_from(*net);
-        perturb_conv_weights(moved, a->perturb);
-        moved.eval();
-        nn::FastEventBranch ref(*net, Precision::kFp32), other(moved, Precision::kFp32);
-        perturbed = nn::feature_agreement(nn::extract_events(ref, x, ko, !a->dense), nn::extract_events(other, x, ko, !a->dense));
+        const nn::Features rf = nn::extract_events(ref, x, ko, !a->dense);
+        if (prec == Precision::kBf16) agree = nn::feature_agreement(rf, nn::extract_events(fast, x, ko, !a->dense));
+        if (a->perturb > 0) {
+          Rng unused(0);
+          nn::EventBranch moved(net->options(), unused);
+          moved.copy_from(*net);
+          perturb_conv_weights(moved, a->perturb);
+          moved.eval();
+          nn::FastEventBranch other(moved, Precision::kFp32);
+          perturbed = nn::feature_agreement(rf, nn::extract_events(other, x, ko, !a->dense));
+        }
       }
     } else {
       std::unique_ptr<nn::SuperPoint> net = a->weights.empty() ? std::make_unique<nn::SuperPoint>(rng)
@@ -530,20 +531,20 @@ void add_infer_bench(CLI::App* bench, int& rc) {
         const double k = (i == 9 || i == 11) ? 1 : 9;
         gflop += 2.0 * dims[i][0] * dims[i][1] * k * (H / dims[i][2]) * (W / dims[i][2]) * 1e-9;
       }
-      if (prec == Precision::kBf16) {
+      if (prec == Precision::kBf16 || a->perturb > 0) {  // both measured against the same fp32 run
         nn::FastSuperPoint ref(*net, Precision::kFp32);
         const Tensor g = x.reshape({H, W});
-        agree = nn::feature_agreement(nn::extract_superpoint(ref, g, ko), nn::extract_superpoint(fast, g, ko));
-      }
-      if (a->perturb > 0) {
-        Rng unused(0);
-        nn::SuperPoint moved(unused);
-        moved.copy_from(*net);
-        perturb_conv_weights(moved, a->perturb);
-        moved.eval();
-        nn::FastSuperPoint ref(*net, Precision::kFp32), other(moved, Precision::kFp32);
-        const Tensor g = x.reshape({H, W});
-        perturbed = nn::feature_agreement(nn::extract_superpoint(ref, g, ko), nn::extract_superpoint(other, g, ko));
+        const nn::Features rf = nn::extract_superpoint(ref, g, ko);
+        if (prec == Precision::kBf16) agree = nn::feature_agreement(rf, nn::extract_superpoint(fast, g, ko));
+        if (a->perturb > 0) {
+          Rng unused(0);
+          nn::SuperPoint moved(unused);
+          moved.copy_from(*net);
+          perturb_conv_weights(moved, a->perturb);
+          moved.eval();
+          nn::FastSuperPoint other(moved, Precision::kFp32);
+          perturbed = nn::feature_agreement(rf, nn::extract_superpoint(other, g, ko));
+        }
       }
     }
     std::sort(secs.begin(), secs.end());
