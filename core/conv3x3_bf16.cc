@@ -172,13 +172,17 @@ void pack_items(const Bf16Source& x, int64_t C, int64_t H, int64_t W, int64_t y0
     for (int64_t r = i0; r < i1; ++r) {
       const int64_t q = r % C2, yy = y0 + r / C2;
       uint32_t* row = X2 + ((yy - y0) * C2 + q) * Wp;
+      const bool hi = 2 * q + 1 < C;
+      // The border's pair word: zero, or the channels' pad values (OutputStage::in_offset).
+      const uint32_t edge = x.pad ? static_cast<uint32_t>(float_to_bf16(x.pad[2 * q])) |
+                                        (hi ? static_cast<uint32_t>(float_to_bf16(x.pad[2 * q + 1])) << 16 : 0u)
+                                  : 0u;
       if (yy == 0 || yy == H + 1) {
-        std::memset(row, 0, static_cast<size_t>(Wp) * 4);
+        std::fill_n(row, Wp, edge);
         continue;
       }
       const int64_t lo = (2 * q * H + yy - 1) * W;
-      const bool hi = 2 * q + 1 < C;
-      row[0] = 0;
+      row[0] = edge;
       if constexpr (K == SrcKind::kBf16) {
         // The bits as they are, 32 pixels a step: the two channels' halves interleaved by two
         // word permutes (full stores but at the row's end).
@@ -207,7 +211,7 @@ void pack_items(const Bf16Source& x, int64_t C, int64_t H, int64_t W, int64_t y0
           _mm512_mask_storeu_epi32(row + 1 + c, m, interleave_pairs(l, h));
         }
       }
-      std::memset(row + 1 + W, 0, static_cast<size_t>(Wp - 1 - W) * 4);
+      std::fill_n(row + 1 + W, Wp - 1 - W, edge);
     }
   });
 }
@@ -497,9 +501,23 @@ void direct_rows(const Bf16Source& x, const ConvShape& s, const std::vector<uint
 }
 }  // namespace
 
+namespace {
+// The inference source: x itself, or x - ep.in_offset through the packing's affine (scale 1), the
+// border read as -in_offset. aff holds the affine's arrays for the call.
+Bf16Source offset_source(const float* x, int64_t C, const OutputStage& ep, std::vector<float>& aff) {
+  if (!ep.in_offset) return Bf16Source(x);
+  aff.assign(static_cast<size_t>(2 * C), 1.f);
+  for (int64_t c = 0; c < C; ++c) aff[static_cast<size_t>(C + c)] = -ep.in_offset[c];
+  Bf16Source src(x, aff.data(), aff.data() + C);
+  src.pad = aff.data() + C;
+  return src;
+}
+}  // namespace
+
 void conv3x3_direct_bf16_rows(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
                               const OutputStage& ep, int64_t r0, int64_t r1, float* y) {
-  direct_rows(Bf16Source(x), s, wp, M, ep, r0, r1, y);
+  std::vector<float> aff;
+  direct_rows(offset_source(x, s.C, ep, aff), s, wp, M, ep, r0, r1, y);
 }
 
 void conv3x3_direct_bf16(const float* x, const ConvShape& s, const std::vector<uint32_t>& wp, int64_t M,
@@ -563,7 +581,8 @@ void conv3x3_direct_bf16_runs(const float* x, const ConvShape& s, const std::vec
   if (chunks.empty()) return;
   TensorT<int32_t> buf = x2_buffer(H + 2, C2, W);
   uint32_t* X2 = reinterpret_cast<uint32_t*>(buf.data());
-  pack_input(Bf16Source(x), s.C, H, W, 0, H + 2, X2);
+  std::vector<float> aff;
+  pack_input(offset_source(x, s.C, ep, aff), s.C, H, W, 0, H + 2, X2);
   parallel_for(0, static_cast<int64_t>(chunks.size()), 4, [&](int64_t i0, int64_t i1) {
     for (int64_t i = i0; i < i1; ++i) {
       const auto& c = chunks[static_cast<size_t>(i)];

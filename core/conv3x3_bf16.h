@@ -18,12 +18,13 @@ namespace evn {
 // An operand of the kernels below in the form training keeps it: [N, C, H, W] as fp32 or as bf16
 // bits, read through an optional per-channel affine v = fma(x, scale[c], shift[c]) (a BatchNorm
 // output recomputed from its saved input, bit for bit as affine_channels computes it; the zero
-// border stays zero) and rounded to bf16 once while packing: no fp32 copy is ever made.
+// border stays zero, or holds pad) and rounded to bf16 once while packing: no fp32 copy is ever made.
 struct Bf16Source {
   const float* f = nullptr;      // fp32 values, or
   const uint16_t* h = nullptr;   // bf16 bits
   const float* scale = nullptr;  // [C], with shift, or neither
   const float* shift = nullptr;
+  const float* pad = nullptr;    // [C] or null (0): the value of the border's cells (no affine)
   Bf16Source() = default;
   explicit Bf16Source(const float* x, const float* sc = nullptr, const float* sh = nullptr) : f(x), scale(sc), shift(sh) {}
   explicit Bf16Source(const uint16_t* x, const float* sc = nullptr, const float* sh = nullptr) : h(x), scale(sc), shift(sh) {}

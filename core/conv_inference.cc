@@ -27,9 +27,49 @@ InferenceConv::InferenceConv(const Tensor& w, const Tensor& b, ConvEpilogue ep, 
   set_precision(prec);
 }
 
+float offset_from_fixed_point(__int128 sum, int64_t count) {
+  if (count <= 0) return 0.f;
+  return round_to_bf16(static_cast<float>(static_cast<double>(sum) / 1048576.0 / static_cast<double>(count)));
+}
+
+std::vector<float> channel_offsets(const float* x, int64_t C, int64_t H, int64_t W) {
+  std::vector<float> mu(static_cast<size_t>(C));
+  parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
+    for (int64_t c = c0; c < c1; ++c) {
+      __int128 sum = 0;
+      for (int64_t r = 0; r < H; r += kOffsetRowStride) {
+        const float* p = x + (c * H + r) * W;
+        for (int64_t j = 0; j < W; ++j) sum += offset_fixed_point(p[j]);
+      }
+      mu[static_cast<size_t>(c)] = offset_from_fixed_point(sum, (H + kOffsetRowStride - 1) / kOffsetRowStride * W);
+    }
+  });
+  return mu;
+}
+
+void InferenceConv::set_input_offsets(const float* mu) {
+  off_.clear();
+  bias_off_.clear();
+  if (!mu || !takes_input_offsets()) return;
+  if (wsum_.empty()) {
+    wsum_.assign(static_cast<size_t>(M_ * C_), 0.0);
+    for (int64_t i = 0; i < M_ * C_; ++i)
+      for (int t = 0; t < 9; ++t) wsum_[static_cast<size_t>(i)] += w_[static_cast<size_t>(9 * i + t)];
+  }
+  off_.resize(static_cast<size_t>(C_));
+  for (int64_t c = 0; c < C_; ++c) off_[static_cast<size_t>(c)] = round_to_bf16(mu[c]);
+  bias_off_.resize(static_cast<size_t>(M_));
+  for (int64_t m = 0; m < M_; ++m) {
+    double b = b_[static_cast<size_t>(m)];
+    for (int64_t c = 0; c < C_; ++c) b += wsum_[static_cast<size_t>(m * C_ + c)] * off_[static_cast<size_t>(c)];
+    bias_off_[static_cast<size_t>(m)] = static_cast<float>(b);
+  }
+}
+
 OutputStage InferenceConv::output_stage() const {
   OutputStage e;
-  e.bias = b_.data();
+  e.bias = off_.empty() ? b_.data() : bias_off_.data();
+  e.in_offset = off_.empty() ? nullptr : off_.data();
   e.relu = ep_.relu;
   e.scale = ep_.scale.empty() ? nullptr : ep_.scale.data();
   e.shift = ep_.shift.empty() ? nullptr : ep_.shift.data();
@@ -49,6 +89,8 @@ void InferenceConv::set_precision(Precision p) {
   wpb_.clear();
   wpd_.clear();
   wc16_ = WinogradC16Weights();
+  off_.clear();
+  bias_off_.clear();
   if (prec_ == Precision::kBf16) {
     wpb_.resize(packed_a_bf16_words(M_, C_ * k_ * k_));
     pack_a_bf16(Trans::kNo, M_, C_ * k_ * k_, w_.data(), C_ * k_ * k_, wpb_.data());
@@ -105,6 +147,7 @@ void InferenceConv::forward_rows(const float* x, int64_t H, int64_t W, int64_t r
     conv3x3_direct_bf16_rows(x, s, wpd_, M_, output_stage(), r0, r1, y);
     return;
   }
+  if (!off_.empty()) fail("InferenceConv::forward_rows", "input offsets set on a layer without the direct bf16 kernel");
   const int64_t K = s.K(), P = H * W, pb = r0 * W, pe = r1 * W;
   int64_t tile = std::clamp<int64_t>((192 * 1024 / 4) / std::max<int64_t>(K, 1) / kPackNR * kPackNR, 2 * kPackNR, 48 * kPackNR);
   if (wp_.empty() && wpb_.empty()) {
@@ -168,6 +211,7 @@ void InferenceConv::forward_pixels(const float* x, int64_t H, int64_t W, const s
     conv3x3_direct_bf16_runs(x, ConvShape{C_, H, W, 3, 3, 1, 1, 1, 1}, wpd_, M_, output_stage(), pix, y);
     return;
   }
+  if (!off_.empty()) fail("InferenceConv::forward_pixels", "input offsets set on a layer without the direct bf16 kernel");
   const int64_t K = C_ * k_ * k_, P = H * W, r = k_ / 2, npix = static_cast<int64_t>(pix.size());
   const int64_t tile = std::min<int64_t>(std::max<int64_t>(npix, 1), 24 * kPackNR);
   const int64_t nt = (npix + tile - 1) / tile;

@@ -6,6 +6,7 @@
 // Layout: one image, x [C, H, W] -> y [M, H, W] (stride 1, "same" zero padding, odd square kernel).
 // forward_pixels (direct layers) and forward_tiles (Winograd layers) compute only a list of output
 // pixels or 2x2 tiles (the sparse event path): each gets exactly the value the dense forward gives it.
+#include <cmath>
 #include <cstdint>
 #include <vector>
 
@@ -21,6 +22,18 @@ namespace evn {
 // (SuperPoint's conv1a has 1). The event branch's conv1a has 17: F(2x2) 13.8 against 20.0 ms
 // direct at 480x640 (BM_InferenceConv, 2026-12-25; at 32 until then).
 constexpr int64_t kWinogradMinChannels = 16;
+
+// Per channel of x [C, H, W], the mean over rows 0, 4, 8, ... rounded to bf16: the offsets
+// InferenceConv::set_input_offsets takes. The values are summed exactly, in fixed point
+// (offset_fixed_point), so any order of adding them gives the same offsets: the sparse event path
+// adds its computed pixels and its pattern's share and gets the dense path's bits.
+constexpr int64_t kOffsetRowStride = 4;
+inline int64_t offset_fixed_point(float v) {  // v in units of 2^-20, clamped to +-2^30 (NaN: 0)
+  if (v != v) return 0;
+  return std::llrint(static_cast<double>(std::fmin(std::fmax(v, -1073741824.f), 1073741824.f)) * 1048576.0);
+}
+float offset_from_fixed_point(__int128 sum, int64_t count);  // the mean, rounded to bf16
+std::vector<float> channel_offsets(const float* x, int64_t C, int64_t H, int64_t W);
 
 struct ConvEpilogue {
   bool relu = false;
@@ -46,6 +59,15 @@ class InferenceConv {
   bool uses_winograd() const {
     return winograd_on_ && (prec_ == Precision::kFp32 ? !wg_.packed.empty() : !wc16_.words.empty());
   }
+  // bf16 3x3 layers on the direct or the Winograd c16 kernel (takes_input_offsets()): later calls
+  // round x - mu to bf16 instead of x (OutputStage::in_offset) and add conv(mu), over the whole 3x3
+  // support, in double to the bias, so the result is the same convolution in exact arithmetic. A
+  // per-channel offset the activations ride on then costs no bf16 bits: in a random network's deep
+  // layers the channels' means are 10x their spread, and rounding them cost most of bf16's keypoint
+  // agreement (README "Precision"). mu [C] (each rounded to bf16 here, so the border's -mu is exact),
+  // or null: back to plain rounding, the same bits as before. Other layers ignore it.
+  void set_input_offsets(const float* mu);
+  bool takes_input_offsets() const { return prec_ == Precision::kBf16 && k_ == 3 && (!wpd_.empty() || !wc16_.words.empty()); }
   // Such a layer may run Winograd F(4x4, 3x3) instead (core/winograd.h: 4x fewer multiplications,
   // about 15x F(2x2)'s rounding error, still 2 orders below bf16's): forward and forward_rows only,
   // rows anchored at r0 (any r0: a band cut from a larger image equals that image's rows where r0
@@ -91,6 +113,8 @@ class InferenceConv {
   Winograd4Weights wg4_;  // the F(4x4, 3x3) form, made by set_winograd4(true)
   WinogradC16Weights wc16_;  // the bf16 F(2x2) form (precision kBf16, 3x3, C and M multiples of 16)
   bool winograd_on_ = true, winograd4_on_ = false;
+  std::vector<double> wsum_;          // [M, C]: sum of w's 9 taps (made by the first set_input_offsets)
+  std::vector<float> off_, bias_off_;  // set_input_offsets' mu (bf16 values) and b + conv(mu); empty: none
   ConvEpilogue ep_;
   OutputStage output_stage() const;  // ep_ and b_ as the kernels' fused output stage
   void epilogue(float* y, int64_t ldy, int64_t ncols) const;  // y [M, ncols] with row stride ldy

@@ -188,16 +188,22 @@ void output_transform(const float* pb, int64_t M, int64_t H, int64_t W, int64_t 
 
 // The chunk's input patch rows 2ty-1 .. 2ty+2, columns 2tx0-1 .. 2tx0-1 + cols, from NCHW x into
 // c16 form band[(cb * 4 + i) * cols_padded + col][16] (zero outside the image): one 16 x 16
-// transpose per 16 channels x 16 pixels.
+// transpose per 16 channels x 16 pixels. off [C] (OutputStage::in_offset) or null: x - off
+// instead, and -off outside the image.
 void pack_band(const float* x, int64_t C, int64_t H, int64_t W, int64_t ty, int64_t tx0, int64_t cols, int64_t cp,
-               float* band) {
+               const float* off, float* band) {
   const int64_t c0 = 2 * tx0 - 1;
   for (int64_t cb = 0; cb < C / 16; ++cb)
     for (int i = 0; i < 4; ++i) {
       const int64_t r = 2 * ty - 1 + i;
       float* dst = band + (cb * 4 + i) * cp * 16;
       if (r < 0 || r >= H) {
-        std::memset(dst, 0, static_cast<size_t>(cols * 16) * sizeof(float));
+        if (!off) {
+          std::memset(dst, 0, static_cast<size_t>(cols * 16) * sizeof(float));
+          continue;
+        }
+        const __m512 e = _mm512_sub_ps(_mm512_setzero_ps(), _mm512_loadu_ps(off + cb * 16));
+        for (int64_t q = 0; q < cols; ++q) _mm512_storeu_ps(dst + q * 16, e);
         continue;
       }
       for (int64_t g = 0; g < cols; g += 16) {
@@ -205,8 +211,11 @@ void pack_band(const float* x, int64_t C, int64_t H, int64_t W, int64_t ty, int6
         const int64_t lo = std::max<int64_t>(0, -(c0 + g)), hi = std::min<int64_t>(16, W - (c0 + g));
         const __mmask16 m = static_cast<__mmask16>(detail::mask_n(hi) & ~detail::mask_n(lo));
         __m512i v[16];
-        for (int l = 0; l < 16; ++l)
-          v[l] = _mm512_castps_si512(_mm512_maskz_loadu_ps(m, x + ((cb * 16 + l) * H + r) * W + c0 + g));
+        for (int l = 0; l < 16; ++l) {
+          __m512 a = _mm512_maskz_loadu_ps(m, x + ((cb * 16 + l) * H + r) * W + c0 + g);
+          if (off) a = _mm512_sub_ps(a, _mm512_set1_ps(off[cb * 16 + l]));  // -off in the lanes outside
+          v[l] = _mm512_castps_si512(a);
+        }
         detail::transpose16(v);
         for (int64_t q = 0; q < 16 && g + q < cols; ++q) _mm512_storeu_si512(dst + (g + q) * 16, v[q]);
       }
@@ -369,7 +378,7 @@ void run_chunks(const WinogradC16Weights& u, const float* x, int64_t H, int64_t 
     for (int64_t k = k0; k < k1; ++k) {
       const Chunk& c = chunks[static_cast<size_t>(k)];
       const int64_t np = (c.n + kNT - 1) / kNT * kNT;
-      pack_band(x, C, H, W, c.ty, c.tx0, 2 * c.n + 2, cp, band);
+      pack_band(x, C, H, W, c.ty, c.tx0, 2 * c.n + 2, cp, ep.in_offset, band);
       band_transform(band, C, cp, c.n, nt, vb);
       for (int64_t m0 = 0; m0 < M; m0 += kNchwM) {
         const int64_t mn = std::min(kNchwM, M - m0);

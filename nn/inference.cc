@@ -180,15 +180,38 @@ void fold_pattern(std::vector<float>& pattern) {
   }
 }
 
+// channel_offsets of the map x [C, H, W] as the region describes it: where it is neither dense nor
+// complete, the clean pixels count with the pattern's values (their memory is not filled). The
+// sums are exact, so the dense path's offsets come out bit for bit.
+std::vector<float> region_offsets(const float* x, int64_t C, int64_t H, int64_t W, const Region& r) {
+  if (r.dense || r.complete) return channel_offsets(x, C, H, W);
+  std::vector<float> mu(static_cast<size_t>(C));
+  parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
+    for (int64_t c = c0; c < c1; ++c) {
+      __int128 sum = 0;
+      for (int64_t y = 0; y < H; y += kOffsetRowStride) {
+        const float* p = x + (c * H + y) * W;
+        const uint8_t* d = r.dirty.data() + y * W;
+        const int64_t q[2] = {offset_fixed_point(r.pattern[static_cast<size_t>(4 * c + 2 * (y % 2))]),
+                              offset_fixed_point(r.pattern[static_cast<size_t>(4 * c + 2 * (y % 2) + 1)])};
+        for (int64_t j = 0; j < W; ++j) sum += d[j] ? offset_fixed_point(p[j]) : q[j % 2];
+      }
+      mu[static_cast<size_t>(c)] = offset_from_fixed_point(sum, (H + kOffsetRowStride - 1) / kOffsetRowStride * W);
+    }
+  });
+  return mu;
+}
+
 // One backbone conv in sparse or dense mode; updates the region for the next layer. x_fill is x
 // where the conv may fill the pattern into its input first (null when x is complete: the
 // network's input). pool2: a 2x2 max-pool follows; a Winograd layer fuses it (y [M, H/2, W/2],
 // the region pooled too) and returns true, any other layer returns false and leaves it to pool().
 // dense_cv (optional, the same layer on another Winograd form): what the dense kernel runs.
-bool run_conv(const InferenceConv& cv, const float* x, float* x_fill, int64_t H, int64_t W, float* y, Region& r,
-              double* fraction, bool pool2, const InferenceConv* dense_cv = nullptr) {
+bool run_conv(InferenceConv& cv, const float* x, float* x_fill, int64_t H, int64_t W, float* y, Region& r,
+              double* fraction, bool pool2, const InferenceConv* dense_cv = nullptr, bool centred = false) {
   const int64_t P = H * W;
   pool2 = pool2 && cv.uses_winograd();
+  if (centred && cv.takes_input_offsets()) cv.set_input_offsets(region_offsets(x, cv.in_channels(), H, W, r).data());
   if (!r.dense) {
     if (!r.complete && !x_fill) fail("FastEventBranch", "an incomplete input map without a buffer to fill");
     bool nonzero = false;
@@ -312,6 +335,20 @@ namespace {
 Precision backbone_precision(size_t k, Precision prec) { return k < 2 ? Precision::kFp32 : prec; }
 }  // namespace
 
+namespace {
+// Per channel, the mean of a 2-periodic pattern's four values (InferenceConv::pattern_response).
+std::vector<float> pattern_means(const std::vector<float>& p) {
+  std::vector<float> mu(p.size() / 4);
+  for (size_t c = 0; c < mu.size(); ++c) mu[c] = 0.25f * ((p[4 * c] + p[4 * c + 1]) + (p[4 * c + 2] + p[4 * c + 3]));
+  return mu;
+}
+std::vector<float> constant_pattern(const std::vector<float>& v) {
+  std::vector<float> p(4 * v.size());
+  for (size_t c = 0; c < v.size(); ++c) std::fill_n(p.begin() + static_cast<std::ptrdiff_t>(4 * c), 4, v[c]);
+  return p;
+}
+}  // namespace
+
 FastEventBranch::FastEventBranch(EventBranch& net, Precision prec) { load(net, prec); }
 
 void FastEventBranch::load(EventBranch& net, Precision prec) {
@@ -350,6 +387,14 @@ void FastEventBranch::load(EventBranch& net, Precision prec) {
     }
   }
 }
+
+void FastEventBranch::set_centred(bool on) {
+  centred_ = on;
+  if (on) return;
+  for (InferenceConv& l : backbone_) l.set_input_offsets(nullptr);
+  des1_.set_input_offsets(nullptr);
+}
+
 
 const InferenceConv& FastEventBranch::dense_layer(int k) const {
   const InferenceConv& f4 = k == 0 ? l1a_f4_ : l1b_f4_;
@@ -436,7 +481,8 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
     // precisions, l2.1 and l3.1 in fp32): its full-resolution output is never written.
     const InferenceConv* dense_cv = k < 2 ? &dense_layer(k) : nullptr;
     pooled = run_conv(backbone_[static_cast<size_t>(k)], in, k == 0 ? nullptr : b_.data(), h, w, a_.data(), r,
-                      stats ? &stats->computed_fraction[static_cast<size_t>(k)] : nullptr, k == 1 || k == 3 || k == 5, dense_cv);
+                      stats ? &stats->computed_fraction[static_cast<size_t>(k)] : nullptr, k == 1 || k == 3 || k == 5, dense_cv,
+                      centred_);
     if (k % 2 == 0 || pooled) {  // the next conv reads b_ (the second conv of a pair writes a_)
       std::swap(a_, b_);
       swaps ^= 1;
@@ -451,6 +497,7 @@ const InferenceOutput& FastEventBranch::run(const Tensor& x, bool sparse, Sparse
   ensure(b_, static_cast<size_t>(256 * h * w));
   det2_.forward(head_.data(), h, w, b_.data());
   copy_out(out_.logits, b_.data(), 65, h, w);
+  if (centred_ && des1_.takes_input_offsets()) des1_.set_input_offsets(channel_offsets(a_.data(), 128, h, w).data());
   des1_.forward(a_.data(), h, w, head_.data());
   des2_.forward(head_.data(), h, w, b_.data());
   copy_out(out_.descriptors, b_.data(), des2_.out_channels(), h, w);
@@ -491,6 +538,37 @@ FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec, int64_t height, 
   da_ = InferenceConv(st.get("convDa.weight"), st.get("convDa.bias"), relu, prec);
   db_ = InferenceConv(st.get("convDb.weight"), st.get("convDb.bias"), {}, prec);
   if (warm.joinable()) warm.join();
+}
+
+void FastSuperPoint::set_centred(bool on) {
+  centred_ = on;
+  if (!on)
+    for (InferenceConv* l : {&backbone_[1], &backbone_[2], &backbone_[3], &backbone_[4], &backbone_[5], &backbone_[6],
+                             &backbone_[7], &da_})
+      l->set_input_offsets(nullptr);
+}
+
+void FastSuperPoint::centre_banded(const Tensor& x) {
+  // The banded layers' offsets: the network's response to a flat image of x's mean grey, the
+  // commonest content of a photograph, layer by layer (the pool of a 2-periodic pattern is the
+  // max of its four values). A function of x's mean alone, so every banding gets the same bits.
+  const int64_t n = x.numel();
+  double g = 0;
+  for (int64_t r = 0; r < x.dim(1); ++r) {
+    float acc = 0;
+    for (int64_t j = 0; j < x.dim(2); ++j) acc += x[r * x.dim(2) + j];
+    g += acc;
+  }
+  std::vector<float> p = backbone_[0].pattern_response(constant_pattern({static_cast<float>(g / static_cast<double>(n))}));
+  for (size_t k = 1; k < 4; ++k) {
+    backbone_[k].set_input_offsets(pattern_means(p).data());
+    p = backbone_[k].pattern_response(p);
+    if (k == 1) {  // the max-pool after conv1b
+      std::vector<float> m(p.size() / 4);
+      for (size_t c = 0; c < m.size(); ++c) m[c] = std::max(std::max(p[4 * c], p[4 * c + 1]), std::max(p[4 * c + 2], p[4 * c + 3]));
+      p = constant_pattern(m);
+    }
+  }
 }
 
 void FastSuperPoint::allocate(int64_t H, int64_t W) {
@@ -542,6 +620,7 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
   const int64_t C2 = backbone_[1].out_channels(), C3 = backbone_[2].out_channels(), C4 = backbone_[3].out_channels();
   const int64_t rows = band(H), cap = window_rows(rows), H2 = H / 2, W2 = W / 2, H4 = H / 4, W4 = W / 4;
   allocate(H, W);
+  if (centred_) centre_banded(x);
   int64_t a0 = 0, b0 = 0;  // the next conv2a and conv2b rows (half resolution)
   for (int64_t y0 = 0; y0 < H; y0 += rows) {
     const int64_t y1 = std::min(H, y0 + rows), i0 = std::max<int64_t>(0, y0 - 2), i1 = std::min(H, y1 + 2), hb = i1 - i0;
@@ -577,7 +656,9 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
       h /= 2, w /= 2;
       in = b_.data();
     }
-    backbone_[static_cast<size_t>(k)].forward(in, h, w, a_.data());
+    InferenceConv& l = backbone_[static_cast<size_t>(k)];
+    if (centred_ && l.takes_input_offsets()) l.set_input_offsets(channel_offsets(in, l.in_channels(), h, w).data());
+    l.forward(in, h, w, a_.data());
     if (k % 2 == 0) {
       std::swap(a_, b_);
       in = b_.data();
@@ -587,6 +668,7 @@ const InferenceOutput& FastSuperPoint::run(const Tensor& x) {
   pa_.forward(a_.data(), h, w, head_.data());
   pb_.forward(head_.data(), h, w, b_.data());
   copy_out(out_.logits, b_.data(), 65, h, w);
+  if (centred_ && da_.takes_input_offsets()) da_.set_input_offsets(channel_offsets(a_.data(), 128, h, w).data());
   da_.forward(a_.data(), h, w, head_.data());
   db_.forward(head_.data(), h, w, b_.data());
   copy_out(out_.descriptors, b_.data(), 256, h, w);

@@ -53,6 +53,11 @@ class FastEventBranch {
   // of 4; 0 = the whole map at once) on maps of at least min_pixels (H x W): no full-resolution map
   // is held, and the outputs equal the unbanded ones bit for bit. Default 64 rows from 2^19 pixels.
   void set_band_rows(int64_t rows, int64_t min_pixels = 0);
+  // bf16: each bf16 3x3 layer (l2.0 .. l4.1, the descriptor head's first) rounds its input
+  // centred on its channels' means (InferenceConv::set_input_offsets, channel_offsets; the sparse
+  // path gets the dense path's bits). Default on; kept across load().
+  void set_centred(bool on);
+  bool centred() const { return centred_; }
 
  private:
   void dense_front(const Tensor& x, float* y);  // x [C, H, W] -> l1.1's pooled output y [64, H/2, W/2]
@@ -60,7 +65,7 @@ class FastEventBranch {
   int64_t in_channels_;
   std::vector<InferenceConv> backbone_;  // l1.0 l1.1 | l2.0 l2.1 | l3.0 l3.1 | l4.0 l4.1
   InferenceConv l1a_f4_, l1b_f4_;        // l1.0, l1.1 on F(4x4) for the dense bf16 path (empty in fp32)
-  bool dense_f4_ = true;
+  bool dense_f4_ = true, centred_ = true;
   InferenceConv det1_, det2_, des1_, des2_;
   int64_t band_rows_ = 64, band_min_pixels_ = int64_t{1} << 19;
   Tensor a_, b_, head_;  // reused buffers (block cache: no zero fill, no page faults after the first run)
@@ -85,15 +90,21 @@ class FastSuperPoint {
   // One shot (a process that runs the network once): run() hands its work buffers back to the
   // block cache at the end (the outputs stay), so what follows reuses their resident pages.
   void set_one_shot(bool on) { one_shot_ = on; }
+  // bf16: the layers that see a whole map (conv3a .. conv4b, convDa) round each input channel
+  // centred on its mean (InferenceConv::set_input_offsets; default on). The banded ones (conv1b,
+  // conv2a, conv2b) cannot: their means are not known before the first band.
+  void set_centred(bool on);
+  bool centred() const { return centred_; }
 
  private:
   void allocate(int64_t H, int64_t W);  // every buffer run() needs for [1, H, W]
+  void centre_banded(const Tensor& x);  // set_centred: conv1b's, conv2a's and conv2b's offsets for x
   int64_t band(int64_t H) const { return band_rows_ > 0 ? std::min(band_rows_, H) : H; }  // full-resolution rows per band
   static int64_t window_rows(int64_t band) { return band / 2 + 6; }  // the half-resolution window (run())
   std::vector<InferenceConv> backbone_;  // conv1a .. conv4b
   InferenceConv pa_, pb_, da_, db_;
   int64_t band_rows_ = 32;
-  bool one_shot_ = false;
+  bool one_shot_ = false, centred_ = true;
   Tensor a_, b_, head_, band1_, band2_;
   Tensor win_p_, win_a_, win_b_;  // half-resolution windows: pool1, conv2a, conv2b outputs
   InferenceOutput out_;

@@ -416,7 +416,7 @@ void add_infer_bench(CLI::App* bench, int& rc) {
     int64_t height = 260, width = 346;
     double density = 1.0;
     int repeats = 5, threads = 0;
-    bool dense = false, json = false, peak = false;
+    bool dense = false, json = false, peak = false, uncentred = false;
     double perturb = 0;
     std::string precision = "fp32", weights, image, save_io;
   };
@@ -437,6 +437,8 @@ void add_infer_bench(CLI::App* bench, int& rc) {
                                      "uniform noise)")->check(CLI::ExistingFile);
   c->add_option("--repeats", a->repeats, "timed runs (median), after one warm-up")->capture_default_str();
   c->add_option("--threads", a->threads, "threads (default: all cores)");
+  c->add_flag("--uncentred", a->uncentred, "bf16: round every layer's input as it is, not centred on its channels' "
+                                           "means (set_centred(false): the bf16 path before 2026-12-25, to compare)");
   c->add_option("--save-io", a->save_io, "write the input and this run's outputs to DIR as float32 .npy in the exported "
                                          "ONNX graph's layout: input [1, C, H, W], features, logits, descriptors "
                                          "[1, C, H/8, W/8] (to run another runtime on the same input)");
@@ -470,6 +472,7 @@ void add_infer_bench(CLI::App* bench, int& rc) {
                                                  : load_event_branch_weights(a->weights);
       net->eval();
       nn::FastEventBranch fast(*net, prec);
+      fast.set_centred(!a->uncentred);
       // Events lie on edges: activity along random line segments (2 px wide) until the density
       // is reached; density 1 fills every pixel.
       Tensor x({17, H, W});
@@ -515,6 +518,7 @@ void add_infer_bench(CLI::App* bench, int& rc) {
       std::unique_ptr<nn::SuperPoint> net = a->weights.empty() ? std::make_unique<nn::SuperPoint>(rng)
                                                                : load_superpoint_weights(a->weights);
       nn::FastSuperPoint fast(*net, prec);
+      fast.set_centred(!a->uncentred);
       Tensor x({1, H, W});
       if (!a->image.empty()) {
         cv::Mat g = geometry::read_image_mat(a->image, ImageRead::kGray), r;
@@ -553,7 +557,7 @@ void add_infer_bench(CLI::App* bench, int& rc) {
                                 {"density", a->density}, {"mode", a->model == "event" && !a->dense ? "sparse" : "dense"},
                                 {"threads", num_threads()}, {"seconds", med}, {"gflop_dense", gflop},
                                 {"gflops_effective", gflop / med}, {"first_layer_computed_fraction", first_fraction}, {"computed_fractions", fractions},
-                                {"precision", precision_name(prec)}, {"precision_requested", a->precision},
+                                {"precision", precision_name(prec)}, {"precision_requested", a->precision}, {"centred", prec == Precision::kBf16 && !a->uncentred},
                                 {"weights", a->weights.empty() ? "random (PyTorch default init, seed 1)" : a->weights},
                                 {"input", a->model == "superpoint" && !a->image.empty() ? a->image : "random"}};
     if (a->peak) {

@@ -1,4 +1,4 @@
-evn_add_test(core_test SRCS kernels_test.cc bf16_test.cc io_test.cc winograd_test.cc winograd4_test.cc winograd_c16_test.cc batchnorm_sync_test.cc DEPS evn_core)
+evn_add_test(core_test SRCS kernels_test.cc bf16_test.cc io_test.cc winograd_test.cc winograd4_test.cc winograd_c16_test.cc centred_bf16_test.cc batchnorm_sync_test.cc DEPS evn_core)
 # The image codecs against OpenCV's imgcodecs: the reference only tests link.
 find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
 evn_add_test(image_io_test SRCS image_io_test.cc DEPS evn_core opencv_core opencv_imgcodecs)

@@ -144,6 +144,47 @@ TEST(FastInference, Bf16DenseFirstLayersOnWinograd4) {
   for (int64_t i = 0; i < ref.numel(); ++i) ASSERT_EQ(again[i], f4[i]) << i;
 }
 
+// Centred bf16 rounding (set_centred, default on) brings both networks' bf16 outputs closer to
+// fp32 on random weights, whose deep channels ride on offsets 10x their spread; off, the plain bits.
+TEST(FastInference, CentredBf16IsCloserToFp32) {
+  if (effective_precision(Precision::kBf16) != Precision::kBf16) GTEST_SKIP() << "no AVX512_BF16 kernel in this build";
+  auto dist = [](const Tensor& a, const Tensor& b) {
+    double d = 0;
+    for (int64_t i = 0; i < a.numel(); ++i) d += (static_cast<double>(a[i]) - b[i]) * (static_cast<double>(a[i]) - b[i]);
+    return std::sqrt(d);
+  };
+  Rng rng(61);
+  {
+    EventBranch net(EventBranchOptions(), rng);
+    randomise_bn(net, rng);
+    net.eval();
+    FastEventBranch f32(net), b16(net, Precision::kBf16);
+    ASSERT_TRUE(b16.centred());
+    const Tensor x = event_input(rng, 64, 96, 0.3);
+    for (bool sparse : {false, true}) {
+      const Tensor ref = f32.run(x, sparse).logits.clone(), c = b16.run(x, sparse).logits.clone();
+      b16.set_centred(false);
+      const Tensor p = b16.run(x, sparse).logits.clone();
+      b16.set_centred(true);
+      EXPECT_LT(dist(c, ref), 0.7 * dist(p, ref)) << "event branch, sparse " << sparse;
+      const Tensor again = b16.run(x, sparse).logits;
+      for (int64_t i = 0; i < c.numel(); ++i) ASSERT_EQ(again[i], c[i]) << i;
+    }
+  }
+  {
+    SuperPoint net(rng);
+    net.eval();
+    FastSuperPoint f32(net), b16(net, Precision::kBf16);
+    ASSERT_TRUE(b16.centred());
+    Tensor x({1, 96, 128});
+    for (int64_t i = 0; i < x.numel(); ++i) x[i] = static_cast<float>(rng.uniform());
+    const Tensor ref = f32.run(x).logits.clone(), c = b16.run(x).logits.clone();
+    b16.set_centred(false);
+    const Tensor p = b16.run(x).logits.clone();
+    EXPECT_LT(dist(c, ref), 0.5 * dist(p, ref)) << "SuperPoint";
+  }
+}
+
 // The dense path's bands (l1.0, l1.1 and its pool a band of rows at a time) equal the whole map
 // bit for bit: both precisions, both Winograd forms of l1.1 under bf16, bands that do not divide
 // the height, a band taller than the map.
