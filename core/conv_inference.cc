@@ -2,6 +2,10 @@
 
 #include <algorithm>
 
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
 #include "core/conv3x3_bf16.h"
 #include "core/error.h"
 #include "core/gemm.h"
@@ -32,15 +36,49 @@ float offset_from_fixed_point(__int128 sum, int64_t count) {
   return round_to_bf16(static_cast<float>(static_cast<double>(sum) / 1048576.0 / static_cast<double>(count)));
 }
 
+__int128 offset_row_sum(const float* p, int64_t n, const uint8_t* dirty, const int64_t* clean) {
+  __int128 sum = 0;
+  int64_t j = 0;
+#if defined(__AVX512F__) && defined(__AVX512DQ__)
+  // x * 2^20 is exact in fp32, and the conversion rounds to nearest even as llrint does.
+  const __m512 lo = _mm512_set1_ps(-1073741824.f), hi = _mm512_set1_ps(1073741824.f), scale = _mm512_set1_ps(1048576.f);
+  const __m512i cl = clean ? _mm512_set_epi64(clean[1], clean[0], clean[1], clean[0], clean[1], clean[0], clean[1], clean[0])
+                           : _mm512_setzero_si512();
+  __m512i acc = _mm512_setzero_si512();  // 8 lanes, each at most 2^50 a value: no overflow below 2^13 values a lane
+  for (; j + 16 <= n; j += 16) {
+    __m512 v = _mm512_loadu_ps(p + j);
+    v = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask(v, v, _CMP_ORD_Q), v);  // NaN: 0
+    v = _mm512_mul_ps(_mm512_min_ps(_mm512_max_ps(v, lo), hi), scale);
+    __m512i a = _mm512_cvtps_epi64(_mm512_castps512_ps256(v));
+    __m512i b = _mm512_cvtps_epi64(_mm256_castpd_ps(_mm512_extractf64x4_pd(_mm512_castps_pd(v), 1)));
+    if (dirty) {
+      const __mmask16 d = _mm_test_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(dirty + j)),
+                                             _mm_set1_epi8(static_cast<char>(0xff)));
+      a = _mm512_mask_blend_epi64(static_cast<__mmask8>(d), cl, a);
+      b = _mm512_mask_blend_epi64(static_cast<__mmask8>(d >> 8), cl, b);
+    }
+    acc = _mm512_add_epi64(acc, _mm512_add_epi64(a, b));
+    if ((j & 8191) == 8176) {  // flush every 8192 values
+      alignas(64) int64_t t[8];
+      _mm512_store_si512(t, acc);
+      for (int64_t v8 : t) sum += v8;
+      acc = _mm512_setzero_si512();
+    }
+  }
+  alignas(64) int64_t t[8];
+  _mm512_store_si512(t, acc);
+  for (int64_t v8 : t) sum += v8;
+#endif
+  for (; j < n; ++j) sum += !dirty || dirty[j] ? offset_fixed_point(p[j]) : clean[j % 2];
+  return sum;
+}
+
 std::vector<float> channel_offsets(const float* x, int64_t C, int64_t H, int64_t W) {
   std::vector<float> mu(static_cast<size_t>(C));
   parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
     for (int64_t c = c0; c < c1; ++c) {
       __int128 sum = 0;
-      for (int64_t r = 0; r < H; r += kOffsetRowStride) {
-        const float* p = x + (c * H + r) * W;
-        for (int64_t j = 0; j < W; ++j) sum += offset_fixed_point(p[j]);
-      }
+      for (int64_t r = 0; r < H; r += kOffsetRowStride) sum += offset_row_sum(x + (c * H + r) * W, W);
       mu[static_cast<size_t>(c)] = offset_from_fixed_point(sum, (H + kOffsetRowStride - 1) / kOffsetRowStride * W);
     }
   });

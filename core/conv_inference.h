@@ -23,16 +23,19 @@ namespace evn {
 // direct at 480x640 (BM_InferenceConv, 2026-12-25; at 32 until then).
 constexpr int64_t kWinogradMinChannels = 16;
 
-// Per channel of x [C, H, W], the mean over rows 0, 4, 8, ... rounded to bf16: the offsets
+// Per channel of x [C, H, W], the mean over rows 0, 8, 16, ... rounded to bf16: the offsets
 // InferenceConv::set_input_offsets takes. The values are summed exactly, in fixed point
 // (offset_fixed_point), so any order of adding them gives the same offsets: the sparse event path
 // adds its computed pixels and its pattern's share and gets the dense path's bits.
-constexpr int64_t kOffsetRowStride = 4;
+constexpr int64_t kOffsetRowStride = 8;
 inline int64_t offset_fixed_point(float v) {  // v in units of 2^-20, clamped to +-2^30 (NaN: 0)
   if (v != v) return 0;
   return std::llrint(static_cast<double>(std::fmin(std::fmax(v, -1073741824.f), 1073741824.f)) * 1048576.0);
 }
 float offset_from_fixed_point(__int128 sum, int64_t count);  // the mean, rounded to bf16
+// The sum of offset_fixed_point over p[0, n); with dirty (optional, [n] bytes) only where it is
+// set, the other positions counting clean[j % 2] instead (j from 0). AVX-512 where compiled in.
+__int128 offset_row_sum(const float* p, int64_t n, const uint8_t* dirty = nullptr, const int64_t* clean = nullptr);
 std::vector<float> channel_offsets(const float* x, int64_t C, int64_t H, int64_t W);
 
 struct ConvEpilogue {

@@ -190,11 +190,9 @@ std::vector<float> region_offsets(const float* x, int64_t C, int64_t H, int64_t 
     for (int64_t c = c0; c < c1; ++c) {
       __int128 sum = 0;
       for (int64_t y = 0; y < H; y += kOffsetRowStride) {
-        const float* p = x + (c * H + y) * W;
-        const uint8_t* d = r.dirty.data() + y * W;
         const int64_t q[2] = {offset_fixed_point(r.pattern[static_cast<size_t>(4 * c + 2 * (y % 2))]),
                               offset_fixed_point(r.pattern[static_cast<size_t>(4 * c + 2 * (y % 2) + 1)])};
-        for (int64_t j = 0; j < W; ++j) sum += d[j] ? offset_fixed_point(p[j]) : q[j % 2];
+        sum += offset_row_sum(x + (c * H + y) * W, W, r.dirty.data() + y * W, q);
       }
       mu[static_cast<size_t>(c)] = offset_from_fixed_point(sum, (H + kOffsetRowStride - 1) / kOffsetRowStride * W);
     }
