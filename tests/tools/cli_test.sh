@@ -147,6 +147,30 @@ for m in ('event', 'superpoint'):
 hi = json.load(open(f'{w}/perturb_event_0.3.json'))['agreement_under_perturbation']
 assert hi['share_within_1px'] < 0.99, hi
 " "$work" || exit 1
+# bench infer --uncentred: bf16's plain rounding, wired through (JSON centred; other logits, further
+# from fp32's on these random weights: their deep channels ride on offsets). Where the build has no
+# bf16 kernel, precision is fp32 and centred false both ways.
+for m in event superpoint; do
+  for u in "" --uncentred; do
+    "$bin" bench infer --model $m --height 64 --width 96 --repeats 1 --threads 2 --precision bf16 $u \
+      --save-io "$work/centre_${m}${u}" --json > "$work/centre_${m}${u}.json"
+  done
+  "$bin" bench infer --model $m --height 64 --width 96 --repeats 1 --threads 2 --save-io "$work/centre_${m}_fp32" > /dev/null
+done
+/usr/bin/python3 -c "
+import json, sys
+import numpy as np
+w = sys.argv[1]
+for m in ('event', 'superpoint'):
+    c, u = (json.load(open(f'{w}/centre_{m}{s}.json')) for s in ('', '--uncentred'))
+    if c['precision'] != 'bf16':
+        assert not c['centred'] and not u['centred'], (c, u)
+        continue
+    assert c['centred'] is True and u['centred'] is False, (c['centred'], u['centred'])
+    ref, lc, lu = (np.load(f'{w}/centre_{m}{s}/logits.npy').astype(np.float64) for s in ('_fp32', '', '--uncentred'))
+    ec, eu = np.abs(lc - ref).mean(), np.abs(lu - ref).mean()
+    assert ec < 0.7 * eu, (m, ec, eu)
+" "$work" || exit 1
 # scripts/agreement_sweep.py over the same kind of runs: one row per setting, its figures the runs'.
 /usr/bin/python3 "$src/scripts/agreement_sweep.py" --evnexus "$bin" --weights '' --sizes 64x96 --densities 0.2,1 \
   --perturb 0.3 --json "$work/sweep.json" > "$work/sweep.md" 2> "$work/sweep.err" || { cat "$work/sweep.err"; exit 1; }
