@@ -73,12 +73,22 @@ __int128 offset_row_sum(const float* p, int64_t n, const uint8_t* dirty, const i
   return sum;
 }
 
-std::vector<float> channel_offsets(const float* x, int64_t C, int64_t H, int64_t W) {
+std::vector<float> channel_offsets(const float* x, int64_t C, int64_t H, int64_t W, const uint8_t* dirty,
+                                   const float* pattern) {
+  if (dirty && !pattern) fail("channel_offsets", "a dirty mask needs the pattern of the clean pixels");
   std::vector<float> mu(static_cast<size_t>(C));
   parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
     for (int64_t c = c0; c < c1; ++c) {
       __int128 sum = 0;
-      for (int64_t r = 0; r < H; r += kOffsetRowStride) sum += offset_row_sum(x + (c * H + r) * W, W);
+      for (int64_t r = 0; r < H; r += kOffsetRowStride) {
+        if (!dirty) {
+          sum += offset_row_sum(x + (c * H + r) * W, W);
+          continue;
+        }
+        const float* q = pattern + 4 * c + 2 * (r % 2);
+        const int64_t clean[2] = {offset_fixed_point(q[0]), offset_fixed_point(q[1])};
+        sum += offset_row_sum(x + (c * H + r) * W, W, dirty + r * W, clean);
+      }
       mu[static_cast<size_t>(c)] = offset_from_fixed_point(sum, (H + kOffsetRowStride - 1) / kOffsetRowStride * W);
     }
   });

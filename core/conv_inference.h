@@ -36,7 +36,10 @@ float offset_from_fixed_point(__int128 sum, int64_t count);  // the mean, rounde
 // The sum of offset_fixed_point over p[0, n); with dirty (optional, [n] bytes) only where it is
 // set, the other positions counting clean[j % 2] instead (j from 0). AVX-512 where compiled in.
 __int128 offset_row_sum(const float* p, int64_t n, const uint8_t* dirty = nullptr, const int64_t* clean = nullptr);
-std::vector<float> channel_offsets(const float* x, int64_t C, int64_t H, int64_t W);
+// dirty [H * W] (optional, with pattern [C * 4]): where it is 0 the value counted is
+// pattern[4 c + 2 (y % 2) + x % 2] instead of x's memory (the sparse event path's clean pixels).
+std::vector<float> channel_offsets(const float* x, int64_t C, int64_t H, int64_t W, const uint8_t* dirty = nullptr,
+                                   const float* pattern = nullptr);
 
 struct ConvEpilogue {
   bool relu = false;

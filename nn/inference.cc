@@ -185,19 +185,7 @@ void fold_pattern(std::vector<float>& pattern) {
 // sums are exact, so the dense path's offsets come out bit for bit.
 std::vector<float> region_offsets(const float* x, int64_t C, int64_t H, int64_t W, const Region& r) {
   if (r.dense || r.complete) return channel_offsets(x, C, H, W);
-  std::vector<float> mu(static_cast<size_t>(C));
-  parallel_for(0, C, 1, [&](int64_t c0, int64_t c1) {
-    for (int64_t c = c0; c < c1; ++c) {
-      __int128 sum = 0;
-      for (int64_t y = 0; y < H; y += kOffsetRowStride) {
-        const int64_t q[2] = {offset_fixed_point(r.pattern[static_cast<size_t>(4 * c + 2 * (y % 2))]),
-                              offset_fixed_point(r.pattern[static_cast<size_t>(4 * c + 2 * (y % 2) + 1)])};
-        sum += offset_row_sum(x + (c * H + y) * W, W, r.dirty.data() + y * W, q);
-      }
-      mu[static_cast<size_t>(c)] = offset_from_fixed_point(sum, (H + kOffsetRowStride - 1) / kOffsetRowStride * W);
-    }
-  });
-  return mu;
+  return channel_offsets(x, C, H, W, r.dirty.data(), r.pattern.data());
 }
 
 // One backbone conv in sparse or dense mode; updates the region for the next layer. x_fill is x
@@ -331,19 +319,11 @@ namespace {
 // The event branch's first two backbone layers stay fp32 under bf16 (above); SuperPoint's conv1b
 // has since moved to bf16 Winograd (FastSuperPoint's constructor).
 Precision backbone_precision(size_t k, Precision prec) { return k < 2 ? Precision::kFp32 : prec; }
-}  // namespace
-
-namespace {
 // Per channel, the mean of a 2-periodic pattern's four values (InferenceConv::pattern_response).
 std::vector<float> pattern_means(const std::vector<float>& p) {
   std::vector<float> mu(p.size() / 4);
   for (size_t c = 0; c < mu.size(); ++c) mu[c] = 0.25f * ((p[4 * c] + p[4 * c + 1]) + (p[4 * c + 2] + p[4 * c + 3]));
   return mu;
-}
-std::vector<float> constant_pattern(const std::vector<float>& v) {
-  std::vector<float> p(4 * v.size());
-  for (size_t c = 0; c < v.size(); ++c) std::fill_n(p.begin() + static_cast<std::ptrdiff_t>(4 * c), 4, v[c]);
-  return p;
 }
 }  // namespace
 
@@ -392,7 +372,6 @@ void FastEventBranch::set_centred(bool on) {
   for (InferenceConv& l : backbone_) l.set_input_offsets(nullptr);
   des1_.set_input_offsets(nullptr);
 }
-
 
 const InferenceConv& FastEventBranch::dense_layer(int k) const {
   const InferenceConv& f4 = k == 0 ? l1a_f4_ : l1b_f4_;
@@ -540,10 +519,9 @@ FastSuperPoint::FastSuperPoint(SuperPoint& net, Precision prec, int64_t height, 
 
 void FastSuperPoint::set_centred(bool on) {
   centred_ = on;
-  if (!on)
-    for (InferenceConv* l : {&backbone_[1], &backbone_[2], &backbone_[3], &backbone_[4], &backbone_[5], &backbone_[6],
-                             &backbone_[7], &da_})
-      l->set_input_offsets(nullptr);
+  if (on) return;
+  for (InferenceConv& l : backbone_) l.set_input_offsets(nullptr);
+  da_.set_input_offsets(nullptr);
 }
 
 void FastSuperPoint::centre_banded(const Tensor& x) {
@@ -557,15 +535,11 @@ void FastSuperPoint::centre_banded(const Tensor& x) {
     for (int64_t j = 0; j < x.dim(2); ++j) acc += x[r * x.dim(2) + j];
     g += acc;
   }
-  std::vector<float> p = backbone_[0].pattern_response(constant_pattern({static_cast<float>(g / static_cast<double>(n))}));
+  std::vector<float> p = backbone_[0].pattern_response(std::vector<float>(4, static_cast<float>(g / static_cast<double>(n))));
   for (size_t k = 1; k < 4; ++k) {
     backbone_[k].set_input_offsets(pattern_means(p).data());
     p = backbone_[k].pattern_response(p);
-    if (k == 1) {  // the max-pool after conv1b
-      std::vector<float> m(p.size() / 4);
-      for (size_t c = 0; c < m.size(); ++c) m[c] = std::max(std::max(p[4 * c], p[4 * c + 1]), std::max(p[4 * c + 2], p[4 * c + 3]));
-      p = constant_pattern(m);
-    }
+    if (k == 1) fold_pattern(p);  // the max-pool after conv1b
   }
 }
 

@@ -90,9 +90,10 @@ class FastSuperPoint {
   // One shot (a process that runs the network once): run() hands its work buffers back to the
   // block cache at the end (the outputs stay), so what follows reuses their resident pages.
   void set_one_shot(bool on) { one_shot_ = on; }
-  // bf16: the layers that see a whole map (conv3a .. conv4b, convDa) round each input channel
-  // centred on its mean (InferenceConv::set_input_offsets; default on). The banded ones (conv1b,
-  // conv2a, conv2b) cannot: their means are not known before the first band.
+  // bf16: each bf16 3x3 layer rounds its input centred (InferenceConv::set_input_offsets; default
+  // on): the whole-map ones (conv3a .. conv4b, convDa) on their channels' means, the banded ones
+  // (conv1b, conv2a, conv2b), whose means are not known before the first band, on the response to
+  // a flat image of the input's mean grey.
   void set_centred(bool on);
   bool centred() const { return centred_; }
 

@@ -6,6 +6,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <string>
+#include <vector>
 
 #include "core/rng.h"
 #include "core/tensor.h"
@@ -40,6 +41,27 @@ template <class A, class B>
                                            << ", want " << w << " (diff " << std::abs(g - w) << ")";
   }
   return ::testing::AssertionSuccess();
+}
+
+// y[m][r][c] = b[m] + sum w[m][k][kh][kw] x[k][r + kh - 1][c + kw - 1] (3x3, zero padding), in
+// double: x [C, H, W], w [M, C, 3, 3], b [M]; y [M, H, W] flattened.
+inline std::vector<double> conv3x3_exact(const Tensor& x, const Tensor& w, const Tensor& b, int64_t M, int64_t C,
+                                         int64_t H, int64_t W) {
+  std::vector<double> y(static_cast<size_t>(M * H * W));
+  for (int64_t m = 0; m < M; ++m)
+    for (int64_t r = 0; r < H; ++r)
+      for (int64_t c = 0; c < W; ++c) {
+        double s = b[m];
+        for (int64_t k = 0; k < C; ++k)
+          for (int kh = 0; kh < 3; ++kh)
+            for (int kw = 0; kw < 3; ++kw) {
+              const int64_t rr = r + kh - 1, cc = c + kw - 1;
+              if (rr >= 0 && rr < H && cc >= 0 && cc < W)
+                s += static_cast<double>(w[((m * C + k) * 3 + kh) * 3 + kw]) * x[(k * H + rr) * W + cc];
+            }
+        y[static_cast<size_t>((m * H + r) * W + c)] = s;
+      }
+  return y;
 }
 
 template <class T>

@@ -16,25 +16,6 @@ namespace evn {
 namespace {
 using test::random_tensor;
 
-// y = b + conv3x3(x, w), zero padding, in double.
-std::vector<double> exact_conv(const Tensor& x, const Tensor& w, const Tensor& b, int64_t M, int64_t C, int64_t H, int64_t W) {
-  std::vector<double> y(static_cast<size_t>(M * H * W));
-  for (int64_t m = 0; m < M; ++m)
-    for (int64_t r = 0; r < H; ++r)
-      for (int64_t c = 0; c < W; ++c) {
-        double s = b[m];
-        for (int64_t k = 0; k < C; ++k)
-          for (int kh = 0; kh < 3; ++kh)
-            for (int kw = 0; kw < 3; ++kw) {
-              const int64_t rr = r + kh - 1, cc = c + kw - 1;
-              if (rr >= 0 && rr < H && cc >= 0 && cc < W)
-                s += static_cast<double>(w[((m * C + k) * 3 + kh) * 3 + kw]) * x[(k * H + rr) * W + cc];
-            }
-        y[static_cast<size_t>((m * H + r) * W + c)] = s;
-      }
-  return y;
-}
-
 // Channels at 2 .. 4 with a spread of 0.01 around it: the offset is 300x the signal.
 Tensor offset_input(Rng& rng, int64_t C, int64_t H, int64_t W) {
   Tensor x({C, H, W});
@@ -51,7 +32,7 @@ TEST(CentredBf16, OffsetInputsComeOutNearExactOnBothKernels) {
   Rng rng(41);
   const Tensor x = offset_input(rng, C, H, W), w = random_tensor<float>({M, C, 3, 3}, rng, -0.3, 0.3);
   const Tensor b = random_tensor<float>({M}, rng);
-  const std::vector<double> ref = exact_conv(x, w, b, M, C, H, W);
+  const std::vector<double> ref = test::conv3x3_exact(x, w, b, M, C, H, W);
   const std::vector<float> mu = channel_offsets(x.data(), C, H, W);
   for (bool winograd : {true, false}) {
     InferenceConv cv(w, b, ConvEpilogue{}, Precision::kBf16);
@@ -121,8 +102,12 @@ TEST(CentredBf16, RowsPixelsAndTilesKeepTheDenseValues) {
     for (int64_t m = 0; m < M; ++m)
       for (int64_t p = 0; p < H * W; ++p) {
         const int64_t i = m * H * W + p, r = p / W;
-        if (r >= 2 && r < 6) ASSERT_EQ(rows[i], dense[i]) << (winograd ? "winograd" : "direct") << " rows at " << i;
-        if (listed[static_cast<size_t>(p)]) ASSERT_EQ(some[i], dense[i]) << (winograd ? "winograd" : "direct") << " at " << i;
+        if (r >= 2 && r < 6) {
+          ASSERT_EQ(rows[i], dense[i]) << (winograd ? "winograd" : "direct") << " rows at " << i;
+        }
+        if (listed[static_cast<size_t>(p)]) {
+          ASSERT_EQ(some[i], dense[i]) << (winograd ? "winograd" : "direct") << " at " << i;
+        }
       }
   }
 }

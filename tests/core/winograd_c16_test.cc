@@ -34,22 +34,9 @@ const Case kCases[] = {{16, 16, 1, 1},  {32, 16, 5, 7},   {48, 32, 4, 13},  {64,
 // kernel's fp32 sums.
 void exact(const Tensor& x, const Tensor& w, const Tensor& b, int64_t M, int64_t C, int64_t H, int64_t W,
            std::vector<double>& y, std::vector<double>& mag, std::vector<double>* emu = nullptr) {
-  y.assign(static_cast<size_t>(M * H * W), 0);
+  y = test::conv3x3_exact(x, w, b, M, C, H, W);
   mag.assign(y.size(), 0);
   if (emu) emu->assign(y.size(), 0);
-  for (int64_t m = 0; m < M; ++m)
-    for (int64_t r = 0; r < H; ++r)
-      for (int64_t c = 0; c < W; ++c) {
-        double s = b[m];
-        for (int64_t k = 0; k < C; ++k)
-          for (int kh = 0; kh < 3; ++kh)
-            for (int kw = 0; kw < 3; ++kw) {
-              const int64_t rr = r + kh - 1, cc = c + kw - 1;
-              if (rr >= 0 && rr < H && cc >= 0 && cc < W)
-                s += static_cast<double>(w[((m * C + k) * 3 + kh) * 3 + kw]) * x[(k * H + rr) * W + cc];
-            }
-        y[static_cast<size_t>((m * H + r) * W + c)] = s;
-      }
   // The same outputs as the exact Winograd statement: U = G g G^T, V = B^T d B, Y = A^T (U V) A,
   // checked against the direct sums (so the bound's scale is that of the algorithm the kernel runs).
   static const double G[4][3] = {{1, 0, 0}, {0.5, 0.5, 0.5}, {0.5, -0.5, 0.5}, {0, 0, 1}};

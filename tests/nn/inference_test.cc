@@ -20,6 +20,12 @@ double max_rel(const Tensor& a, const Tensor& b) {
   return m / std::max(s, 1e-30);
 }
 
+double l2_dist(const Tensor& a, const Tensor& b) {
+  double d = 0;
+  for (int64_t i = 0; i < a.numel(); ++i) d += (static_cast<double>(a[i]) - b[i]) * (static_cast<double>(a[i]) - b[i]);
+  return std::sqrt(d);
+}
+
 // Non-trivial eval statistics: random running mean/var and affine (some negative scales).
 void randomise_bn(Module& m, Rng& rng) {
   for (auto& [name, t] : m.named_buffers()) {
@@ -129,15 +135,11 @@ TEST(FastInference, Bf16DenseFirstLayersOnWinograd4) {
   b16.set_dense_winograd4(false);
   EXPECT_FALSE(b16.dense_winograd4());
   const Tensor f2 = b16.run(x, false).logits.clone();
-  double d42 = 0, d2r = 0;
   int64_t differ = 0;
-  for (int64_t i = 0; i < ref.numel(); ++i) {
-    d42 += (f4[i] - f2[i]) * (f4[i] - f2[i]);
-    d2r += (f2[i] - ref[i]) * (f2[i] - ref[i]);
-    differ += f4[i] != f2[i];
-  }
+  for (int64_t i = 0; i < ref.numel(); ++i) differ += f4[i] != f2[i];
   EXPECT_GT(differ, 0);
-  EXPECT_LT(std::sqrt(d42), 0.25 * std::sqrt(d2r)) << "F(4x4) against F(2x2) " << std::sqrt(d42) << ", bf16 against fp32 " << std::sqrt(d2r);
+  const double d42 = l2_dist(f4, f2), d2r = l2_dist(f2, ref);
+  EXPECT_LT(d42, 0.25 * d2r) << "F(4x4) against F(2x2) " << d42 << ", bf16 against fp32 " << d2r;
   // Turned back on, the same bits as before.
   b16.set_dense_winograd4(true);
   const Tensor again = b16.run(x, false).logits;
@@ -148,11 +150,6 @@ TEST(FastInference, Bf16DenseFirstLayersOnWinograd4) {
 // fp32 on random weights, whose deep channels ride on offsets 10x their spread; off, the plain bits.
 TEST(FastInference, CentredBf16IsCloserToFp32) {
   if (effective_precision(Precision::kBf16) != Precision::kBf16) GTEST_SKIP() << "no AVX512_BF16 kernel in this build";
-  auto dist = [](const Tensor& a, const Tensor& b) {
-    double d = 0;
-    for (int64_t i = 0; i < a.numel(); ++i) d += (static_cast<double>(a[i]) - b[i]) * (static_cast<double>(a[i]) - b[i]);
-    return std::sqrt(d);
-  };
   Rng rng(61);
   {
     EventBranch net(EventBranchOptions(), rng);
@@ -166,7 +163,7 @@ TEST(FastInference, CentredBf16IsCloserToFp32) {
       b16.set_centred(false);
       const Tensor p = b16.run(x, sparse).logits.clone();
       b16.set_centred(true);
-      EXPECT_LT(dist(c, ref), 0.7 * dist(p, ref)) << "event branch, sparse " << sparse;
+      EXPECT_LT(l2_dist(c, ref), 0.7 * l2_dist(p, ref)) << "event branch, sparse " << sparse;
       const Tensor again = b16.run(x, sparse).logits;
       for (int64_t i = 0; i < c.numel(); ++i) ASSERT_EQ(again[i], c[i]) << i;
     }
@@ -181,7 +178,7 @@ TEST(FastInference, CentredBf16IsCloserToFp32) {
     const Tensor ref = f32.run(x).logits.clone(), c = b16.run(x).logits.clone();
     b16.set_centred(false);
     const Tensor p = b16.run(x).logits.clone();
-    EXPECT_LT(dist(c, ref), 0.5 * dist(p, ref)) << "SuperPoint";
+    EXPECT_LT(l2_dist(c, ref), 0.5 * l2_dist(p, ref)) << "SuperPoint";
   }
 }
 
